@@ -1,0 +1,3 @@
+from deftrack_cli.cli.app import main
+
+main()

@@ -1,0 +1,53 @@
+"""The ``deftrack`` command: registers one module per command."""
+
+from __future__ import annotations
+
+import os
+from typing import Annotated
+
+import typer
+
+from deftrack_cli import __version__
+
+app = typer.Typer(
+    name="deftrack",
+    help="Estimate environment stiffness and damping from impedance-control logs, replay the "
+    "deformation-tracking control law, segment task phases and view it all in Rerun.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"deftrack {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                          help="Print the version and exit.")] = False,
+    debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks of user-facing errors.")] = False,
+) -> None:
+    if debug:
+        os.environ["DEFTRACK_DEBUG"] = "1"
+
+
+def _register() -> None:
+    for name in ("info", "estimate", "config", "simulate", "segment", "view", "batch"):
+        try:
+            module = __import__(f"deftrack_cli.cli.{name}", fromlist=[name])
+        except ModuleNotFoundError as err:
+            if err.name != f"deftrack_cli.cli.{name}":
+                raise
+            continue  # command not built yet
+        app.command(name)(getattr(module, name))
+
+
+_register()
+
+
+def main() -> None:
+    app()

@@ -1,0 +1,105 @@
+"""What every command shares: error mapping, read options, progress bars.
+
+Only typer and the standard library are imported at module level so that ``deftrack --help``
+stays instant; each command imports the heavy parts of the library inside its body.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import sys
+from collections.abc import Callable
+from typing import Annotated, Any, TypeVar
+
+import typer
+
+from deftrack_cli.errors import DeftrackError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def debug_enabled() -> bool:
+    return os.environ.get("DEFTRACK_DEBUG", "") not in ("", "0")
+
+
+def user_errors(func: F) -> F:
+    """Map user-facing errors to one sentence on stderr and exit 1, Ctrl-C to exit 130.
+
+    Any other exception is a bug and keeps its traceback.  ``--debug`` (or ``DEFTRACK_DEBUG=1``)
+    shows the traceback of user-facing errors too.
+    """
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return func(*args, **kwargs)
+        except DeftrackError as err:
+            if debug_enabled():
+                raise
+            typer.echo(f"error: {err}", err=True)
+            raise typer.Exit(err.exit_code) from None
+        except KeyboardInterrupt:
+            typer.echo("interrupted; no output was written", err=True)
+            raise typer.Exit(130) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+def warn(message: str) -> None:
+    typer.echo(f"warning: {message}", err=True)
+
+
+def note(message: str) -> None:
+    typer.echo(message, err=True)
+
+
+def parse_mapping(text: str | None, option: str) -> dict[str, str]:
+    """Parse ``a=b,c=d`` into a dict; a malformed item is a usage error (exit 2)."""
+    if not text:
+        return {}
+    out: dict[str, str] = {}
+    for item in text.split(","):
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip() or not value.strip():
+            raise typer.BadParameter(f"expected name=value pairs separated by commas, got {item!r}",
+                                     param_hint=option)
+        out[key.strip()] = value.strip()
+    return out
+
+
+# Options shared by every command that reads a log.
+PoseTopic = Annotated[str | None, typer.Option("--pose-topic", help="Topic of the measured tool pose.")]
+WrenchTopic = Annotated[str | None, typer.Option("--wrench-topic", help="Topic of the measured wrench.")]
+CmdTopic = Annotated[str | None, typer.Option("--cmd-topic", help="Topic of the commanded pose.")]
+ToolFrame = Annotated[str | None, typer.Option("--tool-frame", help="Child frame to use from /tf.")]
+WrenchFrameOpt = Annotated[str | None, typer.Option(
+    "--wrench-frame", help="Frame of the wrench when the log does not say: base or tool.")]
+Columns = Annotated[str | None, typer.Option(
+    "--columns", help="CSV column mapping, e.g. 'time=stamp,x=PosX,fz=Force_Z'.")]
+Units = Annotated[str | None, typer.Option(
+    "--units", help="CSV unit override, e.g. 'position=mm,force=N,time=ms'.")]
+RateHz = Annotated[float | None, typer.Option("--rate", help="Sample rate [Hz] of a CSV with no time column.")]
+AllowClockJumps = Annotated[bool, typer.Option(
+    "--allow-clock-jumps", help="Sort samples whose clock jumps backwards instead of refusing.")]
+
+
+def read_options(pose_topic: str | None = None, wrench_topic: str | None = None, cmd_topic: str | None = None,
+                 tool_frame: str | None = None, wrench_frame: str | None = None, columns: str | None = None,
+                 units: str | None = None, rate_hz: float | None = None,
+                 allow_clock_jumps: bool = False) -> Any:
+    """Build :class:`deftrack_cli.io.base.ReadOptions` from the shared options."""
+    from deftrack_cli.io.base import ReadOptions
+
+    if wrench_frame not in (None, "base", "tool"):
+        raise typer.BadParameter("must be 'base' or 'tool'", param_hint="--wrench-frame")
+    if rate_hz is not None and not rate_hz > 0:
+        raise typer.BadParameter("must be a positive rate in Hz", param_hint="--rate")
+    return ReadOptions(pose_topic=pose_topic, wrench_topic=wrench_topic, cmd_topic=cmd_topic,
+                       tool_frame=tool_frame, wrench_frame=wrench_frame,  # type: ignore[arg-type]
+                       columns=parse_mapping(columns, "--columns"), units=parse_mapping(units, "--units"),
+                       rate_hz=rate_hz, allow_clock_jumps=allow_clock_jumps)
+
+
+def stderr_is_tty() -> bool:
+    return sys.stderr.isatty()

@@ -1,0 +1,130 @@
+"""Reading and writing logs.  The only package that imports mcap, rosbags or pandas' CSV parser.
+
+``read_run(path)`` sniffs the format from the file's first bytes (not only its extension) and
+dispatches to one reader module per format; every reader returns the same canonical
+:class:`~deftrack_cli.model.Run`.  ``write_run(run, path)`` writes any run to MCAP, ROS 1 bag,
+ROS 2 bag or CSV.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from deftrack_cli.errors import LogError, OutputError
+from deftrack_cli.io.base import ReadOptions
+from deftrack_cli.model import Run
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+ROS1_MAGIC = b"#ROSBAG V2.0\n"
+SQLITE_MAGIC = b"SQLite format 3\x00"
+
+FORMATS = ("mcap", "ros1bag", "ros2bag", "csv")
+_SUFFIX_FORMATS = {".mcap": "mcap", ".bag": "ros1bag", ".csv": "csv", ".tsv": "csv", ".txt": "csv"}
+
+
+def sniff_format(path: Path) -> str:
+    """Return the format of ``path`` from its content.
+
+    Raises
+    ------
+    LogError
+        The path does not exist, is empty, or is not a format deftrack reads.
+    """
+    if not path.exists():
+        raise LogError(f"{path}: no such file or directory")
+    if path.is_dir():
+        if (path / "metadata.yaml").is_file():
+            return "ros2bag"
+        raise LogError(f"{path}: is a directory without metadata.yaml, so not a ROS 2 bag; pass a log file "
+                       "or a ROS 2 bag folder")
+    with path.open("rb") as handle:
+        head = handle.read(64)
+    if not head:
+        raise LogError(f"{path}: the file is empty")
+    if head.startswith(MCAP_MAGIC):
+        return "mcap"
+    if head.startswith(ROS1_MAGIC):
+        return "ros1bag"
+    if head.startswith(b"#ROSBAG"):
+        raise LogError(f"{path}: ROS bag version {head[8:11].decode(errors='replace')} is not supported "
+                       "(only v2.0)")
+    if head.startswith(SQLITE_MAGIC):
+        if (path.parent / "metadata.yaml").is_file():
+            return "ros2bag"
+        raise LogError(f"{path}: an sqlite3 file without metadata.yaml beside it; pass the ROS 2 bag folder")
+    if _looks_like_text(head):
+        return "csv"
+    raise LogError(f"{path}: unknown log format (not MCAP, ROS 1 bag, ROS 2 bag or CSV)")
+
+
+def _looks_like_text(head: bytes) -> bool:
+    try:
+        head.decode("utf-8")
+    except UnicodeDecodeError:
+        try:
+            head[:-4].decode("utf-8")  # a multi-byte character cut at the end of the window
+        except UnicodeDecodeError:
+            return False
+    return b"\x00" not in head
+
+
+def read_run(path: str | Path, options: ReadOptions | None = None) -> Run:
+    """Read any supported log into the canonical run model."""
+    path = Path(path)
+    options = options or ReadOptions()
+    fmt = sniff_format(path)
+    suffix_fmt = _SUFFIX_FORMATS.get(path.suffix.lower())
+    if fmt == "mcap":
+        from deftrack_cli.io.mcap_reader import read_mcap as reader
+    elif fmt == "ros1bag":
+        from deftrack_cli.io.rosbag1_reader import read_rosbag1 as reader
+    elif fmt == "ros2bag":
+        from deftrack_cli.io.rosbag2_reader import read_rosbag2 as reader
+    else:
+        from deftrack_cli.io.csv_reader import read_csv as reader
+    run = reader(path if fmt != "ros2bag" or path.is_dir() else path.parent, options)
+    if suffix_fmt is not None and suffix_fmt != fmt:
+        run = run.with_notes(f"the file extension {path.suffix} says {suffix_fmt} but the content is {fmt}; "
+                             f"read as {fmt}")
+    return run
+
+
+def format_for_output(path: Path, fmt: str | None) -> str:
+    """Output format from ``--format`` or the extension (``.mcap``, ``.bag``, ``.csv``, folder -> ros2bag)."""
+    if fmt is not None:
+        if fmt not in FORMATS:
+            raise OutputError(f"unknown output format {fmt!r}; choose one of {', '.join(FORMATS)}")
+        return fmt
+    suffix = path.suffix.lower()
+    if suffix in (".mcap", ".bag", ".csv"):
+        return _SUFFIX_FORMATS[suffix]
+    if suffix == "":
+        return "ros2bag"
+    raise OutputError(f"{path}: cannot tell the output format from the extension {suffix!r}; use .mcap, "
+                      ".bag, .csv, a folder name (ROS 2 bag) or --format")
+
+
+def write_run(run: Run, path: str | Path, fmt: str | None = None, *, force: bool = False) -> Path:
+    """Write ``run`` to ``path`` atomically; refuses to overwrite unless ``force``."""
+    from deftrack_cli.io.atomic import atomic_output
+
+    path = Path(path)
+    fmt = format_for_output(path, fmt)
+    with atomic_output(path, force=force, directory=(fmt == "ros2bag")) as tmp:
+        if fmt == "mcap":
+            from deftrack_cli.io.mcap_writer import write_mcap
+
+            write_mcap(run, tmp)
+        elif fmt == "ros1bag":
+            from deftrack_cli.io.rosbag1_writer import write_rosbag1
+
+            write_rosbag1(run, tmp)
+        elif fmt == "ros2bag":
+            from deftrack_cli.io.rosbag2_writer import write_rosbag2
+
+            write_rosbag2(run, tmp)
+        else:
+            from deftrack_cli.io.csv_writer import write_csv
+
+            write_csv(run, tmp)
+    return path

@@ -1,0 +1,56 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from deftrack_cli.config import load_config, to_toml
+from deftrack_cli.errors import ConfigError, MissingStreamError
+from deftrack_cli.model import POSE_COLUMNS, POSE_UNITS, Role, Run, Stream
+
+
+def _pose(n: int = 5) -> Stream:
+    values = np.zeros((n, 7))
+    values[:, 6] = 1.0
+    return Stream("/p", "geometry_msgs/msg/PoseStamped", Role.POSE, np.arange(n) * 1000, values,
+                  POSE_COLUMNS, POSE_UNITS)
+
+
+def test_stream_is_immutable_and_copies_input() -> None:
+    values = np.zeros((3, 7))
+    stream = Stream("/p", "t", Role.POSE, [1, 2, 3], values, POSE_COLUMNS, POSE_UNITS)
+    values[0, 0] = 5.0
+    assert stream.values[0, 0] == 0.0
+    with pytest.raises(ValueError):
+        stream.values[0, 0] = 1.0
+    assert stream.t_ns.dtype == np.int64
+
+
+def test_stream_shape_mismatch_is_a_bug() -> None:
+    with pytest.raises(ValueError):
+        Stream("/p", "t", Role.POSE, [1, 2], np.zeros((3, 7)), POSE_COLUMNS, POSE_UNITS)
+
+
+def test_run_require_names_the_file() -> None:
+    run = Run("/x.mcap", "mcap", (_pose(),))
+    assert run.pose.topic == "/p"
+    with pytest.raises(MissingStreamError, match=r"/x.mcap: no wrench"):
+        _ = run.wrench
+
+
+def test_run_rejects_two_streams_with_one_role() -> None:
+    with pytest.raises(ValueError):
+        Run("/x", "mcap", (_pose(), _pose()))
+
+
+def test_config_rejects_unknown_keys(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    path = tmp_path / "c.toml"
+    path.write_text("[nonsense]\na = 1\n")
+    with pytest.raises(ConfigError, match="unknown configuration key nonsense"):
+        load_config(path)
+
+
+def test_config_toml_round_trip(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    config = load_config()
+    path = tmp_path / "c.toml"
+    path.write_text(to_toml({k: v for k, v in config.items() if k != "preset"}))
+    assert load_config(path) == config
