@@ -1,0 +1,321 @@
+"""The torque-controlled KUKA iiwa in pybullet: the only module that imports pybullet.
+
+The robot runs the Cartesian impedance law of eqs. (4)-(5) at the physics rate (1 kHz):
+
+    τ = Jᵀ(q)·(−K·Δx − D·ẋ) + g(q) + C(q, q̇)·q̇ + N(q)·(−d_ns·q̇)
+
+with Δx = x − x⁰ (position and a small-angle orientation error), g + C·q̇ from pybullet's inverse
+dynamics at zero acceleration, and N = I − Jᵀ·(J·Jᵀ)⁻¹·J the null-space projector.  pybullet's
+default velocity motors are disabled (VELOCITY_CONTROL with force 0) and its hidden joint and link
+damping is set to zero, so that the only dissipation is the one the controller commands.
+
+pybullet pitfalls handled here: calculateJacobian / calculateInverseDynamics get plain Python lists
+(numpy arrays crash the process) covering every movable joint.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from deftrack_cli.errors import SimError
+
+FloatArray = npt.NDArray[np.float64]
+
+# Joint configuration with the flange pointing straight down (q6 = π − q2 + q4).
+HOME_Q_RAD: tuple[float, ...] = (0.0, 0.6, 0.0, -1.4, 0.0, math.pi - 2.0, 0.0)
+EE_LINK = 6
+
+
+@dataclass(frozen=True)
+class ImpedanceGains:
+    """Diagonal Cartesian impedance of the controlled robot, eq. (4).
+
+    stiffness_n_per_m, damping_ns_per_m : (3,) translational K [N/m] and D [N·s/m]
+    rot_stiffness_nm_per_rad, rot_damping_nms_per_rad : (3,) rotational K [N·m/rad], D [N·m·s/rad]
+    nullspace_damping_nms_per_rad : joint damping applied in the null space of J
+    """
+
+    stiffness_n_per_m: FloatArray
+    damping_ns_per_m: FloatArray
+    rot_stiffness_nm_per_rad: FloatArray
+    rot_damping_nms_per_rad: FloatArray
+    nullspace_damping_nms_per_rad: float = 0.5
+
+
+@dataclass(frozen=True)
+class PegSpec:
+    """A square peg fixed to the flange: side [m], length [m], mass [kg], tilt about y [rad]."""
+
+    side_m: float = 0.02
+    length_m: float = 0.06
+    mass_kg: float = 0.05
+    tilt_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class SubstrateSpec:
+    """A plate with a square hole on three spring-loaded prismatic joints (x, y, z).
+
+    The springs (K_e, D_e per axis, eq. (6)) are applied by the simulator every step.
+    ``hole_center_m`` is the hole's centre on the top surface at rest.
+    """
+
+    hole_center_m: tuple[float, float, float]
+    hole_side_m: float = 0.0215
+    plate_half_m: float = 0.06
+    thickness_m: float = 0.03
+    mass_kg: float = 0.2
+    friction: float = 0.15
+
+
+@dataclass
+class RobotState:
+    """Measured state after a physics step (world = base frame); plain tuples, cheap to make at 1 kHz."""
+
+    q_rad: tuple[float, ...]
+    dq_rad_s: tuple[float, ...]
+    position_m: tuple[float, float, float]
+    quaternion_xyzw: tuple[float, float, float, float]
+    velocity_m_s: tuple[float, float, float]
+    angular_velocity_rad_s: tuple[float, float, float]
+    tau_nm: tuple[float, ...] = ()
+
+
+def orientation_error(q: tuple[float, ...], q0: tuple[float, ...]) -> tuple[float, float, float]:
+    """Rotation vector [rad] of q·q0⁻¹ (quaternions x, y, z, w), base frame; pure floats for speed."""
+    ax, ay, az, aw = q
+    bx, by, bz, bw = -q0[0], -q0[1], -q0[2], q0[3]
+    ex = aw * bx + ax * bw + ay * bz - az * by
+    ey = aw * by - ax * bz + ay * bw + az * bx
+    ez = aw * bz + ax * by - ay * bx + az * bw
+    ew = aw * bw - ax * bx - ay * by - az * bz
+    if ew < 0:
+        ex, ey, ez, ew = -ex, -ey, -ez, -ew
+    s = math.sqrt(ex * ex + ey * ey + ez * ez)
+    scale = 2.0 if s < 1e-12 else 2.0 * math.atan2(s, ew) / s
+    return ex * scale, ey * scale, ez * scale
+
+
+class SimWorld:
+    """pybullet world: the iiwa with its tool (a probe or a peg), optionally the compliant substrate.
+
+    The tool is a fixed link added to the iiwa URDF whose frame is the TCP (the tool tip), so that
+    pybullet gives the TCP pose and twist directly.
+
+    Parameters
+    ----------
+    gains : ImpedanceGains
+    dt_s : physics and impedance-control period [s] (1 ms)
+    peg : tool geometry (a thin probe for ``press``, the tilted peg for ``assembly``)
+    substrate : optional compliant plate with a hole
+    gui : open the pybullet window (needs a display)
+    model_period_steps : J, g + C·q̇ and the null-space projector are refreshed every this many steps
+    """
+
+    def __init__(self, gains: ImpedanceGains, dt_s: float = 1e-3, peg: PegSpec | None = None,
+                 substrate: SubstrateSpec | None = None, gui: bool = False,
+                 home_q_rad: tuple[float, ...] = HOME_Q_RAD, model_period_steps: int = 1) -> None:
+        import pybullet as pb
+        import pybullet_data
+
+        self.pb = pb
+        if gui:
+            if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+                raise SimError("--gui needs a display but DISPLAY is not set; run without --gui (DIRECT mode) "
+                               "or from a desktop session")
+            self.client = pb.connect(pb.GUI)
+            if self.client < 0:
+                raise SimError("pybullet could not open its window on this display; run without --gui")
+        else:
+            self.client = pb.connect(pb.DIRECT)
+        self.gains = gains
+        self.dt_s = dt_s
+        self.model_period_steps = max(1, int(model_period_steps))
+        cid = self.client
+        pb.setTimeStep(dt_s, physicsClientId=cid)
+        pb.setGravity(0.0, 0.0, -9.81, physicsClientId=cid)
+        self._tmpdir = tempfile.TemporaryDirectory(prefix="deftrack-sim-")
+        urdf = self._urdf_with_tool(Path(pybullet_data.getDataPath()) / "kuka_iiwa" / "model.urdf",
+                                    peg or PegSpec(side_m=0.01, length_m=0.1, mass_kg=0.02))
+        self.robot = pb.loadURDF(str(urdf), useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
+                                 physicsClientId=cid)
+        n_links = pb.getNumJoints(self.robot, physicsClientId=cid)
+        self.ee_link = n_links - 1  # the tool link
+        self.joints = [j for j in range(n_links)
+                       if pb.getJointInfo(self.robot, j, physicsClientId=cid)[2] != pb.JOINT_FIXED]
+        self.joint_names = [pb.getJointInfo(self.robot, j, physicsClientId=cid)[1].decode() for j in self.joints]
+        n = len(self.joints)
+        self._zeros = [0.0] * n
+        for link in range(-1, n_links):
+            pb.changeDynamics(self.robot, link, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
+                              physicsClientId=cid)
+        for j, qj in zip(self.joints, home_q_rad, strict=True):
+            pb.resetJointState(self.robot, j, qj, 0.0, physicsClientId=cid)
+        pb.setJointMotorControlArray(self.robot, self.joints, pb.VELOCITY_CONTROL, forces=self._zeros,
+                                     physicsClientId=cid)
+        self._kp = [float(v) for v in (*gains.stiffness_n_per_m, *gains.rot_stiffness_nm_per_rad)]
+        self._kd = [float(v) for v in (*gains.damping_ns_per_m, *gains.rot_damping_nms_per_rad)]
+        self._model = np.zeros((n, 6 + n))  # [Jᵀ | −d_ns·N], refreshed every model_period_steps
+        self._bias = np.zeros(n)
+        self._eye, self._eps6 = np.eye(n), 1e-9 * np.eye(6)
+        self._steps = 0
+        # Only the tool collides (with the substrate); the arm's meshes would only cost time.
+        for link in range(-1, n_links - 1):
+            pb.setCollisionFilterGroupMask(self.robot, link, 0, 0, physicsClientId=cid)
+        if substrate is None:
+            pb.setCollisionFilterGroupMask(self.robot, self.ee_link, 0, 0, physicsClientId=cid)
+        self.substrate_id: int | None = None
+        self.substrate = substrate
+        if substrate is not None:
+            self._build_substrate(substrate)
+        self.state = self.read()
+
+    # --- construction -------------------------------------------------------------------------
+    def _urdf_with_tool(self, urdf: Path, peg: PegSpec) -> Path:
+        """The iiwa URDF plus a fixed tool link whose frame is at the tool tip (mesh paths made absolute)."""
+        text = urdf.read_text(encoding="utf-8")
+        text = text.replace('filename="meshes/', f'filename="{urdf.parent}/meshes/')
+        half = peg.length_m / 2.0
+        box = f'<box size="{peg.side_m!r} {peg.side_m!r} {peg.length_m!r}"/>'
+        link = f"""
+  <joint name="tool_joint" type="fixed">
+    <parent link="lbr_iiwa_link_7"/>
+    <child link="tool"/>
+    <origin rpy="0 {peg.tilt_rad!r} 0" xyz="0 0 {0.045 + peg.length_m!r}"/>
+  </joint>
+  <link name="tool">
+    <inertial>
+      <origin rpy="0 0 0" xyz="0 0 {-half!r}"/>
+      <mass value="{peg.mass_kg!r}"/>
+      <inertia ixx="1e-5" ixy="0" ixz="0" iyy="1e-5" iyz="0" izz="1e-5"/>
+    </inertial>
+    <visual><origin rpy="0 0 0" xyz="0 0 {-half!r}"/><geometry>{box}</geometry></visual>
+    <collision><origin rpy="0 0 0" xyz="0 0 {-half!r}"/><geometry>{box}</geometry></collision>
+  </link>
+</robot>"""
+        text = text[: text.rindex("</robot>")] + link
+        out = Path(self._tmpdir.name) / "iiwa_tool.urdf"
+        out.write_text(text, encoding="utf-8")
+        return out
+
+    def _build_substrate(self, spec: SubstrateSpec) -> None:
+        """A light x-y-z prismatic chain carrying a plate with a square hole (4 bars and a bottom)."""
+        pb, cid = self.pb, self.client
+        h, a, t = spec.hole_side_m / 2.0, spec.plate_half_m, spec.thickness_m / 2.0
+        w = (a - h) / 2.0  # half-width of each bar around the hole
+        boxes = [([w, a, t], [h + w, 0.0, -t]), ([w, a, t], [-(h + w), 0.0, -t]),
+                 ([h, w, t], [0.0, h + w, -t]), ([h, w, t], [0.0, -(h + w), -t]),
+                 ([a, a, 0.005], [0.0, 0.0, -2 * t - 0.005])]  # the bottom closes the hole
+        plate = pb.createCollisionShapeArray(
+            [pb.GEOM_BOX] * len(boxes), halfExtents=[b[0] for b in boxes],
+            collisionFramePositions=[b[1] for b in boxes], physicsClientId=cid)
+        visual = pb.createVisualShapeArray(
+            [pb.GEOM_BOX] * len(boxes), halfExtents=[b[0] for b in boxes],
+            visualFramePositions=[b[1] for b in boxes], rgbaColors=[[0.6, 0.7, 0.9, 1.0]] * len(boxes),
+            physicsClientId=cid)
+        light = 0.02
+        self.substrate_id = pb.createMultiBody(
+            baseMass=0.0, basePosition=list(spec.hole_center_m),
+            linkMasses=[light, light, spec.mass_kg],
+            linkCollisionShapeIndices=[-1, -1, plate], linkVisualShapeIndices=[-1, -1, visual],
+            linkPositions=[[0, 0, 0]] * 3, linkOrientations=[[0, 0, 0, 1]] * 3,
+            linkInertialFramePositions=[[0, 0, 0]] * 3, linkInertialFrameOrientations=[[0, 0, 0, 1]] * 3,
+            linkParentIndices=[0, 1, 2], linkJointTypes=[pb.JOINT_PRISMATIC] * 3,
+            linkJointAxis=[[1, 0, 0], [0, 1, 0], [0, 0, 1]], physicsClientId=cid)
+        sid = self.substrate_id
+        pb.setJointMotorControlArray(sid, [0, 1, 2], pb.VELOCITY_CONTROL, forces=[0.0] * 3, physicsClientId=cid)
+        for link in range(-1, 3):
+            pb.changeDynamics(sid, link, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
+                              lateralFriction=spec.friction, physicsClientId=cid)
+        pb.changeDynamics(self.robot, self.ee_link, lateralFriction=spec.friction, physicsClientId=cid)
+
+    # --- stepping -----------------------------------------------------------------------------
+    def read(self) -> RobotState:
+        """Joint states and TCP pose / twist in the base frame."""
+        pb, cid = self.pb, self.client
+        js = pb.getJointStates(self.robot, self.joints, physicsClientId=cid)
+        ls = pb.getLinkState(self.robot, self.ee_link, computeLinkVelocity=1, computeForwardKinematics=1,
+                             physicsClientId=cid)
+        return RobotState(q_rad=tuple(s[0] for s in js), dq_rad_s=tuple(s[1] for s in js),
+                          position_m=ls[4], quaternion_xyzw=ls[5], velocity_m_s=ls[6], angular_velocity_rad_s=ls[7])
+
+    def _refresh_model(self, q: list[float], dq: list[float]) -> None:
+        pb, cid = self.pb, self.client
+        lin, ang = pb.calculateJacobian(self.robot, self.ee_link, [0.0, 0.0, 0.0], q, dq, self._zeros,
+                                        physicsClientId=cid)
+        jac = np.array((lin, ang)).reshape(6, -1)
+        self._bias = np.array(pb.calculateInverseDynamics(self.robot, q, dq, self._zeros, physicsClientId=cid))
+        self._model[:, :6] = jac.T
+        if self._steps % (10 * self.model_period_steps) == 0:  # the projector only shapes damping
+            null = self._eye - jac.T @ np.linalg.solve(jac @ jac.T + self._eps6, jac)
+            self._model[:, 6:] = -self.gains.nullspace_damping_nms_per_rad * null
+
+    def step(self, x0_position_m: tuple[float, ...], x0_quaternion_xyzw: tuple[float, ...],
+             tool_force_n: tuple[float, float, float] | None = None,
+             substrate_force_n: tuple[float, float, float] | None = None) -> RobotState:
+        """One step: impedance torques (eqs. (4)-(5)), optional external force at the TCP, physics.
+
+        Parameters
+        ----------
+        x0_position_m : (3,) reference position x⁰ [m]
+        x0_quaternion_xyzw : (4,) reference orientation
+        tool_force_n : (3,) force the simulated environment applies at the TCP [N], base frame
+        substrate_force_n : (3,) spring-damper force on the substrate's prismatic joints [N]
+        """
+        pb, cid, st = self.pb, self.client, self.state
+        q, dq = list(st.q_rad), list(st.dq_rad_s)
+        if self._steps % self.model_period_steps == 0:
+            self._refresh_model(q, dq)
+        p, v, w = st.position_m, st.velocity_m_s, st.angular_velocity_rad_s
+        rot = orientation_error(st.quaternion_xyzw, x0_quaternion_xyzw)
+        kp, kd = self._kp, self._kd
+        # eq. (4): f_r = −K·Δx − D·ẋ, then eq. (5) through Jᵀ, plus null-space damping on q̇
+        wrench = [-kp[0] * (p[0] - x0_position_m[0]) - kd[0] * v[0],
+                  -kp[1] * (p[1] - x0_position_m[1]) - kd[1] * v[1],
+                  -kp[2] * (p[2] - x0_position_m[2]) - kd[2] * v[2],
+                  -kp[3] * rot[0] - kd[3] * w[0], -kp[4] * rot[1] - kd[4] * w[1], -kp[5] * rot[2] - kd[5] * w[2]]
+        tau = (self._model @ np.array(wrench + dq) + self._bias).tolist()
+        pb.setJointMotorControlArray(self.robot, self.joints, pb.TORQUE_CONTROL, forces=tau, physicsClientId=cid)
+        if tool_force_n is not None:
+            pb.applyExternalForce(self.robot, self.ee_link, tool_force_n, p, pb.WORLD_FRAME, physicsClientId=cid)
+        if substrate_force_n is not None and self.substrate_id is not None:
+            pb.setJointMotorControlArray(self.substrate_id, [0, 1, 2], pb.TORQUE_CONTROL,
+                                         forces=list(substrate_force_n), physicsClientId=cid)
+        pb.stepSimulation(physicsClientId=cid)
+        self._steps += 1
+        self.state = self.read()
+        self.state.tau_nm = tuple(tau)
+        return self.state
+
+    def substrate_state(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Displacement [m] and velocity [m/s] of the substrate from its rest position, per axis."""
+        if self.substrate_id is None:
+            return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+        js = self.pb.getJointStates(self.substrate_id, [0, 1, 2], physicsClientId=self.client)
+        return tuple(s[0] for s in js), tuple(s[1] for s in js)
+
+    def contact_wrench(self) -> tuple[FloatArray, FloatArray]:
+        """Force [N] and torque about the TCP [N·m] the substrate applies to the tool, base frame."""
+        force, torque = np.zeros(3), np.zeros(3)
+        if self.substrate_id is None:
+            return force, torque
+        tcp = np.array(self.state.position_m)
+        for c in self.pb.getContactPoints(self.robot, self.substrate_id, physicsClientId=self.client):
+            # c[7]: contact normal on B (substrate) towards A (robot); c[11], c[13]: friction directions
+            f = c[9] * np.array(c[7]) + c[10] * np.array(c[11]) + c[12] * np.array(c[13])
+            force += f
+            torque += np.cross(np.array(c[5]) - tcp, f)
+        return force, torque
+
+    def close(self) -> None:
+        try:
+            self.pb.disconnect(physicsClientId=self.client)
+        finally:
+            self._tmpdir.cleanup()
