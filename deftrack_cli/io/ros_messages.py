@@ -1,0 +1,834 @@
+"""ROS message types <-> canonical streams, shared by the MCAP, ROS 1 bag and ROS 2 bag readers and writers.
+
+Reading happens in two steps.  A format reader collects, per topic, the raw messages (or decoded
+JSON dicts) and their log times into :class:`TopicData`; :func:`build_run` then decodes the types
+deftrack understands, picks one topic per role (auto-detected from type and name, or the
+``--pose-topic`` / ``--wrench-topic`` / ``--cmd-topic`` overrides), chooses header stamps or log
+time, and applies the shared clean-up of :mod:`deftrack_cli.io.cleanup`.  Every assumption lands
+in ``Run.notes``.
+
+Writing is the inverse: :func:`encode_run` turns each stream of a run into the message type of
+its role (PoseStamped, WrenchStamped, JointState, Vector3Stamped, String, Float64).
+
+Run metadata travels as: an MCAP metadata record named ``deftrack``; ROS 2 bag ``custom_data``;
+in ROS 1 bags a ``/deftrack/metadata`` std_msgs/String topic holding one JSON object
+``{"key": "value", ...}`` (the last message wins).  The writers also store the run's frames
+under the reserved keys ``deftrack.io.base_frame`` / ``deftrack.io.tool_frame``; readers take them
+out of the metadata again.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from deftrack_cli.errors import MissingStreamError
+from deftrack_cli.io import ros_codec
+from deftrack_cli.io.base import ReadOptions
+from deftrack_cli.io.cleanup import clean_samples, express_wrench_in_base, normalise_quaternions
+from deftrack_cli.model import (
+    PHASE_LABELS,
+    POSE_COLUMNS,
+    POSE_UNITS,
+    VECTOR_COLUMNS,
+    WRENCH_COLUMNS,
+    WRENCH_UNITS,
+    FloatArray,
+    IntArray,
+    Role,
+    Run,
+    Stream,
+)
+
+POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+POSE = "geometry_msgs/msg/Pose"
+TRANSFORM_STAMPED = "geometry_msgs/msg/TransformStamped"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+ODOMETRY = "nav_msgs/msg/Odometry"
+WRENCH_STAMPED = "geometry_msgs/msg/WrenchStamped"
+WRENCH = "geometry_msgs/msg/Wrench"
+JOINT_STATE = "sensor_msgs/msg/JointState"
+FLOAT64 = "std_msgs/msg/Float64"
+VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
+STRING = "std_msgs/msg/String"
+
+POSE_TYPES = (POSE_STAMPED, ODOMETRY, TRANSFORM_STAMPED, TF_MESSAGE, POSE)  # preference order
+WRENCH_TYPES = (WRENCH_STAMPED, WRENCH)
+SUPPORTED_TYPES = frozenset((*POSE_TYPES, *WRENCH_TYPES, JOINT_STATE, FLOAT64, VECTOR3_STAMPED, STRING))
+
+METADATA_TOPIC = "/deftrack/metadata"
+METADATA_RECORD = "deftrack"
+FRAME_KEYS = ("deftrack.io.base_frame", "deftrack.io.tool_frame")
+
+CANONICAL_TOPICS: dict[Role, str] = {
+    Role.POSE: "/robot/tcp_pose",
+    Role.WRENCH: "/robot/wrench",
+    Role.CMD_POSE: "/robot/cmd_pose",
+    Role.JOINT_STATES: "/robot/joint_states",
+    Role.TRUTH_STIFFNESS: "/deftrack/truth/stiffness",
+    Role.TRUTH_DAMPING: "/deftrack/truth/damping",
+    Role.TRUTH_PHASE: "/deftrack/truth/phase",
+}
+_TRUTH_TOPICS = {
+    "/deftrack/truth/stiffness": (VECTOR3_STAMPED, Role.TRUTH_STIFFNESS, "N/m"),
+    "/deftrack/truth/damping": (VECTOR3_STAMPED, Role.TRUTH_DAMPING, "N·s/m"),
+    "/deftrack/truth/phase": (STRING, Role.TRUTH_PHASE, ""),
+}
+_CMD_NAME = re.compile(r"cmd|command|desired|goal|ref", re.IGNORECASE)
+_TOOL_TOKENS = ("tcp", "tool", "ee", "eef", "end_effector", "endeffector", "flange", "hand", "gripper")
+HEADER_MARGIN_NS = 60 * 1_000_000_000  # header stamps may lead/lag the recording clock by this much
+WALL_CLOCK_NS = 946_684_800 * 1_000_000_000  # 2000-01-01: log times after it are wall clock
+
+
+def normalise_type(name: str) -> str:
+    """``geometry_msgs/PoseStamped`` and ``geometry_msgs/msg/PoseStamped`` -> the ROS 2 spelling."""
+    parts = name.strip("/").split("/")
+    if len(parts) == 2:
+        return f"{parts[0]}/msg/{parts[1]}"
+    return name
+
+
+def same_topic(a: str, b: str) -> bool:
+    return a.strip("/") == b.strip("/")
+
+
+@dataclass(frozen=True)
+class Decoded:
+    """Decoded content of one topic (or of one TF child frame).
+
+    stamp_ns : (N,) int64 header stamps, 0 where the message has none
+    values : (N, C) float64 in SI units
+    rows : (N,) int64 index of the message each row came from (TF has several rows per message)
+    """
+
+    stamp_ns: IntArray
+    values: FloatArray
+    columns: tuple[str, ...]
+    units: tuple[str, ...]
+    frame_id: str = ""
+    child_frame_id: str = ""
+    labels: tuple[str, ...] = ()
+    has_header: bool = True
+    rows: IntArray | None = None
+    notes: tuple[str, ...] = ()
+
+
+@dataclass
+class TopicData:
+    """What a format reader collected for one topic: log times and raw or JSON-decoded messages."""
+
+    topic: str
+    msg_type: str
+    log_ns: list[int] = field(default_factory=list)
+    raws: list[Any] = field(default_factory=list)  # bytes (CDR / ROS 1) or dicts (JSON); empty if unsupported
+    encoding: str = "cdr"  # "cdr", "ros1" or "json"
+
+    @property
+    def supported(self) -> bool:
+        return self.msg_type in SUPPORTED_TYPES
+
+
+# ------------------------------------------------------------------------------------ decoding
+
+
+def _f(obj: Any, name: str) -> Any:
+    """Field of a rosbags message object or of a JSON dict."""
+    if isinstance(obj, dict):
+        return obj.get(name)
+    return getattr(obj, name, None)
+
+
+def _num(obj: Any, name: str) -> float:
+    value = _f(obj, name)
+    return float(value) if value is not None else float("nan")
+
+
+def _stamp(header: Any) -> int:
+    stamp = _f(header, "stamp") if header is not None else None
+    if stamp is None:
+        return 0
+    sec = _f(stamp, "sec")
+    if sec is None:
+        sec = _f(stamp, "secs")
+    nsec = _f(stamp, "nanosec")
+    if nsec is None:
+        nsec = _f(stamp, "nsec")
+    if nsec is None:
+        nsec = _f(stamp, "nsecs")
+    return int(sec or 0) * 1_000_000_000 + int(nsec or 0)
+
+
+def _pose_values(pose: Any) -> list[float]:
+    pos, ori = _f(pose, "position"), _f(pose, "orientation")
+    return [_num(pos, "x"), _num(pos, "y"), _num(pos, "z"),
+            _num(ori, "x"), _num(ori, "y"), _num(ori, "z"), _num(ori, "w")]
+
+
+def _transform_values(tf: Any) -> list[float]:
+    tr, rot = _f(tf, "translation"), _f(tf, "rotation")
+    return [_num(tr, "x"), _num(tr, "y"), _num(tr, "z"),
+            _num(rot, "x"), _num(rot, "y"), _num(rot, "z"), _num(rot, "w")]
+
+
+def _wrench_values(wrench: Any) -> list[float]:
+    force, torque = _f(wrench, "force"), _f(wrench, "torque")
+    return [_num(force, "x"), _num(force, "y"), _num(force, "z"),
+            _num(torque, "x"), _num(torque, "y"), _num(torque, "z")]
+
+
+def _vec(v: Any) -> list[float]:
+    return [_num(v, "x"), _num(v, "y"), _num(v, "z")]
+
+
+_FIXED_COLUMNS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    POSE_STAMPED: (POSE_COLUMNS, POSE_UNITS),
+    POSE: (POSE_COLUMNS, POSE_UNITS),
+    TRANSFORM_STAMPED: (POSE_COLUMNS, POSE_UNITS),
+    ODOMETRY: (POSE_COLUMNS, POSE_UNITS),
+    WRENCH_STAMPED: (WRENCH_COLUMNS, WRENCH_UNITS),
+    WRENCH: (WRENCH_COLUMNS, WRENCH_UNITS),
+    VECTOR3_STAMPED: (VECTOR_COLUMNS, ("", "", "")),
+    FLOAT64: (("data",), ("",)),
+}
+
+
+def decode_objects(msg_type: str, objs: Sequence[Any]) -> Decoded:
+    """Decode rosbags message objects or JSON dicts of a fixed-layout or JointState/String type."""
+    n = len(objs)
+    if msg_type == JOINT_STATE:
+        return _decode_joint_states(objs)
+    if msg_type == STRING:
+        return _decode_strings([str(_f(o, "data") or "") for o in objs], has_header=False)
+    cols, units = _FIXED_COLUMNS[msg_type]
+    values = np.empty((n, len(cols)))
+    stamps = np.zeros(n, np.int64)
+    frame = child = ""
+    for i, o in enumerate(objs):
+        header = _f(o, "header")
+        stamps[i] = _stamp(header)
+        if msg_type in (POSE_STAMPED, ODOMETRY):
+            pose = _f(o, "pose")
+            values[i] = _pose_values(_f(pose, "pose") if msg_type == ODOMETRY else pose)
+        elif msg_type == POSE:
+            values[i] = _pose_values(o)
+        elif msg_type == TRANSFORM_STAMPED:
+            values[i] = _transform_values(_f(o, "transform"))
+        elif msg_type == WRENCH_STAMPED:
+            values[i] = _wrench_values(_f(o, "wrench"))
+        elif msg_type == WRENCH:
+            values[i] = _wrench_values(o)
+        elif msg_type == VECTOR3_STAMPED:
+            values[i] = _vec(_f(o, "vector"))
+        else:  # FLOAT64
+            values[i] = [_num(o, "data")]
+    if n:
+        frame = str(_f(_f(objs[0], "header"), "frame_id") or "") if _f(objs[0], "header") is not None else ""
+        child = str(_f(objs[0], "child_frame_id") or "")
+    has_header = msg_type not in (POSE, WRENCH, FLOAT64)
+    return Decoded(stamps, values, cols, units, frame, child, has_header=has_header)
+
+
+def _decode_strings(texts: Sequence[str], *, has_header: bool, base: Sequence[str] = ()) -> Decoded:
+    labels = list(base)
+    index: dict[str, int] = {s: i for i, s in enumerate(labels)}
+    values = np.empty((len(texts), 1))
+    for i, text in enumerate(texts):
+        if text not in index:
+            index[text] = len(labels)
+            labels.append(text)
+        values[i, 0] = index[text]
+    return Decoded(np.zeros(len(texts), np.int64), values, ("label",), ("",), labels=tuple(labels),
+                   has_header=has_header)
+
+
+def _decode_joint_states(objs: Sequence[Any]) -> Decoded:
+    names: list[str] = []
+    fields: dict[str, set[str]] = {}
+    per_msg = []
+    for o in objs:
+        msg_names = [str(x) for x in (_f(o, "name") or [])]
+        arrays = {}
+        for fld in ("position", "velocity", "effort"):
+            arr = _f(o, fld)
+            arr = np.asarray(arr if arr is not None else [], dtype=np.float64)
+            if len(arr) == len(msg_names) and len(arr):
+                arrays[fld] = arr
+        for name in msg_names:
+            if name not in fields:
+                names.append(name)
+                fields[name] = set()
+            fields[name].update(arrays)
+        per_msg.append((msg_names, arrays))
+    order = ("position", "velocity", "effort")
+    columns = [f"{name}/{fld}" for name in names for fld in order if fld in fields[name]]
+    unit_of = {"position": "rad", "velocity": "rad/s", "effort": "N·m"}
+    units = [unit_of[c.rsplit("/", 1)[1]] for c in columns]
+    col_index = {c: i for i, c in enumerate(columns)}
+    values = np.full((len(objs), len(columns)), np.nan)
+    stamps = np.zeros(len(objs), np.int64)
+    for i, (o, (msg_names, arrays)) in enumerate(zip(objs, per_msg, strict=True)):
+        stamps[i] = _stamp(_f(o, "header"))
+        for fld, arr in arrays.items():
+            idx = [col_index[f"{name}/{fld}"] for name in msg_names]
+            values[i, idx] = arr
+    frame = str(_f(_f(objs[0], "header"), "frame_id") or "") if objs and _f(objs[0], "header") is not None else ""
+    return Decoded(stamps, values, tuple(columns), tuple(units), frame)
+
+
+def _decode_tf(objs: Sequence[Any]) -> dict[str, Decoded]:
+    """TFMessage -> one Decoded per child frame (frame_id = its parent), rows index the messages."""
+    per_child: dict[str, tuple[str, list[int], list[int], list[list[float]]]] = {}
+    for i, o in enumerate(objs):
+        for tf in _f(o, "transforms") or []:
+            child = str(_f(tf, "child_frame_id") or "").strip("/")
+            header = _f(tf, "header")
+            parent = str(_f(header, "frame_id") or "").strip("/")
+            entry = per_child.setdefault(child, (parent, [], [], []))
+            entry[1].append(i)
+            entry[2].append(_stamp(header))
+            entry[3].append(_transform_values(_f(tf, "transform")))
+    out = {}
+    for child, (parent, rows, stamps, values) in per_child.items():
+        out[child] = Decoded(np.asarray(stamps, np.int64), np.asarray(values, np.float64).reshape(-1, 7),
+                             POSE_COLUMNS, POSE_UNITS, parent, child, rows=np.asarray(rows, np.int64))
+    return out
+
+
+def decode_topic(data: TopicData) -> Decoded | dict[str, Decoded]:
+    """Decode the messages of one supported topic (a dict per child frame for TFMessage)."""
+    msg_type = data.msg_type
+    if data.encoding == "json":
+        objs: Sequence[Any] = data.raws
+    elif msg_type in ros_codec.LAYOUTS:
+        enc: ros_codec.Encoding = "cdr" if data.encoding == "cdr" else "ros1"
+        fixed = ros_codec.decode_fixed(data.raws, msg_type, enc)
+        cols, units = _FIXED_COLUMNS[msg_type]
+        notes = (f"{data.topic}: frame_id changes between messages; {fixed.frame_id!r} (the first) is used",) \
+            if fixed.frame_ids_vary else ()
+        return Decoded(fixed.stamp_ns, fixed.values, cols, units, fixed.frame_id, fixed.child_frame_id,
+                       has_header=ros_codec.LAYOUTS[msg_type].has_header, notes=notes)
+    else:
+        enc = "cdr" if data.encoding == "cdr" else "ros1"
+        objs = ros_codec.deserialize_all(data.raws, msg_type, enc)
+    if msg_type == TF_MESSAGE:
+        return _decode_tf(objs)
+    return decode_objects(msg_type, objs)
+
+
+# ------------------------------------------------------------------------------------ time choice
+
+
+@dataclass(frozen=True)
+class _Clock:
+    lo_ns: int | None  # range of the (non-zero) log times of the whole file
+    hi_ns: int | None
+
+    @property
+    def wall(self) -> bool:
+        return self.hi_ns is not None and self.hi_ns > WALL_CLOCK_NS
+
+
+def _clock(topics: Iterable[TopicData]) -> _Clock:
+    lo: int | None = None
+    hi: int | None = None
+    for t in topics:
+        if not t.log_ns:
+            continue
+        arr = np.asarray(t.log_ns, np.int64)
+        arr = arr[arr != 0]
+        if len(arr):
+            lo = int(arr.min()) if lo is None else min(lo, int(arr.min()))
+            hi = int(arr.max()) if hi is None else max(hi, int(arr.max()))
+    return _Clock(lo, hi)
+
+
+def _choose_time(topic: str, stamp_ns: IntArray, log_ns: IntArray, has_header: bool,
+                 clock: _Clock) -> tuple[IntArray, np.ndarray[Any, np.dtype[np.bool_]], str, list[str]]:
+    """Header stamps when present and sane (non-zero, within the log's range ± 60 s), else log time.
+
+    Returns stamps (N,), a keep mask (N,) (rows with no usable time are dropped), the time source
+    and notes.
+    """
+    notes: list[str] = []
+    log_ok = (log_ns != 0) | (not clock.wall)
+    nonzero = stamp_ns != 0
+    if clock.lo_ns is not None and clock.hi_ns is not None:
+        sane = nonzero & (stamp_ns >= clock.lo_ns - HEADER_MARGIN_NS) & (stamp_ns <= clock.hi_ns + HEADER_MARGIN_NS)
+    else:
+        sane = nonzero
+    if has_header and sane.any() and bool((sane == nonzero).all()):
+        t = np.where(nonzero, stamp_ns, log_ns)
+        keep = nonzero | log_ok
+        zero = int((~nonzero).sum())
+        if zero:
+            notes.append(f"{topic}: {zero} messages with a zero header stamp took their log time")
+        source = "header"
+    else:
+        if has_header and nonzero.any():
+            notes.append(f"{topic}: header stamps are outside the recording's time range, log time used")
+        elif has_header and len(stamp_ns):
+            notes.append(f"{topic}: header stamps are zero, log time used")
+        t, keep, source = log_ns, log_ok, "log"
+    dropped = int((~keep).sum())
+    if dropped:
+        notes.append(f"{topic}: {dropped} messages with log time 0 and no header stamp dropped")
+    return np.asarray(t, np.int64), np.asarray(keep, bool), source, notes
+
+
+# ------------------------------------------------------------------------------------ TF handling
+
+
+def _tool_rank(name: str) -> int | None:
+    tokens = [t for t in re.split(r"[_/\-.]", name.lower()) if t]
+    low = name.lower()
+    for rank, tok in enumerate(_TOOL_TOKENS):
+        if tok in tokens or (len(tok) > 3 and tok in low):
+            return rank
+    return None
+
+
+def _chain(child: str, parents: Mapping[str, str]) -> list[str]:
+    """Frames from child up to the root: [child, parent, ..., root]."""
+    out = [child]
+    while out[-1] in parents and parents[out[-1]] not in out:
+        out.append(parents[out[-1]])
+    return out
+
+
+def _choose_tool_frame(source: str, frames: Mapping[str, Decoded], static: set[str],
+                       options: ReadOptions) -> tuple[str, str]:
+    parents = {c: d.frame_id for c, d in frames.items()}
+    candidates = sorted(frames)
+    listing = ", ".join(candidates)
+    if options.tool_frame:
+        want = options.tool_frame.strip("/")
+        if want not in frames:
+            raise MissingStreamError(f"{source}: --tool-frame {options.tool_frame!r} is not a child frame in the "
+                                     f"TF tree (child frames: {listing}); pass one of those")
+        return want, "--tool-frame"
+    if len(candidates) == 1:
+        return candidates[0], "it is the only child frame"
+    dynamic = [c for c in candidates if c not in static] or candidates
+    ranked = [(r, -len(_chain(c, parents)), c) for c in dynamic if (r := _tool_rank(c)) is not None]
+    if ranked:
+        best = min(ranked)[2]
+        return best, f"its name looks like a tool frame (candidates: {listing}; pass --tool-frame to choose)"
+    parent_set = set(parents.values())
+    leaves = [c for c in dynamic if c not in parent_set] or dynamic
+    best = max(leaves, key=lambda c: (len(_chain(c, parents)), len(frames[c].stamp_ns)))
+    return best, f"it is the deepest leaf of the TF tree (candidates: {listing}; pass --tool-frame to choose)"
+
+
+def _compose_chain(tool: str, frames: Mapping[str, Decoded], t_ns: IntArray,
+                   frame_t: Mapping[str, IntArray]) -> tuple[FloatArray, str, list[str]]:
+    """Pose of ``tool`` in the root of its chain at ``t_ns``: each parent link is sample-and-hold."""
+    from scipy.spatial.transform import Rotation
+
+    parents = {c: d.frame_id for c, d in frames.items()}
+    chain = _chain(tool, parents)
+    values = frames[tool].values.copy()
+    for link in chain[1:]:
+        if link not in frames:
+            break
+        link_t, link_v = frame_t[link], frames[link].values
+        idx = np.clip(np.searchsorted(link_t, t_ns, side="right") - 1, 0, len(link_t) - 1)
+        parent_v = link_v[idx]
+        rot = Rotation.from_quat(parent_v[:, 3:7])
+        pos = rot.apply(values[:, 0:3]) + parent_v[:, 0:3]
+        quat = (rot * Rotation.from_quat(values[:, 3:7])).as_quat()
+        values = np.concatenate([pos, quat], axis=1)
+    root = chain[-1]
+    return values, root, chain
+
+
+# ------------------------------------------------------------------------------------ build run
+
+
+def _guess_role(topic: str, msg_type: str) -> Role:
+    for truth_topic, (truth_type, role, _unit) in _TRUTH_TOPICS.items():
+        if same_topic(topic, truth_topic) and msg_type == truth_type:
+            return role
+    if msg_type in POSE_TYPES:
+        return Role.CMD_POSE if _CMD_NAME.search(topic.rsplit("/", 1)[-1] or topic) or _CMD_NAME.search(topic) \
+            else Role.POSE
+    if msg_type in WRENCH_TYPES:
+        return Role.WRENCH
+    if msg_type == JOINT_STATE:
+        return Role.JOINT_STATES
+    return Role.OTHER
+
+
+def _override(source: str, topics: Sequence[TopicData], name: str | None, flag: str,
+              types: Sequence[str]) -> str | None:
+    if name is None:
+        return None
+    for t in topics:
+        if same_topic(t.topic, name):
+            if t.msg_type not in types:
+                raise MissingStreamError(f"{source}: {flag} {name} is a {t.msg_type}, not one of "
+                                         f"{', '.join(types)}; pass a topic of one of those types")
+            return t.topic
+    listing = ", ".join(f"{t.topic} ({t.msg_type})" for t in topics) or "none"
+    raise MissingStreamError(f"{source}: {flag} {name} is not in the log (topics: {listing})")
+
+
+def _sort_key(topic: TopicData, role: Role) -> tuple[int, int, str]:
+    canonical = 0 if role in CANONICAL_TOPICS and same_topic(topic.topic, CANONICAL_TOPICS[role]) else 1
+    types = POSE_TYPES if role in (Role.POSE, Role.CMD_POSE) else WRENCH_TYPES if role is Role.WRENCH else ()
+    pref = types.index(topic.msg_type) if topic.msg_type in types else 0
+    return canonical, pref, topic.topic
+
+
+def _normalise_pose_rows(source: str, topic: str, values: FloatArray) -> FloatArray:
+    """Normalise quaternions that are not unit already (unit ones are left bit-exact)."""
+    quat = values[:, 3:7]
+    norms = np.linalg.norm(quat, axis=1)
+    off = np.abs(norms - 1.0) > 1e-9
+    if not off.any():
+        return values
+    out = values.copy()
+    out[off, 3:7] = normalise_quaternions(source, topic, quat[off])
+    return out
+
+
+def build_run(source: str, fmt: str, topics: Sequence[TopicData], options: ReadOptions,
+              metadata: Mapping[str, str] | None = None, notes: Sequence[str] = ()) -> Run:
+    """Turn collected topics into a canonical :class:`Run` (roles, time source, clean-up, frames)."""
+    all_notes = list(notes)
+    meta = dict(metadata or {})
+    clock = _clock(topics)
+    pose_override = _override(source, topics, options.pose_topic, "--pose-topic", POSE_TYPES)
+    wrench_override = _override(source, topics, options.wrench_topic, "--wrench-topic", WRENCH_TYPES)
+    cmd_override = _override(source, topics, options.cmd_topic, "--cmd-topic", POSE_TYPES)
+
+    roles: dict[str, Role] = {}
+    for t in topics:
+        role = _guess_role(t.topic, t.msg_type) if t.supported else Role.OTHER
+        if t.topic == pose_override:
+            role = Role.POSE
+        elif t.topic == cmd_override:
+            role = Role.CMD_POSE
+        elif t.topic == wrench_override:
+            role = Role.WRENCH
+        elif (role is Role.POSE and pose_override) or (role is Role.CMD_POSE and cmd_override) \
+                or (role is Role.WRENCH and wrench_override):
+            role = Role.OTHER
+        roles[t.topic] = role
+
+    # TF: merge every TFMessage topic into one tree, take the tool frame's pose from it.
+    tf_topics = [t for t in topics if t.msg_type == TF_MESSAGE and t.raws]
+    tf_stream: tuple[str, Stream] | None = None
+    tool_frame = ""
+    tf_base = ""
+    pose_candidates = [t for t in topics if roles[t.topic] is Role.POSE]
+    tf_wanted = tf_topics and (not pose_candidates or all(t.msg_type == TF_MESSAGE for t in pose_candidates)
+                               or options.tool_frame or (pose_override and
+                                                         any(t.topic == pose_override for t in tf_topics)))
+    if tf_wanted:
+        tf_stream, tool_frame, tf_base, tf_notes = _tf_pose(source, tf_topics, clock, options, pose_override)
+        all_notes.extend(tf_notes)
+
+    built: list[tuple[tuple[int, int, int, str], Stream]] = []
+    for t in topics:
+        role = roles[t.topic]
+        log_ns = np.asarray(t.log_ns, np.int64)
+        if same_topic(t.topic, METADATA_TOPIC) and t.msg_type == STRING:
+            continue  # consumed by the ROS 1 reader as metadata
+        if t.msg_type == TF_MESSAGE:
+            if tf_stream is not None and tf_stream[0] == t.topic:
+                built.append(((0, 0, 0, t.topic), tf_stream[1]))
+            else:
+                built.append(((2, 0, 0, t.topic), _other_stream(t, log_ns)))
+            continue
+        if not t.supported or not t.raws:
+            built.append(((2, 0, 0, t.topic), _other_stream(t, log_ns)))
+            continue
+        dec = decode_topic(t)
+        assert isinstance(dec, Decoded)
+        all_notes.extend(dec.notes)
+        stream, s_notes = _stream_from_decoded(source, t, dec, log_ns, role, clock, options)
+        all_notes.extend(s_notes)
+        canon, pref, _ = _sort_key(t, role)
+        built.append(((1 if role is not Role.OTHER else 2, canon, pref, t.topic), stream))
+
+    built.sort(key=lambda kv: kv[0])
+    streams = _unique_roles([s for _, s in built], all_notes)
+    order = {t.topic: i for i, t in enumerate(topics)}
+    streams.sort(key=lambda s: order.get(s.topic, 0))
+
+    base_frame = meta.pop(FRAME_KEYS[0], "")
+    stored_tool = meta.pop(FRAME_KEYS[1], "")
+    pose = next((s for s in streams if s.role is Role.POSE), None)
+    if pose is not None:
+        if pose.msg_type == TF_MESSAGE:
+            base_frame, stored_tool = tf_base, tool_frame
+        else:
+            base_frame = pose.frame_id or base_frame
+            src = next(t for t in topics if t.topic == pose.topic)
+            if src.msg_type in (ODOMETRY, TRANSFORM_STAMPED):
+                dec = decode_topic(src)
+                assert isinstance(dec, Decoded)
+                stored_tool = dec.child_frame_id or stored_tool
+    run = Run(source=source, format=fmt, streams=tuple(streams), base_frame=base_frame, tool_frame=stored_tool,
+              metadata=meta, notes=tuple(all_notes))
+    if pose is None:
+        run = run.with_notes("no measured pose stream (PoseStamped, Pose, TransformStamped, TF or Odometry) found; "
+                             "commands that need the pose will ask for --pose-topic")
+    return express_wrench_in_base(run, options)
+
+
+def _unique_roles(streams: list[Stream], notes: list[str]) -> list[Stream]:
+    seen: dict[Role, str] = {}
+    out = []
+    for s in streams:
+        if s.role is not Role.OTHER and s.role in seen:
+            notes.append(f"{s.topic}: also looks like {s.role.value}, but {seen[s.role]} is used "
+                         f"(choose with --pose-topic / --wrench-topic / --cmd-topic)")
+            out.append(s.with_role(Role.OTHER))
+        else:
+            if s.role is not Role.OTHER:
+                seen[s.role] = s.topic
+            out.append(s)
+    return out
+
+
+def _other_stream(t: TopicData, log_ns: IntArray) -> Stream:
+    """A topic deftrack does not convert: real log times (sorted) for ``info``, no value columns."""
+    stamps = np.sort(log_ns)
+    return Stream(t.topic, t.msg_type, Role.OTHER, stamps, np.zeros((len(stamps), 0)), (), (), time_source="log")
+
+
+def _stream_from_decoded(source: str, t: TopicData, dec: Decoded, log_ns: IntArray, role: Role, clock: _Clock,
+                         options: ReadOptions) -> tuple[Stream, list[str]]:
+    rows_log = log_ns if dec.rows is None else log_ns[dec.rows]
+    stamps, keep, time_source, notes = _choose_time(t.topic, dec.stamp_ns, rows_log, dec.has_header, clock)
+    values = dec.values[keep]
+    stamps = stamps[keep]
+    units = dec.units
+    labels = dec.labels
+    if t.msg_type == STRING and role is Role.TRUTH_PHASE:
+        texts = [dec.labels[int(i)] for i in values[:, 0]]
+        relabel = _decode_strings(texts, has_header=False, base=PHASE_LABELS)
+        values, labels = relabel.values, relabel.labels
+    if t.msg_type == VECTOR3_STAMPED:
+        for truth_topic, (_typ, truth_role, unit) in _TRUTH_TOPICS.items():
+            if truth_role is role and same_topic(t.topic, truth_topic):
+                units = (unit, unit, unit)
+    stamps, values, clean_notes = clean_samples(source, t.topic, stamps, values, options)
+    notes.extend(clean_notes)
+    # Measured/commanded poses must have an orientation; other pose topics are normalised when they can be.
+    if dec.columns == POSE_COLUMNS and len(values) and (
+            role in (Role.POSE, Role.CMD_POSE) or (np.linalg.norm(values[:, 3:7], axis=1) > 1e-9).all()):
+        values = _normalise_pose_rows(source, t.topic, values)
+    stream = Stream(t.topic, t.msg_type, role, stamps, values, dec.columns, units, frame_id=dec.frame_id,
+                    labels=labels, time_source=time_source)
+    return stream, notes
+
+
+def _tf_pose(source: str, tf_topics: Sequence[TopicData], clock: _Clock, options: ReadOptions,
+             pose_override: str | None) -> tuple[tuple[str, Stream] | None, str, str, list[str]]:
+    notes: list[str] = []
+    frames: dict[str, Decoded] = {}
+    frame_t: dict[str, IntArray] = {}
+    frame_topic: dict[str, str] = {}
+    static: set[str] = set()
+    for t in tf_topics:
+        decoded = decode_topic(t)
+        assert isinstance(decoded, dict)
+        log_ns = np.asarray(t.log_ns, np.int64)
+        for child, dec in decoded.items():
+            if not child:
+                continue
+            assert dec.rows is not None
+            stamps, keep, _src, _n = _choose_time(t.topic, dec.stamp_ns, log_ns[dec.rows], True, clock)
+            if "static" in t.topic:
+                static.add(child)
+                keep = np.ones(len(stamps), bool)  # static transforms hold whatever their stamp
+            if child in frames and child not in static:
+                continue  # first topic that carries the child wins
+            order = np.argsort(stamps[keep], kind="stable")
+            frames[child] = Decoded(stamps[keep][order], dec.values[keep][order], POSE_COLUMNS, POSE_UNITS,
+                                    dec.frame_id, child)
+            frame_t[child] = stamps[keep][order]
+            frame_topic[child] = t.topic
+    if not frames:
+        return None, "", "", ["TF topics carry no transforms"]
+    tool, reason = _choose_tool_frame(source, frames, static, options)
+    topic = frame_topic[tool]
+    if pose_override and not same_topic(pose_override, topic):
+        topic = next(t.topic for t in tf_topics if same_topic(t.topic, pose_override))
+    dec = frames[tool]
+    t_ns = frame_t[tool]
+    values, root, chain = _compose_chain(tool, frames, t_ns, frame_t)
+    t_ns, values, clean_notes = clean_samples(source, topic, t_ns, values, options)
+    notes.extend(clean_notes)
+    values = _normalise_pose_rows(source, topic, values)
+    chain_txt = " -> ".join(reversed(chain))
+    notes.append(f"{topic}: tool frame {tool!r} chosen because {reason}; pose expressed in {root!r} "
+                 f"through the TF chain {chain_txt} (parent links held at their latest sample)")
+    stream = Stream(topic, TF_MESSAGE, Role.POSE, t_ns, values, POSE_COLUMNS, POSE_UNITS, frame_id=root,
+                    time_source="header")
+    _ = dec
+    return (topic, stream), tool, root, notes
+
+
+def parse_metadata_json(source: str, texts: Sequence[str]) -> tuple[dict[str, str], list[str]]:
+    """Metadata of the ``/deftrack/metadata`` topic: the last message's JSON object."""
+    if not texts:
+        return {}, []
+    try:
+        obj = json.loads(texts[-1])
+    except json.JSONDecodeError as err:
+        return {}, [f"{METADATA_TOPIC}: not JSON ({err}); metadata ignored"]
+    if not isinstance(obj, dict):
+        return {}, [f"{METADATA_TOPIC}: not a JSON object; metadata ignored"]
+    return {str(k): str(v) for k, v in obj.items()}, []
+
+
+# ------------------------------------------------------------------------------------ encoding
+
+
+@dataclass(frozen=True)
+class OutTopic:
+    """One topic to write: name, ROS 2 type name, log times (N,) and serialised messages."""
+
+    topic: str
+    msg_type: str
+    t_ns: IntArray
+    raws: list[bytes]
+
+
+_ROLE_TYPES = {
+    Role.POSE: POSE_STAMPED,
+    Role.CMD_POSE: POSE_STAMPED,
+    Role.WRENCH: WRENCH_STAMPED,
+    Role.JOINT_STATES: JOINT_STATE,
+    Role.TRUTH_STIFFNESS: VECTOR3_STAMPED,
+    Role.TRUTH_DAMPING: VECTOR3_STAMPED,
+    Role.TRUTH_PHASE: STRING,
+}
+_TOPIC_NAME = re.compile(r"^/?[A-Za-z][A-Za-z0-9_/]*$")
+
+
+def output_type(stream: Stream) -> str | None:
+    """Message type a stream is written as, or None when it is skipped."""
+    if stream.role in _ROLE_TYPES:
+        return _ROLE_TYPES[stream.role]
+    if stream.columns == POSE_COLUMNS:
+        return POSE_STAMPED
+    if stream.columns == WRENCH_COLUMNS:
+        return WRENCH_STAMPED
+    if stream.columns == VECTOR_COLUMNS:
+        return VECTOR3_STAMPED
+    if stream.columns == ("data",):
+        return FLOAT64
+    if stream.columns == ("label",):
+        return STRING
+    if stream.columns and all("/" in c for c in stream.columns) and stream.msg_type == JOINT_STATE:
+        return JOINT_STATE
+    return None
+
+
+def output_topic(stream: Stream) -> str:
+    topic = stream.topic
+    if _TOPIC_NAME.match(topic):
+        return topic if topic.startswith("/") else f"/{topic}"
+    return CANONICAL_TOPICS.get(stream.role, "/" + re.sub(r"[^A-Za-z0-9_]", "_", topic).strip("_"))
+
+
+def output_metadata(run: Run) -> dict[str, str]:
+    """Run metadata plus the reserved frame keys."""
+    meta = {str(k): str(v) for k, v in run.metadata.items()}
+    if run.base_frame:
+        meta[FRAME_KEYS[0]] = run.base_frame
+    if run.tool_frame:
+        meta[FRAME_KEYS[1]] = run.tool_frame
+    return meta
+
+
+def encode_run(run: Run, encoding: ros_codec.Encoding) -> list[OutTopic]:
+    """Serialise every writable stream of ``run``; header stamps and log times are ``t_ns``."""
+    out = []
+    used: set[str] = set()
+    for stream in run.streams:
+        msg_type = output_type(stream)
+        if msg_type is None or (len(stream) == 0 and stream.role is Role.OTHER):
+            continue
+        topic = output_topic(stream)
+        if topic in used:
+            continue
+        used.add(topic)
+        frame = stream.frame_id
+        if not frame and stream.role in (Role.POSE, Role.CMD_POSE, Role.WRENCH):
+            frame = run.base_frame
+        if msg_type in (POSE_STAMPED, WRENCH_STAMPED, VECTOR3_STAMPED, FLOAT64):
+            raws = ros_codec.encode_fixed(msg_type, encoding, stream.t_ns, stream.values, frame)
+        elif msg_type == STRING:
+            raws = _encode_strings([stream.label_at(i) for i in range(len(stream))], encoding)
+        else:
+            raws = _encode_joint_states(stream, frame, encoding)
+        out.append(OutTopic(topic, msg_type, stream.t_ns, raws))
+    return out
+
+
+def encode_strings(texts: Sequence[str], encoding: ros_codec.Encoding) -> list[bytes]:
+    return _encode_strings(texts, encoding)
+
+
+def _encode_strings(texts: Sequence[str], encoding: ros_codec.Encoding) -> list[bytes]:
+    import struct
+
+    out = []
+    for text in texts:
+        data = text.encode("utf-8")
+        if encoding == "cdr":
+            out.append(b"\x00\x01\x00\x00" + struct.pack("<I", len(data) + 1) + data + b"\x00")
+        else:
+            out.append(struct.pack("<I", len(data)) + data)
+    return out
+
+
+def _encode_joint_states(stream: Stream, frame: str, encoding: ros_codec.Encoding) -> list[bytes]:
+    store = ros_codec.typestore(encoding)
+    joint_state = store.types[JOINT_STATE]
+    header_t = store.types["std_msgs/msg/Header"]
+    time_t = store.types["builtin_interfaces/msg/Time"]
+    joints: list[str] = []
+    fields: dict[str, list[int]] = {"position": [], "velocity": [], "effort": []}
+    for i, col in enumerate(stream.columns):
+        joint, fld = col.rsplit("/", 1)
+        if joint not in joints:
+            joints.append(joint)
+        if fld in fields:
+            fields[fld].append(i)
+    usable = {fld: idx for fld, idx in fields.items() if len(idx) == len(joints)}
+    empty = np.zeros(0, np.float64)
+    out = []
+    for i in range(len(stream)):
+        t = int(stream.t_ns[i])
+        stamp = time_t(sec=t // 1_000_000_000, nanosec=t % 1_000_000_000)
+        header = header_t(seq=i, stamp=stamp, frame_id=frame) if encoding == "ros1" else \
+            header_t(stamp=stamp, frame_id=frame)
+        row = stream.values[i]
+        msg = joint_state(header=header, name=list(joints),
+                          position=row[usable["position"]] if "position" in usable else empty,
+                          velocity=row[usable["velocity"]] if "velocity" in usable else empty,
+                          effort=row[usable["effort"]] if "effort" in usable else empty)
+        out.append(ros_codec.serialize(msg, JOINT_STATE, encoding))
+    return out
+
+
+def merged_order(topics: Sequence[OutTopic]) -> list[tuple[int, int]]:
+    """(topic index, message index) pairs in log-time order across topics (stable)."""
+    if not topics:
+        return []
+    times = np.concatenate([t.t_ns for t in topics])
+    which = np.concatenate([np.full(len(t.t_ns), i, np.int64) for i, t in enumerate(topics)])
+    index = np.concatenate([np.arange(len(t.t_ns), dtype=np.int64) for t in topics])
+    order = np.argsort(times, kind="stable")
+    return list(zip(which[order].tolist(), index[order].tolist(), strict=True))

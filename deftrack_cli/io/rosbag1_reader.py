@@ -1,0 +1,63 @@
+"""ROS 1 bag (v2.0, uncompressed, bz2 or lz4 chunks) reader, with rosbags and no ROS installation.
+
+The embedded message definitions are not needed: deftrack only decodes standard types whose
+wire layout has not changed since ROS 1 began, so old bags whose definitions name
+``roslib/Header`` (pre-2011) load like any other.  Other types are listed with their counts.
+"""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+from deftrack_cli.io.base import ReadOptions
+from deftrack_cli.io.ros_collect import library_errors, time_ordered
+from deftrack_cli.io.ros_messages import METADATA_TOPIC, STRING, TopicData, build_run, parse_metadata_json, same_topic
+from deftrack_cli.model import Run
+
+
+def read_rosbag1(path: Path, options: ReadOptions) -> Run:
+    """Read a ROS 1 bag into a :class:`Run`; metadata from the ``/deftrack/metadata`` JSON topic.
+
+    Raises
+    ------
+    LogError
+        The bag cannot be opened (truncated: rosbags needs the index at the end of the file).
+    """
+    from rosbags.rosbag1 import Reader
+
+    path = Path(path)
+    notes: list[str] = []
+    with library_errors(path, "the ROS 1 bag is truncated, corrupted or not a bag (nothing could be recovered)"):
+        reader = Reader(path)
+        reader.open()
+    try:
+        with library_errors(path, "reading messages"):
+            by_conn: dict[int, TopicData] = {}
+            by_topic: dict[str, TopicData] = {}
+            for conn in reader.connections:
+                data = by_topic.get(conn.topic)
+                if data is None:
+                    data = by_topic[conn.topic] = TopicData(conn.topic, conn.msgtype, encoding="ros1")
+                by_conn[conn.id] = data
+            supported = {cid: d.supported for cid, d in by_conn.items()}
+            for conn, t_ns, raw in reader.messages():
+                data = by_conn[conn.id]
+                data.log_ns.append(t_ns)
+                if supported[conn.id]:
+                    data.raws.append(raw)
+    finally:
+        reader.close()
+    metadata: dict[str, str] = {}
+    for topic, data in by_topic.items():
+        if same_topic(topic, METADATA_TOPIC) and data.msg_type == STRING:
+            texts = [_ros1_string(raw) for raw in data.raws]
+            metadata, meta_notes = parse_metadata_json(str(path), texts)
+            notes.extend(meta_notes)
+    with library_errors(path, "decoding messages"):
+        return build_run(str(path), "ros1bag", time_ordered(list(by_topic.values())), options, metadata, notes)
+
+
+def _ros1_string(raw: bytes) -> str:
+    (length,) = struct.unpack_from("<I", raw, 0)
+    return bytes(raw[4:4 + length]).decode("utf-8", errors="replace")
