@@ -1,0 +1,174 @@
+"""The signals of the paper's Fig. 8, gathered once from a run and its analysis table.
+
+Both the Rerun recording and the matplotlib figure draw these, so that they always show the
+same thing.  Pure numpy; pandas is only touched through the table's columns.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from deftrack_cli.model import FloatArray, IntArray, Role, Run
+from deftrack_cli.viz import AXIS_NAMES
+
+Panel = Literal["position", "deformation", "force", "stiffness", "damping"]
+Kind = Literal["actual", "target", "band", "truth"]
+
+# Panel -> (title, unit); the first four are the four panels of Fig. 8.
+PANELS: dict[str, tuple[str, str]] = {
+    "position": ("TCP position: commanded vs measured", "m"),
+    "deformation": ("Environment deformation: desired vs obtained", "m"),
+    "force": ("Interaction force: desired vs measured", "N"),
+    "stiffness": ("Estimated environment stiffness", "N/m"),
+    "damping": ("Estimated environment damping", "N·s/m"),
+}
+
+
+@dataclass(frozen=True, eq=False)
+class Series:
+    """One three-axis signal of a panel.
+
+    Parameters
+    ----------
+    panel : str
+        Key of :data:`PANELS`.
+    name : str
+        ``measured``, ``commanded``, ``reference``, ``desired``, ``obtained``, ``estimate``,
+        ``plus_2sigma``, ``minus_2sigma`` or ``truth``.
+    t_ns : (N,) int64
+        Stamps, ns since the epoch (the run's clock).
+    values : (N, 3) float64
+        x, y, z in the panel's unit; NaN where not estimated.
+    kind : str
+        ``actual`` (solid), ``target`` (commanded / desired: dotted or light), ``band``
+        (±2σ) or ``truth`` (ground truth of simulated runs).
+    """
+
+    panel: str
+    name: str
+    t_ns: IntArray
+    values: FloatArray
+    kind: Kind
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+
+def _table_block(table: Any, pattern: str) -> FloatArray | None:
+    """(N, 3) block of table columns ``pattern.format(a)`` for a in x, y, z; None if absent or all NaN."""
+    if table is None:
+        return None
+    names = [pattern.format(a) for a in AXIS_NAMES]
+    if not all(n in table.columns for n in names):
+        return None
+    block = np.column_stack([np.asarray(table[n], dtype=np.float64) for n in names])
+    if block.size == 0 or not np.isfinite(block).any():
+        return None
+    out: FloatArray = block
+    return out
+
+
+def desired_deformation_m(table: Any) -> FloatArray | None:
+    """(N, 3) desired deformation Δx_d of the table, m; NaN where undefined.
+
+    Taken from ``deformation_desired_{a}_m`` when the analysis provides it, otherwise recovered
+    from eq. (1), f_d = K̂_e Δx_d, as ``force_setpoint / stiffness``.
+    """
+    given = _table_block(table, "deformation_desired_{}_m")
+    if given is not None:
+        return given
+    force_d = _table_block(table, "force_setpoint_{}_n")
+    stiffness = _table_block(table, "stiffness_{}_n_per_m")
+    if force_d is None or stiffness is None:
+        return None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out: FloatArray = np.where(np.abs(stiffness) > 1e-9, force_d / stiffness, np.nan)
+    return out if np.isfinite(out).any() else None
+
+
+def fig8_series(run: Run, table: Any | None = None) -> list[Series]:
+    """Every signal of Fig. 8 (plus damping) that the run and the table provide.
+
+    Parameters
+    ----------
+    run : Run
+        POSE, CMD_POSE, WRENCH, TRUTH_STIFFNESS and TRUTH_DAMPING are used when present.
+    table : pandas.DataFrame or None
+        Per-pose-sample analysis table (``stamp_ns`` plus the ``*_{x,y,z}_*`` columns of
+        ``deftrack_cli.analysis``); missing columns just leave their series out.
+
+    Returns
+    -------
+    list of Series
+        In drawing order (targets before actuals so that actuals are drawn on top).
+    """
+    out: list[Series] = []
+    pose, cmd, wrench = run.get(Role.POSE), run.get(Role.CMD_POSE), run.get(Role.WRENCH)
+    table_t: IntArray | None = None
+    if table is not None and "stamp_ns" in table.columns and len(table):
+        table_t = np.asarray(table["stamp_ns"], dtype=np.int64)
+
+    def add_table(panel: str, name: str, pattern: str, kind: Kind) -> None:
+        block = _table_block(table, pattern)
+        if table_t is not None and block is not None:
+            out.append(Series(panel, name, table_t, block, kind))
+
+    if cmd is not None and len(cmd):
+        out.append(Series("position", "commanded", cmd.t_ns, cmd.position_m, "target"))
+    else:
+        add_table("position", "reference", "ref_pose_{}_m", "target")  # x⁰ replayed by eq. (2)
+    if pose is not None and len(pose):
+        out.append(Series("position", "measured", pose.t_ns, pose.position_m, "actual"))
+
+    desired = desired_deformation_m(table)
+    if table_t is not None and desired is not None:
+        out.append(Series("deformation", "desired", table_t, desired, "target"))
+    add_table("deformation", "obtained", "deformation_{}_m", "actual")
+
+    add_table("force", "desired", "force_setpoint_{}_n", "target")
+    if wrench is not None and len(wrench):
+        out.append(Series("force", "measured", wrench.t_ns, wrench.force_n, "actual"))
+    else:
+        add_table("force", "measured", "force_{}_n", "actual")
+
+    stiffness = _table_block(table, "stiffness_{}_n_per_m")
+    std = _table_block(table, "stiffness_std_{}_n_per_m")
+    if table_t is not None and stiffness is not None and std is not None:
+        out.append(Series("stiffness", "plus_2sigma", table_t, stiffness + 2.0 * std, "band"))
+        out.append(Series("stiffness", "minus_2sigma", table_t, stiffness - 2.0 * std, "band"))
+    truth_k = run.get(Role.TRUTH_STIFFNESS)
+    if truth_k is not None and len(truth_k):
+        out.append(Series("stiffness", "truth", truth_k.t_ns, truth_k.columns_of(AXIS_NAMES), "truth"))
+    add_table("stiffness", "estimate", "stiffness_{}_n_per_m", "actual")
+
+    truth_d = run.get(Role.TRUTH_DAMPING)
+    if truth_d is not None and len(truth_d):
+        out.append(Series("damping", "truth", truth_d.t_ns, truth_d.columns_of(AXIS_NAMES), "truth"))
+    add_table("damping", "estimate", "damping_{}_ns_per_m", "actual")
+    return out
+
+
+def decimation_stride(t_ns: IntArray, max_rate_hz: float, max_rows: int) -> int:
+    """Keep-every-k stride so that a series stays under ``max_rate_hz`` and ``max_rows``.
+
+    Parameters
+    ----------
+    t_ns : (N,) int64
+        Strictly increasing stamps.
+    max_rate_hz : float
+        Highest mean sample rate kept.
+    max_rows : int
+        Highest number of rows kept.
+    """
+    n = int(t_ns.shape[0])
+    if n < 2:
+        return 1
+    duration_s = float(t_ns[-1] - t_ns[0]) * 1e-9
+    rate_hz = (n - 1) / duration_s if duration_s > 0 else math.inf
+    by_rate = math.ceil(rate_hz / max_rate_hz) if math.isfinite(rate_hz) else n
+    by_rows = math.ceil(n / max_rows)
+    return max(1, by_rate, by_rows)
