@@ -1,21 +1,24 @@
 """MCAP reader: ROS 2 CDR channels, ROS 1 channels and JSON channels (jsonschema or no schema).
 
-The file is read sequentially with the ``mcap`` package's record stream (chunks decompressed, no
-per-message decoding by the library); supported types are then decoded column-wise by
-:mod:`deftrack_cli.io.ros_codec`.  Reading sequentially also recovers the readable part of a
-truncated file: everything up to the first broken record is kept and a note says how much of the
-file was lost.
+Two ways in, whichever is faster for the file (measured by ``benchmarks/bench_readers.py``):
+
+* an indexed file whose channels are all CDR with ros2msg/ros2idl schemas is read with rosbags'
+  MCAP storage reader (raw bytes, about 1.8x faster than the ``mcap`` package's record stream);
+* anything else (JSON channels, no summary section, a truncated file) is read sequentially with
+  the ``mcap`` package's record stream, which also recovers the readable part of a truncated
+  file: everything up to the first broken record is kept and a note says how much was lost.
+
+Supported types are decoded column-wise by :mod:`deftrack_cli.io.ros_codec`.
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 from deftrack_cli.errors import LogError
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.ros_collect import library_errors, time_ordered
+from deftrack_cli.io.ros_collect import decoding, library_errors, time_ordered
 from deftrack_cli.io.ros_messages import METADATA_RECORD, TopicData, build_run, normalise_type
 from deftrack_cli.model import Run
 
@@ -36,7 +39,8 @@ def read_mcap(path: Path, options: ReadOptions) -> Run:
         size = path.stat().st_size
     if size == 0:
         raise LogError(f"reading {path}: the file is empty")
-    topics, metadata, profile, lost = _collect(path, size)
+    fast = _collect_indexed(path)
+    topics, metadata, profile, lost = fast if fast is not None else _collect(path, size)
     if lost:
         notes.append(lost)
     if profile:
@@ -44,8 +48,46 @@ def read_mcap(path: Path, options: ReadOptions) -> Run:
     if not topics and lost:
         raise LogError(f"reading {path}: the MCAP file is truncated or corrupted before its first message "
                        f"({lost.split(': ', 1)[-1]})")
-    with library_errors(path, "decoding messages"):
+    with decoding(path):
         return build_run(str(path), "mcap", time_ordered(list(topics.values())), options, metadata, notes)
+
+
+def _collect_indexed(path: Path) -> tuple[dict[str, TopicData], dict[str, str], str, str] | None:
+    """Fast path for indexed all-CDR files; None when the file needs the sequential reader."""
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import Reader
+
+    try:
+        with path.open("rb") as handle:
+            mreader = make_reader(handle)
+            profile = mreader.get_header().profile
+            summary = mreader.get_summary()
+            if summary is None or not summary.channels:
+                return None
+            if any(c.message_encoding != "cdr" for c in summary.channels.values()):
+                return None
+            if any(s.encoding not in ("ros2msg", "ros2idl") for s in summary.schemas.values()):
+                return None
+            metadata: dict[str, str] = {}
+            for record in mreader.iter_metadata():
+                _add_metadata(record.name, record.metadata, metadata)
+        by_topic: dict[str, TopicData] = {}
+        with Reader(path) as reader:
+            by_conn: dict[int, TopicData] = {}
+            for conn in reader.connections:
+                data = by_topic.get(conn.topic)
+                if data is None:
+                    data = by_topic[conn.topic] = TopicData(conn.topic, normalise_type(conn.msgtype), encoding="cdr")
+                by_conn[conn.id] = data
+            supported = {cid: d.supported for cid, d in by_conn.items()}
+            for conn, t_ns, raw in reader.messages():
+                data = by_conn[conn.id]
+                data.log_ns.append(t_ns)
+                if supported[conn.id]:
+                    data.raws.append(raw)
+    except Exception:  # damaged or unusual: the sequential reader says what is wrong and recovers
+        return None
+    return by_topic, metadata, profile, ""
 
 
 def _collect(path: Path, size: int) -> tuple[dict[str, TopicData], dict[str, str], str, str]:
@@ -55,7 +97,7 @@ def _collect(path: Path, size: int) -> tuple[dict[str, TopicData], dict[str, str
     schemas: dict[int, Any] = {}
     channels: dict[int, TopicData] = {}
     by_topic: dict[str, TopicData] = {}
-    decode_json: dict[int, bool] = {}
+    supported: dict[int, bool] = {}
     metadata: dict[str, str] = {}
     profile = ""
     lost = ""
@@ -68,12 +110,10 @@ def _collect(path: Path, size: int) -> tuple[dict[str, TopicData], dict[str, str
                     if data is None:
                         continue
                     data.log_ns.append(record.log_time)
-                    if decode_json[record.channel_id]:
-                        data.raws.append(json.loads(record.data))
-                    elif data.supported:
+                    if supported[record.channel_id]:
                         data.raws.append(record.data)
                 elif isinstance(record, Channel):
-                    _add_channel(record, schemas, channels, by_topic, decode_json)
+                    _add_channel(record, schemas, channels, by_topic, supported)
                 elif isinstance(record, Schema):
                     schemas[record.id] = record
                 elif isinstance(record, Metadata):
@@ -95,7 +135,7 @@ def _brief(err: Exception) -> str:
 
 
 def _add_channel(record: Any, schemas: dict[int, Any], channels: dict[int, TopicData],
-                 by_topic: dict[str, TopicData], decode_json: dict[int, bool]) -> None:
+                 by_topic: dict[str, TopicData], supported: dict[int, bool]) -> None:
     schema = schemas.get(record.schema_id)
     name = normalise_type(schema.name) if schema is not None and schema.name else "(no schema)"
     encoding = _ENCODINGS.get(record.message_encoding, "")
@@ -105,7 +145,7 @@ def _add_channel(record: Any, schemas: dict[int, Any], channels: dict[int, Topic
                          encoding=encoding or "other")
         by_topic[record.topic] = data
     channels[record.id] = data
-    decode_json[record.id] = encoding == "json" and data.supported
+    supported[record.id] = data.supported and data.encoding in ("cdr", "ros1", "json")
 
 
 def _add_metadata(name: str, values: dict[str, str], out: dict[str, str]) -> None:

@@ -107,7 +107,7 @@ def decode_fixed(raws: Sequence[bytes | memoryview], msg_type: str, encoding: En
 
     Raises
     ------
-    ValueError, struct.error
+    struct.error
         A message is shorter than its layout says (corrupted data); callers wrap it in LogError.
     """
     layout = LAYOUTS[msg_type]
@@ -124,7 +124,7 @@ def decode_fixed(raws: Sequence[bytes | memoryview], msg_type: str, encoding: En
     child = texts[1] if len(texts) > 1 else ""
     length = len(first)
     if dbl + 8 * k > length:
-        raise ValueError(f"message of {length} bytes is too short for {msg_type}")
+        raise struct.error(f"message of {length} bytes is too short for {msg_type}")
     if all(len(r) == length for r in raws):
         mat = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(n, length)
         same = all(bool((mat[:, a:b] == mat[0, a:b]).all()) for a, b in strings)

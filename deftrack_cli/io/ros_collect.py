@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import contextlib
+import struct
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -22,8 +24,36 @@ def library_errors(path: Path, what: str) -> Iterator[None]:
     except (KeyboardInterrupt, MemoryError):
         raise
     except Exception as err:
-        detail = str(err).strip().rstrip(".") or type(err).__name__
-        raise LogError(f"reading {path}: {what}: {detail}") from err
+        raise LogError(f"reading {path}: {what}: {brief(err)}") from err
+
+
+def decode_errors() -> tuple[type[BaseException], ...]:
+    """Exceptions that mean corrupted message bytes (not bugs) while decoding."""
+    from rosbags.serde import SerdeError
+    from rosbags.typesys import TypesysError
+
+    return (struct.error, SerdeError, TypesysError, IndexError, UnicodeDecodeError, json_error())
+
+
+def json_error() -> Any:
+    import json
+
+    return json.JSONDecodeError
+
+
+@contextlib.contextmanager
+def decoding(path: Path) -> Iterator[None]:
+    """Corrupted message content -> LogError; anything else (a bug) keeps its traceback."""
+    try:
+        yield
+    except decode_errors() as err:
+        raise LogError(f"reading {path}: a message cannot be decoded (corrupted data?): {brief(err)}") from err
+
+
+def brief(err: BaseException) -> str:
+    """First line of an exception's message, without a trailing period."""
+    text = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+    return text.rstrip(".")[:200]
 
 
 def time_ordered(topics: list[TopicData]) -> list[TopicData]:

@@ -303,7 +303,7 @@ def decode_topic(data: TopicData) -> Decoded | dict[str, Decoded]:
     """Decode the messages of one supported topic (a dict per child frame for TFMessage)."""
     msg_type = data.msg_type
     if data.encoding == "json":
-        objs: Sequence[Any] = data.raws
+        objs: Sequence[Any] = [json.loads(raw) for raw in data.raws]
     elif msg_type in ros_codec.LAYOUTS:
         enc: ros_codec.Encoding = "cdr" if data.encoding == "cdr" else "ros1"
         fixed = ros_codec.decode_fixed(data.raws, msg_type, enc)
@@ -619,8 +619,9 @@ def _stream_from_decoded(source: str, t: TopicData, dec: Decoded, log_ns: IntArr
         for truth_topic, (_typ, truth_role, unit) in _TRUTH_TOPICS.items():
             if truth_role is role and same_topic(t.topic, truth_topic):
                 units = (unit, unit, unit)
-    stamps, values, clean_notes = clean_samples(source, t.topic, stamps, values, options)
-    notes.extend(clean_notes)
+    if len(stamps):
+        stamps, values, clean_notes = clean_samples(source, t.topic, stamps, values, options)
+        notes.extend(clean_notes)
     # Measured/commanded poses must have an orientation; other pose topics are normalised when they can be.
     if dec.columns == POSE_COLUMNS and len(values) and (
             role in (Role.POSE, Role.CMD_POSE) or (np.linalg.norm(values[:, 3:7], axis=1) > 1e-9).all()):
@@ -637,7 +638,8 @@ def _tf_pose(source: str, tf_topics: Sequence[TopicData], clock: _Clock, options
     frame_t: dict[str, IntArray] = {}
     frame_topic: dict[str, str] = {}
     static: set[str] = set()
-    for t in tf_topics:
+    # Dynamic topics first: a child frame carried by /tf is taken from there, /tf_static fills the rest.
+    for t in sorted(tf_topics, key=lambda t: "static" in t.topic):
         decoded = decode_topic(t)
         assert isinstance(decoded, dict)
         log_ns = np.asarray(t.log_ns, np.int64)
@@ -645,12 +647,15 @@ def _tf_pose(source: str, tf_topics: Sequence[TopicData], clock: _Clock, options
             if not child:
                 continue
             assert dec.rows is not None
-            stamps, keep, _src, _n = _choose_time(t.topic, dec.stamp_ns, log_ns[dec.rows], True, clock)
+            stamps, keep, _src, time_notes = _choose_time(f"{t.topic} {child}", dec.stamp_ns, log_ns[dec.rows],
+                                                          True, clock)
+            if "static" not in t.topic:
+                notes.extend(time_notes)
+            if child in frames:
+                continue  # first topic that carries the child wins
             if "static" in t.topic:
                 static.add(child)
                 keep = np.ones(len(stamps), bool)  # static transforms hold whatever their stamp
-            if child in frames and child not in static:
-                continue  # first topic that carries the child wins
             order = np.argsort(stamps[keep], kind="stable")
             frames[child] = Decoded(stamps[keep][order], dec.values[keep][order], POSE_COLUMNS, POSE_UNITS,
                                     dec.frame_id, child)

@@ -11,7 +11,7 @@ import struct
 from pathlib import Path
 
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.ros_collect import library_errors, time_ordered
+from deftrack_cli.io.ros_collect import decoding, library_errors, time_ordered
 from deftrack_cli.io.ros_messages import METADATA_TOPIC, STRING, TopicData, build_run, parse_metadata_json, same_topic
 from deftrack_cli.model import Run
 
@@ -54,7 +54,7 @@ def read_rosbag1(path: Path, options: ReadOptions) -> Run:
             texts = [_ros1_string(raw) for raw in data.raws]
             metadata, meta_notes = parse_metadata_json(str(path), texts)
             notes.extend(meta_notes)
-    with library_errors(path, "decoding messages"):
+    with decoding(path):
         return build_run(str(path), "ros1bag", time_ordered(list(by_topic.values())), options, metadata, notes)
 
 

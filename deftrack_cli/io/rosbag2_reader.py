@@ -6,7 +6,7 @@ from pathlib import Path
 
 from deftrack_cli.errors import LogError
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.ros_collect import library_errors, time_ordered
+from deftrack_cli.io.ros_collect import decoding, library_errors, time_ordered
 from deftrack_cli.io.ros_messages import TopicData, build_run
 from deftrack_cli.model import Run
 
@@ -50,6 +50,6 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Run:
                 notes.append(f"split bag: {len(files)} storage files read as one run")
     finally:
         reader.close()
-    with library_errors(path, "decoding messages"):
+    with decoding(path):
         return build_run(str(path), "ros2bag", time_ordered(list(by_topic.values())), options,
                          {str(k): str(v) for k, v in metadata.items()}, notes)
