@@ -72,7 +72,7 @@ _TORQUE_WORDS = {"torque", "torques", "moment", "moments", "tau", "wrench"}
 _MEASURED_GROUPS = {"", "current", "measured", "meas", "actual", "act", "robot", "tcp", "ee", "tool", "sensor",
                     "state", "cur", "real"}
 _COMMAND_WORDS = {"goal", "desired", "des", "cmd", "command", "commanded", "target", "ref", "reference",
-                  "setpoint", "sp", "reference"}
+                  "setpoint", "sp"}
 _TOOL_HINTS = {"right", "left", "object", "tool", "arm", "hand", "ee", "tcp", "effector", "gripper", "robot"}
 _TIME_NAMES = {"time", "timestamp", "timestamps", "t", "stamp", "header_stamp", "time_stamp", "rostime",
                "elapsed_time", "time_elapsed", "field_header_stamp"}
@@ -317,9 +317,8 @@ def _plan_columns(path: Path, names: Sequence[str], options: ReadOptions) -> _Pl
     if plain:
         plan.notes.append(f"joint columns {', '.join(plain)}: read as joint positions in rad (no unit in the names)")
     cols = [_classify(n) for n in free]
-    by_name = {c.name: c for c in cols}
     for col in cols:
-        tokens, unit = _tokens(col.name)
+        tokens, _ = _tokens(col.name)
         if plan.time is None and "_".join(tokens) in _TIME_NAMES:
             plan.time = col.name
     groups = list(dict.fromkeys(c.group for c in cols if c.quantity))
@@ -439,9 +438,10 @@ def _load_table(path: Path, layout: _Layout, time_col: str | None, phase_col: st
         dtype[time_col] = str
     if phase_col:
         dtype[phase_col] = str
+    # pandas >= 3 parses floats exactly (round trip) by default: the writer's %.17g comes back bit-exact.
     try:
         return pd.read_csv(path, sep=layout.delimiter, decimal=layout.decimal, header=None, names=layout.names,
-                           skiprows=layout.skiprows, dtype=dtype or None, float_precision="round_trip",
+                           skiprows=layout.skiprows, dtype=dtype or None,
                            encoding="utf-8-sig", skipinitialspace=True, comment=None, keep_default_na=True,
                            low_memory=False, index_col=False)
     except pd.errors.EmptyDataError:
@@ -492,7 +492,8 @@ def _decimal_to_ns(path: Path, text: Any, factor_s: float, column: str, layout: 
             frac_ns = frac.str[:frac_digits].replace("", "0").astype(np.int64).to_numpy()
             round_up = rest.str[0].astype(np.int64).to_numpy() >= 5
             value = whole * 10 ** frac_digits + frac_ns + round_up
-            return np.where(neg, -value, value).astype(np.int64)
+            exact: IntArray = np.where(neg, -value, value).astype(np.int64)
+            return exact
     values = _numeric(path, strings.to_frame(column), column, layout)
     return np.round(values * factor_s * 1e9).astype(np.int64)
 
@@ -630,7 +631,8 @@ class _Builder:
             quat = np.full((len(angles), 4), np.nan)
             finite = np.isfinite(angles).all(axis=1)
             quat[finite] = _euler_to_quat(angles[finite])
-            self.notes.append(f"{what}: orientation from roll/pitch/yaw ({', '.join(fields[k] for k in ('roll', 'pitch', 'yaw'))}) "
+            used = ", ".join(fields[k] for k in ("roll", "pitch", "yaw"))
+            self.notes.append(f"{what}: orientation from roll/pitch/yaw ({used}) "
                               "as extrinsic x-y-z angles (ROS RPY, R = Rz(yaw)·Ry(pitch)·Rx(roll); scipy "
                               "from_euler('xyz')), converted to quaternions")
         else:
