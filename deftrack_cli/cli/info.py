@@ -25,7 +25,8 @@ from deftrack_cli.cli.common import (
 
 @user_errors
 def info(
-    log: Annotated[Path, typer.Argument(help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV.", show_default=False)],
+    log: Annotated[Path, typer.Argument(metavar="LOG", help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV.",
+                                             show_default=False)],
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of the table.")] = False,
     pose_topic: PoseTopic = None,
     wrench_topic: WrenchTopic = None,
