@@ -1,0 +1,389 @@
+"""Contact detection and environment location (rest position x_e,eq and contact normal).
+
+Used by the observer (where the filter starts, where deformation is measured from) and by the
+phase segmentation (phase A ends at contact).  Thresholds come from the run's own free-space
+noise floor unless configured, so the same defaults work on logs in any unit once converted.
+
+Sign conventions: the normal points INTO the environment; the deformation along an estimated
+axis ``a`` is ``s_a (x_a - x_eq,a)`` with ``s_a = axis_signs[a]``, positive into the environment;
+the force acting on the environment is ``force_sign * (F - bias)`` whatever the F/T convention.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from deftrack_cli.errors import ConfigError, DataError
+from deftrack_cli.model import FloatArray, IntArray
+
+AXIS_NAMES = ("x", "y", "z")
+_MAD_TO_SIGMA = 1.4826
+
+
+@dataclass(frozen=True)
+class ContactConfig:
+    """Section ``[contact]`` of the configuration.
+
+    Parameters
+    ----------
+    threshold_n : float
+        Contact force threshold [N]; 0 derives it from the free-space noise floor.
+    threshold_factor : float
+        Auto threshold = factor × noise floor (robust RMS of the force-noise vector).
+    min_threshold_n : float
+        Lower bound of the auto threshold [N].
+    release_ratio : float
+        Release (off) threshold as a fraction of the contact (on) threshold: hysteresis.
+    debounce_s : float
+        A contact must last, and a release must last, this long [s].
+    noise_window_s : float
+        Length of the first stretch of the log used for the noise floor and force bias [s].
+    subtract_bias : bool
+        Remove the median free-space force (sensor bias) before everything else.
+    fit_window_s : float
+        Stretch of contact after onset used to refine the rest position [s].
+    approach_window_s : float
+        Motion before onset used to tell the approach direction [s].
+    axes : str
+        ``"auto"`` (axes where |normal| >= axis_fraction) or letters such as ``"z"``, ``"xyz"``.
+    axis_fraction : float
+        Minimum |normal component| of an automatically estimated axis.
+    """
+
+    threshold_n: float = 0.0
+    threshold_factor: float = 3.0
+    min_threshold_n: float = 0.2
+    release_ratio: float = 0.5
+    debounce_s: float = 0.02
+    noise_window_s: float = 0.5
+    subtract_bias: bool = True
+    fit_window_s: float = 0.4
+    approach_window_s: float = 0.2
+    axes: str = "auto"
+    axis_fraction: float = 0.5
+
+    @classmethod
+    def from_config(cls, section: Mapping[str, Any]) -> ContactConfig:
+        known = set(cls.__dataclass_fields__)
+        config = cls(**{k: v for k, v in section.items() if k in known})
+        if config.threshold_n < 0 or config.debounce_s < 0 or not 0 < config.release_ratio <= 1:
+            raise ConfigError("[contact] threshold_n and debounce_s must be >= 0 and release_ratio in (0, 1]")
+        if config.axes != "auto" and (not config.axes or set(config.axes) - set("xyz")):
+            raise ConfigError(f"[contact] axes must be 'auto' or letters among x, y, z, got {config.axes!r}")
+        return config
+
+
+@dataclass(frozen=True)
+class NoiseFloor:
+    """Free-space force statistics of the first stretch of a log."""
+
+    bias_n: tuple[float, float, float]
+    noise_floor_n: float
+    starts_in_contact: bool
+
+
+@dataclass(frozen=True)
+class ContactInterval:
+    """One sustained contact; ``end_ns`` is None when it lasts until the end of the data."""
+
+    start_ns: int
+    end_ns: int | None
+    threshold_n: float
+    evidence: str
+    release_threshold_n: float = 0.0
+    noise_floor_n: float = 0.0
+    bias_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, eq=False)
+class ContactGeometry:
+    """Where the environment is and which axes are estimated.
+
+    Parameters
+    ----------
+    rest_position_m : (3,) x_e,eq in the base frame [m], refined from the data on estimated axes
+    normal : (3,) unit vector pointing into the environment
+    axes : estimated base-frame axes (0, 1, 2)
+    axis_signs : (3,) +1/-1: deformation along axis a is ``axis_signs[a] * (x_a - x_eq,a)``
+    force_sign : +1 if the logged force is the force on the environment, -1 if on the tool
+    bias_n : (3,) force bias removed before use [N]
+    onset_ns : contact onset (threshold crossing)
+    fitted_stiffness_n_per_m : (3,) stiffness of the rest-position fit (NaN where not fitted)
+    notes : what was assumed or refined, in words
+    """
+
+    rest_position_m: FloatArray
+    normal: FloatArray
+    axes: tuple[int, ...]
+    axis_signs: FloatArray = field(default_factory=lambda: np.ones(3))
+    force_sign: float = 1.0
+    bias_n: FloatArray = field(default_factory=lambda: np.zeros(3))
+    onset_ns: int = 0
+    fitted_stiffness_n_per_m: FloatArray = field(default_factory=lambda: np.full(3, np.nan))
+    notes: tuple[str, ...] = ()
+
+    def deformation_m(self, position_m: FloatArray) -> FloatArray:
+        """(N, 3) deformation along each axis, positive into the environment, from (N, 3) positions."""
+        out: FloatArray = (np.asarray(position_m) - self.rest_position_m) * self.axis_signs
+        return out
+
+    def environment_force_n(self, force_n: FloatArray) -> FloatArray:
+        """(N, 3) force on the environment per axis, positive into it, from logged (N, 3) forces."""
+        out: FloatArray = (np.asarray(force_n) - self.bias_n) * (self.force_sign * self.axis_signs)
+        return out
+
+
+def noise_floor(t_ns: IntArray, force_n: FloatArray, config: ContactConfig) -> NoiseFloor:
+    """Bias and noise floor of the force over the first ``noise_window_s`` of the log.
+
+    Parameters
+    ----------
+    t_ns : (N,) int64
+    force_n : (N, 3) N
+
+    The noise floor is the RMS magnitude of the noise vector, from per-component median absolute
+    deviations (robust to a contact starting inside the window).  When the force magnitude in the
+    window is already far above that floor the log is taken to start in contact: no bias removed.
+    """
+    force_n = np.asarray(force_n, dtype=np.float64)
+    if len(t_ns) == 0:
+        raise DataError("the wrench stream is empty")
+    first = t_ns <= t_ns[0] + int(config.noise_window_s * 1e9)
+    window = force_n[first]
+    median = np.median(window, axis=0)
+    sigma = _MAD_TO_SIGMA * np.median(np.abs(window - median), axis=0)
+    floor = float(np.sqrt(np.sum(sigma**2)))
+    magnitude = float(np.linalg.norm(median))
+    starts_in_contact = magnitude > max(config.min_threshold_n, config.threshold_factor * floor) and (
+        config.threshold_n == 0 or magnitude > config.threshold_n)
+    bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    if not (starts_in_contact or not config.subtract_bias):
+        bias = (float(median[0]), float(median[1]), float(median[2]))
+    return NoiseFloor(bias, max(floor, 1e-6), bool(starts_in_contact))
+
+
+def detect_contacts(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, *,
+                    threshold_n: float | None = None, origin_ns: int | None = None) -> tuple[ContactInterval, ...]:
+    """All sustained contacts, with hysteresis and debounce.
+
+    Parameters
+    ----------
+    t_ns : (N,) int64, strictly increasing
+    force_n : (N, 3) logged force [N] (either sign convention)
+    config : ContactConfig
+    threshold_n : contact threshold [N] overriding the configured / automatic one
+    origin_ns : time origin of the evidence strings (default: first stamp)
+
+    Returns
+    -------
+    tuple of ContactInterval, in time order (empty when the force never rises above threshold).
+    A contact starts where |f - bias| rises above the on threshold and stays above the off
+    threshold for ``debounce_s``; it ends where |f| falls below the off threshold and does not
+    rise above the on threshold again within ``debounce_s``.
+    """
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    force_n = np.asarray(force_n, dtype=np.float64).reshape(len(t_ns), 3)
+    if len(t_ns) == 0:
+        return ()
+    origin = int(t_ns[0] if origin_ns is None else origin_ns)
+    floor = noise_floor(t_ns, force_n, config)
+    magnitude = np.linalg.norm(force_n - np.asarray(floor.bias_n), axis=1)
+    explicit = threshold_n if threshold_n is not None else (config.threshold_n or None)
+    if explicit is not None:
+        on = float(explicit)
+        how = "configured"
+    else:
+        on = max(config.min_threshold_n, config.threshold_factor * floor.noise_floor_n)
+        how = f"noise floor {floor.noise_floor_n:.3g} N × {config.threshold_factor:g}"
+        if on == config.min_threshold_n:
+            how += f", raised to the {config.min_threshold_n:g} N minimum"
+    off = config.release_ratio * on
+    level = np.where(magnitude > on, 2, np.where(magnitude < off, 0, 1)).astype(np.int8)
+    change = np.flatnonzero(np.diff(level)) + 1
+    seg_start = np.concatenate([[0], change])
+    seg_level = level[seg_start]
+    debounce = int(config.debounce_s * 1e9)
+    end_t = int(t_ns[-1])
+
+    def next_seg(i: int, want: int) -> int:
+        for j in range(i, len(seg_start)):
+            if seg_level[j] == want:
+                return j
+        return -1
+
+    intervals: list[ContactInterval] = []
+    seg = 0
+    bias = floor.bias_n
+    while seg < len(seg_start):
+        up = next_seg(seg, 2)
+        if up < 0:
+            break
+        t_up = int(t_ns[seg_start[up]])
+        drop = next_seg(up + 1, 0)
+        t_drop = int(t_ns[seg_start[drop]]) if drop >= 0 else end_t
+        if t_drop - t_up < debounce and drop >= 0:
+            seg = drop
+            continue
+        if drop < 0 and t_drop - t_up < debounce:
+            break  # too short at the very end of the log
+        # in contact from t_up; find the release
+        search = drop
+        end_ns: int | None = None
+        release_text = ""
+        while search >= 0:
+            t_d = int(t_ns[seg_start[search]])
+            back = next_seg(search + 1, 2)
+            t_back = int(t_ns[seg_start[back]]) if back >= 0 else end_t
+            if back >= 0 and t_back - t_d < debounce:
+                search = next_seg(back + 1, 0)
+                continue
+            if back < 0 and t_back - t_d < debounce:
+                break  # the log ends before the release is confirmed: still in contact
+            end_ns = t_d
+            release_text = (f"; |f| fell below {off:.3g} N at {(t_d - origin) * 1e-9:.3f} s and stayed below "
+                            f"{on:.3g} N for {(t_back - t_d) * 1e-6:.0f} ms")
+            break
+        stay_ns = (t_drop if drop >= 0 else end_t) - t_up
+        lead = "the log starts in contact: " if (floor.starts_in_contact and not intervals
+                                                  and seg_start[up] == 0) else ""
+        evidence = (f"{lead}|f| rose above {on:.3g} N ({how}) at {(t_up - origin) * 1e-9:.3f} s and stayed "
+                    f"{stay_ns * 1e-6:.0f} ms above {off:.3g} N{release_text}")
+        intervals.append(ContactInterval(t_up, end_ns, on, evidence, off, floor.noise_floor_n, bias))
+        if end_ns is None or search < 0:
+            break
+        seg = search
+    return tuple(intervals)
+
+
+def parse_normal(text: str) -> FloatArray:
+    """``x``, ``-z``, ``+y`` or ``0,0,-1`` -> unit (3,) vector; one sentence on bad input."""
+    text = text.strip().lower()
+    sign = -1.0 if text.startswith("-") else 1.0
+    letter = text.lstrip("+-")
+    if letter in AXIS_NAMES:
+        axis_vec: FloatArray = np.zeros(3)
+        axis_vec[AXIS_NAMES.index(letter)] = sign
+        return axis_vec
+    try:
+        vec = np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        vec = np.zeros(0)
+    if vec.shape != (3,) or not np.isfinite(vec).all() or np.linalg.norm(vec) < 1e-9:
+        raise ConfigError(f"--normal must be x, y, z, -x, -y, -z or three numbers like 0,0,-1; got {text!r}")
+    out: FloatArray = vec / np.linalg.norm(vec)
+    return out
+
+
+def locate_environment(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntArray, force_n: FloatArray,
+                       interval: ContactInterval, config: ContactConfig, *,
+                       normal: FloatArray | None = None) -> ContactGeometry:
+    """Contact normal, estimated axes and refined rest position at the start of ``interval``.
+
+    Parameters
+    ----------
+    pose_t_ns, position_m : (N,) int64, (N, 3) m — measured tool position
+    wrench_t_ns, force_n : (M,) int64, (M, 3) N — logged force (either sign convention)
+    interval : the contact to locate
+    normal : (3,) override of the normal direction (into the environment)
+
+    The normal is the direction of the mean contact force, its sign taken from the approach
+    motion (the tool moves into the environment).  The rest position along each estimated axis
+    is refined by least squares on the integrated Kelvin-Voigt relation (6),
+    ``∫f dt = K ∫(x - x_eq) dt + D (x - x_0)``, over ``fit_window_s`` after onset: integrating
+    avoids differentiating a noisy position while keeping the damping force of the approach.
+    """
+    notes: list[str] = []
+    pose_t_ns = np.asarray(pose_t_ns, dtype=np.int64)
+    position_m = np.asarray(position_m, dtype=np.float64)
+    bias = np.asarray(interval.bias_n, dtype=np.float64)
+    force = np.asarray(force_n, dtype=np.float64) - bias
+    start = interval.start_ns
+    stop = start + int(config.fit_window_s * 1e9)
+    if interval.end_ns is not None:
+        stop = min(stop, interval.end_ns)
+    in_fit = (wrench_t_ns >= start) & (wrench_t_ns <= stop)
+    if in_fit.sum() < 3:
+        in_fit = wrench_t_ns >= start
+    mean_force = force[in_fit].mean(axis=0) if in_fit.any() else force[-1]
+    if np.linalg.norm(mean_force) < 1e-12:
+        raise DataError("the contact force has no direction (all zero); pass --normal")
+    direction = mean_force / np.linalg.norm(mean_force)
+
+    def position_at(t: int) -> FloatArray:
+        return np.array([np.interp(float(t), pose_t_ns.astype(np.float64), position_m[:, a]) for a in range(3)])
+
+    p_on = position_at(start)
+    motion = p_on - position_at(start - int(config.approach_window_s * 1e9))
+    if normal is not None:
+        n = np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)
+        notes.append("normal from --normal")
+    elif np.linalg.norm(motion) > 2e-4:
+        n = direction if float(direction @ motion) > 0 else -direction
+        notes.append("normal from the contact force direction, signed by the approach motion")
+    else:
+        n = -direction
+        notes.append("no approach motion before contact: normal assumed opposite to the logged force "
+                     "(force measured on the tool, ROS convention); pass --normal if wrong")
+    force_sign = 1.0 if float(direction @ n) > 0 else -1.0
+    notes.append("logged force is the force on the " + ("environment" if force_sign > 0 else "tool")
+                 + " (sign convention detected)")
+    if config.axes == "auto":
+        axes = tuple(a for a in range(3) if abs(n[a]) >= config.axis_fraction)
+        if not axes:
+            axes = (int(np.argmax(np.abs(n))),)
+    else:
+        axes = tuple(sorted({AXIS_NAMES.index(c) for c in config.axes}))
+    signs = np.ones(3)
+    env_force = force_sign * mean_force
+    for a in range(3):
+        if abs(n[a]) >= 0.05:
+            signs[a] = np.sign(n[a])
+        elif abs(env_force[a]) > 0:
+            signs[a] = np.sign(env_force[a])
+    rest = p_on.copy()
+    fitted = np.full(3, np.nan)
+    ft = wrench_t_ns[in_fit]
+    for a in axes:
+        result = _fit_rest(pose_t_ns, position_m[:, a], ft, force[in_fit, a], signs[a], force_sign, p_on[a])
+        if result is None:
+            notes.append(f"axis {AXIS_NAMES[a]}: rest position could not be fitted (too little motion in the "
+                         f"first {config.fit_window_s:g} s of contact); the position at onset is used")
+            continue
+        rest[a], fitted[a] = result
+        notes.append(f"axis {AXIS_NAMES[a]}: rest position refined by {(rest[a] - p_on[a]) * 1e3:+.3f} mm from "
+                     f"the onset position (fit K = {fitted[a]:.0f} N/m)")
+    return ContactGeometry(rest, n, axes, signs, force_sign, bias, start, fitted, tuple(notes))
+
+
+def _fit_rest(pose_t_ns: IntArray, x_m: FloatArray, ft_ns: IntArray, f_axis_n: FloatArray, sign: float,
+              force_sign: float, x_on: float) -> tuple[float, float] | None:
+    """Least-squares rest position along one axis; returns (x_eq [m], K [N/m]) or None."""
+    if len(ft_ns) < 20:
+        return None
+    t_s = (ft_ns - ft_ns[0]).astype(np.float64) * 1e-9
+    y = sign * (np.interp(ft_ns.astype(np.float64), pose_t_ns.astype(np.float64), x_m) - x_on)
+    f = sign * force_sign * f_axis_n
+    dt = np.diff(t_s)
+    big_f = np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * dt)])
+    big_y = np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * dt)])
+    design = np.column_stack([big_y, t_s, y, np.ones_like(t_s)])
+    scale = np.abs(design).max(axis=0)
+    scale[scale == 0] = 1.0
+    coef, _, rank, sv = np.linalg.lstsq(design / scale, big_f, rcond=None)
+    if rank < 4 or sv[-1] / sv[0] < 1e-6:
+        return None
+    coef = coef / scale
+    k = float(coef[0])
+    if not np.isfinite(k) or k <= 0 or float(np.ptp(y)) < 1e-5:
+        return None
+    y_eq = -float(coef[1]) / k
+    return x_on + sign * y_eq, k
+
+
+def interval_windows(intervals: Sequence[ContactInterval]) -> list[tuple[int, int | None]]:
+    """(start_ns, end_ns) pairs of contact intervals, for :func:`deftrack_cli.observer.run_observer`."""
+    return [(c.start_ns, c.end_ns) for c in intervals]

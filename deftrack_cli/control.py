@@ -1,0 +1,207 @@
+"""Deformation-tracking control law, eqs. (1)-(2) of the paper; pure numpy.
+
+Per estimated axis, in the deformation convention (positive into the environment)::
+
+    f_d  = K̂_e x_d                      (1)  x_d: desired deformation (x_e^d - x_e)
+    Δx⁰ = K_p K⁻¹ (f_d - f_e)           (2)
+
+The law runs at its own period (10-20 ms in the paper), holding the latest estimate between
+ticks (zero-order hold), and the reference pose x⁰ accumulates the updates.  Updates are returned
+in the base frame: ``Δx⁰_base,a = s_a Δx⁰_a`` with ``s_a`` the sign of the normal on axis ``a``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from deftrack_cli.errors import ConfigError
+from deftrack_cli.model import FloatArray, IntArray
+
+METADATA_ROBOT_STIFFNESS = "deftrack.robot_stiffness_n_per_m"
+METADATA_KP = "deftrack.kp"
+METADATA_DEFORMATION = "deftrack.desired_deformation_m"
+
+
+def _vec3(value: Any, what: str) -> FloatArray:
+    try:
+        if isinstance(value, str):
+            value = [float(v) for v in value.replace(";", ",").split(",") if v.strip()]
+        arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{what} must be a number or 3 numbers, got {value!r}") from None
+    if arr.size == 1:
+        arr = np.repeat(arr, 3)
+    if arr.shape != (3,) or not np.isfinite(arr).all():
+        raise ConfigError(f"{what} must be a number or 3 numbers, got {value!r}")
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class ControlConfig:
+    """Section ``[control]`` (resolved against the log's metadata by :meth:`resolve`).
+
+    Parameters
+    ----------
+    period_s : control-law period [s] (the paper: 10-20 ms)
+    kp : (3,) force-tracking gain K_p of (2) [dimensionless]
+    robot_stiffness_n_per_m : (3,) diagonal robot stiffness K of (2) [N/m]
+    desired_deformation_m : (3,) desired deformation x_d per axis, positive into the environment [m]
+    sources : where each value came from (``config``, ``log metadata``, ``--deformation``)
+    """
+
+    period_s: float = 0.01
+    kp: FloatArray = field(default_factory=lambda: np.ones(3))
+    robot_stiffness_n_per_m: FloatArray = field(default_factory=lambda: np.full(3, 1000.0))
+    desired_deformation_m: FloatArray = field(default_factory=lambda: np.full(3, 0.002))
+    sources: Mapping[str, str] = field(default_factory=dict)
+
+    @classmethod
+    def resolve(cls, section: Mapping[str, Any], metadata: Mapping[str, str] | None = None,
+                deformation_m: float | None = None) -> ControlConfig:
+        """Build from ``[control]``; empty lists mean "from the log metadata, else the fallback".
+
+        Keys: ``period_s``, ``kp``, ``robot_stiffness_n_per_m``, ``desired_deformation_m`` (each a
+        number, 3 numbers, or ``[]``) and ``fallback_kp``, ``fallback_robot_stiffness_n_per_m``,
+        ``fallback_desired_deformation_m``.
+        """
+        metadata = metadata or {}
+        period = float(section.get("period_s", 0.01))
+        if not 0.001 <= period <= 1.0:
+            raise ConfigError(f"[control] period_s must be between 0.001 and 1 s (paper: 0.01-0.02), got {period}")
+        sources: dict[str, str] = {}
+        values: dict[str, FloatArray] = {}
+        for key, meta_key in (("kp", METADATA_KP), ("robot_stiffness_n_per_m", METADATA_ROBOT_STIFFNESS),
+                              ("desired_deformation_m", METADATA_DEFORMATION)):
+            configured = section.get(key, [])
+            if configured not in ([], None, ""):
+                values[key], sources[key] = _vec3(configured, f"[control] {key}"), "config"
+            elif meta_key in metadata:
+                values[key] = _vec3(metadata[meta_key], f"log metadata {meta_key}")
+                sources[key] = f"log metadata {meta_key}"
+            else:
+                values[key] = _vec3(section.get(f"fallback_{key}", cls._fallback(key)), f"[control] fallback_{key}")
+                sources[key] = "default (not in config or log metadata)"
+        if deformation_m is not None:
+            values["desired_deformation_m"] = _vec3(deformation_m, "--deformation")
+            sources["desired_deformation_m"] = "--deformation"
+        if (values["robot_stiffness_n_per_m"] <= 0).any():
+            raise ConfigError("the robot stiffness K must be > 0 on every axis")
+        return cls(period, values["kp"], values["robot_stiffness_n_per_m"], values["desired_deformation_m"],
+                   sources)
+
+    @staticmethod
+    def _fallback(key: str) -> list[float]:
+        return {"kp": [1.0] * 3, "robot_stiffness_n_per_m": [1000.0] * 3, "desired_deformation_m": [0.002] * 3}[key]
+
+
+def force_setpoint(stiffness_n_per_m: FloatArray, desired_deformation_m: FloatArray) -> FloatArray:
+    """Eq. (1): f_d = K̂_e x_d, element-wise; shapes (..., 3) -> (..., 3) [N]."""
+    out: FloatArray = np.asarray(stiffness_n_per_m) * np.asarray(desired_deformation_m)
+    return out
+
+
+def reference_update(force_setpoint_n: FloatArray, force_n: FloatArray, kp: FloatArray,
+                     robot_stiffness_n_per_m: FloatArray) -> FloatArray:
+    """Eq. (2): Δx⁰ = K_p K⁻¹ (f_d - f_e), element-wise (diagonal gains); (..., 3) [m]."""
+    out: FloatArray = np.asarray(kp) / np.asarray(robot_stiffness_n_per_m) * (
+        np.asarray(force_setpoint_n) - np.asarray(force_n))
+    return out
+
+
+class ControlLaw:
+    """The law of (1)-(2) at its own period with zero-order hold of the latest estimate.
+
+    ``step`` is called at every sample; it returns the base-frame update Δx⁰ (3,) [m] when a
+    control tick is due and None otherwise.  NaN stiffness (axis not estimated) gives no update.
+    """
+
+    def __init__(self, config: ControlConfig, t0_ns: int | None = None) -> None:
+        self.config = config
+        self._next_ns = t0_ns
+        self._period_ns = round(config.period_s * 1e9)
+        self.force_setpoint_n = np.full(3, np.nan)
+        self.last_update_m = np.zeros(3)
+
+    def step(self, t_ns: int, stiffness_n_per_m: FloatArray, force_n: FloatArray,
+             normal: FloatArray) -> FloatArray | None:
+        """One call per sample.
+
+        Parameters
+        ----------
+        t_ns : sample time
+        stiffness_n_per_m : (3,) latest estimate K̂_e (NaN where not estimated)
+        force_n : (3,) force on the environment per axis, positive into it [N]
+        normal : (3,) direction into the environment; only the signs of its components are used
+        """
+        if self._next_ns is None:
+            self._next_ns = int(t_ns)
+        if t_ns < self._next_ns:
+            return None
+        while self._next_ns <= t_ns:
+            self._next_ns += self._period_ns
+        stiffness = np.asarray(stiffness_n_per_m, dtype=np.float64)
+        valid = np.isfinite(stiffness) & np.isfinite(force_n)
+        f_d = np.where(valid, force_setpoint(np.where(valid, stiffness, 0.0), self.config.desired_deformation_m),
+                       np.nan)
+        dx = reference_update(np.where(valid, f_d, 0.0), np.where(valid, force_n, 0.0), self.config.kp,
+                              self.config.robot_stiffness_n_per_m)
+        signs = np.where(np.asarray(normal) < 0, -1.0, 1.0)
+        update: FloatArray = np.where(valid, dx * signs, 0.0)
+        self.force_setpoint_n = f_d
+        self.last_update_m = update
+        return update
+
+
+@dataclass(frozen=True, eq=False)
+class ControlReplay:
+    """Replayed control law at the pose samples, (N, 3) each, NaN where not estimated.
+
+    ``force_setpoint_n`` f_d held since the last tick; ``ref_update_m`` the Δx⁰ of the last tick
+    (base frame); ``ref_pose_m`` the accumulated reference x⁰ (base frame); ``tick_t_ns`` the
+    control ticks.
+    """
+
+    force_setpoint_n: FloatArray
+    ref_update_m: FloatArray
+    ref_pose_m: FloatArray
+    tick_t_ns: IntArray
+
+
+def replay_control(t_ns: IntArray, stiffness_n_per_m: FloatArray, force_n: FloatArray, normal: FloatArray,
+                   config: ControlConfig, x0_start_m: FloatArray, start_ns: int | None = None) -> ControlReplay:
+    """Replay :class:`ControlLaw` over pose-rate estimates (same results as stepping it).
+
+    Parameters
+    ----------
+    t_ns : (N,) int64 pose stamps; stiffness_n_per_m, force_n : (N, 3) estimates at those stamps
+    normal : (3,) into the environment; x0_start_m : (3,) reference pose at the first tick [m]
+    start_ns : first tick (default: first row with a finite estimate)
+    """
+    n = len(t_ns)
+    f_d = np.full((n, 3), np.nan)
+    upd = np.full((n, 3), np.nan)
+    ref = np.full((n, 3), np.nan)
+    finite = np.isfinite(stiffness_n_per_m).any(axis=1)
+    if not finite.any():
+        return ControlReplay(f_d, upd, ref, np.zeros(0, np.int64))
+    first = int(t_ns[np.argmax(finite)]) if start_ns is None else int(start_ns)
+    law = ControlLaw(config, first)
+    x0 = np.asarray(x0_start_m, dtype=np.float64).copy()
+    ticks: list[int] = []
+    held_fd = np.full(3, np.nan)
+    held_up = np.zeros(3)
+    for i in range(int(np.searchsorted(t_ns, first)), n):
+        out = law.step(int(t_ns[i]), stiffness_n_per_m[i], force_n[i], normal)
+        if out is not None:
+            x0 = x0 + out
+            held_fd, held_up = law.force_setpoint_n, out
+            ticks.append(int(t_ns[i]))
+        est = np.isfinite(stiffness_n_per_m[i])
+        f_d[i] = np.where(est, held_fd, np.nan)
+        upd[i] = np.where(est, held_up, np.nan)
+        ref[i] = x0
+    return ControlReplay(f_d, upd, ref, np.asarray(ticks, dtype=np.int64))

@@ -1,0 +1,323 @@
+"""The environment observer: per-axis EKF of the paper, section II-C, eqs. (6)-(15).
+
+``run_observer`` processes a whole log offline (numba kernel, or the numpy reference with
+``backend="numpy"``); ``OnlineObserver`` is the step-wise form the simulator calls every sample.
+Both use the same compiled functions of :mod:`deftrack_cli.observer.kernel`.
+
+Pose and wrench samples each update the filter at their own timestamp (asynchronous sequential
+scalar updates, merged in time order, a pose sample first on equal stamps); the covariance is
+propagated over the exact interval between consecutive samples.  Axes that are not estimated,
+and times outside contact, give NaN.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from deftrack_cli.contact import ContactGeometry
+from deftrack_cli.errors import ConfigError
+from deftrack_cli.model import FloatArray, IntArray
+
+__all__ = ["ObserverConfig", "ObserverResult", "OnlineObserver", "merge_events", "run_observer"]
+
+
+def _vec3(value: Any, key: str) -> FloatArray:
+    arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    if arr.size == 1:
+        arr = np.repeat(arr, 3)
+    if arr.shape != (3,) or not np.isfinite(arr).all():
+        raise ConfigError(f"[observer] {key} must be a number or a list of 3 numbers, got {value!r}")
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class ObserverConfig:
+    """Section ``[observer]``; all SI.
+
+    Parameters
+    ----------
+    position_variance_m2 : variance of the position (deformation) measurement, W_p of (11) [m²]
+    force_variance_n2 : variance of the force measurement, W_f of (11) [N²]
+    process_psd : (4,) diagonal of V in (15): ν_x [N²/s], ν_K [(N/m)²/s], ν_D [(N·s/m)²/s], ν_f [N²/s]
+    initial_stiffness_n_per_m : (3,) K_e at filter start when the rest-position fit gives none
+    initial_damping_ns_per_m : (3,) D_e at filter start
+    initial_stiffness_std_n_per_m, initial_damping_std_ns_per_m : prior spreads at start
+    min_stiffness_n_per_m, min_damping_ns_per_m : projection bounds (K_e, D_e stay positive)
+    start_from_fit : start K_e from the rest-position fit's stiffness when available
+    rest_offset_std_m : prior spread of the rest-position offset state b [m]; 0 fixes the rest
+        position where the contact detector put it (the paper's four-state filter)
+    rest_offset_psd_m2_per_s : random-walk density of b [m²/s] (0: constant rest position)
+    """
+
+    position_variance_m2: float = 4e-10
+    force_variance_n2: float = 0.0225
+    process_psd: FloatArray = field(default_factory=lambda: np.array([1e-2, 4e6, 1e3, 1e2]))
+    initial_stiffness_n_per_m: FloatArray = field(default_factory=lambda: np.full(3, 1000.0))
+    initial_damping_ns_per_m: FloatArray = field(default_factory=lambda: np.full(3, 20.0))
+    initial_stiffness_std_n_per_m: float = 2000.0
+    initial_damping_std_ns_per_m: float = 20.0
+    min_stiffness_n_per_m: float = 1.0
+    min_damping_ns_per_m: float = 0.1
+    start_from_fit: bool = True
+    rest_offset_std_m: float = 1e-4
+    rest_offset_psd_m2_per_s: float = 0.0
+
+    @classmethod
+    def from_config(cls, section: Mapping[str, Any]) -> ObserverConfig:
+        values = dict(section)
+        try:
+            psd = np.asarray(values.pop("process_psd", [1e-2, 4e6, 1e3, 1e2]), dtype=np.float64)
+            if psd.shape != (4,) or not np.isfinite(psd).all() or (psd < 0).any():
+                raise ValueError
+        except (TypeError, ValueError):
+            raise ConfigError("[observer] process_psd must be 4 non-negative numbers "
+                              "[ν_x, ν_K, ν_D, ν_f]") from None
+        known = set(cls.__dataclass_fields__)
+        kwargs: dict[str, Any] = {k: v for k, v in values.items() if k in known}
+        for key in ("initial_stiffness_n_per_m", "initial_damping_ns_per_m"):
+            if key in kwargs:
+                kwargs[key] = _vec3(kwargs[key], key)
+        config = cls(process_psd=psd, **kwargs)
+        scalars = (config.position_variance_m2, config.force_variance_n2, config.initial_stiffness_std_n_per_m,
+                   config.initial_damping_std_ns_per_m, config.min_stiffness_n_per_m, config.min_damping_ns_per_m)
+        if not all(np.isfinite(v) and v > 0 for v in scalars):
+            raise ConfigError("[observer] variances, initial spreads and minimum stiffness/damping must be > 0")
+        if config.rest_offset_std_m < 0 or config.rest_offset_psd_m2_per_s < 0:
+            raise ConfigError("[observer] rest_offset_std_m and rest_offset_psd_m2_per_s must be >= 0")
+        if (config.initial_stiffness_n_per_m <= 0).any() or (config.initial_damping_ns_per_m <= 0).any():
+            raise ConfigError("[observer] initial stiffness and damping must be > 0")
+        return config
+
+    def params(self, axis: int, stiffness0_n_per_m: float | None = None) -> FloatArray:
+        """Kernel parameter vector of one axis (see :mod:`deftrack_cli.observer.kernel`)."""
+        k0 = float(self.initial_stiffness_n_per_m[axis])
+        if stiffness0_n_per_m is not None and np.isfinite(stiffness0_n_per_m) and stiffness0_n_per_m > 0:
+            k0 = float(stiffness0_n_per_m)
+        return np.array([self.position_variance_m2, self.force_variance_n2, *self.process_psd, k0,
+                         float(self.initial_damping_ns_per_m[axis]), self.initial_stiffness_std_n_per_m,
+                         self.initial_damping_std_ns_per_m, self.min_stiffness_n_per_m,
+                         self.min_damping_ns_per_m, self.rest_offset_std_m, self.rest_offset_psd_m2_per_s],
+                        dtype=np.float64)
+
+
+@dataclass(frozen=True, eq=False)
+class Restart:
+    """A (re)start of one axis' filter: at contact onset or after a numerical breakdown."""
+
+    t_ns: int
+    axis: int
+    reason: str  # "contact" or "breakdown"
+
+
+@dataclass(frozen=True, eq=False)
+class ObserverResult:
+    """Posterior estimates after each pose sample, shape (N, 3) per quantity (NaN: not estimated).
+
+    ``stiffness_n_per_m``, ``stiffness_std_n_per_m``, ``damping_ns_per_m``, ``damping_std_ns_per_m``,
+    ``deformation_m`` (Δx̂_e, positive into the environment), ``force_n`` (f̂, on the environment,
+    positive into it), ``rest_offset_m`` (b̂: add ``axis_signs * b̂`` to the located rest position to
+    get the refined one).  ``nis_position`` / ``nis_force``: normalised innovations squared of every
+    update, per estimated axis (1-D arrays, dimensionless).
+    """
+
+    t_ns: IntArray
+    stiffness_n_per_m: FloatArray
+    stiffness_std_n_per_m: FloatArray
+    damping_ns_per_m: FloatArray
+    damping_std_ns_per_m: FloatArray
+    deformation_m: FloatArray
+    force_n: FloatArray
+    rest_offset_m: FloatArray
+    nis_position: dict[int, FloatArray]
+    nis_force: dict[int, FloatArray]
+    restarts: tuple[Restart, ...]
+
+
+def merge_events(pose_t_ns: IntArray, wrench_t_ns: IntArray) -> tuple[IntArray, Any, IntArray, IntArray]:
+    """Time-ordered merge of pose and wrench stamps (a pose first on equal stamps).
+
+    Returns
+    -------
+    t_ns : (M,) int64; kind : (M,) int8 (0 pose, 1 wrench); index : (M,) row in its own stream;
+    pose_row : (M,) the pose row for pose events, -1 for wrench events.
+    """
+    n_p, n_w = len(pose_t_ns), len(wrench_t_ns)
+    t_all = np.concatenate([np.asarray(pose_t_ns, np.int64), np.asarray(wrench_t_ns, np.int64)])
+    kind = np.concatenate([np.zeros(n_p, np.int8), np.ones(n_w, np.int8)])
+    index = np.concatenate([np.arange(n_p), np.arange(n_w)])
+    order = np.lexsort((kind, t_all))
+    kind = kind[order]
+    index = index[order]
+    pose_row = np.where(kind == 0, index, -1).astype(np.int64)
+    return t_all[order], kind, index.astype(np.int64), pose_row
+
+
+def _active_mask(t_ns: IntArray, windows: Sequence[tuple[int, int | None]] | None) -> Any:
+    if windows is None:
+        return np.ones(len(t_ns), dtype=np.bool_)
+    active = np.zeros(len(t_ns), dtype=np.bool_)
+    for start, end in windows:
+        sel = t_ns >= start
+        if end is not None:
+            sel &= t_ns < end
+        active |= sel
+    return active
+
+
+def run_observer(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntArray, force_n: FloatArray,
+                 geometry: ContactGeometry, config: ObserverConfig, *,
+                 windows: Sequence[tuple[int, int | None]] | None = None,
+                 backend: str = "numba") -> ObserverResult:
+    """Run the EKF over a whole log.
+
+    Parameters
+    ----------
+    pose_t_ns : (N,) int64; position_m : (N, 3) m — measured tool position
+    wrench_t_ns : (M,) int64; force_n : (M, 3) N — logged force (converted with ``geometry``)
+    geometry : rest position, axes, signs (from :func:`deftrack_cli.contact.locate_environment`)
+    windows : (start_ns, end_ns | None) contact windows; the filter (re)starts at each start and
+        gives NaN outside; None = active over the whole log
+    backend : ``"numba"`` (default) or ``"numpy"`` (the readable reference, slow)
+    """
+    pose_t_ns = np.asarray(pose_t_ns, dtype=np.int64)
+    wrench_t_ns = np.asarray(wrench_t_ns, dtype=np.int64)
+    deformation = geometry.deformation_m(np.asarray(position_m, dtype=np.float64).reshape(-1, 3))
+    env_force = geometry.environment_force_n(np.asarray(force_n, dtype=np.float64).reshape(-1, 3))
+    t_all, kind, index, pose_row = merge_events(pose_t_ns, wrench_t_ns)
+    active = _active_mask(t_all, windows)
+    run_axis: Any
+    if backend == "numba":
+        from deftrack_cli.observer import kernel
+
+        run_axis = kernel.run_axis
+    elif backend == "numpy":
+        from deftrack_cli.observer import model
+
+        run_axis = model.run_axis
+    else:
+        raise ValueError(f"unknown backend {backend!r}")
+    n = len(pose_t_ns)
+    out = {name: np.full((n, 3), np.nan) for name in ("k", "ks", "d", "ds", "x", "f", "b")}
+    nis_p: dict[int, FloatArray] = {}
+    nis_f: dict[int, FloatArray] = {}
+    restarts: list[Restart] = []
+    is_pose = kind == 0
+    for axis in geometry.axes:
+        z = np.where(is_pose, deformation[np.where(is_pose, index, 0), axis],
+                     env_force[np.where(is_pose, 0, index), axis]) if len(t_all) else np.zeros(0)
+        k0 = geometry.fitted_stiffness_n_per_m[axis] if config.start_from_fit else None
+        states, variances, nis, codes = run_axis(t_all, kind, np.ascontiguousarray(z, dtype=np.float64), active,
+                                                 pose_row, n, config.params(axis, k0))
+        out["x"][:, axis], out["k"][:, axis] = states[:, 0], states[:, 1]
+        out["d"][:, axis], out["f"][:, axis] = states[:, 2], states[:, 3]
+        out["b"][:, axis] = states[:, 4]
+        out["ks"][:, axis] = np.sqrt(variances[:, 1])
+        out["ds"][:, axis] = np.sqrt(variances[:, 2])
+        nis_p[axis] = nis[is_pose & np.isfinite(nis)]
+        nis_f[axis] = nis[~is_pose & np.isfinite(nis)]
+        for i in np.flatnonzero(codes):
+            restarts.append(Restart(int(t_all[i]), axis, "contact" if codes[i] == 1 else "breakdown"))
+    restarts.sort(key=lambda r: (r.t_ns, r.axis))
+    return ObserverResult(pose_t_ns, out["k"], out["ks"], out["d"], out["ds"], out["x"], out["f"], out["b"], nis_p,
+                          nis_f,
+                          tuple(restarts))
+
+
+class OnlineObserver:
+    """Step-wise EKF for a running loop (the simulator): call the updates as samples arrive.
+
+    Parameters
+    ----------
+    config : ObserverConfig
+    geometry : where deformation is measured from and which axes are estimated
+    t0_ns : time the filter may start (contact onset); samples before it are only remembered
+    """
+
+    def __init__(self, config: ObserverConfig, geometry: ContactGeometry, t0_ns: int) -> None:
+        from deftrack_cli.observer import kernel
+
+        self._k = kernel
+        self.config, self.geometry, self.t0_ns = config, geometry, int(t0_ns)
+        self._params = {a: config.params(a, geometry.fitted_stiffness_n_per_m[a] if config.start_from_fit
+                                         else None) for a in geometry.axes}
+        self._state = {a: np.zeros(kernel.N) for a in geometry.axes}
+        self._cov = {a: np.zeros((kernel.N, kernel.N)) for a in geometry.axes}
+        self._last_x: FloatArray | None = None
+        self._last_f: FloatArray | None = None
+        self._t_prev = 0
+        self.running = False
+        self.restarts: list[Restart] = []
+
+    def _step(self, t_ns: int, index: int) -> None:
+        if t_ns < self.t0_ns or self._last_x is None or self._last_f is None:
+            return
+        k = self._k
+        if not self.running:
+            for a in self.geometry.axes:
+                k.initialise(self._state[a], self._cov[a], float(self._last_x[a]), float(self._last_f[a]),
+                             self._params[a])
+                self.restarts.append(Restart(t_ns, a, "contact"))
+            self.running, self._t_prev = True, t_ns
+            return
+        dt_s = (t_ns - self._t_prev) * 1e-9
+        self._t_prev = max(self._t_prev, t_ns)
+        source = self._last_x if index == 0 else self._last_f
+        for a in self.geometry.axes:
+            s, p, par = self._state[a], self._cov[a], self._params[a]
+            k.predict(s, p, dt_s, par)
+            k.update(s, p, float(source[a]), index, float(par[0] if index == 0 else par[1]))
+            k.project(s, par)
+            if not k.healthy(s, p):
+                k.initialise(s, p, float(self._last_x[a]), float(self._last_f[a]), par)
+                self.restarts.append(Restart(t_ns, a, "breakdown"))
+
+    def update_position(self, t_ns: int, position_m: FloatArray) -> None:
+        """Pose sample: (3,) measured tool position [m] at ``t_ns``."""
+        self._last_x = self.geometry.deformation_m(np.asarray(position_m, dtype=np.float64).reshape(1, 3))[0]
+        self._step(int(t_ns), 0)
+
+    def update_force(self, t_ns: int, force_n: FloatArray) -> None:
+        """Wrench sample: (3,) logged force [N] at ``t_ns`` (same sign convention as the log)."""
+        self._last_f = self.geometry.environment_force_n(np.asarray(force_n, dtype=np.float64).reshape(1, 3))[0]
+        self._step(int(t_ns), 3)
+
+    def restart(self) -> None:
+        """Forget the state; the filter starts again at the next sample (contact regained)."""
+        self.running = False
+
+    def _component(self, i: int, variance: bool = False) -> FloatArray:
+        out = np.full(3, np.nan)
+        if self.running:
+            for a in self.geometry.axes:
+                out[a] = np.sqrt(self._cov[a][i, i]) if variance else self._state[a][i]
+        return out
+
+    @property
+    def stiffness_n_per_m(self) -> FloatArray:
+        return self._component(1)
+
+    @property
+    def stiffness_std_n_per_m(self) -> FloatArray:
+        return self._component(1, variance=True)
+
+    @property
+    def damping_ns_per_m(self) -> FloatArray:
+        return self._component(2)
+
+    @property
+    def deformation_m(self) -> FloatArray:
+        return self._component(0)
+
+    @property
+    def rest_offset_m(self) -> FloatArray:
+        """(3,) refinement b̂ of the rest position along each axis' deformation direction [m]."""
+        return self._component(4)
+
+    @property
+    def force_n(self) -> FloatArray:
+        """(3,) estimated force on the environment per axis, positive into it [N]."""
+        return self._component(3)

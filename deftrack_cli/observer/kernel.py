@@ -1,0 +1,272 @@
+"""Numba kernel of the per-axis EKF; the same mathematics as :mod:`deftrack_cli.observer.model`.
+
+The algebra is unrolled using the single non-zero row of the Jacobian (see the reference's
+docstring), so a step costs a few dozen flops.  ``run_axis`` processes a whole merged event
+sequence offline; ``predict``/``update``/``initialise`` are what :class:`OnlineObserver` calls
+step by step, so offline and online share one implementation.
+
+Parameter vector ``params`` (float64, length ``N_PARAMS``)::
+
+    0 r_x   deformation measurement variance [m²]
+    1 r_f   force measurement variance [N²]
+    2 q_x   ν_x density [N²/s]          3 q_K  ν_K density [(N/m)²/s]
+    4 q_D   ν_D density [(N·s/m)²/s]    5 q_f  ν_f density [N²/s]
+    6 K0    initial stiffness [N/m]     7 D0   initial damping [N·s/m]
+    8 sK0   initial stiffness std       9 sD0  initial damping std
+    10 K_min  11 D_min  projection bounds
+    12 sB0  initial std of the rest-position offset b [m] (0: rest position fixed, the paper's 4 states)
+    13 q_B  random-walk density of b [m²/s]
+
+The state carries a fifth component ``b``, the offset of the true rest position from the one
+:mod:`deftrack_cli.contact` located, so that the position measurement is ``y = Δx_e + b``: the rest
+position is refined over the whole contact instead of only its first stretch.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+N_PARAMS = 14
+N = 5
+EVENT_POSE = 0
+EVENT_WRENCH = 1
+RESTART_NONE = 0
+RESTART_CONTACT = 1
+RESTART_BREAKDOWN = 2
+_SERIES_LIMIT = 0.1
+_SERIES_TERMS = 14
+
+
+@njit(cache=True)
+def phi_integrals(a0: float, dt: float) -> tuple[float, float, float]:  # pragma: no cover - compiled
+    """φ(dt), ∫φ, ∫φ² for φ(t) = (e^{a0 t} - 1)/a0 (see the reference)."""
+    x = a0 * dt
+    if abs(x) < _SERIES_LIMIT:
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        power = 1.0
+        f1 = 1.0  # (m+1)!
+        f2 = 2.0  # (m+2)!
+        f3 = 6.0  # (m+3)!
+        p2 = 4.0  # 2^(m+2)
+        for m in range(_SERIES_TERMS):
+            s0 += power / f1
+            s1 += power / f2
+            s2 += power * (p2 - 2.0) / f3
+            power *= x
+            f1 *= m + 2
+            f2 *= m + 3
+            f3 *= m + 4
+            p2 *= 2.0
+        return s0 * dt, s1 * dt * dt, s2 * dt * dt * dt
+    e1 = math.expm1(x)
+    e2 = math.expm1(2.0 * x)
+    return (e1 / x) * dt, (e1 - x) / (x * x) * dt * dt, (0.5 * e2 - 2.0 * e1 + x) / (x * x * x) * dt * dt * dt
+
+
+@njit(cache=True)
+def predict(state: Any, cov: Any, dt: float, params: Any) -> None:  # pragma: no cover - compiled
+    """In place: state by the exact solution of (8), covariance by (13) without measurement term."""
+    if dt <= 0.0:
+        return
+    dx = state[0]
+    k = state[1]
+    d = state[2]
+    f = state[3]
+    a = np.zeros(N)
+    a[0] = -k / d
+    a[1] = -dx / d
+    a[2] = (k * dx - f) / (d * d)
+    a[3] = 1.0 / d
+    phi, i1, i2 = phi_integrals(a[0], dt)
+    rate = (f - k * dx) / d
+    state[0] = dx + rate * phi
+    q = np.empty(N)
+    q[0] = params[2] / (d * d)
+    q[1] = params[3]
+    q[2] = params[4]
+    q[3] = params[5]
+    q[4] = params[13]
+    # Φ P Φᵀ with Φ = I + e0 aᵀ φ
+    v = np.zeros(N)
+    for i in range(N):
+        for j in range(N):
+            v[i] += cov[i, j] * a[j]
+    av = 0.0
+    for j in range(N):
+        av += a[j] * v[j]
+    for j in range(N):
+        cov[0, j] += phi * v[j]
+    for i in range(N):
+        cov[i, 0] += phi * v[i]
+    cov[0, 0] += phi * phi * av
+    # Q_d = Q_c dt + (A Q_c + Q_c Aᵀ) ∫φ + A Q_c Aᵀ ∫φ²
+    aqa = 0.0
+    for j in range(N):
+        aqa += a[j] * a[j] * q[j]
+        cov[j, j] += q[j] * dt
+        cov[0, j] += i1 * a[j] * q[j]
+        cov[j, 0] += i1 * a[j] * q[j]
+    cov[0, 0] += i2 * aqa
+    for i in range(N):
+        for j in range(i + 1, N):
+            m = 0.5 * (cov[i, j] + cov[j, i])
+            cov[i, j] = m
+            cov[j, i] = m
+
+
+@njit(cache=True)
+def update(state: Any, cov: Any, z: float, index: int, variance: float) -> float:  # pragma: no cover
+    """In place scalar Joseph-form update; ``index`` 0: position (y = Δx_e + b), 3: force. Returns the NIS."""
+    h = np.zeros(N)
+    h[index] = 1.0
+    if index == 0:
+        h[4] = 1.0
+    innovation = z - state[index]
+    if index == 0:
+        innovation -= state[4]
+    ph = np.zeros(N)  # P h
+    for i in range(N):
+        for j in range(N):
+            ph[i] += cov[i, j] * h[j]
+    s = variance
+    for i in range(N):
+        s += h[i] * ph[i]
+    g = np.empty(N)
+    for i in range(N):
+        g[i] = ph[i] / s
+    for i in range(N):
+        state[i] += g[i] * innovation
+    m = np.empty((N, N))  # (I - g hᵀ) P
+    for i in range(N):
+        for j in range(N):
+            m[i, j] = cov[i, j] - g[i] * ph[j]
+    mh = np.zeros(N)
+    for i in range(N):
+        for j in range(N):
+            mh[i] += m[i, j] * h[j]
+    for i in range(N):
+        for j in range(N):
+            cov[i, j] = m[i, j] - mh[i] * g[j] + variance * g[i] * g[j]
+    for i in range(N):
+        for j in range(i + 1, N):
+            mm = 0.5 * (cov[i, j] + cov[j, i])
+            cov[i, j] = mm
+            cov[j, i] = mm
+    nis: float = innovation * innovation / s
+    return nis
+
+
+@njit(cache=True)
+def project(state: Any, params: Any) -> None:  # pragma: no cover - compiled
+    """Keep K_e and D_e above their bounds."""
+    if state[1] < params[10]:
+        state[1] = params[10]
+    if state[2] < params[11]:
+        state[2] = params[11]
+
+
+@njit(cache=True)
+def healthy(state: Any, cov: Any) -> bool:  # pragma: no cover - compiled
+    """Finite state and covariance, positive variances (the offset b may be fixed: variance 0)."""
+    for i in range(N):
+        if not math.isfinite(state[i]) or not cov[i, i] >= 0.0 or (i < 4 and not cov[i, i] > 0.0):
+            return False
+        for j in range(N):
+            if not math.isfinite(cov[i, j]):
+                return False
+    return True
+
+
+@njit(cache=True)
+def initialise(state: Any, cov: Any, deformation: float, force: float, params: Any) -> None:  # pragma: no cover
+    """Start the filter at contact from the latest deformation and force samples (b = 0)."""
+    state[0] = deformation
+    state[1] = params[6]
+    state[2] = params[7]
+    state[3] = force
+    state[4] = 0.0
+    for i in range(N):
+        for j in range(N):
+            cov[i, j] = 0.0
+    cov[0, 0] = params[0]
+    cov[1, 1] = params[8] * params[8]
+    cov[2, 2] = params[9] * params[9]
+    cov[3, 3] = params[1]
+    cov[4, 4] = params[12] * params[12]
+
+
+@njit(cache=True)
+def run_axis(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, n_pose: int,
+             params: Any) -> tuple[Any, Any, Any, Any]:  # pragma: no cover - compiled
+    """Run one axis over a merged, time-ordered event sequence.
+
+    Parameters
+    ----------
+    t_ns : (M,) int64, non-decreasing
+    kind : (M,) int8, EVENT_POSE (z is a deformation, m) or EVENT_WRENCH (z is a force, N)
+    z : (M,) float64
+    active : (M,) bool, True inside contact; a False->True edge (re)starts the filter
+    pose_row : (M,) int64, row of the pose output written after a pose event (-1 otherwise)
+    params : (N_PARAMS,) float64
+
+    Returns
+    -------
+    states : (n_pose, 5) posterior state [Δx_e, K_e, D_e, f, b] after each pose sample, NaN when inactive
+    variances : (n_pose, 5) diagonal of P
+    nis : (M,) NaN where no update was made
+    restarts : (M,) int8 RESTART_* codes
+    """
+    m_events = t_ns.shape[0]
+    states = np.full((n_pose, N), np.nan)
+    variances = np.full((n_pose, N), np.nan)
+    nis = np.full(m_events, np.nan)
+    restarts = np.zeros(m_events, dtype=np.int8)
+    state = np.zeros(N)
+    cov = np.zeros((N, N))
+    running = False
+    have_x = False
+    have_f = False
+    last_x = 0.0
+    last_f = 0.0
+    t_prev = 0
+    for i in range(m_events):
+        is_pose = kind[i] == EVENT_POSE
+        if is_pose:
+            last_x = z[i]
+            have_x = True
+        else:
+            last_f = z[i]
+            have_f = True
+        if not active[i]:
+            running = False
+            continue
+        if not running:
+            if have_x and have_f:
+                initialise(state, cov, last_x, last_f, params)
+                running = True
+                t_prev = t_ns[i]
+                restarts[i] = RESTART_CONTACT
+        else:
+            predict(state, cov, (t_ns[i] - t_prev) * 1e-9, params)
+            t_prev = t_ns[i]
+            if is_pose:
+                nis[i] = update(state, cov, z[i], 0, params[0])
+            else:
+                nis[i] = update(state, cov, z[i], 3, params[1])
+            project(state, params)
+            if not healthy(state, cov):
+                initialise(state, cov, last_x, last_f, params)
+                restarts[i] = RESTART_BREAKDOWN
+                nis[i] = np.nan
+        if running and is_pose and pose_row[i] >= 0:
+            r = pose_row[i]
+            for j in range(N):
+                states[r, j] = state[j]
+                variances[r, j] = cov[j, j]
+    return states, variances, nis, restarts
