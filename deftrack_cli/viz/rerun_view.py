@@ -157,14 +157,17 @@ def connect_viewer(url: str) -> str:
     return url
 
 
-def spawn_viewer(port: int = DEFAULT_VIEWER_PORT) -> str:
+def spawn_viewer(port: int | None = None) -> str:
     """Start the Rerun viewer (or reuse one already listening on ``port``); return its URL.
+
+    ``port`` defaults to DEFAULT_VIEWER_PORT (9876, the port rerun's own spawn uses).
 
     Raises
     ------
     ViewerError
         No display, no ``rerun`` executable, or the viewer did not come up within SPAWN_TIMEOUT_S.
     """
+    port = DEFAULT_VIEWER_PORT if port is None else port
     url = f"rerun+http://127.0.0.1:{port}/proxy"
     if _listening("127.0.0.1", port, 0.2) is None:
         return url  # a viewer is already running there: use it, as rerun's own spawn does
@@ -200,7 +203,7 @@ def open_recording(
     connect_url: str | None = None,
     *,
     force: bool = False,
-    spawn_port: int = DEFAULT_VIEWER_PORT,
+    spawn_port: int | None = None,
     recording_id: str | None = None,
 ) -> Recording:
     """Open a recording that goes to an ``.rrd`` file and/or a viewer, with the Fig. 8 blueprint.
@@ -217,6 +220,10 @@ def open_recording(
         Stream to a running viewer (``--connect``).
     force : bool
         Overwrite an existing ``rrd_path``.
+    spawn_port : int or None
+        Port of the spawned viewer, DEFAULT_VIEWER_PORT when None.
+    recording_id : str or None
+        Rerun recording id, random when None.
 
     Raises
     ------

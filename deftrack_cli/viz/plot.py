@@ -1,0 +1,183 @@
+"""Static figure laid out like the paper's Fig. 8 (matplotlib, Agg backend, imported lazily).
+
+Four stacked panels sharing the time axis: (1) commanded (dotted) vs measured (solid) TCP
+position, (2) desired (dotted) vs obtained (solid) environment deformation, (3) desired
+(dotted) vs measured (solid) interaction force, (4) estimated stiffness with its ±2σ band and
+the ground truth when the log has it.  Task phases A-D shade the background in the colours the
+Rerun recording uses.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from deftrack_cli.errors import OutputError
+from deftrack_cli.model import Run
+from deftrack_cli.viz import AXIS_COLORS, AXIS_NAMES, PhaseLike, hex_color, phase_color
+from deftrack_cli.viz.series import PANELS, Series, decimation_stride, fig8_series
+
+PLOT_SUFFIXES = (".png", ".svg", ".pdf")
+PLOT_PANELS = ("position", "deformation", "force", "stiffness")
+MAX_POINTS_PER_LINE = 20_000  # more is invisible at figure resolution and slows the vector formats
+FIGURE_SIZE_IN = (9.0, 10.0)
+DPI = 150
+
+_LINESTYLE: dict[str, Any] = {"actual": "-", "target": ":", "truth": "--"}
+
+
+def check_plot_path(path: str | Path, *, force: bool = False) -> Path:
+    """Validate a ``--plot`` target before any work: known suffix, folder exists, no overwrite.
+
+    Raises
+    ------
+    OutputError
+        Unknown suffix, missing folder, or the file exists and ``force`` is False.
+    """
+    path = Path(path)
+    if path.suffix.lower() not in PLOT_SUFFIXES:
+        raise OutputError(f"{path}: cannot tell the plot format from the extension {path.suffix!r}; "
+                          f"use {', '.join(PLOT_SUFFIXES)}")
+    if path.exists() and not force:
+        raise OutputError(f"{path}: already exists; pass --force to overwrite it")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise OutputError(f"{path}: the folder {parent} does not exist")
+    return path
+
+
+def _time_s(t_ns: Any, start_ns: int) -> Any:
+    return (np.asarray(t_ns, dtype=np.int64) - np.int64(start_ns)) * 1e-9
+
+
+def _draw_series(ax: Any, series: Series, start_ns: int) -> None:
+    stride = decimation_stride(series.t_ns, np.inf, MAX_POINTS_PER_LINE)
+    t_s = _time_s(series.t_ns[::stride], start_ns)
+    values = series.values[::stride]
+    for i, axis in enumerate(AXIS_NAMES):
+        column = values[:, i]
+        if not np.isfinite(column).any():
+            continue
+        color = hex_color(AXIS_COLORS[axis])
+        label = f"{axis} {series.name}"
+        if series.kind == "truth":
+            ax.plot(t_s, column, linestyle="--", color="0.15", linewidth=1.0, label=label)
+        else:
+            ax.plot(t_s, column, linestyle=_LINESTYLE[series.kind], color=color,
+                    linewidth=1.4 if series.kind == "actual" else 1.2, label=label)
+
+
+def _draw_band(ax: Any, upper: Series, lower: Series, start_ns: int) -> None:
+    stride = decimation_stride(upper.t_ns, np.inf, MAX_POINTS_PER_LINE)
+    t_s = _time_s(upper.t_ns[::stride], start_ns)
+    for i, axis in enumerate(AXIS_NAMES):
+        hi, lo = upper.values[::stride, i], lower.values[::stride, i]
+        if np.isfinite(hi).any():
+            ax.fill_between(t_s, lo, hi, color=hex_color(AXIS_COLORS[axis]), alpha=0.18, linewidth=0,
+                            label=f"{axis} ±2σ")
+
+
+def _shade_phases(strip: Any, axes: Sequence[Any], phases: Sequence[PhaseLike], start_ns: int) -> None:
+    """Light phase shading on every panel and a labelled colour bar on the strip above them."""
+    for p in phases:
+        t0, t1 = (int(p.start_ns) - start_ns) * 1e-9, (int(p.end_ns) - start_ns) * 1e-9
+        color = hex_color(phase_color(p.phase))
+        for ax in axes:
+            ax.axvspan(t0, t1, color=color, alpha=0.13, linewidth=0, zorder=0)
+        strip.axvspan(t0, t1, color=color, alpha=0.85, linewidth=0)
+        strip.text((t0 + t1) / 2, 0.5, p.phase, transform=strip.get_xaxis_transform(), ha="center",
+                   va="center", fontsize=9, fontweight="bold", color="white", clip_on=True)
+
+
+def _legend(ax: Any, mine: Sequence[Series]) -> None:
+    """Colour = axis, line style = role: one entry each instead of one per line."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles: list[Any] = []
+    for axis in AXIS_NAMES:
+        if any(np.isfinite(s.values[:, AXIS_NAMES.index(axis)]).any() for s in mine):
+            handles.append(Line2D([], [], color=hex_color(AXIS_COLORS[axis]), linewidth=1.4, label=axis))
+    for s in mine:
+        if s.kind == "band":
+            if s.name == "plus_2sigma":
+                handles.append(Patch(color="0.6", alpha=0.35, label="±2σ"))
+        elif s.kind == "truth":
+            handles.append(Line2D([], [], color="0.15", linestyle="--", linewidth=1.0, label="truth"))
+        else:
+            handles.append(Line2D([], [], color="0.3", linestyle=_LINESTYLE[s.kind], linewidth=1.2, label=s.name))
+    ax.legend(handles=handles, fontsize=7, ncols=len(handles), loc="upper right", framealpha=0.75,
+              handlelength=1.8, columnspacing=1.0)
+
+
+def plot_fig8(run: Run, table: Any | None, phases: Sequence[PhaseLike], path: str | Path, *,
+              force: bool = False, title: str | None = None) -> Path:
+    """Draw the four Fig. 8 panels and write them to ``path`` (.png, .svg or .pdf) atomically.
+
+    Parameters
+    ----------
+    run : Run
+        POSE, CMD_POSE, WRENCH and TRUTH_STIFFNESS are drawn when present.
+    table : pandas.DataFrame or None
+        Per-pose-sample analysis table (``stamp_ns`` and the ``*_{x,y,z}_*`` columns).
+    phases : sequence of PhaseLike
+        Intervals shading the background.
+    path : path
+        Output file; its suffix chooses the format.
+    force : bool
+        Overwrite an existing file.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    OutputError
+        Bad suffix, missing folder, existing file without ``force``.
+    """
+    from deftrack_cli.io.atomic import atomic_output
+
+    path = check_plot_path(path, force=force)
+    from matplotlib.figure import Figure  # rendered by the Agg canvas: no pyplot, no GUI backend
+
+    start_ns = run.start_ns
+    series = fig8_series(run, table)
+    by_panel: dict[str, list[Series]] = {p: [s for s in series if s.panel == p] for p in PLOT_PANELS}
+
+    # Figure() directly (not pyplot): no global state, nothing left open, safe in threads.
+    fig = Figure(figsize=FIGURE_SIZE_IN, dpi=DPI, layout="constrained")
+    strip, *axes = fig.subplots(len(PLOT_PANELS) + 1, 1, sharex=True,
+                                gridspec_kw={"height_ratios": [0.12] + [1.0] * len(PLOT_PANELS)})
+    strip.set_yticks([])
+    strip.set_ylabel("phase", rotation=0, ha="right", va="center", fontsize=8)
+    for ax, panel in zip(axes, PLOT_PANELS, strict=True):
+        mine = by_panel[panel]
+        bands = {s.name: s for s in mine if s.kind == "band"}
+        if "plus_2sigma" in bands and "minus_2sigma" in bands:
+            _draw_band(ax, bands["plus_2sigma"], bands["minus_2sigma"], start_ns)
+        for s in mine:
+            if s.kind != "band":
+                _draw_series(ax, s, start_ns)
+        name, unit = PANELS[panel]
+        ax.set_ylabel(f"{panel} [{unit}]")
+        ax.set_title(name, fontsize=9, loc="left")
+        ax.grid(True, linewidth=0.4, alpha=0.5)
+        if ax.lines or ax.collections:
+            _legend(ax, mine)
+        else:
+            ax.text(0.5, 0.5, "not in this log / not estimated", transform=ax.transAxes, ha="center",
+                    va="center", color="0.5", fontsize=9)
+    _shade_phases(strip, axes, phases, start_ns)
+    if not phases:
+        strip.set_visible(False)
+    axes[-1].set_xlabel("time since start [s]")
+    fig.suptitle(title or f"{Path(run.source).name}: deformation tracking (cf. paper Fig. 8)", fontsize=11)
+
+    with atomic_output(path, force=force) as tmp:
+        fig.savefig(tmp, format=path.suffix.lower().lstrip("."))
+    return path

@@ -1,0 +1,270 @@
+"""Rerun output: write an .rrd, read it back with rerun.chunk.RrdReader, compare with the run."""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pytest
+from test_viz_data import T0_NS, make_phases, make_run, make_table
+
+from deftrack_cli.errors import ConfigError, OutputError, ViewerError
+from deftrack_cli.model import Role
+from deftrack_cli.viz import PHASE_COLORS
+from deftrack_cli.viz import rerun_view as rv
+
+REST = np.array([0.5, 0.1, 0.3])
+NORMAL = np.array([0.0, 0.0, -1.0])
+
+
+def unused_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def read_back(path: Path) -> tuple[dict[str, dict[str, Any]], dict[str, list[Any]], Any]:
+    """Temporal columns per entity (concatenated over chunks), static record batches, the reader."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(path)
+    temporal: dict[str, dict[str, list[Any]]] = {}
+    static: dict[str, list[Any]] = {}
+    for chunk in reader.stream().to_chunks():
+        batch = chunk.to_record_batch()
+        if chunk.is_static:
+            static.setdefault(chunk.entity_path, []).append(batch)
+            continue
+        columns = temporal.setdefault(chunk.entity_path, {})
+        for name in batch.schema.names:
+            if name != "rerun.controls.RowId":
+                columns.setdefault(name, []).append(batch.column(name))
+    merged = {e: {n: pa.concat_arrays(parts) for n, parts in cols.items()} for e, cols in temporal.items()}
+    return merged, static, reader
+
+
+def stamps_ns(column: Any) -> Any:
+    return np.asarray(column.cast(pa.int64()), dtype=np.int64)
+
+
+def scalars(column: Any, width: int) -> Any:
+    return np.asarray(column.flatten(), dtype=np.float64).reshape(-1, width)
+
+
+def vectors(column: Any) -> Any:
+    return np.asarray(column.flatten().flatten(), dtype=np.float64).reshape(len(column), -1)
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, Any, Any, dict[str, int], Path]:
+    run = make_run(4.0, 1000.0)
+    table = make_table(run)
+    phases = make_phases(run)
+    path = tmp_path_factory.mktemp("rrd") / "run.rrd"
+    recording = rv.open_recording("deftrack-test", path)
+    counts = dict(rv.log_run(recording, run, table, phases, rest_position_m=REST, normal=NORMAL))
+    assert rv.close_recording(recording) == path
+    return run, table, phases, counts, path
+
+
+def test_rrd_has_every_entity_and_a_blueprint(written: Any) -> None:
+    _run, _table, _phases, counts, path = written
+    temporal, static, reader = read_back(path)
+    assert len(reader.recordings()) == 1
+    assert reader.recordings()[0].application_id == "deftrack-test"
+    assert len(reader.blueprints()) == 1  # the default Fig. 8 layout travels with the file
+    expected = {"/world/tcp", "/world/cmd", "/world/force", "/phases", "/plots/phase/truth",
+                *(f"/plots/phase/{p}" for p in "ABCD"),
+                *(f"/plots/{p}/{n}" for p, n in [
+                    ("position", "measured"), ("position", "commanded"), ("deformation", "desired"),
+                    ("deformation", "obtained"), ("force", "desired"), ("force", "measured"),
+                    ("stiffness", "estimate"), ("stiffness", "plus_2sigma"), ("stiffness", "minus_2sigma"),
+                    ("stiffness", "truth"), ("damping", "estimate"), ("damping", "truth")])}
+    assert set(temporal) == expected
+    assert {f"/{e}" for e in counts} == expected
+    for entity in ("/world/tcp_path", "/world/cmd_path", "/world/environment/rest",
+                   "/world/environment/surface", "/world/environment/normal", "/world"):
+        assert entity in static
+    for entity, columns in temporal.items():
+        assert set(columns) >= {"log_time", "time"}, entity
+        assert len(columns["log_time"]) == counts[entity.lstrip("/")], entity
+
+
+def test_time_series_values_and_both_timelines_match_the_run(written: Any) -> None:
+    run, table, _phases, _counts, path = written
+    temporal, _static, _reader = read_back(path)
+    pose = run.get(Role.POSE)
+    measured = temporal["/plots/position/measured"]
+    assert len(measured["log_time"]) == len(pose)  # below SERIES_MAX_ROWS: every sample
+    np.testing.assert_array_equal(stamps_ns(measured["log_time"]), pose.t_ns)  # ns exact, sub-ms digits kept
+    assert stamps_ns(measured["log_time"])[0] == T0_NS
+    np.testing.assert_array_equal(stamps_ns(measured["time"]), pose.t_ns - run.start_ns)
+    np.testing.assert_array_equal(scalars(measured["Scalars:scalars"], 3), pose.position_m)
+
+    force = temporal["/plots/force/measured"]
+    np.testing.assert_array_equal(stamps_ns(force["log_time"]), run.wrench.t_ns)
+    np.testing.assert_array_equal(scalars(force["Scalars:scalars"], 3), run.wrench.force_n)
+
+    k = table[["stiffness_x_n_per_m", "stiffness_y_n_per_m", "stiffness_z_n_per_m"]].to_numpy()
+    sd = table[["stiffness_std_x_n_per_m", "stiffness_std_y_n_per_m", "stiffness_std_z_n_per_m"]].to_numpy()
+    est = scalars(temporal["/plots/stiffness/estimate"]["Scalars:scalars"], 3)
+    np.testing.assert_array_equal(est, k)  # NaN where not estimated survives the trip
+    upper = scalars(temporal["/plots/stiffness/plus_2sigma"]["Scalars:scalars"], 3)
+    np.testing.assert_allclose(upper, k + 2 * sd)
+    truth = run.get(Role.TRUTH_STIFFNESS)
+    np.testing.assert_array_equal(scalars(temporal["/plots/stiffness/truth"]["Scalars:scalars"], 3),
+                                  truth.values)
+    desired = scalars(temporal["/plots/deformation/desired"]["Scalars:scalars"], 3)
+    contact = np.isfinite(k[:, 2])
+    np.testing.assert_allclose(desired[contact, 2], 0.004)  # eq. (1): f_d / K̂
+
+
+def test_3d_pose_and_force_are_decimated_for_the_scene_only(written: Any) -> None:
+    run, _table, _phases, counts, path = written
+    temporal, static, _reader = read_back(path)
+    pose = run.get(Role.POSE)
+    stride = math.ceil(1000.0 / rv.SCENE_MAX_RATE_HZ)
+    tcp = temporal["/world/tcp"]
+    np.testing.assert_array_equal(stamps_ns(tcp["log_time"]), pose.t_ns[::stride])
+    # rerun keeps 3D geometry in float32 (0.1 µm at 1 m); time series stay float64
+    np.testing.assert_allclose(vectors(tcp["Transform3D:translation"]), pose.position_m[::stride], atol=1e-7)
+    np.testing.assert_allclose(vectors(tcp["Transform3D:quaternion"]), pose.quaternion_xyzw[::stride], atol=1e-7)
+    arrows = temporal["/world/force"]
+    assert counts["world/force"] == len(run.wrench.t_ns[::stride])
+    origins = vectors(arrows["Arrows3D:origins"])
+    np.testing.assert_allclose(origins[:, :2], pose.position_m[::stride, :2], atol=1e-4)  # at the TCP
+    direction = vectors(arrows["Arrows3D:vectors"])
+    f = run.wrench.force_n[::stride]
+    big = np.linalg.norm(f, axis=1) > 1.0
+    np.testing.assert_allclose(direction[big] / np.linalg.norm(direction[big], axis=1)[:, None],
+                               f[big] / np.linalg.norm(f[big], axis=1)[:, None], atol=1e-6)
+    rest = static["/world/environment/rest"][0].column("Points3D:positions")
+    np.testing.assert_allclose(vectors(rest)[0], REST, atol=1e-7)
+    path_batch = static["/world/tcp_path"][0]
+    strip = np.asarray(path_batch.column("LineStrips3D:strips").flatten().flatten().flatten()).reshape(-1, 3)
+    np.testing.assert_allclose(strip[0], pose.position_m[0], atol=1e-7)
+    np.testing.assert_allclose(strip[-1], pose.position_m[-1], atol=1e-7)
+
+
+def test_phase_boundaries_are_text_log_entries_with_evidence_and_colours(written: Any) -> None:
+    _run, _table, phases, _counts, path = written
+    temporal, _static, _reader = read_back(path)
+    log = temporal["/phases"]
+    np.testing.assert_array_equal(stamps_ns(log["log_time"]), [p.start_ns for p in phases])
+    texts = log["TextLog:text"].flatten().to_pylist()
+    for p, text in zip(phases, texts, strict=True):
+        assert text.startswith(f"phase {p.phase} ") and p.evidence in text
+    colors = np.asarray(log["TextLog:color"].flatten(), dtype=np.uint32)
+    for p, rgba in zip(phases, colors, strict=True):
+        r, g, b = PHASE_COLORS[p.phase]
+        assert int(rgba) == (r << 24) | (g << 16) | (b << 8) | 0xFF
+    lane = temporal["/plots/phase/C"]
+    values = scalars(lane["Scalars:scalars"], 1)[:, 0]
+    assert values[0] == values[1] == 2.0 and math.isnan(values[2])
+    truth = temporal["/plots/phase/truth"]
+    assert scalars(truth["Scalars:scalars"], 1)[:, 0].tolist() == [0.0, 1.0, 2.0, 3.0, 3.0]
+
+
+def test_long_series_are_decimated_with_exact_stamps(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(rv, "SERIES_MAX_ROWS", 700)
+    run = make_run(2.0, 1000.0, truth=False, cmd=False)
+    path = tmp_path / "dec.rrd"
+    recording = rv.open_recording("deftrack-test", path)
+    counts = rv.log_run(recording, run)  # no table, no phases: measured pose and force only
+    rv.close_recording(recording)
+    temporal, _static, _reader = read_back(path)
+    assert set(temporal) == {"/world/tcp", "/world/force", "/plots/position/measured", "/plots/force/measured"}
+    measured = temporal["/plots/position/measured"]
+    np.testing.assert_array_equal(stamps_ns(measured["log_time"]), run.pose.t_ns[::3])
+    assert counts["plots/position/measured"] == len(run.pose.t_ns[::3])
+
+
+def test_rrd_is_atomic_and_refuses_to_overwrite(tmp_path: Path) -> None:
+    path = tmp_path / "out.rrd"
+    path.write_bytes(b"old")
+    with pytest.raises(OutputError, match="already exists; pass --force"):
+        rv.open_recording("deftrack-test", path)
+    recording = rv.open_recording("deftrack-test", path, force=True)
+    rv.log_run(recording, make_run(0.5))
+    assert path.read_bytes() == b"old"  # nothing replaces it before close
+    rv.close_recording(recording, discard=True)
+    assert path.read_bytes() == b"old"
+    assert sorted(os.listdir(tmp_path)) == ["out.rrd"]  # the temporary sibling is gone
+    recording = rv.open_recording("deftrack-test", path, force=True)
+    rv.log_run(recording, make_run(0.5))
+    rv.close_recording(recording)
+    assert path.read_bytes()[:4] != b"old" and sorted(os.listdir(tmp_path)) == ["out.rrd"]
+    with pytest.raises(OutputError, match="does not exist"):
+        rv.open_recording("deftrack-test", tmp_path / "missing" / "x.rrd")
+
+
+def test_connect_without_a_viewer_is_one_sentence(tmp_path: Path) -> None:
+    url = f"rerun+http://127.0.0.1:{unused_port()}/proxy"
+    with pytest.raises(ViewerError, match="no Rerun viewer is reachable at") as info:
+        rv.open_recording("deftrack-test", connect_url=url)
+    assert "\n" not in str(info.value) and url in str(info.value)
+    # with --rrd the file is still written and the problem is kept for the caller to report
+    path = tmp_path / "still.rrd"
+    recording = rv.open_recording("deftrack-test", path, connect_url=url)
+    assert isinstance(recording.viewer_error, ViewerError)
+    rv.log_run(recording, make_run(0.5))
+    rv.close_recording(recording)
+    temporal, _static, _reader = read_back(path)
+    assert "/plots/position/measured" in temporal
+
+
+@pytest.mark.parametrize("url", ["http://127.0.0.1:9876/proxy", "rerun+http://127.0.0.1:9876/", "nonsense",
+                                 "rerun+http://127.0.0.1:99999/proxy"])
+def test_malformed_connect_url_is_a_config_error(url: str) -> None:
+    with pytest.raises(ConfigError, match="--connect"):
+        rv.open_recording("deftrack-test", connect_url=url)
+
+
+def test_spawn_without_display_is_one_sentence(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(sys, "platform", "linux")
+    with pytest.raises(ViewerError, match="there is no display"):
+        rv.open_recording("deftrack-test", spawn=True, spawn_port=unused_port())
+
+
+def test_spawn_with_a_viewer_that_dies_is_reported(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("DISPLAY", ":99")
+    monkeypatch.setattr(rv, "viewer_executable", lambda: None)
+    with pytest.raises(ViewerError, match="not installed"):
+        rv.open_recording("deftrack-test", spawn=True, spawn_port=unused_port())
+    false = "/bin/false" if Path("/bin/false").exists() else "/usr/bin/false"
+    monkeypatch.setattr(rv, "viewer_executable", lambda: false)
+    with pytest.raises(ViewerError, match="exited at start with code 1"):
+        rv.open_recording("deftrack-test", spawn=True, spawn_port=unused_port())
+
+
+def test_connect_streams_to_a_listening_server(tmp_path: Path) -> None:
+    import rerun as rr
+
+    server = rr.RecordingStream("deftrack-test-server")
+    url = server.serve_grpc(grpc_port=unused_port())
+    try:
+        recording = rv.open_recording("deftrack-test", tmp_path / "both.rrd", connect_url=url)
+        assert recording.viewer_error is None and recording.viewer_url == url
+        rv.log_run(recording, make_run(0.5))
+        assert rv.close_recording(recording) == tmp_path / "both.rrd"
+        assert recording.viewer_error is None
+    finally:
+        server.disconnect()
+    temporal, _static, _reader = read_back(tmp_path / "both.rrd")
+    assert "/world/tcp" in temporal
+
+
+def test_rerun_is_imported_by_no_other_module() -> None:
+    root = Path(rv.__file__).resolve().parents[1]
+    importers = sorted(str(p.relative_to(root)) for p in root.rglob("*.py")
+                       if "import rerun" in p.read_text(encoding="utf-8")
+                       or "from rerun" in p.read_text(encoding="utf-8"))
+    assert importers == ["viz/rerun_view.py"]
