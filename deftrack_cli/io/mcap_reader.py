@@ -45,9 +45,6 @@ def read_mcap(path: Path, options: ReadOptions) -> Run:
         notes.append(lost)
     if profile:
         notes.append(f"MCAP profile {profile!r}")
-    if not topics and lost:
-        raise LogError(f"reading {path}: the MCAP file is truncated or corrupted before its first message "
-                       f"({lost.split(': ', 1)[-1]})")
     with decoding(path):
         return build_run(str(path), "mcap", time_ordered(list(topics.values())), options, metadata, notes)
 
@@ -121,12 +118,13 @@ def _collect(path: Path, size: int) -> tuple[dict[str, TopicData], dict[str, str
                 elif isinstance(record, Header):
                     profile = record.profile
         except Exception as err:  # truncated or corrupted: keep what was read
-            read_bytes = handle.tell()
             n = sum(len(t.log_ns) for t in by_topic.values())
-            if n == 0 and not by_topic:
-                raise LogError(f"reading {path}: not a readable MCAP file ({_brief(err)})") from err
-            lost = (f"the MCAP file is truncated or corrupted ({_brief(err)}): {n} messages read from the first "
-                    f"{read_bytes} of {size} bytes, the rest is lost")
+            if n == 0:
+                raise LogError(f"reading {path}: the MCAP file is truncated or corrupted before its first complete "
+                               f"chunk ({_brief(err)}, {size} bytes); nothing could be recovered") \
+                    from err
+            lost = (f"the MCAP file of {size} bytes is truncated or corrupted ({_brief(err)}): the {n} messages "
+                    f"of its complete chunks were read, the rest is lost")
     return by_topic, metadata, profile, lost
 
 

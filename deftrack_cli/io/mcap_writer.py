@@ -17,7 +17,8 @@ def write_mcap(run: Run, path: Path) -> None:
     topics = encode_run(run, "cdr")
     store = ros_codec.typestore("cdr")
     with library_errors(path, "writing MCAP"), Path(path).open("wb") as handle:
-        writer = Writer(handle, compression=CompressionType.ZSTD, chunk_size=4 * 1024 * 1024)
+        # 1 MiB chunks: a cut file loses at most the chunk being written
+        writer = Writer(handle, compression=CompressionType.ZSTD, chunk_size=1024 * 1024)
         writer.start(profile="ros2", library="deftrack")
         schema_ids: dict[str, int] = {}
         channel_ids = []
@@ -34,4 +35,4 @@ def write_mcap(run: Run, path: Path) -> None:
             writer.add_message(channel_ids[which], log_time=stamp, data=t.raws[index], publish_time=stamp,
                                sequence=index)
         writer.add_metadata(METADATA_RECORD, output_metadata(run))
-        writer.finish()
+        writer.finish()  # type: ignore[no-untyped-call]
