@@ -222,9 +222,9 @@ def test_extra_numeric_columns_kept_as_other_streams(tmp_path: Path) -> None:
     run = read(write(tmp_path, "time_s,x,y,z,contact_flag,deformed_x_mm,deformed_y_mm,deformed_z_mm,comment\n"
                                "0,0,0,0,1,10,20,30,hello\n1,0,0,0,0,10,20,30,bye\n"))
     others = {s.topic: s for s in run.streams if s.role is Role.OTHER}
-    assert set(others) == {"csv:contact_flag", "csv:deformed_position"}
-    np.testing.assert_allclose(others["csv:deformed_position"].values[0], [0.01, 0.02, 0.03])
-    assert others["csv:deformed_position"].units == ("m", "m", "m")
+    assert set(others) == {"csv:contact_flag", "csv:deformed"}
+    np.testing.assert_allclose(others["csv:deformed"].values[0], [0.01, 0.02, 0.03])
+    assert others["csv:deformed"].units == ("m", "m", "m")
     assert "non-numeric columns ignored: comment" in notes_of(run)
 
 

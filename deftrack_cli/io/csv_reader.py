@@ -775,7 +775,9 @@ def _others(build: _Builder, names: Sequence[str]) -> list[Stream]:
             continue
         col = _classify(name)
         if col.quantity:
-            key = "_".join(x for x in (col.group, col.quantity) if x)
+            # deformed_x_mm -> csv:deformed; objectLeftFx -> csv:object_left_force
+            key = col.group if col.quantity == "position" and col.group else "_".join(
+                x for x in (col.group, col.quantity) if x)
             label = col.axis
         else:
             key, label = col.group or name, "data"
