@@ -1,0 +1,40 @@
+"""``deftrack simulate``: the closed loop of Fig. 2 in pybullet, written as a log with ground truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from deftrack_cli.cli.common import user_errors
+
+
+@user_errors
+def simulate(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output log: .mcap (default format), .bag, .csv or "
+                                      "a folder name (ROS 2 bag).", show_default=False)],
+    scenario: Annotated[str, typer.Option("--scenario", help="press (section III) or assembly (section IV).")
+                        ] = "press",
+    duration: Annotated[float, typer.Option("--duration", help="Simulated time (s).")] = 10.0,
+    seed: Annotated[int, typer.Option("--seed", help="Random seed: same seed, same data.")] = 0,
+    stiffness_profile: Annotated[str | None, typer.Option(
+        "--stiffness-profile", help="K_e(t) in N/m: const:K, step:K0,K1@T1,..., ramp:K0,K1@T1-T2, "
+        "sine:K0,AMP,HZ, operator:SEED, FILE.csv, or per axis x=...;y=...;z=... (default from the sim "
+        "config).")] = None,
+    damping_profile: Annotated[str | None, typer.Option(
+        "--damping-profile", help="D_e(t) in N·s/m, same grammar.")] = None,
+    deformation: Annotated[float | None, typer.Option(
+        "--deformation", help="Desired deformation x_e^d in m (default from the sim config).")] = None,
+    fmt: Annotated[str | None, typer.Option("--format", help="mcap, ros1bag, ros2bag or csv.")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing output.")] = False,
+    config: Annotated[Path | None, typer.Option("--config", help="TOML configuration file.")] = None,
+    gui: Annotated[bool, typer.Option("--gui", help="Show the pybullet window (needs a display).")] = False,
+) -> None:
+    """Simulate a torque-controlled KUKA iiwa pressing on (or assembling into) an environment whose
+    stiffness follows a profile, with the project's observer and control law in the loop."""
+    from deftrack_cli.sim.loop import SimParams, simulate_to_file
+
+    params = SimParams(scenario=scenario, duration_s=duration, seed=seed, stiffness_profile=stiffness_profile,
+                       damping_profile=damping_profile, desired_deformation_m=deformation, gui=gui)
+    typer.echo(simulate_to_file(params, out, fmt, force=force, config_path=config))

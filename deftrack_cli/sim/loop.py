@@ -1,0 +1,512 @@
+"""The closed loop of the paper's Fig. 2 in pybullet: ``simulate(params) -> Run``.
+
+Per 1 ms physics step: the robot's impedance law (eqs. (4)-(5), :mod:`deftrack_cli.sim.robot`),
+the environment's Kelvin-Voigt force (eq. (6)) with the profile's K_e(t), D_e(t), the F/T sensor
+(noise and bias), and the observer update (:class:`deftrack_cli.observer.OnlineObserver`, every
+sample).  Every control period (10 ms) the deformation-tracking law
+(:class:`deftrack_cli.control.ControlLaw`, eqs. (1)-(2)) moves the reference x⁰.  Contact is
+found with :mod:`deftrack_cli.contact`, exactly as ``deftrack estimate`` finds it offline.
+
+Everything is recorded at 1 kHz into a :class:`~deftrack_cli.model.Run` with the canonical
+topics and metadata of docs/architecture.md; the same seed gives the same run.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from deftrack_cli.errors import ConfigError, SimError
+from deftrack_cli.model import (
+    PHASE_LABELS,
+    POSE_COLUMNS,
+    POSE_UNITS,
+    VECTOR_COLUMNS,
+    WRENCH_COLUMNS,
+    WRENCH_UNITS,
+    FloatArray,
+    Role,
+    Run,
+    Stream,
+)
+
+SCENARIOS = ("press", "assembly")
+START_NS = 1_700_000_000 * 1_000_000_000  # a fixed wall-clock origin: same seed, same file
+
+
+def _vec3(value: Any, key: str) -> tuple[float, float, float]:
+    if isinstance(value, int | float):
+        return float(value), float(value), float(value)
+    if isinstance(value, list | tuple) and len(value) == 3 and all(isinstance(v, int | float) for v in value):
+        return float(value[0]), float(value[1]), float(value[2])
+    raise ConfigError(f"[sim] {key} must be a number or a list of three numbers, got {value!r}")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Section ``[sim]`` of the configuration (SI units); see presets/default.toml for each key."""
+
+    dt_s: float = 0.001
+    robot_stiffness_n_per_m: tuple[float, float, float] = (1000.0, 1000.0, 1000.0)
+    robot_damping_ratio: float = 0.9
+    robot_effective_mass_kg: float = 3.0
+    rot_stiffness_nm_per_rad: tuple[float, float, float] = (60.0, 60.0, 60.0)
+    rot_damping_nms_per_rad: tuple[float, float, float] = (0.25, 0.25, 0.25)
+    nullspace_damping_nms_per_rad: float = 0.5
+    model_period_steps: int = 4
+    kp: tuple[float, float, float] = (0.05, 0.05, 0.05)
+    force_noise_n: float = 0.15
+    force_bias_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    torque_noise_nm: float = 0.005
+    position_noise_m: float = 1e-5
+    joint_states_rate_hz: float = 100.0
+    truth_rate_hz: float = 1000.0
+    desired_deformation_m: float = 0.003
+    contact_force_n: float = 1.0
+    approach_speed_m_s: float = 0.02
+    approach_clearance_m: float = 0.02
+    rest_position_jitter_m: float = 0.005
+    press_stiffness_profile: str = "step:1500,3000@3,1000@6"
+    press_damping_profile: str = "const:20"
+    assembly_stiffness_profile: str = "x=operator:1,3000;y=operator:2,3000;z=operator:3,2000"
+    assembly_damping_profile: str = "const:30"
+    hole_uncertainty_m: float = 0.003
+    peg_tilt_rad: float = 0.12
+    search_speed_m_s: float = 0.004
+    search_radius_step_m: float = 0.0015
+    hole_drop_m: float = 0.0015
+    insertion_speed_m_s: float = 0.01
+    insertion_rotation_s: float = 0.5
+    insertion_depth_m: float = 0.008
+    settle_rate_rad_s: float = 0.02
+    settle_time_s: float = 0.2
+
+    @classmethod
+    def from_config(cls, section: Mapping[str, Any]) -> SimConfig:
+        values: dict[str, Any] = {}
+        for f in fields(cls):
+            if f.name not in section:
+                continue
+            value = section[f.name]
+            default: Any = f.default
+            if isinstance(default, tuple):
+                values[f.name] = _vec3(value, f.name)
+            else:
+                values[f.name] = type(default)(value)
+        config = cls(**values)
+        if not 1e-4 <= config.dt_s <= 5e-3:
+            raise ConfigError(f"[sim] dt_s must be between 0.0001 and 0.005 s, got {config.dt_s:g}")
+        if min(config.robot_stiffness_n_per_m) <= 0 or config.robot_damping_ratio < 0:
+            raise ConfigError("[sim] robot_stiffness_n_per_m must be positive and robot_damping_ratio >= 0")
+        if config.force_noise_n < 0 or config.position_noise_m < 0:
+            raise ConfigError("[sim] force_noise_n and position_noise_m must not be negative")
+        return config
+
+    @property
+    def robot_damping_ns_per_m(self) -> tuple[float, float, float]:
+        """Near-critical translational damping 2ζ·sqrt(K·m) [N·s/m]."""
+        m, z = self.robot_effective_mass_kg, self.robot_damping_ratio
+        k = self.robot_stiffness_n_per_m
+        return (2 * z * math.sqrt(k[0] * m), 2 * z * math.sqrt(k[1] * m), 2 * z * math.sqrt(k[2] * m))
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """What ``deftrack simulate`` asks for.
+
+    scenario : "press" or "assembly"
+    duration_s : simulated time [s]
+    seed : random seed (rest position, noise, operator profiles use their own seeds)
+    stiffness_profile, damping_profile : profile strings (None: the scenario's default from [sim])
+    desired_deformation_m : x_e^d [m] (None: [sim] desired_deformation_m)
+    config : effective configuration (None: the built-in defaults)
+    gui : show the pybullet window
+    progress : show a progress bar (None: when stderr is a terminal)
+    """
+
+    scenario: str = "press"
+    duration_s: float = 10.0
+    seed: int = 0
+    stiffness_profile: str | None = None
+    damping_profile: str | None = None
+    desired_deformation_m: float | None = None
+    config: Mapping[str, Any] | None = None
+    gui: bool = False
+    progress: bool | None = None
+    profile_dir: Path | None = None
+    overrides: Mapping[str, Any] = field(default_factory=dict)
+
+
+class Tracker:
+    """The controller side of Fig. 2: contact detection, observer, control law, at their rates.
+
+    It only sees what a real controller sees: the measured pose and the measured force (with
+    noise and bias), as recorded.  It uses the project's own contact detector, observer and
+    control law — the code ``deftrack estimate`` runs offline.
+    """
+
+    def __init__(self, config: Mapping[str, Any], cfg: SimConfig, rec: Recorder,
+                 approach_direction: FloatArray, desired_deformation_m: float) -> None:
+        from deftrack_cli.contact import ContactConfig
+        from deftrack_cli.control import METADATA_KP, METADATA_ROBOT_STIFFNESS, ControlConfig
+        from deftrack_cli.observer import ObserverConfig
+
+        self.cfg = cfg
+        self.rec = rec
+        self.contact_config = ContactConfig.from_config(config.get("contact", {}))
+        self.observer_config = ObserverConfig.from_config(config.get("observer", {}))
+        # The law's K and K_p are the simulated robot's unless [control] sets them explicitly.
+        robot = {METADATA_ROBOT_STIFFNESS: ",".join(f"{v:g}" for v in cfg.robot_stiffness_n_per_m),
+                 METADATA_KP: ",".join(f"{v:g}" for v in cfg.kp)}
+        self.control_config = ControlConfig.resolve(config.get("control", {}), robot, desired_deformation_m)
+        self.period_steps = max(1, round(self.control_config.period_s / cfg.dt_s))
+        self.approach = approach_direction / np.linalg.norm(approach_direction)
+        self.mode = "approach"
+        self.onset_index: int | None = None
+        self.contact_onset_position: FloatArray | None = None
+        self.geometry: Any = None
+        self.observer: Any = None
+        self.law: Any = None
+        self.fed_until = 0
+        self._bias = np.zeros(3)
+        self.notes: list[str] = []
+        self.hold_mask = np.ones(3)
+
+    # -- per step ----------------------------------------------------------------------------
+    def feed(self, i: int) -> None:
+        """Give the observer the samples recorded at step ``i`` (pose and force, 1 kHz)."""
+        if self.observer is None:
+            return
+        rec = self.rec
+        t = int(rec.t_ns[i])
+        self.observer.update_position(t, rec.pose[i, :3])
+        if rec.wrench_valid[i]:
+            self.observer.update_force(t, rec.wrench[i, :3])
+        self.fed_until = i + 1
+        rec.estimate_k[i] = self.observer.stiffness_n_per_m
+
+    def control(self, i: int) -> FloatArray | None:
+        """Reference update Δx⁰ (3,) [m] when a control period is due, else None."""
+        if i % self.period_steps or i == 0:
+            return None
+        if self.mode == "approach":
+            self._detect(i)
+            return None
+        force = self.rec.wrench[i, :3]
+        if self.mode == "seek":
+            # Transient of section III: force tracking (2) with a small f_d along the approach.  The
+            # controller knows its own sensor: the logged force is the force on the tool.
+            from deftrack_cli.control import reference_update
+
+            f_env = -float((force - self._bias) @ self.approach)
+            du = reference_update(np.array([self.cfg.contact_force_n]), np.array([f_env]),
+                                  self.control_config.kp[2:], self.control_config.robot_stiffness_n_per_m[2:])
+            if i - (self.onset_index or 0) >= round(self.contact_config.fit_window_s / self.cfg.dt_s) + 20:
+                self._start_tracking(i)
+            out: FloatArray = float(np.asarray(du).reshape(-1)[0]) * self.approach
+            return out
+        stiffness = np.asarray(self.observer.stiffness_n_per_m, dtype=np.float64)
+        f_env = self.geometry.environment_force_n(force.reshape(1, 3))[0]
+        update = self.law.step(int(self.rec.t_ns[i]), stiffness, f_env, self.geometry.normal)
+        if update is None:
+            return None
+        return np.nan_to_num(np.asarray(update, dtype=np.float64)) * self.hold_mask
+
+    # -- transitions -------------------------------------------------------------------------
+    def _detect(self, i: int) -> None:
+        from deftrack_cli.contact import detect_contacts
+
+        rec = self.rec
+        n = i + 1
+        if n * self.cfg.dt_s < self.contact_config.noise_window_s + 0.05:
+            return  # the detector learns the noise floor from the free-space start
+        intervals = detect_contacts(rec.t_ns[:n], rec.wrench[:n, :3], self.contact_config)
+        if not intervals:
+            return
+        first = intervals[0]
+        self.onset_index = int(np.searchsorted(rec.t_ns[:n], first.start_ns))
+        self.contact_onset_position = rec.pose[self.onset_index, :3].copy()
+        self._interval = first
+        self._bias = np.asarray(first.bias_n, dtype=np.float64)
+        self.mode = "seek"
+        self.notes.append(f"contact detected online: {first.evidence}")
+
+    def _start_tracking(self, i: int) -> None:
+        from deftrack_cli.contact import locate_environment
+        from deftrack_cli.control import ControlLaw
+        from deftrack_cli.observer import OnlineObserver
+
+        rec = self.rec
+        n = i + 1
+        valid = rec.wrench_valid[:n]
+        self.geometry = locate_environment(rec.t_ns[:n], rec.pose[:n, :3], rec.t_ns[:n][valid],
+                                           rec.wrench[:n, :3][valid], self._interval, self.contact_config)
+        self.observer = OnlineObserver(self.observer_config, self.geometry, int(self._interval.start_ns))
+        for j in range(self.onset_index or 0, n):  # catch up from the onset
+            self.feed(j)
+        self.law = ControlLaw(self.control_config)
+        self.mode = "track"
+        self.notes.extend(f"online contact location: {note}" for note in self.geometry.notes)
+        rest = ", ".join(f"{v:.6f}" for v in self.geometry.rest_position_m)
+        self.notes.append(f"online contact location: rest position ({rest}) m, observer started "
+                          f"{(int(rec.t_ns[i]) - self._interval.start_ns) * 1e-9:.3f} s after the onset")
+
+    def start_holding(self, i: int) -> None:
+        """Assembly phase D: re-locate the environment around the inserted pose and track all axes."""
+        self.mode = "track"
+
+
+class Recorder:
+    """Preallocated 1 kHz arrays of everything the run writes."""
+
+    def __init__(self, n_steps: int, n_joints: int, dt_s: float) -> None:
+        step_ns = round(dt_s * 1e9)
+        self.t_ns = START_NS + step_ns * np.arange(n_steps, dtype=np.int64)
+        self.pose = np.zeros((n_steps, 7))
+        self.cmd = np.zeros((n_steps, 7))
+        self.wrench = np.zeros((n_steps, 6))
+        self.wrench_valid = np.ones(n_steps, dtype=bool)
+        self.joints = np.zeros((n_steps, 3 * n_joints))
+        self.truth_k = np.zeros((n_steps, 3))
+        self.truth_d = np.zeros((n_steps, 3))
+        self.phase = np.zeros(n_steps)
+        self.estimate_k = np.full((n_steps, 3), np.nan)
+        self.true_force = np.zeros((n_steps, 3))
+        self.n = 0
+
+
+def simulate(params: SimParams) -> Run:
+    """Run one closed-loop simulation and return it as a canonical :class:`Run`.
+
+    Raises
+    ------
+    ConfigError
+        Unknown scenario, bad profile string, bad duration or configuration value.
+    SimError
+        ``gui`` without a display, or the simulation became unstable.
+    """
+    from deftrack_cli.config import load_config, section
+    from deftrack_cli.progress import Progress
+    from deftrack_cli.sim.profiles import parse_profile
+    from deftrack_cli.sim.robot import ImpedanceGains
+
+    if params.scenario not in SCENARIOS:
+        raise ConfigError(f"unknown scenario {params.scenario!r}; choose one of {', '.join(SCENARIOS)}")
+    if not 0 < params.duration_s <= 3600:
+        raise ConfigError(f"--duration must be between 0 and 3600 s, got {params.duration_s:g}")
+    config = dict(params.config) if params.config is not None else load_config()
+    cfg = SimConfig.from_config(section(config, "sim"))
+    desired = cfg.desired_deformation_m if params.desired_deformation_m is None else params.desired_deformation_m
+    if not 0 < desired < 0.05:
+        raise ConfigError(f"--deformation must be between 0 and 0.05 m, got {desired:g}")
+    k_text = params.stiffness_profile or getattr(cfg, f"{params.scenario}_stiffness_profile")
+    d_text = params.damping_profile or getattr(cfg, f"{params.scenario}_damping_profile")
+    stiffness = parse_profile(k_text, "stiffness", base_dir=params.profile_dir)
+    damping = parse_profile(d_text, "damping", base_dir=params.profile_dir)
+    rng = np.random.default_rng(params.seed)
+    n_steps = round(params.duration_s / cfg.dt_s)
+    t_s = np.arange(n_steps) * cfg.dt_s
+    truth_k_all, truth_d_all = stiffness(t_s), damping(t_s)
+
+    gains = ImpedanceGains(np.array(cfg.robot_stiffness_n_per_m), np.array(cfg.robot_damping_ns_per_m),
+                           np.array(cfg.rot_stiffness_nm_per_rad), np.array(cfg.rot_damping_nms_per_rad),
+                           cfg.nullspace_damping_nms_per_rad)
+    scenario_setup = _setup_assembly if params.scenario == "assembly" else _setup_press
+    world, scenario, tracker, rec = scenario_setup(config, cfg, rng, gains, stiffness, damping, desired, n_steps,
+                                                   params.gui)
+    # Sensor noise drawn up front so the loop only indexes (and the same seed gives the same data).
+    force_noise = rng.normal(0.0, cfg.force_noise_n, (n_steps, 3)) + np.array(cfg.force_bias_n)
+    torque_noise = rng.normal(0.0, cfg.torque_noise_nm, (n_steps, 3))
+    pos_noise = rng.normal(0.0, cfg.position_noise_m, (n_steps, 3))
+    n_joints = len(world.joints)
+    progress = Progress(f"simulate {params.scenario}", params.duration_s, enabled=params.progress)
+    wall0 = time.perf_counter()
+    is_assembly = params.scenario == "assembly"
+    try:
+        state = world.state
+        for i in range(n_steps):
+            truth_k = (float(truth_k_all[i, 0]), float(truth_k_all[i, 1]), float(truth_k_all[i, 2]))
+            truth_d = (float(truth_d_all[i, 0]), float(truth_d_all[i, 1]), float(truth_d_all[i, 2]))
+            # What the sensors report about the current state (recorded, and all the controller sees).
+            p = state.position_m
+            rec.pose[i, :3] = (p[0] + pos_noise[i, 0], p[1] + pos_noise[i, 1], p[2] + pos_noise[i, 2])
+            rec.pose[i, 3:] = state.quaternion_xyzw
+            if is_assembly:
+                disp, vel = world.substrate_state()
+                f_true, tq_true = world.contact_wrench()
+                rec.true_force[i] = f_true
+                rec.wrench[i, :3] = f_true + force_noise[i]
+                rec.wrench[i, 3:] = tq_true + torque_noise[i]
+            else:
+                fz = scenario.environment_force(state, truth_k[2], truth_d[2])
+                rec.true_force[i, 2] = fz
+                rec.wrench[i, :3] = (force_noise[i, 0], force_noise[i, 1], fz + force_noise[i, 2])
+                rec.wrench[i, 3:] = torque_noise[i]
+            tracker.feed(i)
+            if is_assembly:
+                cmd = scenario.step(float(t_s[i]), i, state, truth_k, truth_d, disp, vel,
+                                    bool(np.any(f_true != 0.0)))
+            else:
+                cmd = scenario.step(float(t_s[i]), i, state, fz)
+            rec.cmd[i, :3] = cmd.x0_position_m
+            rec.cmd[i, 3:] = cmd.x0_quaternion_xyzw
+            rec.phase[i] = scenario.phase
+            if i % max(1, round(1.0 / (cfg.joint_states_rate_hz * cfg.dt_s))) == 0:
+                rec.joints[i, :n_joints] = state.q_rad
+                rec.joints[i, n_joints:2 * n_joints] = state.dq_rad_s
+                rec.joints[i, 2 * n_joints:] = state.tau_nm or (0.0,) * n_joints
+            state = world.step(cmd.x0_position_m, cmd.x0_quaternion_xyzw, cmd.tool_force_n, cmd.substrate_force_n)
+            if i % 1000 == 999:
+                if not all(math.isfinite(v) for v in state.position_m) or abs(state.position_m[2]) > 5.0:
+                    raise SimError(f"the simulation became unstable at t = {t_s[i]:.3f} s; lower the robot or "
+                                   "environment stiffness or the damping")
+                wall = time.perf_counter() - wall0
+                progress.update(float(t_s[i]), f"{t_s[i] / max(wall, 1e-9):5.1f}x real time")
+        rec.n = n_steps
+        rec.truth_k[:] = truth_k_all
+        rec.truth_d[:] = truth_d_all
+    finally:
+        world.close()
+        progress.close()
+    wall = time.perf_counter() - wall0
+    notes = [f"simulated by deftrack ({params.scenario}), {params.duration_s:g} s in {wall:.1f} s "
+             f"({params.duration_s / max(wall, 1e-9):.1f}x real time)",
+             "wrench: the force the environment applies to the tool (F/T sensor, ROS convention), base frame",
+             *tracker.notes]
+    metadata = _metadata(params, cfg, tracker, k_text, d_text, desired, scenario)
+    return _make_run(rec, world.joint_names, cfg, metadata, notes)
+
+
+def _setup_press(config: Mapping[str, Any], cfg: SimConfig, rng: np.random.Generator, gains: Any,
+                 stiffness: Any, damping: Any, desired: float, n_steps: int, gui: bool) -> tuple[Any, Any, Any, Any]:
+    from deftrack_cli.sim.robot import SimWorld
+    from deftrack_cli.sim.scenarios import PressScenario
+
+    world = SimWorld(gains, dt_s=cfg.dt_s, gui=gui, model_period_steps=cfg.model_period_steps)
+    rec = Recorder(n_steps, len(world.joints), cfg.dt_s)
+    tracker = Tracker(config, cfg, rec, PressScenario.normal_into_env, desired)
+    s = world.state
+    scenario = PressScenario(cfg, rng, s.position_m, s.quaternion_xyzw, stiffness, damping, tracker)
+    return world, scenario, tracker, rec
+
+
+def _setup_assembly(config: Mapping[str, Any], cfg: SimConfig, rng: np.random.Generator, gains: Any,
+                    stiffness: Any, damping: Any, desired: float, n_steps: int,
+                    gui: bool) -> tuple[Any, Any, Any, Any]:
+    raise SimError("the assembly scenario is not available yet")
+
+
+def _metadata(params: SimParams, cfg: SimConfig, tracker: Tracker, k_text: str, d_text: str, desired: float,
+              scenario: Any) -> dict[str, str]:
+    def join(values: Any) -> str:
+        return ",".join(f"{float(v):g}" for v in values)
+
+    meta = {
+        "deftrack.robot_stiffness_n_per_m": join(cfg.robot_stiffness_n_per_m),
+        "deftrack.robot_damping_ns_per_m": join(cfg.robot_damping_ns_per_m),
+        "deftrack.rot_stiffness_nm_per_rad": join(cfg.rot_stiffness_nm_per_rad),
+        "deftrack.kp": join(tracker.control_config.kp),
+        "deftrack.scenario": params.scenario,
+        "deftrack.stiffness_profile": k_text,
+        "deftrack.damping_profile": d_text,
+        "deftrack.seed": str(params.seed),
+        "deftrack.desired_deformation_m": f"{desired:g}",
+        "deftrack.force_noise_n": f"{cfg.force_noise_n:g}",
+        "deftrack.force_bias_n": join(cfg.force_bias_n),
+        "deftrack.position_noise_m": f"{cfg.position_noise_m:g}",
+        "deftrack.control_period_s": f"{tracker.control_config.period_s:g}",
+        "deftrack.duration_s": f"{params.duration_s:g}",
+        "deftrack.simulator": "pybullet kuka_iiwa/model.urdf, torque control, 1 kHz",
+    }
+    if hasattr(scenario, "surface_z_m"):
+        meta["deftrack.truth.rest_position_z_m"] = f"{scenario.surface_z_m:.9g}"
+    return meta
+
+
+def _make_run(rec: Recorder, joint_names: list[str], cfg: SimConfig, metadata: dict[str, str],
+              notes: list[str]) -> Run:
+    n = rec.n
+    t = rec.t_ns[:n]
+    js_stride = max(1, round(1.0 / (cfg.joint_states_rate_hz * cfg.dt_s)))
+    truth_stride = max(1, round(1.0 / (cfg.truth_rate_hz * cfg.dt_s)))
+    nj = len(joint_names)
+    js_columns = tuple([f"{j}/position" for j in joint_names] + [f"{j}/velocity" for j in joint_names]
+                       + [f"{j}/effort" for j in joint_names])
+    js_units = ("rad",) * nj + ("rad/s",) * nj + ("N·m",) * nj
+    streams = [
+        Stream("/robot/tcp_pose", "geometry_msgs/msg/PoseStamped", Role.POSE, t, rec.pose[:n], POSE_COLUMNS,
+               POSE_UNITS, frame_id="base"),
+        Stream("/robot/wrench", "geometry_msgs/msg/WrenchStamped", Role.WRENCH, t[rec.wrench_valid[:n]],
+               rec.wrench[:n][rec.wrench_valid[:n]], WRENCH_COLUMNS, WRENCH_UNITS, frame_id="base"),
+        Stream("/robot/cmd_pose", "geometry_msgs/msg/PoseStamped", Role.CMD_POSE, t, rec.cmd[:n], POSE_COLUMNS,
+               POSE_UNITS, frame_id="base"),
+        Stream("/robot/joint_states", "sensor_msgs/msg/JointState", Role.JOINT_STATES, t[::js_stride],
+               rec.joints[:n:js_stride], js_columns, js_units),
+        Stream("/deftrack/truth/stiffness", "geometry_msgs/msg/Vector3Stamped", Role.TRUTH_STIFFNESS,
+               t[::truth_stride], rec.truth_k[:n:truth_stride], VECTOR_COLUMNS, ("N/m",) * 3, frame_id="base"),
+        Stream("/deftrack/truth/damping", "geometry_msgs/msg/Vector3Stamped", Role.TRUTH_DAMPING,
+               t[::truth_stride], rec.truth_d[:n:truth_stride], VECTOR_COLUMNS, ("N·s/m",) * 3, frame_id="base"),
+        Stream("/deftrack/truth/phase", "std_msgs/msg/String", Role.TRUTH_PHASE, t[::truth_stride],
+               rec.phase[:n:truth_stride], ("label",), ("",), labels=PHASE_LABELS),
+    ]
+    online = np.isfinite(rec.estimate_k[:n]).any(axis=1)
+    if online.any():  # what the controller believed (NaN axes written as 0 would lie: keep rows with data)
+        streams.append(Stream("/deftrack/sim/online_stiffness", "geometry_msgs/msg/Vector3Stamped", Role.OTHER,
+                              t[online], np.nan_to_num(rec.estimate_k[:n][online]), VECTOR_COLUMNS, ("N/m",) * 3,
+                              frame_id="base"))
+    return Run(source="deftrack simulate", format="sim", streams=tuple(streams), base_frame="base",
+               tool_frame="tcp", metadata=metadata, notes=tuple(notes))
+
+
+def simulate_to_file(params: SimParams, out: str | Path, fmt: str | None = None, *, force: bool = False,
+                     config_path: str | Path | None = None) -> str:
+    """Run :func:`simulate`, write the run with the project's writers, return a short summary text.
+
+    Raises
+    ------
+    OutputError
+        ``out`` exists and ``force`` is false, or the format cannot be told.
+    """
+    from deftrack_cli.config import load_config
+    from deftrack_cli.io import format_for_output, write_run
+
+    out = Path(out)
+    if out.exists() and not force:  # refuse before minutes of simulation, not after
+        from deftrack_cli.errors import OutputError
+
+        raise OutputError(f"{out} already exists; pass --force to overwrite it")
+    format_for_output(out, fmt)
+    if params.config is None:
+        from dataclasses import replace
+
+        params = replace(params, config=load_config(config_path))
+    run = simulate(params)
+    write_run(run, out, fmt, force=force)
+    return summarize(run, out)
+
+
+def summarize(run: Run, out: Path | None = None) -> str:
+    """A few lines about a simulated run: where it went, phases reached, final estimate vs truth."""
+    phase = run.require(Role.TRUTH_PHASE)
+    reached = sorted({phase.label_at(i) for i in range(len(phase))})
+    truth = run.require(Role.TRUTH_STIFFNESS)
+    lines = []
+    if out is not None:
+        lines.append(f"wrote {out} ({run.metadata.get('deftrack.scenario')}, {run.pose.duration_s:.1f} s, "
+                     f"seed {run.metadata.get('deftrack.seed')})")
+    lines.append(f"phases reached: {' '.join(reached)}")
+    online = next((s for s in run.streams if s.topic == "/deftrack/sim/online_stiffness"), None)
+    if online is not None and len(online):
+        k_true = truth.values[np.searchsorted(truth.t_ns, online.t_ns[-1]).clip(0, len(truth) - 1)]
+        est = online.values[-1]
+        parts = [f"{a} {est[j]:.0f} N/m (truth {k_true[j]:.0f})" for j, a in enumerate("xyz") if est[j] > 0]
+        lines.append("final online stiffness estimate: " + ", ".join(parts))
+    for note in run.notes[:1]:
+        lines.append(note)
+    return "\n".join(lines)
