@@ -40,7 +40,7 @@ def read_mcap(path: Path, options: ReadOptions) -> Run:
     if size == 0:
         raise LogError(f"reading {path}: the file is empty")
     fast = _collect_indexed(path)
-    topics, metadata, profile, lost = fast if fast is not None else _collect(path, size)
+    topics, metadata, profile, lost = fast if fast is not None else collect_sequential(path, size)
     if lost:
         notes.append(lost)
     if profile:
@@ -87,7 +87,8 @@ def _collect_indexed(path: Path) -> tuple[dict[str, TopicData], dict[str, str], 
     return by_topic, metadata, profile, ""
 
 
-def _collect(path: Path, size: int) -> tuple[dict[str, TopicData], dict[str, str], str, str]:
+def collect_sequential(path: Path, size: int) -> tuple[dict[str, TopicData], dict[str, str], str, str]:
+    """Read records in file order; returns topics, metadata, profile and a note on what was lost ("" if none)."""
     from mcap.records import Channel, Header, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
 

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from deftrack_cli.errors import LogError
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.ros_collect import decoding, library_errors, time_ordered
-from deftrack_cli.io.ros_messages import TopicData, build_run
+from deftrack_cli.io.ros_collect import brief, decoding, library_errors, time_ordered
+from deftrack_cli.io.ros_messages import TopicData, build_run, normalise_type
 from deftrack_cli.model import Run
 
 
@@ -24,9 +25,15 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Run:
     path = Path(path)
     if not (path / "metadata.yaml").is_file():
         raise LogError(f"reading {path}: a directory without metadata.yaml is not a ROS 2 bag; pass the bag folder")
-    with library_errors(path, "the ROS 2 bag cannot be opened (bad metadata.yaml or storage file)"):
+    try:
         reader = Reader(path)
         reader.open()
+    except Exception as err:
+        recovered = _recover_mcap_storage(path, options, err)
+        if recovered is not None:
+            return recovered
+        raise LogError(f"reading {path}: the ROS 2 bag cannot be opened (bad metadata.yaml or storage file): "
+                       f"{brief(err)}") from err
     notes: list[str] = []
     try:
         with library_errors(path, "reading messages (a storage file is truncated or corrupted)"):
@@ -53,3 +60,36 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Run:
     with decoding(path):
         return build_run(str(path), "ros2bag", time_ordered(list(by_topic.values())), options,
                          {str(k): str(v) for k, v in metadata.items()}, notes)
+
+
+def _recover_mcap_storage(path: Path, options: ReadOptions, err: Exception) -> Run | None:
+    """A bag with damaged mcap storage: read each file sequentially and keep what is readable."""
+    from ruamel.yaml import YAML
+
+    from deftrack_cli.io.mcap_reader import collect_sequential
+
+    try:
+        info: Any = YAML(typ="safe").load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        if info.get("storage_identifier") != "mcap" or info.get("compression_mode", "") not in ("", "none", None):
+            return None
+        files = [path / Path(str(name)).name for name in info["relative_file_paths"]]
+        custom = {str(k): str(v) for k, v in (info.get("custom_data") or {}).items()}
+    except Exception:
+        return None
+    if not files or not all(f.is_file() for f in files):
+        return None
+    by_topic: dict[str, TopicData] = {}
+    notes = [f"the ROS 2 bag could not be opened normally ({brief(err)}); its mcap storage was read sequentially"]
+    for storage in files:
+        topics, _meta, _profile, lost = collect_sequential(storage, storage.stat().st_size)
+        if lost:
+            notes.append(f"{storage.name}: {lost}")
+        for name, data in topics.items():
+            data.msg_type = normalise_type(data.msg_type)
+            if name in by_topic:
+                by_topic[name].log_ns.extend(data.log_ns)
+                by_topic[name].raws.extend(data.raws)
+            else:
+                by_topic[name] = data
+    with decoding(path):
+        return build_run(str(path), "ros2bag", time_ordered(list(by_topic.values())), options, custom, notes)

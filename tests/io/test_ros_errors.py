@@ -78,11 +78,22 @@ def test_ros2_bag_with_missing_storage_file(tmp_path: Path) -> None:
         read_run(path)
 
 
-def test_ros2_bag_with_truncated_storage(tmp_path: Path) -> None:
-    path = write_run(small_run(), tmp_path / "bag2")
+def test_ros2_bag_with_truncated_storage_recovers(tmp_path: Path) -> None:
+    path = write_run(small_run(40_000), tmp_path / "bag2")
     storage = next(path.glob("*.mcap"))
-    storage.write_bytes(storage.read_bytes()[:2000])
-    with pytest.raises(LogError, match=r"reading .*bag2"):
+    data = storage.read_bytes()
+    storage.write_bytes(data[: len(data) // 2])
+    run = read_run(path)
+    assert 0 < len(run.pose) < 40_000
+    assert any("read sequentially" in n for n in run.notes)
+    assert any(f"{storage.name}: the MCAP file of" in n and "the rest is lost" in n for n in run.notes)
+
+
+def test_ros2_bag_with_storage_cut_to_nothing(tmp_path: Path) -> None:
+    path = write_run(small_run(50), tmp_path / "bag2")
+    storage = next(path.glob("*.mcap"))
+    storage.write_bytes(storage.read_bytes()[:30])
+    with pytest.raises(LogError, match=r"reading .*\.mcap: the MCAP file is truncated"):
         read_run(path)
 
 
