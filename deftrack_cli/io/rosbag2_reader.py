@@ -52,7 +52,7 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Run:
                     data.raws.append(raw)
             custom = getattr(getattr(reader, "storage", None), "metadata", None)
             metadata = dict(getattr(custom, "custom", None) or {})
-            files = getattr(getattr(reader, "storage", None), "files", None) or []
+            files = getattr(getattr(reader, "storage", None), "storages", None) or []
             if len(files) > 1:
                 notes.append(f"split bag: {len(files)} storage files read as one run")
     finally:

@@ -107,7 +107,8 @@ def write_log(path: Path, fmt: str, topics: Sequence[Topic]) -> Path:
             for log_ns, k, i, build in msgs:
                 bag1.write(conns[k], log_ns, bytes(serialize(build(types, log_ns, i), topics[k][1])))
         return path
-    from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Writer2
 
     with Writer2(path, version=9, storage_plugin=StoragePlugin.MCAP) as bag2:
         conns = [bag2.add_connection(topic, msg_type, typestore=types.store) for topic, msg_type, _ in topics]
@@ -332,3 +333,65 @@ def test_other_types_are_listed_with_counts(tmp_path: Path) -> None:
     imu = next(s for s in run.streams if s.topic == "/imu")
     assert (imu.role, imu.msg_type, len(imu), imu.columns) == (Role.OTHER, "sensor_msgs/msg/Imu", 7, ())
     np.testing.assert_array_equal(imu.t_ns, T0 + np.arange(7) * MS)
+
+
+@pytest.mark.parametrize("compression", ["BZ2", "LZ4"])
+def test_compressed_ros1_bag(tmp_path: Path, compression: str) -> None:
+    from rosbags.rosbag1 import Writer as Writer1
+
+    types = Types("ros1")
+    path = tmp_path / "compressed.bag"
+    writer = Writer1(path)
+    writer.set_compression(getattr(Writer1.CompressionFormat, compression))
+    with writer:
+        conn = writer.add_connection("/robot/tcp_pose", "geometry_msgs/msg/PoseStamped", typestore=types.store)
+        for i in range(50):
+            t = T0 + i * MS
+            writer.write(conn, t, bytes(types.store.serialize_ros1(pose_at(types, t, i), conn.msgtype)))
+    run = read_run(path)
+    np.testing.assert_allclose(run.pose.position_m[:, 0], 0.1 * np.arange(50))
+    assert "split bag: 2 storage files read as one run" in run.notes
+    np.testing.assert_array_equal(run.pose.t_ns, T0 + np.arange(50) * MS)
+
+
+def write_ros2_bag(path: Path, storage: str, start: int, n: int) -> None:
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Writer2
+
+    types = Types("cdr")
+    plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
+    with Writer2(path, version=8, storage_plugin=plugin) as writer:
+        writer.set_custom_data("deftrack.kp", "2,2,2")
+        conn = writer.add_connection("/robot/tcp_pose", "geometry_msgs/msg/PoseStamped", typestore=types.store)
+        for i in range(start, start + n):
+            t = T0 + i * MS
+            writer.write(conn, t, bytes(types.store.serialize_cdr(pose_at(types, t, i), conn.msgtype)))
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_ros2_bag_storage_and_split_bag(tmp_path: Path, storage: str) -> None:
+    from ruamel.yaml import YAML
+
+    first, second = tmp_path / "split", tmp_path / "part2"
+    write_ros2_bag(first, storage, 0, 30)
+    write_ros2_bag(second, storage, 30, 20)
+    run = read_run(first)
+    assert len(run.pose) == 30 and run.metadata["deftrack.kp"] == "2,2,2"
+    # Make a split bag: move part 2's storage file in and list it in metadata.yaml, as rosbag2 does.
+    yaml = YAML(typ="safe")
+    meta = yaml.load((first / "metadata.yaml").read_text())
+    meta2 = yaml.load((second / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    info = meta["rosbag2_bagfile_information"]
+    extra = Path(meta2["relative_file_paths"][0])
+    target = f"split_1{extra.suffix}"
+    (second / extra.name).rename(first / target)
+    info["relative_file_paths"].append(target)
+    info["message_count"] += meta2["message_count"]
+    info["topics_with_message_count"][0]["message_count"] += meta2["message_count"]
+    info["duration"]["nanoseconds"] = 49 * MS
+    with (first / "metadata.yaml").open("w") as handle:
+        yaml.dump(meta, handle)
+    run = read_run(first)
+    np.testing.assert_array_equal(run.pose.t_ns, T0 + np.arange(50) * MS)
+    np.testing.assert_allclose(run.pose.position_m[:, 0], 0.1 * np.arange(50))
+    assert "split bag: 2 storage files read as one run" in run.notes
