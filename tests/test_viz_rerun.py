@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pytest
-from test_viz_data import T0_NS, make_phases, make_run, make_table
+from test_viz_data import T0_NS, Phase, make_phases, make_run, make_table
 
 from deftrack_cli.errors import ConfigError, OutputError, ViewerError
 from deftrack_cli.model import Role
@@ -224,6 +224,24 @@ def test_connect_without_a_viewer_is_one_sentence(tmp_path: Path) -> None:
 def test_malformed_connect_url_is_a_config_error(url: str) -> None:
     with pytest.raises(ConfigError, match="--connect"):
         rv.open_recording("deftrack-test", connect_url=url)
+
+
+def test_viewer_and_connect_together_is_a_config_error() -> None:
+    with pytest.raises(ConfigError, match="only one"):
+        rv.open_recording("deftrack-test", spawn=True, connect_url=f"rerun+http://127.0.0.1:{unused_port()}/proxy")
+
+
+def test_open_ended_phase_runs_to_the_end_of_the_log(tmp_path: Path) -> None:
+    run = make_run(1.0, 200.0, truth=False)
+    path = tmp_path / "open.rrd"
+    recording = rv.open_recording("deftrack-test", path)
+    rv.log_run(recording, run, phases=[Phase("B", run.start_ns + 10, None, "contact")])  # type: ignore[arg-type]
+    rv.close_recording(recording)
+    temporal, _static, _reader = read_back(path)
+    np.testing.assert_array_equal(stamps_ns(temporal["/plots/phase/B"]["log_time"]),
+                                  [run.start_ns + 10, run.end_ns, run.end_ns + 1])
+    end_s = (run.end_ns - run.start_ns) * 1e-9
+    assert temporal["/phases"]["TextLog:text"].flatten().to_pylist() == [f"phase B from 0.000 s to {end_s:.3f} s: contact"]
 
 
 def test_spawn_without_display_is_one_sentence(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -18,7 +18,7 @@ import numpy as np
 from deftrack_cli.errors import OutputError
 from deftrack_cli.model import Run
 from deftrack_cli.viz import AXIS_COLORS, AXIS_NAMES, PhaseLike, hex_color, phase_color
-from deftrack_cli.viz.series import PANELS, Series, decimation_stride, fig8_series
+from deftrack_cli.viz.series import PANELS, Series, fig8_series
 
 PLOT_SUFFIXES = (".png", ".svg", ".pdf")
 PLOT_PANELS = ("position", "deformation", "force", "stiffness")
@@ -54,9 +54,8 @@ def _time_s(t_ns: Any, start_ns: int) -> Any:
 
 
 def _draw_series(ax: Any, series: Series, start_ns: int) -> None:
-    stride = decimation_stride(series.t_ns, np.inf, MAX_POINTS_PER_LINE)
-    t_s = _time_s(series.t_ns[::stride], start_ns)
-    values = series.values[::stride]
+    t_s = _time_s(series.t_ns, start_ns)  # already decimated by fig8_series(max_rows=...)
+    values = series.values
     for i, axis in enumerate(AXIS_NAMES):
         column = values[:, i]
         if not np.isfinite(column).any():
@@ -71,24 +70,25 @@ def _draw_series(ax: Any, series: Series, start_ns: int) -> None:
 
 
 def _draw_band(ax: Any, upper: Series, lower: Series, start_ns: int) -> None:
-    stride = decimation_stride(upper.t_ns, np.inf, MAX_POINTS_PER_LINE)
-    t_s = _time_s(upper.t_ns[::stride], start_ns)
+    t_s = _time_s(upper.t_ns, start_ns)
     for i, axis in enumerate(AXIS_NAMES):
-        hi, lo = upper.values[::stride, i], lower.values[::stride, i]
+        hi, lo = upper.values[:, i], lower.values[:, i]
         if np.isfinite(hi).any():
             ax.fill_between(t_s, lo, hi, color=hex_color(AXIS_COLORS[axis]), alpha=0.18, linewidth=0,
                             label=f"{axis} ±2σ")
 
 
-def _shade_phases(strip: Any, axes: Sequence[Any], phases: Sequence[PhaseLike], start_ns: int) -> None:
+def _shade_phases(strip: Any, axes: Sequence[Any], phases: Sequence[PhaseLike], start_ns: int,
+                  end_of_log_ns: int) -> None:
     """Light phase shading on every panel and a labelled colour bar on the strip above them."""
     for p in phases:
-        t0, t1 = (int(p.start_ns) - start_ns) * 1e-9, (int(p.end_ns) - start_ns) * 1e-9
-        color = hex_color(phase_color(p.phase))
+        end_ns = end_of_log_ns if p.end_ns is None else int(p.end_ns)  # open interval: to the end
+        t0, t1 = (int(p.start_ns) - start_ns) * 1e-9, (end_ns - start_ns) * 1e-9
+        color = hex_color(phase_color(str(p.phase)))
         for ax in axes:
             ax.axvspan(t0, t1, color=color, alpha=0.13, linewidth=0, zorder=0)
         strip.axvspan(t0, t1, color=color, alpha=0.85, linewidth=0)
-        strip.text((t0 + t1) / 2, 0.5, p.phase, transform=strip.get_xaxis_transform(), ha="center",
+        strip.text((t0 + t1) / 2, 0.5, str(p.phase), transform=strip.get_xaxis_transform(), ha="center",
                    va="center", fontsize=9, fontweight="bold", color="white", clip_on=True)
 
 
@@ -146,7 +146,7 @@ def plot_fig8(run: Run, table: Any | None, phases: Sequence[PhaseLike], path: st
     from matplotlib.figure import Figure  # rendered by the Agg canvas: no pyplot, no GUI backend
 
     start_ns = run.start_ns
-    series = fig8_series(run, table)
+    series = fig8_series(run, table, max_rows=MAX_POINTS_PER_LINE)
     by_panel: dict[str, list[Series]] = {p: [s for s in series if s.panel == p] for p in PLOT_PANELS}
 
     # Figure() directly (not pyplot): no global state, nothing left open, safe in threads.
@@ -172,7 +172,7 @@ def plot_fig8(run: Run, table: Any | None, phases: Sequence[PhaseLike], path: st
         else:
             ax.text(0.5, 0.5, "not in this log / not estimated", transform=ax.transAxes, ha="center",
                     va="center", color="0.5", fontsize=9)
-    _shade_phases(strip, axes, phases, start_ns)
+    _shade_phases(strip, axes, phases, start_ns, run.end_ns)
     if not phases:
         strip.set_visible(False)
     axes[-1].set_xlabel("time since start [s]")

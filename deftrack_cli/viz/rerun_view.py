@@ -25,7 +25,6 @@ Entity layout (the default blueprint of :func:`fig8_blueprint` opens on it)::
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 import shutil
 import socket
@@ -41,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from deftrack_cli.errors import ConfigError, ViewerError
-from deftrack_cli.model import PHASE_LABELS, FloatArray, IntArray, Role, Run
+from deftrack_cli.model import PHASE_LABELS, POSE_COLUMNS, WRENCH_COLUMNS, FloatArray, IntArray, Role, Run, Stream
 from deftrack_cli.viz import (
     AXIS_COLORS,
     AXIS_NAMES,
@@ -237,6 +236,8 @@ def open_recording(
 
     if rrd_path is None and not spawn and connect_url is None:
         raise ValueError("open_recording needs at least one sink (rrd_path, spawn or connect_url)")
+    if spawn and connect_url is not None:
+        raise ConfigError("--viewer and --connect both ask for a viewer; pass only one of them")
     stack = contextlib.ExitStack()
     tmp: Path | None = None
     if rrd_path is not None:
@@ -372,8 +373,7 @@ def _log_series(stream: Any, series: Series, start_ns: int, counts: dict[str, in
     import rerun as rr
 
     entity = f"plots/{series.panel}/{series.name}"
-    stride = decimation_stride(series.t_ns, math.inf, SERIES_MAX_ROWS)
-    t_ns, values = series.t_ns[::stride], series.values[::stride]
+    t_ns, values = series.t_ns, series.values  # already decimated by fig8_series(max_rows=...)
     colors, width = _series_style(series)
     label = series.name.replace("_2sigma", " 2σ").replace("plus", "+").replace("minus", "−")
     stream.log(entity, rr.SeriesLines(names=[f"{a} {label}" for a in AXIS_NAMES], colors=colors,
@@ -385,16 +385,16 @@ def _log_series(stream: Any, series: Series, start_ns: int, counts: dict[str, in
     counts[entity] = n
 
 
-def _log_pose(stream: Any, entity: str, t_ns: IntArray, position_m: FloatArray, quat_xyzw: FloatArray | None,
-              start_ns: int, counts: dict[str, int]) -> None:
+def _log_pose(stream: Any, entity: str, pose: Stream, start_ns: int, counts: dict[str, int]) -> None:
     import rerun as rr
 
-    stride = decimation_stride(t_ns, SCENE_MAX_RATE_HZ, SERIES_MAX_ROWS)
-    t_ns, position_m = t_ns[::stride], position_m[::stride]
-    columns: dict[str, Any] = {"translation": position_m}
-    if quat_xyzw is not None:
-        columns["quaternion"] = quat_xyzw[::stride]
-    stream.send_columns(entity, indexes=_times(t_ns, start_ns), columns=rr.Transform3D.columns(**columns))
+    stride = decimation_stride(pose.t_ns, SCENE_MAX_RATE_HZ, SERIES_MAX_ROWS)
+    values = pose.values[::stride]
+    translation = values[:, [pose.columns.index(c) for c in POSE_COLUMNS[:3]]]
+    quaternion = values[:, [pose.columns.index(c) for c in POSE_COLUMNS[3:]]]
+    t_ns = pose.t_ns[::stride]
+    stream.send_columns(entity, indexes=_times(t_ns, start_ns),
+                        columns=rr.Transform3D.columns(translation=translation, quaternion=quaternion))
     counts[entity] = len(t_ns)
 
 
@@ -427,17 +427,18 @@ def _log_scene(stream: Any, run: Run, start_ns: int, rest_position_m: Any, norma
     pose, cmd, wrench = run.get(Role.POSE), run.get(Role.CMD_POSE), run.get(Role.WRENCH)
     if pose is not None and len(pose):
         stream.log("world/tcp", rr.TransformAxes3D(AXES_LENGTH_M), static=True)
-        _log_pose(stream, "world/tcp", pose.t_ns, pose.position_m, pose.quaternion_xyzw, start_ns, counts)
+        _log_pose(stream, "world/tcp", pose, start_ns, counts)
         stream.log("world/tcp_path", rr.LineStrips3D([_path(pose.position_m)], colors=[(230, 230, 230)],
                                                      radii=[0.001], labels=["TCP path"]), static=True)
     if cmd is not None and len(cmd):
         stream.log("world/cmd", rr.TransformAxes3D(AXES_LENGTH_M * 0.6), static=True)
-        _log_pose(stream, "world/cmd", cmd.t_ns, cmd.position_m, cmd.quaternion_xyzw, start_ns, counts)
+        _log_pose(stream, "world/cmd", cmd, start_ns, counts)
         stream.log("world/cmd_path", rr.LineStrips3D([_path(cmd.position_m)], colors=[(150, 150, 220)],
                                                      radii=[0.0007], labels=["commanded path"]), static=True)
     if wrench is not None and len(wrench) and pose is not None and len(pose):
         stride = decimation_stride(wrench.t_ns, SCENE_MAX_RATE_HZ, SERIES_MAX_ROWS)
-        t_ns, force_n = wrench.t_ns[::stride], wrench.force_n[::stride]
+        t_ns = wrench.t_ns[::stride]
+        force_n = wrench.values[::stride][:, [wrench.columns.index(c) for c in WRENCH_COLUMNS[:3]]]
         # The arrow starts at the TCP: its position at the wrench stamps, linearly interpolated.
         t_rel = (t_ns - pose.t_ns[0]).astype(np.float64)
         pose_rel = (pose.t_ns - pose.t_ns[0]).astype(np.float64)
@@ -470,16 +471,17 @@ def _log_phases(stream: Any, run: Run, phases: Sequence[PhaseLike], start_ns: in
                 counts: dict[str, int]) -> None:
     import rerun as rr
 
-    intervals = sorted(phases, key=lambda p: int(p.start_ns))
+    # (label, start, end, evidence); an open interval (end None) runs to the end of the log
+    intervals = sorted(((str(p.phase), int(p.start_ns), int(run.end_ns if p.end_ns is None else p.end_ns),
+                         str(p.evidence)) for p in phases), key=lambda p: p[1])
     if intervals:
         # One lane per phase at height = its index; a NaN row after each interval breaks the line.
-        for label in sorted({p.phase for p in intervals}):
-            mine = [p for p in intervals if p.phase == label]
+        for label in sorted({p[0] for p in intervals}):
             height = float(PHASE_LABELS.index(label)) if label in PHASE_LABELS else -1.0
             t_rows: list[int] = []
             values: list[float] = []
-            for p in mine:
-                t_rows += [int(p.start_ns), int(p.end_ns), int(p.end_ns) + 1]
+            for _label, start, end, _evidence in (p for p in intervals if p[0] == label):
+                t_rows += [start, end, end + 1]
                 values += [height, height, float("nan")]
             entity = f"plots/phase/{label}"
             stream.log(entity, rr.SeriesLines(names=[f"phase {label}"], colors=[phase_color(label)],
@@ -487,18 +489,17 @@ def _log_phases(stream: Any, run: Run, phases: Sequence[PhaseLike], start_ns: in
             stream.send_columns(entity, indexes=_times(np.array(t_rows, dtype=np.int64), start_ns),
                                 columns=rr.Scalars.columns(scalars=np.array(values)))
             counts[entity] = len(t_rows)
-        texts = [f"phase {p.phase} from {(int(p.start_ns) - start_ns) * 1e-9:.3f} s to "
-                 f"{(int(p.end_ns) - start_ns) * 1e-9:.3f} s: {p.evidence}" for p in intervals]
-        stream.send_columns("phases", indexes=_times(np.array([int(p.start_ns) for p in intervals],
-                                                              dtype=np.int64), start_ns),
+        texts = [f"phase {label} from {(start - start_ns) * 1e-9:.3f} s to {(end - start_ns) * 1e-9:.3f} s: "
+                 f"{evidence}" for label, start, end, evidence in intervals]
+        stream.send_columns("phases", indexes=_times(np.array([p[1] for p in intervals], dtype=np.int64),
+                                                     start_ns),
                             columns=rr.TextLog.columns(text=texts, level=["INFO"] * len(texts),
-                                                       color=[phase_color(p.phase) for p in intervals]))
+                                                       color=[phase_color(p[0]) for p in intervals]))
         counts["phases"] = len(texts)
     truth = run.get(Role.TRUTH_PHASE)
     if truth is not None and len(truth):
-        index = truth.values[:, 0]
-        heights = np.array([float(PHASE_LABELS.index(truth.labels[int(i)]))
-                            if truth.labels[int(i)] in PHASE_LABELS else -1.0 for i in index])
+        lookup = np.array([float(PHASE_LABELS.index(x)) if x in PHASE_LABELS else -1.0 for x in truth.labels])
+        heights = lookup[truth.values[:, 0].astype(np.int64)]
         keep = np.ones(len(heights), dtype=bool)
         keep[1:] = heights[1:] != heights[:-1]  # changes only; drawn as steps
         keep[-1] = True
@@ -546,7 +547,7 @@ def log_run(
     stream.send_recording_start_time_nanos(int(start_ns))
     counts: dict[str, int] = {}
     _log_scene(stream, run, start_ns, rest_position_m, normal, counts)
-    for series in fig8_series(run, table):
+    for series in fig8_series(run, table, max_rows=SERIES_MAX_ROWS):
         if len(series):
             _log_series(stream, series, start_ns, counts)
     _log_phases(stream, run, phases, start_ns, counts)

@@ -90,7 +90,7 @@ def desired_deformation_m(table: Any) -> FloatArray | None:
     return out if np.isfinite(out).any() else None
 
 
-def fig8_series(run: Run, table: Any | None = None) -> list[Series]:
+def fig8_series(run: Run, table: Any | None = None, *, max_rows: int | None = None) -> list[Series]:
     """Every signal of Fig. 8 (plus damping) that the run and the table provide.
 
     Parameters
@@ -100,6 +100,9 @@ def fig8_series(run: Run, table: Any | None = None) -> list[Series]:
     table : pandas.DataFrame or None
         Per-pose-sample analysis table (``stamp_ns`` plus the ``*_{x,y,z}_*`` columns of
         ``deftrack_cli.analysis``); missing columns just leave their series out.
+    max_rows : int or None
+        Keep every k-th sample of a source longer than this (k = ceil(N / max_rows)); slicing
+        happens before any column is copied, so long runs stay cheap.  None keeps every sample.
 
     Returns
     -------
@@ -107,9 +110,24 @@ def fig8_series(run: Run, table: Any | None = None) -> list[Series]:
         In drawing order (targets before actuals so that actuals are drawn on top).
     """
     out: list[Series] = []
-    pose, cmd, wrench = run.get(Role.POSE), run.get(Role.CMD_POSE), run.get(Role.WRENCH)
+
+    def stride(n: int) -> int:
+        return 1 if max_rows is None else max(1, -(-n // max_rows))
+
+    def from_stream(role: Role, panel: str, name: str, columns: tuple[str, ...], kind: Kind) -> bool:
+        stream = run.get(role)
+        if stream is None or not len(stream):
+            return False
+        k = stride(len(stream))
+        index = [stream.columns.index(c) for c in columns]
+        out.append(Series(panel, name, stream.t_ns[::k], stream.values[::k][:, index], kind))
+        return True
+
     table_t: IntArray | None = None
     if table is not None and "stamp_ns" in table.columns and len(table):
+        k = stride(len(table))
+        if k > 1:
+            table = table.iloc[::k]
         table_t = np.asarray(table["stamp_ns"], dtype=np.int64)
 
     def add_table(panel: str, name: str, pattern: str, kind: Kind) -> None:
@@ -117,12 +135,10 @@ def fig8_series(run: Run, table: Any | None = None) -> list[Series]:
         if table_t is not None and block is not None:
             out.append(Series(panel, name, table_t, block, kind))
 
-    if cmd is not None and len(cmd):
-        out.append(Series("position", "commanded", cmd.t_ns, cmd.position_m, "target"))
-    else:
+    xyz, force = ("x", "y", "z"), ("fx", "fy", "fz")
+    if not from_stream(Role.CMD_POSE, "position", "commanded", xyz, "target"):
         add_table("position", "reference", "ref_pose_{}_m", "target")  # x⁰ replayed by eq. (2)
-    if pose is not None and len(pose):
-        out.append(Series("position", "measured", pose.t_ns, pose.position_m, "actual"))
+    from_stream(Role.POSE, "position", "measured", xyz, "actual")
 
     desired = desired_deformation_m(table)
     if table_t is not None and desired is not None:
@@ -130,9 +146,7 @@ def fig8_series(run: Run, table: Any | None = None) -> list[Series]:
     add_table("deformation", "obtained", "deformation_{}_m", "actual")
 
     add_table("force", "desired", "force_setpoint_{}_n", "target")
-    if wrench is not None and len(wrench):
-        out.append(Series("force", "measured", wrench.t_ns, wrench.force_n, "actual"))
-    else:
+    if not from_stream(Role.WRENCH, "force", "measured", force, "actual"):
         add_table("force", "measured", "force_{}_n", "actual")
 
     stiffness = _table_block(table, "stiffness_{}_n_per_m")
@@ -140,14 +154,10 @@ def fig8_series(run: Run, table: Any | None = None) -> list[Series]:
     if table_t is not None and stiffness is not None and std is not None:
         out.append(Series("stiffness", "plus_2sigma", table_t, stiffness + 2.0 * std, "band"))
         out.append(Series("stiffness", "minus_2sigma", table_t, stiffness - 2.0 * std, "band"))
-    truth_k = run.get(Role.TRUTH_STIFFNESS)
-    if truth_k is not None and len(truth_k):
-        out.append(Series("stiffness", "truth", truth_k.t_ns, truth_k.columns_of(AXIS_NAMES), "truth"))
+    from_stream(Role.TRUTH_STIFFNESS, "stiffness", "truth", AXIS_NAMES, "truth")
     add_table("stiffness", "estimate", "stiffness_{}_n_per_m", "actual")
 
-    truth_d = run.get(Role.TRUTH_DAMPING)
-    if truth_d is not None and len(truth_d):
-        out.append(Series("damping", "truth", truth_d.t_ns, truth_d.columns_of(AXIS_NAMES), "truth"))
+    from_stream(Role.TRUTH_DAMPING, "damping", "truth", AXIS_NAMES, "truth")
     add_table("damping", "estimate", "damping_{}_ns_per_m", "actual")
     return out
 
