@@ -241,7 +241,8 @@ def test_open_ended_phase_runs_to_the_end_of_the_log(tmp_path: Path) -> None:
     np.testing.assert_array_equal(stamps_ns(temporal["/plots/phase/B"]["log_time"]),
                                   [run.start_ns + 10, run.end_ns, run.end_ns + 1])
     end_s = (run.end_ns - run.start_ns) * 1e-9
-    assert temporal["/phases"]["TextLog:text"].flatten().to_pylist() == [f"phase B from 0.000 s to {end_s:.3f} s: contact"]
+    texts = temporal["/phases"]["TextLog:text"].flatten().to_pylist()
+    assert texts == [f"phase B from 0.000 s to {end_s:.3f} s: contact"]
 
 
 def test_spawn_without_display_is_one_sentence(monkeypatch: pytest.MonkeyPatch) -> None:
