@@ -151,7 +151,7 @@ def _sniff_layout(path: Path) -> _Layout:
         raise LogError(f"{path}: cannot tell the delimiter (tried comma, tab and ';'); the rows do not split "
                        "into a consistent number of columns")
     ncols, delimiter = best
-    data_fields = _split(body[1][1], delimiter)
+    data_fields = [f for _, ln in body[1:6] for f in _split(ln, delimiter)]
     decimal = "," if delimiter == ";" and any("," in f and _is_number(f) for f in data_fields) else "."
     notes: list[str] = []
     description = ""
@@ -424,6 +424,12 @@ def _unit_factor(path: Path, column: str, quantity: str, options: ReadOptions, n
     return 1.0, _SI_NAMES[family]
 
 
+def _is_si(unit: str) -> bool:
+    """True for units that need no conversion (m, N, N·m, rad, s, or none)."""
+    token = re.sub(r"[\s·*.]+", "", unit).lower()
+    return token in ("", "1") or _UNITS.get(token, ("", 0.0))[1] == 1.0
+
+
 def _check_units_keys(options: ReadOptions) -> None:
     for key in options.units:
         if key not in _OVERRIDE_FAMILY:
@@ -615,7 +621,7 @@ class _Builder:
             return None
         read = [self.column(fields[k], "position") for k in ("x", "y", "z")]
         position = np.column_stack([r[0] for r in read])
-        conv = sorted({r[1] for r in read} - {"m", ""})
+        conv = sorted({r[1] for r in read if not _is_si(r[1])})
         self.notes.append(f"{what}: position from {', '.join(fields[k] for k in 'xyz')}"
                           + (f" in {', '.join(conv)}, converted to m" if conv else " in m"))
         rows = _rows(position) & self.valid_time
@@ -723,13 +729,13 @@ def _wrench(build: _Builder, fields: Mapping[str, str]) -> list[Stream]:
         raise LogError(f"{build.path}: the wrench has no {', '.join(missing)} column; map it with "
                        f"--columns {missing[0]}=NAME")
     force = [build.column(fields[k], "force") for k in ("fx", "fy", "fz")]
-    units = sorted({u for _, u in force if u not in ("n", "N")})
+    units = sorted({u for _, u in force if not _is_si(u)})
     build.notes.append(f"wrench: force from {', '.join(fields[k] for k in ('fx', 'fy', 'fz'))}"
                        + (f" in {', '.join(units)}, converted to N" if units else " in N"))
     columns = [f[0] for f in force]
     if all(k in fields for k in ("tx", "ty", "tz")):
         torque = [build.column(fields[k], "torque") for k in ("tx", "ty", "tz")]
-        tunits = sorted({u for _, u in torque if u not in ("nm", "n_m", "N·m")})
+        tunits = sorted({u for _, u in torque if not _is_si(u)})
         if tunits:
             build.notes.append(f"wrench: torque in {', '.join(tunits)}, converted to N·m")
         columns += [t[0] for t in torque]
