@@ -134,3 +134,10 @@ def _toml_value(value: Any) -> str:
     if isinstance(value, list):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     raise TypeError(f"cannot render {value!r} as TOML")
+
+
+def effective_toml(path: str | Path | None = None, preset: str | None = None) -> str:
+    """What ``deftrack config`` prints: the effective configuration as TOML, preset name first."""
+    config = load_config(path, preset)
+    name = config.pop("preset")
+    return f'preset = "{name}"\n\n' + to_toml(config)

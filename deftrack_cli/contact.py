@@ -360,21 +360,38 @@ def locate_environment(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns:
 
 
 def _fit_rest(pose_t_ns: IntArray, x_m: FloatArray, ft_ns: IntArray, f_axis_n: FloatArray, sign: float,
-              force_sign: float, x_on: float) -> tuple[float, float] | None:
-    """Least-squares rest position along one axis; returns (x_eq [m], K [N/m]) or None."""
+              force_sign: float, x_on: float, window_s: float = 0.02) -> tuple[float, float] | None:
+    """Least-squares rest position along one axis; returns (x_eq [m], K [N/m]) or None.
+
+    Fits window means of (6), ``f̄ = K (ȳ - y_eq) + D (y_end - y_start)/T``, over consecutive
+    windows of ``window_s``: averaging inside a window keeps the regressors' noise small and the
+    velocity comes from the window's end points (no differentiation of single noisy samples).
+    """
     if len(ft_ns) < 20:
         return None
+    pt = pose_t_ns.astype(np.float64)
     t_s = (ft_ns - ft_ns[0]).astype(np.float64) * 1e-9
-    y = sign * (np.interp(ft_ns.astype(np.float64), pose_t_ns.astype(np.float64), x_m) - x_on)
+    y = sign * (np.interp(ft_ns.astype(np.float64), pt, x_m) - x_on)
     f = sign * force_sign * f_axis_n
-    dt = np.diff(t_s)
-    big_f = np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * dt)])
-    big_y = np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * dt)])
-    design = np.column_stack([big_y, t_s, y, np.ones_like(t_s)])
+    edges = np.arange(0.0, t_s[-1] + 1e-12, window_s)
+    which = np.searchsorted(edges, t_s, side="right") - 1
+    counts = np.bincount(which)
+    full = np.flatnonzero(counts >= 3)
+    if len(full) < 6:
+        return None
+    f_mean = np.bincount(which, f)[full] / counts[full]
+    y_mean = np.bincount(which, y)[full] / counts[full]
+    # end-point positions from the pose stream, averaged over ±2 pose samples
+    t0_ns = float(ft_ns[0])
+    ends = np.stack([edges[full], edges[full] + window_s]) * 1e9 + t0_ns
+    idx = np.clip(np.searchsorted(pt, ends), 2, len(pt) - 3)
+    pos_end = np.mean([x_m[idx + k] for k in range(-2, 3)], axis=0)
+    vel = sign * (pos_end[1] - pos_end[0]) / window_s
+    design = np.column_stack([y_mean, np.ones_like(y_mean), vel])
     scale = np.abs(design).max(axis=0)
     scale[scale == 0] = 1.0
-    coef, _, rank, sv = np.linalg.lstsq(design / scale, big_f, rcond=None)
-    if rank < 4 or sv[-1] / sv[0] < 1e-6:
+    coef, _, rank, sv = np.linalg.lstsq(design / scale, f_mean, rcond=None)
+    if rank < 3 or sv[-1] / sv[0] < 1e-6:
         return None
     coef = coef / scale
     k = float(coef[0])

@@ -55,7 +55,7 @@ class ObserverConfig:
 
     position_variance_m2: float = 4e-10
     force_variance_n2: float = 0.0225
-    process_psd: FloatArray = field(default_factory=lambda: np.array([1e-2, 4e6, 1e3, 1e2]))
+    process_psd: FloatArray = field(default_factory=lambda: np.array([0.1, 4e6, 1.0, 10.0]))
     initial_stiffness_n_per_m: FloatArray = field(default_factory=lambda: np.full(3, 1000.0))
     initial_damping_ns_per_m: FloatArray = field(default_factory=lambda: np.full(3, 20.0))
     initial_stiffness_std_n_per_m: float = 2000.0
@@ -63,14 +63,14 @@ class ObserverConfig:
     min_stiffness_n_per_m: float = 1.0
     min_damping_ns_per_m: float = 0.1
     start_from_fit: bool = True
-    rest_offset_std_m: float = 1e-4
+    rest_offset_std_m: float = 0.0
     rest_offset_psd_m2_per_s: float = 0.0
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any]) -> ObserverConfig:
         values = dict(section)
         try:
-            psd = np.asarray(values.pop("process_psd", [1e-2, 4e6, 1e3, 1e2]), dtype=np.float64)
+            psd = np.asarray(values.pop("process_psd", [0.1, 4e6, 1.0, 10.0]), dtype=np.float64)
             if psd.shape != (4,) or not np.isfinite(psd).all() or (psd < 0).any():
                 raise ValueError
         except (TypeError, ValueError):

@@ -1,0 +1,223 @@
+"""Compose contact detection, observer, control-law replay and metrics for one run (no I/O).
+
+``estimate_run(run, config)`` is what ``deftrack estimate`` computes; the simulator's tests and
+batch runs call it too.  The result is immutable: a per-pose-sample table and a JSON-ready summary.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from deftrack_cli.config import Config, section
+from deftrack_cli.contact import (
+    AXIS_NAMES,
+    ContactConfig,
+    ContactGeometry,
+    ContactInterval,
+    detect_contacts,
+    locate_environment,
+)
+from deftrack_cli.control import ControlConfig, replay_control
+from deftrack_cli.errors import DataError
+from deftrack_cli.metrics import lag_s, nis_statistics, segment_metrics, summary_of, tracking_error, truth_at
+from deftrack_cli.model import FloatArray, IntArray, Role, Run
+from deftrack_cli.observer import ObserverConfig, ObserverResult, run_observer
+
+TABLE_QUANTITIES = ("stiffness_{a}_n_per_m", "stiffness_std_{a}_n_per_m", "damping_{a}_ns_per_m",
+                    "deformation_{a}_m", "force_{a}_n", "force_setpoint_{a}_n", "ref_update_{a}_m", "ref_pose_{a}_m")
+TABLE_COLUMNS = ("stamp_ns", "time_s", *(q.format(a=a) for q in TABLE_QUANTITIES for a in AXIS_NAMES))
+
+
+@dataclass(frozen=True, eq=False)
+class EstimateResult:
+    """What ``estimate`` produced for a run.
+
+    ``table``: one row per pose sample, columns :data:`TABLE_COLUMNS` (SI, NaN where not estimated;
+    deformation, force and set-point positive into the environment, ``ref_*`` in the base frame).
+    ``summary``: JSON-ready mapping.  ``warnings``: sentences for stderr.
+    """
+
+    table: pd.DataFrame
+    summary: Mapping[str, Any]
+    warnings: tuple[str, ...]
+    contacts: tuple[ContactInterval, ...]
+    geometry: ContactGeometry
+    observer: ObserverResult
+
+
+def _finite_rows(t_ns: IntArray, values: FloatArray, what: str, warnings: list[str]) -> tuple[IntArray, FloatArray]:
+    ok = np.isfinite(values).all(axis=1)
+    if not ok.all():
+        warnings.append(f"{int((~ok).sum())} {what} samples with NaN/inf values ignored")
+    return t_ns[ok], values[ok]
+
+
+def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, deformation_m: float | None = None,
+                 backend: str = "numba", stage: Callable[[str], None] | None = None) -> EstimateResult:
+    """Contact, rest position, EKF, control-law replay and (with truth) metrics for ``run``.
+
+    Parameters
+    ----------
+    run : the log
+    config : effective configuration (:func:`deftrack_cli.config.load_config`)
+    normal : (3,) override of the contact normal, into the environment
+    deformation_m : desired deformation overriding the configuration / log metadata [m]
+    backend : observer backend, ``numba`` or ``numpy``
+    stage : called with a short label before each stage (progress reporting)
+
+    Raises
+    ------
+    DataError : no contact in the log, or too little data.
+    """
+    tell = stage or (lambda _label: None)
+    warnings: list[str] = []
+    pose, wrench = run.pose, run.wrench
+    pose_t, position = _finite_rows(pose.t_ns, pose.position_m, f"{pose.topic}", warnings)
+    wrench_t, force = _finite_rows(wrench.t_ns, wrench.force_n, f"{wrench.topic}", warnings)
+    if len(pose_t) < 2 or len(wrench_t) < 2:
+        raise DataError(f"{run.source}: too few valid pose/wrench samples to estimate anything")
+    origin = run.start_ns
+    tell("contact")
+    contact_cfg = ContactConfig.from_config(section(config, "contact"))
+    contacts = detect_contacts(wrench_t, force, contact_cfg, origin_ns=origin)
+    if not contacts:
+        floor = contact_cfg.threshold_n or max(contact_cfg.min_threshold_n, contact_cfg.threshold_factor * float(
+            np.linalg.norm(np.std(force[: max(2, len(force) // 10)], axis=0))))
+        raise DataError(f"{run.source}: no contact found in {wrench.topic} (the force never stayed above about "
+                        f"{floor:.2g} N for {contact_cfg.debounce_s * 1e3:.0f} ms); set [contact] threshold_n "
+                        f"lower or check --wrench-topic")
+    geometry = locate_environment(pose_t, position, wrench_t, force, contacts[0], contact_cfg, normal=normal)
+    windows: list[tuple[int, int | None]] = [(c.start_ns, c.end_ns) for c in contacts]
+    wrench_gap = float(np.median(np.diff(wrench_t))) if len(wrench_t) > 1 else 0.0
+    if pose_t[-1] - wrench_t[-1] > max(10 * wrench_gap, 0.05e9):
+        end = int(wrench_t[-1])
+        warnings.append(f"the wrench stream {wrench.topic} ends at {(end - origin) * 1e-9:.3f} s, "
+                        f"{(pose_t[-1] - end) * 1e-9:.3f} s before the pose; estimates after it are NaN "
+                        "(partial result)")
+        windows = [(s, end if e is None else min(e, end)) for s, e in windows if s < end]
+    for prev, nxt in itertools.pairwise(contacts):
+        warnings.append(f"contact lost at {((prev.end_ns or 0) - origin) * 1e-9:.3f} s and regained at "
+                        f"{(nxt.start_ns - origin) * 1e-9:.3f} s: the observer restarted")
+    tell("observer")
+    obs_cfg = ObserverConfig.from_config(section(config, "observer"))
+    result = run_observer(pose_t, position, wrench_t, force, geometry, obs_cfg, windows=windows, backend=backend)
+    breakdowns = [r for r in result.restarts if r.reason == "breakdown"]
+    if breakdowns:
+        warnings.append(f"the filter broke down numerically {len(breakdowns)} times (first at "
+                        f"{(breakdowns[0].t_ns - origin) * 1e-9:.3f} s) and was restarted each time")
+    tell("control")
+    ctrl_cfg = ControlConfig.resolve(section(config, "control"), run.metadata, deformation_m)
+    cmd = run.get(Role.CMD_POSE)
+    onset = contacts[0].start_ns
+    if cmd is not None and len(cmd):
+        x0 = np.array([np.interp(float(onset), cmd.t_ns.astype(float), cmd.position_m[:, a]) for a in range(3)])
+        x0_source = f"commanded pose {cmd.topic} at contact onset"
+    else:
+        x0 = np.array([np.interp(float(onset), pose_t.astype(float), position[:, a]) for a in range(3)])
+        x0_source = "measured pose at contact onset"
+    replay = replay_control(pose_t, result.stiffness_n_per_m, result.force_n, geometry.axis_signs, ctrl_cfg, x0,
+                            start_ns=onset)
+    tell("metrics")
+    columns: dict[str, Any] = {"stamp_ns": pose_t, "time_s": (pose_t - origin) * 1e-9}
+    blocks = (result.stiffness_n_per_m, result.stiffness_std_n_per_m, result.damping_ns_per_m, result.deformation_m,
+              result.force_n, replay.force_setpoint_n, replay.ref_update_m, replay.ref_pose_m)
+    for template, block in zip(TABLE_QUANTITIES, blocks, strict=True):
+        for a, name in enumerate(AXIS_NAMES):
+            columns[template.format(a=name)] = block[:, a]
+    table = pd.DataFrame(columns, columns=list(TABLE_COLUMNS))
+    summary = _summary(run, contacts, geometry, result, ctrl_cfg, replay.ref_pose_m, x0_source, pose_t, origin,
+                       obs_cfg, warnings)
+    return EstimateResult(table, MappingProxyType(summary), tuple(warnings), contacts, geometry, result)
+
+
+def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometry: ContactGeometry, result: ObserverResult,
+             ctrl: ControlConfig, ref_pose: FloatArray, x0_source: str, pose_t: IntArray, origin: int,
+             obs_cfg: ObserverConfig, warnings: list[str]) -> dict[str, Any]:
+    t_s = (pose_t - origin) * 1e-9
+    axes: dict[str, Any] = {}
+    truth_k = run.get(Role.TRUTH_STIFFNESS)
+    truth_d = run.get(Role.TRUTH_DAMPING)
+    metrics: dict[str, Any] = {}
+    for a in geometry.axes:
+        name = AXIS_NAMES[a]
+        k = result.stiffness_n_per_m[:, a]
+        finite = np.flatnonzero(np.isfinite(k))
+        last = int(finite[-1]) if len(finite) else -1
+        per_contact = []
+        for c in contacts:
+            sel = (pose_t >= c.start_ns) & ((pose_t < c.end_ns) if c.end_ns is not None else True) & np.isfinite(k)
+            idx = np.flatnonzero(sel)
+            tail = idx[int(0.4 * len(idx)):]
+            per_contact.append({
+                "start_s": (c.start_ns - origin) * 1e-9,
+                "end_s": None if c.end_ns is None else (c.end_ns - origin) * 1e-9,
+                "mean_stiffness_n_per_m": float(np.mean(k[tail])) if len(tail) else None,
+                "mean_damping_ns_per_m": float(np.mean(result.damping_ns_per_m[tail, a])) if len(tail) else None,
+            })
+        axes[name] = {
+            "final_stiffness_n_per_m": float(k[last]) if last >= 0 else None,
+            "final_stiffness_std_n_per_m": float(result.stiffness_std_n_per_m[last, a]) if last >= 0 else None,
+            "final_damping_ns_per_m": float(result.damping_ns_per_m[last, a]) if last >= 0 else None,
+            "final_damping_std_ns_per_m": float(result.damping_std_ns_per_m[last, a]) if last >= 0 else None,
+            "per_contact": per_contact,
+            "nis_position": nis_statistics(result.nis_position.get(a, np.zeros(0))),
+            "nis_force": nis_statistics(result.nis_force.get(a, np.zeros(0))),
+            "deformation_tracking": tracking_error(result.deformation_m[:, a],
+                                                   np.full(len(k), ctrl.desired_deformation_m[a])),
+        }
+        if truth_k is not None and len(truth_k):
+            tk = truth_at(pose_t, truth_k.t_ns, truth_k.values)[:, a]
+            segs = segment_metrics(t_s, k, tk)
+            entry = summary_of(segs)
+            entry["lag_s"] = lag_s(t_s, k, tk)
+            if truth_d is not None and len(truth_d):
+                td = truth_at(pose_t, truth_d.t_ns, truth_d.values)[:, a]
+                dd = result.damping_ns_per_m[:, a]
+                ok = np.isfinite(dd) & np.isfinite(td) & (td > 0)
+                entry["damping_mean_relative_error"] = float(np.mean(np.abs(dd[ok] - td[ok]) / td[ok])) if ok.any() \
+                    else None
+            metrics[name] = entry
+    cmd_rms: float | None = None
+    cmd = run.get(Role.CMD_POSE)
+    if cmd is not None and len(cmd):
+        est_axes = list(geometry.axes)
+        cmd_at = np.column_stack([np.interp(pose_t.astype(float), cmd.t_ns.astype(float), cmd.position_m[:, a])
+                                  for a in est_axes])
+        diff = ref_pose[:, est_axes] - cmd_at
+        ok = np.isfinite(diff).all(axis=1)
+        cmd_rms = float(np.sqrt(np.mean(diff[ok] ** 2))) if ok.any() else None
+    return {
+        "source": run.source,
+        "format": run.format,
+        "contacts": [{"start_s": (c.start_ns - origin) * 1e-9,
+                      "end_s": None if c.end_ns is None else (c.end_ns - origin) * 1e-9,
+                      "threshold_n": c.threshold_n, "evidence": c.evidence} for c in contacts],
+        "contact_onset_s": (contacts[0].start_ns - origin) * 1e-9,
+        "surface_position_m": [float(v) for v in geometry.rest_position_m],
+        "normal": [float(v) for v in geometry.normal],
+        "estimated_axes": [AXIS_NAMES[a] for a in geometry.axes],
+        "force_sign_convention": "force on the environment" if geometry.force_sign > 0 else "force on the tool",
+        "force_bias_removed_n": [float(v) for v in geometry.bias_n],
+        "geometry_notes": list(geometry.notes),
+        "axes": axes,
+        "observer": {"position_variance_m2": obs_cfg.position_variance_m2,
+                     "force_variance_n2": obs_cfg.force_variance_n2,
+                     "process_psd": [float(v) for v in obs_cfg.process_psd],
+                     "restarts": [{"t_s": (r.t_ns - origin) * 1e-9, "axis": AXIS_NAMES[r.axis], "reason": r.reason}
+                                  for r in result.restarts]},
+        "control": {"period_s": ctrl.period_s, "kp": [float(v) for v in ctrl.kp],
+                    "robot_stiffness_n_per_m": [float(v) for v in ctrl.robot_stiffness_n_per_m],
+                    "desired_deformation_m": [float(v) for v in ctrl.desired_deformation_m],
+                    "sources": dict(ctrl.sources), "reference_start": x0_source,
+                    "replayed_vs_commanded_rms_m": cmd_rms},
+        "truth_metrics": metrics or None,
+        "warnings": list(warnings),
+        "notes": list(run.notes),
+    }

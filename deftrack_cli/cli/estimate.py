@@ -1,0 +1,56 @@
+"""``deftrack estimate LOG``: environment stiffness and damping over time, and the control-law replay."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from deftrack_cli.cli.common import (
+    AllowClockJumps,
+    CmdTopic,
+    Columns,
+    PoseTopic,
+    RateHz,
+    ToolFrame,
+    Units,
+    WrenchFrameOpt,
+    WrenchTopic,
+    read_options,
+    user_errors,
+    warn,
+)
+
+
+@user_errors
+def estimate(
+    log: Annotated[Path, typer.Argument(metavar="LOG", help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV.",
+                                             show_default=False)],
+    config: Annotated[Path | None, typer.Option("--config", help="TOML configuration file.")] = None,
+    preset: Annotated[str | None, typer.Option("--preset", help="Configuration preset (default, paper).")] = None,
+    normal: Annotated[str | None, typer.Option(
+        "--normal", help="Contact normal into the environment: x, y, z, -x, -y, -z or 'nx,ny,nz'.")] = None,
+    deformation: Annotated[float | None, typer.Option(
+        "--deformation", help="Desired deformation x_d of the control law [m].")] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="Per-sample table, .csv or .parquet.")] = None,
+    summary: Annotated[Path | None, typer.Option("--summary", help="Summary as JSON.")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite existing output files.")] = False,
+    pose_topic: PoseTopic = None,
+    wrench_topic: WrenchTopic = None,
+    cmd_topic: CmdTopic = None,
+    tool_frame: ToolFrame = None,
+    wrench_frame: WrenchFrameOpt = None,
+    columns: Columns = None,
+    units: Units = None,
+    rate: RateHz = None,
+    allow_clock_jumps: AllowClockJumps = False,
+) -> None:
+    """Estimate the environment stiffness/damping (EKF, paper eqs. 6-15) and replay the control law (1)-(2)."""
+    from deftrack_cli.estimate import estimate_log
+
+    options = read_options(pose_topic, wrench_topic, cmd_topic, tool_frame, wrench_frame, columns, units, rate,
+                           allow_clock_jumps)
+    _, text = estimate_log(log, options, config_path=config, preset=preset, normal=normal,
+                           deformation_m=deformation, out=out, summary_path=summary, force=force, warn=warn)
+    typer.echo(text)

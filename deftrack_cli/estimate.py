@@ -1,0 +1,135 @@
+"""``deftrack estimate`` as a library call: read a log, run :func:`deftrack_cli.analysis.estimate_run`,
+write the table and summary atomically, and render the short summary table."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from deftrack_cli.analysis import EstimateResult, estimate_run
+from deftrack_cli.errors import OutputError
+from deftrack_cli.io.base import ReadOptions
+
+TABLE_SUFFIXES = (".csv", ".parquet")
+
+
+def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_path: str | Path | None = None,
+                 preset: str | None = None, normal: str | None = None, deformation_m: float | None = None,
+                 out: str | Path | None = None, summary_path: str | Path | None = None, force: bool = False,
+                 progress: bool | None = None, warn: Callable[[str], None] | None = None) -> tuple[EstimateResult, str]:
+    """Run ``estimate`` on a file; returns the result and the text table for stdout.
+
+    Outputs are checked before any work (bad extension, existing file without ``force``) and
+    written atomically.  Warnings go to ``warn`` (stderr in the CLI).
+    """
+    from deftrack_cli.config import load_config
+    from deftrack_cli.contact import parse_normal
+    from deftrack_cli.io import read_run
+    from deftrack_cli.progress import Progress
+
+    for path, allowed in ((out, TABLE_SUFFIXES), (summary_path, (".json",))):
+        if path is None:
+            continue
+        path = Path(path)
+        if path.suffix.lower() not in allowed:
+            raise OutputError(f"{path}: unsupported output extension {path.suffix!r}; use {' or '.join(allowed)}")
+        if path.exists() and not force:
+            raise OutputError(f"{path}: already exists; pass --force to overwrite it")
+    config = load_config(config_path, preset)
+    normal_vec = parse_normal(normal) if normal is not None else None
+    stages = ["read", "contact", "observer", "control", "metrics", "write"]
+    bar = Progress("estimate", len(stages), enabled=progress)
+    bar.update(0, "reading")
+    run = read_run(log, options or ReadOptions())
+
+    def stage(label: str) -> None:
+        bar.update(stages.index(label), label)
+
+    try:
+        result = estimate_run(run, config, normal=normal_vec, deformation_m=deformation_m, stage=stage)
+        bar.update(5, "writing")
+        if out is not None:
+            write_table(result, Path(out), force=force)
+        if summary_path is not None:
+            write_summary(result.summary, Path(summary_path), force=force)
+    finally:
+        bar.close()
+    for message in result.warnings:
+        if warn is not None:
+            warn(message)
+    return result, format_summary(result.summary)
+
+
+def write_table(result: EstimateResult, path: Path, *, force: bool = False) -> None:
+    """The per-pose-sample table as CSV or Parquet, atomically."""
+    from deftrack_cli.io.atomic import atomic_output
+
+    with atomic_output(path, force=force) as tmp:
+        if path.suffix.lower() == ".parquet":
+            result.table.to_parquet(tmp, index=False)
+        else:
+            result.table.to_csv(tmp, index=False, float_format="%.10g")
+
+
+def _clean(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Mapping):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_clean(v) for v in value]
+    return value
+
+
+def write_summary(summary: Mapping[str, Any], path: Path, *, force: bool = False) -> None:
+    """The summary as JSON (NaN written as null), atomically."""
+    from deftrack_cli.io.atomic import atomic_output
+
+    with atomic_output(path, force=force) as tmp:
+        tmp.write_text(json.dumps(_clean(summary), indent=2), encoding="utf-8")
+
+
+def _num(value: Any, fmt: str) -> str:
+    return "-" if value is None or (isinstance(value, float) and not math.isfinite(value)) else format(value, fmt)
+
+
+def format_summary(summary: Mapping[str, Any]) -> str:
+    """Short human-readable summary table."""
+    lines = [f"log: {summary['source']} ({summary['format']})"]
+    for c in summary["contacts"]:
+        end = "end of log" if c["end_s"] is None else f"{c['end_s']:.3f} s"
+        lines.append(f"contact: {c['start_s']:.3f} s -> {end}")
+    surface = ", ".join(f"{v:.6f}" for v in summary["surface_position_m"])
+    normal = ", ".join(f"{v:+.3f}" for v in summary["normal"])
+    lines.append(f"surface position: ({surface}) m   normal: ({normal})   {summary['force_sign_convention']}")
+    lines.append("")
+    lines.append(f"{'axis':<5}{'stiffness N/m':>15}{'± std':>10}{'damping N·s/m':>15}{'per contact N/m':>28}")
+    for name, axis in summary["axes"].items():
+        per = " / ".join(_num(p["mean_stiffness_n_per_m"], ".0f") for p in axis["per_contact"])
+        lines.append(f"{name:<5}{_num(axis['final_stiffness_n_per_m'], '.1f'):>15}"
+                     f"{_num(axis['final_stiffness_std_n_per_m'], '.1f'):>10}"
+                     f"{_num(axis['final_damping_ns_per_m'], '.2f'):>15}{per:>28}")
+    truth = summary.get("truth_metrics")
+    if truth:
+        lines.append("")
+        lines.append("against ground truth:")
+        for name, m in truth.items():
+            lines.append(f"  {name}: worst steady-state error {_num(100 * m['max_steady_state_error'], '.2f')} %, "
+                         f"worst settling {_num(m['max_settling_time_s'], '.3f')} s "
+                         f"({m['steps_never_settled']} steps never within ±5 %), lag {_num(m['lag_s'], '.3f')} s")
+            for seg in m["segments"]:
+                lines.append(f"     {seg['start_s']:7.3f}-{seg['end_s']:7.3f} s  truth {seg['truth']:8.1f}  "
+                             f"mean {_num(seg['mean_estimate'], '8.1f')}  error "
+                             f"{_num(100 * seg['steady_state_error'], '.2f')} %  settling "
+                             f"{_num(seg['settling_time_s'], '.3f')} s")
+    ctrl = summary["control"]
+    lines.append("")
+    lines.append(f"control law: period {ctrl['period_s'] * 1e3:.0f} ms, K = {ctrl['robot_stiffness_n_per_m']} N/m "
+                 f"({ctrl['sources']['robot_stiffness_n_per_m']}), K_p = {ctrl['kp']} ({ctrl['sources']['kp']}), "
+                 f"x_d = {ctrl['desired_deformation_m']} m ({ctrl['sources']['desired_deformation_m']})")
+    if ctrl["replayed_vs_commanded_rms_m"] is not None:
+        lines.append(f"replayed x0 vs logged commanded pose: RMS {ctrl['replayed_vs_commanded_rms_m'] * 1e3:.3f} mm")
+    return "\n".join(lines)

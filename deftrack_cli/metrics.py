@@ -1,0 +1,149 @@
+"""Estimation and tracking metrics against ground truth; pure numpy.
+
+Used by ``estimate`` (when the log carries truth), the simulator's tests and batch runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from deftrack_cli.model import FloatArray, IntArray
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A stretch of constant truth and how the estimate behaved in it (relative errors, 0.01 = 1 %)."""
+
+    start_s: float
+    end_s: float
+    truth: float
+    mean_estimate: float
+    steady_state_error: float  # |mean(est) - truth| / truth over the last 60 % of the segment
+    steady_state_rms: float  # RMS of (est - truth)/truth over the same window
+    settling_time_s: float | None  # after a step: time until the estimate stays within ±5 %
+    overshoot: float | None  # after a step: peak excursion beyond the new value / step size
+
+
+def constant_segments(t_s: FloatArray, truth: FloatArray, min_duration_s: float = 0.2,
+                      rel_tol: float = 1e-6) -> list[tuple[int, int]]:
+    """Index ranges [i0, i1) where ``truth`` is constant (ramps give no segment); shape (N,) inputs."""
+    same = np.abs(np.diff(truth)) <= rel_tol * np.maximum(np.abs(truth[1:]), 1e-12)
+    out: list[tuple[int, int]] = []
+    i = 0
+    n = len(truth)
+    while i < n - 1:
+        if not same[i]:
+            i += 1
+            continue
+        j = i
+        while j < n - 1 and same[j]:
+            j += 1
+        if t_s[j] - t_s[i] >= min_duration_s:
+            out.append((i, j + 1))
+        i = j + 1
+    return out
+
+
+def segment_metrics(t_s: FloatArray, estimate: FloatArray, truth: FloatArray, *, band: float = 0.05,
+                    steady_fraction: float = 0.6) -> list[Segment]:
+    """Per constant-truth segment: steady-state error, settling time and overshoot after its step.
+
+    Parameters
+    ----------
+    t_s : (N,) s; estimate, truth : (N,) same unit (NaN estimates are ignored)
+    band : settling band, relative (±5 %)
+    steady_fraction : the last fraction of each segment used for the steady-state error
+    """
+    out: list[Segment] = []
+    prev_truth: float | None = None
+    for i0, i1 in constant_segments(t_s, truth):
+        k = float(truth[i0])
+        est = estimate[i0:i1]
+        ts = t_s[i0:i1]
+        if k == 0 or not np.isfinite(est).any():
+            prev_truth = k
+            continue
+        tail = ts >= ts[0] + (1 - steady_fraction) * (ts[-1] - ts[0])
+        tail_est = est[tail & np.isfinite(est)]
+        mean = float(np.mean(tail_est)) if len(tail_est) else float("nan")
+        rel = (tail_est - k) / k
+        settle: float | None = None
+        overshoot: float | None = None
+        step_before = prev_truth if prev_truth is not None else (float(truth[i0 - 1]) if i0 > 0 else None)
+        if i0 > 0 and step_before is not None and step_before != k:
+            outside = ~(np.abs(est - k) <= band * abs(k))  # NaN counts as outside
+            bad = np.flatnonzero(outside)
+            settle = 0.0 if len(bad) == 0 else (float(ts[bad[-1]] - ts[0]) if bad[-1] + 1 < len(ts) else None)
+            step = k - step_before
+            finite = est[np.isfinite(est)]
+            if len(finite) and step != 0:
+                beyond = (finite - k) / step
+                overshoot = max(float(beyond.max()), 0.0)
+        out.append(Segment(float(ts[0]), float(ts[-1]), k, mean, abs(mean - k) / abs(k),
+                           float(np.sqrt(np.mean(rel**2))) if len(rel) else float("nan"), settle, overshoot))
+        prev_truth = k
+    return out
+
+
+def lag_s(t_s: FloatArray, estimate: FloatArray, truth: FloatArray, max_lag_s: float = 2.0) -> float:
+    """Delay of ``estimate`` behind ``truth`` by cross-correlation of their derivatives-free deviations [s].
+
+    Both are resampled on a uniform grid at the median sample period; NaN stretches are dropped.
+    """
+    ok = np.isfinite(estimate) & np.isfinite(truth)
+    if ok.sum() < 10:
+        return float("nan")
+    t, e, g = t_s[ok], estimate[ok], truth[ok]
+    dt = float(np.median(np.diff(t)))
+    grid = np.arange(t[0], t[-1], dt)
+    e_u = np.interp(grid, t, e) - np.mean(e)
+    g_u = np.interp(grid, t, g) - np.mean(g)
+    if not np.any(g_u):
+        return 0.0
+    max_shift = min(int(max_lag_s / dt), len(grid) - 1)
+    shifts = np.arange(0, max_shift + 1)
+    scores = [float(np.dot(e_u[s:], g_u[: len(g_u) - s])) for s in shifts]
+    return float(shifts[int(np.argmax(scores))] * dt)
+
+
+def tracking_error(deformation_m: FloatArray, desired_m: FloatArray) -> dict[str, float]:
+    """Deformation tracking error of the control law: RMS and final |x_d - Δx| [m], (N,) inputs."""
+    ok = np.isfinite(deformation_m)
+    if not ok.any():
+        return {"rms_m": float("nan"), "final_m": float("nan")}
+    err = np.asarray(desired_m)[ok] - deformation_m[ok]
+    tail = err[int(0.6 * len(err)):]
+    return {"rms_m": float(np.sqrt(np.mean(err**2))), "final_m": float(abs(np.mean(tail)))}
+
+
+def nis_statistics(nis: FloatArray) -> dict[str, float]:
+    """Consistency of a scalar-measurement filter: mean NIS (≈1 when consistent) and the fraction
+    inside the two-sided 95 % χ²(1) interval [0.00098, 5.024]."""
+    nis = np.asarray(nis)
+    nis = nis[np.isfinite(nis)]
+    if len(nis) == 0:
+        return {"count": 0.0, "mean": float("nan"), "fraction_in_95": float("nan")}
+    inside = (nis >= 0.000982) & (nis <= 5.0239)
+    return {"count": float(len(nis)), "mean": float(np.mean(nis)), "fraction_in_95": float(np.mean(inside))}
+
+
+def truth_at(t_ns: IntArray, truth_t_ns: IntArray, truth: FloatArray) -> FloatArray:
+    """Zero-order-hold truth (M, C) at stamps (N,) -> (N, C); NaN before the first truth sample."""
+    idx = np.searchsorted(truth_t_ns, t_ns, side="right") - 1
+    out: FloatArray = np.where((idx >= 0)[:, None], truth[np.clip(idx, 0, None)], np.nan)
+    return out
+
+
+def summary_of(segments: list[Segment]) -> dict[str, Any]:
+    """JSON-ready summary: worst steady-state error and settling time, and every segment."""
+    settles = [s.settling_time_s for s in segments if s.settling_time_s is not None]
+    unsettled = [s for s in segments if s.settling_time_s is None and s is not segments[0]]
+    return {
+        "max_steady_state_error": max((s.steady_state_error for s in segments), default=float("nan")),
+        "max_settling_time_s": max(settles, default=None),
+        "steps_never_settled": len(unsettled),
+        "segments": [asdict(s) for s in segments],
+    }
