@@ -163,6 +163,22 @@ def test_time_units(tmp_path: Path, name: str, values: tuple[str, str], step_ns:
         assert "has no unit" in notes_of(run) and "guessed" in notes_of(run)
 
 
+def test_sample_counter_time_column_uses_rate(tmp_path: Path) -> None:
+    path = write(tmp_path, "time,x,y,z\n0,0,0,0\n1,0,0,0\n2,0,0,0\n")
+    run = read(path, rate_hz=250.0)
+    np.testing.assert_array_equal(run.pose.t_ns, [0, 4_000_000, 8_000_000])
+    assert "counts samples (steps of 1); 250 Hz from --rate" in notes_of(run)
+    guessed = read(path)  # no rate anywhere: steps of 1 read as ms, and said
+    np.testing.assert_array_equal(guessed.pose.t_ns, [0, 1_000_000, 2_000_000])
+    assert "ms guessed from its median step 1" in notes_of(guessed)
+
+
+def test_rate_ignored_when_the_time_column_has_units(tmp_path: Path) -> None:
+    run = read(write(tmp_path, "time_s,x,y,z\n0,0,0,0\n1,0,0,0\n"), rate_hz=250.0)
+    np.testing.assert_array_equal(run.pose.t_ns, [0, 1_000_000_000])
+    assert "--rate 250 ignored" in notes_of(run)
+
+
 def test_nanosecond_stamps_are_exact(tmp_path: Path) -> None:
     run = read(write(tmp_path, "t_ns,x,y,z\n1700000000123456789,0,0,0\n1700000000123456790,0,0,0\n"))
     assert run.pose.t_ns.tolist() == [1700000000123456789, 1700000000123456790]

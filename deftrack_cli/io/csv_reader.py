@@ -522,8 +522,7 @@ def _time_ns(path: Path, table: Any, plan: _Plan, layout: _Layout, options: Read
         notes.append(f"time column {column!r}: {int((~present).sum())} rows without a time dropped")
     _, unit = _tokens(column)
     override = options.units.get("time")
-    if options.rate_hz is not None:
-        notes.append(f"--rate {options.rate_hz:g} ignored: the time comes from column {column!r}")
+    rate_used = False
     if override is not None:
         token = override.strip().lower()
         if token not in _UNITS or _UNITS[token][0] != "time":
@@ -535,30 +534,39 @@ def _time_ns(path: Path, table: Any, plan: _Plan, layout: _Layout, options: Read
         notes.append(f"time from column {column!r} in {unit} (from its name)")
     else:
         values = _numeric(path, table.loc[present], column, layout)
-        factor = _guess_time_factor(path, column, values, layout, notes)
+        factor, rate_used = _guess_time_factor(column, values, layout, options.rate_hz, notes)
+    if options.rate_hz is not None and not rate_used:
+        notes.append(f"--rate {options.rate_hz:g} ignored: the time comes from column {column!r}")
     t = np.full(n, np.iinfo(np.int64).min, dtype=np.int64)
     t[present.to_numpy()] = _decimal_to_ns(path, raw[present], factor, column, layout)
     return t, "column"
 
 
-def _guess_time_factor(path: Path, column: str, values: FloatArray, layout: _Layout, notes: list[str]) -> float:
-    """Seconds per unit of a time column whose name has no unit, from its magnitude and steps."""
+def _guess_time_factor(column: str, values: FloatArray, layout: _Layout, rate_hz: float | None,
+                       notes: list[str]) -> tuple[float, bool]:
+    """Seconds per unit of a time column whose name has no unit, from its magnitude and steps.
+
+    Returns the factor and whether ``rate_hz`` (``--rate``) was used (for a sample-counter column).
+    """
     if len(values) < 2:
         notes.append(f"time column {column!r} has no unit; s assumed (override with --units time=...)")
-        return 1.0
+        return 1.0, False
     steps = np.diff(values)
     step = float(np.median(steps))
     peak = float(np.nanmax(np.abs(values)))
-    rate = layout.description_rate_hz
-    if np.all(values == np.round(values)) and step == 1.0 and rate:
+    counter = bool(np.all(values == np.round(values))) and step == 1.0
+    if counter and rate_hz:
+        notes.append(f"time column {column!r} counts samples (steps of 1); {rate_hz:g} Hz from --rate")
+        return 1.0 / rate_hz, True
+    if counter and (rate := layout.description_rate_hz):
         notes.append(f"time column {column!r} counts samples (steps of 1); {rate:g} Hz taken from the "
                      f"description line {_shorten(layout.description)!r}")
-        return 1.0 / rate
+        return 1.0 / rate, False
     for limit, factor, unit in ((1e17, 1e-9, "ns"), (1e14, 1e-6, "us"), (1e11, 1e-3, "ms")):
         if peak > limit:
             notes.append(f"time column {column!r} has no unit; {unit} since the epoch guessed from its magnitude "
                          f"({peak:.3g}); override with --units time=...")
-            return factor
+            return factor, False
     if step < 0.5:
         factor, unit = 1.0, "s"
     elif step < 500:
@@ -569,7 +577,7 @@ def _guess_time_factor(path: Path, column: str, values: FloatArray, layout: _Lay
         factor, unit = 1e-9, "ns"
     notes.append(f"time column {column!r} has no unit; {unit} guessed from its median step {step:g} "
                  f"({1.0 / (step * factor):.4g} Hz); override with --units time=...")
-    return factor
+    return factor, False
 
 
 def _rows(values: FloatArray) -> Any:
