@@ -23,6 +23,13 @@ if TYPE_CHECKING:
 PHASE_A, PHASE_B, PHASE_C, PHASE_D = 0, 1, 2, 3
 
 
+def kelvin_voigt_force_n(depth_m: float, depth_rate_m_s: float, k_n_per_m: float, d_ns_per_m: float) -> float:
+    """Eq. (6) for one port, unilateral: K_e·δ + D_e·δ̇ while in contact (δ > 0), never pulling [N]."""
+    if depth_m <= 0.0:
+        return 0.0
+    return max(0.0, k_n_per_m * depth_m + d_ns_per_m * depth_rate_m_s)
+
+
 @dataclass
 class Command:
     """What a scenario asks for at one step."""
@@ -59,10 +66,8 @@ class PressScenario:
 
     def environment_force(self, state: RobotState, k_n_per_m: float, d_ns_per_m: float) -> float:
         """Force of the environment on the tool along +z [N] (eq. (6), unilateral)."""
-        depth = self.surface_z_m - state.position_m[2]
-        if depth <= 0.0:
-            return 0.0
-        return max(0.0, k_n_per_m * depth - d_ns_per_m * state.velocity_m_s[2])
+        return kelvin_voigt_force_n(self.surface_z_m - state.position_m[2], -state.velocity_m_s[2], k_n_per_m,
+                                    d_ns_per_m)
 
     def step(self, t_s: float, i: int, state: RobotState, force_z_n: float) -> Command:
         """Next reference; ``force_z_n`` is the environment's force at this step (applied at the TCP)."""

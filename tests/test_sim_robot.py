@@ -1,0 +1,59 @@
+"""The simulated robot alone: impedance law (4)-(5) in series with a Kelvin-Voigt body (6)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from deftrack_cli.sim.robot import ImpedanceGains, SimWorld, orientation_error
+from deftrack_cli.sim.scenarios import kelvin_voigt_force_n
+
+
+@pytest.mark.parametrize("k_env", [500.0, 2000.0, 5000.0])
+def test_static_contact_force_is_the_series_spring_value(k_env: float) -> None:
+    k_robot = 1000.0
+    gains = ImpedanceGains(np.full(3, k_robot), np.full(3, 100.0), np.full(3, 60.0), np.full(3, 0.25), 0.5)
+    world = SimWorld(gains, model_period_steps=4)
+    try:
+        start = world.state.position_m
+        surface_z = start[2] - 0.001
+        penetration = 0.004  # commanded: the reference is this far below the surface
+        x0 = (start[0], start[1], surface_z - penetration)
+        q0 = world.state.quaternion_xyzw
+        forces = []
+        for _ in range(2500):
+            s = world.state
+            f = kelvin_voigt_force_n(surface_z - s.position_m[2], -s.velocity_m_s[2], k_env, 20.0)
+            world.step(x0, q0, (0.0, 0.0, f))
+            forces.append(f)
+        expected = k_robot * k_env / (k_robot + k_env) * penetration
+        assert np.mean(forces[-200:]) == pytest.approx(expected, rel=0.01)
+        # the tool stays on its line: no lateral drift, no rotation
+        assert abs(world.state.position_m[0] - start[0]) < 1e-4
+        assert np.linalg.norm(orientation_error(world.state.quaternion_xyzw, q0)) < 1e-3
+    finally:
+        world.close()
+
+
+def test_free_space_holds_the_reference_without_chatter() -> None:
+    gains = ImpedanceGains(np.full(3, 1000.0), np.full(3, 100.0), np.full(3, 60.0), np.full(3, 0.25), 0.5)
+    world = SimWorld(gains, model_period_steps=4)
+    try:
+        start, q0 = world.state.position_m, world.state.quaternion_xyzw
+        target = (start[0] + 0.01, start[1] - 0.005, start[2] - 0.01)
+        wrist = []
+        for _ in range(3500):
+            s = world.step(target, q0)
+            wrist.append(s.dq_rad_s[-1])
+        assert np.allclose(world.state.position_m, target, atol=1e-5)  # gravity compensated
+        # no 500 Hz wrist chatter: the light last joint has come to rest
+        assert max(np.abs(wrist[-500:])) < 1e-3
+    finally:
+        world.close()
+
+
+def test_kelvin_voigt_is_unilateral() -> None:
+    assert kelvin_voigt_force_n(-0.001, 0.0, 1000.0, 10.0) == 0.0
+    assert kelvin_voigt_force_n(0.002, 0.0, 1000.0, 10.0) == pytest.approx(2.0)
+    assert kelvin_voigt_force_n(0.002, 0.1, 1000.0, 10.0) == pytest.approx(3.0)
+    assert kelvin_voigt_force_n(0.001, -1.0, 1000.0, 10.0) == 0.0  # never pulls
