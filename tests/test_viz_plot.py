@@ -84,8 +84,14 @@ def test_series_fall_back_and_derive(data: tuple[object, object, object]) -> Non
     k = np.asarray(table["stiffness_z_n_per_m"])  # type: ignore[index]
     np.testing.assert_allclose(desired[np.isfinite(k), 2], 0.004)  # f_d / K̂ (eq. 1)
     assert np.isnan(desired[~np.isfinite(k), 2]).all()
+    # without a table the logged wrench is the measured force; with one, the analysis' force
     measured = next(s for s in fig8_series(run) if s.name == "measured" and s.panel == "force")  # type: ignore[arg-type]
     np.testing.assert_array_equal(measured.values, run.get(Role.WRENCH).force_n)  # type: ignore[attr-defined]
+    measured = next(s for s in fig8_series(run, table) if s.name == "measured" and s.panel == "force")  # type: ignore[arg-type]
+    np.testing.assert_array_equal(measured.values[:, 2], table["force_z_n"])  # type: ignore[index]
+    sliced = fig8_series(run, table, max_rows=100)  # type: ignore[arg-type]
+    assert all(len(s) <= 100 for s in sliced) and {(s.panel, s.name) for s in sliced} == {
+        (s.panel, s.name) for s in fig8_series(run, table)}  # type: ignore[arg-type]
 
 
 def test_decimation_stride() -> None:

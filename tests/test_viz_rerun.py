@@ -85,7 +85,7 @@ def test_rrd_has_every_entity_and_a_blueprint(written: Any) -> None:
                     ("position", "measured"), ("position", "commanded"), ("deformation", "desired"),
                     ("deformation", "obtained"), ("force", "desired"), ("force", "measured"),
                     ("stiffness", "estimate"), ("stiffness", "plus_2sigma"), ("stiffness", "minus_2sigma"),
-                    ("stiffness", "truth"), ("damping", "estimate"), ("damping", "truth")])}
+                    ("stiffness", "truth"), ("damping", "estimate"), ("damping", "truth"), ("wrench", "force")])}
     assert set(temporal) == expected
     assert {f"/{e}" for e in counts} == expected
     for entity in ("/world/tcp_path", "/world/cmd_path", "/world/environment/rest",
@@ -107,9 +107,13 @@ def test_time_series_values_and_both_timelines_match_the_run(written: Any) -> No
     np.testing.assert_array_equal(stamps_ns(measured["time"]), pose.t_ns - run.start_ns)
     np.testing.assert_array_equal(scalars(measured["Scalars:scalars"], 3), pose.position_m)
 
-    force = temporal["/plots/force/measured"]
-    np.testing.assert_array_equal(stamps_ns(force["log_time"]), run.wrench.t_ns)
-    np.testing.assert_array_equal(scalars(force["Scalars:scalars"], 3), run.wrench.force_n)
+    raw = temporal["/plots/wrench/force"]  # the logged wrench, at its own stamps
+    np.testing.assert_array_equal(stamps_ns(raw["log_time"]), run.wrench.t_ns)
+    np.testing.assert_array_equal(scalars(raw["Scalars:scalars"], 3), run.wrench.force_n)
+    force = temporal["/plots/force/measured"]  # the analysis' force, same convention as f_d
+    np.testing.assert_array_equal(stamps_ns(force["log_time"]), table["stamp_ns"].to_numpy())
+    np.testing.assert_array_equal(scalars(force["Scalars:scalars"], 3),
+                                  table[["force_x_n", "force_y_n", "force_z_n"]].to_numpy())
 
     k = table[["stiffness_x_n_per_m", "stiffness_y_n_per_m", "stiffness_z_n_per_m"]].to_numpy()
     sd = table[["stiffness_std_x_n_per_m", "stiffness_std_y_n_per_m", "stiffness_std_z_n_per_m"]].to_numpy()
@@ -179,7 +183,8 @@ def test_long_series_are_decimated_with_exact_stamps(tmp_path: Path, monkeypatch
     counts = rv.log_run(recording, run)  # no table, no phases: measured pose and force only
     rv.close_recording(recording)
     temporal, _static, _reader = read_back(path)
-    assert set(temporal) == {"/world/tcp", "/world/force", "/plots/position/measured", "/plots/force/measured"}
+    assert set(temporal) == {"/world/tcp", "/world/force", "/plots/position/measured", "/plots/force/measured",
+                             "/plots/wrench/force"}
     measured = temporal["/plots/position/measured"]
     np.testing.assert_array_equal(stamps_ns(measured["log_time"]), run.pose.t_ns[::3])
     assert counts["plots/position/measured"] == len(run.pose.t_ns[::3])

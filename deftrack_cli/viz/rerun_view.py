@@ -17,7 +17,9 @@ Entity layout (the default blueprint of :func:`fig8_blueprint` opens on it)::
     world/tcp_path, world/cmd_path     LineStrips3D (static, decimated)
     world/force                        Arrows3D at the TCP (decimated)
     world/environment/rest, /surface, /normal   rest position x_e,eq, contact plane, normal
-    plots/<panel>/<name>               Scalars, three instances x, y, z per row (Fig. 8 panels)
+    plots/<panel>/<name>               Scalars, three instances x, y, z per row (Fig. 8 panels;
+                                       plots/force/* in the analysis' sign convention, the raw
+                                       logged force in plots/wrench/force)
     plots/phase/<A..D>, plots/phase/truth        phase lanes (value = phase index)
     phases                             TextLog, one entry per phase boundary with its evidence
 """
@@ -335,7 +337,7 @@ def fig8_blueprint() -> Any:
                 series_view("deformation", titles["deformation"]),
                 series_view("force", titles["force"]),
                 series_view("stiffness", titles["stiffness"] + " (light: ±2σ, dark: truth)"),
-                series_view("damping", titles["damping"]),
+                rrb.Tabs(series_view("damping", titles["damping"]), series_view("wrench", titles["wrench"])),
                 series_view("phase", "Task phase A-D"),
                 row_shares=[1.0, 1.0, 1.0, 1.0, 0.7, 0.5],
             ),

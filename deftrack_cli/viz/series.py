@@ -25,6 +25,7 @@ PANELS: dict[str, tuple[str, str]] = {
     "force": ("Interaction force: desired vs measured", "N"),
     "stiffness": ("Estimated environment stiffness", "N/m"),
     "damping": ("Estimated environment damping", "N·s/m"),
+    "wrench": ("Logged force, base frame", "N"),
 }
 
 
@@ -145,9 +146,14 @@ def fig8_series(run: Run, table: Any | None = None, *, max_rows: int | None = No
         out.append(Series("deformation", "desired", table_t, desired, "target"))
     add_table("deformation", "obtained", "deformation_{}_m", "actual")
 
+    # Desired and measured force in the analysis' convention (on the environment, positive into
+    # it, bias removed); the raw logged wrench keeps its own panel since its sign may differ.
     add_table("force", "desired", "force_setpoint_{}_n", "target")
-    if not from_stream(Role.WRENCH, "force", "measured", force, "actual"):
+    if _table_block(table, "force_{}_n") is not None:
         add_table("force", "measured", "force_{}_n", "actual")
+    else:
+        from_stream(Role.WRENCH, "force", "measured", force, "actual")
+    from_stream(Role.WRENCH, "wrench", "force", force, "actual")
 
     stiffness = _table_block(table, "stiffness_{}_n_per_m")
     std = _table_block(table, "stiffness_std_{}_n_per_m")
