@@ -106,9 +106,9 @@ def _units_text(columns: list[str], units: list[str]) -> str:
     groups: dict[str, list[str]] = {}
     for column, unit in zip(columns, units, strict=True):
         groups.setdefault(unit or "1", []).append(column)
-    if len(columns) > 8:
-        return ", ".join(f"{unit} ×{len(cols)}" for unit, cols in groups.items())
-    return "; ".join(f"{' '.join(cols)} [{unit}]" for unit, cols in groups.items())
+    # long groups (joints) as a count, short ones (x y z) by name
+    return "; ".join(f"{' '.join(cols)} [{unit}]" if len(cols) <= 4 else f"{len(cols)} × [{unit}]"
+                     for unit, cols in groups.items())
 
 
 def format_description(desc: Description) -> str:

@@ -79,6 +79,16 @@ def test_command_prefixes_become_cmd_pose(tmp_path: Path, prefix: str) -> None:
     np.testing.assert_array_equal(run.require(Role.CMD_POSE).position_m[1], [2, 2, 2])
 
 
+def test_rostopic_echo_names(tmp_path: Path) -> None:
+    header = ("%time,field.header.stamp,field.pose.position.x,field.pose.position.y,field.pose.position.z,"
+              "field.pose.orientation.x,field.pose.orientation.y,field.pose.orientation.z,field.pose.orientation.w")
+    run = read(write(tmp_path, f"{header}\n1700000000000000000,1,0.1,0.2,0.3,0,0,0,1\n"
+                               "1700000000010000000,2,0.1,0.2,0.3,0,0,0,1\n"))
+    np.testing.assert_array_equal(run.pose.position_m[0], [0.1, 0.2, 0.3])
+    assert int(np.diff(run.pose.t_ns)[0]) == 10_000_000
+    assert "ns since the epoch guessed" in notes_of(run)
+
+
 def test_quat_index_columns_assume_xyzw_and_say_how_to_override(tmp_path: Path) -> None:
     text = "time_s,x,y,z,quat_0,quat_1,quat_2,quat_3\n0,0,0,0,1,0,0,0\n1,0,0,0,1,0,0,0\n"
     path = write(tmp_path, text)
@@ -241,6 +251,7 @@ def test_extra_numeric_columns_kept_as_other_streams(tmp_path: Path) -> None:
     assert set(others) == {"csv:contact_flag", "csv:deformed"}
     np.testing.assert_allclose(others["csv:deformed"].values[0], [0.01, 0.02, 0.03])
     assert others["csv:deformed"].units == ("m", "m", "m")
+    assert "csv:deformed: converted to SI: deformed_x_mm (mm -> m)" in notes_of(run)
     assert "non-numeric columns ignored: comment" in notes_of(run)
 
 

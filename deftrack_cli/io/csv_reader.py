@@ -70,7 +70,7 @@ _QUAT_WORDS = {"orientation", "orient", "ori", "quat", "quaternion", "q", "rot",
 _FORCE_WORDS = {"force", "forces", "f", "wrench", "ft"}
 _TORQUE_WORDS = {"torque", "torques", "moment", "moments", "tau", "wrench"}
 _MEASURED_GROUPS = {"", "current", "measured", "meas", "actual", "act", "robot", "tcp", "ee", "tool", "sensor",
-                    "state", "cur", "real"}
+                    "state", "cur", "real", "field"}  # field: rostopic echo -p (field.pose.position.x)
 _COMMAND_WORDS = {"goal", "desired", "des", "cmd", "command", "commanded", "target", "ref", "reference",
                   "setpoint", "sp"}
 _TOOL_HINTS = {"right", "left", "object", "tool", "arm", "hand", "ee", "tcp", "effector", "gripper", "robot"}
@@ -803,7 +803,7 @@ def _others(build: _Builder, names: Sequence[str]) -> list[Stream]:
         labels = [label for _, label in members]
         if len(set(labels)) != len(labels):
             members = [(n, n) for n, _ in members]
-        values, units = [], []
+        values, units, converted = [], [], []
         for name, _ in members:
             col = _classify(name)
             quantity = col.quantity if col.quantity and col.unit else ""
@@ -811,7 +811,11 @@ def _others(build: _Builder, names: Sequence[str]) -> list[Stream]:
                             else (1.0, col.unit))
             values.append(_numeric(build.path, build.table, name, build.layout) * factor)
             units.append(_SI_NAMES.get(_UNITS[unit][0], unit) if unit in _UNITS else unit)
+            if factor != 1.0:
+                converted.append(f"{name} ({unit} -> {units[-1]})")
         stream = build.stream(key, Role.OTHER, np.column_stack(values), [m[1] for m in members], units)
         if stream is not None:
             out.append(stream)
+            if converted:
+                build.notes.append(f"{stream.topic}: converted to SI: {', '.join(converted)}")
     return out
