@@ -61,7 +61,7 @@ class ContactConfig:
     debounce_s: float = 0.02
     noise_window_s: float = 0.5
     subtract_bias: bool = True
-    fit_window_s: float = 0.4
+    fit_window_s: float = 1.0
     approach_window_s: float = 0.2
     axes: str = "auto"
     axis_fraction: float = 0.5
@@ -360,7 +360,7 @@ def locate_environment(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns:
 
 
 def _fit_rest(pose_t_ns: IntArray, x_m: FloatArray, ft_ns: IntArray, f_axis_n: FloatArray, sign: float,
-              force_sign: float, x_on: float, window_s: float = 0.02) -> tuple[float, float] | None:
+              force_sign: float, x_on: float, window_s: float = 0.05) -> tuple[float, float] | None:
     """Least-squares rest position along one axis; returns (x_eq [m], K [N/m]) or None.
 
     Fits window means of (6), ``f̄ = K (ȳ - y_eq) + D (y_end - y_start)/T``, over consecutive

@@ -89,7 +89,7 @@ def segment_metrics(t_s: FloatArray, estimate: FloatArray, truth: FloatArray, *,
 
 
 def lag_s(t_s: FloatArray, estimate: FloatArray, truth: FloatArray, max_lag_s: float = 2.0) -> float:
-    """Delay of ``estimate`` behind ``truth`` by cross-correlation of their derivatives-free deviations [s].
+    """Delay of ``estimate`` behind ``truth``: the shift maximising their correlation coefficient [s].
 
     Both are resampled on a uniform grid at the median sample period; NaN stretches are dropped.
     """
@@ -105,8 +105,17 @@ def lag_s(t_s: FloatArray, estimate: FloatArray, truth: FloatArray, max_lag_s: f
         return 0.0
     max_shift = min(int(max_lag_s / dt), len(grid) - 1)
     shifts = np.arange(0, max_shift + 1)
-    scores = [float(np.dot(e_u[s:], g_u[: len(g_u) - s])) for s in shifts]
+    scores = [_correlation(e_u[s:], g_u[: len(g_u) - s]) for s in shifts]
     return float(shifts[int(np.argmax(scores))] * dt)
+
+
+def _correlation(a: FloatArray, b: FloatArray) -> float:
+    if len(a) < 3:
+        return -1.0
+    a = a - a.mean()
+    b = b - b.mean()
+    denom = float(np.sqrt(np.dot(a, a) * np.dot(b, b)))
+    return float(np.dot(a, b)) / denom if denom > 0 else -1.0
 
 
 def tracking_error(deformation_m: FloatArray, desired_m: FloatArray) -> dict[str, float]:

@@ -1,0 +1,119 @@
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from deftrack_cli.analysis import TABLE_COLUMNS, estimate_run
+from deftrack_cli.cli.app import app
+from deftrack_cli.config import load_config
+from deftrack_cli.errors import DataError
+from deftrack_cli.io import read_run, write_run
+from deftrack_cli.synthetic import SyntheticSpec, generate
+
+runner = CliRunner()
+
+
+def test_accuracy_on_synthetic_steps() -> None:
+    """Steps 1000 -> 3000 -> 600 -> ramp -> 4500 N/m, rest position unknown to the observer.
+
+    Measured (seed 0): steady-state error up to ~3.6 % (bias from the rest-position error, ~0.1 mm),
+    settling after 1000->3000 about 0.3 s; the 600 N/m segment is noisy (force noise 12 % of f).
+    """
+    result = estimate_run(generate(SyntheticSpec(seed=0)), load_config())
+    metrics = result.summary["truth_metrics"]["z"]
+    segs = metrics["segments"]
+    assert len(segs) == 4
+    for seg in segs:
+        assert seg["steady_state_error"] < 0.04
+    assert segs[1]["settling_time_s"] is not None and segs[1]["settling_time_s"] < 0.5
+    assert segs[3]["settling_time_s"] is not None and segs[3]["settling_time_s"] < 0.5
+    assert list(result.table.columns) == list(TABLE_COLUMNS)
+    assert result.table["stiffness_x_n_per_m"].isna().all()
+
+
+def test_no_contact_is_one_sentence() -> None:
+    run = generate(SyntheticSpec(duration_s=2.0, rest_offset_m=0.5))
+    with pytest.raises(DataError, match="no contact found"):
+        estimate_run(run, load_config())
+
+
+def test_contact_lost_and_regained_restarts() -> None:
+    result = estimate_run(generate(SyntheticSpec(duration_s=6.0, lift_intervals=((2.5, 3.2),), seed=1)), load_config())
+    assert any("observer restarted" in w for w in result.warnings)
+    assert [r["reason"] for r in result.summary["observer"]["restarts"]] == ["contact", "contact"]
+    t = result.table
+    gap = (t.time_s > 3.0) & (t.time_s < 3.2)
+    assert t.loc[gap, "stiffness_z_n_per_m"].isna().all()
+    assert np.isfinite(t["stiffness_z_n_per_m"].iloc[-1])
+
+
+def test_wrench_ending_early_gives_partial_result() -> None:
+    result = estimate_run(generate(SyntheticSpec(duration_s=4.0, wrench_end_s=3.0)), load_config())
+    assert any("partial result" in w for w in result.warnings)
+    t = result.table
+    assert t.loc[t.time_s > 3.05, "stiffness_z_n_per_m"].isna().all()
+    assert np.isfinite(t.loc[(t.time_s > 2.0) & (t.time_s < 2.9), "stiffness_z_n_per_m"]).all()
+
+
+def test_paper_preset_runs() -> None:
+    result = estimate_run(generate(SyntheticSpec(duration_s=3.0)), load_config(preset="paper"))
+    assert np.isfinite(result.table["stiffness_z_n_per_m"].iloc[-1])
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    folder = tmp_path_factory.mktemp("logs")
+    run = generate(SyntheticSpec(duration_s=4.0, seed=7, truth_rate_hz=100.0))
+    return {fmt: write_run(run, folder / name, fmt) for fmt, name in
+            (("mcap", "run.mcap"), ("ros1bag", "run.bag"), ("csv", "run.csv"))}
+
+
+def test_same_estimate_whatever_the_format(logs: dict[str, Path]) -> None:
+    tables = {fmt: estimate_run(read_run(path), load_config()).table for fmt, path in logs.items()}
+    base = tables["mcap"]
+    assert np.isfinite(base["stiffness_z_n_per_m"]).sum() > 1000
+    for fmt, table in tables.items():
+        pd.testing.assert_frame_equal(table, base, check_exact=False, rtol=1e-9, obj=fmt)
+
+
+def test_cli_outputs_and_overwrite(logs: dict[str, Path], tmp_path: Path) -> None:
+    out, summary = tmp_path / "est.csv", tmp_path / "sum.json"
+    result = runner.invoke(app, ["estimate", str(logs["mcap"]), "--out", str(out), "--summary", str(summary)])
+    assert result.exit_code == 0, result.output
+    assert "stiffness" in result.output and "against ground truth" in result.output
+    table = pd.read_csv(out)
+    assert list(table.columns) == list(TABLE_COLUMNS)
+    data = json.loads(summary.read_text())
+    assert data["estimated_axes"] == ["z"] and data["truth_metrics"]["z"]["segments"]
+    again = runner.invoke(app, ["estimate", str(logs["mcap"]), "--out", str(out)])
+    assert again.exit_code == 1 and "--force" in again.output
+    pq = tmp_path / "est.parquet"
+    ok = runner.invoke(app, ["estimate", str(logs["csv"]), "--out", str(pq), "--normal", "-z", "--deformation",
+                             "0.003"])
+    assert ok.exit_code == 0, ok.output
+    assert pd.read_parquet(pq).shape[1] == len(TABLE_COLUMNS)
+    assert "--deformation" in ok.output
+
+
+def test_cli_errors_are_one_sentence(tmp_path: Path) -> None:
+    free = write_run(generate(SyntheticSpec(duration_s=1.5, rest_offset_m=0.5)), tmp_path / "free.mcap")
+    result = runner.invoke(app, ["estimate", str(free)])
+    assert result.exit_code == 1
+    assert result.output.count("error:") == 1 and "Traceback" not in result.output
+    bad = runner.invoke(app, ["estimate", str(free), "--out", str(tmp_path / "x.txt")])
+    assert bad.exit_code == 1 and "extension" in bad.output
+
+
+def test_config_command(tmp_path: Path) -> None:
+    user = tmp_path / "c.toml"
+    user.write_text("[observer]\nforce_variance_n2 = 0.5\n")
+    result = runner.invoke(app, ["config", "--config", str(user)])
+    assert result.exit_code == 0
+    assert "force_variance_n2 = 0.5" in result.output and "[contact]" in result.output
+    paper = runner.invoke(app, ["config", "--preset", "paper"])
+    assert "process_psd = [100.0, 1000000.0, 100000.0, 100.0]" in paper.output
