@@ -53,12 +53,20 @@ def _time_s(t_ns: Any, start_ns: int) -> Any:
     return (np.asarray(t_ns, dtype=np.int64) - np.int64(start_ns)) * 1e-9
 
 
-def _draw_series(ax: Any, series: Series, start_ns: int) -> None:
+def _shown_axes(mine: Sequence[Series]) -> tuple[bool, bool, bool]:
+    """Axes to draw in a panel: where its estimate/actual has data (truth of an axis the observer
+    did not estimate, e.g. a zero stiffness along the surface, would only add clutter)."""
+    actual = [s for s in mine if s.kind == "actual"] or list(mine)
+    x, y, z = (any(np.isfinite(s.values[:, i]).any() for s in actual) for i in range(3))
+    return x, y, z
+
+
+def _draw_series(ax: Any, series: Series, start_ns: int, shown: Sequence[bool] = (True, True, True)) -> None:
     t_s = _time_s(series.t_ns, start_ns)  # already decimated by fig8_series(max_rows=...)
     values = series.values
     for i, axis in enumerate(AXIS_NAMES):
         column = values[:, i]
-        if not np.isfinite(column).any():
+        if not shown[i] or not np.isfinite(column).any():
             continue
         color = hex_color(AXIS_COLORS[axis])
         label = f"{axis} {series.name}"
@@ -92,14 +100,26 @@ def _shade_phases(strip: Any, axes: Sequence[Any], phases: Sequence[PhaseLike], 
                    va="center", fontsize=9, fontweight="bold", color="white", clip_on=True)
 
 
+def _limit_to_lines(ax: Any, lines: Sequence[Series], shown: Sequence[bool]) -> None:
+    """y range from the lines, not the ±2σ band: the filter's initial uncertainty is huge."""
+    parts = [s.values[:, [i for i in range(3) if shown[i]]].ravel() for s in lines]
+    values = np.concatenate(parts) if parts else np.zeros(0)
+    values = values[np.isfinite(values)]
+    if len(values) < 2:
+        return
+    lo, hi = np.percentile(values, [0.5, 99.5])
+    pad = 0.15 * (hi - lo) if hi > lo else max(abs(hi), 1.0) * 0.1
+    ax.set_ylim(lo - pad, hi + pad)
+
+
 def _legend(ax: Any, mine: Sequence[Series]) -> None:
     """Colour = axis, line style = role: one entry each instead of one per line."""
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
     handles: list[Any] = []
-    for axis in AXIS_NAMES:
-        if any(np.isfinite(s.values[:, AXIS_NAMES.index(axis)]).any() for s in mine):
+    for axis, shown in zip(AXIS_NAMES, _shown_axes(mine), strict=True):
+        if shown:
             handles.append(Line2D([], [], color=hex_color(AXIS_COLORS[axis]), linewidth=1.4, label=axis))
     for s in mine:
         if s.kind == "band":
@@ -162,7 +182,9 @@ def plot_fig8(run: Run, table: Any | None, phases: Sequence[PhaseLike], path: st
             _draw_band(ax, bands["plus_2sigma"], bands["minus_2sigma"], start_ns)
         for s in mine:
             if s.kind != "band":
-                _draw_series(ax, s, start_ns)
+                _draw_series(ax, s, start_ns, _shown_axes(mine))
+        if bands:
+            _limit_to_lines(ax, [s for s in mine if s.kind != "band"], _shown_axes(mine))
         name, unit = PANELS[panel]
         ax.set_ylabel(f"{panel} [{unit}]")
         ax.set_title(name, fontsize=9, loc="left")
