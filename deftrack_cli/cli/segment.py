@@ -1,0 +1,50 @@
+"""``deftrack segment LOG``: the task phases A-D of a run, with their statistics and evidence."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from deftrack_cli.cli.common import (
+    AllowClockJumps,
+    CmdTopic,
+    Columns,
+    PoseTopic,
+    RateHz,
+    ToolFrame,
+    Units,
+    WrenchFrameOpt,
+    WrenchTopic,
+    read_options,
+    user_errors,
+    warn,
+)
+
+
+@user_errors
+def segment(
+    log: Annotated[Path, typer.Argument(metavar="LOG", help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV.",
+                                        show_default=False)],
+    out: Annotated[Path | None, typer.Option("--out", help="Intervals as .csv or .json.")] = None,
+    config: Annotated[Path | None, typer.Option("--config", help="TOML configuration file.")] = None,
+    preset: Annotated[str | None, typer.Option("--preset", help="Configuration preset (default, paper).")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing output file.")] = False,
+    pose_topic: PoseTopic = None,
+    wrench_topic: WrenchTopic = None,
+    cmd_topic: CmdTopic = None,
+    tool_frame: ToolFrame = None,
+    wrench_frame: WrenchFrameOpt = None,
+    columns: Columns = None,
+    units: Units = None,
+    rate: RateHz = None,
+    allow_clock_jumps: AllowClockJumps = False,
+) -> None:
+    """Split a run into the phases of the paper's section IV: A approach, B exploration, C insertion, D holding."""
+    from deftrack_cli.segment import segment_log
+
+    options = read_options(pose_topic, wrench_topic, cmd_topic, tool_frame, wrench_frame, columns, units, rate,
+                           allow_clock_jumps)
+    _, text = segment_log(log, options, config_path=config, preset=preset, out=out, force=force, warn=warn)
+    typer.echo(text)

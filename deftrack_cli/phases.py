@@ -1,0 +1,449 @@
+"""Task-phase segmentation A-D (paper section IV), from pose and force data alone.
+
+* A: approach in free space, until the environment is found (no contact);
+* B: exploration in contact, rotations held;
+* C: insertion, rotations active, until they reach a steady state;
+* D: holding position and a desired deformation (after C, or once tracking is steady).
+
+Contact comes from :func:`deftrack_cli.contact.detect_contacts` (the detector the observer
+uses); rotation activity from the angular speed of the measured (and, when logged, commanded)
+orientation; steady state from a settling window on the translational / angular speed.  All
+thresholds default to multiples of the run's own noise floor, so the same defaults work on a
+simulated iiwa, a palpation robot in mm and a person's demonstration.  Runs that do not contain
+all four phases are normal: the result says what was found and why.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from deftrack_cli.contact import ContactInterval
+from deftrack_cli.errors import ConfigError
+from deftrack_cli.model import PHASE_LABELS, FloatArray, IntArray
+
+BoolArray = npt.NDArray[np.bool_]
+StrArray = npt.NDArray[np.str_]
+
+_MAD_TO_SIGMA = 1.4826
+
+
+@dataclass(frozen=True)
+class PhaseConfig:
+    """Section ``[phases]`` of the configuration.
+
+    Parameters
+    ----------
+    smoothing_s : float
+        Length of the moving-average window applied to the speeds [s].
+    settle_window_s : float
+        A speed must stay below its threshold this long to count as steady [s].
+    rotation_threshold_rad_s : float
+        Angular speed above which rotations are active; 0 derives it from the noise floor.
+    rotation_factor : float
+        Auto rotation threshold = factor × the angular speed that orientation noise alone shows.
+    rotation_floor_rad_s : float
+        Lower bound of the auto rotation threshold [rad/s].
+    min_rotation_rad : float
+        Rotation stretches that turn less than this are ignored (noise bursts) [rad].
+    translation_threshold_m_s : float
+        Speed below which the tool is steady; 0 derives it from the noise floor.
+    translation_factor : float
+        Auto translation threshold = factor × the speed that position noise alone shows.
+    translation_floor_m_s : float
+        Lower bound of the auto translation threshold [m/s].
+    min_phase_s : float
+        Intervals shorter than this are merged into their neighbour [s].
+    """
+
+    smoothing_s: float = 0.05
+    settle_window_s: float = 0.3
+    rotation_threshold_rad_s: float = 0.0
+    rotation_factor: float = 8.0
+    rotation_floor_rad_s: float = 0.02
+    min_rotation_rad: float = 0.02
+    translation_threshold_m_s: float = 0.0
+    translation_factor: float = 8.0
+    translation_floor_m_s: float = 5e-4
+    min_phase_s: float = 0.05
+
+    @classmethod
+    def from_config(cls, section: Mapping[str, Any]) -> PhaseConfig:
+        known = set(cls.__dataclass_fields__)
+        config = cls(**{k: v for k, v in section.items() if k in known})
+        if config.smoothing_s <= 0 or config.settle_window_s <= 0:
+            raise ConfigError("[phases] smoothing_s and settle_window_s must be positive")
+        return config
+
+
+@dataclass(frozen=True)
+class PhaseInterval:
+    """One phase interval ``[start_ns, end_ns)`` with the evidence for where it starts."""
+
+    phase: str
+    start_ns: int
+    end_ns: int
+    evidence: str
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    """Result of :func:`segment_phases`: intervals in time order plus run-level notes."""
+
+    intervals: tuple[PhaseInterval, ...]
+    notes: tuple[str, ...]
+    rotation_threshold_rad_s: float
+    translation_threshold_m_s: float
+
+    def phases_found(self) -> str:
+        return "".join(dict.fromkeys(i.phase for i in self.intervals))
+
+
+def moving_average(t_ns: IntArray, values: FloatArray, window_s: float) -> FloatArray:
+    """Centred moving average over a time window, for irregular sampling; (N,) -> (N,)."""
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    half = int(window_s * 0.5e9)
+    csum = np.concatenate([[0.0], np.cumsum(values)])
+    lo = np.searchsorted(t_ns, t_ns - half, side="left")
+    hi = np.searchsorted(t_ns, t_ns + half, side="right")
+    out: FloatArray = (csum[hi] - csum[lo]) / np.maximum(hi - lo, 1)
+    return out
+
+
+def _window_ends(t_ns: IntArray, window_s: float) -> tuple[IntArray, IntArray, FloatArray]:
+    """Indices of the samples ``window_s / 2`` before and after each stamp, and their time apart [s]."""
+    half = int(window_s * 0.5e9)
+    lo = np.clip(np.searchsorted(t_ns, t_ns - half, side="left"), 0, len(t_ns) - 1)
+    hi = np.clip(np.searchsorted(t_ns, t_ns + half, side="right") - 1, 0, len(t_ns) - 1)
+    span_s = (t_ns[hi] - t_ns[lo]).astype(np.float64) * 1e-9
+    return lo, hi, np.maximum(span_s, 1e-9)
+
+
+def linear_speed_m_s(t_ns: IntArray, position_m: FloatArray, window_s: float) -> FloatArray:
+    """Tool speed [m/s], (N,): displacement of the window-averaged position across ``window_s``."""
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    p = np.asarray(position_m, dtype=np.float64)
+    if len(p) < 2:
+        return np.zeros(len(p))
+    smooth = np.column_stack([moving_average(t_ns, p[:, a], window_s / 2) for a in range(p.shape[1])])
+    lo, hi, span_s = _window_ends(t_ns, window_s)
+    out: FloatArray = np.linalg.norm(smooth[hi] - smooth[lo], axis=1) / span_s
+    return out
+
+
+def angular_speed_rad_s(t_ns: IntArray, quat_xyzw: FloatArray, window_s: float) -> FloatArray:
+    """Angular speed [rad/s], (N,): rotation angle between the orientations ``window_s`` apart.
+
+    The angle of ``q_a⁻¹ q_b`` is ``2 acos(|q_a · q_b|)`` (invariant to the sign of q).
+    """
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    q = np.asarray(quat_xyzw, dtype=np.float64)
+    if len(q) < 2:
+        return np.zeros(len(q))
+    lo, hi, span_s = _window_ends(t_ns, window_s)
+    dot = np.abs(np.sum(q[lo] * q[hi], axis=1))
+    out: FloatArray = 2.0 * np.arccos(np.clip(dot, 0.0, 1.0)) / span_s
+    return out
+
+
+def noise_speed(t_ns: IntArray, increments: FloatArray, window_s: float) -> float:
+    """Speed that measurement noise alone shows through the windowed estimators above.
+
+    ``increments`` are the (N-1, 3) sample-to-sample changes (position differences, or small
+    rotation vectors).  Their differences are noise-dominated (like second differences), so
+    ``σ = 1.4826 MAD(Δ increments) / √6`` per axis estimates the per-sample noise robustly even
+    while the tool moves; the window estimators average ``n = window/2 / dt`` samples at each end.
+    """
+    if len(increments) < 3:
+        return 0.0
+    second = np.diff(increments, axis=0)
+    sigma = _MAD_TO_SIGMA * np.median(np.abs(second - np.median(second, axis=0)), axis=0) / np.sqrt(6.0)
+    dt_s = float(np.median(np.diff(t_ns))) * 1e-9
+    n = max(window_s / 2 / max(dt_s, 1e-9), 1.0)
+    return float(np.sqrt(2.0 * np.sum(sigma**2) / n) / window_s)
+
+
+def rotation_increments(quat_xyzw: FloatArray) -> FloatArray:
+    """(N-1, 3) small rotation vectors of ``q_i⁻¹ q_{i+1}`` [rad] (2 × vector part, sign-fixed)."""
+    q = np.asarray(quat_xyzw, dtype=np.float64)
+    a, b = q[:-1], q[1:]
+    aw, av = a[:, 3:4], -a[:, :3]
+    bw, bv = b[:, 3:4], b[:, :3]
+    vec = aw * bv + bw * av + np.cross(av, bv)
+    w = aw[:, 0] * bw[:, 0] - np.sum(av * bv, axis=1)
+    out: FloatArray = 2.0 * vec * np.where(w < 0, -1.0, 1.0)[:, None]
+    return out
+
+
+def _first_steady(t_ns: IntArray, active: BoolArray, start: int, stop: int, window_ns: int) -> int | None:
+    """Index of the first sample in ``[start, stop)`` from which ``active`` stays False for ``window_ns``.
+
+    Vectorised over runs of inactive samples: a run qualifies when the time from its first sample to
+    the next active sample (or to the last sample before ``stop``) is at least ``window_ns``.
+    Returns None when no run qualifies.
+    """
+    quiet = ~np.asarray(active[start:stop], dtype=bool)
+    if not quiet.any():
+        return None
+    t = np.asarray(t_ns[start:stop], dtype=np.int64)
+    change = np.diff(np.concatenate([[0], quiet.astype(np.int8), [0]]))
+    run_start = np.flatnonzero(change == 1)
+    run_stop = np.flatnonzero(change == -1)  # exclusive
+    run_end_t = np.where(run_stop < len(t), t[np.minimum(run_stop, len(t) - 1)], t[-1])
+    ok = np.flatnonzero(run_end_t - t[run_start] >= window_ns)
+    return int(start + run_start[ok[0]]) if len(ok) else None
+
+
+
+
+def segment_phases(
+    pose_t_ns: IntArray,
+    position_m: FloatArray,
+    quat_xyzw: FloatArray | None,
+    contacts: Sequence[ContactInterval],
+    config: PhaseConfig,
+    *,
+    cmd_t_ns: IntArray | None = None,
+    cmd_quat_xyzw: FloatArray | None = None,
+    origin_ns: int | None = None,
+) -> Segmentation:
+    """Split a run into phase intervals A-D.
+
+    Parameters
+    ----------
+    pose_t_ns : (N,) int64
+        Measured pose stamps.
+    position_m : (N, 3) m
+        Measured tool position.
+    quat_xyzw : (N, 4) or None
+        Measured orientation; None when the log has none (phase C cannot be detected).
+    contacts : sequence of ContactInterval
+        From :func:`deftrack_cli.contact.detect_contacts` on the wrench stream.
+    cmd_t_ns, cmd_quat_xyzw : (M,), (M, 4), optional
+        Commanded orientation; its angular speed also counts as rotation activity.
+    origin_ns : int, optional
+        Time origin of the evidence strings (default: first pose stamp).
+
+    Returns
+    -------
+    Segmentation
+        Intervals covering ``[pose_t_ns[0], pose_t_ns[-1]]`` without gaps.
+    """
+    t = np.asarray(pose_t_ns, dtype=np.int64)
+    if len(t) == 0:
+        return Segmentation((), ("no pose samples",), 0.0, 0.0)
+    origin = int(t[0] if origin_ns is None else origin_ns)
+    end_ns = int(t[-1])
+    notes: list[str] = []
+
+    def at(ns: int) -> str:
+        return f"{(ns - origin) * 1e-9:.3f} s"
+
+    in_contact = np.zeros(len(t), dtype=bool)
+    for c in contacts:
+        stop = end_ns + 1 if c.end_ns is None else c.end_ns
+        in_contact |= (t >= c.start_ns) & (t < stop)
+
+    position_m = np.asarray(position_m, dtype=np.float64)
+    speed = linear_speed_m_s(t, position_m, config.smoothing_s)
+    v_noise = noise_speed(t, np.diff(position_m, axis=0), config.smoothing_s)
+    v_thr = config.translation_threshold_m_s or max(config.translation_floor_m_s, config.translation_factor * v_noise)
+
+    has_rotation = quat_xyzw is not None
+    omega = np.zeros(len(t))
+    w_noise = 0.0
+    if quat_xyzw is not None:
+        omega = angular_speed_rad_s(t, quat_xyzw, config.smoothing_s)
+        w_noise = noise_speed(t, rotation_increments(quat_xyzw), config.smoothing_s)
+        if cmd_t_ns is not None and cmd_quat_xyzw is not None and len(cmd_t_ns) > 1:
+            cmd_omega = angular_speed_rad_s(cmd_t_ns, cmd_quat_xyzw, config.smoothing_s)
+            omega = np.maximum(omega, np.interp(t.astype(np.float64), np.asarray(cmd_t_ns, np.float64), cmd_omega))
+    else:
+        notes.append("the log has no orientation, so phase C (insertion with rotations) cannot be detected; "
+                     "only A, B and D are reported")
+    w_thr = config.rotation_threshold_rad_s or max(config.rotation_floor_rad_s, config.rotation_factor * w_noise)
+
+    window_ns = int(config.settle_window_s * 1e9)
+    intervals: list[PhaseInterval] = []
+
+    def add(phase: str, start: int, stop: int, evidence: str) -> None:
+        if stop > start:
+            intervals.append(PhaseInterval(phase, start, stop, evidence))
+
+    # free-space stretches (A) and contact stretches (B/C/D), in time order
+    edges = np.flatnonzero(np.diff(in_contact.astype(np.int8))) + 1
+    bounds = np.concatenate([[0], edges, [len(t)]])
+    contact_iter = iter(c for c in contacts if (c.end_ns is None or c.end_ns > t[0]) and c.start_ns <= end_ns)
+    for k in range(len(bounds) - 1):
+        i0, i1 = int(bounds[k]), int(bounds[k + 1])
+        s_ns = int(t[i0])
+        e_ns = int(t[i1]) if i1 < len(t) else end_ns
+        if not in_contact[i0]:
+            evidence = ("no contact force above the contact threshold" if k == 0
+                        else f"contact lost at {at(s_ns)}: |f| fell below the release threshold")
+            add("A", s_ns, e_ns, evidence)
+            continue
+        contact = next(contact_iter, None)
+        contact_evidence = contact.evidence if contact is not None else f"contact from {at(s_ns)}"
+        # rotation activity inside this contact
+        rot_active = omega[i0:i1] > w_thr if has_rotation else np.zeros(i1 - i0, dtype=bool)
+        c_start = None
+        if rot_active.any():
+            first = int(np.flatnonzero(rot_active)[0])
+            dt_s = np.diff(t[i0:i1]).astype(np.float64) * 1e-9
+            travel = float(np.sum(omega[i0:i1 - 1][rot_active[:-1]] * dt_s[rot_active[:-1]])) if i1 - i0 > 1 else 0.0
+            if travel >= config.min_rotation_rad:
+                c_start = i0 + first
+        if c_start is not None:
+            settle = _first_steady(t, omega > w_thr, c_start, i1, window_ns)
+            add("B", s_ns, int(t[c_start]), contact_evidence)
+            c_end_ns = int(t[settle]) if settle is not None else e_ns
+            add("C", int(t[c_start]), c_end_ns,
+                f"angular speed rose above {w_thr:.3g} rad/s at {at(int(t[c_start]))}")
+            if settle is not None:
+                add("D", c_end_ns, e_ns,
+                    f"angular speed stayed below {w_thr:.3g} rad/s for {config.settle_window_s:g} s from "
+                    f"{at(c_end_ns)} (rotations reached a steady state)")
+            else:
+                notes.append(f"rotations were still active when the contact from {at(s_ns)} ended; no phase D")
+            continue
+        steady = _first_steady(t, speed > v_thr, i0, i1, window_ns)
+        if steady is not None and int(t[steady]) > s_ns:
+            add("B", s_ns, int(t[steady]), contact_evidence)
+            add("D", int(t[steady]), e_ns,
+                f"tool speed stayed below {v_thr * 1e3:.3g} mm/s for {config.settle_window_s:g} s from "
+                f"{at(int(t[steady]))} (tracking steady), no rotation above {w_thr:.3g} rad/s")
+        elif steady is not None:
+            add("D", s_ns, e_ns, contact_evidence + "; steady from the start")
+        else:
+            add("B", s_ns, e_ns, contact_evidence)
+    merged = _merge_short(intervals, int(config.min_phase_s * 1e9))
+    return Segmentation(tuple(merged), tuple(notes), float(w_thr), float(v_thr))
+
+
+def _merge_short(intervals: list[PhaseInterval], min_ns: int) -> list[PhaseInterval]:
+    """Merge intervals shorter than ``min_ns`` into the previous one, then fuse equal neighbours."""
+    out: list[PhaseInterval] = []
+    for iv in intervals:
+        if out and (iv.end_ns - iv.start_ns < min_ns or out[-1].phase == iv.phase):
+            prev = out[-1]
+            out[-1] = PhaseInterval(prev.phase, prev.start_ns, iv.end_ns, prev.evidence)
+        else:
+            out.append(iv)
+    return out
+
+
+def label_samples(intervals: Sequence[PhaseInterval], t_ns: IntArray) -> StrArray:
+    """Phase label of each stamp, (N,) array of str ("" outside every interval)."""
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    labels = np.full(len(t_ns), "", dtype="<U1")
+    for k, iv in enumerate(intervals):
+        last = k == len(intervals) - 1
+        mask = (t_ns >= iv.start_ns) & ((t_ns <= iv.end_ns) if last else (t_ns < iv.end_ns))
+        labels[mask] = iv.phase
+    return labels
+
+
+def phase_index(labels: StrArray) -> IntArray:
+    """Labels "A".."D" -> 0..3 (and -1 for unlabelled)."""
+    lookup = {p: i for i, p in enumerate(PHASE_LABELS)}
+    out: IntArray = np.array([lookup.get(str(v), -1) for v in labels], dtype=np.int64)
+    return out
+
+
+@dataclass(frozen=True)
+class PhaseAgreement:
+    """How a segmentation compares with a logged true phase."""
+
+    framewise_agreement: float
+    boundary_errors_s: tuple[float, ...]
+    matched_boundaries: int
+    true_boundaries: int
+
+    @property
+    def median_boundary_error_s(self) -> float:
+        return float(np.median(self.boundary_errors_s)) if self.boundary_errors_s else float("nan")
+
+
+def compare_with_truth(predicted: StrArray, truth: StrArray, t_ns: IntArray) -> PhaseAgreement:
+    """Frame-wise agreement and boundary errors of predicted vs true labels on the same stamps.
+
+    Each true boundary (label change) is matched to the nearest predicted boundary with the same
+    (from, to) pair; an unmatched true boundary counts as an error of the whole run duration.
+    """
+    predicted = np.asarray(predicted)
+    truth = np.asarray(truth)
+    t = np.asarray(t_ns, dtype=np.int64)
+    agreement = float(np.mean(predicted == truth)) if len(t) else float("nan")
+
+    def boundaries(labels: StrArray) -> list[tuple[str, str, int]]:
+        idx = np.flatnonzero(labels[1:] != labels[:-1]) + 1
+        return [(str(labels[i - 1]), str(labels[i]), int(t[i])) for i in idx]
+
+    true_b, pred_b = boundaries(truth), boundaries(predicted)
+    errors = []
+    matched = 0
+    duration_s = float(t[-1] - t[0]) * 1e-9 if len(t) else 0.0
+    for a, b, ns in true_b:
+        candidates = [p for (pa, pb, p) in pred_b if pa == a and pb == b]
+        if candidates:
+            matched += 1
+            errors.append(min(abs(p - ns) for p in candidates) * 1e-9)
+        else:
+            errors.append(duration_s)
+    return PhaseAgreement(agreement, tuple(errors), matched, len(true_b))
+
+
+STAT_COLUMNS = ("mean_normal_force_n", "peak_normal_force_n", "mean_deformation_m", "mean_stiffness_n_per_m",
+                "angular_travel_rad")
+
+
+def phase_statistics(intervals: Sequence[PhaseInterval], t_ns: IntArray, normal_force_n: FloatArray,
+                     deformation_m: FloatArray, stiffness_n_per_m: FloatArray,
+                     quat_xyzw: FloatArray | None) -> list[dict[str, float]]:
+    """Per-interval statistics on the pose timeline.
+
+    Parameters
+    ----------
+    intervals : the segmentation
+    t_ns : (N,) int64 pose stamps
+    normal_force_n : (N,) force on the environment along the contact normal [N] (NaN allowed)
+    deformation_m : (N,) deformation along the normal [m] (NaN where not estimated)
+    stiffness_n_per_m : (N,) estimated stiffness along the normal [N/m] (NaN where not estimated)
+    quat_xyzw : (N, 4) measured orientation, or None
+
+    Returns
+    -------
+    One dict per interval with the keys of :data:`STAT_COLUMNS` (NaN when there is nothing to average).
+    Angular travel integrates the windowed angular speed (50 ms window), which keeps the sample
+    noise from accumulating the way summed sample-to-sample angles would.
+    """
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    step_angle = np.zeros(len(t_ns))
+    if quat_xyzw is not None and len(t_ns) > 1:
+        step_angle[1:] = angular_speed_rad_s(t_ns, quat_xyzw, 0.05)[1:] * np.diff(t_ns) * 1e-9
+    labels_at = [((t_ns >= iv.start_ns) & (t_ns < iv.end_ns)) for iv in intervals]
+    if intervals:
+        labels_at[-1] |= t_ns == intervals[-1].end_ns
+
+    def mean(values: FloatArray, mask: BoolArray) -> float:
+        chosen = values[mask]
+        chosen = chosen[np.isfinite(chosen)]
+        return float(np.mean(chosen)) if len(chosen) else float("nan")
+
+    out = []
+    for mask in labels_at:
+        force = normal_force_n[mask]
+        force = force[np.isfinite(force)]
+        out.append({
+            "mean_normal_force_n": mean(normal_force_n, mask),
+            "peak_normal_force_n": float(np.max(force)) if len(force) else float("nan"),
+            "mean_deformation_m": mean(deformation_m, mask),
+            "mean_stiffness_n_per_m": mean(stiffness_n_per_m, mask),
+            "angular_travel_rad": float(np.sum(step_angle[mask])) if quat_xyzw is not None else float("nan"),
+        })
+    return out

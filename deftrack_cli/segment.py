@@ -1,0 +1,214 @@
+"""``deftrack segment`` as a library call: phases A-D of a run, their statistics and evidence."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from deftrack_cli.config import Config, section
+from deftrack_cli.contact import AXIS_NAMES, ContactConfig, detect_contacts
+from deftrack_cli.errors import DataError, OutputError
+from deftrack_cli.model import FloatArray, Role, Run
+from deftrack_cli.phases import (
+    STAT_COLUMNS,
+    PhaseConfig,
+    Segmentation,
+    compare_with_truth,
+    label_samples,
+    phase_statistics,
+    segment_phases,
+)
+
+OUT_COLUMNS = ("phase", "start_ns", "end_ns", "start_s", "end_s", "duration_s", *STAT_COLUMNS, "evidence")
+OUT_SUFFIXES = (".csv", ".json")
+
+
+@dataclass(frozen=True, eq=False)
+class SegmentResult:
+    """Segmentation of one run: intervals, one statistics row per interval, notes and truth agreement."""
+
+    segmentation: Segmentation
+    rows: tuple[dict[str, Any], ...]
+    notes: tuple[str, ...]
+    truth_agreement: dict[str, float] | None
+
+
+def has_orientation(run: Run) -> bool:
+    """False when the pose carries no real orientation (a reader filled in identity quaternions)."""
+    pose = run.pose
+    if any("no orientation" in n for n in run.notes):
+        return False
+    return bool(len(pose) > 1 and np.ptp(pose.quaternion_xyzw, axis=0).max() > 0)
+
+
+def truth_labels(run: Run, t_ns: Any) -> Any:
+    """The logged true phase at each stamp (zero-order hold), or None when the log has none."""
+    truth = run.get(Role.TRUTH_PHASE)
+    if truth is None or len(truth) == 0:
+        return None
+    idx = np.clip(np.searchsorted(truth.t_ns, t_ns, side="right") - 1, 0, len(truth) - 1)
+    labels = np.array((*truth.labels, ""), dtype="<U1")
+    codes = truth.values[idx, 0].astype(np.int64)
+    return labels[np.where((codes >= 0) & (codes < len(truth.labels)), codes, len(truth.labels))]
+
+
+def segment_run(run: Run, config: Config, *, estimate: Any = None) -> SegmentResult:
+    """Segment ``run`` into phases; ``estimate`` (an :class:`~deftrack_cli.analysis.EstimateResult`)
+    supplies the per-phase deformation and stiffness when given.
+
+    Raises
+    ------
+    MissingStreamError : the log has no pose or no force.
+    """
+    pose = run.pose
+    wrench = run.wrench
+    contact_cfg = ContactConfig.from_config(section(config, "contact"))
+    phase_cfg = PhaseConfig.from_config(section(config, "phases"))
+    ok = np.isfinite(wrench.force_n).all(axis=1)
+    contacts = detect_contacts(wrench.t_ns[ok], wrench.force_n[ok], contact_cfg, origin_ns=run.start_ns)
+    oriented = has_orientation(run)
+    cmd = run.get(Role.CMD_POSE)
+    seg = segment_phases(pose.t_ns, pose.position_m, pose.quaternion_xyzw if oriented else None, contacts, phase_cfg,
+                         cmd_t_ns=cmd.t_ns if (cmd is not None and oriented) else None,
+                         cmd_quat_xyzw=cmd.quaternion_xyzw if (cmd is not None and oriented) else None,
+                         origin_ns=run.start_ns)
+    normal_force, deformation, stiffness = _normal_signals(run, estimate, pose.t_ns)
+    stats = phase_statistics(seg.intervals, pose.t_ns, normal_force, deformation, stiffness,
+                             pose.quaternion_xyzw if oriented else None)
+    rows = []
+    for iv, st in zip(seg.intervals, stats, strict=True):
+        rows.append({"phase": iv.phase, "start_ns": iv.start_ns, "end_ns": iv.end_ns,
+                     "start_s": (iv.start_ns - run.start_ns) * 1e-9, "end_s": (iv.end_ns - run.start_ns) * 1e-9,
+                     "duration_s": (iv.end_ns - iv.start_ns) * 1e-9, **st, "evidence": iv.evidence})
+    notes = list(seg.notes)
+    if not contacts:
+        notes.append("no contact found: the whole run is approach (A)")
+    agreement = None
+    truth = truth_labels(run, pose.t_ns)
+    if truth is not None:
+        cmp = compare_with_truth(label_samples(seg.intervals, pose.t_ns), truth, pose.t_ns)
+        agreement = {"framewise_agreement": cmp.framewise_agreement,
+                     "median_boundary_error_s": cmp.median_boundary_error_s,
+                     "matched_boundaries": float(cmp.matched_boundaries), "true_boundaries": float(cmp.true_boundaries)}
+    return SegmentResult(seg, tuple(rows), tuple(notes), agreement)
+
+
+def _normal_signals(run: Run, estimate: Any, t_ns: Any) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Normal force, deformation and stiffness on the pose timeline (NaN when unknown)."""
+    nan = np.full(len(t_ns), np.nan)
+    wrench = run.wrench
+    ok = np.isfinite(wrench.force_n).all(axis=1)
+    wt = wrench.t_ns[ok].astype(np.float64)
+    force = np.column_stack([np.interp(t_ns.astype(np.float64), wt, wrench.force_n[ok, a]) for a in range(3)])
+    if estimate is None:  # no geometry: the magnitude of the force is the best "normal force"
+        return np.linalg.norm(force, axis=1), nan, nan.copy()
+    geometry = estimate.geometry
+    normal_force = ((force - geometry.bias_n) * geometry.force_sign) @ geometry.normal
+    axis = AXIS_NAMES[int(np.argmax(np.abs(geometry.normal)))]
+    table = estimate.table
+    stamps = table["stamp_ns"].to_numpy()
+    idx = np.clip(np.searchsorted(stamps, t_ns), 0, len(stamps) - 1)
+
+    def col(name: str) -> FloatArray:
+        out: FloatArray = table[name].to_numpy(dtype=np.float64)[idx]
+        return out
+
+    return normal_force, col(f"deformation_{axis}_m"), col(f"stiffness_{axis}_n_per_m")
+
+
+def check_output(path: Path | None, force: bool) -> None:
+    if path is None:
+        return
+    if path.suffix.lower() not in OUT_SUFFIXES:
+        raise OutputError(f"{path}: unsupported output extension {path.suffix!r}; use .csv or .json")
+    if path.exists() and not force:
+        raise OutputError(f"{path}: already exists; pass --force to overwrite it")
+
+
+def write_segments(result: SegmentResult, path: Path, *, force: bool = False) -> None:
+    """Write the intervals as CSV (one row per interval) or JSON (intervals, notes, truth agreement)."""
+    from deftrack_cli.io.atomic import atomic_output
+
+    check_output(path, force)
+    with atomic_output(path, force=force) as tmp:
+        if path.suffix.lower() == ".json":
+            doc = {"intervals": [_jsonable(r) for r in result.rows], "notes": list(result.notes),
+                   "truth_agreement": result.truth_agreement}
+            tmp.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+        else:
+            import pandas as pd
+
+            pd.DataFrame(list(result.rows), columns=list(OUT_COLUMNS)).to_csv(tmp, index=False)
+
+
+def _jsonable(row: dict[str, Any]) -> dict[str, Any]:
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()}
+
+
+def render_table(result: SegmentResult) -> str:
+    """Aligned text table of the intervals with their evidence, for stdout."""
+
+    def fmt(value: float, scale: float = 1.0, digits: int = 2) -> str:
+        return "-" if not math.isfinite(value) else f"{value * scale:.{digits}f}"
+
+    head = ("phase", "start [s]", "end [s]", "dur [s]", "F mean [N]", "F peak [N]", "defo [mm]", "K [N/m]",
+            "rot [deg]")
+    lines = [head]
+    for r in result.rows:
+        lines.append((r["phase"], fmt(r["start_s"], digits=3), fmt(r["end_s"], digits=3),
+                      fmt(r["duration_s"], digits=3), fmt(r["mean_normal_force_n"]), fmt(r["peak_normal_force_n"]),
+                      fmt(r["mean_deformation_m"], 1e3, 3), fmt(r["mean_stiffness_n_per_m"], digits=0),
+                      fmt(r["angular_travel_rad"], 180 / math.pi, 1)))
+    widths = [max(len(row[i]) for row in lines) for i in range(len(head))]
+    text = ["  ".join(cell.rjust(w) for cell, w in zip(row, widths, strict=True)) for row in lines]
+    found = result.segmentation.phases_found() or "none"
+    text.append("")
+    text.append(f"phases found: {' '.join(found)}")
+    for r in result.rows:
+        text.append(f"  {r['phase']} from {r['start_s']:.3f} s: {r['evidence']}")
+    for n in result.notes:
+        text.append(f"note: {n}")
+    if result.truth_agreement is not None:
+        ag = result.truth_agreement
+        text.append(f"against the logged true phase: {ag['framewise_agreement'] * 100:.2f} % of samples agree, "
+                    f"median boundary error {ag['median_boundary_error_s'] * 1e3:.0f} ms "
+                    f"({int(ag['matched_boundaries'])}/{int(ag['true_boundaries'])} boundaries matched)")
+    return "\n".join(text)
+
+
+def segment_log(log: str | Path, options: Any = None, *, config_path: str | Path | None = None,
+                preset: str | None = None, out: str | Path | None = None, force: bool = False,
+                with_estimate: bool = True, warn: Callable[[str], None] | None = None) -> tuple[SegmentResult, str]:
+    """Read a log, segment it (with the estimate for per-phase stiffness), write ``out``, return the table."""
+    from deftrack_cli.analysis import estimate_run
+    from deftrack_cli.config import load_config
+    from deftrack_cli.io import read_run
+    from deftrack_cli.io.base import ReadOptions
+
+    out_path = Path(out) if out is not None else None
+    check_output(out_path, force)
+    config = load_config(config_path, preset)
+    run = read_run(log, options or ReadOptions())
+    _ = run.pose, run.wrench  # a log with no pose or no force stops here with one sentence
+    estimate = None
+    if with_estimate:
+        try:
+            estimate = estimate_run(run, config)
+        except DataError as err:
+            if warn is not None:
+                warn(f"no stiffness estimate per phase: {err}")
+    result = segment_run(run, config, estimate=estimate)
+    if out_path is not None:
+        write_segments(result, out_path, force=force)
+    return result, render_table(result)
+
+
+def intervals_of(rows: Sequence[dict[str, Any]]) -> list[tuple[str, float, float]]:
+    """(phase, start_s, end_s) triples, handy for tests and notes."""
+    return [(str(r["phase"]), float(r["start_s"]), float(r["end_s"])) for r in rows]
