@@ -454,8 +454,7 @@ def _guess_role(topic: str, msg_type: str) -> Role:
         if same_topic(topic, truth_topic) and msg_type == truth_type:
             return role
     if msg_type in POSE_TYPES:
-        return Role.CMD_POSE if _CMD_NAME.search(topic.rsplit("/", 1)[-1] or topic) or _CMD_NAME.search(topic) \
-            else Role.POSE
+        return Role.CMD_POSE if _CMD_NAME.search(topic) else Role.POSE
     if msg_type in WRENCH_TYPES:
         return Role.WRENCH
     if msg_type == JOINT_STATE:
@@ -739,8 +738,11 @@ def output_type(stream: Stream) -> str | None:
     return None
 
 
-def output_topic(stream: Stream) -> str:
+def output_topic(stream: Stream, msg_type: str) -> str:
+    """The stream's own topic when it is a ROS name carrying the same type, else the canonical topic."""
     topic = stream.topic
+    if normalise_type(stream.msg_type) != msg_type and stream.role in CANONICAL_TOPICS:
+        return CANONICAL_TOPICS[stream.role]  # e.g. a pose taken from /tf is not written back onto /tf
     if _TOPIC_NAME.match(topic):
         return topic if topic.startswith("/") else f"/{topic}"
     return CANONICAL_TOPICS.get(stream.role, "/" + re.sub(r"[^A-Za-z0-9_]", "_", topic).strip("_"))
@@ -764,7 +766,7 @@ def encode_run(run: Run, encoding: ros_codec.Encoding) -> list[OutTopic]:
         msg_type = output_type(stream)
         if msg_type is None or (len(stream) == 0 and stream.role is Role.OTHER):
             continue
-        topic = output_topic(stream)
+        topic = output_topic(stream, msg_type)
         if topic in used:
             continue
         used.add(topic)

@@ -56,12 +56,32 @@ def test_mcap_cut_before_any_message(tmp_path: Path) -> None:
         read_run(cut)
 
 
-def test_truncated_bag(tmp_path: Path) -> None:
-    path = write_run(small_run(), tmp_path / "full.bag")
+def test_truncated_bag_before_the_first_chunk(tmp_path: Path) -> None:
+    path = write_run(small_run(40), tmp_path / "full.bag")
     cut = tmp_path / "cut.bag"
     cut.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
-    with pytest.raises(LogError, match=r"reading .*cut\.bag: the ROS 1 bag is truncated, corrupted or not a bag"):
+    with pytest.raises(LogError, match=r"reading .*cut\.bag: the ROS 1 bag is truncated before its first complete "
+                                       r"chunk; nothing could be recovered"):
         read_run(cut)
+
+
+def test_truncated_bag_recovers_complete_chunks(tmp_path: Path) -> None:
+    path = write_run(small_run(40_000), tmp_path / "full.bag")
+    data = path.read_bytes()
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(data[: len(data) // 2])
+    run = read_run(cut)
+    assert 0 < len(run.pose) < 40_000
+    np.testing.assert_array_equal(run.pose.t_ns, T0 + np.arange(len(run.pose)) * 1_000_000)
+    note = next(n for n in run.notes if "truncated" in n)
+    assert f"the bag of {len(data) // 2} bytes is truncated" in note and "the rest is lost" in note
+
+
+def test_not_a_bag_at_all(tmp_path: Path) -> None:
+    path = tmp_path / "junk.bag"
+    path.write_bytes(b"#ROSBAG V2.0\n" + bytes(range(256)) * 4)
+    with pytest.raises(LogError, match=r"junk\.bag"):
+        read_run(path)
 
 
 def test_directory_without_metadata(tmp_path: Path) -> None:

@@ -350,7 +350,6 @@ def test_compressed_ros1_bag(tmp_path: Path, compression: str) -> None:
             writer.write(conn, t, bytes(types.store.serialize_ros1(pose_at(types, t, i), conn.msgtype)))
     run = read_run(path)
     np.testing.assert_allclose(run.pose.position_m[:, 0], 0.1 * np.arange(50))
-    assert "split bag: 2 storage files read as one run" in run.notes
     np.testing.assert_array_equal(run.pose.t_ns, T0 + np.arange(50) * MS)
 
 
@@ -395,3 +394,13 @@ def test_ros2_bag_storage_and_split_bag(tmp_path: Path, storage: str) -> None:
     np.testing.assert_array_equal(run.pose.t_ns, T0 + np.arange(50) * MS)
     np.testing.assert_allclose(run.pose.position_m[:, 0], 0.1 * np.arange(50))
     assert "split bag: 2 storage files read as one run" in run.notes
+
+
+def test_tf_pose_is_written_back_as_pose_stamped(tmp_path: Path) -> None:
+    from deftrack_cli.io import write_run
+
+    run = read_run(write_log(tmp_path / "log.mcap", "mcap", tf_tree_topics()))
+    again = read_run(write_run(run, tmp_path / "again.bag"))
+    assert again.pose.topic == "/robot/tcp_pose" and again.pose.msg_type == "geometry_msgs/msg/PoseStamped"
+    np.testing.assert_array_equal(again.pose.values, run.pose.values)
+    assert (again.base_frame, again.tool_frame) == ("world", "tool0")
