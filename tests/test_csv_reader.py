@@ -280,7 +280,7 @@ def test_zero_quaternion_is_a_data_error(tmp_path: Path) -> None:
     ("", "no header or data rows"),
     ("time_s,x,y,z\n", "only one line"),
     ("# only=comments\n", "no header or data rows"),
-    ("time_s,x,y,z\n0,1,2,3\n0.1,1,2\n0.2,1,2,3\n", "cannot tell the delimiter"),
+    ("a plain text file\nwith words in it\nand no columns\n", "cannot tell the delimiter"),
     ("time_s,x,y,z\n0,1,2,3\n0.1,abc,2,3\n", r"non-numeric value 'abc' at line 3"),
 ])
 def test_malformed_files_give_one_sentence(tmp_path: Path, text: str, match: str) -> None:
@@ -288,6 +288,12 @@ def test_malformed_files_give_one_sentence(tmp_path: Path, text: str, match: str
     with pytest.raises(LogError, match=match) as err:
         read(path)
     assert str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_truncated_last_row_is_dropped_and_said(tmp_path: Path) -> None:
+    run = read(write(tmp_path, "time_s,x,y,z\n0,1,2,3\n0.1,1,2,3\n0.2,1,"))
+    assert len(run.pose) == 2
+    assert "1 samples with NaN/inf values dropped" in notes_of(run)
 
 
 def test_ragged_row_deep_in_the_file_names_the_line(tmp_path: Path) -> None:

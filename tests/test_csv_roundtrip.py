@@ -62,6 +62,8 @@ def full_run(n: int = 20, seed: int = 0) -> Run:
 
 def assert_same_streams(original: Run, back: Run) -> None:
     for stream in original.streams:
+        if len(stream) == 0:
+            continue  # a CSV row needs a stamp: empty streams are not written
         got = next(s for s in back.streams if s.topic == stream.topic)
         assert got.role is stream.role
         np.testing.assert_array_equal(got.t_ns, stream.t_ns)
@@ -129,10 +131,18 @@ def test_property_stamps_and_values_round_trip(tmp_path: Path, steps: np.ndarray
     wrench = data.draw(arrays(np.float64, (n, 6), elements=_floats))
     stiffness = data.draw(arrays(np.float64, (n, 3), elements=_floats))
     phases = data.draw(arrays(np.float64, n, elements=st.sampled_from([0.0, 1.0, 2.0, 3.0])))
+    joints = data.draw(arrays(np.float64, (n, 3), elements=_floats))
     every = data.draw(st.integers(1, 3))
+    offset = data.draw(st.integers(0, 2))
     run = Run("p", "mcap", (
         Stream("/p", "t", Role.POSE, t_ns, np.column_stack([position, quat]), POSE_COLUMNS, POSE_UNITS),
+        Stream("/c", "t", Role.CMD_POSE, t_ns[offset:], np.column_stack([position, quat])[offset:][:, [2, 1, 0, 3,
+               4, 5, 6]], POSE_COLUMNS, POSE_UNITS),
         Stream("/w", "t", Role.WRENCH, t_ns[::every], wrench[::every], WRENCH_COLUMNS, WRENCH_UNITS),
+        Stream("/j", "t", Role.JOINT_STATES, t_ns, joints, ("a/position", "a/velocity", "b/effort"),
+               ("rad", "rad/s", "N·m")),
+        Stream("/d", "t", Role.TRUTH_DAMPING, t_ns[::every], stiffness[::every] / 7, ("x", "y", "z"),
+               ("N·s/m",) * 3),
         Stream("/k", "t", Role.TRUTH_STIFFNESS, t_ns, stiffness, ("x", "y", "z"), ("N/m",) * 3),
         Stream("/ph", "t", Role.TRUTH_PHASE, t_ns, phases, ("label",), ("",), labels=PHASE_LABELS),
     ))

@@ -140,17 +140,20 @@ def _sniff_layout(path: Path) -> _Layout:
         raise LogError(f"{path}: no header or data rows (only comments or blank lines)")
     if len(body) < 2:
         raise LogError(f"{path}: only one line of text, no data rows below it")
-    # The delimiter is the one that splits the lines after the first consistently into >1 fields.
-    best: tuple[int, str] | None = None
+    # The delimiter is the one that splits (nearly) all lines after the first into the same number (>1) of
+    # fields; a short or long row here and there (a truncated last line) is pandas' to report or fill.
+    best: tuple[float, int, str] | None = None
     sample = [ln for _, ln in body[1:60]]
     for delimiter in DELIMITERS:
-        counts = {len(_split(ln, delimiter)) for ln in sample}
-        if len(counts) == 1 and (n := counts.pop()) > 1 and (best is None or n > best[0]):
-            best = (n, delimiter)
+        counts = [len(_split(ln, delimiter)) for ln in sample]
+        n = max(set(counts), key=counts.count)
+        share = counts.count(n) / len(counts)
+        if n > 1 and (share >= 0.8 or len(counts) - counts.count(n) <= 1) and (best is None or (share, n) > best[:2]):
+            best = (share, n, delimiter)
     if best is None:
         raise LogError(f"{path}: cannot tell the delimiter (tried comma, tab and ';'); the rows do not split "
                        "into a consistent number of columns")
-    ncols, delimiter = best
+    _, ncols, delimiter = best
     data_fields = [f for _, ln in body[1:6] for f in _split(ln, delimiter)]
     decimal = "," if delimiter == ";" and any("," in f and _is_number(f) for f in data_fields) else "."
     notes: list[str] = []
