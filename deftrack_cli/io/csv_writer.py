@@ -8,8 +8,9 @@ Layout::
     t_ns,pose_x_m,...,pose_qw,wrench_fx_n,...,wrench_tz_nm,truth_phase
     1000000,0.5,...
 
-Rows are the union of every stream's stamps (outer join).  Floats are written with 17 significant
-digits, so that parsing them back gives the same float64 bits.
+Rows are the union of every stream's stamps (outer join); a stream's cells are empty on rows where
+it has no sample.  Floats are written in their shortest round-trip form (Arrow's CSV writer), so
+parsing them back gives the same float64 bits; ``t_ns`` is written as an integer.
 """
 
 from __future__ import annotations
