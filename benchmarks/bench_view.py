@@ -2,7 +2,9 @@
 phases) to an .rrd file with deftrack_cli.viz.rerun_view, and draw the Fig. 8 plot of it.
 
 Target (issue 6): the .rrd in under 10 s on the team machine.  Prints the times and the ratio
-to the target.  Run: ``python benchmarks/bench_view.py [--minutes 60] [--plot]``.
+to the target.  Run: ``python benchmarks/bench_view.py [--minutes 60] [--plot] [--full]``.
+``--full`` times what ``deftrack view`` does after reading the log instead: the real analysis
+(contact, EKF, control replay, phases) of a deftrack_cli.synthetic run, then the .rrd.
 """
 
 from __future__ import annotations
@@ -26,7 +28,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--minutes", type=float, default=60.0)
     parser.add_argument("--plot", action="store_true", help="also time plot_fig8 to a PNG")
+    parser.add_argument("--full", action="store_true", help="the real analysis instead of a made-up table")
     args = parser.parse_args()
+    if args.full:
+        full(args.minutes)
+        return
 
     t = time.perf_counter()
     run = make_run(args.minutes * 60.0, 1000.0)
@@ -53,6 +59,35 @@ def main() -> None:
             t = time.perf_counter()
             plot_fig8(run, table, phases, Path(tmp) / "fig8.png")
             print(f"plot_fig8 png: {time.perf_counter() - t:.2f} s")
+
+
+def full(minutes: float) -> None:
+    from deftrack_cli.analysis import estimate_run
+    from deftrack_cli.config import load_config
+    from deftrack_cli.synthetic import SyntheticSpec, generate
+    from deftrack_cli.viz.view import run_phases
+
+    t = time.perf_counter()
+    run = generate(SyntheticSpec(duration_s=minutes * 60.0))
+    print(f"synthetic Kelvin-Voigt run: {len(run.pose):,} pose + {len(run.wrench):,} wrench samples "
+          f"in {time.perf_counter() - t:.1f} s")
+    config = load_config()
+    t = time.perf_counter()
+    result = estimate_run(run, config)
+    t_estimate = time.perf_counter() - t
+    t = time.perf_counter()
+    phases = run_phases(run, result.contacts, config)
+    t_phases = time.perf_counter() - t
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        recording = open_recording("deftrack-bench", Path(tmp) / "full.rrd")
+        log_run(recording, run, result.table, phases, rest_position_m=result.geometry.rest_position_m,
+                normal=result.geometry.normal)
+        close_recording(recording)
+        t_rrd = time.perf_counter() - t
+    total = t_estimate + t_phases + t_rrd
+    print(f"estimate_run {t_estimate:.2f} s, phases {t_phases:.2f} s, rrd {t_rrd:.2f} s: "
+          f"{total:.2f} s after reading (target {TARGET_S:.0f} s -> ratio {total / TARGET_S:.2f})")
 
 
 if __name__ == "__main__":

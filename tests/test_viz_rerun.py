@@ -269,6 +269,47 @@ def test_spawn_with_a_viewer_that_dies_is_reported(monkeypatch: pytest.MonkeyPat
         rv.open_recording("deftrack-test", spawn=True, spawn_port=unused_port())
 
 
+FAKE_VIEWER = """#!{python}
+import socket, sys, time
+port = int(sys.argv[sys.argv.index("--port") + 1])
+if {listen}:
+    server = socket.socket()
+    server.bind(("127.0.0.1", port))
+    server.listen()
+time.sleep(30)
+"""
+
+
+def fake_viewer(tmp_path: Path, listen: bool) -> str:
+    exe = tmp_path / ("listening" if listen else "silent")
+    exe.write_text(FAKE_VIEWER.format(python=sys.executable, listen=listen), encoding="utf-8")
+    exe.chmod(0o755)
+    return str(exe)
+
+
+def test_spawn_waits_for_the_viewer_to_listen(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("DISPLAY", ":99")
+    monkeypatch.setattr(rv, "viewer_executable", lambda: fake_viewer(tmp_path, listen=True))
+    port = unused_port()
+    try:
+        assert rv.spawn_viewer(port) == f"rerun+http://127.0.0.1:{port}/proxy"
+        assert rv.spawn_viewer(port) == f"rerun+http://127.0.0.1:{port}/proxy"  # already running: reused
+    finally:
+        while rv._SPAWNED:
+            process = rv._SPAWNED.pop()
+            process.kill()
+            process.wait()
+
+
+def test_spawn_gives_up_on_a_viewer_that_never_listens(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("DISPLAY", ":99")
+    monkeypatch.setattr(rv, "viewer_executable", lambda: fake_viewer(tmp_path, listen=False))
+    monkeypatch.setattr(rv, "SPAWN_TIMEOUT_S", 0.5)
+    with pytest.raises(ViewerError, match="did not listen on port"):
+        rv.spawn_viewer(unused_port())
+    assert rv._SPAWNED == []  # killed, not kept
+
+
 def test_connect_streams_to_a_listening_server(tmp_path: Path) -> None:
     import rerun as rr
 

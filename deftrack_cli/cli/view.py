@@ -38,7 +38,7 @@ def view(
     normal: Annotated[str | None, typer.Option(
         "--normal", help="Contact normal into the environment: x, y, z, -x, -y, -z or 'nx,ny,nz'.")] = None,
     deformation: Annotated[float | None, typer.Option(
-        "--deformation", help="Desired deformation x_d of the control law [m].")] = None,
+        "--deformation", help="Desired deformation x_d of the control law (m).")] = None,
     pose_topic: PoseTopic = None,
     wrench_topic: WrenchTopic = None,
     cmd_topic: CmdTopic = None,

@@ -73,6 +73,7 @@ SPAWN_TIMEOUT_S = 4.0
 FLUSH_TIMEOUT_S = 30.0
 
 _SCHEME_PORTS = {"rerun": 443, "rerun+http": 80, "rerun+https": 443}
+_SPAWNED: list[subprocess.Popen[bytes]] = []
 
 
 @dataclass
@@ -191,8 +192,11 @@ def spawn_viewer(port: int | None = None) -> str:
             raise ViewerError(f"the Rerun viewer ({exe}) exited at start with code {process.returncode}; "
                               "run `rerun` by hand to see why, or use --rrd")
         if _listening("127.0.0.1", port, 0.2) is None:
+            _SPAWNED.append(process)  # it outlives us (own session); keep the handle so it is not reaped early
             return url
         time.sleep(0.1)
+    process.kill()  # started but never listened: do not leave it behind
+    process.wait(timeout=5)
     raise ViewerError(f"the Rerun viewer ({exe}) did not listen on port {port} within {SPAWN_TIMEOUT_S:g} s; "
                       "run `rerun` by hand to see why, or use --rrd")
 
@@ -262,16 +266,20 @@ def open_recording(
 
     import rerun as rr
 
-    stream = rr.RecordingStream(app_id, recording_id=recording_id)
-    # Only our timelines: rerun's automatic wall-clock `log_time` / `log_tick` would clash with ours.
-    stream.set_log_time_enabled(False)
-    stream.set_log_tick_enabled(False)
-    sinks: list[Any] = []
-    if tmp is not None:
-        sinks.append(rr.FileSink(tmp))
-    if url is not None:
-        sinks.append(rr.GrpcSink(url))
-    stream.set_sinks(*sinks, default_blueprint=fig8_blueprint())
+    try:
+        stream = rr.RecordingStream(app_id, recording_id=recording_id)
+        # Only our timelines: rerun's automatic wall-clock `log_time` / `log_tick` would clash with ours.
+        stream.set_log_time_enabled(False)
+        stream.set_log_tick_enabled(False)
+        sinks: list[Any] = []
+        if tmp is not None:
+            sinks.append(rr.FileSink(tmp))
+        if url is not None:
+            sinks.append(rr.GrpcSink(url))
+        stream.set_sinks(*sinks, default_blueprint=fig8_blueprint())
+    except BaseException:
+        _discard(stack)
+        raise
     return Recording(stream=stream, rrd_path=None if rrd_path is None else Path(rrd_path), viewer_url=url,
                      viewer_error=viewer_error, _stack=stack)
 
