@@ -58,6 +58,11 @@ class PhaseConfig:
         Lower bound of the auto translation threshold [m/s].
     min_phase_s : float
         Intervals shorter than this are merged into their neighbour [s].
+    snap_drop_fraction, snap_window_s : float
+        A snap (the part seating, e.g. a snap-fit) is a fall of the contact force by at least this
+        fraction of its peak within this window [s]; it ends the insertion (C) like settled rotations.
+    snap_min_force_factor : float
+        The peak before a snap must exceed this multiple of the contact threshold.
     """
 
     smoothing_s: float = 0.05
@@ -70,6 +75,9 @@ class PhaseConfig:
     translation_factor: float = 8.0
     translation_floor_m_s: float = 5e-4
     min_phase_s: float = 0.05
+    snap_drop_fraction: float = 0.35
+    snap_window_s: float = 0.1
+    snap_min_force_factor: float = 5.0
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any]) -> PhaseConfig:
@@ -210,6 +218,8 @@ def segment_phases(
     cmd_t_ns: IntArray | None = None,
     cmd_quat_xyzw: FloatArray | None = None,
     origin_ns: int | None = None,
+    wrench_t_ns: IntArray | None = None,
+    force_n: FloatArray | None = None,
 ) -> Segmentation:
     """Split a run into phase intervals A-D.
 
@@ -227,6 +237,8 @@ def segment_phases(
         Commanded orientation; its angular speed also counts as rotation activity.
     origin_ns : int, optional
         Time origin of the evidence strings (default: first pose stamp).
+    wrench_t_ns, force_n : (M,), (M, 3), optional
+        Logged force; when given, a snap (sudden fall of the contact force) also ends phase C.
 
     Returns
     -------
@@ -300,14 +312,23 @@ def segment_phases(
                 c_start = i0 + first
         if c_start is not None:
             settle = _first_steady(t, omega > w_thr, c_start, i1, window_ns)
-            add("B", s_ns, int(t[c_start]), contact_evidence)
+            c_start_ns = int(t[c_start])
+            add("B", s_ns, c_start_ns, contact_evidence)
             c_end_ns = int(t[settle]) if settle is not None else e_ns
-            add("C", int(t[c_start]), c_end_ns,
-                f"angular speed rose above {w_thr:.3g} rad/s at {at(int(t[c_start]))}")
+            d_evidence = (f"angular speed stayed below {w_thr:.3g} rad/s for {config.settle_window_s:g} s from "
+                          f"{at(c_end_ns)} (rotations reached a steady state)")
+            snap = None
+            if wrench_t_ns is not None and force_n is not None and contact is not None:
+                snap = find_snap(wrench_t_ns, force_n, contact, c_start_ns, c_end_ns, config)
+            if snap is not None:
+                c_end_ns, d_evidence = snap[0], snap[1] + " (the part seated)"
+                settle = 0
+            c_evidence = f"angular speed rose above {w_thr:.3g} rad/s at {at(c_start_ns)}"
+            if c_start_ns <= s_ns:
+                c_evidence = contact_evidence + "; " + c_evidence
+            add("C", c_start_ns, c_end_ns, c_evidence)
             if settle is not None:
-                add("D", c_end_ns, e_ns,
-                    f"angular speed stayed below {w_thr:.3g} rad/s for {config.settle_window_s:g} s from "
-                    f"{at(c_end_ns)} (rotations reached a steady state)")
+                add("D", c_end_ns, e_ns, d_evidence)
             else:
                 notes.append(f"rotations were still active when the contact from {at(s_ns)} ended; no phase D")
             continue
@@ -323,6 +344,39 @@ def segment_phases(
             add("B", s_ns, e_ns, contact_evidence)
     merged = _merge_short(intervals, int(config.min_phase_s * 1e9))
     return Segmentation(tuple(merged), tuple(notes), float(w_thr), float(v_thr))
+
+
+def find_snap(wrench_t_ns: IntArray, force_n: FloatArray, contact: ContactInterval, start_ns: int, stop_ns: int,
+              config: PhaseConfig) -> tuple[int, str] | None:
+    """First snap in ``[start_ns, stop_ns)``: the contact force falls by ``snap_drop_fraction`` of
+    its recent peak within ``snap_window_s``.  Returns (time of the peak [ns], evidence) or None.
+    """
+    from scipy.ndimage import maximum_filter1d
+
+    t = np.asarray(wrench_t_ns, dtype=np.int64)
+    sel = (t >= start_ns) & (t < stop_ns)
+    if sel.sum() < 5:
+        return None
+    t = t[sel]
+    magnitude = np.linalg.norm(np.asarray(force_n)[sel] - np.asarray(contact.bias_n), axis=1)
+    dt_s = float(np.median(np.diff(t))) * 1e-9
+    width = max(round(config.snap_window_s / max(dt_s, 1e-9)), 2)
+    # maximum over the previous `width` samples (the filter window ends at each sample)
+    recent_max = maximum_filter1d(magnitude, size=width, origin=(width - 1) // 2)
+    drop = recent_max - magnitude
+    floor = config.snap_min_force_factor * contact.threshold_n
+    hits = np.flatnonzero((recent_max >= floor) & (drop >= config.snap_drop_fraction * recent_max))
+    if not len(hits):
+        return None
+    k = int(hits[0])
+    lo = max(0, k - width + 1)
+    peak = lo + int(np.argmax(magnitude[lo:k + 1]))
+    peak_ns = int(t[peak])
+    after = magnitude[k:min(len(t), k + width)]
+    low = float(after.min())
+    fell_ns = int(t[k + int(np.argmin(after))]) - peak_ns
+    return peak_ns, (f"the contact force fell from {magnitude[peak]:.3g} N to {low:.3g} N within "
+                     f"{fell_ns * 1e-6:.0f} ms (snap)")
 
 
 def _merge_short(intervals: list[PhaseInterval], min_ns: int) -> list[PhaseInterval]:

@@ -77,7 +77,7 @@ def segment_run(run: Run, config: Config, *, estimate: Any = None) -> SegmentRes
     seg = segment_phases(pose.t_ns, pose.position_m, pose.quaternion_xyzw if oriented else None, contacts, phase_cfg,
                          cmd_t_ns=cmd.t_ns if (cmd is not None and oriented) else None,
                          cmd_quat_xyzw=cmd.quaternion_xyzw if (cmd is not None and oriented) else None,
-                         origin_ns=run.start_ns)
+                         origin_ns=run.start_ns, wrench_t_ns=wrench.t_ns[ok], force_n=wrench.force_n[ok])
     normal_force, deformation, stiffness = _normal_signals(run, estimate, pose.t_ns)
     stats = phase_statistics(seg.intervals, pose.t_ns, normal_force, deformation, stiffness,
                              pose.quaternion_xyzw if oriented else None)

@@ -170,3 +170,24 @@ def test_truth_comparison_counts_unmatched_boundaries() -> None:
     assert cmp.framewise_agreement == pytest.approx(0.7)
     assert cmp.true_boundaries == 2 and cmp.matched_boundaries == 1
     assert cmp.boundary_errors_s[0] == pytest.approx(0.1)
+
+
+def test_snap_ends_the_insertion_even_while_rotations_go_on() -> None:
+    """A snap-fit: the force builds up to 12 N while the part turns, then drops to 4 N at 3.0 s."""
+    rng = np.random.default_rng(9)
+    t_s = np.arange(0, 5.0, 1 / RATE_HZ)
+    t_ns = T0_NS + np.round(t_s * 1e9).astype(np.int64)
+    position = np.column_stack([np.full_like(t_s, 0.5), np.full_like(t_s, 0.1), 0.2 - 0.002 * (t_s > 1.0)])
+    position += rng.normal(0, 20e-6, position.shape)
+    angle = 0.3 * np.sin(2 * np.pi * 0.7 * t_s) * (t_s > 1.2)  # a hand that never holds still
+    quat = Rotation.from_rotvec(np.column_stack([angle, 0 * t_s, 0 * t_s])).as_quat()
+    force = np.zeros((len(t_s), 3))
+    force[:, 2] = np.where(t_s < 1.0, 0.0, np.where(t_s < 3.0, 1.0 + 5.5 * (t_s - 1.0), 4.0))
+    force += rng.normal(0, 0.05, force.shape)
+    contacts = detect_contacts(t_ns, force, ContactConfig())
+    seg = segment_phases(t_ns, position, quat, contacts, PhaseConfig(), wrench_t_ns=t_ns, force_n=force)
+    phases = {iv.phase: iv for iv in seg.intervals}
+    assert "C" in phases and "D" in phases
+    snap_s = (phases["D"].start_ns - T0_NS) * 1e-9
+    assert abs(snap_s - 3.0) < 0.02
+    assert "snap" in phases["D"].evidence
