@@ -13,7 +13,8 @@ from deftrack_cli.cli.app import app
 runner = CliRunner()
 
 HEAVY = ("numpy", "pandas", "scipy", "mcap", "rosbags", "rerun", "pybullet", "numba", "matplotlib", "dask",
-         "filterpy", "pyarrow")
+         "filterpy", "pyarrow",
+         "rich", "pydantic")  # typer's rich help and its pydantic coercion cost ~0.3 s each at --help
 
 
 def test_help_lists_info() -> None:
