@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from deftrack_cli.io import ros_codec
-from deftrack_cli.io.ros_collect import library_errors
+from deftrack_cli.io.ros_collect import writing_errors
 from deftrack_cli.io.ros_messages import METADATA_RECORD, encode_run, merged_order, output_metadata
 from deftrack_cli.model import Run
 
@@ -16,7 +16,7 @@ def write_mcap(run: Run, path: Path) -> None:
 
     topics = encode_run(run, "cdr")
     store = ros_codec.typestore("cdr")
-    with library_errors(path, "writing MCAP"), Path(path).open("wb") as handle:
+    with writing_errors(path, "the MCAP writer failed"), Path(path).open("wb") as handle:
         # 1 MiB chunks: a cut file loses at most the chunk being written
         writer = Writer(handle, compression=CompressionType.ZSTD, chunk_size=1024 * 1024)
         writer.start(profile="ros2", library="deftrack")

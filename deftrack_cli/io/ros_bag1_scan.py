@@ -20,6 +20,11 @@ _U32 = struct.Struct("<I")
 _TIME = struct.Struct("<II")
 OP_MSG_DATA, OP_BAG_HEADER, OP_CHUNK, OP_CONNECTION = 0x02, 0x03, 0x05, 0x07
 MAGIC = b"#ROSBAG V2.0\n"
+# Header fields of a message data record, each with its uint32 length prefix.
+_OP_MSG = b"\x04\x00\x00\x00op=\x02"
+_CONN = b"\x09\x00\x00\x00conn="
+_TIME_FIELD = b"\x0d\x00\x00\x00time="
+_MSG_HEADER_LEN = len(_OP_MSG) + len(_CONN) + 4 + len(_TIME_FIELD) + 8
 
 
 class Truncated(Exception):
@@ -79,6 +84,18 @@ def _records(buf: Any, start: int, end: int, conns: dict[int, Connection], wante
         dstart = hstart + hlen + 4
         if dstart + dlen > end:
             raise Truncated
+        if hlen == _MSG_HEADER_LEN:  # fast path: a message header is exactly op, conn and time, in any order
+            hend = hstart + hlen
+            if buf.find(_OP_MSG, hstart, hend) >= 0:
+                c, t = buf.find(_CONN, hstart, hend), buf.find(_TIME_FIELD, hstart, hend)
+                if c >= 0 and t >= 0:
+                    conn = conns[_U32.unpack_from(buf, c + 9)[0]]
+                    sec, nsec = _TIME.unpack_from(buf, t + 9)
+                    conn.log_ns.append(sec * 1_000_000_000 + nsec)
+                    if wanted is None or conn.msg_type in wanted:
+                        conn.raws.append(bytes(buf[dstart:dstart + dlen]))
+                    pos = dstart + dlen
+                    continue
         fields = _fields(buf[hstart:hstart + hlen])
         op = fields[b"op"][0]
         if op == OP_MSG_DATA:

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from deftrack_cli.errors import DeftrackError, LogError
+from deftrack_cli.errors import DeftrackError, LogError, OutputError
 from deftrack_cli.io.ros_messages import TopicData
 
 
@@ -25,6 +25,19 @@ def library_errors(path: Path, what: str) -> Iterator[None]:
         raise
     except Exception as err:
         raise LogError(f"reading {path}: {what}: {brief(err)}") from err
+
+
+@contextlib.contextmanager
+def writing_errors(path: Path, what: str) -> Iterator[None]:
+    """Re-raise any library exception while writing as ``OutputError("writing {path}: {what}: {err}")``."""
+    try:
+        yield
+    except DeftrackError:
+        raise
+    except (KeyboardInterrupt, MemoryError):
+        raise
+    except Exception as err:
+        raise OutputError(f"writing {path}: {what}: {brief(err)}") from err
 
 
 def decode_errors() -> tuple[type[BaseException], ...]:

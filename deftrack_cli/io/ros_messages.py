@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from deftrack_cli.errors import MissingStreamError
+from deftrack_cli.errors import MissingStreamError, OutputError
 from deftrack_cli.io import ros_codec
 from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.io.cleanup import clean_samples, express_wrench_in_base, normalise_quaternions
@@ -766,6 +766,9 @@ def encode_run(run: Run, encoding: ros_codec.Encoding) -> list[OutTopic]:
         msg_type = output_type(stream)
         if msg_type is None or (len(stream) == 0 and stream.role is Role.OTHER):
             continue
+        if len(stream) and int(stream.t_ns[0]) < 0:
+            raise OutputError(f"{run.source}: {stream.topic} has timestamps before 1970, which MCAP and ROS bags "
+                              "cannot store; write CSV instead or shift the time origin")
         topic = output_topic(stream, msg_type)
         if topic in used:
             continue

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from deftrack_cli.io import ros_codec
-from deftrack_cli.io.ros_collect import library_errors
+from deftrack_cli.io.ros_collect import writing_errors
 from deftrack_cli.io.ros_messages import (
     METADATA_TOPIC,
     STRING,
@@ -32,7 +32,7 @@ def write_rosbag1(run: Run, path: Path) -> None:
         topics.append(OutTopic(METADATA_TOPIC, STRING, np.array([run.start_ns], np.int64),
                                encode_strings([text], "ros1")))
     store = ros_codec.typestore("ros1")
-    with library_errors(path, "writing the ROS 1 bag"):
+    with writing_errors(path, "the ROS 1 bag writer failed"):
         writer = Writer(Path(path))
         writer.open()
         try:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from deftrack_cli.io import ros_codec
-from deftrack_cli.io.ros_collect import library_errors
+from deftrack_cli.io.ros_collect import writing_errors
 from deftrack_cli.io.ros_messages import encode_run, merged_order, output_metadata
 from deftrack_cli.model import Run
 
@@ -16,7 +16,7 @@ def write_rosbag2(run: Run, path: Path) -> None:
 
     topics = encode_run(run, "cdr")
     store = ros_codec.typestore("cdr")
-    with library_errors(path, "writing the ROS 2 bag"):
+    with writing_errors(path, "the ROS 2 bag writer failed"):
         writer = Writer(Path(path), version=9, storage_plugin=StoragePlugin.MCAP)
         for key, value in output_metadata(run).items():
             writer.set_custom_data(key, value)

@@ -149,3 +149,25 @@ def test_bag_with_wrong_extension_is_sniffed(tmp_path: Path) -> None:
     shutil.copy(path, other)
     run = read_run(other)
     assert run.format == "ros1bag" and len(run.pose) == 10
+
+
+@pytest.mark.parametrize("name", ["neg.mcap", "neg.bag", "neg_ros2"])
+def test_writers_refuse_times_before_1970(tmp_path: Path, name: str) -> None:
+    from deftrack_cli.errors import OutputError
+
+    run = small_run(10)
+    pose = run.streams[0]
+    shifted = Stream(pose.topic, pose.msg_type, pose.role, pose.t_ns - T0 - 5_000_000, pose.values, pose.columns,
+                     pose.units, frame_id="base")
+    with pytest.raises(OutputError, match=r"/robot/tcp_pose has timestamps before 1970"):
+        write_run(run.with_streams([shifted]), tmp_path / name)
+    assert not (tmp_path / name).exists()
+
+
+def test_writer_library_error_is_an_output_error(tmp_path: Path) -> None:
+    from deftrack_cli.errors import OutputError
+    from deftrack_cli.io.rosbag2_writer import write_rosbag2
+
+    (tmp_path / "exists").mkdir()
+    with pytest.raises(OutputError, match=r"writing .*exists: the ROS 2 bag writer failed"):
+        write_rosbag2(small_run(5), tmp_path / "exists")
