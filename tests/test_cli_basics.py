@@ -37,7 +37,7 @@ def test_version() -> None:
 
 def test_no_arguments_prints_usage() -> None:
     result = runner.invoke(app, [])
-    assert result.exit_code in (0, 2) and "info" in result.stdout
+    assert result.exit_code in (0, 2) and "info" in result.output  # click prints it on stderr
 
 
 def test_help_imports_no_heavy_module() -> None:
