@@ -79,6 +79,13 @@ def test_rrd_has_every_entity_and_a_blueprint(written: Any) -> None:
     assert len(reader.recordings()) == 1
     assert reader.recordings()[0].application_id == "deftrack-test"
     assert len(reader.blueprints()) == 1  # the default Fig. 8 layout travels with the file
+    origins = set()
+    for chunk in reader.stream(store=reader.blueprints()[0]).to_chunks():
+        batch = chunk.to_record_batch()
+        if "ViewBlueprint:space_origin" in batch.schema.names:
+            origins.update(batch.column("ViewBlueprint:space_origin").flatten().to_pylist())
+    assert origins == {"world", "phases", "plots/position", "plots/deformation", "plots/force", "plots/stiffness",
+                       "plots/damping", "plots/wrench", "plots/phase"}
     expected = {"/world/tcp", "/world/cmd", "/world/force", "/phases", "/plots/phase/truth",
                 *(f"/plots/phase/{p}" for p in "ABCD"),
                 *(f"/plots/{p}/{n}" for p, n in [
