@@ -1,12 +1,10 @@
 """MCAP reader: ROS 2 CDR channels, ROS 1 channels and JSON channels (jsonschema or no schema).
 
-Two ways in, whichever is faster for the file (measured by ``benchmarks/bench_readers.py``):
-
-* an indexed file whose channels are all CDR with ros2msg/ros2idl schemas is read with rosbags'
-  MCAP storage reader (raw bytes, about 1.8x faster than the ``mcap`` package's record stream);
-* anything else (JSON channels, no summary section, a truncated file) is read sequentially with
-  the ``mcap`` package's record stream, which also recovers the readable part of a truncated
-  file: everything up to the first broken record is kept and a note says how much was lost.
+The file is walked record by record by :mod:`deftrack_cli.io.ros_mcap_scan` (measured by
+``benchmarks/bench_readers.py``: faster than both rosbags' MCAP storage reader and the ``mcap``
+package's record stream, because it builds no object per message).  It keeps the complete chunks
+of a truncated file and a note says how much was lost.  Files the scanner cannot walk are read
+with the ``mcap`` package's record stream, whose error message then names the problem.
 
 Supported types are decoded column-wise by :mod:`deftrack_cli.io.ros_codec`.
 """
@@ -19,7 +17,7 @@ from typing import Any
 from deftrack_cli.errors import LogError
 from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.io.ros_collect import decoding, library_errors, time_ordered
-from deftrack_cli.io.ros_messages import METADATA_RECORD, TopicData, build_run, normalise_type
+from deftrack_cli.io.ros_messages import METADATA_RECORD, SUPPORTED_TYPES, TopicData, build_run, normalise_type
 from deftrack_cli.model import Run
 
 _ENCODINGS = {"cdr": "cdr", "ros1": "ros1", "json": "json"}
@@ -39,8 +37,10 @@ def read_mcap(path: Path, options: ReadOptions) -> Run:
         size = path.stat().st_size
     if size == 0:
         raise LogError(f"reading {path}: the file is empty")
-    fast = _collect_indexed(path)
-    topics, metadata, profile, lost = fast if fast is not None else collect_sequential(path, size)
+    try:
+        topics, metadata, profile, lost = collect_scan(path)
+    except Exception:  # the scanner cannot walk it: the mcap package's reader says what is wrong
+        topics, metadata, profile, lost = collect_sequential(path, size)
     if lost:
         notes.append(lost)
     if profile:
@@ -49,42 +49,30 @@ def read_mcap(path: Path, options: ReadOptions) -> Run:
         return build_run(str(path), "mcap", time_ordered(list(topics.values())), options, metadata, notes)
 
 
-def _collect_indexed(path: Path) -> tuple[dict[str, TopicData], dict[str, str], str, str] | None:
-    """Fast path for indexed all-CDR files; None when the file needs the sequential reader."""
-    from mcap.reader import make_reader
-    from rosbags.rosbag2 import Reader
+def collect_scan(path: Path) -> tuple[dict[str, TopicData], dict[str, str], str, str]:
+    """Fast path: :mod:`deftrack_cli.io.ros_mcap_scan` (raw chunk records, one struct call per message)."""
+    from deftrack_cli.io.ros_mcap_scan import scan_mcap
 
-    try:
-        with path.open("rb") as handle:
-            mreader = make_reader(handle)
-            profile = mreader.get_header().profile
-            summary = mreader.get_summary()
-            if summary is None or not summary.channels:
-                return None
-            if any(c.message_encoding != "cdr" for c in summary.channels.values()):
-                return None
-            if any(s.encoding not in ("ros2msg", "ros2idl") for s in summary.schemas.values()):
-                return None
-            metadata: dict[str, str] = {}
-            for record in mreader.iter_metadata():
-                _add_metadata(record.name, record.metadata, metadata)
-        by_topic: dict[str, TopicData] = {}
-        with Reader(path) as reader:
-            by_conn: dict[int, TopicData] = {}
-            for conn in reader.connections:
-                data = by_topic.get(conn.topic)
-                if data is None:
-                    data = by_topic[conn.topic] = TopicData(conn.topic, normalise_type(conn.msgtype), encoding="cdr")
-                by_conn[conn.id] = data
-            supported = {cid: d.supported for cid, d in by_conn.items()}
-            for conn, t_ns, raw in reader.messages():
-                data = by_conn[conn.id]
-                data.log_ns.append(t_ns)
-                if supported[conn.id]:
-                    data.raws.append(raw)
-    except Exception:  # damaged or unusual: the sequential reader says what is wrong and recovers
-        return None
-    return by_topic, metadata, profile, ""
+    def keep(chan: Any) -> bool:
+        return _ENCODINGS.get(chan.message_encoding, "") != "" and normalise_type(chan.schema_name) in SUPPORTED_TYPES
+
+    scan = scan_mcap(path, keep)
+    by_topic: dict[str, TopicData] = {}
+    for chan in scan.channels.values():
+        encoding = _ENCODINGS.get(chan.message_encoding, "")
+        name = normalise_type(chan.schema_name) if chan.schema_name else "(no schema)"
+        data = by_topic.get(chan.topic)
+        if data is None:
+            shown = name if encoding else f"{name} [{chan.message_encoding}]"
+            data = by_topic[chan.topic] = TopicData(chan.topic, shown, encoding=encoding or "other")
+        data.log_ns.extend(chan.log_ns)
+        data.raws.extend(chan.raws)
+    metadata: dict[str, str] = {}
+    for name, values in scan.metadata:
+        _add_metadata(name, values, metadata)
+    if scan.lost and not any(t.log_ns for t in by_topic.values()):
+        raise ValueError(scan.lost)
+    return by_topic, metadata, scan.profile, scan.lost
 
 
 def collect_sequential(path: Path, size: int) -> tuple[dict[str, TopicData], dict[str, str], str, str]:

@@ -1,4 +1,9 @@
-"""ROS 2 bag folder reader (metadata.yaml; sqlite3 or mcap storage; split bags read as one run)."""
+"""ROS 2 bag folder reader (metadata.yaml; sqlite3 or mcap storage; split bags read as one run).
+
+Uncompressed mcap storage is walked by deftrack's MCAP scanner (fastest, and it keeps the
+complete chunks of a cut storage file); sqlite3 storage, compressed bags and anything the
+scanner cannot walk go through rosbags' reader.
+"""
 
 from __future__ import annotations
 
@@ -25,6 +30,17 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Run:
     path = Path(path)
     if not (path / "metadata.yaml").is_file():
         raise LogError(f"reading {path}: a directory without metadata.yaml is not a ROS 2 bag; pass the bag folder")
+    storage = _mcap_storage(path)
+    if storage is not None:
+        files, custom = storage
+        try:
+            scanned, scan_notes = _scan_mcap_storage(files)
+        except Exception:
+            pass  # rosbags' reader below reports what is wrong
+        else:
+            with decoding(path):
+                return build_run(str(path), "ros2bag", time_ordered(list(scanned.values())), options, custom,
+                                 scan_notes)
     try:
         reader = Reader(path)
         reader.open()
@@ -50,8 +66,8 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Run:
                 data.log_ns.append(t_ns)
                 if supported[conn.id]:
                     data.raws.append(raw)
-            custom = getattr(getattr(reader, "storage", None), "metadata", None)
-            metadata = dict(getattr(custom, "custom", None) or {})
+            reader_meta = getattr(getattr(reader, "storage", None), "metadata", None)
+            metadata = dict(getattr(reader_meta, "custom", None) or {})
             files = getattr(getattr(reader, "storage", None), "storages", None) or []
             if len(files) > 1:
                 notes.append(f"split bag: {len(files)} storage files read as one run")
@@ -62,15 +78,14 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Run:
                          {str(k): str(v) for k, v in metadata.items()}, notes)
 
 
-def _recover_mcap_storage(path: Path, options: ReadOptions, err: Exception) -> Run | None:
-    """A bag with damaged mcap storage: read each file sequentially and keep what is readable."""
+def _mcap_storage(path: Path) -> tuple[list[Path], dict[str, str]] | None:
+    """Storage files and custom_data of an uncompressed mcap-storage bag, else None."""
     from ruamel.yaml import YAML
-
-    from deftrack_cli.io.mcap_reader import collect_sequential
 
     try:
         info: Any = YAML(typ="safe").load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-        if info.get("storage_identifier") != "mcap" or info.get("compression_mode", "") not in ("", "none", None):
+        if info.get("storage_identifier") != "mcap" or str(info.get("compression_mode", "") or "").lower() not in (
+                "", "none"):
             return None
         files = [path / Path(str(name)).name for name in info["relative_file_paths"]]
         custom = {str(k): str(v) for k, v in (info.get("custom_data") or {}).items()}
@@ -78,18 +93,47 @@ def _recover_mcap_storage(path: Path, options: ReadOptions, err: Exception) -> R
         return None
     if not files or not all(f.is_file() for f in files):
         return None
+    return files, custom
+
+
+def _scan_mcap_storage(files: list[Path]) -> tuple[dict[str, TopicData], list[str]]:
+    """Fast path: walk each mcap storage file with deftrack's scanner (as the MCAP reader does)."""
+    from deftrack_cli.io.mcap_reader import collect_scan
+
     by_topic: dict[str, TopicData] = {}
-    notes = [f"the ROS 2 bag could not be opened normally ({brief(err)}); its mcap storage was read sequentially"]
+    notes = [f"split bag: {len(files)} storage files read as one run"] if len(files) > 1 else []
     for storage in files:
-        topics, _meta, _profile, lost = collect_sequential(storage, storage.stat().st_size)
+        topics, _meta, _profile, lost = collect_scan(storage)
         if lost:
             notes.append(f"{storage.name}: {lost}")
-        for name, data in topics.items():
-            data.msg_type = normalise_type(data.msg_type)
-            if name in by_topic:
-                by_topic[name].log_ns.extend(data.log_ns)
-                by_topic[name].raws.extend(data.raws)
-            else:
-                by_topic[name] = data
+        _merge(by_topic, topics)
+    return by_topic, notes
+
+
+def _merge(by_topic: dict[str, TopicData], topics: dict[str, TopicData]) -> None:
+    for name, data in topics.items():
+        data.msg_type = normalise_type(data.msg_type)
+        if name in by_topic:
+            by_topic[name].log_ns.extend(data.log_ns)
+            by_topic[name].raws.extend(data.raws)
+        else:
+            by_topic[name] = data
+
+
+def _recover_mcap_storage(path: Path, options: ReadOptions, err: Exception) -> Run | None:
+    """A bag with damaged mcap storage: read each file with the mcap package and keep what is readable."""
+    from deftrack_cli.io.mcap_reader import collect_sequential
+
+    storage = _mcap_storage(path)
+    if storage is None:
+        return None
+    files, custom = storage
+    by_topic: dict[str, TopicData] = {}
+    notes = [f"the ROS 2 bag could not be opened normally ({brief(err)}); its mcap storage was read sequentially"]
+    for file in files:
+        topics, _meta, _profile, lost = collect_sequential(file, file.stat().st_size)
+        if lost:
+            notes.append(f"{file.name}: {lost}")
+        _merge(by_topic, topics)
     with decoding(path):
         return build_run(str(path), "ros2bag", time_ordered(list(by_topic.values())), options, custom, notes)

@@ -41,7 +41,7 @@ def test_truncated_mcap_recovers_the_readable_part(tmp_path: Path) -> None:
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: int(len(data) * 0.6)])
     run = read_run(cut)
-    note = next(n for n in run.notes if "truncated or corrupted" in n)
+    note = next(n for n in run.notes if "is truncated" in n)
     assert "the rest is lost" in note and f"of {int(len(data) * 0.6)} bytes" in note
     assert f"the {len(run.pose) + len(run.wrench)} messages of its complete chunks were read" in note
     assert 0 < len(run.pose) < 40_000
@@ -105,7 +105,6 @@ def test_ros2_bag_with_truncated_storage_recovers(tmp_path: Path) -> None:
     storage.write_bytes(data[: len(data) // 2])
     run = read_run(path)
     assert 0 < len(run.pose) < 40_000
-    assert any("read sequentially" in n for n in run.notes)
     assert any(f"{storage.name}: the MCAP file of" in n and "the rest is lost" in n for n in run.notes)
 
 
