@@ -404,3 +404,28 @@ def test_tf_pose_is_written_back_as_pose_stamped(tmp_path: Path) -> None:
     assert again.pose.topic == "/robot/tcp_pose" and again.pose.msg_type == "geometry_msgs/msg/PoseStamped"
     np.testing.assert_array_equal(again.pose.values, run.pose.values)
     assert (again.base_frame, again.tool_frame) == ("world", "tool0")
+
+
+@pytest.mark.parametrize(("compression", "chunked"), [("NONE", True), ("LZ4", True), ("ZSTD", True), ("NONE", False)])
+def test_mcap_chunk_variants(tmp_path: Path, compression: str, chunked: bool) -> None:
+    from mcap.writer import CompressionType, Writer
+
+    types = Types("cdr")
+    path = tmp_path / "variant.mcap"
+    msgdef, _ = types.store.generate_msgdef("geometry_msgs/msg/PoseStamped", ros_version=2)
+    with path.open("wb") as handle:
+        writer = Writer(handle, compression=getattr(CompressionType, compression), use_chunking=chunked,
+                        chunk_size=2000)
+        writer.start(profile="ros2", library="test")
+        sid = writer.register_schema(name="geometry_msgs/msg/PoseStamped", encoding="ros2msg", data=msgdef.encode())
+        cid = writer.register_channel(topic="/robot/tcp_pose", message_encoding="cdr", schema_id=sid)
+        for i in range(300):
+            t = T0 + i * MS
+            raw = bytes(types.store.serialize_cdr(pose_at(types, t, i), "geometry_msgs/msg/PoseStamped"))
+            writer.add_message(cid, log_time=t, publish_time=t, data=raw)
+        writer.add_metadata("deftrack", {"deftrack.seed": "3"})
+        writer.finish()
+    run = read_run(path)
+    np.testing.assert_array_equal(run.pose.t_ns, T0 + np.arange(300) * MS)
+    np.testing.assert_allclose(run.pose.position_m[:, 0], 0.1 * np.arange(300))
+    assert dict(run.metadata) == {"deftrack.seed": "3"}
