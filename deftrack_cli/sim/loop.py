@@ -77,15 +77,24 @@ class SimConfig:
     assembly_stiffness_profile: str = "x=operator:1,3000;y=operator:2,3000;z=operator:3,2000"
     assembly_damping_profile: str = "const:30"
     hole_uncertainty_m: float = 0.003
+    hole_ahead_m: float = 0.026
+    hole_radius_m: float = 0.0112
+    hole_depth_m: float = 0.015
+    peg_radius_m: float = 0.01
     peg_tilt_rad: float = 0.12
-    search_speed_m_s: float = 0.004
-    search_radius_step_m: float = 0.0015
-    hole_drop_m: float = 0.0015
+    friction: float = 0.15
+    substrate_weight_n: float = 1.962
+    search_speed_m_s: float = 0.008
+    hole_drop_m: float = 0.001
     insertion_speed_m_s: float = 0.01
     insertion_rotation_s: float = 0.5
-    insertion_depth_m: float = 0.008
+    insertion_depth_m: float = 0.009
     settle_rate_rad_s: float = 0.02
     settle_time_s: float = 0.2
+    release_time_s: float = 1.0
+    release_kp: tuple[float, float, float] = (0.2, 0.2, 0.2)
+    push_speed_m_s: float = 0.003
+    hold_deformation_m: tuple[float, float, float] = (0.001, 0.001, 0.002)
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any]) -> SimConfig:
@@ -189,16 +198,27 @@ class Tracker:
         if rec.wrench_valid[i]:
             self.observer.update_force(t, rec.wrench[i, :3])
         self.fed_until = i + 1
-        rec.estimate_k[i] = self.observer.stiffness_n_per_m
+        if i % self.period_steps == 0:  # what the controller believes, at the control rate
+            rec.estimate_k[i] = self.observer.stiffness_n_per_m
 
     def control(self, i: int) -> FloatArray | None:
         """Reference update Δx⁰ (3,) [m] when a control period is due, else None."""
         if i % self.period_steps or i == 0:
             return None
-        if self.mode == "approach":
-            self._detect(i)
+        if self.mode in ("approach", "paused"):
+            if self.mode == "approach":
+                self._detect(i)
             return None
         force = self.rec.wrench[i, :3]
+        if self.mode == "release":  # eq. (2) with f_d = 0 on every axis: let go of all contact forces
+            from deftrack_cli.control import reference_update
+
+            du: FloatArray = reference_update(np.zeros(3), -(force - self._bias), np.array(self.cfg.release_kp),
+                                              self.control_config.robot_stiffness_n_per_m)
+            return du
+        if self.mode == "push":
+            self._locate_axes(i)
+            return None
         if self.mode == "seek":
             # Transient of section III: force tracking (2) with a small f_d along the approach.  The
             # controller knows its own sensor: the logged force is the force on the tool.
@@ -251,15 +271,85 @@ class Tracker:
         for j in range(self.onset_index or 0, n):  # catch up from the onset
             self.feed(j)
         self.law = ControlLaw(self.control_config)
+        self.hold_mask = (np.abs(self.geometry.normal) >= 0.5).astype(np.float64)
         self.mode = "track"
         self.notes.extend(f"online contact location: {note}" for note in self.geometry.notes)
         rest = ", ".join(f"{v:.6f}" for v in self.geometry.rest_position_m)
         self.notes.append(f"online contact location: rest position ({rest}) m, observer started "
                           f"{(int(rec.t_ns[i]) - self._interval.start_ns) * 1e-9:.3f} s after the onset")
 
-    def start_holding(self, i: int) -> None:
-        """Assembly phase D: re-locate the environment around the inserted pose and track all axes."""
+    def pause(self) -> None:
+        """Assembly phase C: the roto-translation makes observation unreliable (section IV): hold off."""
+        self.mode = "paused"
+        self.observer = None
+
+    def start_release(self, i: int) -> None:
+        """Assembly phase D, first: relax every contact force (the reference follows the force)."""
+        self.mode = "release"
+        self._bias = np.zeros(3)
+
+    def start_push(self, i: int) -> None:
+        """Assembly phase D, then: push into the hole's wall and bottom; contact is located per axis."""
+        self.mode = "push"
+        self._push_start = i
+        self._axis_geometry: dict[int, Any] = {}
+
+    def _locate_axes(self, i: int) -> None:
+        """Per axis: the project's contact detector and locator on that force component alone."""
+        from dataclasses import replace
+
+        from deftrack_cli.contact import detect_contacts, locate_environment
+
+        rec, cfg = self.rec, self.contact_config
+        # the detector learns the noise floor from the quiet end of the release
+        start = max(0, self._push_start - round(cfg.noise_window_s / self.cfg.dt_s))
+        n = i + 1
+        t = rec.t_ns[start:n]
+        fit_steps = round(cfg.fit_window_s / self.cfg.dt_s) + 20
+        for a in range(3):
+            if a in self._axis_geometry:
+                continue
+            force = np.zeros((n - start, 3))
+            force[:, a] = rec.wrench[start:n, a]
+            intervals = detect_contacts(t, force, cfg)
+            if not intervals:
+                continue
+            onset = int(np.searchsorted(t, intervals[0].start_ns))
+            if len(t) - onset < fit_steps:
+                continue
+            axis_config = replace(cfg, axes="xyz"[a])
+            normal = np.zeros(3)
+            normal[a] = -np.sign(np.mean(force[onset:, a]))  # into the environment: against the force on the tool
+            self._axis_geometry[a] = (intervals[0], locate_environment(
+                t, rec.pose[start:n, :3], t, force, intervals[0], axis_config, normal=normal))
+        if len(self._axis_geometry) < 3:
+            return
+        from deftrack_cli.contact import ContactGeometry
+        from deftrack_cli.control import ControlLaw
+        from deftrack_cli.observer import OnlineObserver
+
+        parts = [self._axis_geometry[a][1] for a in range(3)]
+        rest = np.array([parts[a].rest_position_m[a] for a in range(3)])
+        signs = np.array([parts[a].axis_signs[a] for a in range(3)])
+        bias = np.array([parts[a].bias_n[a] for a in range(3)])
+        fitted = np.array([parts[a].fitted_stiffness_n_per_m[a] for a in range(3)])
+        onset_ns = max(int(self._axis_geometry[a][0].start_ns) for a in range(3))
+        normal = signs / np.linalg.norm(signs)
+        notes = tuple(f"{'xyz'[a]}: {note}" for a in range(3) for note in parts[a].notes)
+        self.geometry = ContactGeometry(rest, normal, (0, 1, 2), signs, parts[0].force_sign, bias, onset_ns,
+                                        fitted, notes)
+        self.observer = OnlineObserver(self.observer_config, self.geometry, onset_ns)
+        first = int(np.searchsorted(rec.t_ns[:n], onset_ns))
+        for j in range(first, n):
+            self.feed(j)
+        from dataclasses import replace as replace_config
+
+        self.law = ControlLaw(replace_config(self.control_config,
+                                             desired_deformation_m=np.array(self.cfg.hold_deformation_m)))
+        self.hold_mask = np.ones(3)
         self.mode = "track"
+        self.notes.append("phase D: contact located per axis, rest position "
+                          + ", ".join(f"{v:.6f}" for v in rest) + " m; deformation tracked on x, y, z")
 
 
 class Recorder:
@@ -321,9 +411,12 @@ def simulate(params: SimParams) -> Run:
     world, scenario, tracker, rec = scenario_setup(config, cfg, rng, gains, stiffness, damping, desired, n_steps,
                                                    params.gui)
     # Sensor noise drawn up front so the loop only indexes (and the same seed gives the same data).
-    force_noise = rng.normal(0.0, cfg.force_noise_n, (n_steps, 3)) + np.array(cfg.force_bias_n)
-    torque_noise = rng.normal(0.0, cfg.torque_noise_nm, (n_steps, 3))
-    pos_noise = rng.normal(0.0, cfg.position_noise_m, (n_steps, 3))
+    force_noise = (rng.normal(0.0, cfg.force_noise_n, (n_steps, 3)) + np.array(cfg.force_bias_n)).tolist()
+    torque_noise = rng.normal(0.0, cfg.torque_noise_nm, (n_steps, 3)).tolist()
+    pos_noise = rng.normal(0.0, cfg.position_noise_m, (n_steps, 3)).tolist()
+    truth_k_list, truth_d_list = truth_k_all.tolist(), truth_d_all.tolist()
+    t_list = t_s.tolist()
+    js_stride = max(1, round(1.0 / (cfg.joint_states_rate_hz * cfg.dt_s)))
     n_joints = len(world.joints)
     progress = Progress(f"simulate {params.scenario}", params.duration_s, enabled=params.progress)
     wall0 = time.perf_counter()
@@ -331,43 +424,38 @@ def simulate(params: SimParams) -> Run:
     try:
         state = world.state
         for i in range(n_steps):
-            truth_k = (float(truth_k_all[i, 0]), float(truth_k_all[i, 1]), float(truth_k_all[i, 2]))
-            truth_d = (float(truth_d_all[i, 0]), float(truth_d_all[i, 1]), float(truth_d_all[i, 2]))
+            truth_k, truth_d, t_i = truth_k_list[i], truth_d_list[i], t_list[i]
             # What the sensors report about the current state (recorded, and all the controller sees).
-            p = state.position_m
-            rec.pose[i, :3] = (p[0] + pos_noise[i, 0], p[1] + pos_noise[i, 1], p[2] + pos_noise[i, 2])
-            rec.pose[i, 3:] = state.quaternion_xyzw
+            p, pn, fn, tn = state.position_m, pos_noise[i], force_noise[i], torque_noise[i]
+            rec.pose[i] = (p[0] + pn[0], p[1] + pn[1], p[2] + pn[2], *state.quaternion_xyzw)
             if is_assembly:
                 disp, vel = world.substrate_state()
                 f_true, tq_true = world.contact_wrench()
                 rec.true_force[i] = f_true
-                rec.wrench[i, :3] = f_true + force_noise[i]
-                rec.wrench[i, 3:] = tq_true + torque_noise[i]
+                rec.wrench[i] = (*(f_true + fn), *(tq_true + tn))
             else:
                 fz = scenario.environment_force(state, truth_k[2], truth_d[2])
                 rec.true_force[i, 2] = fz
-                rec.wrench[i, :3] = (force_noise[i, 0], force_noise[i, 1], fz + force_noise[i, 2])
-                rec.wrench[i, 3:] = torque_noise[i]
+                rec.wrench[i] = (fn[0], fn[1], fz + fn[2], tn[0], tn[1], tn[2])
             tracker.feed(i)
             if is_assembly:
-                cmd = scenario.step(float(t_s[i]), i, state, truth_k, truth_d, disp, vel,
-                                    bool(np.any(f_true != 0.0)))
+                cmd = scenario.step(t_i, i, state, world.in_contact(), rec.wrench[i, 2])
+                cmd.substrate_force_n = scenario.substrate_force(disp, vel, truth_k, truth_d)
             else:
-                cmd = scenario.step(float(t_s[i]), i, state, fz)
-            rec.cmd[i, :3] = cmd.x0_position_m
-            rec.cmd[i, 3:] = cmd.x0_quaternion_xyzw
+                cmd = scenario.step(t_i, i, state, fz)
+            rec.cmd[i] = (*cmd.x0_position_m, *cmd.x0_quaternion_xyzw)
             rec.phase[i] = scenario.phase
-            if i % max(1, round(1.0 / (cfg.joint_states_rate_hz * cfg.dt_s))) == 0:
+            if i % js_stride == 0:
                 rec.joints[i, :n_joints] = state.q_rad
                 rec.joints[i, n_joints:2 * n_joints] = state.dq_rad_s
                 rec.joints[i, 2 * n_joints:] = state.tau_nm or (0.0,) * n_joints
             state = world.step(cmd.x0_position_m, cmd.x0_quaternion_xyzw, cmd.tool_force_n, cmd.substrate_force_n)
             if i % 1000 == 999:
                 if not all(math.isfinite(v) for v in state.position_m) or abs(state.position_m[2]) > 5.0:
-                    raise SimError(f"the simulation became unstable at t = {t_s[i]:.3f} s; lower the robot or "
+                    raise SimError(f"the simulation became unstable at t = {t_i:.3f} s; lower the robot or "
                                    "environment stiffness or the damping")
                 wall = time.perf_counter() - wall0
-                progress.update(float(t_s[i]), f"{t_s[i] / max(wall, 1e-9):5.1f}x real time")
+                progress.update(t_i, f"{t_i / max(wall, 1e-9):5.1f}x real time")
         rec.n = n_steps
         rec.truth_k[:] = truth_k_all
         rec.truth_d[:] = truth_d_all
@@ -399,7 +487,30 @@ def _setup_press(config: Mapping[str, Any], cfg: SimConfig, rng: np.random.Gener
 def _setup_assembly(config: Mapping[str, Any], cfg: SimConfig, rng: np.random.Generator, gains: Any,
                     stiffness: Any, damping: Any, desired: float, n_steps: int,
                     gui: bool) -> tuple[Any, Any, Any, Any]:
-    raise SimError("the assembly scenario is not available yet")
+    from deftrack_cli.sim.robot import PegSpec, SimWorld, SubstrateSpec
+    from deftrack_cli.sim.scenarios import AssemblyScenario
+
+    peg = PegSpec(radius_m=cfg.peg_radius_m, length_m=0.06, mass_kg=0.05, tilt_rad=cfg.peg_tilt_rad)
+    probe = SimWorld(gains, dt_s=cfg.dt_s, peg=PegSpec(radius_m=cfg.peg_radius_m, length_m=0.06, mass_kg=0.05))
+    upright = probe.state.quaternion_xyzw
+    probe.close()
+    # Where the hole really is: the believed position (ahead of the start along the sweep) plus an
+    # error of up to hole_uncertainty_m per axis; the surface height is jittered too.
+    unc, jitter = cfg.hole_uncertainty_m, cfg.rest_position_jitter_m
+    world = SimWorld(gains, dt_s=cfg.dt_s, peg=peg, gui=gui, model_period_steps=cfg.model_period_steps)
+    start = world.state.position_m
+    world.close()
+    hole = (start[0] + cfg.hole_ahead_m + float(rng.uniform(-unc, unc)), start[1] + float(rng.uniform(-unc, unc)),
+            start[2] - cfg.approach_clearance_m + float(rng.uniform(-jitter, jitter)))
+    substrate = SubstrateSpec(hole_center_m=hole, hole_radius_m=cfg.hole_radius_m, hole_depth_m=cfg.hole_depth_m,
+                              mass_kg=cfg.substrate_weight_n / 9.81, friction=cfg.friction)
+    world = SimWorld(gains, dt_s=cfg.dt_s, peg=peg, substrate=substrate, gui=gui,
+                     model_period_steps=cfg.model_period_steps)
+    rec = Recorder(n_steps, len(world.joints), cfg.dt_s)
+    tracker = Tracker(config, cfg, rec, np.array([0.0, 0.0, -1.0]), desired)
+    s = world.state
+    scenario = AssemblyScenario(cfg, rng, s.position_m, s.quaternion_xyzw, upright, hole, tracker)
+    return world, scenario, tracker, rec
 
 
 def _metadata(params: SimParams, cfg: SimConfig, tracker: Tracker, k_text: str, d_text: str, desired: float,
@@ -426,6 +537,8 @@ def _metadata(params: SimParams, cfg: SimConfig, tracker: Tracker, k_text: str, 
     }
     if hasattr(scenario, "surface_z_m"):
         meta["deftrack.truth.rest_position_z_m"] = f"{scenario.surface_z_m:.9g}"
+    if hasattr(scenario, "hole"):
+        meta["deftrack.truth.hole_center_m"] = ",".join(f"{v:.9g}" for v in scenario.hole)
     return meta
 
 

@@ -51,9 +51,9 @@ class ImpedanceGains:
 
 @dataclass(frozen=True)
 class PegSpec:
-    """A square peg fixed to the flange: side [m], length [m], mass [kg], tilt about y [rad]."""
+    """A cylindrical tool fixed to the flange: radius [m], length [m], mass [kg], tilt about y [rad]."""
 
-    side_m: float = 0.02
+    radius_m: float = 0.01
     length_m: float = 0.06
     mass_kg: float = 0.05
     tilt_rad: float = 0.0
@@ -61,18 +61,20 @@ class PegSpec:
 
 @dataclass(frozen=True)
 class SubstrateSpec:
-    """A plate with a square hole on three spring-loaded prismatic joints (x, y, z).
+    """A plate with a round blind hole, on three spring-loaded prismatic joints (x, y, z).
 
     The springs (K_e, D_e per axis, eq. (6)) are applied by the simulator every step.
-    ``hole_center_m`` is the hole's centre on the top surface at rest.
+    ``hole_center_m`` is the centre of the hole's mouth on the top surface, at rest.  The hole is
+    a polygon of ``segments`` boxes (pybullet has no concave primitives for moving bodies).
     """
 
     hole_center_m: tuple[float, float, float]
-    hole_side_m: float = 0.0215
-    plate_half_m: float = 0.06
-    thickness_m: float = 0.03
+    hole_radius_m: float = 0.0112
+    hole_depth_m: float = 0.015
+    plate_half_m: float = 0.05
     mass_kg: float = 0.2
     friction: float = 0.15
+    segments: int = 16
 
 
 @dataclass
@@ -136,6 +138,7 @@ class SimWorld:
         else:
             self.client = pb.connect(pb.DIRECT)
         self.gains = gains
+        self.gui = gui
         self.dt_s = dt_s
         self.model_period_steps = max(1, int(model_period_steps))
         cid = self.client
@@ -143,7 +146,7 @@ class SimWorld:
         pb.setGravity(0.0, 0.0, -9.81, physicsClientId=cid)
         self._tmpdir = tempfile.TemporaryDirectory(prefix="deftrack-sim-")
         urdf = self._urdf_with_tool(Path(pybullet_data.getDataPath()) / "kuka_iiwa" / "model.urdf",
-                                    peg or PegSpec(side_m=0.01, length_m=0.1, mass_kg=0.02))
+                                    peg or PegSpec(radius_m=0.005, length_m=0.1, mass_kg=0.02))
         self.robot = pb.loadURDF(str(urdf), useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
                                  physicsClientId=cid)
         n_links = pb.getNumJoints(self.robot, physicsClientId=cid)
@@ -183,7 +186,7 @@ class SimWorld:
         text = urdf.read_text(encoding="utf-8")
         text = text.replace('filename="meshes/', f'filename="{urdf.parent}/meshes/')
         half = peg.length_m / 2.0
-        box = f'<box size="{peg.side_m!r} {peg.side_m!r} {peg.length_m!r}"/>'
+        box = f'<cylinder radius="{peg.radius_m!r}" length="{peg.length_m!r}"/>'
         link = f"""
   <joint name="tool_joint" type="fixed">
     <parent link="lbr_iiwa_link_7"/>
@@ -206,35 +209,63 @@ class SimWorld:
         return out
 
     def _build_substrate(self, spec: SubstrateSpec) -> None:
-        """A light x-y-z prismatic chain carrying a plate with a square hole (4 bars and a bottom)."""
+        """A light x-y-z prismatic chain carrying a plate with a round blind hole (boxes around it)."""
         pb, cid = self.pb, self.client
-        h, a, t = spec.hole_side_m / 2.0, spec.plate_half_m, spec.thickness_m / 2.0
-        w = (a - h) / 2.0  # half-width of each bar around the hole
-        boxes = [([w, a, t], [h + w, 0.0, -t]), ([w, a, t], [-(h + w), 0.0, -t]),
-                 ([h, w, t], [0.0, h + w, -t]), ([h, w, t], [0.0, -(h + w), -t]),
-                 ([a, a, 0.005], [0.0, 0.0, -2 * t - 0.005])]  # the bottom closes the hole
-        plate = pb.createCollisionShapeArray(
-            [pb.GEOM_BOX] * len(boxes), halfExtents=[b[0] for b in boxes],
-            collisionFramePositions=[b[1] for b in boxes], physicsClientId=cid)
-        visual = pb.createVisualShapeArray(
-            [pb.GEOM_BOX] * len(boxes), halfExtents=[b[0] for b in boxes],
-            visualFramePositions=[b[1] for b in boxes], rgbaColors=[[0.6, 0.7, 0.9, 1.0]] * len(boxes),
-            physicsClientId=cid)
+        r, depth, a = spec.hole_radius_m, spec.hole_depth_m, spec.plate_half_m
+        half_z = depth / 2.0
+        n = min(spec.segments, 16)
+        width = 0.01  # radial width of each wall block
+        chord = 2.0 * (r + width) * math.tan(math.pi / n) + 1e-4
+        halves, places, turns = [], [], []
+        for k in range(n):  # the wall of the hole: blocks tangent to the circle of radius r
+            phi = 2.0 * math.pi * k / n
+            halves.append([width / 2.0, chord / 2.0, half_z])
+            places.append([(r + width / 2.0) * math.cos(phi), (r + width / 2.0) * math.sin(phi), -half_z])
+            turns.append(list(pb.getQuaternionFromEuler([0.0, 0.0, phi])))
+        outer = r + width - 0.002  # the rest of the plate: four slabs around the wall ring
+        slab = (a - outer) / 2.0
+        for sx, sy, hx, hy in ((1, 0, slab, a), (-1, 0, slab, a), (0, 1, outer, slab), (0, -1, outer, slab)):
+            halves.append([hx, hy, half_z])
+            places.append([sx * (outer + slab), sy * (outer + slab), -half_z])
+            turns.append([0.0, 0.0, 0.0, 1.0])
+        halves.append([a, a, 0.005])  # the bottom of the blind hole
+        places.append([0.0, 0.0, -depth - 0.005])
+        turns.append([0.0, 0.0, 0.0, 1.0])
+        # pybullet keeps at most 16 children per compound shape: the wall ring is one link, the
+        # slabs and the bottom a second link fixed to it.
+        shapes = []
+        for part in (range(n), range(n, len(halves))):
+            shapes.append(pb.createCollisionShapeArray(
+                [pb.GEOM_BOX] * len(part), halfExtents=[halves[k] for k in part],
+                collisionFramePositions=[places[k] for k in part],
+                collisionFrameOrientations=[turns[k] for k in part], physicsClientId=cid))
+        visual = -1
+        if self.gui:  # visual arrays of more than ~16 shapes crash pybullet: show the slabs and the bottom
+            shown = list(range(n, len(halves)))
+            visual = pb.createVisualShapeArray(
+                [pb.GEOM_BOX] * len(shown), halfExtents=[halves[k] for k in shown],
+                visualFramePositions=[places[k] for k in shown], visualFrameOrientations=[turns[k] for k in shown],
+                rgbaColors=[[0.6, 0.7, 0.9, 1.0]] * len(shown), physicsClientId=cid)
         light = 0.02
         self.substrate_id = pb.createMultiBody(
             baseMass=0.0, basePosition=list(spec.hole_center_m),
-            linkMasses=[light, light, spec.mass_kg],
-            linkCollisionShapeIndices=[-1, -1, plate], linkVisualShapeIndices=[-1, -1, visual],
-            linkPositions=[[0, 0, 0]] * 3, linkOrientations=[[0, 0, 0, 1]] * 3,
-            linkInertialFramePositions=[[0, 0, 0]] * 3, linkInertialFrameOrientations=[[0, 0, 0, 1]] * 3,
-            linkParentIndices=[0, 1, 2], linkJointTypes=[pb.JOINT_PRISMATIC] * 3,
-            linkJointAxis=[[1, 0, 0], [0, 1, 0], [0, 0, 1]], physicsClientId=cid)
+            linkMasses=[light, light, spec.mass_kg / 2.0, spec.mass_kg / 2.0],
+            linkCollisionShapeIndices=[-1, -1, shapes[0], shapes[1]], linkVisualShapeIndices=[-1, -1, -1, visual],
+            linkPositions=[[0, 0, 0]] * 4, linkOrientations=[[0, 0, 0, 1]] * 4,
+            linkInertialFramePositions=[[0, 0, 0]] * 4, linkInertialFrameOrientations=[[0, 0, 0, 1]] * 4,
+            linkParentIndices=[0, 1, 2, 3],
+            linkJointTypes=[pb.JOINT_PRISMATIC, pb.JOINT_PRISMATIC, pb.JOINT_PRISMATIC, pb.JOINT_FIXED],
+            linkJointAxis=[[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 1]], physicsClientId=cid)
         sid = self.substrate_id
         pb.setJointMotorControlArray(sid, [0, 1, 2], pb.VELOCITY_CONTROL, forces=[0.0] * 3, physicsClientId=cid)
-        for link in range(-1, 3):
+        for link in range(-1, 4):
             pb.changeDynamics(sid, link, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
                               lateralFriction=spec.friction, physicsClientId=cid)
         pb.changeDynamics(self.robot, self.ee_link, lateralFriction=spec.friction, physicsClientId=cid)
+        # The wrist F/T sensor: the reaction at the tool's fixed joint.
+        pb.enableJointForceTorqueSensor(self.robot, self.ee_link, 1, physicsClientId=cid)
+        self._tool_mass_kg = pb.getDynamicsInfo(self.robot, self.ee_link, physicsClientId=cid)[0]
+        self._tool_com_local = list(pb.getDynamicsInfo(self.robot, self.ee_link, physicsClientId=cid)[3])
 
     # --- stepping -----------------------------------------------------------------------------
     def read(self) -> RobotState:
@@ -301,17 +332,32 @@ class SimWorld:
         js = self.pb.getJointStates(self.substrate_id, [0, 1, 2], physicsClientId=self.client)
         return tuple(s[0] for s in js), tuple(s[1] for s in js)
 
-    def contact_wrench(self) -> tuple[FloatArray, FloatArray]:
-        """Force [N] and torque about the TCP [N·m] the substrate applies to the tool, base frame."""
-        force, torque = np.zeros(3), np.zeros(3)
+    def in_contact(self) -> bool:
+        """Ground truth: does the tool touch the substrate now?"""
         if self.substrate_id is None:
-            return force, torque
-        tcp = np.array(self.state.position_m)
-        for c in self.pb.getContactPoints(self.robot, self.substrate_id, physicsClientId=self.client):
-            # c[7]: contact normal on B (substrate) towards A (robot); c[11], c[13]: friction directions
-            f = c[9] * np.array(c[7]) + c[10] * np.array(c[11]) + c[12] * np.array(c[13])
-            force += f
-            torque += np.cross(np.array(c[5]) - tcp, f)
+            return False
+        return bool(self.pb.getContactPoints(self.robot, self.substrate_id, physicsClientId=self.client))
+
+    def contact_wrench(self) -> tuple[FloatArray, FloatArray]:
+        """Force [N] and torque about the TCP [N·m] the environment applies to the tool, base frame.
+
+        What a wrist F/T sensor with tool-gravity compensation measures: the reaction at the tool's
+        fixed joint, rotated to the base frame, minus the tool's own weight (its inertia, 50 g at
+        low accelerations, is neglected as a real compensation would).
+        """
+        pb, cid = self.pb, self.client
+        if self.substrate_id is None:
+            return np.zeros(3), np.zeros(3)
+        reaction = pb.getJointState(self.robot, self.ee_link, physicsClientId=cid)[2]
+        rot = np.array(pb.getMatrixFromQuaternion(self.state.quaternion_xyzw)).reshape(3, 3)
+        weight_z = -9.81 * self._tool_mass_kg
+        arm = rot @ np.array(self._tool_com_local)
+        force = -(rot @ np.array(reaction[:3]))
+        force[2] -= weight_z
+        torque = -(rot @ np.array(reaction[3:]))
+        # minus arm × weight, weight = (0, 0, w): (arm_y·w, −arm_x·w, 0)
+        torque[0] -= arm[1] * weight_z
+        torque[1] += arm[0] * weight_z
         return force, torque
 
     def close(self) -> None:

@@ -10,6 +10,7 @@ the simulator's ground truth, not from the controller's belief.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -95,102 +96,109 @@ class PressScenario:
 
 
 class AssemblyScenario:
-    """Section IV (Figs. 7-9): tilted peg, compliant substrate with a hole, phases A-D.
+    """Section IV (Figs. 7-9): a tilted cylindrical peg into a compliant substrate's hole, phases A-D.
 
-    A approach along −z until the peg's first edge touches the plate; B exploration: slide in x, y
-    keeping the edge in contact (force set-points masked: f_x^d = f_y^d = f_z^d), rotations held;
-    C insertion once the peg drops into the hole: orientation reference returned to upright
-    (rotations enabled) until the rotation settles; D holding a desired deformation of the
-    substrate while its stiffness varies on all axes.  The substrate's springs are applied by the
-    simulator on three prismatic joints, and pybullet's rigid contact pushes the plate.
+    A: approach along −z until the peg's lowest edge touches the plate (the project's contact
+    detector).  B: exploration: the reference sweeps along +x over the believed hole position
+    (known to ± ``hole_uncertainty_m``) while the law (1)-(2) tracks the desired deformation along
+    the surface normal only (f_z^d from K̂_e,z; the x, y set-points are masked, rotations held),
+    so the edge stays on the surface.  C: the edge drops into the hole; the orientation reference
+    turns upright (rotations enabled) and the reference moves down until the peg is seated and its
+    rotation has settled.  D: holding: forces are relaxed, the peg is pushed diagonally into the
+    hole's wall and bottom, contact is located per axis, and the deformation of the substrate is
+    tracked on x, y and z while its stiffness varies (each axis its own profile).
     """
 
     def __init__(self, cfg: SimConfig, rng: np.random.Generator, start_position_m: tuple[float, float, float],
-                 start_quaternion_xyzw: tuple[float, float, float, float], stiffness: Profile,
-                 damping: Profile, tracker: Tracker, hole_center_m: tuple[float, float, float],
-                 upright_quaternion_xyzw: tuple[float, float, float, float]) -> None:
+                 tilted_quaternion_xyzw: tuple[float, float, float, float],
+                 upright_quaternion_xyzw: tuple[float, float, float, float],
+                 hole_center_m: tuple[float, float, float], tracker: Tracker) -> None:
         self.cfg = cfg
         self.tracker = tracker
         self.hole = np.array(hole_center_m)
         self.x0 = list(start_position_m)
-        self.q_tilt = start_quaternion_xyzw
+        self.q_tilt = tilted_quaternion_xyzw
         self.q_upright = upright_quaternion_xyzw
-        self.q0 = start_quaternion_xyzw
-        # The believed hole position: off by up to hole_uncertainty_m in x and y.
-        unc = cfg.hole_uncertainty_m
-        self.believed = self.hole[:2] + rng.uniform(-unc, unc, 2)
-        self.search_center = self.believed.copy()
+        self.q0 = tilted_quaternion_xyzw
         self.phase = PHASE_A
         self.mode = "approach"
         self.t_mode_s = 0.0
-        self.search_angle = 0.0
-        self.rotation_blend = 0.0
-        self.depth_at_contact = 0.0
-        self.tip_z_contact = 0.0
-        self._last_rot: tuple[float, float, float] | None = None
+        self.surface_tip_z: float | None = None
         self._still_since_s: float | None = None
+        self.push_direction = np.array([1.0, 1.0, -1.0]) / math.sqrt(3.0)
+        self._pressing_n = 0.0
+        self._unloaded_steps = 0  # single-sample force glitches of the contact solver are not a drop
 
     def substrate_force(self, displacement_m: tuple[float, ...], velocity_m_s: tuple[float, ...],
-                        truth_k: tuple[float, float, float], truth_d: tuple[float, float, float]
-                        ) -> tuple[float, float, float]:
-        """Spring-damper force of eq. (6) on the substrate's x, y, z joints [N]."""
+                        truth_k: Sequence[float], truth_d: Sequence[float]) -> tuple[float, float, float]:
+        """Spring-damper force of eq. (6) on the substrate's x, y, z joints [N] (plate weight carried)."""
         return (-truth_k[0] * displacement_m[0] - truth_d[0] * velocity_m_s[0],
                 -truth_k[1] * displacement_m[1] - truth_d[1] * velocity_m_s[1],
-                -truth_k[2] * displacement_m[2] - truth_d[2] * velocity_m_s[2])
+                -truth_k[2] * displacement_m[2] - truth_d[2] * velocity_m_s[2] + self.cfg.substrate_weight_n)
 
-    def step(self, t_s: float, i: int, state: RobotState, truth_k: tuple[float, float, float],
-             truth_d: tuple[float, float, float], displacement: tuple[float, ...], velocity: tuple[float, ...],
-             tool_contact: bool) -> Command:
+    def _enter(self, mode: str, t_s: float) -> None:
+        self.mode, self.t_mode_s = mode, t_s
+
+    def step(self, t_s: float, i: int, state: RobotState, in_contact: bool, force_z_n: float) -> Command:
+        """Next reference; ``force_z_n`` is the measured force along +z on the tool [N]."""
         cfg, tr, dt = self.cfg, self.tracker, self.cfg.dt_s
         tip = state.position_m
         if self.mode == "approach":
-            self.x0[2] -= cfg.approach_speed_m_s * dt
-            if tr.mode != "approach":
-                self.mode = "explore"
-                self.t_mode_s = t_s
+            if tr.mode == "approach":
+                self.x0[2] -= cfg.approach_speed_m_s * dt
+            else:
+                self._enter("explore", t_s)
         elif self.mode == "explore":
-            # Spiral around the believed hole position, the edge kept on the surface by force tracking.
-            omega = cfg.search_speed_m_s / max(cfg.search_radius_step_m, 1e-4)
-            self.search_angle += dt * cfg.search_speed_m_s / max(
-                0.5e-3, cfg.search_radius_step_m * self.search_angle / (2 * math.pi) + 0.5e-3)
-            radius = cfg.search_radius_step_m * self.search_angle / (2 * math.pi)
-            target = self.search_center + radius * np.array([math.cos(self.search_angle),
-                                                             math.sin(self.search_angle)])
-            step_xy = np.clip(target - np.array(self.x0[:2]), -omega * dt, omega * dt)
-            self.x0[0] += float(step_xy[0])
-            self.x0[1] += float(step_xy[1])
-            # The tip drops into the hole: the surface is no longer under it.
-            if tr.contact_onset_position is not None and \
-                    tr.contact_onset_position[2] - tip[2] > cfg.hole_drop_m:
-                self.mode = "insert"
-                self.t_mode_s = t_s
-                self.phase = PHASE_C
-                self.x0[0], self.x0[1] = float(tip[0]), float(tip[1])
+            if tr.mode == "track":  # the surface is located: sweep over the believed hole position
+                self.x0[0] += cfg.search_speed_m_s * dt
+                self._pressing_n += 0.002 * (force_z_n - self._pressing_n)  # slow average of the normal force
+                if self.surface_tip_z is None:
+                    self.surface_tip_z = tip[2]
+                self.surface_tip_z = max(self.surface_tip_z - 2e-6, min(self.surface_tip_z + 2e-6, tip[2]))
+                # the edge fell into the hole: the tip sinks and the surface no longer carries it
+                unloaded = force_z_n < 0.3 * self._pressing_n
+                self._unloaded_steps = self._unloaded_steps + 1 if unloaded else 0
+                if self.surface_tip_z - tip[2] > cfg.hole_drop_m and self._unloaded_steps >= 20:
+                    tr.pause()
+                    self.phase = PHASE_C
+                    self.x0[0], self.x0[1] = tip[0], tip[1]
+                    self._enter("insert", t_s)
         elif self.mode == "insert":
-            self.rotation_blend = min(1.0, (t_s - self.t_mode_s) / cfg.insertion_rotation_s)
-            self.q0 = _slerp(self.q_tilt, self.q_upright, self.rotation_blend)
-            self.x0[0] += float(np.clip(self.hole[0] + displacement[0] - self.x0[0], -1e-5, 1e-5)) * 0
-            self.x0[2] -= cfg.insertion_speed_m_s * dt
-            rot = state.angular_velocity_rad_s
-            spin = math.sqrt(rot[0] ** 2 + rot[1] ** 2 + rot[2] ** 2)
-            seated = self.hole[2] + displacement[2] - tip[2] > cfg.insertion_depth_m
-            if self.rotation_blend >= 1.0 and spin < cfg.settle_rate_rad_s and seated:
+            blend = min(1.0, (t_s - self.t_mode_s) / cfg.insertion_rotation_s)
+            self.q0 = _slerp(self.q_tilt, self.q_upright, blend)
+            depth = (self.surface_tip_z or tip[2]) - tip[2]
+            if depth < cfg.insertion_depth_m:
+                self.x0[2] -= cfg.insertion_speed_m_s * dt
+            w = state.angular_velocity_rad_s
+            spin = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+            if blend >= 1.0 and spin < cfg.settle_rate_rad_s and depth >= cfg.insertion_depth_m:
                 self._still_since_s = self._still_since_s if self._still_since_s is not None else t_s
                 if t_s - self._still_since_s > cfg.settle_time_s:
-                    self.mode = "hold"
                     self.phase = PHASE_D
-                    tr.start_holding(i)
+                    tr.start_release(i)
+                    self._enter("release", t_s)
             else:
                 self._still_since_s = None
+        elif self.mode == "release":
+            if t_s - self.t_mode_s > cfg.release_time_s:
+                tr.start_push(i)
+                self._enter("push", t_s)
+        elif self.mode == "push":
+            if tr.mode == "push":
+                step_m = cfg.push_speed_m_s * dt
+                self.x0[0] += step_m * self.push_direction[0]
+                self.x0[1] += step_m * self.push_direction[1]
+                self.x0[2] += step_m * self.push_direction[2]
+            elif tr.mode == "track":
+                self._enter("hold", t_s)
         update = tr.control(i)
-        if update is not None and self.mode in ("explore", "hold"):
-            self.x0[0] += update[0]
-            self.x0[1] += update[1]
-            self.x0[2] += update[2]
-        if self.phase == PHASE_A and tool_contact:
+        if update is not None:
+            self.x0[0] += float(update[0])
+            self.x0[1] += float(update[1])
+            self.x0[2] += float(update[2])
+        if self.phase == PHASE_A and in_contact:
             self.phase = PHASE_B
-        return Command((self.x0[0], self.x0[1], self.x0[2]), self.q0,
-                       substrate_force_n=self.substrate_force(displacement, velocity, truth_k, truth_d))
+        return Command((self.x0[0], self.x0[1], self.x0[2]), self.q0)
 
 
 def _slerp(a: tuple[float, ...], b: tuple[float, ...], s: float) -> tuple[float, float, float, float]:

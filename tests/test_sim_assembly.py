@@ -1,0 +1,41 @@
+"""Closed-loop `assembly` (section IV): a real peg-in-hole through pybullet's contact, phases A-D."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sim_helpers import online_estimate
+
+from deftrack_cli.config import load_config
+from deftrack_cli.model import Role
+from deftrack_cli.sim.loop import SimParams, simulate
+
+
+@pytest.mark.slow
+def test_assembly_reaches_phase_d_with_the_peg_in_the_hole() -> None:
+    run = simulate(SimParams(scenario="assembly", duration_s=13.0, seed=0, config=load_config()))
+    phase = run.require(Role.TRUTH_PHASE)
+    labels = [phase.label_at(i) for i in range(len(phase))]
+    # the phases come in order, each one present
+    order = [labels[0]] + [b for a, b in zip(labels, labels[1:], strict=False) if a != b]
+    assert order == ["A", "B", "C", "D"]
+    hole = np.array([float(v) for v in run.metadata["deftrack.truth.hole_center_m"].split(",")])
+    tip = run.pose.values[-1000:, :3].mean(axis=0)
+    # in the hole: within the hole's radius of its axis (the substrate moves by a few mm at most) and
+    # well below the mouth; the peg is upright again
+    assert np.linalg.norm(tip[:2] - hole[:2]) < 0.005
+    assert hole[2] - tip[2] > 0.010
+    def tool_axis_z(q: np.ndarray) -> float:  # z component of the tool's z axis (peg axis)
+        x, y = q[0], q[1]
+        return float(1.0 - 2.0 * (x * x + y * y))
+
+    assert abs(tool_axis_z(run.pose.values[0, 3:])) < 0.995  # it started tilted (the edge touches first)
+    assert abs(tool_axis_z(run.pose.values[-1, 3:])) > 0.9995  # and ended upright in the hole
+    # phase D estimates every axis while the stiffness varies (operator profiles)
+    t_ns, est, truth = online_estimate(run)
+    d_start = run.pose.t_ns[labels.index("D")]
+    late = t_ns > max(d_start, t_ns[-1] - 2_000_000_000)
+    assert late.any()
+    rel = np.abs(est[late] / truth[late] - 1.0)
+    assert np.all(np.median(rel, axis=0) < 0.15), np.median(rel, axis=0)
+    assert np.ptp(truth[late], axis=0).min() > 50  # the truth really varied on every axis
