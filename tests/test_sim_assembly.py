@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from sim_helpers import online_estimate
@@ -17,7 +19,7 @@ def test_assembly_reaches_phase_d_with_the_peg_in_the_hole() -> None:
     phase = run.require(Role.TRUTH_PHASE)
     labels = [phase.label_at(i) for i in range(len(phase))]
     # the phases come in order, each one present
-    order = [labels[0]] + [b for a, b in zip(labels, labels[1:], strict=False) if a != b]
+    order = [labels[0]] + [b for a, b in itertools.pairwise(labels) if a != b]
     assert order == ["A", "B", "C", "D"]
     hole = np.array([float(v) for v in run.metadata["deftrack.truth.hole_center_m"].split(",")])
     tip = run.pose.values[-1000:, :3].mean(axis=0)
