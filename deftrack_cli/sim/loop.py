@@ -466,6 +466,8 @@ def simulate(params: SimParams) -> Run:
     notes = [f"simulated by deftrack ({params.scenario}), {params.duration_s:g} s in {wall:.1f} s "
              f"({params.duration_s / max(wall, 1e-9):.1f}x real time)",
              "wrench: the force the environment applies to the tool (F/T sensor, ROS convention), base frame",
+             "/deftrack/sim/online_stiffness: the simulated controller's own estimate K̂_e at the control rate "
+             "(0 on axes it does not estimate); /deftrack/truth/*: the simulator's ground truth",
              *tracker.notes]
     metadata = _metadata(params, cfg, tracker, k_text, d_text, desired, scenario)
     return _make_run(rec, world.joint_names, cfg, metadata, notes)

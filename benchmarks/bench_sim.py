@@ -1,0 +1,35 @@
+"""Real-time factor of `deftrack simulate --scenario press` in DIRECT mode.
+
+Usage: python benchmarks/bench_sim.py [DURATION_S]   (default 60)
+
+Prints the wall time of the whole call (imports of pybullet / numba included, as a user sees it)
+and of the 1 kHz loop alone, each as a real-time factor (simulated seconds per wall second).
+Target (issue 4): >= 20x for a 60 s press.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from tempfile import TemporaryDirectory
+
+
+def main() -> None:
+    duration_s = float(sys.argv[1]) if len(sys.argv) > 1 else 60.0
+    t0 = time.perf_counter()
+    from deftrack_cli.sim.loop import SimParams, simulate_to_file
+
+    with TemporaryDirectory() as tmp:
+        summary = simulate_to_file(SimParams(scenario="press", duration_s=duration_s, seed=0, progress=False),
+                                   Path(tmp) / "press.mcap")
+        total_s = time.perf_counter() - t0
+    loop_line = summary.splitlines()[-1]  # "simulated by deftrack (press), 60 s in X s (Nx real time)"
+    print(f"press {duration_s:g} s simulated")
+    print(f"  loop alone     : {loop_line.split('), ', 1)[1]}")
+    print(f"  whole command  : {total_s:.2f} s wall = {duration_s / total_s:.1f}x real time "
+          "(imports, numba cache load, MCAP writing included)")
+
+
+if __name__ == "__main__":
+    main()
