@@ -636,6 +636,7 @@ def _tf_pose(source: str, tf_topics: Sequence[TopicData], clock: _Clock, options
     frames: dict[str, Decoded] = {}
     frame_t: dict[str, IntArray] = {}
     frame_topic: dict[str, str] = {}
+    frame_source: dict[str, str] = {}
     static: set[str] = set()
     # Dynamic topics first: a child frame carried by /tf is taken from there, /tf_static fills the rest.
     for t in sorted(tf_topics, key=lambda t: "static" in t.topic):
@@ -646,7 +647,7 @@ def _tf_pose(source: str, tf_topics: Sequence[TopicData], clock: _Clock, options
             if not child:
                 continue
             assert dec.rows is not None
-            stamps, keep, _src, time_notes = _choose_time(f"{t.topic} {child}", dec.stamp_ns, log_ns[dec.rows],
+            stamps, keep, source, time_notes = _choose_time(f"{t.topic} {child}", dec.stamp_ns, log_ns[dec.rows],
                                                           True, clock)
             if "static" not in t.topic:
                 notes.extend(time_notes)
@@ -660,6 +661,7 @@ def _tf_pose(source: str, tf_topics: Sequence[TopicData], clock: _Clock, options
                                     dec.frame_id, child)
             frame_t[child] = stamps[keep][order]
             frame_topic[child] = t.topic
+            frame_source[child] = source
     if not frames:
         return None, "", "", ["TF topics carry no transforms"]
     tool, reason = _choose_tool_frame(source, frames, static, options)
@@ -676,7 +678,7 @@ def _tf_pose(source: str, tf_topics: Sequence[TopicData], clock: _Clock, options
     notes.append(f"{topic}: tool frame {tool!r} chosen because {reason}; pose expressed in {root!r} "
                  f"through the TF chain {chain_txt} (parent links held at their latest sample)")
     stream = Stream(topic, TF_MESSAGE, Role.POSE, t_ns, values, POSE_COLUMNS, POSE_UNITS, frame_id=root,
-                    time_source="header")
+                    time_source=frame_source[tool])
     _ = dec
     return (topic, stream), tool, root, notes
 
