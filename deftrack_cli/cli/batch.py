@@ -1,0 +1,68 @@
+"""``deftrack batch PATHS... --out results.parquet``: estimate (and segment) many logs, one row per run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from deftrack_cli.cli.common import (
+    AllowClockJumps,
+    CmdTopic,
+    Columns,
+    PoseTopic,
+    RateHz,
+    ToolFrame,
+    Units,
+    WrenchFrameOpt,
+    WrenchTopic,
+    read_options,
+    user_errors,
+)
+
+
+@user_errors
+def batch(
+    paths: Annotated[list[str], typer.Argument(
+        metavar="PATHS", show_default=False,
+        help="Log files, folders (searched recursively for *.mcap, *.bag, *.csv and ROS 2 bag folders) "
+             "and glob patterns.")],
+    out: Annotated[Path, typer.Option("--out", help="Results table, .parquet or .csv (one row per run).",
+                                      show_default=False)],
+    jobs: Annotated[int | None, typer.Option(
+        "--jobs", min=1, help="Local worker processes [default: the CPU count; 1 runs in this process].",
+        show_default=False)] = None,
+    scheduler: Annotated[str | None, typer.Option(
+        "--scheduler", metavar="tcp://HOST:PORT",
+        help="Run on an existing Dask distributed scheduler; its workers must see the logs at the same paths.")] = None,
+    scheduler_timeout: Annotated[float, typer.Option(
+        "--scheduler-timeout", min=0.1, help="Seconds to wait for the scheduler and its first worker.")] = 5.0,
+    sets: Annotated[list[str] | None, typer.Option(
+        "--set", metavar="KEY=V1,V2",
+        help="Sweep a configuration key over values in TOML syntax, e.g. observer.process_psd=[0.1,4e6,1,10],"
+             "[0.1,1e7,1,10]; several --set make a grid.")] = None,
+    config: Annotated[Path | None, typer.Option("--config", help="TOML configuration file.")] = None,
+    preset: Annotated[str | None, typer.Option("--preset", help="Configuration preset (default, paper).")] = None,
+    no_segment: Annotated[bool, typer.Option("--no-segment", help="Only estimate; skip the phase segmentation.")]
+    = False,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing output file.")] = False,
+    pose_topic: PoseTopic = None,
+    wrench_topic: WrenchTopic = None,
+    cmd_topic: CmdTopic = None,
+    tool_frame: ToolFrame = None,
+    wrench_frame: WrenchFrameOpt = None,
+    columns: Columns = None,
+    units: Units = None,
+    rate: RateHz = None,
+    allow_clock_jumps: AllowClockJumps = False,
+) -> None:
+    """Estimate (and segment) many logs, over a parameter grid, into one table; a failed run is recorded, not fatal."""
+    from deftrack_cli.batch import run_batch
+
+    options = read_options(pose_topic, wrench_topic, cmd_topic, tool_frame, wrench_frame, columns, units, rate,
+                           allow_clock_jumps)
+    result = run_batch(paths, out, sets=sets or (), config_path=config, preset=preset, options=options,
+                       segment=not no_segment, jobs=jobs, scheduler=scheduler, scheduler_timeout_s=scheduler_timeout,
+                       force=force)
+    typer.echo(result.report())
