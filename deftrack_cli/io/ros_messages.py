@@ -364,7 +364,7 @@ def _choose_time(topic: str, stamp_ns: IntArray, log_ns: IntArray, has_header: b
     if has_header and sane.any() and bool((sane == nonzero).all()):
         t = np.where(nonzero, stamp_ns, log_ns)
         keep = nonzero | log_ok
-        zero = int((~nonzero).sum())
+        zero = int((~nonzero & log_ok).sum())
         if zero:
             notes.append(f"{topic}: {zero} messages with a zero header stamp took their log time")
         source = "header"
@@ -542,10 +542,10 @@ def build_run(source: str, fmt: str, topics: Sequence[TopicData], options: ReadO
             if tf_stream is not None and tf_stream[0] == t.topic:
                 built.append(((0, 0, 0, t.topic), tf_stream[1]))
             else:
-                built.append(((2, 0, 0, t.topic), _other_stream(t, log_ns)))
+                built.append(((2, 0, 0, t.topic), _other_stream(t, log_ns, clock, all_notes)))
             continue
         if not t.supported or not t.raws:
-            built.append(((2, 0, 0, t.topic), _other_stream(t, log_ns)))
+            built.append(((2, 0, 0, t.topic), _other_stream(t, log_ns, clock, all_notes)))
             continue
         dec = decode_topic(t)
         assert isinstance(dec, Decoded)
@@ -596,9 +596,13 @@ def _unique_roles(streams: list[Stream], notes: list[str]) -> list[Stream]:
     return out
 
 
-def _other_stream(t: TopicData, log_ns: IntArray) -> Stream:
+def _other_stream(t: TopicData, log_ns: IntArray, clock: _Clock, notes: list[str]) -> Stream:
     """A topic deftrack does not convert: real log times (sorted) for ``info``, no value columns."""
     stamps = np.sort(log_ns)
+    if clock.wall and len(stamps) and stamps[0] == 0:
+        zero = int((stamps == 0).sum())
+        stamps = stamps[stamps != 0]
+        notes.append(f"{t.topic}: {zero} messages with log time 0 not counted (the recording's clock is wall time)")
     return Stream(t.topic, t.msg_type, Role.OTHER, stamps, np.zeros((len(stamps), 0)), (), (), time_source="log")
 
 

@@ -51,3 +51,4 @@ def test_json_mcap_loads_tf_pose_joint_states_and_metadata() -> None:
     assert any("log time 0" in n for n in run.notes)
     assert any("tool frame" in n and "candidates:" in n for n in run.notes)
     assert run.get(Role.WRENCH) is None
+    assert 0 < run.end_ns - run.start_ns < 5 * 10**9  # the messages at log time 0 do not stretch the 2 s recording
