@@ -18,17 +18,22 @@ from tempfile import TemporaryDirectory
 def main() -> None:
     duration_s = float(sys.argv[1]) if len(sys.argv) > 1 else 60.0
     t0 = time.perf_counter()
-    from deftrack_cli.sim.loop import SimParams, simulate_to_file
+    from deftrack_cli.config import load_config
+    from deftrack_cli.sim.loop import SimParams, simulate, simulate_to_file
 
     with TemporaryDirectory() as tmp:
         summary = simulate_to_file(SimParams(scenario="press", duration_s=duration_s, seed=0, progress=False),
                                    Path(tmp) / "press.mcap")
         total_s = time.perf_counter() - t0
     loop_line = summary.splitlines()[-1]  # "simulated by deftrack (press), 60 s in X s (Nx real time)"
-    print(f"press {duration_s:g} s simulated")
+    print(f"press {duration_s:g} s simulated (pose and F/T at 1 kHz)")
     print(f"  loop alone     : {loop_line.split('), ', 1)[1]}")
     print(f"  whole command  : {total_s:.2f} s wall = {duration_s / total_s:.1f}x real time "
           "(imports, numba cache load, MCAP writing included)")
+    # The same loop with a 500 Hz F/T sensor (half the observer's force updates), for comparison.
+    run = simulate(SimParams(scenario="press", duration_s=duration_s, seed=0, progress=False,
+                             config=load_config(overrides={"sim.wrench_rate_hz": 500.0})))
+    print(f"  F/T at 500 Hz  : {run.notes[0].split('), ', 1)[1]}")
 
 
 if __name__ == "__main__":

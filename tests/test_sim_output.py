@@ -69,3 +69,9 @@ def test_cli_writes_and_refuses_to_overwrite(tmp_path: Path) -> None:
     assert runner.invoke(app, [*args, "--force"]).exit_code == 0
     bad = runner.invoke(app, ["simulate", "--out", str(tmp_path / "x.mcap"), "--stiffness-profile", "wobble"])
     assert bad.exit_code == 1 and "grammar" in bad.output and "Traceback" not in bad.output
+
+
+def test_wrench_rate_is_configurable_and_the_pose_stays_at_1khz() -> None:
+    run = simulate(SimParams(duration_s=1.0, seed=1, config=fast_config(**{"sim.wrench_rate_hz": 500.0})))
+    assert len(run.pose) == 1000 and len(run.wrench) == 500
+    assert np.all(np.diff(run.wrench.t_ns) == 2_000_000)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -66,6 +66,7 @@ class SimConfig:
     torque_noise_nm: float = 0.005
     position_noise_m: float = 1e-5
     joint_states_rate_hz: float = 100.0
+    wrench_rate_hz: float = 1000.0
     truth_rate_hz: float = 1000.0
     desired_deformation_m: float = 0.003
     contact_force_n: float = 1.0
@@ -113,6 +114,8 @@ class SimConfig:
             raise ConfigError(f"[sim] dt_s must be between 0.0001 and 0.005 s, got {config.dt_s:g}")
         if min(config.robot_stiffness_n_per_m) <= 0 or config.robot_damping_ratio < 0:
             raise ConfigError("[sim] robot_stiffness_n_per_m must be positive and robot_damping_ratio >= 0")
+        if not 0 < config.wrench_rate_hz <= 1.0 / config.dt_s or not config.joint_states_rate_hz > 0:
+            raise ConfigError("[sim] wrench_rate_hz must be in (0, 1/dt_s] and joint_states_rate_hz positive")
         if config.force_noise_n < 0 or config.position_noise_m < 0:
             raise ConfigError("[sim] force_noise_n and position_noise_m must not be negative")
         return config
@@ -149,7 +152,6 @@ class SimParams:
     gui: bool = False
     progress: bool | None = None
     profile_dir: Path | None = None
-    overrides: Mapping[str, Any] = field(default_factory=dict)
 
 
 class Tracker:
@@ -178,11 +180,9 @@ class Tracker:
         self.approach = approach_direction / np.linalg.norm(approach_direction)
         self.mode = "approach"
         self.onset_index: int | None = None
-        self.contact_onset_position: FloatArray | None = None
         self.geometry: Any = None
         self.observer: Any = None
         self.law: Any = None
-        self.fed_until = 0
         self._bias = np.zeros(3)
         self.notes: list[str] = []
         self.hold_mask = np.ones(3)
@@ -197,7 +197,6 @@ class Tracker:
         self.observer.update_position(t, rec.pose[i, :3])
         if rec.wrench_valid[i]:
             self.observer.update_force(t, rec.wrench[i, :3])
-        self.fed_until = i + 1
         if i % self.period_steps == 0:  # what the controller believes, at the control rate
             rec.estimate_k[i] = self.observer.stiffness_n_per_m
 
@@ -251,7 +250,6 @@ class Tracker:
             return
         first = intervals[0]
         self.onset_index = int(np.searchsorted(rec.t_ns[:n], first.start_ns))
-        self.contact_onset_position = rec.pose[self.onset_index, :3].copy()
         self._interval = first
         self._bias = np.asarray(first.bias_n, dtype=np.float64)
         self.mode = "seek"
@@ -367,7 +365,6 @@ class Recorder:
         self.truth_d = np.zeros((n_steps, 3))
         self.phase = np.zeros(n_steps)
         self.estimate_k = np.full((n_steps, 3), np.nan)
-        self.true_force = np.zeros((n_steps, 3))
         self.n = 0
 
 
@@ -417,6 +414,7 @@ def simulate(params: SimParams) -> Run:
     truth_k_list, truth_d_list = truth_k_all.tolist(), truth_d_all.tolist()
     t_list = t_s.tolist()
     js_stride = max(1, round(1.0 / (cfg.joint_states_rate_hz * cfg.dt_s)))
+    wrench_stride = max(1, round(1.0 / (cfg.wrench_rate_hz * cfg.dt_s)))
     n_joints = len(world.joints)
     progress = Progress(f"simulate {params.scenario}", params.duration_s, enabled=params.progress)
     wall0 = time.perf_counter()
@@ -430,13 +428,16 @@ def simulate(params: SimParams) -> Run:
             rec.pose[i] = (p[0] + pn[0], p[1] + pn[1], p[2] + pn[2], *state.quaternion_xyzw)
             if is_assembly:
                 disp, vel = world.substrate_state()
-                f_true, tq_true = world.contact_wrench()
-                rec.true_force[i] = f_true
-                rec.wrench[i] = (*(f_true + fn), *(tq_true + tn))
+                if i % wrench_stride == 0:
+                    f_true, tq_true = world.contact_wrench()
+                    rec.wrench[i] = (*(f_true + fn), *(tq_true + tn))
             else:
                 fz = scenario.environment_force(state, truth_k[2], truth_d[2])
-                rec.true_force[i, 2] = fz
-                rec.wrench[i] = (fn[0], fn[1], fz + fn[2], tn[0], tn[1], tn[2])
+                if i % wrench_stride == 0:
+                    rec.wrench[i] = (fn[0], fn[1], fz + fn[2], tn[0], tn[1], tn[2])
+            if i % wrench_stride:  # between F/T samples the controller holds the last one
+                rec.wrench[i] = rec.wrench[i - 1]
+                rec.wrench_valid[i] = False
             tracker.feed(i)
             if is_assembly:
                 cmd = scenario.step(t_i, i, state, world.in_contact(), rec.wrench[i, 2])
