@@ -141,3 +141,43 @@ def test_roundtrip_property(tmp_path_factory: pytest.TempPathFactory, fmt: str, 
     read = read_run(write_run(run, path))
     assert_same_streams(run, read)
     assert dict(read.metadata) == dict(run.metadata)
+
+
+@pytest.mark.parametrize("fmt", list(FORMATS))
+def test_standard_tools_read_what_we_write(tmp_path: Path, fmt: str) -> None:
+    """rosbags' AnyReader (embedded definitions) deserializes every message the writers emit."""
+    from rosbags.highlevel import AnyReader
+
+    run = full_run(20)
+    path = write_run(run, tmp_path / FORMATS[fmt])
+    seen: dict[str, int] = {}
+    with AnyReader([path]) as reader:
+        for conn, t_ns, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            seen[conn.topic] = seen.get(conn.topic, 0) + 1
+            header = getattr(msg, "header", None)
+            if header is not None:
+                assert header.stamp.sec * 1_000_000_000 + header.stamp.nanosec == t_ns
+    assert seen["/robot/joint_states"] == 20 and seen["/deftrack/truth/phase"] == 20
+    assert seen["/operator/event"] == 3
+
+
+def test_mcap_ros2_decodes_our_mcap(tmp_path: Path) -> None:
+    """The mcap_ros2 decoder (what Foxglove-style tools use) reads our schemas and messages."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    path = write_run(full_run(10), tmp_path / "run.mcap")
+    with path.open("rb") as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == "ros2"
+        decoded = {ch.topic: msg for _, ch, _, msg in reader.iter_decoded_messages()}
+        assert [m.name for m in reader.iter_metadata()] == ["deftrack"]
+        summary = reader.get_summary()
+    assert summary is not None
+    assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+    assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+    assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+    assert decoded["/deftrack/truth/phase"].data == "D"
+    assert list(decoded["/robot/joint_states"].name) == ["a1", "a2"]
+    assert decoded["/robot/wrench"].header.frame_id == "base"

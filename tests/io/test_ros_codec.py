@@ -1,0 +1,65 @@
+"""Byte-level codecs: our fast encoders/decoders agree with rosbags' serializers for any frame id."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from deftrack_cli.io.ros_codec import LAYOUTS, decode_fixed, encode_fixed, typestore
+
+FIXED_TYPES = ["geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/WrenchStamped", "geometry_msgs/msg/Vector3Stamped",
+               "geometry_msgs/msg/Pose", "geometry_msgs/msg/Wrench", "std_msgs/msg/Float64"]
+frames = st.text(alphabet=st.characters(codec="utf-8", exclude_categories=("Cs",)), max_size=12)
+stamps = st.lists(st.integers(min_value=0, max_value=2**31 * 10**9 - 1), min_size=1, max_size=8)
+
+
+@pytest.mark.parametrize("encoding", ["cdr", "ros1"])
+@pytest.mark.parametrize("msg_type", FIXED_TYPES)
+@settings(max_examples=30, deadline=None)
+@given(t_ns=stamps, frame=frames, data=st.data())
+def test_encode_matches_rosbags_and_decodes_back(encoding: str, msg_type: str, t_ns: list[int], frame: str,
+                                                 data: st.DataObject) -> None:
+    k = LAYOUTS[msg_type].n_doubles
+    values = np.array(data.draw(st.lists(st.lists(st.floats(allow_nan=False, width=64), min_size=k, max_size=k),
+                                         min_size=len(t_ns), max_size=len(t_ns))))
+    t = np.array(t_ns, dtype=np.int64)
+    raws = encode_fixed(msg_type, encoding, t, values, frame)  # type: ignore[arg-type]
+    store = typestore(encoding)  # type: ignore[arg-type]
+    deserialize = store.deserialize_cdr if encoding == "cdr" else store.deserialize_ros1
+    first = deserialize(raws[0], msg_type)
+    if LAYOUTS[msg_type].has_header:
+        assert first.header.frame_id == frame
+        assert first.header.stamp.sec * 10**9 + first.header.stamp.nanosec == t_ns[0]
+    decoded = decode_fixed(raws, msg_type, encoding)  # type: ignore[arg-type]
+    np.testing.assert_array_equal(decoded.values, values)
+    if LAYOUTS[msg_type].has_header:
+        np.testing.assert_array_equal(decoded.stamp_ns, t)
+        assert decoded.frame_id == frame
+
+
+@pytest.mark.parametrize("encoding", ["cdr", "ros1"])
+@settings(max_examples=30, deadline=None)
+@given(frames_=st.lists(frames, min_size=2, max_size=6))
+def test_decode_with_changing_frame_ids(encoding: str, frames_: list[str]) -> None:
+    """Messages of different lengths (frame ids change) take the per-message path with the same result."""
+    store = typestore(encoding)  # type: ignore[arg-type]
+    types = store.types
+    serialize = store.serialize_cdr if encoding == "cdr" else store.serialize_ros1
+    raws = []
+    for i, frame in enumerate(frames_):
+        stamp = types["builtin_interfaces/msg/Time"](sec=100 + i, nanosec=i)
+        header = (types["std_msgs/msg/Header"](seq=i, stamp=stamp, frame_id=frame) if encoding == "ros1"
+                  else types["std_msgs/msg/Header"](stamp=stamp, frame_id=frame))
+        vec = types["geometry_msgs/msg/Vector3"]
+        wrench = types["geometry_msgs/msg/Wrench"](force=vec(x=i, y=2.0, z=3.0), torque=vec(x=4.0, y=5.0, z=-i))
+        msg = types["geometry_msgs/msg/WrenchStamped"](header=header, wrench=wrench)
+        raws.append(bytes(serialize(msg, "geometry_msgs/msg/WrenchStamped")))
+    decoded = decode_fixed(raws, "geometry_msgs/msg/WrenchStamped", encoding)  # type: ignore[arg-type]
+    n = len(frames_)
+    np.testing.assert_array_equal(decoded.values[:, 0], np.arange(n))
+    np.testing.assert_array_equal(decoded.values[:, 5], -np.arange(n))
+    np.testing.assert_array_equal(decoded.stamp_ns, (100 + np.arange(n)) * 10**9 + np.arange(n))
+    assert decoded.frame_id == frames_[0]
+    assert decoded.frame_ids_vary == (len(set(frames_)) > 1)
