@@ -23,6 +23,7 @@ from deftrack_cli.contact import (
     ContactInterval,
     detect_contacts,
     locate_environment,
+    refine_rest_position,
 )
 from deftrack_cli.control import ControlConfig, replay_control
 from deftrack_cli.errors import DataError
@@ -108,6 +109,14 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     tell("observer")
     obs_cfg = ObserverConfig.from_config(section(config, "observer"))
     result = run_observer(pose_t, position, wrench_t, force, geometry, obs_cfg, windows=windows, backend=backend)
+    if contact_cfg.refine_passes > 0:
+        # a first pass gives K̂_e(t); the rest position is then refined over the steady stretches of the
+        # whole contact and the filter run again (see contact.refine_rest_position)
+        for _ in range(contact_cfg.refine_passes):
+            geometry = refine_rest_position(geometry, pose_t, position, wrench_t, force, pose_t,
+                                            result.stiffness_n_per_m)
+            result = run_observer(pose_t, position, wrench_t, force, geometry, obs_cfg, windows=windows,
+                                  backend=backend)
     breakdowns = [r for r in result.restarts if r.reason == "breakdown"]
     if breakdowns:
         warnings.append(f"the filter broke down numerically {len(breakdowns)} times (first at "
@@ -140,7 +149,7 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
 def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometry: ContactGeometry, result: ObserverResult,
              ctrl: ControlConfig, ref_pose: FloatArray, x0_source: str, pose_t: IntArray, origin: int,
              obs_cfg: ObserverConfig, warnings: list[str]) -> dict[str, Any]:
-    t_s = (pose_t - origin) * 1e-9
+    t_s: FloatArray = (pose_t - origin).astype(np.float64) * 1e-9
     axes: dict[str, Any] = {}
     truth_k = run.get(Role.TRUTH_STIFFNESS)
     truth_d = run.get(Role.TRUTH_DAMPING)

@@ -12,7 +12,7 @@ the force acting on the environment is ``force_sign * (F - bias)`` whatever the 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -52,6 +52,8 @@ class ContactConfig:
         ``"auto"`` (axes where |normal| >= axis_fraction) or letters such as ``"z"``, ``"xyz"``.
     axis_fraction : float
         Minimum |normal component| of an automatically estimated axis.
+    refine_passes : int
+        Passes of the whole-contact rest-position refinement in ``estimate`` (0 = onset fit only).
     """
 
     threshold_n: float = 0.0
@@ -65,6 +67,7 @@ class ContactConfig:
     approach_window_s: float = 0.2
     axes: str = "auto"
     axis_fraction: float = 0.5
+    refine_passes: int = 1
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any]) -> ContactConfig:
@@ -359,6 +362,31 @@ def locate_environment(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns:
     return ContactGeometry(rest, n, axes, signs, force_sign, bias, start, fitted, tuple(notes))
 
 
+def _window_means(pose_t_ns: IntArray, x_m: FloatArray, ft_ns: IntArray, f_n: FloatArray,
+                  window_s: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Means over consecutive windows of the force and position, and the window's velocity.
+
+    Returns window centre times [ns, float], mean force [N], mean position [m] and velocity
+    (from window end points, each averaged over ±2 pose samples) [m/s]; windows with fewer than
+    3 force samples are dropped.
+    """
+    pt = pose_t_ns.astype(np.float64)
+    t_s = (ft_ns - ft_ns[0]).astype(np.float64) * 1e-9
+    y = np.interp(ft_ns.astype(np.float64), pt, x_m)
+    edges = np.arange(0.0, t_s[-1] + 1e-12, window_s)
+    which = np.searchsorted(edges, t_s, side="right") - 1
+    counts = np.bincount(which)
+    full = np.flatnonzero(counts >= 3)
+    f_mean = np.bincount(which, f_n)[full] / counts[full]
+    y_mean = np.bincount(which, y)[full] / counts[full]
+    ends = np.stack([edges[full], edges[full] + window_s]) * 1e9 + float(ft_ns[0])
+    idx = np.clip(np.searchsorted(pt, ends), 2, len(pt) - 3)
+    pos_end = np.mean([x_m[idx + k] for k in range(-2, 3)], axis=0)
+    vel = (pos_end[1] - pos_end[0]) / window_s
+    centre = (edges[full] + 0.5 * window_s) * 1e9 + float(ft_ns[0])
+    return centre, f_mean, y_mean, vel
+
+
 def _fit_rest(pose_t_ns: IntArray, x_m: FloatArray, ft_ns: IntArray, f_axis_n: FloatArray, sign: float,
               force_sign: float, x_on: float, window_s: float = 0.05) -> tuple[float, float] | None:
     """Least-squares rest position along one axis; returns (x_eq [m], K [N/m]) or None.
@@ -369,25 +397,11 @@ def _fit_rest(pose_t_ns: IntArray, x_m: FloatArray, ft_ns: IntArray, f_axis_n: F
     """
     if len(ft_ns) < 20:
         return None
-    pt = pose_t_ns.astype(np.float64)
-    t_s = (ft_ns - ft_ns[0]).astype(np.float64) * 1e-9
-    y = sign * (np.interp(ft_ns.astype(np.float64), pt, x_m) - x_on)
-    f = sign * force_sign * f_axis_n
-    edges = np.arange(0.0, t_s[-1] + 1e-12, window_s)
-    which = np.searchsorted(edges, t_s, side="right") - 1
-    counts = np.bincount(which)
-    full = np.flatnonzero(counts >= 3)
-    if len(full) < 6:
+    _, f_mean, x_mean, vel = _window_means(pose_t_ns, x_m, ft_ns, sign * force_sign * f_axis_n, window_s)
+    if len(f_mean) < 6:
         return None
-    f_mean = np.bincount(which, f)[full] / counts[full]
-    y_mean = np.bincount(which, y)[full] / counts[full]
-    # end-point positions from the pose stream, averaged over ±2 pose samples
-    t0_ns = float(ft_ns[0])
-    ends = np.stack([edges[full], edges[full] + window_s]) * 1e9 + t0_ns
-    idx = np.clip(np.searchsorted(pt, ends), 2, len(pt) - 3)
-    pos_end = np.mean([x_m[idx + k] for k in range(-2, 3)], axis=0)
-    vel = sign * (pos_end[1] - pos_end[0]) / window_s
-    design = np.column_stack([y_mean, np.ones_like(y_mean), vel])
+    y_mean = sign * (x_mean - x_on)
+    design = np.column_stack([y_mean, np.ones_like(y_mean), sign * vel])
     scale = np.abs(design).max(axis=0)
     scale[scale == 0] = 1.0
     coef, _, rank, sv = np.linalg.lstsq(design / scale, f_mean, rcond=None)
@@ -395,10 +409,91 @@ def _fit_rest(pose_t_ns: IntArray, x_m: FloatArray, ft_ns: IntArray, f_axis_n: F
         return None
     coef = coef / scale
     k = float(coef[0])
-    if not np.isfinite(k) or k <= 0 or float(np.ptp(y)) < 1e-5:
+    if not np.isfinite(k) or k <= 0 or float(np.ptp(y_mean)) < 1e-5:
         return None
     y_eq = -float(coef[1]) / k
     return x_on + sign * y_eq, k
+
+
+def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, position_m: FloatArray,
+                         wrench_t_ns: IntArray, force_n: FloatArray, stiffness_t_ns: IntArray,
+                         stiffness_n_per_m: FloatArray, *, window_s: float = 0.05, chunk_s: float = 1.0,
+                         max_change: float = 0.05, search_m: float = 1e-3) -> ContactGeometry:
+    """Refine the rest position over the whole contact, given a first stiffness estimate.
+
+    The contact is cut into chunks of ``chunk_s`` in which the first-pass K̂_e varies by less
+    than ``max_change`` (steps and ramps are left out).  Each chunk has its own stiffness, all share
+    the rest position and the damping: ``f̄ = K_c (ȳ - y_eq) + D v`` on window means (eq. 6); a
+    damping that changes during the contact biases it (per-chunk damping was tried: too noisy).
+    For a trial ``y_eq`` the chunk stiffnesses and D follow by linear least squares; ``y_eq`` is the
+    minimiser of the residual over ±``search_m`` around the current value.  Stiff chunks carry the
+    most information (the force noise is worth σ_f/K_e of position).
+
+    Parameters
+    ----------
+    geometry : the located environment (onset fit)
+    pose_t_ns, position_m : (N,), (N, 3); wrench_t_ns, force_n : (M,), (M, 3) — logged streams
+    stiffness_t_ns, stiffness_n_per_m : (L,), (L, 3) first-pass estimates (NaN outside contact)
+    """
+    from scipy.optimize import minimize_scalar
+
+    rest = geometry.rest_position_m.copy()
+    notes = list(geometry.notes)
+    env_force = geometry.environment_force_n(force_n)
+    for a in geometry.axes:
+        k_hat = stiffness_n_per_m[:, a]
+        valid = np.isfinite(k_hat)
+        if valid.sum() < 10:
+            continue
+        sel = (wrench_t_ns >= stiffness_t_ns[valid][0]) & (wrench_t_ns <= stiffness_t_ns[valid][-1])
+        if sel.sum() < 50:
+            continue
+        centre, f_mean, x_mean, vel = _window_means(pose_t_ns, position_m[:, a], wrench_t_ns[sel],
+                                                    env_force[sel, a], window_s)
+        k_at = np.interp(centre, stiffness_t_ns[valid].astype(np.float64), k_hat[valid])
+        chunk = ((centre - centre[0]) * 1e-9 // chunk_s).astype(np.int64)
+        n_chunks = int(chunk.max()) + 1
+        k_min = np.full(n_chunks, np.inf)
+        k_max = np.zeros(n_chunks)
+        np.minimum.at(k_min, chunk, k_at)
+        np.maximum.at(k_max, chunk, k_at)
+        counts = np.bincount(chunk, minlength=n_chunks)
+        good = (counts >= 4) & (k_max - k_min <= max_change * k_max)
+        keep = good[chunk]
+        if keep.sum() < 12 or good.sum() < 2:
+            notes.append(f"axis {AXIS_NAMES[a]}: too few steady stretches to refine the rest position further")
+            continue
+        c_idx = np.unique(chunk[keep], return_inverse=True)[1]
+        f_k, v_k = f_mean[keep], geometry.axis_signs[a] * vel[keep]
+        y_k = geometry.axis_signs[a] * (x_mean[keep] - rest[a])
+
+        def rss(y_eq: float, f_k: FloatArray = f_k, v_k: FloatArray = v_k, y_k: FloatArray = y_k,
+                c_idx: IntArray = c_idx) -> float:
+            # stiffness per chunk, damping shared: project the chunk regressors out (Frisch-Waugh)
+            u = y_k - y_eq
+            uu = np.bincount(c_idx, u * u)
+            uf = np.bincount(c_idx, u * f_k)
+            uv = np.bincount(c_idx, u * v_k)
+            uu = np.where(uu > 0, uu, 1e-30)
+            f_res = f_k - u * (uf / uu)[c_idx]
+            v_res = v_k - u * (uv / uu)[c_idx]
+            vv = float(v_res @ v_res)
+            damping = float(f_res @ v_res) / vv if vv > 0 else 0.0
+            r = f_res - damping * v_res
+            return float(r @ r)
+
+        best = minimize_scalar(rss, bounds=(-search_m, search_m), method="bounded",
+                               options={"xatol": 1e-8})
+        y_eq = float(best.x)
+        if abs(y_eq) >= 0.999 * search_m:
+            notes.append(f"axis {AXIS_NAMES[a]}: the whole-contact rest-position fit did not converge; kept the "
+                         "onset fit")
+            continue
+        rest[a] = rest[a] + geometry.axis_signs[a] * y_eq
+        shift_um = y_eq * 1e6 * geometry.axis_signs[a]
+        notes.append(f"axis {AXIS_NAMES[a]}: rest position refined by a further {shift_um:+.1f} um over "
+                     f"{int(good.sum())} steady stretches of the contact")
+    return replace(geometry, rest_position_m=rest, notes=tuple(notes))
 
 
 def interval_windows(intervals: Sequence[ContactInterval]) -> list[tuple[int, int | None]]:

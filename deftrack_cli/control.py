@@ -173,7 +173,7 @@ class ControlReplay:
 
 def replay_control(t_ns: IntArray, stiffness_n_per_m: FloatArray, force_n: FloatArray, normal: FloatArray,
                    config: ControlConfig, x0_start_m: FloatArray, start_ns: int | None = None) -> ControlReplay:
-    """Replay :class:`ControlLaw` over pose-rate estimates (same results as stepping it).
+    """Replay :class:`ControlLaw` over pose-rate estimates (same results as stepping it, vectorised).
 
     Parameters
     ----------
@@ -189,19 +189,24 @@ def replay_control(t_ns: IntArray, stiffness_n_per_m: FloatArray, force_n: Float
     if not finite.any():
         return ControlReplay(f_d, upd, ref, np.zeros(0, np.int64))
     first = int(t_ns[np.argmax(finite)]) if start_ns is None else int(start_ns)
-    law = ControlLaw(config, first)
-    x0 = np.asarray(x0_start_m, dtype=np.float64).copy()
-    ticks: list[int] = []
-    held_fd = np.full(3, np.nan)
-    held_up = np.zeros(3)
-    for i in range(int(np.searchsorted(t_ns, first)), n):
-        out = law.step(int(t_ns[i]), stiffness_n_per_m[i], force_n[i], normal)
-        if out is not None:
-            x0 = x0 + out
-            held_fd, held_up = law.force_setpoint_n, out
-            ticks.append(int(t_ns[i]))
-        est = np.isfinite(stiffness_n_per_m[i])
-        f_d[i] = np.where(est, held_fd, np.nan)
-        upd[i] = np.where(est, held_up, np.nan)
-        ref[i] = x0
-    return ControlReplay(f_d, upd, ref, np.asarray(ticks, dtype=np.int64))
+    i0 = int(np.searchsorted(t_ns, first))
+    period_ns = round(config.period_s * 1e9)
+    # a tick is due at the first sample of each period bin after ``first`` (what ControlLaw.step does)
+    bins = (np.asarray(t_ns[i0:], dtype=np.int64) - first) // period_ns
+    tick = np.ones(len(bins), dtype=bool)
+    tick[1:] = bins[1:] != bins[:-1]
+    rows = np.flatnonzero(tick) + i0
+    k, f = stiffness_n_per_m[rows], force_n[rows]
+    valid = np.isfinite(k) & np.isfinite(f)
+    fd_t = np.where(valid, force_setpoint(np.where(valid, k, 0.0), config.desired_deformation_m), np.nan)
+    dx = reference_update(np.where(valid, fd_t, 0.0), np.where(valid, f, 0.0), config.kp,
+                          config.robot_stiffness_n_per_m)
+    signs = np.where(np.asarray(normal) < 0, -1.0, 1.0)
+    up_t = np.where(valid, dx * signs, 0.0)
+    x0_t = np.asarray(x0_start_m, dtype=np.float64) + np.cumsum(up_t, axis=0)
+    last_tick = np.cumsum(tick) - 1  # index into rows of the latest tick at or before each sample
+    est = np.isfinite(stiffness_n_per_m[i0:])
+    f_d[i0:] = np.where(est, fd_t[last_tick], np.nan)
+    upd[i0:] = np.where(est, up_t[last_tick], np.nan)
+    ref[i0:] = x0_t[last_tick]
+    return ControlReplay(f_d, upd, ref, np.asarray(t_ns[rows], dtype=np.int64))

@@ -88,25 +88,38 @@ def segment_metrics(t_s: FloatArray, estimate: FloatArray, truth: FloatArray, *,
     return out
 
 
-def lag_s(t_s: FloatArray, estimate: FloatArray, truth: FloatArray, max_lag_s: float = 2.0) -> float:
-    """Delay of ``estimate`` behind ``truth``: the shift maximising their correlation coefficient [s].
+def lag_s(t_s: FloatArray, estimate: FloatArray, truth: FloatArray, max_lag_s: float = 2.0,
+          grid_hz: float = 200.0) -> float:
+    """Delay of ``estimate`` behind ``truth``: the shift maximising their cross-correlation [s].
 
-    Both are resampled on a uniform grid at the median sample period; NaN stretches are dropped.
+    Both are resampled on a uniform ``grid_hz`` grid (NaN stretches dropped), mean-removed, and
+    correlated by FFT; the resolution is 1/grid_hz.
     """
     ok = np.isfinite(estimate) & np.isfinite(truth)
     if ok.sum() < 10:
         return float("nan")
     t, e, g = t_s[ok], estimate[ok], truth[ok]
-    dt = float(np.median(np.diff(t)))
+    dt = 1.0 / grid_hz
     grid = np.arange(t[0], t[-1], dt)
-    e_u = np.interp(grid, t, e) - np.mean(e)
-    g_u = np.interp(grid, t, g) - np.mean(g)
-    if not np.any(g_u):
+    if len(grid) < 4:
+        return float("nan")
+    e_u = np.interp(grid, t, e)
+    g_u = np.interp(grid, t, g)
+    e_u -= e_u.mean()
+    g_u -= g_u.mean()
+    if not np.any(g_u) or not np.any(e_u):
         return 0.0
-    max_shift = min(int(max_lag_s / dt), len(grid) - 1)
-    shifts = np.arange(0, max_shift + 1)
-    scores = [_correlation(e_u[s:], g_u[: len(g_u) - s]) for s in shifts]
-    return float(shifts[int(np.argmax(scores))] * dt)
+    n = len(grid)
+    size = 1 << int(np.ceil(np.log2(2 * n)))
+    corr = np.fft.irfft(np.fft.rfft(e_u, size) * np.conj(np.fft.rfft(g_u, size)), size)
+    max_shift = min(int(max_lag_s / dt), n - 1)
+    shifts = np.arange(max_shift + 1)
+    # normalise by the energies of the overlapping parts (correlation coefficient per shift)
+    e_tail = np.cumsum((e_u**2)[::-1])[::-1]  # Σ_{i>=s} e²
+    g_head = np.cumsum(g_u**2)  # Σ_{i<=j} g²
+    denom = np.sqrt(e_tail[shifts] * g_head[n - 1 - shifts])
+    scores = np.where(denom > 0, corr[: max_shift + 1] / np.where(denom > 0, denom, 1.0), -np.inf)
+    return float(np.argmax(scores) * dt)
 
 
 def _correlation(a: FloatArray, b: FloatArray) -> float:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from deftrack_cli.io.cleanup import pose_stream
-from deftrack_cli.model import VECTOR_COLUMNS, WRENCH_COLUMNS, WRENCH_UNITS, FloatArray, Role, Run, Stream
+from deftrack_cli.model import VECTOR_COLUMNS, WRENCH_COLUMNS, WRENCH_UNITS, FloatArray, IntArray, Role, Run, Stream
 
 Knots = tuple[tuple[float, float], ...]
 
@@ -88,6 +88,11 @@ def _stamps(rng: np.random.Generator, rate_hz: float, phase_s: float, end_s: flo
     return out
 
 
+def _to_ns(start_ns: int, t_s: FloatArray) -> IntArray:
+    out: IntArray = start_ns + np.round(t_s * 1e9).astype(np.int64)
+    return out
+
+
 def generate(spec: SyntheticSpec | None = None) -> Run:
     """Generate a run with POSE, WRENCH, CMD_POSE (optional), TRUTH_STIFFNESS and TRUTH_DAMPING streams.
 
@@ -102,7 +107,7 @@ def generate(spec: SyntheticSpec | None = None) -> Run:
     rest = start + spec.rest_offset_m * n_vec
     h = 1e-3
     steps = int(np.ceil(spec.duration_s / h)) + 1
-    t_grid = np.arange(steps) * h
+    t_grid: FloatArray = np.arange(steps, dtype=np.float64) * h
     k_e = profile(spec.stiffness_knots, t_grid)
     d_e = profile(spec.damping_knots, t_grid)
     k_r, d_r = spec.robot_stiffness_n_per_m, spec.robot_damping_ns_per_m
@@ -113,7 +118,8 @@ def generate(spec: SyntheticSpec | None = None) -> Run:
     u_ss = np.zeros(steps)
     tau = np.zeros(steps)
     u0_hist = np.zeros(steps)
-    u_now, u0 = 0.0, 0.0
+    u_now: float = 0.0
+    u0: float = 0.0
     tracking = False
     lifts = spec.lift_intervals
     for i in range(steps):
@@ -138,7 +144,7 @@ def generate(spec: SyntheticSpec | None = None) -> Run:
         tau[i] = (d_r + c * d_e[i]) / k_tot
         u[i] = u_now
         u0_hist[i] = u0
-        u_now = u_ss[i] + (u_now - u_ss[i]) * np.exp(-h / tau[i])
+        u_now = float(u_ss[i] + (u_now - u_ss[i]) * np.exp(-h / tau[i]))
 
     def state_at(ts: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         k = np.clip((ts / h).astype(np.int64), 0, steps - 1)
@@ -153,33 +159,34 @@ def generate(spec: SyntheticSpec | None = None) -> Run:
     pos_u, _, _, _ = state_at(t_pose)
     position = start + pos_u[:, None] * n_vec + rng.normal(0.0, spec.position_noise_m, (len(t_pose), 3))
     wu, wv, wk, wd = state_at(t_wrench)
-    delta = wu - u_eq
-    f_env = np.where(delta > 0, np.maximum(wk * delta + wd * wv, 0.0), 0.0)
+    w_delta = wu - u_eq
+    f_env = np.where(w_delta > 0, np.maximum(wk * w_delta + wd * wv, 0.0), 0.0)
     sign = 1.0 if spec.force_on_environment else -1.0
     force = sign * f_env[:, None] * n_vec + np.asarray(spec.force_bias_n) + rng.normal(
         0.0, spec.force_noise_n, (len(t_wrench), 3))
     wrench_values = np.concatenate([force, rng.normal(0.0, 0.005, (len(t_wrench), 3))], axis=1)
     quat = np.tile([0.0, 1.0, 0.0, 0.0], (len(t_pose), 1))  # tool pointing down
-    to_ns = lambda ts: spec.start_ns + np.round(ts * 1e9).astype(np.int64)  # noqa: E731
+    ns_pose, ns_wrench = _to_ns(spec.start_ns, t_pose), _to_ns(spec.start_ns, t_wrench)
     streams = [
-        pose_stream("/robot/tcp_pose", "geometry_msgs/msg/PoseStamped", Role.POSE, to_ns(t_pose), position, quat,
+        pose_stream("/robot/tcp_pose", "geometry_msgs/msg/PoseStamped", Role.POSE, ns_pose, position, quat,
                     frame_id="base"),
-        Stream("/robot/wrench", "geometry_msgs/msg/WrenchStamped", Role.WRENCH, to_ns(t_wrench), wrench_values,
+        Stream("/robot/wrench", "geometry_msgs/msg/WrenchStamped", Role.WRENCH, ns_wrench, wrench_values,
                WRENCH_COLUMNS, WRENCH_UNITS, frame_id="base"),
     ]
     if spec.with_cmd_pose:
         k = np.clip((t_pose / h).astype(np.int64), 0, steps - 1)
         cmd = start + u0_hist[k][:, None] * n_vec
-        streams.append(pose_stream("/robot/cmd_pose", "geometry_msgs/msg/PoseStamped", Role.CMD_POSE, to_ns(t_pose),
+        streams.append(pose_stream("/robot/cmd_pose", "geometry_msgs/msg/PoseStamped", Role.CMD_POSE, ns_pose,
                                    cmd, quat, frame_id="base"))
-    t_truth = np.arange(0.0, spec.duration_s, 1.0 / spec.truth_rate_hz)
+    t_truth: FloatArray = np.arange(0.0, spec.duration_s, 1.0 / spec.truth_rate_hz)
+    ns_truth = _to_ns(spec.start_ns, t_truth)
     axis_mask = (np.abs(n_vec) > 1e-9).astype(np.float64)
     truth_k = profile(spec.stiffness_knots, t_truth)[:, None] * axis_mask
     truth_d = profile(spec.damping_knots, t_truth)[:, None] * axis_mask
     streams += [
-        Stream("/deftrack/truth/stiffness", "geometry_msgs/msg/Vector3Stamped", Role.TRUTH_STIFFNESS, to_ns(t_truth),
+        Stream("/deftrack/truth/stiffness", "geometry_msgs/msg/Vector3Stamped", Role.TRUTH_STIFFNESS, ns_truth,
                truth_k, VECTOR_COLUMNS, ("N/m",) * 3, frame_id="base"),
-        Stream("/deftrack/truth/damping", "geometry_msgs/msg/Vector3Stamped", Role.TRUTH_DAMPING, to_ns(t_truth),
+        Stream("/deftrack/truth/damping", "geometry_msgs/msg/Vector3Stamped", Role.TRUTH_DAMPING, ns_truth,
                truth_d, VECTOR_COLUMNS, ("N·s/m",) * 3, frame_id="base"),
     ]
     metadata = {

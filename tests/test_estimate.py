@@ -18,22 +18,33 @@ from deftrack_cli.synthetic import SyntheticSpec, generate
 runner = CliRunner()
 
 
-def test_accuracy_on_synthetic_steps() -> None:
-    """Steps 1000 -> 3000 -> 600 -> ramp -> 4500 N/m, rest position unknown to the observer.
+def _check_accuracy(summary: dict) -> None:  # type: ignore[type-arg]
+    """Paper's figures: steady-state error < 1 %, settling < 0.5 s after each step.
 
-    Measured (seed 0): steady-state error up to ~3.6 % (bias from the rest-position error, ~0.1 mm),
-    settling after 1000->3000 about 0.3 s; the 600 N/m segment is noisy (force noise 12 % of f).
+    Exception: the 600 N/m segment, where 0.15 N force noise is 12 % of the force, is held to 2 %
+    (measured 0.3-1.6 % over seeds 0-7).
     """
-    result = estimate_run(generate(SyntheticSpec(seed=0)), load_config())
-    metrics = result.summary["truth_metrics"]["z"]
-    segs = metrics["segments"]
+    segs = summary["truth_metrics"]["z"]["segments"]
     assert len(segs) == 4
     for seg in segs:
-        assert seg["steady_state_error"] < 0.04
-    assert segs[1]["settling_time_s"] is not None and segs[1]["settling_time_s"] < 0.5
-    assert segs[3]["settling_time_s"] is not None and segs[3]["settling_time_s"] < 0.5
+        assert seg["steady_state_error"] < (0.02 if seg["truth"] < 1000 else 0.01), seg
+    for seg in segs[1:]:
+        assert seg["settling_time_s"] is not None and seg["settling_time_s"] < 0.5, seg
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_accuracy_on_synthetic_steps(seed: int) -> None:
+    """Steps 1000 -> 3000 -> 600, ramp -> 4500 N/m, D_e 20 N·s/m, rest position unknown to the observer."""
+    result = estimate_run(generate(SyntheticSpec(seed=seed)), load_config())
+    _check_accuracy(dict(result.summary))
     assert list(result.table.columns) == list(TABLE_COLUMNS)
     assert result.table["stiffness_x_n_per_m"].isna().all()
+
+
+def test_accuracy_low_damping_and_force_on_environment() -> None:
+    spec = SyntheticSpec(seed=4, damping_knots=((0.0, 5.0), (5.0, 5.0), (6.0, 50.0)), force_on_environment=True)
+    result = estimate_run(generate(spec), load_config())
+    _check_accuracy(dict(result.summary))
 
 
 def test_no_contact_is_one_sentence() -> None:
@@ -68,13 +79,16 @@ def test_paper_preset_runs() -> None:
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     folder = tmp_path_factory.mktemp("logs")
-    run = generate(SyntheticSpec(duration_s=4.0, seed=7, truth_rate_hz=100.0))
+    run = generate(SyntheticSpec(seed=7, truth_rate_hz=100.0))
     return {fmt: write_run(run, folder / name, fmt) for fmt, name in
             (("mcap", "run.mcap"), ("ros1bag", "run.bag"), ("csv", "run.csv"))}
 
 
 def test_same_estimate_whatever_the_format(logs: dict[str, Path]) -> None:
-    tables = {fmt: estimate_run(read_run(path), load_config()).table for fmt, path in logs.items()}
+    results = {fmt: estimate_run(read_run(path), load_config()) for fmt, path in logs.items()}
+    tables = {fmt: r.table for fmt, r in results.items()}
+    for r in results.values():
+        _check_accuracy(dict(r.summary))
     base = tables["mcap"]
     assert np.isfinite(base["stiffness_z_n_per_m"]).sum() > 1000
     for fmt, table in tables.items():

@@ -44,24 +44,28 @@ def test_phi_integrals_agree_across_series_limit() -> None:
     np.testing.assert_allclose(lo, hi, rtol=1e-5)
 
 
-def test_prediction_matches_matrix_exponential() -> None:
+@pytest.mark.parametrize("relative", [False, True])
+def test_prediction_matches_matrix_exponential(relative: bool) -> None:
     from scipy.linalg import expm
 
     state = np.array([0.002, 1500.0, 8.0, 2.5, 0.0])
     cov = np.diag([1e-9, 1e5, 10.0, 0.01, 0.0])
     psd = np.array([0.1, 4e6, 1.0, 10.0, 0.0])
     dt = 0.0037
-    new_state, new_cov = M.predict(state, cov, dt, psd)
+    new_state, new_cov = M.predict(state, cov, dt, psd, relative)
     a = np.zeros((5, 5))
     a[0] = M.dynamics_row(state)
-    qc = M.process_density(state, psd)
+    qc = M.process_density(state, psd, relative)
     # Van Loan: discrete Q from the block exponential
     block = np.zeros((10, 10))
     block[:5, :5], block[:5, 5:], block[5:, 5:] = -a, qc, a.T
     e = expm(block * dt)
     phi = e[5:, 5:].T
     qd = phi @ e[:5, 5:]
-    np.testing.assert_allclose(new_cov, phi @ cov @ phi.T + qd, rtol=1e-9, atol=1e-18)
+    expected_cov = phi @ cov @ phi.T + qd
+    scale = 1.0 / np.sqrt(np.maximum(np.diag(expected_cov), 1e-300))
+    np.testing.assert_allclose(new_cov * np.outer(scale, scale), expected_cov * np.outer(scale, scale),
+                               rtol=1e-9, atol=1e-12)
     # exact solution of (8) with K, D, f held
     f_over_k = state[3] / state[1]
     expected = f_over_k + (state[0] - f_over_k) * np.exp(-state[1] / state[2] * dt)
@@ -85,12 +89,14 @@ def test_reference_matches_filterpy_synchronous() -> None:
     cfg = ObserverConfig()
     params = cfg.params(2, 1800.0)
     psd = np.array([*params[2:6], params[13]])
+    rel = bool(params[14] > 0.5)  # the default: relative stiffness noise
+    assert rel
 
     class Exact(ExtendedKalmanFilter):  # type: ignore[misc]
         dt_s = 0.0
 
         def predict_x(self, u: object = 0) -> None:
-            state, _ = M.predict(self.x[:, 0], np.eye(5), self.dt_s, psd)
+            state, _ = M.predict(self.x[:, 0], np.eye(5), self.dt_s, psd, rel)
             self.x = state.reshape(5, 1)
 
     ekf = Exact(dim_x=5, dim_z=2)
@@ -107,13 +113,13 @@ def test_reference_matches_filterpy_synchronous() -> None:
         a[0] = M.dynamics_row(ekf.x[:, 0])
         phi, _, _ = M.phi_integrals(a[0, 0], dt)
         zero_cov = np.zeros((5, 5))
-        _, qd = M.predict(ekf.x[:, 0], zero_cov, dt, psd)
+        _, qd = M.predict(ekf.x[:, 0], zero_cov, dt, psd, rel)
         ekf.F = np.eye(5) + a * phi
         ekf.Q = qd
         ekf.dt_s = dt
         ekf.predict()
         ekf.update(np.array([[z_x[i]], [z_f[i]]]), HJacobian=lambda _x: h, Hx=lambda x: h @ x)
-        mine_state, mine_cov = M.predict(mine_state, mine_cov, dt, psd)
+        mine_state, mine_cov = M.predict(mine_state, mine_cov, dt, psd, rel)
         mine_state, mine_cov, _ = M.update(mine_state, mine_cov, z_x[i], 0, params[0])
         mine_state, mine_cov, _ = M.update(mine_state, mine_cov, z_f[i], 3, params[1])
         assert mine_state[1] > params[10] and mine_state[2] > params[11]  # no projection in this case
@@ -151,7 +157,7 @@ def test_breakdown_restarts_instead_of_nan() -> None:
     z[101] = 1e308  # absurd force sample -> non-finite covariance
     pose_row = np.where(kind == 0, np.arange(200) // 2, -1).astype(np.int64)
     params = ObserverConfig().params(2)
-    states, variances, nis, codes = K.run_axis(t, kind, z, np.ones(200, dtype=np.bool_), pose_row, 100, params)
+    states, _, _, codes = K.run_axis(t, kind, z, np.ones(200, dtype=np.bool_), pose_row, 100, params)
     assert (codes == K.RESTART_BREAKDOWN).any()
     assert np.isfinite(states[1:]).all()
 

@@ -51,26 +51,29 @@ class ObserverConfig:
     rest_offset_std_m : prior spread of the rest-position offset state b [m]; 0 fixes the rest
         position where the contact detector put it (the paper's four-state filter)
     rest_offset_psd_m2_per_s : random-walk density of b [m²/s] (0: constant rest position)
+    relative_stiffness_noise : ν_K multiplies K_e (dK_e/dt = K_e ν_K, G_a[1,1] = K_e in eq. 14), so
+        ``process_psd[1]`` is in 1/s: stiffness changes are relative, as between 500 and 5000 N/m
     """
 
     position_variance_m2: float = 4e-10
     force_variance_n2: float = 0.0225
-    process_psd: FloatArray = field(default_factory=lambda: np.array([0.1, 4e6, 1.0, 10.0]))
+    process_psd: FloatArray = field(default_factory=lambda: np.array([0.3, 10.0, 0.01, 10.0]))
     initial_stiffness_n_per_m: FloatArray = field(default_factory=lambda: np.full(3, 1000.0))
     initial_damping_ns_per_m: FloatArray = field(default_factory=lambda: np.full(3, 20.0))
     initial_stiffness_std_n_per_m: float = 2000.0
-    initial_damping_std_ns_per_m: float = 20.0
+    initial_damping_std_ns_per_m: float = 2.0
     min_stiffness_n_per_m: float = 1.0
     min_damping_ns_per_m: float = 0.1
     start_from_fit: bool = True
     rest_offset_std_m: float = 0.0
     rest_offset_psd_m2_per_s: float = 0.0
+    relative_stiffness_noise: bool = True
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any]) -> ObserverConfig:
         values = dict(section)
         try:
-            psd = np.asarray(values.pop("process_psd", [0.1, 4e6, 1.0, 10.0]), dtype=np.float64)
+            psd = np.asarray(values.pop("process_psd", [0.3, 10.0, 0.01, 10.0]), dtype=np.float64)
             if psd.shape != (4,) or not np.isfinite(psd).all() or (psd < 0).any():
                 raise ValueError
         except (TypeError, ValueError):
@@ -100,7 +103,8 @@ class ObserverConfig:
         return np.array([self.position_variance_m2, self.force_variance_n2, *self.process_psd, k0,
                          float(self.initial_damping_ns_per_m[axis]), self.initial_stiffness_std_n_per_m,
                          self.initial_damping_std_ns_per_m, self.min_stiffness_n_per_m,
-                         self.min_damping_ns_per_m, self.rest_offset_std_m, self.rest_offset_psd_m2_per_s],
+                         self.min_damping_ns_per_m, self.rest_offset_std_m, self.rest_offset_psd_m2_per_s,
+                         1.0 if self.relative_stiffness_noise else 0.0],
                         dtype=np.float64)
 
 

@@ -16,6 +16,7 @@ Parameter vector ``params`` (float64, length ``N_PARAMS``)::
     10 K_min  11 D_min  projection bounds
     12 sB0  initial std of the rest-position offset b [m] (0: rest position fixed, the paper's 4 states)
     13 q_B  random-walk density of b [m²/s]
+    14 rel  1.0: ν_K is relative (dK/dt = K ν_K, G_a[1,1] = K of eq. 14, q_K in 1/s); 0.0: absolute
 
 The state carries a fifth component ``b``, the offset of the true rest position from the one
 :mod:`deftrack_cli.contact` located, so that the position measurement is ``y = Δx_e + b``: the rest
@@ -30,7 +31,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-N_PARAMS = 14
+N_PARAMS = 15
 N = 5
 EVENT_POSE = 0
 EVENT_WRENCH = 1
@@ -88,7 +89,7 @@ def predict(state: Any, cov: Any, dt: float, params: Any) -> None:  # pragma: no
     state[0] = dx + rate * phi
     q = np.empty(N)
     q[0] = params[2] / (d * d)
-    q[1] = params[3]
+    q[1] = params[3] * (k * k if params[14] > 0.5 else 1.0)
     q[2] = params[4]
     q[3] = params[5]
     q[4] = params[13]

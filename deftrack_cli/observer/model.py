@@ -70,18 +70,20 @@ def dynamics_row(state: FloatArray) -> FloatArray:
     return np.array([-k / d, -dx / d, (k * dx - f) / (d * d), 1.0 / d, 0.0])
 
 
-def process_density(state: FloatArray, psd: FloatArray) -> FloatArray:
+def process_density(state: FloatArray, psd: FloatArray, relative_stiffness: bool = False) -> FloatArray:
     """Continuous process-noise density ``G_a V G_aᵀ`` of eqs. (14)-(15), shape (5, 5).
 
     ``G_a = diag(1/D_e, 1, 1, 1, 1)``; ``psd = [ν_x (N²/s), ν_K ((N/m)²/s), ν_D ((N·s/m)²/s), ν_f (N²/s),
-    ν_b (m²/s)]``.
+    ν_b (m²/s)]``.  With ``relative_stiffness`` the stiffness noise is multiplicative,
+    ``dK_e/dt = K_e ν_K``, so ``G_a[1, 1] = K_e`` (eq. 14 evaluated at the estimate) and ν_K is in 1/s.
     """
-    g = np.diag([1.0 / state[DAMPING], 1.0, 1.0, 1.0, 1.0])
+    g = np.diag([1.0 / state[DAMPING], state[STIFFNESS] if relative_stiffness else 1.0, 1.0, 1.0, 1.0])
     out: FloatArray = g @ np.diag(psd) @ g.T
     return out
 
 
-def predict(state: FloatArray, cov: FloatArray, dt_s: float, psd: FloatArray) -> tuple[FloatArray, FloatArray]:
+def predict(state: FloatArray, cov: FloatArray, dt_s: float, psd: FloatArray,
+            relative_stiffness: bool = False) -> tuple[FloatArray, FloatArray]:
     """Propagate state (8) and covariance (13, without the measurement term) over ``dt_s``.
 
     Parameters
@@ -90,6 +92,7 @@ def predict(state: FloatArray, cov: FloatArray, dt_s: float, psd: FloatArray) ->
     cov : (5, 5)
     dt_s : float, s, >= 0
     psd : (5,) continuous noise densities, see :func:`process_density`
+    relative_stiffness : multiplicative stiffness noise, see :func:`process_density`
 
     Returns
     -------
@@ -105,7 +108,7 @@ def predict(state: FloatArray, cov: FloatArray, dt_s: float, psd: FloatArray) ->
     big_a = np.zeros((N_STATE, N_STATE))
     big_a[0] = a
     transition = np.eye(N_STATE) + big_a * phi  # expm(A dt)
-    qc = process_density(state, psd)
+    qc = process_density(state, psd, relative_stiffness)
     qd = qc * dt_s + (big_a @ qc + qc @ big_a.T) * i1 + big_a @ qc @ big_a.T * i2
     new_cov = transition @ cov @ transition.T + qd
     new_cov = 0.5 * (new_cov + new_cov.T)
@@ -184,7 +187,7 @@ def run_axis(t_ns: np.ndarray, kind: np.ndarray, z: FloatArray, active: np.ndarr
                 running, t_prev = True, int(t_ns[i])
                 restarts[i] = 1
         else:
-            state, cov = predict(state, cov, (int(t_ns[i]) - t_prev) * 1e-9, psd)
+            state, cov = predict(state, cov, (int(t_ns[i]) - t_prev) * 1e-9, psd, bool(params[14] > 0.5))
             t_prev = int(t_ns[i])
             index, variance = (DEFORMATION, params[0]) if is_pose else (FORCE, params[1])
             state, cov, nis[i] = update(state, cov, float(z[i]), index, float(variance))
