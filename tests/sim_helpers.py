@@ -12,8 +12,9 @@ from deftrack_cli.model import FloatArray, Role, Run
 
 ONLINE_TOPIC = "/deftrack/sim/online_stiffness"
 
-# Short runs: the surface 12 ± 2 mm below the start, found after ~0.6 s of free space.
-FAST = {"sim.approach_clearance_m": 0.012, "sim.rest_position_jitter_m": 0.002}
+# Short runs: the surface 12 ± 2 mm below the start, found after ~0.6 s of free space; the online
+# rest-position fit uses 0.4 s of contact before tracking starts.
+FAST = {"sim.approach_clearance_m": 0.012, "sim.rest_position_jitter_m": 0.002, "contact.fit_window_s": 0.4}
 
 
 def fast_config(**extra: Any) -> dict[str, Any]:
@@ -40,7 +41,7 @@ def segment_errors(run: Run, axis: int = 2) -> list[tuple[float, float, float]]:
     bounds = [0, *change.tolist(), len(k)]
     out = []
     for a, b in itertools.pairwise(bounds):
-        if b - a < 500:
+        if b - a < 2 or t_ns[b - 1] - t_ns[a] < 500_000_000:  # segments shorter than 0.5 s
             continue
         tail = slice(a + int(0.4 * (b - a)), b)
         rel = abs(float(e[tail].mean()) / float(k[a]) - 1.0)

@@ -44,9 +44,9 @@ def test_piecewise_constant_profiles_meet_the_paper_accuracy(profile: str, durat
 def test_step_down_settles_within_half_a_second_on_a_smoothed_estimate() -> None:
     run = _press("step:3000,1000@2.5", 4.0)
     t_ns, est, truth = online_estimate(run)
-    smooth = np.convolve(est[:, 2], np.ones(50) / 50, mode="same")
+    smooth = np.convolve(est[:, 2], np.ones(5) / 5, mode="same")  # 50 ms at the 100 Hz control rate
     after = np.flatnonzero(truth[:, 2] == 1000.0)
-    outside = np.flatnonzero(np.abs(smooth[after[:-25]] / 1000.0 - 1) > 0.05)
+    outside = np.flatnonzero(np.abs(smooth[after[:-3]] / 1000.0 - 1) > 0.05)
     settle_s = float(t_ns[after[outside[-1]]] - t_ns[after[0]]) * 1e-9 if len(outside) else 0.0
     assert settle_s < 0.5
 
@@ -57,8 +57,9 @@ def test_step_down_settles_within_half_a_second_on_a_smoothed_estimate() -> None
 ])
 def test_time_varying_profiles_are_followed(profile: str, median_limit: float, tracking: float) -> None:
     run = _press(profile, 5.0)
-    _, est, truth = online_estimate(run)
-    rel = np.abs(est[500:, 2] / truth[500:, 2] - 1.0)
+    t_ns, est, truth = online_estimate(run)
+    settled = t_ns > t_ns[0] + 500_000_000  # after the observer's first 0.5 s
+    rel = np.abs(est[settled, 2] / truth[settled, 2] - 1.0)
     assert float(np.median(rel)) < median_limit
     _assert_tracking_settled(run, tracking)
 

@@ -43,7 +43,7 @@ def test_free_space_holds_the_reference_without_chatter() -> None:
         target = (start[0] + 0.01, start[1] - 0.005, start[2] - 0.01)
         wrist = []
         for _ in range(3500):
-            s = world.step(target, q0)
+            s = world.step(target, q0, read_joints=True)
             wrist.append(s.dq_rad_s[-1])
         assert np.allclose(world.state.position_m, target, atol=1e-5)  # gravity compensated
         # no 500 Hz wrist chatter: the light last joint has come to rest

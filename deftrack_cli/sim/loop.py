@@ -450,7 +450,8 @@ def simulate(params: SimParams) -> Run:
                 rec.joints[i, :n_joints] = state.q_rad
                 rec.joints[i, n_joints:2 * n_joints] = state.dq_rad_s
                 rec.joints[i, 2 * n_joints:] = state.tau_nm or (0.0,) * n_joints
-            state = world.step(cmd.x0_position_m, cmd.x0_quaternion_xyzw, cmd.tool_force_n, cmd.substrate_force_n)
+            state = world.step(cmd.x0_position_m, cmd.x0_quaternion_xyzw, cmd.tool_force_n, cmd.substrate_force_n,
+                               read_joints=(i + 1) % js_stride == 0)
             if i % 1000 == 999:
                 if not all(math.isfinite(v) for v in state.position_m) or abs(state.position_m[2]) > 5.0:
                     raise SimError(f"the simulation became unstable at t = {t_i:.3f} s; lower the robot or "

@@ -165,7 +165,8 @@ class SimWorld:
                                      physicsClientId=cid)
         self._kp = [float(v) for v in (*gains.stiffness_n_per_m, *gains.rot_stiffness_nm_per_rad)]
         self._kd = [float(v) for v in (*gains.damping_ns_per_m, *gains.rot_damping_nms_per_rad)]
-        self._model = np.zeros((n, 6 + n))  # [Jᵀ | −d_ns·N], refreshed every model_period_steps
+        self._jac_t = np.zeros((n, 6))  # Jᵀ, refreshed every model_period_steps
+        self._null = np.eye(n)
         self._bias = np.zeros(n)
         self._eye, self._eps6 = np.eye(n), 1e-9 * np.eye(6)
         self._steps = 0
@@ -268,29 +269,34 @@ class SimWorld:
         self._tool_com_local = list(pb.getDynamicsInfo(self.robot, self.ee_link, physicsClientId=cid)[3])
 
     # --- stepping -----------------------------------------------------------------------------
-    def read(self) -> RobotState:
-        """Joint states and TCP pose / twist in the base frame."""
+    def read(self, joints: bool = True) -> RobotState:
+        """TCP pose / twist in the base frame, and the joint states (kept from before unless ``joints``)."""
         pb, cid = self.pb, self.client
-        js = pb.getJointStates(self.robot, self.joints, physicsClientId=cid)
         ls = pb.getLinkState(self.robot, self.ee_link, computeLinkVelocity=1, computeForwardKinematics=1,
                              physicsClientId=cid)
-        return RobotState(q_rad=tuple(s[0] for s in js), dq_rad_s=tuple(s[1] for s in js),
-                          position_m=ls[4], quaternion_xyzw=ls[5], velocity_m_s=ls[6], angular_velocity_rad_s=ls[7])
+        if joints or not hasattr(self, "state"):
+            js = pb.getJointStates(self.robot, self.joints, physicsClientId=cid)
+            q, dq = tuple(s[0] for s in js), tuple(s[1] for s in js)
+        else:
+            q, dq = self.state.q_rad, self.state.dq_rad_s
+        return RobotState(q_rad=q, dq_rad_s=dq, position_m=ls[4], quaternion_xyzw=ls[5], velocity_m_s=ls[6],
+                          angular_velocity_rad_s=ls[7])
 
     def _refresh_model(self, q: list[float], dq: list[float]) -> None:
         pb, cid = self.pb, self.client
         lin, ang = pb.calculateJacobian(self.robot, self.ee_link, [0.0, 0.0, 0.0], q, dq, self._zeros,
                                         physicsClientId=cid)
         jac = np.array((lin, ang)).reshape(6, -1)
-        self._bias = np.array(pb.calculateInverseDynamics(self.robot, q, dq, self._zeros, physicsClientId=cid))
-        self._model[:, :6] = jac.T
-        if self._steps % (10 * self.model_period_steps) == 0:  # the projector only shapes damping
-            null = self._eye - jac.T @ np.linalg.solve(jac @ jac.T + self._eps6, jac)
-            self._model[:, 6:] = -self.gains.nullspace_damping_nms_per_rad * null
+        self._jac_t = jac.T.copy()
+        if self._steps % (10 * self.model_period_steps) == 0:  # the projector varies slowly with q
+            self._null = self._eye - jac.T @ np.linalg.solve(jac @ jac.T + self._eps6, jac)
+        # g(q) + C(q, q̇)·q̇, and the null-space damping −d_ns·N·q̇, held until the next refresh
+        self._bias = np.array(pb.calculateInverseDynamics(self.robot, q, dq, self._zeros, physicsClientId=cid)) \
+            - self.gains.nullspace_damping_nms_per_rad * (self._null @ np.array(dq))
 
     def step(self, x0_position_m: tuple[float, ...], x0_quaternion_xyzw: tuple[float, ...],
              tool_force_n: tuple[float, float, float] | None = None,
-             substrate_force_n: tuple[float, float, float] | None = None) -> RobotState:
+             substrate_force_n: tuple[float, float, float] | None = None, read_joints: bool = False) -> RobotState:
         """One step: impedance torques (eqs. (4)-(5)), optional external force at the TCP, physics.
 
         Parameters
@@ -299,20 +305,21 @@ class SimWorld:
         x0_quaternion_xyzw : (4,) reference orientation
         tool_force_n : (3,) force the simulated environment applies at the TCP [N], base frame
         substrate_force_n : (3,) spring-damper force on the substrate's prismatic joints [N]
+        read_joints : refresh the joint states of the returned state (they are read anyway when the
+            next step refreshes the model; otherwise the previous ones are kept, which saves time)
         """
         pb, cid, st = self.pb, self.client, self.state
-        q, dq = list(st.q_rad), list(st.dq_rad_s)
         if self._steps % self.model_period_steps == 0:
-            self._refresh_model(q, dq)
+            self._refresh_model(list(st.q_rad), list(st.dq_rad_s))
         p, v, w = st.position_m, st.velocity_m_s, st.angular_velocity_rad_s
         rot = orientation_error(st.quaternion_xyzw, x0_quaternion_xyzw)
         kp, kd = self._kp, self._kd
-        # eq. (4): f_r = −K·Δx − D·ẋ, then eq. (5) through Jᵀ, plus null-space damping on q̇
+        # eq. (4): f_r = −K·Δx − D·ẋ, then eq. (5) through Jᵀ, plus g + C·q̇ and null-space damping
         wrench = [-kp[0] * (p[0] - x0_position_m[0]) - kd[0] * v[0],
                   -kp[1] * (p[1] - x0_position_m[1]) - kd[1] * v[1],
                   -kp[2] * (p[2] - x0_position_m[2]) - kd[2] * v[2],
                   -kp[3] * rot[0] - kd[3] * w[0], -kp[4] * rot[1] - kd[4] * w[1], -kp[5] * rot[2] - kd[5] * w[2]]
-        tau = (self._model @ np.array(wrench + dq) + self._bias).tolist()
+        tau = (self._jac_t @ np.array(wrench) + self._bias).tolist()
         pb.setJointMotorControlArray(self.robot, self.joints, pb.TORQUE_CONTROL, forces=tau, physicsClientId=cid)
         if tool_force_n is not None:
             pb.applyExternalForce(self.robot, self.ee_link, tool_force_n, p, pb.WORLD_FRAME, physicsClientId=cid)
@@ -321,7 +328,7 @@ class SimWorld:
                                          forces=list(substrate_force_n), physicsClientId=cid)
         pb.stepSimulation(physicsClientId=cid)
         self._steps += 1
-        self.state = self.read()
+        self.state = self.read(read_joints or self._steps % self.model_period_steps == 0)
         self.state.tau_nm = tuple(tau)
         return self.state
 
