@@ -39,7 +39,7 @@ def main() -> None:
                                config=small, progress=False))
     print(write_run(press, HERE / "press.mcap", force=True))
 
-    assembly = simulate(SimParams(scenario="assembly", duration_s=11.0, seed=2, config=small, progress=False))
+    assembly = simulate(SimParams(scenario="assembly", duration_s=13.0, seed=2, config=small, progress=False))
     assembly = decimate(assembly, {Role.POSE: 5, Role.WRENCH: 5, Role.CMD_POSE: 5})
     print(write_run(assembly, HERE / "assembly.bag", force=True))
 
