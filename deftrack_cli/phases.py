@@ -303,13 +303,8 @@ def segment_phases(
         contact_evidence = contact.evidence if contact is not None else f"contact from {at(s_ns)}"
         # rotation activity inside this contact
         rot_active = omega[i0:i1] > w_thr if has_rotation else np.zeros(i1 - i0, dtype=bool)
-        c_start = None
-        if rot_active.any():
-            first = int(np.flatnonzero(rot_active)[0])
-            dt_s = np.diff(t[i0:i1]).astype(np.float64) * 1e-9
-            travel = float(np.sum(omega[i0:i1 - 1][rot_active[:-1]] * dt_s[rot_active[:-1]])) if i1 - i0 > 1 else 0.0
-            if travel >= config.min_rotation_rad:
-                c_start = i0 + first
+        c_start = _first_rotation(t[i0:i1], omega[i0:i1], rot_active, window_ns, config.min_rotation_rad)
+        c_start = None if c_start is None else i0 + c_start
         if c_start is not None:
             settle = _first_steady(t, omega > w_thr, c_start, i1, window_ns)
             c_start_ns = int(t[c_start])
@@ -344,6 +339,30 @@ def segment_phases(
             add("B", s_ns, e_ns, contact_evidence)
     merged = _merge_short(intervals, int(config.min_phase_s * 1e9))
     return Segmentation(tuple(merged), tuple(notes), float(w_thr), float(v_thr))
+
+
+def _first_rotation(t_ns: IntArray, omega: FloatArray, active: BoolArray, gap_ns: int,
+                    min_rotation_rad: float) -> int | None:
+    """Start index of the first burst of rotation activity that turns at least ``min_rotation_rad``.
+
+    Active stretches closer than ``gap_ns`` belong to one burst (a turn that briefly slows down);
+    a burst's travel is the integral of the angular speed over its active samples.
+    """
+    if len(t_ns) < 2 or not active.any():
+        return None
+    change = np.diff(np.concatenate([[0], active.astype(np.int8), [0]]))
+    starts, stops = np.flatnonzero(change == 1), np.flatnonzero(change == -1)
+    dt_s = np.diff(t_ns, append=t_ns[-1]).astype(np.float64) * 1e-9
+    cumulative = np.concatenate([[0.0], np.cumsum(np.where(active, omega * dt_s, 0.0))])
+    burst_start = 0
+    for k in range(len(starts)):
+        last = k == len(starts) - 1
+        if not last and t_ns[starts[k + 1]] - t_ns[stops[k] - 1] < gap_ns:
+            continue  # the next stretch continues this burst
+        if cumulative[stops[k]] - cumulative[starts[burst_start]] >= min_rotation_rad:
+            return int(starts[burst_start])
+        burst_start = k + 1
+    return None
 
 
 def find_snap(wrench_t_ns: IntArray, force_n: FloatArray, contact: ContactInterval, start_ns: int, stop_ns: int,
