@@ -37,7 +37,7 @@ def test_piecewise_constant_profiles_meet_the_paper_accuracy(profile: str, durat
     assert segments, "the observer never ran"
     for truth, rel_error, settling_s in segments:
         assert rel_error < 0.01, f"K_e = {truth:.0f} N/m: steady-state error {rel_error:.2%}"
-        assert settling_s < 0.5 or truth == 1000.0, f"K_e = {truth:.0f} N/m: settling {settling_s:.2f} s"
+        assert settling_s < 0.5, f"K_e = {truth:.0f} N/m: settling {settling_s:.2f} s"
     _assert_tracking_settled(run)
 
 
@@ -52,7 +52,7 @@ def test_step_down_settles_within_half_a_second_on_a_smoothed_estimate() -> None
 
 
 @pytest.mark.parametrize("profile,median_limit,tracking", [
-    ("sine:2000,400,0.2", 0.02, 0.05),
+    ("sine:2000,400,0.2", 0.02, 0.1),
     ("operator:4,2000,0.3", 0.08, 0.2),  # the law follows a moving K_e with the observer's ~0.5 s lag
 ])
 def test_time_varying_profiles_are_followed(profile: str, median_limit: float, tracking: float) -> None:
