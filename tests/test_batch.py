@@ -32,6 +32,10 @@ from deftrack_cli.synthetic import SyntheticSpec, generate
 runner = CliRunner()
 GOOD = ("a.mcap", "sub/b.bag", "sub/c")  # MCAP, ROS 1 bag, ROS 2 bag folder
 BAD = ("empty.mcap", "trunc.mcap")
+# No dashboard; the scheduler's HTTP server (health routes, started even without a dashboard) on a free
+# loopback port: its default 8787 may be taken by another cluster, and distributed then warns.
+LOOPBACK_ONLY: dict[str, Any] = {"host": "127.0.0.1", "dashboard_address": None,
+                                 "scheduler_kwargs": {"dashboard_address": "127.0.0.1:0"}}
 
 
 def _short_run(seed: int) -> Any:
@@ -48,7 +52,7 @@ def folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
     write_run(_short_run(3), root / "sub" / "c")
     (root / "empty.mcap").write_bytes(b"")
     data = (root / "a.mcap").read_bytes()
-    (root / "trunc.mcap").write_bytes(data[: len(data) // 3])
+    (root / "trunc.mcap").write_bytes(data[:300])  # header and the start of the first record only
     (root / "notes.txt").write_text("not a log\n")
     (root / ".results.parquet.abc.tmp").mkdir()  # an unfinished atomic output: hidden, skipped
     (root / ".results.parquet.abc.tmp" / "x.mcap").write_bytes(data)
@@ -67,7 +71,7 @@ def dask_address() -> Iterator[str]:
     like a remote one; closed at the end of the module."""
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, protocol="tcp",
-                                  host="127.0.0.1", dashboard_address=None) as cluster:
+                                  **LOOPBACK_ONLY) as cluster:
         yield cluster.scheduler_address
 
 
@@ -188,7 +192,7 @@ def test_local_batch_equals_estimate_and_segment(folder: Path, local: tuple[Any,
         assert row["segment.n_intervals"] == len(seg.rows)
         assert row["segment.B.duration_s"] == sum(r["duration_s"] for r in seg.rows if r["phase"] == "B")
     # the file holds the same table (atomically written, no temporary left behind)
-    pd.testing.assert_frame_equal(pd.read_parquet(out), result.table)
+    pd.testing.assert_frame_equal(pd.read_parquet(out), result.table, check_exact=True)
     assert sorted(p.name for p in out.parent.iterdir()) == ["results.parquet"]
 
 
@@ -208,7 +212,16 @@ def test_dask_cluster_gives_identical_rows(folder: Path, local: tuple[Any, Path]
     assert dask_address.startswith("tcp://127.0.0.1:")
     result = run_batch([folder], scheduler=dask_address, progress=False)
     assert result.engine == f"Dask scheduler {dask_address}"
-    pd.testing.assert_frame_equal(result.table, local[0].table)
+    pd.testing.assert_frame_equal(result.table, local[0].table, check_exact=True)
+
+
+@pytest.mark.slow
+def test_dask_worker_processes_give_identical_rows(folder: Path, local: tuple[Any, Path]) -> None:
+    """Worker processes (tasks pickled into another interpreter), ~8 s: cluster start-up and imports."""
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True, **LOOPBACK_ONLY) as cluster:
+        result = run_batch([folder], scheduler=cluster.scheduler_address, progress=False)
+    pd.testing.assert_frame_equal(result.table, local[0].table, check_exact=True)
 
 
 def test_sweep_grid_rows_and_parameter_columns(folder: Path) -> None:
@@ -270,7 +283,7 @@ def test_cli_batch_writes_table_and_summary(folder: Path, tmp_path: Path) -> Non
     assert result.exit_code == 0, result.output
     assert "4 runs (2 logs × 2 parameter combinations): 2 ok, 2 failed" in result.stdout
     assert f"written: {out}" in result.stdout and "the file is empty" in result.stdout
-    table = pd.read_csv(out)
+    table = pd.read_csv(out)  # pandas 3 parses floats exactly (round trip)
     assert list(table["status"]) == ["ok", "ok", "error", "error"]
     assert list(table["param.observer.force_variance_n2"]) == [0.0225, 0.05, 0.0225, 0.05]
     # the default value reproduces deftrack estimate's summary (CSV keeps floats exactly)
