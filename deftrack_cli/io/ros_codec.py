@@ -127,7 +127,10 @@ def decode_fixed(raws: Sequence[bytes | memoryview], msg_type: str, encoding: En
         raise struct.error(f"message of {length} bytes is too short for {msg_type}")
     if all(len(r) == length for r in raws):
         mat = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(n, length)
-        same = all(bool((mat[:, a:b] == mat[0, a:b]).all()) for a, b in strings)
+        # Compare everything between the stamp and the doubles (length prefixes, text, padding): two
+        # frame ids of different length can still give messages of the same length.
+        s0 = strings[0][0] - 4 if strings else dbl
+        same = bool((mat[:, s0:dbl] == mat[0, s0:dbl]).all())
         if same:
             values = np.ascontiguousarray(mat[:, dbl:dbl + 8 * k]).view("<f8").reshape(n, k).astype(np.float64)
             stamp = _stamps_from_matrix(mat, layout, encoding)
@@ -237,3 +240,71 @@ def serialize(obj: Any, msg_type: str, encoding: Encoding) -> bytes:
     store = typestore(encoding)
     func = store.serialize_cdr if encoding == "cdr" else store.serialize_ros1
     return bytes(func(obj, msg_type))
+
+
+@dataclass(frozen=True)
+class JointStatesDecoded:
+    """N JointState messages with the same joint names: stamps (N,), names (J,), arrays (N, J) per field."""
+
+    stamp_ns: IntArray
+    frame_id: str
+    names: tuple[str, ...]
+    arrays: dict[str, FloatArray]  # "position" / "velocity" / "effort", only the fields present
+
+
+def decode_joint_states_fixed(raws: Sequence[bytes | memoryview], encoding: Encoding) -> JointStatesDecoded | None:
+    """Vectorised JointState decoding when every message has the same length, frame and names, else None."""
+    n = len(raws)
+    if n == 0:
+        return None
+    first = bytes(raws[0])
+    if encoding == "cdr" and (len(first) < 4 or first[1] != 1):
+        return None
+    base = 4 if encoding == "cdr" else 0
+    cdr = encoding == "cdr"
+
+    def u32(pos: int) -> int:
+        value: int = struct.unpack_from("<I", first, base + pos)[0]
+        return value
+
+    pos = 8 if cdr else 12
+    frame_start = pos
+    length = u32(pos)
+    frame = first[base + pos + 4:base + pos + 4 + (length - 1 if cdr and length else length)].decode(
+        "utf-8", errors="replace")
+    pos += 4 + length
+    if cdr:
+        pos = _align(pos, 4)
+    count = u32(pos)
+    pos += 4
+    names = []
+    for _ in range(count):
+        if cdr:
+            pos = _align(pos, 4)
+        length = u32(pos)
+        names.append(first[base + pos + 4:base + pos + 4 + (length - 1 if cdr and length else length)].decode(
+            "utf-8", errors="replace"))
+        pos += 4 + length
+    names_end = pos
+    fields: dict[str, tuple[int, int]] = {}
+    for fld in ("position", "velocity", "effort"):
+        if cdr:
+            pos = _align(pos, 4)
+        k = u32(pos)
+        pos += 4
+        if cdr and k:
+            pos = _align(pos, 8)
+        if k == count and k:
+            fields[fld] = (base + pos, k)
+        elif k not in (0, count):
+            return None
+        pos += 8 * k
+    if base + pos != len(first) or not all(len(r) == len(first) for r in raws):
+        return None
+    mat = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(n, len(first))
+    if not bool((mat[:, base + frame_start:base + names_end] == mat[0, base + frame_start:base + names_end]).all()):
+        return None
+    stamp = _stamps_from_matrix(mat, Layout(True, 0, 0), encoding)
+    arrays = {fld: np.ascontiguousarray(mat[:, off:off + 8 * k]).view("<f8").reshape(n, k).astype(np.float64)
+              for fld, (off, k) in fields.items()}
+    return JointStatesDecoded(stamp, frame, tuple(names), arrays)

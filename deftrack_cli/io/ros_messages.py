@@ -280,6 +280,19 @@ def _decode_joint_states(objs: Sequence[Any]) -> Decoded:
     return Decoded(stamps, values, tuple(columns), tuple(units), frame)
 
 
+def _joint_states_from_arrays(dec: ros_codec.JointStatesDecoded) -> Decoded:
+    """Same columns as :func:`_decode_joint_states`: per joint, position / velocity / effort."""
+    unit_of = {"position": "rad", "velocity": "rad/s", "effort": "N·m"}
+    order = [fld for fld in ("position", "velocity", "effort") if fld in dec.arrays]
+    columns = tuple(f"{name}/{fld}" for name in dec.names for fld in order)
+    units = tuple(unit_of[fld] for _name in dec.names for fld in order)
+    n = len(dec.stamp_ns)
+    if not order:
+        return Decoded(dec.stamp_ns, np.zeros((n, 0)), (), (), dec.frame_id)
+    stacked = np.stack([dec.arrays[fld] for fld in order], axis=2)  # (N, J, F): joint-major columns
+    return Decoded(dec.stamp_ns, stacked.reshape(n, -1), columns, units, dec.frame_id)
+
+
 def _decode_tf(objs: Sequence[Any]) -> dict[str, Decoded]:
     """TFMessage -> one Decoded per child frame (frame_id = its parent), rows index the messages."""
     per_child: dict[str, tuple[str, list[int], list[int], list[list[float]]]] = {}
@@ -314,6 +327,10 @@ def decode_topic(data: TopicData) -> Decoded | dict[str, Decoded]:
                        has_header=ros_codec.LAYOUTS[msg_type].has_header, notes=notes)
     else:
         enc = "cdr" if data.encoding == "cdr" else "ros1"
+        if msg_type == JOINT_STATE:
+            fast = ros_codec.decode_joint_states_fixed(data.raws, enc)
+            if fast is not None:
+                return _joint_states_from_arrays(fast)
         objs = ros_codec.deserialize_all(data.raws, msg_type, enc)
     if msg_type == TF_MESSAGE:
         return _decode_tf(objs)

@@ -63,3 +63,34 @@ def test_decode_with_changing_frame_ids(encoding: str, frames_: list[str]) -> No
     np.testing.assert_array_equal(decoded.stamp_ns, (100 + np.arange(n)) * 10**9 + np.arange(n))
     assert decoded.frame_id == frames_[0]
     assert decoded.frame_ids_vary == (len(set(frames_)) > 1)
+
+
+@pytest.mark.parametrize("encoding", ["cdr", "ros1"])
+@settings(max_examples=30, deadline=None)
+@given(names=st.lists(frames, min_size=0, max_size=4, unique=True), frame=frames,
+       with_velocity=st.booleans(), n=st.integers(1, 5))
+def test_joint_state_fast_path_matches_rosbags(encoding: str, names: list[str], frame: str, with_velocity: bool,
+                                               n: int) -> None:
+    from deftrack_cli.io.ros_codec import decode_joint_states_fixed, deserialize_all
+    from deftrack_cli.io.ros_messages import JOINT_STATE, _joint_states_from_arrays, decode_objects
+
+    store = typestore(encoding)  # type: ignore[arg-type]
+    types = store.types
+    serialize = store.serialize_cdr if encoding == "cdr" else store.serialize_ros1
+    raws = []
+    for i in range(n):
+        stamp = types["builtin_interfaces/msg/Time"](sec=50 + i, nanosec=7)
+        header = (types["std_msgs/msg/Header"](seq=i, stamp=stamp, frame_id=frame) if encoding == "ros1"
+                  else types["std_msgs/msg/Header"](stamp=stamp, frame_id=frame))
+        j = len(names)
+        msg = types[JOINT_STATE](header=header, name=names, position=np.arange(j, dtype=float) + i,
+                                 velocity=-np.arange(j, dtype=float) if with_velocity else np.zeros(0),
+                                 effort=np.zeros(0))
+        raws.append(bytes(serialize(msg, JOINT_STATE)))
+    fast = decode_joint_states_fixed(raws, encoding)  # type: ignore[arg-type]
+    assert fast is not None
+    got = _joint_states_from_arrays(fast)
+    want = decode_objects(JOINT_STATE, deserialize_all(raws, JOINT_STATE, encoding))  # type: ignore[arg-type]
+    assert got.columns == want.columns and got.units == want.units and got.frame_id == want.frame_id
+    np.testing.assert_array_equal(got.values, want.values)
+    np.testing.assert_array_equal(got.stamp_ns, want.stamp_ns)
