@@ -41,3 +41,10 @@ def test_assembly_reaches_phase_d_with_the_peg_in_the_hole() -> None:
     rel = np.abs(est[late] / truth[late] - 1.0)
     assert np.all(np.median(rel, axis=0) < 0.15), np.median(rel, axis=0)
     assert np.ptp(truth[late], axis=0).min() > 50  # the truth really varied on every axis
+    # and the substrate is held at the desired deformation: |f| / K_e (eq. (6) at rest) per axis
+    k_true = run.require(Role.TRUTH_STIFFNESS)
+    last_s = run.wrench.t_ns > run.wrench.t_ns[-1] - 1_000_000_000
+    k_at = k_true.values[np.searchsorted(k_true.t_ns, run.wrench.t_ns[last_s]).clip(0, len(k_true) - 1)]
+    deformation = np.abs(run.wrench.force_n[last_s]) / k_at
+    desired = np.array([float(v) for v in run.metadata["deftrack.hold_deformation_m"].split(",")])
+    np.testing.assert_allclose(deformation.mean(axis=0), desired, rtol=0.2)

@@ -543,6 +543,7 @@ def _metadata(params: SimParams, cfg: SimConfig, tracker: Tracker, k_text: str, 
         meta["deftrack.truth.rest_position_z_m"] = f"{scenario.surface_z_m:.9g}"
     if hasattr(scenario, "hole"):
         meta["deftrack.truth.hole_center_m"] = ",".join(f"{v:.9g}" for v in scenario.hole)
+        meta["deftrack.hold_deformation_m"] = join(cfg.hold_deformation_m)
     return meta
 
 
