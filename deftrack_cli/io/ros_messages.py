@@ -781,6 +781,27 @@ def output_metadata(run: Run) -> dict[str, str]:
     return meta
 
 
+CUSTOM_DATA_ESCAPE = "deftrack.json:"
+
+
+def escape_custom_data(value: str) -> str:
+    """ROS 2 bag custom_data lives in YAML, which folds some characters (\\x85, \\u2028, control
+    characters); such values are stored as ``deftrack.json:"<JSON string>"`` instead."""
+    if value.startswith(CUSTOM_DATA_ESCAPE) or any(not c.isprintable() and c != "\n" for c in value):
+        return CUSTOM_DATA_ESCAPE + json.dumps(value)
+    return value
+
+
+def unescape_custom_data(value: str) -> str:
+    if value.startswith(CUSTOM_DATA_ESCAPE):
+        try:
+            decoded = json.loads(value[len(CUSTOM_DATA_ESCAPE):])
+        except json.JSONDecodeError:
+            return value
+        return str(decoded)
+    return value
+
+
 def encode_run(run: Run, encoding: ros_codec.Encoding) -> list[OutTopic]:
     """Serialise every writable stream of ``run``; header stamps and log times are ``t_ns``."""
     out = []

@@ -13,7 +13,7 @@ from typing import Any
 from deftrack_cli.errors import LogError
 from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.io.ros_collect import brief, decoding, library_errors, time_ordered
-from deftrack_cli.io.ros_messages import TopicData, build_run, normalise_type
+from deftrack_cli.io.ros_messages import TopicData, build_run, normalise_type, unescape_custom_data
 from deftrack_cli.model import Run
 
 
@@ -75,7 +75,7 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Run:
         reader.close()
     with decoding(path):
         return build_run(str(path), "ros2bag", time_ordered(list(by_topic.values())), options,
-                         {str(k): str(v) for k, v in metadata.items()}, notes)
+                         {str(k): unescape_custom_data(str(v)) for k, v in metadata.items()}, notes)
 
 
 def _mcap_storage(path: Path) -> tuple[list[Path], dict[str, str]] | None:
@@ -88,7 +88,7 @@ def _mcap_storage(path: Path) -> tuple[list[Path], dict[str, str]] | None:
                 "", "none"):
             return None
         files = [path / Path(str(name)).name for name in info["relative_file_paths"]]
-        custom = {str(k): str(v) for k, v in (info.get("custom_data") or {}).items()}
+        custom = {str(k): unescape_custom_data(str(v)) for k, v in (info.get("custom_data") or {}).items()}
     except Exception:
         return None
     if not files or not all(f.is_file() for f in files):

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from deftrack_cli.io import ros_codec
 from deftrack_cli.io.ros_collect import writing_errors
-from deftrack_cli.io.ros_messages import encode_run, merged_order, output_metadata
+from deftrack_cli.io.ros_messages import encode_run, escape_custom_data, merged_order, output_metadata
 from deftrack_cli.model import Run
 
 
@@ -19,7 +19,7 @@ def write_rosbag2(run: Run, path: Path) -> None:
     with writing_errors(path, "the ROS 2 bag writer failed"):
         writer = Writer(Path(path), version=9, storage_plugin=StoragePlugin.MCAP)
         for key, value in output_metadata(run).items():
-            writer.set_custom_data(key, value)
+            writer.set_custom_data(key, escape_custom_data(value))
         writer.open()
         try:
             conns = [writer.add_connection(t.topic, t.msg_type, typestore=store) for t in topics]
