@@ -52,7 +52,7 @@ def main() -> None:
     print(f"log: {args.minutes:g} min, {messages:,} messages, {args.format} "
           f"(generated in {gen_s:.1f} s, written in {write_s:.1f} s)")
     print(f"deftrack estimate: {est_s:.2f} s wall clock (target < 15 s)")
-    print("\n".join(done.stdout.splitlines()[:8]))
+    print("\n".join(done.stdout.splitlines()[:9]))
 
 
 if __name__ == "__main__":

@@ -64,14 +64,21 @@ def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_
 
 
 def write_table(result: EstimateResult, path: Path, *, force: bool = False) -> None:
-    """The per-pose-sample table as CSV or Parquet, atomically."""
+    """The per-pose-sample table as CSV or Parquet, atomically (Arrow writers: fast, exact floats)."""
+    import pyarrow as pa
+
     from deftrack_cli.io.atomic import atomic_output
 
+    table = pa.Table.from_pandas(result.table, preserve_index=False)
     with atomic_output(path, force=force) as tmp:
         if path.suffix.lower() == ".parquet":
-            result.table.to_parquet(tmp, index=False)
+            import pyarrow.parquet as pq
+
+            pq.write_table(table, tmp)
         else:
-            result.table.to_csv(tmp, index=False, float_format="%.10g")
+            import pyarrow.csv as pacsv
+
+            pacsv.write_csv(table, tmp)
 
 
 def _clean(value: Any) -> Any:

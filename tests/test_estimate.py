@@ -131,3 +131,23 @@ def test_config_command(tmp_path: Path) -> None:
     assert "force_variance_n2 = 0.5" in result.output and "[contact]" in result.output
     paper = runner.invoke(app, ["config", "--preset", "paper"])
     assert "process_psd = [100.0, 1000000.0, 100000.0, 100.0]" in paper.output
+
+
+def test_nan_samples_are_ignored_with_a_warning() -> None:
+    from dataclasses import replace
+
+    from deftrack_cli.model import Role
+
+    run = generate(SyntheticSpec(duration_s=3.0, seed=2))
+    streams = []
+    for s in run.streams:
+        if s.role in (Role.POSE, Role.WRENCH):
+            values = s.values.copy()
+            values[100:110] = np.nan
+            values[1200, 0] = np.inf
+            s = replace(s, values=values)
+        streams.append(s)
+    result = estimate_run(run.with_streams(streams), load_config())
+    assert any("NaN/inf" in w for w in result.warnings)
+    k = result.table["stiffness_z_n_per_m"].to_numpy()
+    assert np.isfinite(k[-500:]).all()
