@@ -548,6 +548,8 @@ def build_run(source: str, fmt: str, topics: Sequence[TopicData], options: ReadO
     if tf_wanted:
         tf_stream, tool_frame, tf_base, tf_notes = _tf_pose(source, tf_topics, clock, options, pose_override)
         all_notes.extend(tf_notes)
+    elif options.tool_frame and not tf_topics:
+        all_notes.append(f"--tool-frame {options.tool_frame} ignored: the log has no TF (tf2_msgs/TFMessage) topic")
 
     built: list[tuple[tuple[int, int, int, str], Stream]] = []
     for t in topics:

@@ -257,6 +257,8 @@ def test_roles_by_type_and_name_and_overrides(tmp_path: Path, fmt: str) -> None:
     assert run.pose.topic == "/camera/pose"
     assert run.require(Role.CMD_POSE).topic == "/arm/pose"
     assert {s.topic: s.role for s in run.streams}["/arm/desired_pose"] is Role.OTHER
+    run = read_run(path, ReadOptions(tool_frame="tool0"))
+    assert "--tool-frame tool0 ignored: the log has no TF (tf2_msgs/TFMessage) topic" in run.notes
 
 
 def test_override_naming_a_missing_or_wrong_topic(tmp_path: Path) -> None:
