@@ -73,13 +73,20 @@ def phi_integrals(a0: float, dt: float) -> tuple[float, float, float]:  # pragma
 @njit(cache=True)
 def predict(state: Any, cov: Any, dt: float, params: Any) -> None:  # pragma: no cover - compiled
     """In place: state by the exact solution of (8), covariance by (13) without measurement term."""
+    _predict(state, cov, dt, params, np.empty((8, N)))
+
+
+@njit(cache=True)
+def _predict(state: Any, cov: Any, dt: float, params: Any, work: Any) -> None:  # pragma: no cover - compiled
+    """:func:`predict` with caller-provided scratch ``work`` (8, N), so the offline loop does not allocate."""
     if dt <= 0.0:
         return
     dx = state[0]
     k = state[1]
     d = state[2]
     f = state[3]
-    a = np.zeros(N)
+    a = work[0]
+    a[4] = 0.0
     a[0] = -k / d
     a[1] = -dx / d
     a[2] = (k * dx - f) / (d * d)
@@ -87,15 +94,16 @@ def predict(state: Any, cov: Any, dt: float, params: Any) -> None:  # pragma: no
     phi, i1, i2 = phi_integrals(a[0], dt)
     rate = (f - k * dx) / d
     state[0] = dx + rate * phi
-    q = np.empty(N)
+    q = work[1]
     q[0] = params[2] / (d * d)
     q[1] = params[3] * (k * k if params[14] > 0.5 else 1.0)
     q[2] = params[4]
     q[3] = params[5]
     q[4] = params[13]
     # Φ P Φᵀ with Φ = I + e0 aᵀ φ
-    v = np.zeros(N)
+    v = work[2]
     for i in range(N):
+        v[i] = 0.0
         for j in range(N):
             v[i] += cov[i, j] * a[j]
     av = 0.0
@@ -124,31 +132,42 @@ def predict(state: Any, cov: Any, dt: float, params: Any) -> None:  # pragma: no
 @njit(cache=True)
 def update(state: Any, cov: Any, z: float, index: int, variance: float) -> float:  # pragma: no cover
     """In place scalar Joseph-form update; ``index`` 0: position (y = Δx_e + b), 3: force. Returns the NIS."""
-    h = np.zeros(N)
+    return _update(state, cov, z, index, variance, np.empty((8, N)), np.empty((N, N)))
+
+
+@njit(cache=True)
+def _update(state: Any, cov: Any, z: float, index: int, variance: float, work: Any,
+            m: Any) -> float:  # pragma: no cover - compiled
+    """:func:`update` with caller-provided scratch ``work`` (8, N) and ``m`` (N, N)."""
+    h = work[3]
+    for i in range(N):
+        h[i] = 0.0
     h[index] = 1.0
     if index == 0:
         h[4] = 1.0
     innovation = z - state[index]
     if index == 0:
         innovation -= state[4]
-    ph = np.zeros(N)  # P h
+    ph = work[4]  # P h
     for i in range(N):
+        ph[i] = 0.0
         for j in range(N):
             ph[i] += cov[i, j] * h[j]
     s = variance
     for i in range(N):
         s += h[i] * ph[i]
-    g = np.empty(N)
+    g = work[5]
     for i in range(N):
         g[i] = ph[i] / s
     for i in range(N):
         state[i] += g[i] * innovation
-    m = np.empty((N, N))  # (I - g hᵀ) P
+    # m = (I - g hᵀ) P
     for i in range(N):
         for j in range(N):
             m[i, j] = cov[i, j] - g[i] * ph[j]
-    mh = np.zeros(N)
+    mh = work[6]
     for i in range(N):
+        mh[i] = 0.0
         for j in range(N):
             mh[i] += m[i, j] * h[j]
     for i in range(N):
@@ -230,6 +249,8 @@ def run_axis(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, n_pose: i
     restarts = np.zeros(m_events, dtype=np.int8)
     state = np.zeros(N)
     cov = np.zeros((N, N))
+    work = np.empty((8, N))
+    mwork = np.empty((N, N))
     running = False
     have_x = False
     have_f = False
@@ -254,12 +275,12 @@ def run_axis(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, n_pose: i
                 t_prev = t_ns[i]
                 restarts[i] = RESTART_CONTACT
         else:
-            predict(state, cov, (t_ns[i] - t_prev) * 1e-9, params)
+            _predict(state, cov, (t_ns[i] - t_prev) * 1e-9, params, work)
             t_prev = t_ns[i]
             if is_pose:
-                nis[i] = update(state, cov, z[i], 0, params[0])
+                nis[i] = _update(state, cov, z[i], 0, params[0], work, mwork)
             else:
-                nis[i] = update(state, cov, z[i], 3, params[1])
+                nis[i] = _update(state, cov, z[i], 3, params[1], work, mwork)
             project(state, params)
             if not healthy(state, cov):
                 initialise(state, cov, last_x, last_f, params)
