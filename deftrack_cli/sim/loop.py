@@ -186,6 +186,18 @@ class Tracker:
         self._bias = np.zeros(3)
         self.notes: list[str] = []
         self.hold_mask = np.ones(3)
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Load the observer's compiled kernel now: a real-time loop must not stall at first contact."""
+        from deftrack_cli.contact import ContactGeometry
+        from deftrack_cli.observer import OnlineObserver
+
+        dummy = ContactGeometry(np.zeros(3), np.array([0.0, 0.0, -1.0]), (2,))
+        observer = OnlineObserver(self.observer_config, dummy, 0)
+        for k in range(3):
+            observer.update_position(k * 1_000_000, np.array([0.0, 0.0, -1e-3]))
+            observer.update_force(k * 1_000_000, np.array([0.0, 0.0, 1.0]))
 
     # -- per step ----------------------------------------------------------------------------
     def feed(self, i: int) -> None:
