@@ -103,9 +103,14 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
                         f"{(pose_t[-1] - end) * 1e-9:.3f} s before the pose; estimates after it are NaN "
                         "(partial result)")
         windows = [(s, end if e is None else min(e, end)) for s, e in windows if s < end]
-    for prev, nxt in itertools.pairwise(contacts):
-        warnings.append(f"contact lost at {((prev.end_ns or 0) - origin) * 1e-9:.3f} s and regained at "
-                        f"{(nxt.start_ns - origin) * 1e-9:.3f} s: the observer restarted")
+    regained = [f"{((prev.end_ns or 0) - origin) * 1e-9:.3f} s -> {(nxt.start_ns - origin) * 1e-9:.3f} s"
+                for prev, nxt in itertools.pairwise(contacts)]
+    if len(regained) == 1:
+        warnings.append(f"contact lost and regained ({regained[0]}): the observer restarted")
+    elif regained:
+        shown = ", ".join(regained[:5]) + (f" and {len(regained) - 5} more" if len(regained) > 5 else "")
+        warnings.append(f"contact lost and regained {len(regained)} times ({shown}): the observer restarted "
+                        "each time")
     tell("observer")
     obs_cfg = ObserverConfig.from_config(section(config, "observer"))
     result = run_observer(pose_t, position, wrench_t, force, geometry, obs_cfg, windows=windows, backend=backend)

@@ -149,8 +149,10 @@ def noise_floor(t_ns: IntArray, force_n: FloatArray, config: ContactConfig) -> N
     force_n : (N, 3) N
 
     The noise floor is the RMS magnitude of the noise vector, from per-component median absolute
-    deviations (robust to a contact starting inside the window).  When the force magnitude in the
-    window is already far above that floor the log is taken to start in contact: no bias removed.
+    deviations of sample-to-sample differences (÷√2): robust to a contact starting inside the window
+    and to slow force changes (a log that starts in contact, a palpation sinusoid).  When the force
+    magnitude in the window is above the resulting threshold the log is taken to start in contact:
+    no bias is removed.
     """
     force_n = np.asarray(force_n, dtype=np.float64)
     if len(t_ns) == 0:
@@ -158,7 +160,11 @@ def noise_floor(t_ns: IntArray, force_n: FloatArray, config: ContactConfig) -> N
     first = t_ns <= t_ns[0] + int(config.noise_window_s * 1e9)
     window = force_n[first]
     median = np.median(window, axis=0)
-    sigma = _MAD_TO_SIGMA * np.median(np.abs(window - median), axis=0)
+    if len(window) >= 3:
+        steps = np.diff(window, axis=0)
+        sigma = _MAD_TO_SIGMA * np.median(np.abs(steps - np.median(steps, axis=0)), axis=0) / np.sqrt(2.0)
+    else:
+        sigma = np.zeros(3)
     floor = float(np.sqrt(np.sum(sigma**2)))
     magnitude = float(np.linalg.norm(median))
     starts_in_contact = magnitude > max(config.min_threshold_n, config.threshold_factor * floor) and (
@@ -397,6 +403,7 @@ def _fit_rest(pose_t_ns: IntArray, x_m: FloatArray, ft_ns: IntArray, f_axis_n: F
     """
     if len(ft_ns) < 20:
         return None
+    window_s = max(window_s, 4e-9 * float(np.median(np.diff(ft_ns))))  # at least ~4 force samples a window
     _, f_mean, x_mean, vel = _window_means(pose_t_ns, x_m, ft_ns, sign * force_sign * f_axis_n, window_s)
     if len(f_mean) < 6:
         return None
@@ -448,8 +455,12 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
         sel = (wrench_t_ns >= stiffness_t_ns[valid][0]) & (wrench_t_ns <= stiffness_t_ns[valid][-1])
         if sel.sum() < 50:
             continue
+        win_s = max(window_s, 4e-9 * float(np.median(np.diff(wrench_t_ns[sel]))))
         centre, f_mean, x_mean, vel = _window_means(pose_t_ns, position_m[:, a], wrench_t_ns[sel],
-                                                    env_force[sel, a], window_s)
+                                                    env_force[sel, a], win_s)
+        if len(centre) < 12:
+            notes.append(f"axis {AXIS_NAMES[a]}: too little contact data to refine the rest position further")
+            continue
         k_at = np.interp(centre, stiffness_t_ns[valid].astype(np.float64), k_hat[valid])
         chunk = ((centre - centre[0]) * 1e-9 // chunk_s).astype(np.int64)
         n_chunks = int(chunk.max()) + 1

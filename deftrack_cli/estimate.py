@@ -106,9 +106,12 @@ def _num(value: Any, fmt: str) -> str:
 def format_summary(summary: Mapping[str, Any]) -> str:
     """Short human-readable summary table."""
     lines = [f"log: {summary['source']} ({summary['format']})"]
-    for c in summary["contacts"]:
+    contacts = summary["contacts"]
+    for c in contacts[:5]:
         end = "end of log" if c["end_s"] is None else f"{c['end_s']:.3f} s"
         lines.append(f"contact: {c['start_s']:.3f} s -> {end}")
+    if len(contacts) > 5:
+        lines.append(f"... and {len(contacts) - 5} more contacts (all in --summary)")
     surface = ", ".join(f"{v:.6f}" for v in summary["surface_position_m"])
     normal = ", ".join(f"{v:+.3f}" for v in summary["normal"])
     lines.append(f"surface position: ({surface}) m   normal: ({normal})   {summary['force_sign_convention']}")
