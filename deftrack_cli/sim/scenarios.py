@@ -46,7 +46,10 @@ class PressScenario:
 
     The environment is a Kelvin-Voigt half-space (eq. (6)) below ``surface_z_m`` (randomised by the
     seed, unknown to the controller); its force is applied by the simulator at the TCP, unilateral
-    (it pushes, never pulls).
+    (it pushes, never pulls).  Only the z column of the profiles acts (1-DoF experiment).
+
+    True phase: A until the tool really touches the surface, B while the law is still seeking the
+    desired deformation, D once the deformation has stayed within 10 % of it for 0.1 s.
     """
 
     normal_into_env = np.array([0.0, 0.0, -1.0])
