@@ -75,3 +75,19 @@ def test_wrench_rate_is_configurable_and_the_pose_stays_at_1khz() -> None:
     run = simulate(SimParams(duration_s=1.0, seed=1, config=fast_config(**{"sim.wrench_rate_hz": 500.0})))
     assert len(run.pose) == 1000 and len(run.wrench) == 500
     assert np.all(np.diff(run.wrench.t_ns) == 2_000_000)
+
+
+SAMPLES = Path(__file__).resolve().parents[1] / "sample_logs"
+
+
+@pytest.mark.parametrize("name,scenario,phases", [("press.mcap", "press", {"A", "B", "D"}),
+                                                  ("assembly.bag", "assembly", {"A", "B", "C", "D"}),
+                                                  ("press.csv", "press", {"A", "B", "D"})])
+def test_bundled_sample_logs_are_small_simulator_outputs(name: str, scenario: str, phases: set[str]) -> None:
+    path = SAMPLES / name
+    assert path.stat().st_size < 2_000_000
+    run = read_run(path)
+    assert run.metadata["deftrack.scenario"] == scenario
+    phase = run.require(Role.TRUTH_PHASE)
+    assert {phase.label_at(i) for i in range(len(phase))} == phases
+    assert run.get(Role.TRUTH_STIFFNESS) is not None and run.get(Role.TRUTH_DAMPING) is not None
