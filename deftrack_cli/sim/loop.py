@@ -417,8 +417,7 @@ def simulate(params: SimParams) -> Run:
                            np.array(cfg.rot_stiffness_nm_per_rad), np.array(cfg.rot_damping_nms_per_rad),
                            cfg.nullspace_damping_nms_per_rad)
     scenario_setup = _setup_assembly if params.scenario == "assembly" else _setup_press
-    world, scenario, tracker, rec = scenario_setup(config, cfg, rng, gains, stiffness, damping, desired, n_steps,
-                                                   params.gui)
+    world, scenario, tracker, rec = scenario_setup(config, cfg, rng, gains, desired, n_steps, params.gui)
     # Sensor noise drawn up front so the loop only indexes (and the same seed gives the same data).
     force_noise = (rng.normal(0.0, cfg.force_noise_n, (n_steps, 3)) + np.array(cfg.force_bias_n)).tolist()
     torque_noise = rng.normal(0.0, cfg.torque_noise_nm, (n_steps, 3)).tolist()
@@ -488,7 +487,7 @@ def simulate(params: SimParams) -> Run:
 
 
 def _setup_press(config: Mapping[str, Any], cfg: SimConfig, rng: np.random.Generator, gains: Any,
-                 stiffness: Any, damping: Any, desired: float, n_steps: int, gui: bool) -> tuple[Any, Any, Any, Any]:
+                 desired: float, n_steps: int, gui: bool) -> tuple[Any, Any, Any, Any]:
     from deftrack_cli.sim.robot import SimWorld
     from deftrack_cli.sim.scenarios import PressScenario
 
@@ -496,12 +495,12 @@ def _setup_press(config: Mapping[str, Any], cfg: SimConfig, rng: np.random.Gener
     rec = Recorder(n_steps, len(world.joints), cfg.dt_s)
     tracker = Tracker(config, cfg, rec, PressScenario.normal_into_env, desired)
     s = world.state
-    scenario = PressScenario(cfg, rng, s.position_m, s.quaternion_xyzw, stiffness, damping, tracker)
+    scenario = PressScenario(cfg, rng, s.position_m, s.quaternion_xyzw, tracker)
     return world, scenario, tracker, rec
 
 
 def _setup_assembly(config: Mapping[str, Any], cfg: SimConfig, rng: np.random.Generator, gains: Any,
-                    stiffness: Any, damping: Any, desired: float, n_steps: int,
+                    desired: float, n_steps: int,
                     gui: bool) -> tuple[Any, Any, Any, Any]:
     from deftrack_cli.sim.robot import PegSpec, SimWorld, SubstrateSpec
     from deftrack_cli.sim.scenarios import AssemblyScenario
@@ -525,7 +524,7 @@ def _setup_assembly(config: Mapping[str, Any], cfg: SimConfig, rng: np.random.Ge
     rec = Recorder(n_steps, len(world.joints), cfg.dt_s)
     tracker = Tracker(config, cfg, rec, np.array([0.0, 0.0, -1.0]), desired)
     s = world.state
-    scenario = AssemblyScenario(cfg, rng, s.position_m, s.quaternion_xyzw, upright, hole, tracker)
+    scenario = AssemblyScenario(cfg, s.position_m, s.quaternion_xyzw, upright, hole, tracker)
     return world, scenario, tracker, rec
 
 

@@ -18,7 +18,6 @@ import numpy as np
 
 if TYPE_CHECKING:
     from deftrack_cli.sim.loop import SimConfig, Tracker
-    from deftrack_cli.sim.profiles import Profile
     from deftrack_cli.sim.robot import RobotState
 
 PHASE_A, PHASE_B, PHASE_C, PHASE_D = 0, 1, 2, 3
@@ -55,16 +54,13 @@ class PressScenario:
     normal_into_env = np.array([0.0, 0.0, -1.0])
 
     def __init__(self, cfg: SimConfig, rng: np.random.Generator, start_position_m: tuple[float, float, float],
-                 start_quaternion_xyzw: tuple[float, float, float, float], stiffness: Profile,
-                 damping: Profile, tracker: Tracker) -> None:
+                 start_quaternion_xyzw: tuple[float, float, float, float], tracker: Tracker) -> None:
         self.cfg = cfg
         self.tracker = tracker
         jitter = cfg.rest_position_jitter_m
         self.surface_z_m = start_position_m[2] - cfg.approach_clearance_m + float(rng.uniform(-jitter, jitter))
         self.x0 = list(start_position_m)
         self.q0 = start_quaternion_xyzw
-        self.k_z = stiffness  # only the z column acts in this 1-DoF experiment
-        self.d_z = damping
         self.phase = PHASE_A
         self._settled_since_s: float | None = None
 
@@ -112,7 +108,7 @@ class AssemblyScenario:
     tracked on x, y and z while its stiffness varies (each axis its own profile).
     """
 
-    def __init__(self, cfg: SimConfig, rng: np.random.Generator, start_position_m: tuple[float, float, float],
+    def __init__(self, cfg: SimConfig, start_position_m: tuple[float, float, float],
                  tilted_quaternion_xyzw: tuple[float, float, float, float],
                  upright_quaternion_xyzw: tuple[float, float, float, float],
                  hole_center_m: tuple[float, float, float], tracker: Tracker) -> None:
