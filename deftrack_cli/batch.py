@@ -464,10 +464,13 @@ def rows_to_frame(rows: Sequence[Mapping[str, Any]]) -> pd.DataFrame:
     for row in rows:
         order.update(dict.fromkeys(row))
     table = pd.DataFrame.from_records(list(rows), columns=list(order))
-    for name in table.columns:  # integers stay integers next to the missing cells of failed runs
+    for name in table.columns:
         values = [row[name] for row in rows if row.get(name) is not None]
-        if values and table[name].dtype != object and all(type(v) is int for v in values):
+        kinds = {type(v) for v in values}
+        if kinds == {int} and table[name].dtype != object:  # integers stay integers next to failed runs' gaps
             table[name] = table[name].astype("Int64")
+        elif len(kinds - {int, float}) and len(kinds) > 1:  # mixed kinds: Parquet needs one type per column
+            table[name] = [None if v is None else str(v) for v in (row.get(name) for row in rows)]
     return table
 
 
@@ -510,6 +513,9 @@ def run_batch(paths: Sequence[str | Path], out: str | Path | None = None, *, set
         be readable at the same paths on its workers
     scheduler_timeout_s : how long to wait for the scheduler and for its first worker [s]
     progress : progress bar on stderr (default: when stderr is a terminal)
+
+    Local worker processes start from a fork server, which imports the calling script's main module:
+    a script calling this with ``jobs > 1`` needs the usual ``if __name__ == "__main__":`` guard.
 
     Raises
     ------
@@ -583,6 +589,10 @@ def _final_stiffness(row: Mapping[str, Any]) -> str:
     return " ".join(parts) or "-"
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+
+
 def format_report(result: BatchResult) -> str:
     """Aligned table (log, parameters, status, final stiffness or the error), then totals."""
     table = result.table
@@ -603,7 +613,7 @@ def format_report(result: BatchResult) -> str:
         text.append(f"... {len(records) - SHOWN_ROWS} more rows" + (f" in {result.out}" if result.out else ""))
     text.append("")
     combos = f" × {result.n_combinations} parameter combinations" if result.n_combinations > 1 else ""
-    text.append(f"{len(records)} runs ({result.n_logs} logs{combos}): {result.n_ok} ok, {result.n_failed} failed, "
-                f"{result.wall_s:.1f} s on {result.engine}")
+    text.append(f"{_count(len(records), 'run')} ({_count(result.n_logs, 'log')}{combos}): {result.n_ok} ok, "
+                f"{result.n_failed} failed, {result.wall_s:.1f} s on {result.engine}")
     text.append(f"written: {result.out}" if result.out is not None else "not written (no --out)")
     return "\n".join(text)

@@ -296,6 +296,15 @@ def test_cli_batch_writes_table_and_summary(folder: Path, tmp_path: Path) -> Non
     assert runner.invoke(app, [*args, "--force"]).exit_code == 0
 
 
+def test_cli_output_inside_the_searched_folder_is_not_a_log(tmp_path: Path) -> None:
+    (tmp_path / "broken.mcap").write_bytes(b"\x89MCAP0\r\n")
+    args = ["batch", str(tmp_path), "--out", str(tmp_path / "results.csv"), "--jobs", "1"]
+    assert runner.invoke(app, args).exit_code == 0
+    again = runner.invoke(app, [*args, "--force"])
+    assert again.exit_code == 0 and "1 run (1 log): 0 ok, 1 failed" in again.stdout
+    assert list(pd.read_csv(tmp_path / "results.csv")["path"]) == [str(tmp_path / "broken.mcap")]
+
+
 @pytest.mark.parametrize(("extra", "message"), [
     (["--set", "observer.nosuch=1,2"], "error: unknown configuration key observer.nosuch"),
     (["--set", "observer.process_psd=[1,2"], "error: --set value '[1,2': unbalanced brackets or quotes"),
