@@ -259,7 +259,7 @@ def segment_columns(result: Any) -> dict[str, Any]:
         mine = [r for r in rows if r["phase"] == label]
         out[f"segment.{label}.duration_s"] = float(sum(r["duration_s"] for r in mine))
         out[f"segment.{label}.start_s"] = float(mine[0]["start_s"]) if mine else None
-    out["segment.intervals"] = json.dumps([[r["phase"], r["start_s"], r["end_s"]] for r in rows])
+    out["segment.intervals"] = _cell([[r["phase"], r["start_s"], r["end_s"]] for r in rows])
     out["segment.notes"] = json.dumps(list(result.notes))
     if result.truth_agreement is not None:
         out.update(flatten(result.truth_agreement, "segment.truth_agreement"))
