@@ -52,6 +52,8 @@ class ContactConfig:
         ``"auto"`` (axes where |normal| >= axis_fraction) or letters such as ``"z"``, ``"xyz"``.
     axis_fraction : float
         Minimum |normal component| of an automatically estimated axis.
+    static_contact_n : float
+        A constant force at the start of the log larger than this [N] is a contact, not a bias.
     refine_passes : int
         Passes of the whole-contact rest-position refinement in ``estimate`` (0 = onset fit only).
     """
@@ -67,6 +69,7 @@ class ContactConfig:
     approach_window_s: float = 0.2
     axes: str = "auto"
     axis_fraction: float = 0.5
+    static_contact_n: float = 2.0
     refine_passes: int = 1
 
     @classmethod
@@ -163,12 +166,21 @@ def noise_floor(t_ns: IntArray, force_n: FloatArray, config: ContactConfig) -> N
     if len(window) >= 3:
         steps = np.diff(window, axis=0)
         sigma = _MAD_TO_SIGMA * np.median(np.abs(steps - np.median(steps, axis=0)), axis=0) / np.sqrt(2.0)
+        # a quantised sensor repeats its value most of the time (MAD of the steps 0): use the RMS step
+        quantised = sigma <= 0
+        sigma[quantised] = np.sqrt(np.mean(steps[:, quantised] ** 2, axis=0) / 2.0)
+        spread = float(np.sqrt(np.sum((_MAD_TO_SIGMA * np.median(np.abs(window - median), axis=0)) ** 2)))
     else:
         sigma = np.zeros(3)
+        spread = 0.0
     floor = float(np.sqrt(np.sum(sigma**2)))
     magnitude = float(np.linalg.norm(median))
-    starts_in_contact = magnitude > max(config.min_threshold_n, config.threshold_factor * floor) and (
-        config.threshold_n == 0 or magnitude > config.threshold_n)
+    on = config.threshold_n or max(config.min_threshold_n, config.threshold_factor * floor)
+    # A constant offset in free space is sensor bias (or the weight of the tool); the log starts in
+    # contact only when that force also varies well beyond the noise (a palpation, a hand pressing)
+    # or is too large to be a bias.
+    starts_in_contact = magnitude > on and (spread > config.threshold_factor * max(floor, 1e-3)
+                                            or magnitude > config.static_contact_n)
     bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
     if not (starts_in_contact or not config.subtract_bias):
         bias = (float(median[0]), float(median[1]), float(median[2]))

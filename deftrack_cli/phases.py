@@ -15,8 +15,8 @@ all four phases are normal: the result says what was found and why.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -63,21 +63,28 @@ class PhaseConfig:
         fraction of its peak within this window [s]; it ends the insertion (C) like settled rotations.
     snap_min_force_factor : float
         The peak before a snap must exceed this multiple of the contact threshold.
+    insertion_speed_fraction : float
+        Phase C ends when the tool speed also stays below this fraction of its peak during the insertion.
+    retract_distance_m : float
+        During an insertion, a loss of contact while the tool moves less than this [m] is not a new
+        approach (the part is in its seat, the force just fell below the release threshold).
     """
 
     smoothing_s: float = 0.05
     settle_window_s: float = 0.3
     rotation_threshold_rad_s: float = 0.0
     rotation_factor: float = 8.0
-    rotation_floor_rad_s: float = 0.02
-    min_rotation_rad: float = 0.02
+    rotation_floor_rad_s: float = 0.05
+    min_rotation_rad: float = 0.05
     translation_threshold_m_s: float = 0.0
     translation_factor: float = 8.0
     translation_floor_m_s: float = 5e-4
     min_phase_s: float = 0.05
-    snap_drop_fraction: float = 0.35
+    snap_drop_fraction: float = 0.5
     snap_window_s: float = 0.1
     snap_min_force_factor: float = 5.0
+    retract_distance_m: float = 0.005
+    insertion_speed_fraction: float = 0.25
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any]) -> PhaseConfig:
@@ -255,24 +262,21 @@ def segment_phases(
     def at(ns: int) -> str:
         return f"{(ns - origin) * 1e-9:.3f} s"
 
-    in_contact = np.zeros(len(t), dtype=bool)
-    for c in contacts:
-        stop = end_ns + 1 if c.end_ns is None else c.end_ns
-        in_contact |= (t >= c.start_ns) & (t < stop)
-
     position_m = np.asarray(position_m, dtype=np.float64)
-    speed = linear_speed_m_s(t, position_m, config.smoothing_s)
-    v_noise = noise_speed(t, np.diff(position_m, axis=0), config.smoothing_s)
+    # the speed windows span at least 4 samples, so that 20-70 Hz logs get meaningful speeds
+    smoothing_s = max(config.smoothing_s, 4e-9 * float(np.median(np.diff(t)))) if len(t) > 1 else config.smoothing_s
+    speed = linear_speed_m_s(t, position_m, smoothing_s)
+    v_noise = noise_speed(t, np.diff(position_m, axis=0), smoothing_s)
     v_thr = config.translation_threshold_m_s or max(config.translation_floor_m_s, config.translation_factor * v_noise)
 
     has_rotation = quat_xyzw is not None
     omega = np.zeros(len(t))
     w_noise = 0.0
     if quat_xyzw is not None:
-        omega = angular_speed_rad_s(t, quat_xyzw, config.smoothing_s)
-        w_noise = noise_speed(t, rotation_increments(quat_xyzw), config.smoothing_s)
+        omega = angular_speed_rad_s(t, quat_xyzw, smoothing_s)
+        w_noise = noise_speed(t, rotation_increments(quat_xyzw), smoothing_s)
         if cmd_t_ns is not None and cmd_quat_xyzw is not None and len(cmd_t_ns) > 1:
-            cmd_omega = angular_speed_rad_s(cmd_t_ns, cmd_quat_xyzw, config.smoothing_s)
+            cmd_omega = angular_speed_rad_s(cmd_t_ns, cmd_quat_xyzw, smoothing_s)
             omega = np.maximum(omega, np.interp(t.astype(np.float64), np.asarray(cmd_t_ns, np.float64), cmd_omega))
     else:
         notes.append("the log has no orientation, so phase C (insertion with rotations) cannot be detected; "
@@ -280,6 +284,12 @@ def segment_phases(
     w_thr = config.rotation_threshold_rad_s or max(config.rotation_floor_rad_s, config.rotation_factor * w_noise)
 
     window_ns = int(config.settle_window_s * 1e9)
+    if has_rotation:
+        contacts = _merge_engagements(contacts, t, position_m, omega, w_thr, window_ns, config, notes, at)
+    in_contact = np.zeros(len(t), dtype=bool)
+    for c in contacts:
+        stop = end_ns + 1 if c.end_ns is None else c.end_ns
+        in_contact |= (t >= c.start_ns) & (t < stop)
     intervals: list[PhaseInterval] = []
 
     def add(phase: str, start: int, stop: int, evidence: str) -> None:
@@ -306,26 +316,34 @@ def segment_phases(
         c_start = _first_rotation(t[i0:i1], omega[i0:i1], rot_active, window_ns, config.min_rotation_rad)
         c_start = None if c_start is None else i0 + c_start
         if c_start is not None:
-            settle = _first_steady(t, omega > w_thr, c_start, i1, window_ns)
             c_start_ns = int(t[c_start])
-            add("B", s_ns, c_start_ns, contact_evidence)
+            # the part is constrained once it stops turning and stops sliding in: the translational
+            # threshold is relative to the insertion's own speed, since holding (D) may still creep
+            turn_settled = _first_steady(t, omega > w_thr, c_start, i1, window_ns)
+            insertion_speed = float(speed[c_start:turn_settled if turn_settled is not None else i1].max())
+            v_insert = max(v_thr, config.insertion_speed_fraction * insertion_speed)
+            settle = _first_steady(t, (omega > w_thr) | (speed > v_insert), c_start, i1, window_ns)
             c_end_ns = int(t[settle]) if settle is not None else e_ns
-            d_evidence = (f"angular speed stayed below {w_thr:.3g} rad/s for {config.settle_window_s:g} s from "
-                          f"{at(c_end_ns)} (rotations reached a steady state)")
+            d_evidence = (f"angular speed stayed below {w_thr:.3g} rad/s and tool speed below "
+                          f"{v_insert * 1e3:.3g} mm/s for {config.settle_window_s:g} s from {at(c_end_ns)} "
+                          "(rotations and insertion reached a steady state)")
             snap = None
             if wrench_t_ns is not None and force_n is not None and contact is not None:
                 snap = find_snap(wrench_t_ns, force_n, contact, c_start_ns, c_end_ns, config)
             if snap is not None:
                 c_end_ns, d_evidence = snap[0], snap[1] + " (the part seated)"
-                settle = 0
+            if settle is None and snap is None:
+                # rotating until the contact ends without settling or seating: exploration, not insertion
+                notes.append(f"rotations were active from {at(c_start_ns)} until the contact ended at {at(e_ns)} "
+                             "without settling or a snap, so that stretch is taken as exploration (B), not insertion")
+                add("B", s_ns, e_ns, contact_evidence)
+                continue
+            add("B", s_ns, c_start_ns, contact_evidence)
             c_evidence = f"angular speed rose above {w_thr:.3g} rad/s at {at(c_start_ns)}"
             if c_start_ns <= s_ns:
                 c_evidence = contact_evidence + "; " + c_evidence
             add("C", c_start_ns, c_end_ns, c_evidence)
-            if settle is not None:
-                add("D", c_end_ns, e_ns, d_evidence)
-            else:
-                notes.append(f"rotations were still active when the contact from {at(s_ns)} ended; no phase D")
+            add("D", c_end_ns, e_ns, d_evidence)
             continue
         steady = _first_steady(t, speed > v_thr, i0, i1, window_ns)
         if steady is not None and int(t[steady]) > s_ns:
@@ -339,6 +357,36 @@ def segment_phases(
             add("B", s_ns, e_ns, contact_evidence)
     merged = _merge_short(intervals, int(config.min_phase_s * 1e9))
     return Segmentation(tuple(merged), tuple(notes), float(w_thr), float(v_thr))
+
+
+def _merge_engagements(contacts: Sequence[ContactInterval], t_ns: IntArray, position_m: FloatArray, omega: FloatArray,
+                       w_thr: float, window_ns: int, config: PhaseConfig, notes: list[str],
+                       at: Callable[[int], str]) -> list[ContactInterval]:
+    """Join a contact with the next one when the insertion had begun and the tool did not retract.
+
+    Once a part is going into its seat, the force can fall below the release threshold (the peg drops
+    into the hole, it is centred in its clearance) while the tool stays where it is: that is still the
+    same engagement, not a new approach.  Outside an insertion, losses of contact are kept (palpation).
+    """
+    out: list[ContactInterval] = []
+    for contact in contacts:
+        prev = out[-1] if out else None
+        if prev is not None and prev.end_ns is not None:
+            engaged = np.flatnonzero((t_ns >= prev.start_ns) & (t_ns < prev.end_ns))
+            gap = np.flatnonzero((t_ns >= prev.end_ns) & (t_ns < contact.start_ns))
+            inserting = len(engaged) > 1 and _first_rotation(
+                t_ns[engaged], omega[engaged], omega[engaged] > w_thr, window_ns, config.min_rotation_rad) is not None
+            if inserting and len(gap):
+                moved_m = float(np.linalg.norm(position_m[gap] - position_m[gap[0]], axis=1).max())
+                if moved_m < config.retract_distance_m:
+                    text = (f"the force fell below the release threshold from {at(prev.end_ns)} to "
+                            f"{at(contact.start_ns)} during the insertion while the tool stayed within "
+                            f"{moved_m * 1e3:.1f} mm, so the contact is taken as one engagement")
+                    notes.append(text)
+                    out[-1] = replace(prev, end_ns=contact.end_ns, evidence=prev.evidence)
+                    continue
+        out.append(contact)
+    return out
 
 
 def _first_rotation(t_ns: IntArray, omega: FloatArray, active: BoolArray, gap_ns: int,
@@ -368,7 +416,8 @@ def _first_rotation(t_ns: IntArray, omega: FloatArray, active: BoolArray, gap_ns
 def find_snap(wrench_t_ns: IntArray, force_n: FloatArray, contact: ContactInterval, start_ns: int, stop_ns: int,
               config: PhaseConfig) -> tuple[int, str] | None:
     """First snap in ``[start_ns, stop_ns)``: the contact force falls by ``snap_drop_fraction`` of
-    its recent peak within ``snap_window_s``.  Returns (time of the peak [ns], evidence) or None.
+    its recent peak within ``snap_window_s``, at least 3× faster than it rose from half the peak.
+    Returns (time of the peak [ns], evidence) or None.
     """
     from scipy.ndimage import maximum_filter1d
 
@@ -381,21 +430,32 @@ def find_snap(wrench_t_ns: IntArray, force_n: FloatArray, contact: ContactInterv
     dt_s = float(np.median(np.diff(t))) * 1e-9
     width = max(round(config.snap_window_s / max(dt_s, 1e-9)), 2)
     # maximum over the previous `width` samples (the filter window ends at each sample)
-    recent_max = maximum_filter1d(magnitude, size=width, origin=(width - 1) // 2)
+    recent_max = maximum_filter1d(magnitude, size=width, origin=(width - 1) // 2, mode="nearest")
     drop = recent_max - magnitude
     floor = config.snap_min_force_factor * contact.threshold_n
     hits = np.flatnonzero((recent_max >= floor) & (drop >= config.snap_drop_fraction * recent_max))
-    if not len(hits):
-        return None
-    k = int(hits[0])
-    lo = max(0, k - width + 1)
-    peak = lo + int(np.argmax(magnitude[lo:k + 1]))
-    peak_ns = int(t[peak])
-    after = magnitude[k:min(len(t), k + width)]
-    low = float(after.min())
-    fell_ns = int(t[k + int(np.argmin(after))]) - peak_ns
-    return peak_ns, (f"the contact force fell from {magnitude[peak]:.3g} N to {low:.3g} N within "
-                     f"{fell_ns * 1e-6:.0f} ms (snap)")
+    checked_peak = -1
+    for k in hits[:10_000]:
+        lo = max(0, int(k) - width + 1)
+        peak = lo + int(np.argmax(magnitude[lo:k + 1]))
+        if peak == checked_peak:
+            continue
+        checked_peak = peak
+        after = magnitude[k:min(len(t), k + width)]
+        low_index = int(k) + int(np.argmin(after))
+        fall_ns = int(t[low_index] - t[peak])
+        # a snap falls much faster than the force built up (an oscillating force falls as it rose)
+        below_half = np.flatnonzero(magnitude[:peak] < 0.5 * magnitude[peak])
+        rise_ns = int(t[peak] - t[below_half[-1]]) if len(below_half) else int(t[peak] - t[0])
+        if rise_ns < 3 * max(fall_ns, 1):
+            continue
+        # ... and the force stays down for a settling window (an oscillation comes straight back)
+        hold = (t > t[low_index]) & (t <= t[low_index] + int(config.settle_window_s * 1e9))
+        if hold.any() and magnitude[hold].max() > (1.0 - 0.5 * config.snap_drop_fraction) * magnitude[peak]:
+            continue
+        return int(t[peak]), (f"the contact force fell from {magnitude[peak]:.3g} N to {magnitude[low_index]:.3g} N "
+                              f"within {fall_ns * 1e-6:.0f} ms after building up over {rise_ns * 1e-9:.2f} s (snap)")
+    return None
 
 
 def _merge_short(intervals: list[PhaseInterval], min_ns: int) -> list[PhaseInterval]:

@@ -457,6 +457,9 @@ def simulate(params: SimParams) -> Run:
                 cmd = scenario.step(t_i, i, state, fz)
             rec.cmd[i] = (*cmd.x0_position_m, *cmd.x0_quaternion_xyzw)
             rec.phase[i] = scenario.phase
+            began_s = getattr(scenario, "phase_began_s", None)
+            if began_s is not None and i > 0 and rec.phase[i - 1] != scenario.phase:
+                rec.phase[max(0, round(began_s / cfg.dt_s)):i] = scenario.phase  # relabel back to the true start
             if i % js_stride == 0:
                 rec.joints[i, :n_joints] = state.q_rad
                 rec.joints[i, n_joints:2 * n_joints] = state.dq_rad_s

@@ -124,6 +124,7 @@ class AssemblyScenario:
         self.t_mode_s = 0.0
         self.surface_tip_z: float | None = None
         self._still_since_s: float | None = None
+        self.phase_began_s: float | None = None
         self.push_direction = np.array([1.0, 1.0, -1.0]) / math.sqrt(3.0)
         self._pressing_n = 0.0
         self._unloaded_steps = 0  # single-sample force glitches of the contact solver are not a drop
@@ -174,6 +175,9 @@ class AssemblyScenario:
                 self._still_since_s = self._still_since_s if self._still_since_s is not None else t_s
                 if t_s - self._still_since_s > cfg.settle_time_s:
                     self.phase = PHASE_D
+                    # the truth marks the insertion complete where the steady state began (section IV),
+                    # not where the controller confirmed it
+                    self.phase_began_s = self._still_since_s
                     tr.start_release(i)
                     self._enter("release", t_s)
             else:
