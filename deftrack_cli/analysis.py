@@ -30,10 +30,12 @@ from deftrack_cli.errors import DataError
 from deftrack_cli.metrics import lag_s, nis_statistics, segment_metrics, summary_of, tracking_error, truth_at
 from deftrack_cli.model import FloatArray, IntArray, Role, Run
 from deftrack_cli.observer import ObserverConfig, ObserverResult, run_observer
+from deftrack_cli.phases import label_samples
+from deftrack_cli.segment import SegmentResult, segment_parts, summary_of_segments
 
 TABLE_QUANTITIES = ("stiffness_{a}_n_per_m", "stiffness_std_{a}_n_per_m", "damping_{a}_ns_per_m",
                     "deformation_{a}_m", "force_{a}_n", "force_setpoint_{a}_n", "ref_update_{a}_m", "ref_pose_{a}_m")
-TABLE_COLUMNS = ("stamp_ns", "time_s", *(q.format(a=a) for q in TABLE_QUANTITIES for a in AXIS_NAMES))
+TABLE_COLUMNS = ("stamp_ns", "time_s", "phase", *(q.format(a=a) for q in TABLE_QUANTITIES for a in AXIS_NAMES))
 
 
 @dataclass(frozen=True, eq=False)
@@ -51,6 +53,7 @@ class EstimateResult:
     contacts: tuple[ContactInterval, ...]
     geometry: ContactGeometry
     observer: ObserverResult
+    segments: SegmentResult
 
 
 def _finite_rows(t_ns: IntArray, values: FloatArray, what: str, warnings: list[str]) -> tuple[IntArray, FloatArray]:
@@ -145,10 +148,15 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     for template, block in zip(TABLE_QUANTITIES, blocks, strict=True):
         for a, name in enumerate(AXIS_NAMES):
             columns[template.format(a=name)] = block[:, a]
+    columns["phase"] = np.full(len(pose_t), "", dtype=object)
     table = pd.DataFrame(columns, columns=list(TABLE_COLUMNS))
+    tell("phases")
+    segments = segment_parts(run, config, contacts=contacts, geometry=geometry, table=table)
+    table["phase"] = label_samples(segments.segmentation.intervals, pose_t).astype(object)
     summary = _summary(run, contacts, geometry, result, ctrl_cfg, replay.ref_pose_m, x0_source, pose_t, origin,
                        obs_cfg, warnings)
-    return EstimateResult(table, MappingProxyType(summary), tuple(warnings), contacts, geometry, result)
+    summary["phases"] = summary_of_segments(segments)
+    return EstimateResult(table, MappingProxyType(summary), tuple(warnings), contacts, geometry, result, segments)
 
 
 def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometry: ContactGeometry, result: ObserverResult,

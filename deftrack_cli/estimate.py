@@ -40,7 +40,7 @@ def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_
             raise OutputError(f"{path}: already exists; pass --force to overwrite it")
     config = load_config(config_path, preset)
     normal_vec = parse_normal(normal) if normal is not None else None
-    stages = ["read", "contact", "observer", "control", "metrics", "write"]
+    stages = ["read", "contact", "observer", "control", "metrics", "phases", "write"]
     bar = Progress("estimate", len(stages), enabled=progress)
     bar.update(0, "reading")
     run = read_run(log, options or ReadOptions())
@@ -50,7 +50,7 @@ def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_
 
     try:
         result = estimate_run(run, config, normal=normal_vec, deformation_m=deformation_m, stage=stage)
-        bar.update(5, "writing")
+        bar.update(stages.index("write"), "writing")
         if out is not None:
             write_table(result, Path(out), force=force)
         if summary_path is not None:
@@ -135,6 +135,17 @@ def format_summary(summary: Mapping[str, Any]) -> str:
                              f"mean {_num(seg['mean_estimate'], '8.1f')}  error "
                              f"{_num(100 * seg['steady_state_error'], '.2f')} %  settling "
                              f"{_num(seg['settling_time_s'], '.3f')} s")
+    phases = summary.get("phases")
+    if phases and phases["intervals"]:
+        lines.append("")
+        lines.append(f"phases ({' '.join(phases['found'])}; evidence in `deftrack segment` and --summary):")
+        for iv in phases["intervals"][:12]:
+            lines.append(f"  {iv['phase']}  {iv['start_s']:8.3f}-{iv['end_s']:8.3f} s  mean force "
+                         f"{_num(iv['mean_normal_force_n'], '6.2f')} N  deformation "
+                         f"{_num(None if iv['mean_deformation_m'] is None else iv['mean_deformation_m'] * 1e3, '6.3f')}"
+                         f" mm  stiffness {_num(iv['mean_stiffness_n_per_m'], '7.0f')} N/m")
+        if len(phases["intervals"]) > 12:
+            lines.append(f"  ... and {len(phases['intervals']) - 12} more intervals")
     ctrl = summary["control"]
     lines.append("")
     lines.append(f"control law: period {ctrl['period_s'] * 1e3:.0f} ms, K = {ctrl['robot_stiffness_n_per_m']} N/m "

@@ -63,6 +63,8 @@ class PhaseConfig:
         fraction of its peak within this window [s]; it ends the insertion (C) like settled rotations.
     snap_min_force_factor : float
         The peak before a snap must exceed this multiple of the contact threshold.
+    deformation_band : float
+        With a known desired deformation, holding (D) needs the deformation within this fraction of it.
     insertion_speed_fraction : float
         Phase C ends when the tool speed also stays below this fraction of its peak during the insertion.
     retract_distance_m : float
@@ -85,6 +87,7 @@ class PhaseConfig:
     snap_min_force_factor: float = 5.0
     retract_distance_m: float = 0.005
     insertion_speed_fraction: float = 0.25
+    deformation_band: float = 0.1
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any]) -> PhaseConfig:
@@ -227,6 +230,8 @@ def segment_phases(
     origin_ns: int | None = None,
     wrench_t_ns: IntArray | None = None,
     force_n: FloatArray | None = None,
+    deformation_m: FloatArray | None = None,
+    desired_deformation_m: float | None = None,
 ) -> Segmentation:
     """Split a run into phase intervals A-D.
 
@@ -246,6 +251,12 @@ def segment_phases(
         Time origin of the evidence strings (default: first pose stamp).
     wrench_t_ns, force_n : (M,), (M, 3), optional
         Logged force; when given, a snap (sudden fall of the contact force) also ends phase C.
+    deformation_m : (N,), optional
+        Estimated deformation along the normal [m] on the pose stamps (NaN where not estimated).
+    desired_deformation_m : float, optional
+        The control law's desired deformation [m], when the log or the configuration says it: then
+        a press only counts as holding (D) once the deformation is near it, not while it rests at the
+        small force of the estimation transient (section III).
 
     Returns
     -------
@@ -283,6 +294,10 @@ def segment_phases(
                      "only A, B and D are reported")
     w_thr = config.rotation_threshold_rad_s or max(config.rotation_floor_rad_s, config.rotation_factor * w_noise)
 
+    off_target = None
+    if deformation_m is not None and desired_deformation_m is not None and desired_deformation_m > 0:
+        off_target = ~(np.abs(np.asarray(deformation_m) - desired_deformation_m)
+                       <= config.deformation_band * desired_deformation_m)
     window_ns = int(config.settle_window_s * 1e9)
     if has_rotation:
         contacts = _merge_engagements(contacts, t, position_m, omega, w_thr, window_ns, config, notes, at)
@@ -345,12 +360,18 @@ def segment_phases(
             add("C", c_start_ns, c_end_ns, c_evidence)
             add("D", c_end_ns, e_ns, d_evidence)
             continue
-        steady = _first_steady(t, speed > v_thr, i0, i1, window_ns)
+        moving = speed > v_thr
+        target_text = ""
+        if off_target is not None:
+            moving = moving | off_target
+            target_text = (f" with the deformation within ±{config.deformation_band * 100:.0f} % of the desired "
+                           f"{desired_deformation_m * 1e3:.3g} mm")  # type: ignore[operator]
+        steady = _first_steady(t, moving, i0, i1, window_ns)
         if steady is not None and int(t[steady]) > s_ns:
             add("B", s_ns, int(t[steady]), contact_evidence)
             add("D", int(t[steady]), e_ns,
-                f"tool speed stayed below {v_thr * 1e3:.3g} mm/s for {config.settle_window_s:g} s from "
-                f"{at(int(t[steady]))} (tracking steady), no rotation above {w_thr:.3g} rad/s")
+                f"tool speed stayed below {v_thr * 1e3:.3g} mm/s{target_text} for {config.settle_window_s:g} s "
+                f"from {at(int(t[steady]))} (tracking steady), no rotation above {w_thr:.3g} rad/s")
         elif steady is not None:
             add("D", s_ns, e_ns, contact_evidence + "; steady from the start")
         else:

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from deftrack_cli.config import Config, section
-from deftrack_cli.contact import AXIS_NAMES, ContactConfig, detect_contacts
+from deftrack_cli.contact import AXIS_NAMES, ContactConfig, ContactGeometry, ContactInterval, detect_contacts
 from deftrack_cli.errors import DataError, OutputError
 from deftrack_cli.model import FloatArray, Role, Run
 from deftrack_cli.phases import (
@@ -59,26 +59,43 @@ def truth_labels(run: Run, t_ns: Any) -> Any:
 
 
 def segment_run(run: Run, config: Config, *, estimate: Any = None) -> SegmentResult:
-    """Segment ``run`` into phases; ``estimate`` (an :class:`~deftrack_cli.analysis.EstimateResult`)
-    supplies the per-phase deformation and stiffness when given.
+    """Segment ``run`` into phases.
+
+    ``estimate`` (an :class:`~deftrack_cli.analysis.EstimateResult`) already carries its
+    segmentation, which is returned as is: ``estimate`` and ``segment`` agree by construction.
 
     Raises
     ------
     MissingStreamError : the log has no pose or no force.
     """
+    if estimate is not None and getattr(estimate, "segments", None) is not None:
+        segments: SegmentResult = estimate.segments
+        return segments
+    return segment_parts(run, config)
+
+
+def segment_parts(run: Run, config: Config, *, contacts: Sequence[ContactInterval] | None = None,
+                  geometry: ContactGeometry | None = None, table: Any = None) -> SegmentResult:
+    """Segmentation from the pieces an estimate already computed (contacts, geometry, table).
+
+    Without them the contacts are detected here and the statistics use the force magnitude only.
+    """
     pose = run.pose
     wrench = run.wrench
-    contact_cfg = ContactConfig.from_config(section(config, "contact"))
     phase_cfg = PhaseConfig.from_config(section(config, "phases"))
     ok = np.isfinite(wrench.force_n).all(axis=1)
-    contacts = detect_contacts(wrench.t_ns[ok], wrench.force_n[ok], contact_cfg, origin_ns=run.start_ns)
+    if contacts is None:
+        contact_cfg = ContactConfig.from_config(section(config, "contact"))
+        contacts = detect_contacts(wrench.t_ns[ok], wrench.force_n[ok], contact_cfg, origin_ns=run.start_ns)
     oriented = has_orientation(run)
     cmd = run.get(Role.CMD_POSE)
+    normal_force, deformation, stiffness = _normal_signals(run, geometry, table, pose.t_ns)
+    desired = _known_desired_deformation(run, config, geometry)
     seg = segment_phases(pose.t_ns, pose.position_m, pose.quaternion_xyzw if oriented else None, contacts, phase_cfg,
                          cmd_t_ns=cmd.t_ns if (cmd is not None and oriented) else None,
                          cmd_quat_xyzw=cmd.quaternion_xyzw if (cmd is not None and oriented) else None,
-                         origin_ns=run.start_ns, wrench_t_ns=wrench.t_ns[ok], force_n=wrench.force_n[ok])
-    normal_force, deformation, stiffness = _normal_signals(run, estimate, pose.t_ns)
+                         origin_ns=run.start_ns, wrench_t_ns=wrench.t_ns[ok], force_n=wrench.force_n[ok],
+                         deformation_m=deformation if desired is not None else None, desired_deformation_m=desired)
     stats = phase_statistics(seg.intervals, pose.t_ns, normal_force, deformation, stiffness,
                              pose.quaternion_xyzw if oriented else None)
     rows = []
@@ -99,19 +116,38 @@ def segment_run(run: Run, config: Config, *, estimate: Any = None) -> SegmentRes
     return SegmentResult(seg, tuple(rows), tuple(notes), agreement)
 
 
-def _normal_signals(run: Run, estimate: Any, t_ns: Any) -> tuple[FloatArray, FloatArray, FloatArray]:
+def _known_desired_deformation(run: Run, config: Config, geometry: ContactGeometry | None) -> float | None:
+    """Desired deformation along the normal [m] when the log metadata or the configuration gives it."""
+    if geometry is None:
+        return None
+    from deftrack_cli.control import ControlConfig
+
+    control = ControlConfig.resolve(section(config, "control"), run.metadata)
+    if control.sources.get("desired_deformation_m", "").startswith("default"):
+        return None
+    return float(control.desired_deformation_m[int(np.argmax(np.abs(geometry.normal)))])
+
+
+def summary_of_segments(result: SegmentResult) -> dict[str, Any]:
+    """JSON-ready per-phase part of the ``estimate`` summary."""
+    return {"found": result.segmentation.phases_found(), "intervals": [_jsonable(r) for r in result.rows],
+            "notes": list(result.notes), "truth_agreement": result.truth_agreement}
+
+
+def _normal_signals(run: Run, geometry: ContactGeometry | None, table: Any,
+                    t_ns: Any) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Normal force, deformation and stiffness on the pose timeline (NaN when unknown)."""
     nan = np.full(len(t_ns), np.nan)
     wrench = run.wrench
     ok = np.isfinite(wrench.force_n).all(axis=1)
     wt = wrench.t_ns[ok].astype(np.float64)
     force = np.column_stack([np.interp(t_ns.astype(np.float64), wt, wrench.force_n[ok, a]) for a in range(3)])
-    if estimate is None:  # no geometry: the magnitude of the force is the best "normal force"
+    if geometry is None:  # no geometry: the magnitude of the force is the best "normal force"
         return np.linalg.norm(force, axis=1), nan, nan.copy()
-    geometry = estimate.geometry
     normal_force = ((force - geometry.bias_n) * geometry.force_sign) @ geometry.normal
     axis = AXIS_NAMES[int(np.argmax(np.abs(geometry.normal)))]
-    table = estimate.table
+    if table is None:
+        return normal_force, nan, nan.copy()
     stamps = table["stamp_ns"].to_numpy()
     idx = np.clip(np.searchsorted(stamps, t_ns), 0, len(stamps) - 1)
 
