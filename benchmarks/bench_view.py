@@ -65,7 +65,6 @@ def full(minutes: float) -> None:
     from deftrack_cli.analysis import estimate_run
     from deftrack_cli.config import load_config
     from deftrack_cli.synthetic import SyntheticSpec, generate
-    from deftrack_cli.viz.view import run_phases
 
     t = time.perf_counter()
     run = generate(SyntheticSpec(duration_s=minutes * 60.0))
@@ -76,7 +75,7 @@ def full(minutes: float) -> None:
     result = estimate_run(run, config)
     t_estimate = time.perf_counter() - t
     t = time.perf_counter()
-    phases = run_phases(run, result.contacts, config)
+    phases = result.segments.segmentation.intervals  # segmented inside estimate_run
     t_phases = time.perf_counter() - t
     with tempfile.TemporaryDirectory() as tmp:
         t = time.perf_counter()

@@ -7,7 +7,7 @@ batch runs call it too.  The result is immutable: a per-pose-sample table and a 
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
@@ -97,7 +97,6 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
         raise DataError(f"{run.source}: no contact found in {wrench.topic} (the force never stayed above about "
                         f"{floor:.2g} N for {contact_cfg.debounce_s * 1e3:.0f} ms); set [contact] threshold_n "
                         f"lower or check --wrench-topic")
-    geometry = locate_environment(pose_t, position, wrench_t, force, contacts[0], contact_cfg, normal=normal)
     windows: list[tuple[int, int | None]] = [(c.start_ns, c.end_ns) for c in contacts]
     wrench_gap = float(np.median(np.diff(wrench_t))) if len(wrench_t) > 1 else 0.0
     if pose_t[-1] - wrench_t[-1] > max(10 * wrench_gap, 0.05e9):
@@ -116,15 +115,9 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
                         "each time")
     tell("observer")
     obs_cfg = ObserverConfig.from_config(section(config, "observer"))
-    result = run_observer(pose_t, position, wrench_t, force, geometry, obs_cfg, windows=windows, backend=backend)
-    if contact_cfg.refine_passes > 0:
-        # a first pass gives K̂_e(t); the rest position is then refined over the steady stretches of the
-        # whole contact and the filter run again (see contact.refine_rest_position)
-        for _ in range(contact_cfg.refine_passes):
-            geometry = refine_rest_position(geometry, pose_t, position, wrench_t, force, pose_t,
-                                            result.stiffness_n_per_m)
-            result = run_observer(pose_t, position, wrench_t, force, geometry, obs_cfg, windows=windows,
-                                  backend=backend)
+    geometries, result = _observe_contacts(pose_t, position, wrench_t, force, contacts, windows, contact_cfg,
+                                           obs_cfg, normal, backend)
+    geometry = geometries[0]
     breakdowns = [r for r in result.restarts if r.reason == "breakdown"]
     if breakdowns:
         warnings.append(f"the filter broke down numerically {len(breakdowns)} times (first at "
@@ -153,21 +146,79 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     tell("phases")
     segments = segment_parts(run, config, contacts=contacts, geometry=geometry, table=table)
     table["phase"] = label_samples(segments.segmentation.intervals, pose_t).astype(object)
-    summary = _summary(run, contacts, geometry, result, ctrl_cfg, replay.ref_pose_m, x0_source, pose_t, origin,
+    summary = _summary(run, contacts, geometries, result, ctrl_cfg, replay.ref_pose_m, x0_source, pose_t, origin,
                        obs_cfg, warnings)
     summary["phases"] = summary_of_segments(segments)
     return EstimateResult(table, MappingProxyType(summary), tuple(warnings), contacts, geometry, result, segments)
 
 
-def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometry: ContactGeometry, result: ObserverResult,
+def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray, force: FloatArray,
+                      contacts: Sequence[ContactInterval], windows: Sequence[tuple[int, int | None]],
+                      contact_cfg: ContactConfig, obs_cfg: ObserverConfig, normal: FloatArray | None,
+                      backend: str) -> tuple[list[ContactGeometry], ObserverResult]:
+    """Locate the environment and run the EKF separately for every contact, then stitch the results.
+
+    Each new contact is a new environment location (the tool may touch another face, a hole's wall
+    after an insertion): its own normal, axes and rest position, located at its onset and refined
+    over the contact (eqs. (6)-(8) with x_e,eq of that contact).  The filter restarts at each onset.
+    """
+    n = len(pose_t)
+    fields = ("stiffness_n_per_m", "stiffness_std_n_per_m", "damping_ns_per_m", "damping_std_ns_per_m",
+              "deformation_m", "force_n", "rest_offset_m")
+    out = {name: np.full((n, 3), np.nan) for name in fields}
+    nis_p: dict[int, list[FloatArray]] = {}
+    nis_f: dict[int, list[FloatArray]] = {}
+    restarts: list[Any] = []
+    geometries: list[ContactGeometry] = []
+    for contact, (start, end) in zip(contacts, windows, strict=True):
+        p_sel = (pose_t >= start) & ((pose_t < end) if end is not None else True)
+        w_sel = (wrench_t >= start) & ((wrench_t < end) if end is not None else True)
+        # the locator looks back at the approach motion, so it gets the stretch before the onset too
+        lookback = int(contact_cfg.approach_window_s * 2e9)
+        p_ctx = (pose_t >= start - lookback) & ((pose_t < end) if end is not None else True)
+        geometry = locate_environment(pose_t[p_ctx], position[p_ctx], wrench_t, force, contact, contact_cfg,
+                                      normal=normal)
+        if p_sel.sum() < 2 or w_sel.sum() < 2:
+            geometries.append(geometry)
+            continue
+        pt, pp, wt, wf = pose_t[p_sel], position[p_sel], wrench_t[w_sel], force[w_sel]
+        result = run_observer(pt, pp, wt, wf, geometry, obs_cfg, windows=[(start, end)], backend=backend)
+        # a first pass gives K̂_e(t); the rest position is then refined over the steady stretches of the
+        # contact and the filter run again (see contact.refine_rest_position)
+        for _ in range(contact_cfg.refine_passes):
+            geometry = refine_rest_position(geometry, pt, pp, wt, wf, pt, result.stiffness_n_per_m)
+            result = run_observer(pt, pp, wt, wf, geometry, obs_cfg, windows=[(start, end)], backend=backend)
+        geometries.append(geometry)
+        rows = np.flatnonzero(p_sel)
+        for name in fields:
+            out[name][rows] = getattr(result, name)
+        for axis, values in result.nis_position.items():
+            nis_p.setdefault(axis, []).append(values)
+        for axis, values in result.nis_force.items():
+            nis_f.setdefault(axis, []).append(values)
+        restarts.extend(result.restarts)
+    merged = ObserverResult(pose_t, out["stiffness_n_per_m"], out["stiffness_std_n_per_m"], out["damping_ns_per_m"],
+                            out["damping_std_ns_per_m"], out["deformation_m"], out["force_n"], out["rest_offset_m"],
+                            {a: np.concatenate(v) for a, v in nis_p.items()},
+                            {a: np.concatenate(v) for a, v in nis_f.items()}, tuple(restarts))
+    return geometries, merged
+
+
+_SETTLING_ALLOWANCE_S = 0.5  # the paper's estimation delay (section III)
+
+
+def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequence[ContactGeometry],
+             result: ObserverResult,
              ctrl: ControlConfig, ref_pose: FloatArray, x0_source: str, pose_t: IntArray, origin: int,
              obs_cfg: ObserverConfig, warnings: list[str]) -> dict[str, Any]:
     t_s: FloatArray = (pose_t - origin).astype(np.float64) * 1e-9
+    geometry = geometries[0]
+    estimated = sorted(set().union(*(g.axes for g in geometries)))
     axes: dict[str, Any] = {}
     truth_k = run.get(Role.TRUTH_STIFFNESS)
     truth_d = run.get(Role.TRUTH_DAMPING)
     metrics: dict[str, Any] = {}
-    for a in geometry.axes:
+    for a in estimated:
         name = AXIS_NAMES[a]
         k = result.stiffness_n_per_m[:, a]
         finite = np.flatnonzero(np.isfinite(k))
@@ -199,6 +250,14 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometry: ContactG
             segs = segment_metrics(t_s, k, tk)
             entry = summary_of(segs)
             entry["lag_s"] = lag_s(t_s, k, tk)
+            # for truth that never stays constant (operator, sine): error over the whole contact, after
+            # a settling allowance at each (re)start of the filter
+            settled = np.isfinite(k) & np.isfinite(tk) & (tk > 0)
+            for c in contacts:
+                settled &= ~((pose_t >= c.start_ns) & (pose_t < c.start_ns + int(_SETTLING_ALLOWANCE_S * 1e9)))
+            relative = np.abs(k[settled] - tk[settled]) / tk[settled]
+            entry["mean_relative_error"] = float(np.mean(relative)) if len(relative) else None
+            entry["median_relative_error"] = float(np.median(relative)) if len(relative) else None
             if truth_d is not None and len(truth_d):
                 td = truth_at(pose_t, truth_d.t_ns, truth_d.values)[:, a]
                 dd = result.damping_ns_per_m[:, a]
@@ -209,7 +268,7 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometry: ContactG
     cmd_rms: float | None = None
     cmd = run.get(Role.CMD_POSE)
     if cmd is not None and len(cmd):
-        est_axes = list(geometry.axes)
+        est_axes = list(estimated)
         cmd_at = np.column_stack([np.interp(pose_t.astype(float), cmd.t_ns.astype(float), cmd.position_m[:, a])
                                   for a in est_axes])
         diff = ref_pose[:, est_axes] - cmd_at
@@ -224,7 +283,11 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometry: ContactG
         "contact_onset_s": (contacts[0].start_ns - origin) * 1e-9,
         "surface_position_m": [float(v) for v in geometry.rest_position_m],
         "normal": [float(v) for v in geometry.normal],
-        "estimated_axes": [AXIS_NAMES[a] for a in geometry.axes],
+        "estimated_axes": [AXIS_NAMES[a] for a in estimated],
+        "contact_geometries": [{"onset_s": (g.onset_ns - origin) * 1e-9,
+                                "surface_position_m": [float(v) for v in g.rest_position_m],
+                                "normal": [float(v) for v in g.normal],
+                                "estimated_axes": [AXIS_NAMES[a] for a in g.axes]} for g in geometries],
         "force_sign_convention": "force on the environment" if geometry.force_sign > 0 else "force on the tool",
         "force_bias_removed_n": [float(v) for v in geometry.bias_n],
         "geometry_notes": list(geometry.notes),

@@ -12,6 +12,7 @@ from typing import Any
 from deftrack_cli.analysis import EstimateResult, estimate_run
 from deftrack_cli.errors import OutputError
 from deftrack_cli.io.base import ReadOptions
+from deftrack_cli.viz.view import ResultSinks, sink_session
 
 TABLE_SUFFIXES = (".csv", ".parquet")
 
@@ -19,11 +20,13 @@ TABLE_SUFFIXES = (".csv", ".parquet")
 def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_path: str | Path | None = None,
                  preset: str | None = None, normal: str | None = None, deformation_m: float | None = None,
                  out: str | Path | None = None, summary_path: str | Path | None = None, force: bool = False,
-                 progress: bool | None = None, warn: Callable[[str], None] | None = None) -> tuple[EstimateResult, str]:
+                 progress: bool | None = None, warn: Callable[[str], None] | None = None,
+                 sinks: ResultSinks | None = None) -> tuple[EstimateResult, str]:
     """Run ``estimate`` on a file; returns the result and the text table for stdout.
 
-    Outputs are checked before any work (bad extension, existing file without ``force``) and
-    written atomically.  Warnings go to ``warn`` (stderr in the CLI).
+    Outputs are checked before any work (bad extension, existing file without ``force``, unreachable
+    viewer) and written atomically.  Warnings go to ``warn`` (stderr in the CLI).  ``sinks``: Rerun
+    recording / viewer and Fig. 8 plot of the result.
     """
     from deftrack_cli.config import load_config
     from deftrack_cli.contact import parse_normal
@@ -42,25 +45,31 @@ def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_
     normal_vec = parse_normal(normal) if normal is not None else None
     stages = ["read", "contact", "observer", "control", "metrics", "phases", "write"]
     bar = Progress("estimate", len(stages), enabled=progress)
-    bar.update(0, "reading")
-    run = read_run(log, options or ReadOptions())
 
     def stage(label: str) -> None:
         bar.update(stages.index(label), label)
 
     try:
-        result = estimate_run(run, config, normal=normal_vec, deformation_m=deformation_m, stage=stage)
-        bar.update(stages.index("write"), "writing")
-        if out is not None:
-            write_table(result, Path(out), force=force)
-        if summary_path is not None:
-            write_summary(result.summary, Path(summary_path), force=force)
+        with sink_session(sinks, force=force, warn=warn) as session:
+            bar.update(0, "reading")
+            run = read_run(log, options or ReadOptions())
+            result = estimate_run(run, config, normal=normal_vec, deformation_m=deformation_m, stage=stage)
+            bar.update(stages.index("write"), "writing")
+            if out is not None:
+                write_table(result, Path(out), force=force)
+            if summary_path is not None:
+                write_summary(result.summary, Path(summary_path), force=force)
+            if session is not None:
+                session.send(run, result)
     finally:
         bar.close()
     for message in result.warnings:
         if warn is not None:
             warn(message)
-    return result, format_summary(result.summary)
+    text = format_summary(result.summary)
+    if session is not None and session.lines:
+        text += "\n\n" + "\n".join(session.lines)
+    return result, text
 
 
 def write_table(result: EstimateResult, path: Path, *, force: bool = False) -> None:
@@ -99,6 +108,10 @@ def write_summary(summary: Mapping[str, Any], path: Path, *, force: bool = False
         tmp.write_text(json.dumps(_clean(summary), indent=2), encoding="utf-8")
 
 
+def _pct(value: Any) -> Any:
+    return None if value is None else 100 * value
+
+
 def _num(value: Any, fmt: str) -> str:
     return "-" if value is None or (isinstance(value, float) and not math.isfinite(value)) else format(value, fmt)
 
@@ -129,7 +142,8 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         for name, m in truth.items():
             lines.append(f"  {name}: worst steady-state error {_num(100 * m['max_steady_state_error'], '.2f')} %, "
                          f"worst settling {_num(m['max_settling_time_s'], '.3f')} s "
-                         f"({m['steps_never_settled']} steps never within ±5 %), lag {_num(m['lag_s'], '.3f')} s")
+                         f"({m['steps_never_settled']} steps never within ±5 %), lag {_num(m['lag_s'], '.3f')} s, "
+                         f"mean error {_num(_pct(m.get('mean_relative_error')), '.2f')} % over the contact")
             for seg in m["segments"]:
                 lines.append(f"     {seg['start_s']:7.3f}-{seg['end_s']:7.3f} s  truth {seg['truth']:8.1f}  "
                              f"mean {_num(seg['mean_estimate'], '8.1f')}  error "

@@ -145,17 +145,25 @@ def _normal_signals(run: Run, geometry: ContactGeometry | None, table: Any,
     if geometry is None:  # no geometry: the magnitude of the force is the best "normal force"
         return np.linalg.norm(force, axis=1), nan, nan.copy()
     normal_force = ((force - geometry.bias_n) * geometry.force_sign) @ geometry.normal
-    axis = AXIS_NAMES[int(np.argmax(np.abs(geometry.normal)))]
     if table is None:
         return normal_force, nan, nan.copy()
     stamps = table["stamp_ns"].to_numpy()
     idx = np.clip(np.searchsorted(stamps, t_ns), 0, len(stamps) - 1)
 
-    def col(name: str) -> FloatArray:
-        out: FloatArray = table[name].to_numpy(dtype=np.float64)[idx]
+    def cols(template: str) -> FloatArray:
+        out: FloatArray = np.column_stack([table[template.format(a=a)].to_numpy(dtype=np.float64)[idx]
+                                           for a in AXIS_NAMES])
         return out
 
-    return normal_force, col(f"deformation_{axis}_m"), col(f"stiffness_{axis}_n_per_m")
+    # each contact has its own estimated axes: take, per sample, the estimated axis carrying the most force
+    force_hat = np.abs(cols("force_{a}_n"))
+    stiffness = cols("stiffness_{a}_n_per_m")
+    force_hat[~np.isfinite(stiffness)] = -np.inf
+    main = np.argmax(np.nan_to_num(force_hat, nan=-np.inf), axis=1)
+    rows = np.arange(len(t_ns))
+    picked_k = stiffness[rows, main]
+    picked_x = cols("deformation_{a}_m")[rows, main]
+    return normal_force, picked_x, picked_k
 
 
 def check_output(path: Path | None, force: bool) -> None:
@@ -220,29 +228,40 @@ def render_table(result: SegmentResult) -> str:
 
 def segment_log(log: str | Path, options: Any = None, *, config_path: str | Path | None = None,
                 preset: str | None = None, out: str | Path | None = None, force: bool = False,
-                with_estimate: bool = True, warn: Callable[[str], None] | None = None) -> tuple[SegmentResult, str]:
-    """Read a log, segment it (with the estimate for per-phase stiffness), write ``out``, return the table."""
+                with_estimate: bool = True, warn: Callable[[str], None] | None = None,
+                sinks: Any = None) -> tuple[SegmentResult, str]:
+    """Read a log, segment it (with the estimate for per-phase stiffness), write ``out``, return the table.
+
+    ``sinks`` (:class:`deftrack_cli.viz.view.ResultSinks`): Rerun recording / viewer and Fig. 8 plot.
+    """
     from deftrack_cli.analysis import estimate_run
     from deftrack_cli.config import load_config
     from deftrack_cli.io import read_run
     from deftrack_cli.io.base import ReadOptions
+    from deftrack_cli.viz.view import sink_session
 
     out_path = Path(out) if out is not None else None
     check_output(out_path, force)
     config = load_config(config_path, preset)
-    run = read_run(log, options or ReadOptions())
-    _ = run.pose, run.wrench  # a log with no pose or no force stops here with one sentence
-    estimate = None
-    if with_estimate:
-        try:
-            estimate = estimate_run(run, config)
-        except DataError as err:
-            if warn is not None:
-                warn(f"no stiffness estimate per phase: {err}")
-    result = segment_run(run, config, estimate=estimate)
-    if out_path is not None:
-        write_segments(result, out_path, force=force)
-    return result, render_table(result)
+    with sink_session(sinks, force=force, warn=warn) as session:
+        run = read_run(log, options or ReadOptions())
+        _ = run.pose, run.wrench  # a log with no pose or no force stops here with one sentence
+        estimate = None
+        if with_estimate:
+            try:
+                estimate = estimate_run(run, config)
+            except DataError as err:
+                if warn is not None:
+                    warn(f"no stiffness estimate per phase: {err}")
+        result = segment_run(run, config, estimate=estimate)
+        if out_path is not None:
+            write_segments(result, out_path, force=force)
+        if session is not None:
+            session.send(run, estimate)
+    text = render_table(result)
+    if session is not None and session.lines:
+        text += "\n\n" + "\n".join(session.lines)
+    return result, text
 
 
 def intervals_of(rows: Sequence[dict[str, Any]]) -> list[tuple[str, float, float]]:

@@ -21,6 +21,7 @@ from deftrack_cli.cli.common import (
     user_errors,
     warn,
 )
+from deftrack_cli.cli.viz_options import Connect, Plot, Rrd, Viewer
 
 
 @user_errors
@@ -36,6 +37,10 @@ def estimate(
     out: Annotated[Path | None, typer.Option("--out", help="Per-sample table, .csv or .parquet.")] = None,
     summary: Annotated[Path | None, typer.Option("--summary", help="Summary as JSON.")] = None,
     force: Annotated[bool, typer.Option("--force", help="Overwrite existing output files.")] = False,
+    rrd: Rrd = None,
+    viewer: Viewer = False,
+    connect: Connect = None,
+    plot: Plot = None,
     pose_topic: PoseTopic = None,
     wrench_topic: WrenchTopic = None,
     cmd_topic: CmdTopic = None,
@@ -48,9 +53,11 @@ def estimate(
 ) -> None:
     """Estimate the environment stiffness/damping (EKF, paper eqs. 6-15) and replay the control law (1)-(2)."""
     from deftrack_cli.estimate import estimate_log
+    from deftrack_cli.viz.view import ResultSinks
 
     options = read_options(pose_topic, wrench_topic, cmd_topic, tool_frame, wrench_frame, columns, units, rate,
                            allow_clock_jumps)
     _, text = estimate_log(log, options, config_path=config, preset=preset, normal=normal,
-                           deformation_m=deformation, out=out, summary_path=summary, force=force, warn=warn)
+                           deformation_m=deformation, out=out, summary_path=summary, force=force, warn=warn,
+                           sinks=ResultSinks(rrd, viewer, connect, plot))
     typer.echo(text)

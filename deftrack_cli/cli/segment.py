@@ -21,6 +21,7 @@ from deftrack_cli.cli.common import (
     user_errors,
     warn,
 )
+from deftrack_cli.cli.viz_options import Connect, Plot, Rrd, Viewer
 
 
 @user_errors
@@ -30,7 +31,11 @@ def segment(
     out: Annotated[Path | None, typer.Option("--out", help="Intervals as .csv or .json.")] = None,
     config: Annotated[Path | None, typer.Option("--config", help="TOML configuration file.")] = None,
     preset: Annotated[str | None, typer.Option("--preset", help="Configuration preset (default, paper).")] = None,
-    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing output file.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite existing output files.")] = False,
+    rrd: Rrd = None,
+    viewer: Viewer = False,
+    connect: Connect = None,
+    plot: Plot = None,
     pose_topic: PoseTopic = None,
     wrench_topic: WrenchTopic = None,
     cmd_topic: CmdTopic = None,
@@ -43,8 +48,10 @@ def segment(
 ) -> None:
     """Split a run into the phases of the paper's section IV: A approach, B exploration, C insertion, D holding."""
     from deftrack_cli.segment import segment_log
+    from deftrack_cli.viz.view import ResultSinks
 
     options = read_options(pose_topic, wrench_topic, cmd_topic, tool_frame, wrench_frame, columns, units, rate,
                            allow_clock_jumps)
-    _, text = segment_log(log, options, config_path=config, preset=preset, out=out, force=force, warn=warn)
+    _, text = segment_log(log, options, config_path=config, preset=preset, out=out, force=force, warn=warn,
+                          sinks=ResultSinks(rrd, viewer, connect, plot))
     typer.echo(text)

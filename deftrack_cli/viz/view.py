@@ -1,33 +1,107 @@
-"""``deftrack view`` as a library call: read a log, run the whole analysis (contact, EKF,
-control-law replay, phases) and show it in Rerun and/or as the static Fig. 8 figure.
+"""Where results are shown: the Rerun recording (file, spawned viewer, remote viewer) and the Fig. 8 plot.
 
-Order matters for the user: output paths are checked and the viewer is reached *before* the
-analysis runs, so a bad path or a missing display is reported in seconds, not after minutes.
+:class:`ResultSinks` is what ``--rrd``, ``--viewer``, ``--connect`` and ``--plot`` ask for; every
+command that produces results (``estimate``, ``segment``, ``simulate``, ``view``) opens a
+:func:`sink_session` *before* its analysis, so a bad path or an unreachable viewer is reported in
+seconds, not after minutes, and sends its run and estimate to it afterwards.  ``view_log`` is
+``deftrack view``: the whole analysis, shown.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import contextlib
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from deftrack_cli.errors import DataError
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.model import Role, Run
+from deftrack_cli.model import Run
 
 
-def run_phases(run: Run, contacts: Sequence[Any], config: Any) -> tuple[Any, ...]:
-    """Phase intervals A-D of ``run`` from :func:`deftrack_cli.phases.segment_phases`."""
-    from deftrack_cli.config import section
-    from deftrack_cli.phases import PhaseConfig, segment_phases
+@dataclass(frozen=True)
+class ResultSinks:
+    """The outputs a command was asked for; all None / False means none."""
 
-    pose = run.pose
-    cmd = run.get(Role.CMD_POSE)
-    segmentation = segment_phases(
-        pose.t_ns, pose.position_m, pose.quaternion_xyzw, contacts, PhaseConfig.from_config(section(config, "phases")),
-        cmd_t_ns=None if cmd is None else cmd.t_ns, cmd_quat_xyzw=None if cmd is None else cmd.quaternion_xyzw,
-        origin_ns=run.start_ns)
-    return tuple(segmentation.intervals)
+    rrd: Path | None = None
+    spawn: bool = False
+    connect_url: str | None = None
+    plot: Path | None = None
+
+    @property
+    def wanted(self) -> bool:
+        return self.rrd is not None or self.spawn or self.connect_url is not None or self.plot is not None
+
+
+class SinkSession:
+    """An open set of sinks; :meth:`send` logs a run (and its estimate) and writes the plot."""
+
+    def __init__(self, sinks: ResultSinks, recording: Any | None, force: bool, say: Callable[[str], None]) -> None:
+        self.sinks, self.recording, self.force, self.say = sinks, recording, force, say
+        self.lines: list[str] = []
+
+    def send(self, run: Run, estimate: Any | None = None) -> None:
+        """Show ``run`` with the table, contact geometry and phases of ``estimate`` (when there is one)."""
+        table = phases = rest = normal = None
+        if estimate is not None:
+            table = estimate.table
+            phases = tuple(estimate.segments.segmentation.intervals)
+            rest, normal = estimate.geometry.rest_position_m, estimate.geometry.normal
+        if self.recording is not None:
+            from deftrack_cli.viz.rerun_view import close_recording, log_run
+
+            log_run(self.recording, run, table, phases or (), rest_position_m=rest, normal=normal)
+            reached = self.recording.viewer_url is not None and self.recording.viewer_error is None
+            written = close_recording(self.recording)
+            if written is not None:
+                self.lines.append(f"wrote {written}")
+            if reached and self.recording.viewer_error is not None:  # the viewer went away while streaming
+                self.say(str(self.recording.viewer_error))
+            elif reached:
+                self.lines.append(f"streamed to the Rerun viewer at {self.recording.viewer_url}")
+        if self.sinks.plot is not None:
+            from deftrack_cli.viz.plot import plot_fig8
+
+            self.lines.append(f"wrote {plot_fig8(run, table, phases or (), self.sinks.plot, force=self.force)}")
+
+    def discard(self) -> None:
+        if self.recording is not None:
+            from deftrack_cli.viz.rerun_view import close_recording
+
+            close_recording(self.recording, discard=True)
+
+
+@contextlib.contextmanager
+def sink_session(sinks: ResultSinks | None, *, force: bool = False,
+                 warn: Callable[[str], None] | None = None) -> Iterator[SinkSession | None]:
+    """Check the plot path and open the recording now; on an exception discard the partial .rrd.
+
+    An unreachable viewer is one sentence: an error (ViewerError) without ``--rrd``, a warning with it
+    (the file is still written).
+    """
+    say = warn or (lambda _message: None)
+    if sinks is None or not sinks.wanted:
+        yield None
+        return
+    recording = None
+    if sinks.plot is not None:
+        from deftrack_cli.viz.plot import check_plot_path
+
+        check_plot_path(sinks.plot, force=force)
+    if sinks.rrd is not None or sinks.spawn or sinks.connect_url is not None:
+        from deftrack_cli.viz.rerun_view import open_recording
+
+        recording = open_recording("deftrack", sinks.rrd, spawn=sinks.spawn, connect_url=sinks.connect_url,
+                                   force=force)
+        if recording.viewer_error is not None:
+            say(f"{recording.viewer_error} (still writing {sinks.rrd})")
+    session = SinkSession(sinks, recording, force, say)
+    try:
+        yield session
+    except BaseException:
+        session.discard()
+        raise
 
 
 def view_log(log: str | Path, options: ReadOptions | None = None, *, config_path: str | Path | None = None,
@@ -50,63 +124,31 @@ def view_log(log: str | Path, options: ReadOptions | None = None, *, config_path
     from deftrack_cli.contact import parse_normal
     from deftrack_cli.io import read_run
     from deftrack_cli.progress import Progress
-    from deftrack_cli.viz.plot import check_plot_path, plot_fig8
-    from deftrack_cli.viz.rerun_view import close_recording, log_run, open_recording
 
     say = warn or (lambda _message: None)
     if rrd is None and connect_url is None and plot is None:
         spawn = True
-    if plot is not None:
-        check_plot_path(plot, force=force)
+    sinks = ResultSinks(None if rrd is None else Path(rrd), spawn, connect_url, None if plot is None else Path(plot))
     config = load_config(config_path, preset)
     normal_vec = parse_normal(normal) if normal is not None else None
-    recording = None
-    if rrd is not None or spawn or connect_url is not None:
-        recording = open_recording("deftrack", rrd, spawn=spawn, connect_url=connect_url, force=force)
-        if recording.viewer_error is not None:
-            say(f"{recording.viewer_error} (still writing {rrd})")
-    stages = ["read", "contact", "observer", "control", "metrics", "phases", "rerun", "plot"]
+    stages = ["read", "contact", "observer", "control", "metrics", "phases", "show"]
     bar = Progress("view", len(stages), enabled=progress)
-    lines: list[str] = []
     try:
-        bar.update(0, "reading")
-        run = read_run(log, options or ReadOptions())
-        table = None
-        phases: tuple[Any, ...] = ()
-        rest = surface_normal = None
-        try:
-            result = estimate_run(run, config, normal=normal_vec, deformation_m=deformation_m,
-                                  stage=lambda label: bar.update(stages.index(label), label))
-        except DataError as err:
-            say(f"{err}; showing the logged data without an analysis")
-        else:
-            for message in result.warnings:
-                say(message)
-            table = result.table
-            rest, surface_normal = result.geometry.rest_position_m, result.geometry.normal
-            bar.update(stages.index("phases"), "phases")
+        with sink_session(sinks, force=force, warn=say) as session:
+            assert session is not None
+            bar.update(0, "reading")
+            run = read_run(log, options or ReadOptions())
+            result = None
             try:
-                phases = run_phases(run, result.contacts, config)
+                result = estimate_run(run, config, normal=normal_vec, deformation_m=deformation_m,
+                                      stage=lambda label: bar.update(stages.index(label), label))
             except DataError as err:
-                say(f"{err}; showing the run without phases")
-        bar.update(stages.index("rerun"), "rerun")
-        if recording is not None:
-            log_run(recording, run, table, phases, rest_position_m=rest, normal=surface_normal)
-            reached = recording.viewer_url is not None and recording.viewer_error is None
-            written = close_recording(recording)
-            if written is not None:
-                lines.append(f"wrote {written}")
-            if reached and recording.viewer_error is not None:  # the viewer went away while streaming
-                say(str(recording.viewer_error))
-            elif reached:
-                lines.append(f"streamed to the Rerun viewer at {recording.viewer_url}")
-        bar.update(stages.index("plot"), "plot")
-        if plot is not None:
-            lines.append(f"wrote {plot_fig8(run, table, phases, plot, force=force)}")
-    except BaseException:
-        if recording is not None:
-            close_recording(recording, discard=True)
-        raise
+                say(f"{err}; showing the logged data without an analysis")
+            else:
+                for message in result.warnings:
+                    say(message)
+            bar.update(stages.index("show"), "show")
+            session.send(run, result)
     finally:
         bar.close()
-    return "\n".join(lines)
+    return "\n".join(session.lines)
