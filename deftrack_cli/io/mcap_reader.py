@@ -16,7 +16,7 @@ from typing import Any
 
 from deftrack_cli.errors import LogError
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.ros_collect import decoding, library_errors, time_ordered
+from deftrack_cli.io.ros_collect import concat_log, decoding, library_errors, time_ordered
 from deftrack_cli.io.ros_messages import METADATA_RECORD, SUPPORTED_TYPES, TopicData, build_run, normalise_type
 from deftrack_cli.model import Run
 
@@ -65,12 +65,12 @@ def collect_scan(path: Path) -> tuple[dict[str, TopicData], dict[str, str], str,
         if data is None:
             shown = name if encoding else f"{name} [{chan.message_encoding}]"
             data = by_topic[chan.topic] = TopicData(chan.topic, shown, encoding=encoding or "other")
-        data.log_ns.extend(chan.log_ns)
-        data.raws.extend(chan.raws)
+        data.log_ns = concat_log(data.log_ns, chan.log_parts)
+        data.pieces.extend(chan.pieces)
     metadata: dict[str, str] = {}
     for name, values in scan.metadata:
         _add_metadata(name, values, metadata)
-    if scan.lost and not any(t.log_ns for t in by_topic.values()):
+    if scan.lost and not any(len(t.log_ns) for t in by_topic.values()):
         raise ValueError(scan.lost)
     return by_topic, metadata, scan.profile, scan.lost
 

@@ -1,10 +1,16 @@
 """Sequential scanner of ROS 1 bag v2.0 files: raw messages per connection, chunk by chunk.
 
 rosbags' ROS 1 reader seeks to every message through the index (about 100k messages/s here);
-walking the records in file order is about 4x faster and, because it does not need the index at
-the end of the file, also recovers the complete chunks of a truncated bag.  Format: the magic
-line, then records ``<header_len><header fields name=value><data_len><data>``; chunks (op 5)
-hold connection (op 7) and message data (op 2) records, compressed with bz2, lz4 or not at all.
+walking the records in file order is faster and, because it does not need the index at the end
+of the file, also recovers the complete chunks of a truncated bag.  Format: the magic line, then
+records ``<header_len><header fields name=value><data_len><data>``; chunks (op 5) hold connection
+(op 7) and message data (op 2) records, compressed with bz2, lz4 or not at all, and are followed
+by one index data record (op 4) per connection: ``(sec u32, nsec u32, offset u32)`` per message.
+With those, a chunk is taken apart with numpy: the message records' headers are read as one
+``(n, 50)`` byte matrix (checked against the first record's field layout, the index's
+connection, lengths and overlaps; the bytes between messages hold no other message) and each
+connection's payloads are copied into one :class:`~deftrack_cli.io.ros_codec.Packed` batch.
+Chunks without a usable index are walked record by record.
 """
 
 from __future__ import annotations
@@ -16,9 +22,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from deftrack_cli.io.ros_codec import Packed, by_index, column, gather_rows
+from deftrack_cli.model import IntArray
+
 _U32 = struct.Struct("<I")
 _TIME = struct.Struct("<II")
-OP_MSG_DATA, OP_BAG_HEADER, OP_CHUNK, OP_CONNECTION = 0x02, 0x03, 0x05, 0x07
+OP_MSG_DATA, OP_BAG_HEADER, OP_INDEX_DATA, OP_CHUNK, OP_CONNECTION = 0x02, 0x03, 0x04, 0x05, 0x07
 MAGIC = b"#ROSBAG V2.0\n"
 # Header fields of a message data record, each with its uint32 length prefix.
 _OP_MSG = b"\x04\x00\x00\x00op=\x02"
@@ -35,8 +46,16 @@ class Truncated(Exception):
 class Connection:
     topic: str
     msg_type: str  # ROS 1 spelling, e.g. geometry_msgs/PoseStamped
-    log_ns: list[int] = field(default_factory=list)
-    raws: list[bytes] = field(default_factory=list)
+    log_parts: list[IntArray] = field(default_factory=list)  # (n,) int64 log times per batch
+    pieces: list[Packed] = field(default_factory=list)  # raw messages per batch (wanted types only)
+
+    @property
+    def count(self) -> int:
+        return sum(len(p) for p in self.log_parts)
+
+
+Sink = dict[int, tuple[list[int], list[bytes]]]  # connection id -> log times, raw messages (record walk)
+Parts = list[tuple[int, IntArray, Packed | None]]  # connection id, log times, messages (indexed chunks)
 
 
 @dataclass
@@ -70,7 +89,7 @@ def _decompress(kind: bytes, data: Any) -> Any:
 
 
 def _records(buf: Any, start: int, end: int, conns: dict[int, Connection], wanted: set[str] | None,
-             in_chunk: bool) -> int:
+             in_chunk: bool, sink: Sink, parts: Parts, indexes: list[tuple[int, bytes]] | None = None) -> int:
     """Walk records in ``buf[start:end]``; returns the position after the last complete record."""
     pos = start
     while pos < end:
@@ -89,11 +108,13 @@ def _records(buf: Any, start: int, end: int, conns: dict[int, Connection], wante
             if buf.find(_OP_MSG, hstart, hend) >= 0:
                 c, t = buf.find(_CONN, hstart, hend), buf.find(_TIME_FIELD, hstart, hend)
                 if c >= 0 and t >= 0:
-                    conn = conns[_U32.unpack_from(buf, c + 9)[0]]
+                    cid = _U32.unpack_from(buf, c + 9)[0]
+                    conn = conns[cid]
                     sec, nsec = _TIME.unpack_from(buf, t + 9)
-                    conn.log_ns.append(sec * 1_000_000_000 + nsec)
+                    logs, raws = sink.setdefault(cid, ([], []))
+                    logs.append(sec * 1_000_000_000 + nsec)
                     if wanted is None or conn.msg_type in wanted:
-                        conn.raws.append(bytes(buf[dstart:dstart + dlen]))
+                        raws.append(bytes(buf[dstart:dstart + dlen]))
                     pos = dstart + dlen
                     continue
         fields = _fields(buf[hstart:hstart + hlen])
@@ -102,9 +123,10 @@ def _records(buf: Any, start: int, end: int, conns: dict[int, Connection], wante
             (cid,) = _U32.unpack_from(fields[b"conn"])
             sec, nsec = _TIME.unpack_from(fields[b"time"])
             conn = conns[cid]
-            conn.log_ns.append(sec * 1_000_000_000 + nsec)
+            logs, raws = sink.setdefault(cid, ([], []))
+            logs.append(sec * 1_000_000_000 + nsec)
             if wanted is None or conn.msg_type in wanted:
-                conn.raws.append(bytes(buf[dstart:dstart + dlen]))
+                raws.append(bytes(buf[dstart:dstart + dlen]))
         elif op == OP_CONNECTION:
             (cid,) = _U32.unpack_from(fields[b"conn"])
             if cid not in conns:
@@ -112,12 +134,106 @@ def _records(buf: Any, start: int, end: int, conns: dict[int, Connection], wante
                 conns[cid] = Connection(bytes(fields[b"topic"]).decode(), bytes(info[b"type"]).decode())
         elif op == OP_CHUNK and not in_chunk:
             inner = _decompress(bytes(fields[b"compression"]), buf[dstart:dstart + dlen])
-            try:
-                _records(inner, 0, len(inner), conns, wanted, True)
-            except Truncated:
-                raise ValueError("a chunk is shorter than its records say") from None
+            if not (indexes and _indexed(bytes(inner), indexes, conns, wanted, parts)):
+                try:
+                    _records(inner, 0, len(inner), conns, wanted, True, sink, parts)
+                except Truncated:
+                    raise ValueError("a chunk is shorter than its records say") from None
         pos = dstart + dlen
     return pos
+
+
+def _message_layout(first: bytes) -> tuple[IntArray, int, int] | None:
+    """Fixed byte columns, connection and time value offsets of a 42-byte message record header."""
+    pos, conn_at, time_at = 4, -1, -1
+    while pos < 4 + _MSG_HEADER_LEN:
+        (length,) = _U32.unpack_from(first, pos)
+        item = first[pos + 4:pos + 4 + length]
+        if item.startswith(b"conn=") and length == 9:
+            conn_at = pos + 4 + 5
+        elif item.startswith(b"time=") and length == 13:
+            time_at = pos + 4 + 5
+        elif item != b"op=\x02":
+            return None
+        pos += 4 + length
+    if conn_at < 0 or time_at < 0 or pos != 4 + _MSG_HEADER_LEN:
+        return None
+    mask = np.ones(4 + _MSG_HEADER_LEN, bool)
+    mask[conn_at:conn_at + 4] = False
+    mask[time_at:time_at + 8] = False
+    return np.flatnonzero(mask), conn_at, time_at
+
+
+def _indexed(inner: bytes, indexes: list[tuple[int, bytes]], conns: dict[int, Connection], wanted: set[str] | None,
+             parts: Parts) -> bool:
+    """Take a chunk's messages apart with its index data records; False (nothing added) if they do not fit."""
+    data = np.frombuffer(inner, np.uint8)
+    size = len(data)
+    width = 4 + _MSG_HEADER_LEN + 4  # header length, header, data length
+    entries = [np.frombuffer(raw, "<u4").reshape(-1, 3) for _cid, raw in indexes]
+    offsets = np.concatenate([e[:, 2] for e in entries]).astype(np.int64)
+    if not len(offsets) or int(offsets.max()) + width > size:
+        return False
+    index_cid = np.concatenate([np.full(len(e), cid, np.int64) for (cid, _), e in zip(indexes, entries, strict=True)])
+    order = np.argsort(offsets, kind="stable")
+    off = offsets[order]
+    head = gather_rows(data, off, width)
+    layout = _message_layout(head[0].tobytes())
+    if layout is None:
+        return False
+    fixed, conn_at, time_at = layout
+    if not bool((head[:, fixed] == head[0, fixed]).all()):
+        return False
+    cid = column(head, conn_at, "<u4").astype(np.int64)
+    dlen = column(head, width - 4, "<u4").astype(np.int64)
+    ends = off + width + dlen
+    if not bool((cid == index_cid[order]).all()) or int(ends.max()) > size or bool((off[1:] < ends[:-1]).any()):
+        return False
+    # Between the indexed messages: connection records only (a message there = incomplete index).
+    gap_start = np.concatenate([[0], ends])
+    gap_end = np.concatenate([off, [size]])
+    for a, b in zip(gap_start[gap_end > gap_start].tolist(), gap_end[gap_end > gap_start].tolist(), strict=True):
+        sink: Sink = {}
+        try:
+            _records(inner, a, b, conns, wanted, True, sink, [])
+        except (Truncated, ValueError, KeyError, struct.error):
+            return False
+        if sink:
+            return False
+    if any(c not in conns for c, _ in indexes):
+        return False  # the record walk raises KeyError for a message of an unknown connection
+    log_ns = column(head, time_at, "<u4").astype(np.int64) * 1_000_000_000 + column(head, time_at + 4, "<u4")
+    for conn_id, sel in by_index(order, [(c, len(e)) for (c, _), e in zip(indexes, entries, strict=True)]):
+        keep = wanted is None or conns[conn_id].msg_type in wanted
+        parts.append((conn_id, log_ns[sel], Packed.gather(data, off[sel] + width, dlen[sel]) if keep else None))
+    return True
+
+
+def _index_records(buf: Any, pos: int, size: int) -> list[tuple[int, bytes]]:
+    """The index data records right after a chunk: (connection id, (sec, nsec, offset) u32 triples)."""
+    out = []
+    while pos + 4 <= size:
+        (hlen,) = _U32.unpack_from(buf, pos)
+        if pos + 8 + hlen > size:
+            break
+        (dlen,) = _U32.unpack_from(buf, pos + 4 + hlen)
+        if pos + 8 + hlen + dlen > size:
+            break
+        try:
+            fields = _fields(buf[pos + 4:pos + 4 + hlen])
+        except (ValueError, struct.error):
+            break
+        if fields.get(b"op", b"")[:1] != bytes([OP_INDEX_DATA]):
+            break
+        (ver,) = _U32.unpack_from(fields[b"ver"])
+        (cid,) = _U32.unpack_from(fields[b"conn"])
+        (count,) = _U32.unpack_from(fields[b"count"])
+        if ver != 1 or dlen != 12 * count:
+            return []
+        start = pos + 8 + hlen
+        out.append((cid, bytes(buf[start:start + dlen])))
+        pos = start + dlen
+    return out
 
 
 def scan_bag1(path: Path, wanted: set[str] | None = None) -> Scan:
@@ -144,12 +260,12 @@ def scan_bag1(path: Path, wanted: set[str] | None = None) -> Scan:
             try:
                 pos = _top_record(buf, pos, size, conns, wanted)
             except Truncated:
-                n = sum(len(c.log_ns) for c in conns.values())
+                n = sum(c.count for c in conns.values())
                 lost = (f"the bag of {size} bytes is truncated: the {n} messages of its complete chunks were "
                         f"read, the rest is lost")
                 break
             except (ValueError, KeyError, struct.error, OSError, EOFError) as err:
-                n = sum(len(c.log_ns) for c in conns.values())
+                n = sum(c.count for c in conns.values())
                 if n == 0:
                     raise
                 lost = (f"the bag is corrupted after byte {pos} of {size} ({err}): the {n} messages before it "
@@ -168,13 +284,18 @@ def _top_record(buf: Any, pos: int, size: int, conns: dict[int, Connection], wan
     end = pos + 8 + hlen + dlen
     if end > size:
         raise Truncated
-    # Parse into a scratch dict first so that a chunk cut in the middle adds nothing.
-    scratch: dict[int, Connection] = {cid: Connection(c.topic, c.msg_type) for cid, c in conns.items()}
-    _records(buf, pos, end, scratch, wanted, False)
-    for cid, conn in scratch.items():
-        if cid in conns:
-            conns[cid].log_ns.extend(conn.log_ns)
-            conns[cid].raws.extend(conn.raws)
-        else:
-            conns[cid] = conn
+    # Parse into scratch containers first so that a chunk cut in the middle adds nothing.
+    scratch = dict(conns)
+    sink: Sink = {}
+    parts: Parts = []
+    _records(buf, pos, end, scratch, wanted, False, sink, parts, _index_records(buf, end, size))
+    conns.update(scratch)
+    for cid, log_ns, piece in parts:
+        conns[cid].log_parts.append(log_ns)
+        if piece is not None:
+            conns[cid].pieces.append(piece)
+    for cid, (logs, raws) in sink.items():
+        conns[cid].log_parts.append(np.array(logs, np.int64))
+        if raws or wanted is None or conns[cid].msg_type in wanted:
+            conns[cid].pieces.append(Packed.from_bytes(raws))
     return int(end)

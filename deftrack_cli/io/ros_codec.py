@@ -1,11 +1,21 @@
 """Byte-level codecs for the ROS message types deftrack converts (CDR for ROS 2, ROS 1 serialisation).
 
-The fixed-layout types (``PoseStamped``, ``WrenchStamped``, ``Vector3Stamped``, ``TransformStamped``,
-``Odometry``, ``Pose``, ``Wrench``, ``Float64``) are decoded without building one Python object per
-message: when every message of a topic has the same length and the same frame strings (the usual
-case), the raw messages are joined into one ``(N, L)`` byte matrix and the stamps and doubles are
-read as numpy views.  Otherwise a ``struct`` loop is used.  Variable-length types (JointState,
-TFMessage, String) go through rosbags' typestore.
+Decoding works on :class:`Packed` batches (many raw messages in one numpy byte buffer, as the
+scanners cut them out of whole chunks) without one Python object per message.  Messages are
+grouped by length; within a group, one message is parsed in Python into a :class:`_Template`
+(byte offsets of its stamps and float64 runs, plus every other byte: encapsulation, string
+lengths, frame ids, padding).  All messages whose other bytes equal the template's share its
+layout, so their stamps and doubles are read for the whole group with numpy slices of an
+``(n, L)`` byte matrix; the rest of the group gets its own template.  A frame id of another
+length changes the message length (and in CDR the alignment of what follows), so it lands in
+another group with its own template.  Types: PoseStamped, WrenchStamped, Vector3Stamped,
+TransformStamped, Odometry, Pose, Wrench, Float64 (fixed layouts), JointState and TFMessage
+(sequences).  Too many layouts or an unusual message falls back to a per-message loop or to
+rosbags' typestore, with the same result.
+
+CDR: 4-byte encapsulation header, then little-endian data aligned relative to the byte after
+it; strings are uint32 length (counting the NUL) + bytes + NUL.  ROS 1: little-endian, no
+alignment, strings are uint32 length + bytes, the header starts with a uint32 ``seq``.
 """
 
 from __future__ import annotations
@@ -21,6 +31,10 @@ import numpy as np
 from deftrack_cli.model import FloatArray, IntArray
 
 Encoding = Literal["cdr", "ros1"]
+U8Array = np.ndarray[Any, np.dtype[np.uint8]]
+JOINT_STATE = "sensor_msgs/msg/JointState"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+MAX_LAYOUTS = 64  # per batch; more (e.g. a counter in every frame id) -> per-message loop
 
 
 @dataclass(frozen=True)
@@ -81,92 +95,371 @@ def _align(pos: int, size: int) -> int:
     return (pos + size - 1) // size * size
 
 
-def _offsets(first: bytes, layout: Layout, encoding: Encoding) -> tuple[list[tuple[int, int]], int]:
-    """Byte ranges of the frame strings and offset of the first double, from one message."""
-    base = 4 if encoding == "cdr" else 0  # CDR encapsulation header
-    strings: list[tuple[int, int]] = []
+# ------------------------------------------------------------------------------------ packed batches
+
+
+def gather_rows(source: U8Array, start: IntArray, width: int) -> U8Array:
+    """``source[start[i]:start[i] + width]`` for every i as one (n, width) copy (rows must lie inside)."""
+    n = len(start)
+    if width == 0 or n == 0:
+        return np.zeros((n, width), np.uint8)
+    view = np.lib.stride_tricks.as_strided(source, shape=(len(source) - width + 1, width),
+                                           strides=(source.strides[0], source.strides[0]), writeable=False)
+    out: U8Array = view[start]
+    return out
+
+
+class Packed:
+    """N raw messages in one byte buffer: message i is ``buf[start[i]:start[i] + size[i]]``.
+
+    buf : (B,) uint8 ; start, size : (N,) int64.  A batch of N messages of one length L stored
+    back to back keeps only ``width = L`` (no per-message arrays: 16 bytes a message saved).
+    """
+
+    __slots__ = ("_size", "_start", "buf", "width")
+
+    def __init__(self, buf: U8Array, start: IntArray | None, size: IntArray | None, width: int | None = None) -> None:
+        self.buf, self._start, self._size, self.width = buf, start, size, width
+
+    @property
+    def start(self) -> IntArray:
+        if self._start is None:
+            return np.arange(len(self), dtype=np.int64) * int(self.width or 0)
+        return self._start
+
+    @property
+    def size(self) -> IntArray:
+        if self._size is None:
+            return np.full(len(self), int(self.width or 0), np.int64)
+        return self._size
+
+    @classmethod
+    def from_bytes(cls, raws: Sequence[bytes | memoryview]) -> Packed:
+        n = len(raws)
+        size = np.fromiter(map(len, raws), np.int64, n)
+        start = np.zeros(n, np.int64)
+        if n:
+            np.cumsum(size[:-1], out=start[1:])
+        return cls(np.frombuffer(b"".join(raws), np.uint8), start, size)
+
+    @classmethod
+    def gather(cls, source: U8Array, start: IntArray, size: IntArray) -> Packed:
+        """Copy messages out of a larger buffer (a decompressed chunk) into a compact batch."""
+        n = len(start)
+        if n == 0:
+            return cls(np.zeros(0, np.uint8), np.zeros(0, np.int64), np.zeros(0, np.int64))
+        width = int(size[0])
+        if width > 0 and bool((size == width).all()):
+            return cls(gather_rows(source, start, width).reshape(-1), None, None, width)
+        ends = np.cumsum(size)
+        begins = ends - size
+        index = np.repeat(start - begins, size) + np.arange(int(ends[-1]), dtype=np.int64)
+        return cls(source[index], begins.astype(np.int64), size.astype(np.int64))
+
+    @classmethod
+    def concat(cls, pieces: Sequence[Packed]) -> Packed:
+        if len(pieces) == 1:
+            return pieces[0]
+        shift = np.cumsum([0] + [len(p.buf) for p in pieces[:-1]])
+        return cls(np.concatenate([p.buf for p in pieces]) if pieces else np.zeros(0, np.uint8),
+                   np.concatenate([p.start + s for p, s in zip(pieces, shift, strict=True)]).astype(np.int64),
+                   np.concatenate([p.size for p in pieces]).astype(np.int64))
+
+    def __len__(self) -> int:
+        if self._start is None:
+            return len(self.buf) // int(self.width or 1)
+        return len(self._start)
+
+    def message(self, i: int) -> bytes:
+        a = int(self.start[i])
+        return self.buf[a:a + int(self.size[i])].tobytes()
+
+    def to_list(self) -> list[bytes]:
+        flat = self.buf.tobytes()
+        return [flat[a:a + s] for a, s in zip(self.start.tolist(), self.size.tolist(), strict=True)]
+
+    def take(self, order: IntArray) -> Packed:
+        return Packed(self.buf, self.start[order], self.size[order])
+
+    def little_endian_cdr(self) -> bool:
+        """Every message has a little-endian CDR encapsulation header."""
+        if not len(self):
+            return True
+        if self.width is not None:
+            return self.width >= 4 and bool((self.buf.reshape(-1, self.width)[:, 1] == 1).all())
+        return bool((self.size >= 4).all()) and bool((self.buf[self.start + 1] == 1).all())
+
+    def matrix(self, index: IntArray | None, width: int) -> U8Array:
+        """(n, width) bytes of the messages ``index`` (all), which are all ``width`` long."""
+        if index is None and self.width == width:
+            out: U8Array = self.buf.reshape(-1, width)
+            return out
+        return gather_rows(self.buf, self.start if index is None else self.start[index], width)
+
+
+def by_index(order: IntArray, groups: Sequence[tuple[int, int]]) -> list[tuple[int, IntArray]]:
+    """Positions in offset order of each channel's messages, in file order.
+
+    ``order`` sorts the concatenated index entries by offset; ``groups`` are (channel id, number
+    of entries) of the index records in that concatenation.  Returns (channel id, positions).
+    """
+    inverse = np.empty(len(order), np.int64)
+    inverse[order] = np.arange(len(order), dtype=np.int64)
+    found: dict[int, list[IntArray]] = {}
     pos = 0
-    n_strings = layout.n_strings + (1 if layout.has_header else 0)
-    if layout.has_header:
-        pos = 8 if encoding == "cdr" else 12  # sec+nanosec (CDR) or seq+sec+nsec (ROS 1)
-    for _ in range(n_strings):
-        if encoding == "cdr":
-            pos = _align(pos, 4)
-        (length,) = struct.unpack_from("<I", first, base + pos)
-        start = base + pos + 4
-        text_len = length - 1 if encoding == "cdr" and length > 0 else length  # CDR counts the NUL
-        strings.append((start, start + text_len))
-        pos += 4 + length
-    if encoding == "cdr":
-        pos = _align(pos, 8)
-    return strings, base + pos
+    for cid, count in groups:
+        found.setdefault(cid, []).append(inverse[pos:pos + count])
+        pos += count
+    return [(cid, np.sort(np.concatenate(parts))) for cid, parts in found.items()]
 
 
-def decode_fixed(raws: Sequence[bytes | memoryview], msg_type: str, encoding: Encoding) -> FixedDecoded:
+def as_pieces(raws: Sequence[Any]) -> list[Packed]:
+    """A list of Packed batches, or raw messages (bytes) -> one batch."""
+    if raws and isinstance(raws[0], Packed):
+        return list(raws)
+    return [Packed.from_bytes(raws)]
+
+
+def _all_raws(pieces: Sequence[Packed]) -> list[bytes]:
+    return [m for p in pieces for m in p.to_list()]
+
+
+# ------------------------------------------------------------------------------------ layouts
+
+
+class _NoFastPath(Exception):
+    """This batch is not decoded column-wise (too many layouts, unusual message)."""
+
+
+@dataclass(frozen=True)
+class _Template:
+    """Wire layout of one message: where its stamps and doubles are, and the bytes that fix the layout."""
+
+    message: bytes
+    fixed_cols: IntArray  # byte positions that another message must share to have this layout
+    stamps: tuple[int, ...]  # byte offsets of (sec, nanosec) pairs, in wire order
+    blocks: tuple[tuple[int, int], ...]  # (byte offset, count) of float64 runs, in wire order
+    texts: tuple[str, ...]  # strings, in wire order
+    counts: tuple[int, ...]  # sequence lengths, in wire order
+
+
+class _Cursor:
+    """Walks one message, recording the bytes that vary from message to message (stamps, doubles, seq)."""
+
+    def __init__(self, data: bytes, encoding: Encoding) -> None:
+        self.data = data
+        self.cdr = encoding == "cdr"
+        self.base = 4 if self.cdr else 0
+        self.pos = 0  # relative to base (CDR alignment is relative to the byte after the encapsulation)
+        self.variable: list[tuple[int, int]] = []
+        self.stamps: list[int] = []
+        self.blocks: list[tuple[int, int]] = []
+        self.texts: list[str] = []
+        self.counts: list[int] = []
+
+    def _take(self, size: int, align: int) -> int:
+        if self.cdr:
+            self.pos = _align(self.pos, align)
+        at = self.base + self.pos
+        if at + size > len(self.data):
+            raise struct.error(f"message of {len(self.data)} bytes ends inside a field at byte {at}")
+        self.pos += size
+        return at
+
+    def u32(self) -> int:
+        at = self._take(4, 4)
+        value: int = struct.unpack_from("<I", self.data, at)[0]
+        return value
+
+    def count(self) -> int:
+        value = self.u32()
+        self.counts.append(value)
+        return value
+
+    def seq(self) -> None:
+        at = self._take(4, 4)
+        self.variable.append((at, at + 4))
+
+    def stamp(self) -> None:
+        at = self._take(8, 4)
+        self.variable.append((at, at + 8))
+        self.stamps.append(at)
+
+    def string(self) -> None:
+        length = self.u32()
+        at = self._take(length, 1)
+        text_len = length - 1 if self.cdr and length > 0 else length  # CDR counts the NUL
+        self.texts.append(self.data[at:at + text_len].decode("utf-8", errors="replace"))
+
+    def header(self) -> None:
+        if not self.cdr:
+            self.seq()
+        self.stamp()
+        self.string()
+
+    def doubles(self, k: int) -> None:
+        if k == 0:
+            return
+        at = self._take(8 * k, 8)
+        self.variable.append((at, at + 8 * k))
+        self.blocks.append((at, k))
+
+    def template(self, exact: bool) -> _Template:
+        end = self.base + self.pos
+        if exact and end != len(self.data):
+            raise _NoFastPath
+        mask = np.ones(end, bool)
+        for a, b in self.variable:
+            mask[a:b] = False
+        return _Template(self.data, np.flatnonzero(mask), tuple(self.stamps), tuple(self.blocks),
+                         tuple(self.texts), tuple(self.counts))
+
+
+def _parse(data: bytes, msg_type: str, encoding: Encoding) -> _Template:
+    """Template of one message.
+
+    Raises
+    ------
+    struct.error
+        The message is shorter than its fields say (corrupted).
+    _NoFastPath
+        Trailing bytes after a sequence type (not the standard layout).
+    """
+    cur = _Cursor(data, encoding)
+    layout = LAYOUTS.get(msg_type)
+    if layout is not None:
+        if layout.has_header:
+            cur.header()
+        for _ in range(layout.n_strings):
+            cur.string()
+        cur.doubles(layout.n_doubles)
+        return cur.template(exact=False)  # e.g. Odometry's covariance and twist follow, unread
+    if msg_type == JOINT_STATE:
+        cur.header()
+        for _ in range(cur.count()):
+            cur.string()
+        for _ in range(3):  # position, velocity, effort
+            cur.doubles(cur.count())
+        return cur.template(exact=True)
+    if msg_type == TF_MESSAGE:
+        for _ in range(cur.count()):
+            cur.header()
+            cur.string()  # child_frame_id
+            cur.doubles(7)
+        return cur.template(exact=True)
+    raise ValueError(f"no wire layout for {msg_type}")
+
+
+def _layouts(piece: Packed, msg_type: str, encoding: Encoding) -> list[tuple[_Template, IntArray, U8Array]]:
+    """Split a batch into groups sharing one layout: (template, message indices (n,), (n, L) bytes)."""
+    out: list[tuple[_Template, IntArray, U8Array]] = []
+    n = len(piece)
+    if n == 0:
+        return out
+    size = piece.size
+    widths = [piece.width] if piece.width is not None else \
+        [int(size[0])] if bool((size == size[0]).all()) else np.unique(size).tolist()
+    for width in widths:
+        index: IntArray = np.arange(n, dtype=np.int64) if len(widths) == 1 else np.flatnonzero(size == width)
+        mat = piece.matrix(None if len(widths) == 1 else index, width)
+        while True:
+            tpl = _parse(mat[0].tobytes(), msg_type, encoding)
+            cols = tpl.fixed_cols
+            ok = (mat[:, cols] == mat[0, cols]).all(axis=1) if len(cols) else np.ones(len(mat), bool)
+            if bool(ok.all()):
+                out.append((tpl, index, mat))
+                break
+            out.append((tpl, index[ok], mat[ok]))
+            if len(out) > MAX_LAYOUTS:
+                raise _NoFastPath
+            index, mat = index[~ok], mat[~ok]
+    return out
+
+
+def column(mat: U8Array, at: int, dtype: str, k: int | None = None) -> Any:
+    """(n,) (no k) or (n, k) values of ``dtype`` starting at byte ``at`` of every row: a strided view, no copy."""
+    mat = np.ascontiguousarray(mat)
+    item = np.dtype(dtype).itemsize
+    shape, strides = ((len(mat),), (mat.shape[1],)) if k is None else ((len(mat), k), (mat.shape[1], item))
+    return np.ndarray(shape, dtype, buffer=mat, offset=at, strides=strides) if len(mat) else np.zeros(shape, dtype)
+
+
+def _stamp_ns(mat: U8Array, at: int, encoding: Encoding) -> IntArray:
+    sec = column(mat, at, "<i4" if encoding == "cdr" else "<u4")
+    out: IntArray = sec.astype(np.int64) * 1_000_000_000 + column(mat, at + 4, "<u4")
+    return out
+
+
+def _doubles(mat: U8Array, at: int, k: int) -> FloatArray:
+    out: FloatArray = column(mat, at, "<f8", k)
+    return out
+
+
+def _put(out: Any, rows: IntArray, offset: int, values: Any) -> None:
+    """``out[offset + rows] = values``, as a slice when the rows are all of a batch in order (the usual case)."""
+    n = len(rows)
+    if n and int(rows[0]) == 0 and int(rows[-1]) == n - 1 and (n < 3 or bool((np.diff(rows) == 1).all())):
+        out[offset:offset + n] = values
+    else:
+        out[offset + rows] = values
+
+
+# ------------------------------------------------------------------------------------ fixed layouts
+
+
+def decode_fixed(raws: Sequence[Any], msg_type: str, encoding: Encoding) -> FixedDecoded:
     """Decode N messages of a fixed-layout type into stamps and doubles.
+
+    ``raws``: raw messages (bytes) or :class:`Packed` batches.
 
     Raises
     ------
     struct.error
         A message is shorter than its layout says (corrupted data); callers wrap it in LogError.
     """
+    pieces = as_pieces(raws)
     layout = LAYOUTS[msg_type]
-    n = len(raws)
+    n = sum(len(p) for p in pieces)
     k = layout.n_doubles
     if n == 0:
         return FixedDecoded(np.zeros(0, np.int64), np.zeros((0, k)), "", "", False)
-    first = bytes(raws[0])
-    if encoding == "cdr" and len(first) >= 2 and first[1] != 1:
-        return _decode_generic_fixed(raws, msg_type, encoding)  # big-endian CDR: rare, let rosbags do it
-    strings, dbl = _offsets(first, layout, encoding)
-    texts = [first[a:b].decode("utf-8", errors="replace") for a, b in strings]
-    frame = texts[0] if layout.has_header else ""
-    child = texts[1] if len(texts) > 1 else ""
-    length = len(first)
-    if dbl + 8 * k > length:
-        raise struct.error(f"message of {length} bytes is too short for {msg_type}")
-    if all(len(r) == length for r in raws):
-        mat = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(n, length)
-        # Compare everything between the stamp and the doubles (length prefixes, text, padding): two
-        # frame ids of different length can still give messages of the same length.
-        s0 = strings[0][0] - 4 if strings else dbl
-        same = bool((mat[:, s0:dbl] == mat[0, s0:dbl]).all())
-        if same:
-            values = np.ascontiguousarray(mat[:, dbl:dbl + 8 * k]).view("<f8").reshape(n, k).astype(np.float64)
-            stamp = _stamps_from_matrix(mat, layout, encoding)
-            return FixedDecoded(stamp, values, frame, child, False)
-    return _decode_loop(raws, layout, encoding, frame, child)
+    if encoding == "cdr" and not all(p.little_endian_cdr() for p in pieces):
+        return _decode_generic_fixed(_all_raws(pieces), msg_type, encoding)  # big-endian CDR: let rosbags do it
+    first_piece = next(p for p in pieces if len(p))
+    first = _parse(first_piece.message(0), msg_type, encoding)
+    frame = first.texts[0] if layout.has_header else ""
+    child = first.texts[1] if len(first.texts) > 1 else ""
+    stamp = np.zeros(n, np.int64)
+    values = np.empty((n, k))
+    vary = False
+    offset = 0
+    try:
+        for piece in pieces:
+            for tpl, index, mat in _layouts(piece, msg_type, encoding):
+                if layout.has_header:
+                    _put(stamp, index, offset, _stamp_ns(mat, tpl.stamps[0], encoding))
+                    vary = vary or tpl.texts[0] != frame
+                _put(values, index, offset, _doubles(mat, *tpl.blocks[0]))
+            offset += len(piece)
+    except _NoFastPath:
+        return _decode_loop(_all_raws(pieces), msg_type, encoding, frame, child)
+    return FixedDecoded(stamp, values, frame, child, vary)
 
 
-def _stamps_from_matrix(mat: Any, layout: Layout, encoding: Encoding) -> IntArray:
-    n = mat.shape[0]
-    if not layout.has_header:
-        return np.zeros(n, np.int64)
-    start = 4  # CDR: after the encapsulation header; ROS 1: after seq
-    sec_dtype = "<i4" if encoding == "cdr" else "<u4"
-    sec = np.ascontiguousarray(mat[:, start:start + 4]).view(sec_dtype).reshape(n).astype(np.int64)
-    nsec = np.ascontiguousarray(mat[:, start + 4:start + 8]).view("<u4").reshape(n).astype(np.int64)
-    out: IntArray = sec * 1_000_000_000 + nsec
-    return out
-
-
-def _decode_loop(raws: Sequence[bytes | memoryview], layout: Layout, encoding: Encoding,
-                 frame: str, child: str) -> FixedDecoded:
+def _decode_loop(raws: Sequence[bytes], msg_type: str, encoding: Encoding, frame: str, child: str) -> FixedDecoded:
+    """One template per message (many different frame ids)."""
+    layout = LAYOUTS[msg_type]
     n, k = len(raws), layout.n_doubles
     stamp = np.zeros(n, np.int64)
     values = np.empty((n, k))
-    fmt = f"<{k}d"
-    sec_fmt = "<iI" if encoding == "cdr" else "<II"
     vary = False
     for i, raw in enumerate(raws):
-        data = bytes(raw)
-        strings, dbl = _offsets(data, layout, encoding)
+        tpl = _parse(raw, msg_type, encoding)
+        mat = np.frombuffer(raw, np.uint8).reshape(1, -1)
         if layout.has_header:
-            sec, nsec = struct.unpack_from(sec_fmt, data, 4)
-            stamp[i] = sec * 1_000_000_000 + nsec
-            if not vary and data[strings[0][0]:strings[0][1]].decode("utf-8", errors="replace") != frame:
-                vary = True
-        values[i] = struct.unpack_from(fmt, data, dbl)
+            stamp[i] = _stamp_ns(mat, tpl.stamps[0], encoding)[0]
+            vary = vary or tpl.texts[0] != frame
+        values[i] = _doubles(mat, *tpl.blocks[0])[0]
     return FixedDecoded(stamp, values, frame, child, vary)
 
 
@@ -175,7 +468,7 @@ def _decode_generic_fixed(raws: Sequence[bytes | memoryview], msg_type: str, enc
 
     objs = deserialize_all(raws, msg_type, encoding)
     dec = ros_messages.decode_objects(msg_type, objs)
-    return FixedDecoded(dec.stamp_ns, dec.values, dec.frame_id, dec.child_frame_id, False)
+    return FixedDecoded(dec.stamp_ns, dec.values, dec.frame_id, dec.child_frame_id, dec.frame_ids_vary)
 
 
 def deserialize_all(raws: Sequence[bytes | memoryview], msg_type: str, encoding: Encoding) -> list[Any]:
@@ -242,6 +535,11 @@ def serialize(obj: Any, msg_type: str, encoding: Encoding) -> bytes:
     return bytes(func(obj, msg_type))
 
 
+
+
+# ------------------------------------------------------------------------------------ sequences
+
+
 @dataclass(frozen=True)
 class JointStatesDecoded:
     """N JointState messages with the same joint names: stamps (N,), names (J,), arrays (N, J) per field."""
@@ -252,59 +550,89 @@ class JointStatesDecoded:
     arrays: dict[str, FloatArray]  # "position" / "velocity" / "effort", only the fields present
 
 
-def decode_joint_states_fixed(raws: Sequence[bytes | memoryview], encoding: Encoding) -> JointStatesDecoded | None:
-    """Vectorised JointState decoding when every message has the same length, frame and names, else None."""
-    n = len(raws)
-    if n == 0:
-        return None
-    first = bytes(raws[0])
-    if encoding == "cdr" and (len(first) < 4 or first[1] != 1):
-        return None
-    base = 4 if encoding == "cdr" else 0
-    cdr = encoding == "cdr"
+_JOINT_FIELDS = ("position", "velocity", "effort")
 
-    def u32(pos: int) -> int:
-        value: int = struct.unpack_from("<I", first, base + pos)[0]
-        return value
 
-    pos = 8 if cdr else 12
-    frame_start = pos
-    length = u32(pos)
-    frame = first[base + pos + 4:base + pos + 4 + (length - 1 if cdr and length else length)].decode(
-        "utf-8", errors="replace")
-    pos += 4 + length
-    if cdr:
-        pos = _align(pos, 4)
-    count = u32(pos)
-    pos += 4
-    names = []
-    for _ in range(count):
-        if cdr:
-            pos = _align(pos, 4)
-        length = u32(pos)
-        names.append(first[base + pos + 4:base + pos + 4 + (length - 1 if cdr and length else length)].decode(
-            "utf-8", errors="replace"))
-        pos += 4 + length
-    names_end = pos
-    fields: dict[str, tuple[int, int]] = {}
-    for fld in ("position", "velocity", "effort"):
-        if cdr:
-            pos = _align(pos, 4)
-        k = u32(pos)
-        pos += 4
-        if cdr and k:
-            pos = _align(pos, 8)
-        if k == count and k:
-            fields[fld] = (base + pos, k)
-        elif k not in (0, count):
+def decode_joint_states_fixed(raws: Sequence[Any], encoding: Encoding) -> JointStatesDecoded | None:
+    """Column-wise JointState decoding when every message has the same joint names and fields, else None.
+
+    A field is present when its length equals the number of names; other lengths than 0 or that
+    mean None (rosbags' objects are then decoded one by one).
+    """
+    pieces = as_pieces(raws)
+    n = sum(len(p) for p in pieces)
+    if n == 0 or (encoding == "cdr" and not all(p.little_endian_cdr() for p in pieces)):
+        return None
+    try:
+        first = _parse(next(p for p in pieces if len(p)).message(0), JOINT_STATE, encoding)
+        signature = (first.texts[1:], first.counts)
+        count = first.counts[0]
+        if any(k not in (0, count) for k in first.counts[1:]):
             return None
-        pos += 8 * k
-    if base + pos != len(first) or not all(len(r) == len(first) for r in raws):
+        present = [fld for fld, k in zip(_JOINT_FIELDS, first.counts[1:], strict=True) if k and k == count]
+        stamp = np.zeros(n, np.int64)
+        arrays = {fld: np.empty((n, count)) for fld in present}
+        offset = 0
+        for piece in pieces:
+            for tpl, index, mat in _layouts(piece, JOINT_STATE, encoding):
+                if (tpl.texts[1:], tpl.counts) != signature:
+                    return None
+                _put(stamp, index, offset, _stamp_ns(mat, tpl.stamps[0], encoding))
+                for fld, (at, k) in zip(present, tpl.blocks, strict=True):
+                    _put(arrays[fld], index, offset, _doubles(mat, at, k))
+            offset += len(piece)
+    except _NoFastPath:
         return None
-    mat = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(n, len(first))
-    if not bool((mat[:, base + frame_start:base + names_end] == mat[0, base + frame_start:base + names_end]).all()):
+    return JointStatesDecoded(stamp, first.texts[0], tuple(first.texts[1:]), arrays)
+
+
+@dataclass(frozen=True)
+class TransformsDecoded:
+    """The transforms of one child frame in N TFMessages: message index (M,), stamps (M,), values (M, 7)."""
+
+    parent: str  # of its first transform, without leading/trailing '/'
+    child: str
+    rows: IntArray
+    stamp_ns: IntArray
+    values: FloatArray  # x y z qx qy qz qw
+
+
+def decode_tf(raws: Sequence[Any], encoding: Encoding) -> list[TransformsDecoded] | None:
+    """TFMessages column-wise, one entry per child frame in order of first appearance, else None.
+
+    Within a child frame, transforms are in message order (and in array order within a message).
+    """
+    pieces = as_pieces(raws)
+    if encoding == "cdr" and not all(p.little_endian_cdr() for p in pieces):
         return None
-    stamp = _stamps_from_matrix(mat, Layout(True, 0, 0), encoding)
-    arrays = {fld: np.ascontiguousarray(mat[:, off:off + 8 * k]).view("<f8").reshape(n, k).astype(np.float64)
-              for fld, (off, k) in fields.items()}
-    return JointStatesDecoded(stamp, frame, tuple(names), arrays)
+    parts: dict[str, list[tuple[str, IntArray, int, IntArray, FloatArray]]] = {}
+    offset = 0
+    try:
+        for piece in pieces:
+            for tpl, index, mat in _layouts(piece, TF_MESSAGE, encoding):
+                rows = index + offset
+                for j, (at, block) in enumerate(zip(tpl.stamps, tpl.blocks, strict=True)):
+                    parent, child = tpl.texts[2 * j].strip("/"), tpl.texts[2 * j + 1].strip("/")
+                    parts.setdefault(child, []).append((parent, rows, j, _stamp_ns(mat, at, encoding),
+                                                        _doubles(mat, *block)))
+            offset += len(piece)
+    except _NoFastPath:
+        return None
+    out = []
+    for child, items in parts.items():
+        rows = np.concatenate([it[1] for it in items])
+        within = np.concatenate([np.full(len(it[1]), it[2], np.int64) for it in items])
+        which = np.concatenate([np.full(len(it[1]), i, np.int64) for i, it in enumerate(items)])
+        order = np.lexsort((within, rows))
+        out.append(TransformsDecoded(items[int(which[order[0]])][0], child, rows[order],
+                                     np.concatenate([it[3] for it in items])[order],
+                                     np.concatenate([it[4] for it in items])[order]))
+    out.sort(key=lambda d: (int(d.rows[0]), _first_within(d, parts)))
+    return out
+
+
+def _first_within(dec: TransformsDecoded, parts: dict[str, list[tuple[str, IntArray, int, IntArray, FloatArray]]]
+                  ) -> int:
+    """Array position of a child frame's first transform inside its first message (orders two children)."""
+    first_row = int(dec.rows[0])
+    return min(it[2] for it in parts[dec.child] if bool((it[1] == first_row).any()))

@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import contextlib
 import struct
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from deftrack_cli.errors import DeftrackError, LogError, OutputError
+from deftrack_cli.io.ros_codec import Packed
 from deftrack_cli.io.ros_messages import TopicData
+from deftrack_cli.model import IntArray
 
 
 @contextlib.contextmanager
@@ -69,6 +71,13 @@ def brief(err: BaseException) -> str:
     return text.rstrip(".")[:200]
 
 
+def concat_log(log_ns: Any, parts: Sequence[Any]) -> IntArray:
+    """Log times collected so far (list or array) followed by more (n,) int64 batches."""
+    arrays = [np.asarray(log_ns, np.int64)] if len(log_ns) else []
+    arrays += [np.asarray(p, np.int64) for p in parts]
+    return np.concatenate(arrays) if arrays else np.zeros(0, np.int64)
+
+
 def time_ordered(topics: list[TopicData]) -> list[TopicData]:
     """Sort each topic's messages by log time (stable) when the file stored them out of order."""
     for t in topics:
@@ -76,7 +85,10 @@ def time_ordered(topics: list[TopicData]) -> list[TopicData]:
             log = np.asarray(t.log_ns, np.int64)
             if (np.diff(log) < 0).any():
                 order = np.argsort(log, kind="stable")
-                t.log_ns = log[order].tolist()
-                if t.raws:
-                    t.raws = [t.raws[i] for i in order.tolist()]
+                t.log_ns = log[order]
+                if t.encoding == "json":
+                    msgs = t.messages()
+                    t.pieces, t.raws = [], [msgs[i] for i in order.tolist()]
+                elif t.has_messages:
+                    t.pieces, t.raws = [Packed.concat(t.messages()).take(order)], []
     return topics

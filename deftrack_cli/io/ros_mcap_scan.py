@@ -1,10 +1,16 @@
 """Sequential scanner of MCAP files: schemas, channels, metadata and raw messages, chunk by chunk.
 
 Both the ``mcap`` package's record stream and rosbags' MCAP storage build several Python objects
-per message; reading the chunk records directly with one ``struct`` call per message is about
-2-3x faster, and keeps the complete chunks of a truncated file.  Record layout (MCAP spec):
-``opcode u8, length u64, content``; a chunk's content is ``start u64, end u64, uncompressed size
-u64, crc u32, compression string, records u64-length bytes``.
+per message.  This scanner reads the records directly.  A chunk followed by its Message Index
+records (what every common writer emits) is taken apart with numpy: the index gives every
+message record's offset, the record headers are read as one ``(n, 31)`` byte matrix (checked:
+opcode, channel, lengths, no overlap, and the bytes between the messages hold no other message),
+and each channel's payloads are copied into one :class:`~deftrack_cli.io.ros_codec.Packed`
+batch.  Chunks without (or with an inconsistent) index are walked record by record.  The
+complete chunks of a truncated file are kept.  Record layout (MCAP spec): ``opcode u8, length
+u64, content``; a chunk's content is ``start u64, end u64, uncompressed size u64, crc u32,
+compression string, records u64-length bytes``; a message record is ``channel u16, sequence u32,
+log time u64, publish time u64, data``.
 """
 
 from __future__ import annotations
@@ -15,9 +21,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from deftrack_cli.io.ros_codec import Packed, by_index, column, gather_rows
+from deftrack_cli.model import IntArray
+
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
-OP_METADATA, OP_DATA_END = 0x0C, 0x0F
+OP_MESSAGE_INDEX, OP_METADATA, OP_DATA_END = 0x07, 0x0C, 0x0F
 _RECORD = struct.Struct("<BQ")
 _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, length, channel id, sequence, log time, publish time
 _MESSAGE_FIXED = 2 + 4 + 8 + 8
@@ -35,8 +46,15 @@ class Channel:
     schema_encoding: str
     message_encoding: str
     keep: bool = False  # collect raw bytes (set by the caller's filter)
-    log_ns: list[int] = field(default_factory=list)
-    raws: list[bytes] = field(default_factory=list)
+    log_parts: list[IntArray] = field(default_factory=list)  # (n,) int64 log times per batch
+    pieces: list[Packed] = field(default_factory=list)  # raw messages per batch (when keep)
+
+    @property
+    def count(self) -> int:
+        return sum(len(p) for p in self.log_parts)
+
+
+Sink = dict[int, tuple[list[int], list[bytes]]]  # channel id -> log times, raw messages (record walk)
 
 
 @dataclass
@@ -83,8 +101,10 @@ class _Walker:
         self.channels: dict[int, Channel] = {}
         self.metadata: list[tuple[str, dict[str, str]]] = []
         self.profile = ""
+        self.pending: Sink = {}  # messages outside chunks, committed in batches
 
-    def walk(self, buf: Any, pos: int, end: int, top: bool) -> int:
+    def walk(self, buf: Any, pos: int, end: int, top: bool, sink: Sink,
+             indexes: list[tuple[int, bytes]] | None = None) -> int:
         channels = self.channels
         while pos < end:
             if pos + 9 > end:
@@ -97,11 +117,13 @@ class _Walker:
                 _op, _len, cid, _seq, log_ns, _pub = _MESSAGE.unpack_from(buf, pos)
                 chan = channels.get(cid)
                 if chan is not None:
-                    chan.log_ns.append(log_ns)
+                    logs, raws = sink.setdefault(cid, ([], []))
+                    logs.append(log_ns)
                     if chan.keep:
-                        chan.raws.append(bytes(buf[start + _MESSAGE_FIXED:stop]))
+                        raws.append(bytes(buf[start + _MESSAGE_FIXED:stop]))
             elif opcode == OP_CHUNK and top:
-                self._chunk(buf, start, stop)
+                self.commit(self.pending)
+                self._chunk(buf, start, stop, indexes)
             elif opcode == OP_SCHEMA:
                 (sid,) = _U16.unpack_from(buf, start)
                 name, p = _string(buf, start + 2)
@@ -117,6 +139,14 @@ class _Walker:
             pos = stop
         return pos
 
+    def commit(self, sink: Sink) -> None:
+        for cid, (logs, raws) in sink.items():
+            chan = self.channels[cid]
+            chan.log_parts.append(np.array(logs, np.uint64).astype(np.int64))
+            if chan.keep:
+                chan.pieces.append(Packed.from_bytes(raws))
+        sink.clear()
+
     def _channel(self, buf: Any, start: int) -> None:
         cid, sid = struct.unpack_from("<HH", buf, start)
         if cid in self.channels:
@@ -128,17 +158,64 @@ class _Walker:
         chan.keep = bool(self.keep(chan))
         self.channels[cid] = chan
 
-    def _chunk(self, buf: Any, start: int, stop: int) -> None:
+    def _chunk(self, buf: Any, start: int, stop: int, indexes: list[tuple[int, bytes]] | None) -> None:
         (size,) = _U64.unpack_from(buf, start + 16)
         kind, p = _string(buf, start + 28)
         (rec_len,) = _U64.unpack_from(buf, p)
         if p + 8 + rec_len > stop:
             raise ValueError("a chunk is shorter than its records say")
         inner = _decompress(kind, buf[p + 8:p + 8 + rec_len], size)
+        if indexes and self._indexed(bytes(inner), indexes):
+            return
+        sink: Sink = {}
         try:
-            self.walk(inner, 0, len(inner), False)
+            self.walk(inner, 0, len(inner), False, sink)
         except Truncated:
             raise ValueError("a chunk's records are cut short") from None
+        self.commit(sink)
+
+    def _indexed(self, inner: bytes, indexes: list[tuple[int, bytes]]) -> bool:
+        """Take the chunk's messages apart with its message indexes; False (nothing added) if they do not fit."""
+        data = np.frombuffer(inner, np.uint8)
+        size = len(data)
+        parts = [np.frombuffer(raw, "<u8").reshape(-1, 2) for _cid, raw in indexes]
+        offsets = np.concatenate([p[:, 1] for p in parts])
+        if not len(offsets) or int(offsets.max()) + 31 > size:
+            return False
+        index_cid = np.concatenate([np.full(len(p), cid, np.int64) for (cid, _), p in zip(indexes, parts, strict=True)])
+        order = np.argsort(offsets, kind="stable")
+        off = offsets[order].astype(np.int64)
+        head = gather_rows(data, off, 31)  # opcode u8, length u64, channel u16, sequence u32, log time u64, publish u64
+        length = column(head, 1, "<u8")
+        cid = column(head, 9, "<u2").astype(np.int64)
+        if not bool((head[:, 0] == OP_MESSAGE).all()) or not bool((cid == index_cid[order]).all()) or \
+                not bool((length >= _MESSAGE_FIXED).all()) or int(length.max()) > size:
+            return False
+        ends = off + 9 + length.astype(np.int64)
+        if int(ends[-1]) > size or bool((off[1:] < ends[:-1]).any()):
+            return False
+        # Between the indexed messages: schema / channel records only (a message there = incomplete index).
+        gap_start = np.concatenate([[0], ends])
+        gap_end = np.concatenate([off, [size]])
+        for a, b in zip(gap_start[gap_end > gap_start].tolist(), gap_end[gap_end > gap_start].tolist(),
+                        strict=True):
+            sink: Sink = {}
+            try:
+                self.walk(inner, a, b, False, sink)
+            except (Truncated, ValueError, struct.error):
+                return False
+            if sink:
+                return False
+        log_ns = column(head, 15, "<u8").astype(np.int64)
+        for channel_id, sel in by_index(order, [(c, len(p)) for (c, _), p in zip(indexes, parts, strict=True)]):
+            chan = self.channels.get(channel_id)
+            if chan is None:
+                continue  # no channel record: ignored, as the record walk does
+            chan.log_parts.append(log_ns[sel])
+            if chan.keep:
+                chan.pieces.append(Packed.gather(data, off[sel] + 9 + _MESSAGE_FIXED,
+                                                 length[sel].astype(np.int64) - _MESSAGE_FIXED))
+        return True
 
 
 def scan_mcap(path: Path, keep: Any) -> Scan:
@@ -166,18 +243,34 @@ def scan_mcap(path: Path, keep: Any) -> Scan:
             try:
                 pos = _top_record(walker, buf, pos, size)
             except Truncated:
-                n = sum(len(c.log_ns) for c in walker.channels.values())
+                n = sum(c.count for c in walker.channels.values())
                 lost = (f"the MCAP file of {size} bytes is truncated: the {n} messages of its complete chunks "
                         f"were read, the rest is lost")
                 break
             except (ValueError, struct.error, OSError) as err:
-                n = sum(len(c.log_ns) for c in walker.channels.values())
+                n = sum(c.count for c in walker.channels.values())
                 if n == 0:
                     raise
                 lost = (f"the MCAP file is corrupted after byte {pos} of {size} ({err}): the {n} messages before "
                         f"it were read, the rest is lost")
                 break
+    walker.commit(walker.pending)
     return Scan(walker.profile, walker.channels, walker.metadata, lost)
+
+
+def _message_indexes(buf: Any, pos: int, size: int) -> list[tuple[int, bytes]]:
+    """The Message Index records right after a chunk: (channel id, (log time u64, offset u64) pairs)."""
+    out = []
+    while pos + 9 <= size and buf[pos] == OP_MESSAGE_INDEX:
+        (length,) = _U64.unpack_from(buf, pos + 1)
+        if length < 6 or pos + 9 + length > size:
+            break
+        cid, rec_len = struct.unpack_from("<HI", buf, pos + 9)
+        if rec_len % 16 or 6 + rec_len > length:
+            return []
+        out.append((cid, bytes(buf[pos + 15:pos + 15 + rec_len])))
+        pos += 9 + length
+    return out
 
 
 def _top_record(walker: _Walker, buf: Any, pos: int, size: int) -> int:
@@ -191,16 +284,17 @@ def _top_record(walker: _Walker, buf: Any, pos: int, size: int) -> int:
     if opcode in (OP_DATA_END, OP_FOOTER):
         return size  # the summary section only repeats what was read
     if opcode != OP_CHUNK:
-        return int(walker.walk(buf, pos, stop, True))
-    marks = {cid: (len(c.log_ns), len(c.raws)) for cid, c in walker.channels.items()}
+        return int(walker.walk(buf, pos, stop, True, walker.pending))
+    walker.commit(walker.pending)
+    marks = {cid: (len(c.log_parts), len(c.pieces)) for cid, c in walker.channels.items()}
     known = set(walker.channels)
     try:
-        walker.walk(buf, pos, stop, True)
+        walker.walk(buf, pos, stop, True, walker.pending, _message_indexes(buf, stop, size))
     except BaseException:
         for cid in set(walker.channels) - known:
             del walker.channels[cid]
         for cid, (n_log, n_raw) in marks.items():
-            del walker.channels[cid].log_ns[n_log:]
-            del walker.channels[cid].raws[n_raw:]
+            del walker.channels[cid].log_parts[n_log:]
+            del walker.channels[cid].pieces[n_raw:]
         raise
     return int(stop)

@@ -116,6 +116,7 @@ class Decoded:
     has_header: bool = True
     rows: IntArray | None = None
     notes: tuple[str, ...] = ()
+    frame_ids_vary: bool = False
 
 
 @dataclass
@@ -124,13 +125,25 @@ class TopicData:
 
     topic: str
     msg_type: str
-    log_ns: list[int] = field(default_factory=list)
+    log_ns: Any = field(default_factory=list)  # list[int] or (N,) int64 array
     raws: list[Any] = field(default_factory=list)  # bytes (CDR / ROS 1) or dicts (JSON); empty if unsupported
     encoding: str = "cdr"  # "cdr", "ros1" or "json"
+    pieces: list[ros_codec.Packed] = field(default_factory=list)  # raw messages cut from chunks (scanners)
 
     @property
     def supported(self) -> bool:
         return self.msg_type in SUPPORTED_TYPES
+
+    @property
+    def has_messages(self) -> bool:
+        """Message content was collected (``raws`` or ``pieces``)."""
+        return bool(self.raws) or any(len(p) for p in self.pieces)
+
+    def messages(self) -> list[Any]:
+        """The raw messages as Packed batches (JSON: the messages one by one), in collection order."""
+        if self.encoding == "json":
+            return [m for p in self.pieces for m in p.to_list()] + list(self.raws)
+        return [p for p in self.pieces if len(p)] + ([ros_codec.Packed.from_bytes(self.raws)] if self.raws else [])
 
 
 # ------------------------------------------------------------------------------------ decoding
@@ -226,11 +239,14 @@ def decode_objects(msg_type: str, objs: Sequence[Any]) -> Decoded:
             values[i] = _vec(_f(o, "vector"))
         else:  # FLOAT64
             values[i] = [_num(o, "data")]
+    vary = False
     if n:
         frame = str(_f(_f(objs[0], "header"), "frame_id") or "") if _f(objs[0], "header") is not None else ""
         child = str(_f(objs[0], "child_frame_id") or "")
+        vary = _f(objs[0], "header") is not None and any(
+            str(_f(_f(o, "header"), "frame_id") or "") != frame for o in objs)
     has_header = msg_type not in (POSE, WRENCH, FLOAT64)
-    return Decoded(stamps, values, cols, units, frame, child, has_header=has_header)
+    return Decoded(stamps, values, cols, units, frame, child, has_header=has_header, frame_ids_vary=vary)
 
 
 def _decode_strings(texts: Sequence[str], *, has_header: bool, base: Sequence[str] = ()) -> Decoded:
@@ -312,29 +328,47 @@ def _decode_tf(objs: Sequence[Any]) -> dict[str, Decoded]:
     return out
 
 
+_SLOW = False  # tests: decode every message with rosbags' typestore (the reference path)
+
+
 def decode_topic(data: TopicData) -> Decoded | dict[str, Decoded]:
-    """Decode the messages of one supported topic (a dict per child frame for TFMessage)."""
+    """Decode the messages of one supported topic (a dict per child frame for TFMessage).
+
+    Column-wise (:mod:`deftrack_cli.io.ros_codec`) when the layout allows, else one rosbags object
+    per message; both give the same arrays.
+    """
     msg_type = data.msg_type
+    dec: Decoded | None = None
     if data.encoding == "json":
-        objs: Sequence[Any] = [json.loads(raw) for raw in data.raws]
-    elif msg_type in ros_codec.LAYOUTS:
-        enc: ros_codec.Encoding = "cdr" if data.encoding == "cdr" else "ros1"
-        fixed = ros_codec.decode_fixed(data.raws, msg_type, enc)
-        cols, units = _FIXED_COLUMNS[msg_type]
-        notes = (f"{data.topic}: frame_id changes between messages; {fixed.frame_id!r} (the first) is used",) \
-            if fixed.frame_ids_vary else ()
-        return Decoded(fixed.stamp_ns, fixed.values, cols, units, fixed.frame_id, fixed.child_frame_id,
-                       has_header=ros_codec.LAYOUTS[msg_type].has_header, notes=notes)
+        objs: Sequence[Any] = [json.loads(raw) for raw in data.messages()]
     else:
-        enc = "cdr" if data.encoding == "cdr" else "ros1"
-        if msg_type == JOINT_STATE:
-            fast = ros_codec.decode_joint_states_fixed(data.raws, enc)
-            if fast is not None:
-                return _joint_states_from_arrays(fast)
-        objs = ros_codec.deserialize_all(data.raws, msg_type, enc)
+        enc: ros_codec.Encoding = "cdr" if data.encoding == "cdr" else "ros1"
+        batches = data.messages()
+        if not _SLOW and msg_type in ros_codec.LAYOUTS:
+            fixed = ros_codec.decode_fixed(batches, msg_type, enc)
+            cols, units = _FIXED_COLUMNS[msg_type]
+            dec = Decoded(fixed.stamp_ns, fixed.values, cols, units, fixed.frame_id, fixed.child_frame_id,
+                          has_header=ros_codec.LAYOUTS[msg_type].has_header, frame_ids_vary=fixed.frame_ids_vary)
+        elif not _SLOW and msg_type == JOINT_STATE:
+            joints = ros_codec.decode_joint_states_fixed(batches, enc)
+            if joints is not None:
+                dec = _joint_states_from_arrays(joints)
+        elif not _SLOW and msg_type == TF_MESSAGE:
+            transforms = ros_codec.decode_tf(batches, enc)
+            if transforms is not None:
+                return {t.child: Decoded(t.stamp_ns, t.values, POSE_COLUMNS, POSE_UNITS, t.parent, t.child,
+                                         rows=t.rows) for t in transforms}
+        objs = [] if dec is not None else ros_codec.deserialize_all(
+            [m for b in batches for m in b.to_list()], msg_type, enc)
     if msg_type == TF_MESSAGE:
         return _decode_tf(objs)
-    return decode_objects(msg_type, objs)
+    if dec is None:
+        dec = decode_objects(msg_type, objs)
+    if dec.frame_ids_vary:
+        note = f"{data.topic}: frame_id changes between messages; {dec.frame_id!r} (the first) is used"
+        dec = Decoded(dec.stamp_ns, dec.values, dec.columns, dec.units, dec.frame_id, dec.child_frame_id,
+                      dec.labels, dec.has_header, dec.rows, (*dec.notes, note), False)
+    return dec
 
 
 # ------------------------------------------------------------------------------------ time choice
@@ -354,7 +388,7 @@ def _clock(topics: Iterable[TopicData]) -> _Clock:
     lo: int | None = None
     hi: int | None = None
     for t in topics:
-        if not t.log_ns:
+        if not len(t.log_ns):
             continue
         arr = np.asarray(t.log_ns, np.int64)
         arr = arr[arr != 0]
@@ -503,7 +537,7 @@ def _sort_key(topic: TopicData, role: Role) -> tuple[int, int, str]:
 def _normalise_pose_rows(source: str, topic: str, values: FloatArray) -> FloatArray:
     """Normalise quaternions that are not unit already (unit ones are left bit-exact)."""
     quat = values[:, 3:7]
-    norms = np.linalg.norm(quat, axis=1)
+    norms = np.sqrt(np.einsum("ij,ij->i", quat, quat))
     off = np.abs(norms - 1.0) > 1e-9
     if not off.any():
         return values
@@ -537,7 +571,7 @@ def build_run(source: str, fmt: str, topics: Sequence[TopicData], options: ReadO
         roles[t.topic] = role
 
     # TF: merge every TFMessage topic into one tree, take the tool frame's pose from it.
-    tf_topics = [t for t in topics if t.msg_type == TF_MESSAGE and t.raws]
+    tf_topics = [t for t in topics if t.msg_type == TF_MESSAGE and t.has_messages]
     tf_stream: tuple[str, Stream] | None = None
     tool_frame = ""
     tf_base = ""
@@ -552,6 +586,7 @@ def build_run(source: str, fmt: str, topics: Sequence[TopicData], options: ReadO
         all_notes.append(f"--tool-frame {options.tool_frame} ignored: the log has no TF (tf2_msgs/TFMessage) topic")
 
     built: list[tuple[tuple[int, int, int, str], Stream]] = []
+    children: dict[str, str] = {}  # topic -> child_frame_id of its first message
     for t in topics:
         role = roles[t.topic]
         log_ns = np.asarray(t.log_ns, np.int64)
@@ -563,11 +598,13 @@ def build_run(source: str, fmt: str, topics: Sequence[TopicData], options: ReadO
             else:
                 built.append(((2, 0, 0, t.topic), _other_stream(t, log_ns, clock, all_notes)))
             continue
-        if not t.supported or not t.raws:
+        if not t.supported or not t.has_messages:
             built.append(((2, 0, 0, t.topic), _other_stream(t, log_ns, clock, all_notes)))
             continue
         dec = decode_topic(t)
         assert isinstance(dec, Decoded)
+        children[t.topic] = dec.child_frame_id
+        t.pieces, t.raws = [], []  # the columns are all that is needed from here on (frees the raw bytes)
         all_notes.extend(dec.notes)
         stream, s_notes = _stream_from_decoded(source, t, dec, log_ns, role, clock, options)
         all_notes.extend(s_notes)
@@ -587,11 +624,8 @@ def build_run(source: str, fmt: str, topics: Sequence[TopicData], options: ReadO
             base_frame, stored_tool = tf_base, tool_frame
         else:
             base_frame = pose.frame_id or base_frame
-            src = next(t for t in topics if t.topic == pose.topic)
-            if src.msg_type in (ODOMETRY, TRANSFORM_STAMPED):
-                dec = decode_topic(src)
-                assert isinstance(dec, Decoded)
-                stored_tool = dec.child_frame_id or stored_tool
+            if pose.msg_type in (ODOMETRY, TRANSFORM_STAMPED):
+                stored_tool = children.get(pose.topic, "") or stored_tool
     run = Run(source=source, format=fmt, streams=tuple(streams), base_frame=base_frame, tool_frame=stored_tool,
               metadata=meta, notes=tuple(all_notes))
     if pose is None:
@@ -629,8 +663,11 @@ def _stream_from_decoded(source: str, t: TopicData, dec: Decoded, log_ns: IntArr
                          options: ReadOptions) -> tuple[Stream, list[str]]:
     rows_log = log_ns if dec.rows is None else log_ns[dec.rows]
     stamps, keep, time_source, notes = _choose_time(t.topic, dec.stamp_ns, rows_log, dec.has_header, clock)
-    values = dec.values[keep]
-    stamps = stamps[keep]
+    if not bool(keep.all()):  # usually all rows have a time: no copy
+        values = dec.values[keep]
+        stamps = stamps[keep]
+    else:
+        values = dec.values
     units = dec.units
     labels = dec.labels
     if t.msg_type == STRING and role is Role.TRUTH_PHASE:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from deftrack_cli.errors import LogError
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.ros_collect import brief, decoding, library_errors, time_ordered
+from deftrack_cli.io.ros_collect import brief, concat_log, decoding, library_errors, time_ordered
 from deftrack_cli.io.ros_messages import (
     METADATA_TOPIC,
     STRING,
@@ -50,8 +50,8 @@ def read_rosbag1(path: Path, options: ReadOptions) -> Run:
             data = by_topic.get(conn.topic)
             if data is None:
                 data = by_topic[conn.topic] = TopicData(conn.topic, msg_type, encoding="ros1")
-            data.log_ns.extend(conn.log_ns)
-            data.raws.extend(conn.raws)
+            data.log_ns = concat_log(data.log_ns, conn.log_parts)
+            data.pieces.extend(conn.pieces)
         if scan.lost:
             notes.append(scan.lost)
         if not by_topic and scan.lost:
@@ -64,7 +64,7 @@ def read_rosbag1(path: Path, options: ReadOptions) -> Run:
     metadata: dict[str, str] = {}
     for topic, data in by_topic.items():
         if same_topic(topic, METADATA_TOPIC) and data.msg_type == STRING:
-            texts = [_ros1_string(raw) for raw in data.raws]
+            texts = [_ros1_string(raw) for piece in data.messages() for raw in piece.to_list()]
             metadata, meta_notes = parse_metadata_json(str(path), texts)
             notes.extend(meta_notes)
     with decoding(path):

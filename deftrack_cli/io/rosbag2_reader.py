@@ -12,7 +12,7 @@ from typing import Any
 
 from deftrack_cli.errors import LogError
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.ros_collect import brief, decoding, library_errors, time_ordered
+from deftrack_cli.io.ros_collect import brief, concat_log, decoding, library_errors, time_ordered
 from deftrack_cli.io.ros_messages import TopicData, build_run, normalise_type, unescape_custom_data
 from deftrack_cli.model import Run
 
@@ -114,8 +114,9 @@ def _merge(by_topic: dict[str, TopicData], topics: dict[str, TopicData]) -> None
     for name, data in topics.items():
         data.msg_type = normalise_type(data.msg_type)
         if name in by_topic:
-            by_topic[name].log_ns.extend(data.log_ns)
+            by_topic[name].log_ns = concat_log(by_topic[name].log_ns, [data.log_ns])
             by_topic[name].raws.extend(data.raws)
+            by_topic[name].pieces.extend(data.pieces)
         else:
             by_topic[name] = data
 
