@@ -7,7 +7,8 @@ from typing import Annotated
 
 import typer
 
-from deftrack_cli.cli.common import user_errors
+from deftrack_cli.cli.common import user_errors, warn
+from deftrack_cli.cli.viz_options import Connect, Plot, Rrd, Viewer
 
 
 @user_errors
@@ -30,11 +31,17 @@ def simulate(
     force: Annotated[bool, typer.Option("--force", help="Overwrite an existing output.")] = False,
     config: Annotated[Path | None, typer.Option("--config", help="TOML configuration file.")] = None,
     gui: Annotated[bool, typer.Option("--gui", help="Show the pybullet window (needs a display).")] = False,
+    rrd: Rrd = None,
+    viewer: Viewer = False,
+    connect: Connect = None,
+    plot: Plot = None,
 ) -> None:
     """Simulate a torque-controlled KUKA iiwa pressing on (or assembling into) an environment whose
     stiffness follows a profile, with the project's observer and control law in the loop."""
     from deftrack_cli.sim.loop import SimParams, simulate_to_file
+    from deftrack_cli.viz.view import ResultSinks
 
     params = SimParams(scenario=scenario, duration_s=duration, seed=seed, stiffness_profile=stiffness_profile,
                        damping_profile=damping_profile, desired_deformation_m=deformation, gui=gui)
-    typer.echo(simulate_to_file(params, out, fmt, force=force, config_path=config))
+    typer.echo(simulate_to_file(params, out, fmt, force=force, config_path=config,
+                                sinks=ResultSinks(rrd, viewer, connect, plot), warn=warn))

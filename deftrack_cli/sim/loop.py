@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -597,8 +597,12 @@ def _make_run(rec: Recorder, joint_names: list[str], cfg: SimConfig, metadata: d
 
 
 def simulate_to_file(params: SimParams, out: str | Path, fmt: str | None = None, *, force: bool = False,
-                     config_path: str | Path | None = None) -> str:
+                     config_path: str | Path | None = None, sinks: Any = None,
+                     warn: Callable[[str], None] | None = None) -> str:
     """Run :func:`simulate`, write the run with the project's writers, return a short summary text.
+
+    ``sinks`` (:class:`deftrack_cli.viz.view.ResultSinks`): the simulated run with its offline
+    analysis (``estimate_run``) goes to the Rerun recording / viewer and the Fig. 8 plot.
 
     Raises
     ------
@@ -618,9 +622,25 @@ def simulate_to_file(params: SimParams, out: str | Path, fmt: str | None = None,
         from dataclasses import replace
 
         params = replace(params, config=load_config(config_path))
-    run = simulate(params)
-    write_run(run, out, fmt, force=force)
-    return summarize(run, out)
+    from deftrack_cli.viz.view import sink_session
+
+    with sink_session(sinks, force=force, warn=warn) as session:  # an unreachable viewer fails before the run
+        run = simulate(params)
+        write_run(run, out, fmt, force=force)
+        text = summarize(run, out)
+        if session is not None:
+            from deftrack_cli.analysis import estimate_run
+            from deftrack_cli.errors import DataError
+
+            try:
+                estimate = estimate_run(run, dict(params.config or load_config(config_path)))
+            except DataError as err:
+                estimate = None
+                if warn is not None:
+                    warn(f"{err}; showing the simulated run without an analysis")
+            session.send(run, estimate)
+            text += "\n" + "\n".join(session.lines)
+    return text
 
 
 def summarize(run: Run, out: Path | None = None) -> str:
