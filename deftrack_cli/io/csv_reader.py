@@ -427,6 +427,17 @@ def _unit_factor(path: Path, column: str, quantity: str, options: ReadOptions, n
     return 1.0, _SI_NAMES[family]
 
 
+def _units_note(names: Sequence[str], units: Sequence[str], si: str) -> str:
+    """``x_mm, y_mm, z_mm in mm, converted to m``; columns in different units are each named with theirs."""
+    shown = [si if _is_si(u) else u for u in units]
+    if len(set(shown)) > 1:
+        each = ", ".join(f"{n} in {u}" for n, u in zip(names, shown, strict=True))
+        return f"columns in mixed units ({each}), each converted to {si}; check the column names"
+    if shown[0] != si:
+        return f"{', '.join(names)} in {shown[0]}, converted to {si}"
+    return f"{', '.join(names)} in {si}"
+
+
 def _is_si(unit: str) -> bool:
     """True for units that need no conversion (m, N, N·m, rad, s, or none)."""
     token = re.sub(r"[\s·*.]+", "", unit).lower()
@@ -632,9 +643,8 @@ class _Builder:
             return None
         read = [self.column(fields[k], "position") for k in ("x", "y", "z")]
         position = np.column_stack([r[0] for r in read])
-        conv = sorted({r[1] for r in read if not _is_si(r[1])})
-        self.notes.append(f"{what}: position from {', '.join(fields[k] for k in 'xyz')}"
-                          + (f" in {', '.join(conv)}, converted to m" if conv else " in m"))
+        self.notes.append(f"{what}: position from " + _units_note([fields[k] for k in "xyz"], [r[1] for r in read],
+                                                                "m"))
         rows = _rows(position) & self.valid_time
         unitless = [fields[k] for k in "xyz" if _tokens(fields[k])[1] not in _UNITS]
         peak_m = float(np.nanmax(np.abs(position))) if np.isfinite(position).any() else 0.0
@@ -740,15 +750,14 @@ def _wrench(build: _Builder, fields: Mapping[str, str]) -> list[Stream]:
         raise LogError(f"{build.path}: the wrench has no {', '.join(missing)} column; map it with "
                        f"--columns {missing[0]}=NAME")
     force = [build.column(fields[k], "force") for k in ("fx", "fy", "fz")]
-    units = sorted({u for _, u in force if not _is_si(u)})
-    build.notes.append(f"wrench: force from {', '.join(fields[k] for k in ('fx', 'fy', 'fz'))}"
-                       + (f" in {', '.join(units)}, converted to N" if units else " in N"))
+    build.notes.append("wrench: force from " + _units_note([fields[k] for k in ("fx", "fy", "fz")],
+                                                          [u for _, u in force], "N"))
     columns = [f[0] for f in force]
     if all(k in fields for k in ("tx", "ty", "tz")):
         torque = [build.column(fields[k], "torque") for k in ("tx", "ty", "tz")]
-        tunits = sorted({u for _, u in torque if not _is_si(u)})
-        if tunits:
-            build.notes.append(f"wrench: torque in {', '.join(tunits)}, converted to N·m")
+        if any(not _is_si(u) for _, u in torque):
+            build.notes.append("wrench: torque from " + _units_note([fields[k] for k in ("tx", "ty", "tz")],
+                                                                   [u for _, u in torque], "N·m"))
         columns += [t[0] for t in torque]
         values = np.column_stack(columns)
         rows = _rows(values[:, :3])
