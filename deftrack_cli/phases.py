@@ -63,6 +63,11 @@ class PhaseConfig:
         fraction of its peak within this window [s]; it ends the insertion (C) like settled rotations.
     snap_min_force_factor : float
         The peak before a snap must exceed this multiple of the contact threshold.
+    hold_speed_factor : float
+        With a known desired deformation, holding also needs the tool speed below this × the
+        translation threshold (exploration slides at the desired deformation).
+    rotation_release_ratio : float
+        Rotations count as settled below this fraction of the onset threshold (hysteresis).
     deformation_band : float
         With a known desired deformation, holding (D) needs the deformation within this fraction of it.
     insertion_speed_fraction : float
@@ -88,6 +93,8 @@ class PhaseConfig:
     retract_distance_m: float = 0.005
     insertion_speed_fraction: float = 0.25
     deformation_band: float = 0.1
+    rotation_release_ratio: float = 0.4
+    hold_speed_factor: float = 3.0
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any]) -> PhaseConfig:
@@ -334,12 +341,13 @@ def segment_phases(
             c_start_ns = int(t[c_start])
             # the part is constrained once it stops turning and stops sliding in: the translational
             # threshold is relative to the insertion's own speed, since holding (D) may still creep
-            turn_settled = _first_steady(t, omega > w_thr, c_start, i1, window_ns)
+            w_settle = config.rotation_release_ratio * w_thr  # hysteresis: settling is judged below the onset
+            turn_settled = _first_steady(t, omega > w_settle, c_start, i1, window_ns)
             insertion_speed = float(speed[c_start:turn_settled if turn_settled is not None else i1].max())
             v_insert = max(v_thr, config.insertion_speed_fraction * insertion_speed)
-            settle = _first_steady(t, (omega > w_thr) | (speed > v_insert), c_start, i1, window_ns)
+            settle = _first_steady(t, (omega > w_settle) | (speed > v_insert), c_start, i1, window_ns)
             c_end_ns = int(t[settle]) if settle is not None else e_ns
-            d_evidence = (f"angular speed stayed below {w_thr:.3g} rad/s and tool speed below "
+            d_evidence = (f"angular speed stayed below {w_settle:.3g} rad/s and tool speed below "
                           f"{v_insert * 1e3:.3g} mm/s for {config.settle_window_s:g} s from {at(c_end_ns)} "
                           "(rotations and insertion reached a steady state)")
             snap = None
@@ -362,15 +370,16 @@ def segment_phases(
             continue
         moving = speed > v_thr
         target_text = ""
-        if off_target is not None:
-            moving = moving | off_target
-            target_text = (f" with the deformation within ±{config.deformation_band * 100:.0f} % of the desired "
+        if off_target is not None:  # the deformation target says when tracking has settled ...
+            moving = off_target | (speed > config.hold_speed_factor * v_thr)  # ... unless the tool slides on
+            target_text = (f" within ±{config.deformation_band * 100:.0f} % of the desired "
                            f"{desired_deformation_m * 1e3:.3g} mm")  # type: ignore[operator]
         steady = _first_steady(t, moving, i0, i1, window_ns)
         if steady is not None and int(t[steady]) > s_ns:
             add("B", s_ns, int(t[steady]), contact_evidence)
             add("D", int(t[steady]), e_ns,
-                f"tool speed stayed below {v_thr * 1e3:.3g} mm/s{target_text} for {config.settle_window_s:g} s "
+                (f"the deformation stayed{target_text}" if target_text else
+                 f"tool speed stayed below {v_thr * 1e3:.3g} mm/s") + f" for {config.settle_window_s:g} s "
                 f"from {at(int(t[steady]))} (tracking steady), no rotation above {w_thr:.3g} rad/s")
         elif steady is not None:
             add("D", s_ns, e_ns, contact_evidence + "; steady from the start")

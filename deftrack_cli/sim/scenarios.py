@@ -63,6 +63,7 @@ class PressScenario:
         self.q0 = start_quaternion_xyzw
         self.phase = PHASE_A
         self._settled_since_s: float | None = None
+        self.phase_began_s: float | None = None
 
     def environment_force(self, state: RobotState, k_n_per_m: float, d_ns_per_m: float) -> float:
         """Force of the environment on the tool along +z [N] (eq. (6), unilateral)."""
@@ -87,8 +88,9 @@ class PressScenario:
             error = abs(depth - self.cfg.desired_deformation_m)
             if error < 0.1 * self.cfg.desired_deformation_m:
                 self._settled_since_s = self._settled_since_s if self._settled_since_s is not None else t_s
-                if t_s - self._settled_since_s >= 0.1:
+                if t_s - self._settled_since_s >= 0.3:  # the settling window of [phases]
                     self.phase = PHASE_D
+                    self.phase_began_s = self._settled_since_s  # D starts where the tracking settled
             else:
                 self._settled_since_s = None
         return Command((self.x0[0], self.x0[1], self.x0[2]), self.q0, (0.0, 0.0, force_z_n) if force_z_n else None)
