@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -92,8 +93,11 @@ def read_rosbags(path: Path) -> dict[str, float]:
 
 def child(which: str, path: str) -> None:
     """Subprocess entry: time one reader, print JSON with the peak RSS."""
+    before = resource.getrusage(resource.RUSAGE_SELF)
     result = (read_ours if which == "ours" else read_rosbags)(Path(path))
-    result["peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    result["cpu_s"] = usage.ru_utime + usage.ru_stime - before.ru_utime - before.ru_stime  # less load-dependent
+    result["peak_mb"] = usage.ru_maxrss / 1024.0  # Linux: KiB
     print(json.dumps(result))
 
 
@@ -121,14 +125,16 @@ def main() -> None:
         for fmt in args.formats.split(","):
             path = paths[fmt]
             ours = measure("ours", path)
-            line = (f"{size:3s} {fmt:8s} deftrack {ours['messages'] / ours['wall_s']:12,.0f} msg/s "
-                    f"({ours['wall_s']:.2f} s, peak {ours['peak_mb']:,.0f} MB)")
+            line = (f"{size:3s} {fmt:8s} deftrack {ours['messages'] / ours['wall_s']:10,.0f} msg/s "
+                    f"(wall {ours['wall_s']:.2f} s, cpu {ours['cpu_s']:.2f} s, peak {ours['peak_mb']:,.0f} MB)")
             if not args.no_rosbags:
                 base = measure("rosbags", path)
-                line += (f" | rosbags AnyReader+deserialize {base['messages'] / base['wall_s']:10,.0f} msg/s "
-                         f"({base['wall_s']:.1f} s, peak {base['peak_mb']:,.0f} MB) | ratio "
-                         f"{base['wall_s'] / ours['wall_s'] * ours['messages'] / base['messages']:.1f}x")
-            print(line, flush=True)
+                rate, base_rate = ours["messages"] / ours["wall_s"], base["messages"] / base["wall_s"]
+                cpu_ratio = (base["cpu_s"] / base["messages"]) / (ours["cpu_s"] / ours["messages"])
+                line += (f" | rosbags AnyReader+deserialize {base_rate:9,.0f} msg/s (wall {base['wall_s']:.1f} s, "
+                         f"cpu {base['cpu_s']:.1f} s, peak {base['peak_mb']:,.0f} MB) | ratio {rate / base_rate:.1f}x "
+                         f"wall, {cpu_ratio:.1f}x cpu")
+            print(f"{line} | load {os.getloadavg()[0]:.2f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -103,9 +103,11 @@ def gather_rows(source: U8Array, start: IntArray, width: int) -> U8Array:
     n = len(start)
     if width == 0 or n == 0:
         return np.zeros((n, width), np.uint8)
-    view = np.lib.stride_tricks.as_strided(source, shape=(len(source) - width + 1, width),
-                                           strides=(source.strides[0], source.strides[0]), writeable=False)
-    out: U8Array = view[start]
+    # One width-byte item at every byte offset: fancy indexing then copies whole items (3x faster than
+    # indexing an (offsets, width) uint8 view byte by byte).
+    items = np.ndarray((len(source) - width + 1,), dtype=np.dtype((np.void, width)),
+                       buffer=np.ascontiguousarray(source), strides=(1,))
+    out: U8Array = items[start].view(np.uint8).reshape(n, width)
     return out
 
 
@@ -236,7 +238,7 @@ class _Template:
     """Wire layout of one message: where its stamps and doubles are, and the bytes that fix the layout."""
 
     message: bytes
-    fixed_cols: IntArray  # byte positions that another message must share to have this layout
+    fixed: tuple[tuple[int, int], ...]  # byte ranges that another message must share to have this layout
     stamps: tuple[int, ...]  # byte offsets of (sec, nanosec) pairs, in wire order
     blocks: tuple[tuple[int, int], ...]  # (byte offset, count) of float64 runs, in wire order
     texts: tuple[str, ...]  # strings, in wire order
@@ -308,11 +310,15 @@ class _Cursor:
         end = self.base + self.pos
         if exact and end != len(self.data):
             raise _NoFastPath
-        mask = np.ones(end, bool)
-        for a, b in self.variable:
-            mask[a:b] = False
-        return _Template(self.data, np.flatnonzero(mask), tuple(self.stamps), tuple(self.blocks),
-                         tuple(self.texts), tuple(self.counts))
+        fixed, pos = [], 0
+        for a, b in sorted(self.variable):
+            if a > pos:
+                fixed.append((pos, a))
+            pos = max(pos, b)
+        if end > pos:
+            fixed.append((pos, end))
+        return _Template(self.data, tuple(fixed), tuple(self.stamps), tuple(self.blocks), tuple(self.texts),
+                         tuple(self.counts))
 
 
 def _parse(data: bytes, msg_type: str, encoding: Encoding) -> _Template:
@@ -350,25 +356,42 @@ def _parse(data: bytes, msg_type: str, encoding: Encoding) -> _Template:
     raise ValueError(f"no wire layout for {msg_type}")
 
 
-def _layouts(piece: Packed, msg_type: str, encoding: Encoding) -> list[tuple[_Template, IntArray, U8Array]]:
-    """Split a batch into groups sharing one layout: (template, message indices (n,), (n, L) bytes)."""
-    out: list[tuple[_Template, IntArray, U8Array]] = []
+def _same_layout(mat: U8Array, tpl: _Template) -> Any:
+    """(n,) bool: the rows whose layout bytes equal the template's."""
+    ok = np.ones(len(mat), bool)
+    for a, b in tpl.fixed:
+        pos = a
+        while pos < b:  # compared as integers of up to 8 bytes (a byte-wise all(axis=1) is 5x slower)
+            size = next(s for s in (8, 4, 2, 1) if s <= b - pos)
+            dtype = {8: "<u8", 4: "<u4", 2: "<u2", 1: "u1"}[size]
+            ok &= column(mat, pos, dtype) == np.frombuffer(tpl.message, dtype, count=1, offset=pos)[0]
+            pos += size
+    return ok
+
+
+def _layouts(piece: Packed, msg_type: str, encoding: Encoding) -> list[tuple[_Template, IntArray | None, U8Array]]:
+    """Split a batch into groups sharing one layout: (template, message indices (n,), (n, L) bytes).
+
+    The indices are None when the group is the whole batch in order (the usual case).
+    """
+    out: list[tuple[_Template, IntArray | None, U8Array]] = []
     n = len(piece)
     if n == 0:
         return out
-    size = piece.size
-    widths = [piece.width] if piece.width is not None else \
-        [int(size[0])] if bool((size == size[0]).all()) else np.unique(size).tolist()
+    size = piece.size if piece.width is None else None
+    widths: list[int] = [int(piece.width or 0)] if size is None else \
+        [int(size[0])] if bool((size == size[0]).all()) else [int(w) for w in np.unique(size)]
     for width in widths:
-        index: IntArray = np.arange(n, dtype=np.int64) if len(widths) == 1 else np.flatnonzero(size == width)
-        mat = piece.matrix(None if len(widths) == 1 else index, width)
+        index: IntArray | None = None if len(widths) == 1 else np.flatnonzero(size == width)
+        mat = piece.matrix(index, width)
         while True:
             tpl = _parse(mat[0].tobytes(), msg_type, encoding)
-            cols = tpl.fixed_cols
-            ok = (mat[:, cols] == mat[0, cols]).all(axis=1) if len(cols) else np.ones(len(mat), bool)
+            ok = _same_layout(mat, tpl)
             if bool(ok.all()):
                 out.append((tpl, index, mat))
                 break
+            if index is None:
+                index = np.arange(n, dtype=np.int64)
             out.append((tpl, index[ok], mat[ok]))
             if len(out) > MAX_LAYOUTS:
                 raise _NoFastPath
@@ -395,11 +418,10 @@ def _doubles(mat: U8Array, at: int, k: int) -> FloatArray:
     return out
 
 
-def _put(out: Any, rows: IntArray, offset: int, values: Any) -> None:
-    """``out[offset + rows] = values``, as a slice when the rows are all of a batch in order (the usual case)."""
-    n = len(rows)
-    if n and int(rows[0]) == 0 and int(rows[-1]) == n - 1 and (n < 3 or bool((np.diff(rows) == 1).all())):
-        out[offset:offset + n] = values
+def _put(out: Any, rows: IntArray | None, offset: int, values: Any) -> None:
+    """``out[offset + rows] = values``; ``rows`` None: the whole batch in order (a slice)."""
+    if rows is None:
+        out[offset:offset + len(values)] = values
     else:
         out[offset + rows] = values
 
@@ -610,7 +632,7 @@ def decode_tf(raws: Sequence[Any], encoding: Encoding) -> list[TransformsDecoded
     try:
         for piece in pieces:
             for tpl, index, mat in _layouts(piece, TF_MESSAGE, encoding):
-                rows = index + offset
+                rows = (np.arange(len(mat), dtype=np.int64) if index is None else index) + offset
                 for j, (at, block) in enumerate(zip(tpl.stamps, tpl.blocks, strict=True)):
                     parent, child = tpl.texts[2 * j].strip("/"), tpl.texts[2 * j + 1].strip("/")
                     parts.setdefault(child, []).append((parent, rows, j, _stamp_ns(mat, at, encoding),

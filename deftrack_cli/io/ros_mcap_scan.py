@@ -102,6 +102,7 @@ class _Walker:
         self.metadata: list[tuple[str, dict[str, str]]] = []
         self.profile = ""
         self.pending: Sink = {}  # messages outside chunks, committed in batches
+        self.prefetch: _Prefetch | None = None
 
     def walk(self, buf: Any, pos: int, end: int, top: bool, sink: Sink,
              indexes: list[tuple[int, bytes]] | None = None) -> int:
@@ -164,7 +165,8 @@ class _Walker:
         (rec_len,) = _U64.unpack_from(buf, p)
         if p + 8 + rec_len > stop:
             raise ValueError("a chunk is shorter than its records say")
-        inner = _decompress(kind, buf[p + 8:p + 8 + rec_len], size)
+        ready = self.prefetch.take(start) if self.prefetch is not None else None
+        inner = ready if ready is not None else _decompress(kind, buf[p + 8:p + 8 + rec_len], size)
         if indexes and self._indexed(bytes(inner), indexes):
             return
         sink: Sink = {}
@@ -218,6 +220,60 @@ class _Walker:
         return True
 
 
+class _Prefetch:
+    """Decompresses the next few chunks in worker threads while the current one is taken apart.
+
+    zstd / lz4 release the GIL, so on a machine with a free core this hides most of the
+    decompression time; results are taken in file order and at most ``ahead`` are held.
+    """
+
+    def __init__(self, buf: Any, size: int, ahead: int = 3) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.buf, self.ahead = buf, ahead
+        self.starts = _chunk_starts(buf, len(MAGIC), size)
+        self.position = {start: i for i, start in enumerate(self.starts)}
+        self.futures: dict[int, Any] = {}
+        self.submitted = 0
+        self.pool = ThreadPoolExecutor(max_workers=2)
+
+    def take(self, start: int) -> Any:
+        """The decompressed records of the chunk whose content starts at ``start`` (None: not prefetched)."""
+        i = self.position.get(start)
+        if i is None:
+            return None
+        self.submitted = max(self.submitted, i)
+        while self.submitted < min(i + 1 + self.ahead, len(self.starts)):
+            self._submit(self.starts[self.submitted])
+            self.submitted += 1
+        future = self.futures.pop(start, None)
+        return None if future is None else future.result()
+
+    def _submit(self, start: int) -> None:
+        buf = self.buf
+        (size,) = _U64.unpack_from(buf, start + 16)
+        kind, p = _string(buf, start + 28)
+        (rec_len,) = _U64.unpack_from(buf, p)
+        if kind in ("zstd", "lz4"):
+            self.futures[start] = self.pool.submit(_decompress, kind, bytes(buf[p + 8:p + 8 + rec_len]), size)
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _chunk_starts(buf: Any, pos: int, size: int) -> list[int]:
+    """Content offsets of the top-level chunk records, from a quick pass over the record headers."""
+    out = []
+    while pos + 9 <= size:
+        opcode, length = _RECORD.unpack_from(buf, pos)
+        if pos + 9 + length > size or opcode in (OP_DATA_END, OP_FOOTER):
+            break
+        if opcode == OP_CHUNK and length >= 40:
+            out.append(pos + 9)
+        pos += 9 + length
+    return out
+
+
 def scan_mcap(path: Path, keep: Any) -> Scan:
     """Read every record of an MCAP file in file order.
 
@@ -236,26 +292,34 @@ def scan_mcap(path: Path, keep: Any) -> Scan:
         if buf[:len(MAGIC)] != MAGIC:
             raise ValueError("not an MCAP file (bad magic)")
         size = len(buf)
-        pos, lost = len(MAGIC), ""
-        while pos < size:
-            if size - pos == len(MAGIC) and buf[pos:] == MAGIC:
-                break
-            try:
-                pos = _top_record(walker, buf, pos, size)
-            except Truncated:
-                n = sum(c.count for c in walker.channels.values())
-                lost = (f"the MCAP file of {size} bytes is truncated: the {n} messages of its complete chunks "
-                        f"were read, the rest is lost")
-                break
-            except (ValueError, struct.error, OSError) as err:
-                n = sum(c.count for c in walker.channels.values())
-                if n == 0:
-                    raise
-                lost = (f"the MCAP file is corrupted after byte {pos} of {size} ({err}): the {n} messages before "
-                        f"it were read, the rest is lost")
-                break
+        walker.prefetch = _Prefetch(buf, size)
+        try:
+            lost = _walk_top(walker, buf, size)
+        finally:
+            walker.prefetch.close()
     walker.commit(walker.pending)
     return Scan(walker.profile, walker.channels, walker.metadata, lost)
+
+
+def _walk_top(walker: _Walker, buf: Any, size: int) -> str:
+    """All top-level records; returns a note on what was lost ("" if nothing)."""
+    pos = len(MAGIC)
+    while pos < size:
+        if size - pos == len(MAGIC) and buf[pos:] == MAGIC:
+            break
+        try:
+            pos = _top_record(walker, buf, pos, size)
+        except Truncated:
+            n = sum(c.count for c in walker.channels.values())
+            return (f"the MCAP file of {size} bytes is truncated: the {n} messages of its complete chunks "
+                    f"were read, the rest is lost")
+        except (ValueError, struct.error, OSError) as err:
+            n = sum(c.count for c in walker.channels.values())
+            if n == 0:
+                raise
+            return (f"the MCAP file is corrupted after byte {pos} of {size} ({err}): the {n} messages before "
+                    f"it were read, the rest is lost")
+    return ""
 
 
 def _message_indexes(buf: Any, pos: int, size: int) -> list[tuple[int, bytes]]:
