@@ -522,3 +522,73 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
 def interval_windows(intervals: Sequence[ContactInterval]) -> list[tuple[int, int | None]]:
     """(start_ns, end_ns) pairs of contact intervals, for :func:`deftrack_cli.observer.run_observer`."""
     return [(c.start_ns, c.end_ns) for c in intervals]
+
+
+def saturation_mask(force_n: FloatArray, *, min_run: int = 5, extreme_fraction: float = 0.5,
+                    rel_tol: float = 1e-9, noise_band: float = 0.0) -> Any:
+    """Samples where a force component sits on a saturation plateau (clipped sensor).
+
+    A plateau is a run of at least ``min_run`` consecutive samples whose value is (to ``rel_tol``
+    of the component's range) equal to that component's maximum or minimum over the log, on a side
+    whose magnitude is at least ``extreme_fraction`` of the component's peak magnitude, so that a
+    quantised sensor repeating a small value at rest is not taken for clipping, and that holds
+    less than half of the samples (otherwise it is the channel's usual value).  Such samples carry
+    no information about the force beyond "at least this much" and are excluded from estimation.
+    Once a plateau is found, every sample on that limit is flagged (short touches too), and those
+    within ``noise_band`` noise sigmas (from the sample-to-sample differences) of it (0: none; a
+    wider band was tried and made the estimate worse by leaving the filter without force data).
+
+    Parameters
+    ----------
+    force_n : (M, 3) logged force [N] (non-finite entries are never flagged)
+
+    Returns
+    -------
+    (M,) bool, True on a plateau of any component.
+    """
+    force_n = np.asarray(force_n, dtype=np.float64).reshape(len(force_n), -1)
+    flagged = np.zeros(len(force_n), dtype=np.bool_)
+    if len(force_n) < min_run:
+        return flagged
+    for c in range(force_n.shape[1]):
+        col = force_n[:, c]
+        finite = np.isfinite(col)
+        if finite.sum() < min_run:
+            continue
+        hi, lo = float(col[finite].max()), float(col[finite].min())
+        span = hi - lo
+        peak = max(abs(hi), abs(lo))
+        if not span > 0 or not np.isfinite(span):
+            continue  # constant (or overflowing) component: nothing to tell a plateau from
+        steps = np.diff(col[finite])
+        steps = steps[steps != 0]  # the plateau's own zero steps say nothing about the noise
+        noise = _MAD_TO_SIGMA * float(np.median(np.abs(steps))) / np.sqrt(2.0) if len(steps) else 0.0
+        for extreme in (hi, lo):
+            if abs(extreme) < extreme_fraction * peak or extreme == 0.0:
+                continue
+            at = finite & (np.abs(col - extreme) <= rel_tol * span)
+            if at.sum() >= 0.5 * finite.sum():
+                continue  # the usual value, not a limit (a constant channel with a few other samples)
+            plateau = _long_runs(at, min_run)
+            if plateau.any():
+                flagged |= plateau | at | (finite & (np.abs(col - extreme) <= noise_band * noise))
+    return flagged
+
+
+def _long_runs(mask: Any, min_run: int) -> Any:
+    """(M,) bool: the True runs of ``mask`` that are at least ``min_run`` long."""
+    padded = np.concatenate([[False], mask, [False]]).astype(np.int8)
+    edges = np.flatnonzero(np.diff(padded))
+    starts, ends = edges[0::2], edges[1::2]
+    out = np.zeros(len(mask), dtype=np.bool_)
+    for s, e in zip(starts, ends, strict=True):
+        if e - s >= min_run:
+            out[s:e] = True
+    return out
+
+
+def flagged_intervals(t_ns: IntArray, mask: Any) -> tuple[tuple[int, int], ...]:
+    """(first_ns, last_ns) of each True run of ``mask`` over the stamps ``t_ns`` (N,)."""
+    padded = np.concatenate([[False], np.asarray(mask, dtype=np.bool_), [False]]).astype(np.int8)
+    edges = np.flatnonzero(np.diff(padded))
+    return tuple((int(t_ns[s]), int(t_ns[e - 1])) for s, e in zip(edges[0::2], edges[1::2], strict=True))

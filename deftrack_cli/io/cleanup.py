@@ -67,12 +67,21 @@ def clean_samples(
 
 
 def normalise_quaternions(source: str, topic: str, quat_xyzw: FloatArray) -> FloatArray:
-    """Return unit quaternions, shape (N, 4); refuse all-zero ones (no orientation recorded)."""
-    norms = np.linalg.norm(quat_xyzw, axis=1)
-    if len(norms) and (norms < 1e-9).any():
-        raise DataError(f"{source}: {topic} has {int((norms < 1e-9).sum())} zero quaternions; "
+    """Return unit quaternions, shape (N, 4); refuse all-zero ones (no orientation recorded).
+
+    Each row is first scaled by its largest component so that huge (corrupted but finite) values
+    neither overflow the norm nor turn into zeros.
+    """
+    quat = np.asarray(quat_xyzw, dtype=np.float64).reshape(-1, 4)
+    peak = np.abs(quat).max(axis=1) if len(quat) else np.zeros(0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        norms = np.linalg.norm(quat, axis=1)
+    zero = ~(np.where(np.isfinite(norms), norms, peak) >= 1e-9)
+    if zero.any():
+        raise DataError(f"{source}: {topic} has {int(zero.sum())} zero quaternions; "
                         "the orientation is not recorded or the column mapping is wrong (see --columns)")
-    out: FloatArray = quat_xyzw / norms[:, None]
+    scaled = quat / peak[:, None]
+    out: FloatArray = scaled / np.linalg.norm(scaled, axis=1)[:, None]
     return out
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import csv
 import math
 import re
+import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -460,10 +461,16 @@ def _load_table(path: Path, layout: _Layout, time_col: str | None, phase_col: st
         dtype[phase_col] = str
     # pandas >= 3 parses floats exactly (round trip) by default: the writer's %.17g comes back bit-exact.
     try:
-        return pd.read_csv(path, sep=layout.delimiter, decimal=layout.decimal, header=None, names=layout.names,
-                           skiprows=layout.skiprows, dtype=dtype or None,
-                           encoding="utf-8-sig", skipinitialspace=True, comment=None, keep_default_na=True,
-                           low_memory=False, index_col=False)
+        with warnings.catch_warnings():
+            # pandas only warns when rows are longer than the header, and drops the extra cells
+            warnings.simplefilter("error", pd.errors.ParserWarning)
+            return pd.read_csv(path, sep=layout.delimiter, decimal=layout.decimal, header=None,
+                               names=layout.names, skiprows=layout.skiprows, dtype=dtype or None,
+                               encoding="utf-8-sig", skipinitialspace=True, comment=None, keep_default_na=True,
+                               low_memory=False, index_col=False)
+    except pd.errors.ParserWarning:
+        raise LogError(f"{path}: some rows have more fields than the {len(layout.names)} column names of the "
+                       "header, so the header or those rows are damaged; fix the header line or the rows") from None
     except pd.errors.EmptyDataError:
         raise LogError(f"{path}: no data rows below the header") from None
     except (pd.errors.ParserError, ValueError, UnicodeDecodeError) as err:

@@ -139,6 +139,9 @@ class ObserverResult:
     nis_position: dict[int, FloatArray]
     nis_force: dict[int, FloatArray]
     restarts: tuple[Restart, ...]
+    saturated_intervals: tuple[tuple[int, int], ...] = ()  # (first_ns, last_ns) of force plateaus skipped
+    saturated_samples: int = 0  # wrench samples left out because the sensor was clipping
+    nonfinite_samples: int = 0  # pose/wrench samples with NaN/inf treated as missing measurements
 
 
 def merge_events(pose_t_ns: IntArray, wrench_t_ns: IntArray) -> tuple[IntArray, Any, IntArray, IntArray]:
@@ -175,7 +178,7 @@ def _active_mask(t_ns: IntArray, windows: Sequence[tuple[int, int | None]] | Non
 def run_observer(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntArray, force_n: FloatArray,
                  geometry: ContactGeometry, config: ObserverConfig, *,
                  windows: Sequence[tuple[int, int | None]] | None = None,
-                 backend: str = "numba") -> ObserverResult:
+                 backend: str = "numba", skip_saturated: bool = True) -> ObserverResult:
     """Run the EKF over a whole log.
 
     Parameters
@@ -186,11 +189,34 @@ def run_observer(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntAr
     windows : (start_ns, end_ns | None) contact windows; the filter (re)starts at each start and
         gives NaN outside; None = active over the whole log
     backend : ``"numba"`` (default) or ``"numpy"`` (the readable reference, slow)
+    skip_saturated : leave out wrench samples on a saturation plateau
+        (:func:`deftrack_cli.contact.saturation_mask`) and the pose samples during them (the filter
+        holds its estimate there); they are counted in the result
+
+    NaN/inf samples are missing measurements (the filter only predicts over them); a numerical
+    breakdown restarts the filter (``Restart.reason == "breakdown"``), so estimates stay finite.
     """
+    from deftrack_cli.contact import flagged_intervals, saturation_mask
+
     pose_t_ns = np.asarray(pose_t_ns, dtype=np.int64)
     wrench_t_ns = np.asarray(wrench_t_ns, dtype=np.int64)
-    deformation = geometry.deformation_m(np.asarray(position_m, dtype=np.float64).reshape(-1, 3))
-    env_force = geometry.environment_force_n(np.asarray(force_n, dtype=np.float64).reshape(-1, 3))
+    position_m = np.asarray(position_m, dtype=np.float64).reshape(-1, 3)
+    force_n = np.asarray(force_n, dtype=np.float64).reshape(-1, 3)
+    nonfinite = int((~np.isfinite(position_m).all(axis=1)).sum() + (~np.isfinite(force_n).all(axis=1)).sum())
+    saturated = (saturation_mask(force_n[:, list(geometry.axes)]) if skip_saturated and geometry.axes
+                 else np.zeros(len(force_n), dtype=np.bool_))  # only the estimated axes' components matter
+    saturated_intervals = flagged_intervals(wrench_t_ns, saturated)
+    if saturated.any():
+        # missing measurements for the kernel (predict only); the pose samples of a clipped stretch
+        # go too: with the force unknown, position updates alone drag K_e through P's correlations
+        force_n = force_n.copy()
+        force_n[saturated] = np.nan
+        position_m = position_m.copy()
+        for first, last in saturated_intervals:
+            position_m[(pose_t_ns >= first) & (pose_t_ns <= last)] = np.nan
+    with np.errstate(over="ignore", invalid="ignore"):
+        deformation = geometry.deformation_m(position_m)
+        env_force = geometry.environment_force_n(force_n)
     t_all, kind, index, pose_row = merge_events(pose_t_ns, wrench_t_ns)
     active = _active_mask(t_all, windows)
     run_axis: Any
@@ -227,8 +253,7 @@ def run_observer(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntAr
             restarts.append(Restart(int(t_all[i]), axis, "contact" if codes[i] == 1 else "breakdown"))
     restarts.sort(key=lambda r: (r.t_ns, r.axis))
     return ObserverResult(pose_t_ns, out["k"], out["ks"], out["d"], out["ds"], out["x"], out["f"], out["b"], nis_p,
-                          nis_f,
-                          tuple(restarts))
+                          nis_f, tuple(restarts), saturated_intervals, int(saturated.sum()), nonfinite)
 
 
 class OnlineObserver:
@@ -281,12 +306,18 @@ class OnlineObserver:
 
     def update_position(self, t_ns: int, position_m: FloatArray) -> None:
         """Pose sample: (3,) measured tool position [m] at ``t_ns``."""
-        self._last_x = self.geometry.deformation_m(np.asarray(position_m, dtype=np.float64).reshape(1, 3))[0]
+        position_m = np.asarray(position_m, dtype=np.float64).reshape(1, 3)
+        if not np.isfinite(position_m).all():
+            return  # a missing measurement: keep the last good one
+        self._last_x = self.geometry.deformation_m(position_m)[0]
         self._step(int(t_ns), 0)
 
     def update_force(self, t_ns: int, force_n: FloatArray) -> None:
         """Wrench sample: (3,) logged force [N] at ``t_ns`` (same sign convention as the log)."""
-        self._last_f = self.geometry.environment_force_n(np.asarray(force_n, dtype=np.float64).reshape(1, 3))[0]
+        force_n = np.asarray(force_n, dtype=np.float64).reshape(1, 3)
+        if not np.isfinite(force_n).all():
+            return  # a missing measurement: keep the last good one
+        self._last_f = self.geometry.environment_force_n(force_n)[0]
         self._step(int(t_ns), 3)
 
     def restart(self) -> None:

@@ -193,13 +193,41 @@ def project(state: Any, params: Any) -> None:  # pragma: no cover - compiled
 
 @njit(cache=True)
 def healthy(state: Any, cov: Any) -> bool:  # pragma: no cover - compiled
-    """Finite state and covariance, positive variances (the offset b may be fixed: variance 0)."""
+    """Finite state, P symmetric positive semi-definite with positive variances (b's may be 0)."""
+    return _healthy(state, cov, np.empty((N, N)), np.empty(N))
+
+
+@njit(cache=True)
+def _healthy(state: Any, cov: Any, low: Any, d: Any) -> bool:  # pragma: no cover - compiled
+    """:func:`healthy` with scratch arrays (N, N) and (N,), so the offline loop does not allocate.
+
+    PSD by a tolerant LDLᵀ factorisation: a pivot below -1e-9 of its diagonal entry fails; a zero
+    pivot (b fixed) must have a zero column below it.  About 60 flops on the 5×5 P.
+    """
     for i in range(N):
         if not math.isfinite(state[i]) or not cov[i, i] >= 0.0 or (i < 4 and not cov[i, i] > 0.0):
             return False
         for j in range(N):
-            if not math.isfinite(cov[i, j]):
+            c = cov[i, j]
+            if not math.isfinite(c) or abs(c - cov[j, i]) > 1e-9 * (abs(c) + abs(cov[j, i])) + 1e-300:
                 return False
+    for j in range(N):
+        acc = cov[j, j]
+        for k in range(j):
+            acc -= low[j, k] * low[j, k] * d[k]
+        if acc < -1e-9 * cov[j, j]:
+            return False
+        d[j] = acc if acc > 1e-12 * cov[j, j] else 0.0
+        for i in range(j + 1, N):
+            acc_ij = cov[i, j]
+            for k in range(j):
+                acc_ij -= low[i, k] * low[j, k] * d[k]
+            if d[j] > 0.0:
+                low[i, j] = acc_ij / d[j]
+            elif abs(acc_ij) > 1e-9 * math.sqrt(cov[i, i] * cov[j, j]) + 1e-300:
+                return False
+            else:
+                low[i, j] = 0.0
     return True
 
 
@@ -251,6 +279,7 @@ def run_axis(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, n_pose: i
     cov = np.zeros((N, N))
     work = np.empty((8, N))
     mwork = np.empty((N, N))
+    dwork = np.empty(N)
     running = False
     have_x = False
     have_f = False
@@ -259,10 +288,11 @@ def run_axis(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, n_pose: i
     t_prev = 0
     for i in range(m_events):
         is_pose = kind[i] == EVENT_POSE
-        if is_pose:
+        finite = math.isfinite(z[i])  # a NaN/inf sample is a missing measurement: predict only
+        if is_pose and finite:
             last_x = z[i]
             have_x = True
-        else:
+        elif finite:
             last_f = z[i]
             have_f = True
         if not active[i]:
@@ -277,12 +307,12 @@ def run_axis(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, n_pose: i
         else:
             _predict(state, cov, (t_ns[i] - t_prev) * 1e-9, params, work)
             t_prev = t_ns[i]
-            if is_pose:
+            if finite and is_pose:
                 nis[i] = _update(state, cov, z[i], 0, params[0], work, mwork)
-            else:
+            elif finite:
                 nis[i] = _update(state, cov, z[i], 3, params[1], work, mwork)
             project(state, params)
-            if not healthy(state, cov):
+            if not _healthy(state, cov, mwork, dwork):
                 initialise(state, cov, last_x, last_f, params)
                 restarts[i] = RESTART_BREAKDOWN
                 nis[i] = np.nan

@@ -149,9 +149,15 @@ def project(state: FloatArray, min_stiffness: float, min_damping: float) -> Floa
 
 
 def healthy(state: FloatArray, cov: FloatArray) -> bool:
-    """True when the state and covariance are finite and P's diagonal is positive (b's may be 0)."""
+    """True when the state is finite and P symmetric PSD with a positive diagonal (b's may be 0)."""
     diag = np.diag(cov)
-    return bool(np.isfinite(state).all() and np.isfinite(cov).all() and (diag[:4] > 0.0).all() and diag[4] >= 0.0)
+    if not (np.isfinite(state).all() and np.isfinite(cov).all() and (diag[:4] > 0.0).all() and diag[4] >= 0.0):
+        return False
+    if not np.allclose(cov, cov.T, rtol=1e-9, atol=1e-300):
+        return False
+    scale = np.sqrt(np.outer(diag, diag))
+    corr = np.divide(cov, scale, out=np.zeros_like(cov), where=scale > 0)  # b fixed: its row is zero
+    return bool(np.linalg.eigvalsh(0.5 * (corr + corr.T)).min() >= -1e-9)
 
 
 def initial_covariance(params: FloatArray) -> FloatArray:
@@ -173,9 +179,10 @@ def run_axis(t_ns: np.ndarray, kind: np.ndarray, z: FloatArray, active: np.ndarr
     t_prev = 0
     for i in range(len(t_ns)):
         is_pose = int(kind[i]) == 0
-        if is_pose:
+        finite = bool(np.isfinite(z[i]))  # a NaN/inf sample is a missing measurement: predict only
+        if is_pose and finite:
             last_x = float(z[i])
-        else:
+        elif finite:
             last_f = float(z[i])
         if not active[i]:
             running = False
@@ -190,7 +197,8 @@ def run_axis(t_ns: np.ndarray, kind: np.ndarray, z: FloatArray, active: np.ndarr
             state, cov = predict(state, cov, (int(t_ns[i]) - t_prev) * 1e-9, psd, bool(params[14] > 0.5))
             t_prev = int(t_ns[i])
             index, variance = (DEFORMATION, params[0]) if is_pose else (FORCE, params[1])
-            state, cov, nis[i] = update(state, cov, float(z[i]), index, float(variance))
+            if finite:
+                state, cov, nis[i] = update(state, cov, float(z[i]), index, float(variance))
             state = project(state, float(params[10]), float(params[11]))
             if not healthy(state, cov):
                 assert last_x is not None and last_f is not None
