@@ -67,6 +67,7 @@ def collect_scan(path: Path) -> tuple[dict[str, TopicData], dict[str, str], str,
             data = by_topic[chan.topic] = TopicData(chan.topic, shown, encoding=encoding or "other")
         data.log_ns = concat_log(data.log_ns, chan.log_parts)
         data.pieces.extend(chan.pieces)
+        chan.log_parts, chan.pieces = [], []  # TopicData holds them now (freed once decoded)
     metadata: dict[str, str] = {}
     for name, values in scan.metadata:
         _add_metadata(name, values, metadata)

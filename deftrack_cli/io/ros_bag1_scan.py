@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from deftrack_cli.io.ros_codec import Packed, by_index, column, gather_rows
+from deftrack_cli.io.ros_codec import Packed, by_index, column, equal_ranges, gather_rows
 from deftrack_cli.model import IntArray
 
 _U32 = struct.Struct("<I")
@@ -33,6 +33,7 @@ OP_MSG_DATA, OP_BAG_HEADER, OP_INDEX_DATA, OP_CHUNK, OP_CONNECTION = 0x02, 0x03,
 MAGIC = b"#ROSBAG V2.0\n"
 # Header fields of a message data record, each with its uint32 length prefix.
 _OP_MSG = b"\x04\x00\x00\x00op=\x02"
+_OP_CHUNK = b"\x04\x00\x00\x00op=\x05"
 _CONN = b"\x09\x00\x00\x00conn="
 _TIME_FIELD = b"\x0d\x00\x00\x00time="
 _MSG_HEADER_LEN = len(_OP_MSG) + len(_CONN) + 4 + len(_TIME_FIELD) + 8
@@ -143,8 +144,8 @@ def _records(buf: Any, start: int, end: int, conns: dict[int, Connection], wante
     return pos
 
 
-def _message_layout(first: bytes) -> tuple[IntArray, int, int] | None:
-    """Fixed byte columns, connection and time value offsets of a 42-byte message record header."""
+def _message_layout(first: bytes) -> tuple[tuple[tuple[int, int], ...], int, int] | None:
+    """Fixed byte ranges, connection and time value offsets of a 42-byte message record header."""
     pos, conn_at, time_at = 4, -1, -1
     while pos < 4 + _MSG_HEADER_LEN:
         (length,) = _U32.unpack_from(first, pos)
@@ -158,10 +159,9 @@ def _message_layout(first: bytes) -> tuple[IntArray, int, int] | None:
         pos += 4 + length
     if conn_at < 0 or time_at < 0 or pos != 4 + _MSG_HEADER_LEN:
         return None
-    mask = np.ones(4 + _MSG_HEADER_LEN, bool)
-    mask[conn_at:conn_at + 4] = False
-    mask[time_at:time_at + 8] = False
-    return np.flatnonzero(mask), conn_at, time_at
+    cuts = sorted([(conn_at, conn_at + 4), (time_at, time_at + 8)])
+    fixed = [(0, cuts[0][0]), (cuts[0][1], cuts[1][0]), (cuts[1][1], 4 + _MSG_HEADER_LEN)]
+    return tuple((a, b) for a, b in fixed if b > a), conn_at, time_at
 
 
 def _indexed(inner: bytes, indexes: list[tuple[int, bytes]], conns: dict[int, Connection], wanted: set[str] | None,
@@ -182,7 +182,7 @@ def _indexed(inner: bytes, indexes: list[tuple[int, bytes]], conns: dict[int, Co
     if layout is None:
         return False
     fixed, conn_at, time_at = layout
-    if not bool((head[:, fixed] == head[0, fixed]).all()):
+    if not bool(equal_ranges(head, head[0].tobytes(), fixed).all()):
         return False
     cid = column(head, conn_at, "<u4").astype(np.int64)
     dlen = column(head, width - 4, "<u4").astype(np.int64)
@@ -209,8 +209,9 @@ def _indexed(inner: bytes, indexes: list[tuple[int, bytes]], conns: dict[int, Co
     return True
 
 
-def _index_records(buf: Any, pos: int, size: int) -> list[tuple[int, bytes]]:
-    """The index data records right after a chunk: (connection id, (sec, nsec, offset) u32 triples)."""
+def _index_records(buf: Any, pos: int, size: int) -> tuple[list[tuple[int, bytes]], int]:
+    """The index data records right after a chunk: (connection id, (sec, nsec, offset) u32 triples), and
+    the position after them."""
     out = []
     while pos + 4 <= size:
         (hlen,) = _U32.unpack_from(buf, pos)
@@ -229,11 +230,11 @@ def _index_records(buf: Any, pos: int, size: int) -> list[tuple[int, bytes]]:
         (cid,) = _U32.unpack_from(fields[b"conn"])
         (count,) = _U32.unpack_from(fields[b"count"])
         if ver != 1 or dlen != 12 * count:
-            return []
+            return [], pos
         start = pos + 8 + hlen
         out.append((cid, bytes(buf[start:start + dlen])))
         pos = start + dlen
-    return out
+    return out, pos
 
 
 def scan_bag1(path: Path, wanted: set[str] | None = None) -> Scan:
@@ -288,7 +289,10 @@ def _top_record(buf: Any, pos: int, size: int, conns: dict[int, Connection], wan
     scratch = dict(conns)
     sink: Sink = {}
     parts: Parts = []
-    _records(buf, pos, end, scratch, wanted, False, sink, parts, _index_records(buf, end, size))
+    indexes, after = None, end
+    if buf.find(_OP_CHUNK, pos + 4, pos + 4 + hlen) >= 0:
+        indexes, after = _index_records(buf, end, size)  # skipped afterwards: they only index this chunk
+    _records(buf, pos, end, scratch, wanted, False, sink, parts, indexes)
     conns.update(scratch)
     for cid, log_ns, piece in parts:
         conns[cid].log_parts.append(log_ns)
@@ -298,4 +302,4 @@ def _top_record(buf: Any, pos: int, size: int, conns: dict[int, Connection], wan
         conns[cid].log_parts.append(np.array(logs, np.int64))
         if raws or wanted is None or conns[cid].msg_type in wanted:
             conns[cid].pieces.append(Packed.from_bytes(raws))
-    return int(end)
+    return int(after)

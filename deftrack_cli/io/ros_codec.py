@@ -356,15 +356,15 @@ def _parse(data: bytes, msg_type: str, encoding: Encoding) -> _Template:
     raise ValueError(f"no wire layout for {msg_type}")
 
 
-def _same_layout(mat: U8Array, tpl: _Template) -> Any:
-    """(n,) bool: the rows whose layout bytes equal the template's."""
+def equal_ranges(mat: U8Array, reference: bytes, ranges: Sequence[tuple[int, int]]) -> Any:
+    """(n,) bool: the rows of ``mat`` (n, L) whose bytes in ``ranges`` equal those of ``reference``."""
     ok = np.ones(len(mat), bool)
-    for a, b in tpl.fixed:
+    for a, b in ranges:
         pos = a
         while pos < b:  # compared as integers of up to 8 bytes (a byte-wise all(axis=1) is 5x slower)
             size = next(s for s in (8, 4, 2, 1) if s <= b - pos)
             dtype = {8: "<u8", 4: "<u4", 2: "<u2", 1: "u1"}[size]
-            ok &= column(mat, pos, dtype) == np.frombuffer(tpl.message, dtype, count=1, offset=pos)[0]
+            ok &= column(mat, pos, dtype) == np.frombuffer(reference, dtype, count=1, offset=pos)[0]
             pos += size
     return ok
 
@@ -386,7 +386,7 @@ def _layouts(piece: Packed, msg_type: str, encoding: Encoding) -> list[tuple[_Te
         mat = piece.matrix(index, width)
         while True:
             tpl = _parse(mat[0].tobytes(), msg_type, encoding)
-            ok = _same_layout(mat, tpl)
+            ok = equal_ranges(mat, tpl.message, tpl.fixed)
             if bool(ok.all()):
                 out.append((tpl, index, mat))
                 break

@@ -322,8 +322,9 @@ def _walk_top(walker: _Walker, buf: Any, size: int) -> str:
     return ""
 
 
-def _message_indexes(buf: Any, pos: int, size: int) -> list[tuple[int, bytes]]:
-    """The Message Index records right after a chunk: (channel id, (log time u64, offset u64) pairs)."""
+def _message_indexes(buf: Any, pos: int, size: int) -> tuple[list[tuple[int, bytes]], int]:
+    """The Message Index records right after a chunk: (channel id, (log time u64, offset u64) pairs), and the
+    position after them."""
     out = []
     while pos + 9 <= size and buf[pos] == OP_MESSAGE_INDEX:
         (length,) = _U64.unpack_from(buf, pos + 1)
@@ -331,10 +332,10 @@ def _message_indexes(buf: Any, pos: int, size: int) -> list[tuple[int, bytes]]:
             break
         cid, rec_len = struct.unpack_from("<HI", buf, pos + 9)
         if rec_len % 16 or 6 + rec_len > length:
-            return []
+            return [], pos
         out.append((cid, bytes(buf[pos + 15:pos + 15 + rec_len])))
         pos += 9 + length
-    return out
+    return out, pos
 
 
 def _top_record(walker: _Walker, buf: Any, pos: int, size: int) -> int:
@@ -352,8 +353,9 @@ def _top_record(walker: _Walker, buf: Any, pos: int, size: int) -> int:
     walker.commit(walker.pending)
     marks = {cid: (len(c.log_parts), len(c.pieces)) for cid, c in walker.channels.items()}
     known = set(walker.channels)
+    indexes, after = _message_indexes(buf, stop, size)  # skipped afterwards: they only index this chunk
     try:
-        walker.walk(buf, pos, stop, True, walker.pending, _message_indexes(buf, stop, size))
+        walker.walk(buf, pos, stop, True, walker.pending, indexes)
     except BaseException:
         for cid in set(walker.channels) - known:
             del walker.channels[cid]
@@ -361,4 +363,4 @@ def _top_record(walker: _Walker, buf: Any, pos: int, size: int) -> int:
             del walker.channels[cid].log_parts[n_log:]
             del walker.channels[cid].pieces[n_raw:]
         raise
-    return int(stop)
+    return int(after)

@@ -52,6 +52,7 @@ def read_rosbag1(path: Path, options: ReadOptions) -> Run:
                 data = by_topic[conn.topic] = TopicData(conn.topic, msg_type, encoding="ros1")
             data.log_ns = concat_log(data.log_ns, conn.log_parts)
             data.pieces.extend(conn.pieces)
+            conn.log_parts, conn.pieces = [], []  # TopicData holds them now (freed once decoded)
         if scan.lost:
             notes.append(scan.lost)
         if not by_topic and scan.lost:
