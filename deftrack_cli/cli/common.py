@@ -27,13 +27,17 @@ def user_errors(func: F) -> F:
     """Map user-facing errors to one sentence on stderr and exit 1, Ctrl-C to exit 130.
 
     Any other exception is a bug and keeps its traceback.  ``--debug`` (or ``DEFTRACK_DEBUG=1``)
-    shows the traceback of user-facing errors too.
+    shows the traceback of user-facing errors too.  The command's outputs are all-or-nothing
+    (:func:`deftrack_cli.io.atomic.all_or_nothing`): an error or Ctrl-C leaves none of them.
     """
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
-            return func(*args, **kwargs)
+            from deftrack_cli.io.atomic import all_or_nothing  # here, not at import: keeps --help light
+
+            with all_or_nothing():
+                return func(*args, **kwargs)
         except DeftrackError as err:
             if debug_enabled():
                 raise
