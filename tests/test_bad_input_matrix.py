@@ -344,6 +344,13 @@ CASES = [
     Case("csv-header-only", write_bytes("h.csv", b"time_s,x,y,z,fx,fy,fz\n"), ("info", "{log}"), 1, "h.csv"),
     Case("csv-garbage-cell", write_bytes("g.csv", b"time_s,x,y,z\n0,1,2,3\n0.1,abc,2,3\n"), ("info", "{log}"), 1,
          "non-numeric value 'abc' at line 3"),
+    Case("csv-time-out-of-range", write_bytes("big.csv", b"t_ns,x,y,z\n170000000000000000000000,1,2,3\n1,1,2,3\n"),
+         ("info", "{log}"), 1, "too large for a timestamp"),
+    Case("csv-ms-out-of-range", write_bytes("ms.csv", b"time_ms,x,y,z\n1e16,1,2,3\n2e16,1,2,3\n"),
+         ("info", "{log}"), 1, "'1e16' at line 2, too large for a timestamp"),
+    Case("csv-rows-longer-than-header", write_bytes("long.csv", b"time_s,x,y,z\n0,1,2,3,4,5\n" + b"".join(
+        b"%.2f,1,2,3\n" % (i / 100) for i in range(1, 20))),
+         ("info", "{log}"), 1, "more fields than the 4 column names"),
     Case("csv-binary-garbage", write_bytes("b.csv", b"\x00\xff\xfe" * 50), ("info", "{log}"), 1, "b.csv"),
     Case("short-contact", lambda tmp: write_run(short_contact_run(), tmp / "tap.mcap"), ("estimate", "{log}"), 1,
          "no contact found"),

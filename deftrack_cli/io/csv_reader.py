@@ -499,7 +499,16 @@ def _numeric(path: Path, table: Any, column: str, layout: _Layout) -> FloatArray
 
 def _decimal_to_ns(path: Path, text: Any, factor_s: float, column: str, layout: _Layout) -> IntArray:
     """Exact int64 ns from decimal strings (no float rounding for 19-digit ns stamps)."""
+    import pandas as pd
+
     strings = text.astype(str).str.strip()
+    approx_ns = np.abs(pd.to_numeric(strings, errors="coerce").to_numpy(dtype=np.float64)) * (factor_s * 1e9)
+    out_of_range = approx_ns >= 9.2e18  # int64 ns reach year 2262; beyond, the arithmetic would wrap silently
+    if out_of_range.any():
+        row = int(np.flatnonzero(out_of_range)[0])
+        raise LogError(f"{path}: column {column!r} has the time {strings.iloc[row]!r} at line "
+                       f"{layout.skiprows + row + 1}, too large for a timestamp; fix the file or give its unit with "
+                       "--units time=...")
     if strings.str.fullmatch(r"[+-]?\d+").all():
         ints = np.asarray(strings.to_numpy(dtype=str)).astype(np.int64)
         scale_ns = factor_s * 1e9
