@@ -5,7 +5,7 @@ ROS 1 bag and ROS 2 bag (mcap storage).  For each format, in fresh subprocesses:
 
 * ``deftrack_cli.estimate.estimate_log`` (the library function behind ``deftrack estimate``, no
   output files): total wall time, the split read (``read_run``) / analysis (everything after),
-  and peak memory (``ru_maxrss`` of that process);
+  and peak memory (VmHWM of that process);
 * plain rosbags ``AnyReader`` + ``deserialize`` of every message of the same file (the baseline
   that only reads), and the ingest ratio against deftrack's read.
 
@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import subprocess
 import sys
 import time
@@ -28,7 +27,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_ingest import FORMATS, ensure_logs, measure
+from bench_ingest import FORMATS, ensure_logs, measure, peak_rss_mb
 
 
 def child(path: str) -> None:
@@ -50,7 +49,7 @@ def child(path: str) -> None:
     start = time.perf_counter()
     estimate_log(path, progress=False, warn=lambda _msg: None)
     seen["total_s"] = time.perf_counter() - start
-    seen["peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    seen["peak_mb"] = peak_rss_mb()
     print(json.dumps(seen))
 
 

@@ -478,8 +478,6 @@ def _choose_tool_frame(source: str, frames: Mapping[str, Decoded], static: set[s
 def _compose_chain(tool: str, frames: Mapping[str, Decoded], t_ns: IntArray,
                    frame_t: Mapping[str, IntArray]) -> tuple[FloatArray, str, list[str]]:
     """Pose of ``tool`` in the root of its chain at ``t_ns``: each parent link is sample-and-hold."""
-    from scipy.spatial.transform import Rotation
-
     parents = {c: d.frame_id for c, d in frames.items()}
     chain = _chain(tool, parents)
     values = frames[tool].values.copy()
@@ -488,13 +486,35 @@ def _compose_chain(tool: str, frames: Mapping[str, Decoded], t_ns: IntArray,
             break
         link_t, link_v = frame_t[link], frames[link].values
         idx = np.clip(np.searchsorted(link_t, t_ns, side="right") - 1, 0, len(link_t) - 1)
-        parent_v = link_v[idx]
-        rot = Rotation.from_quat(parent_v[:, 3:7])
-        pos = rot.apply(values[:, 0:3]) + parent_v[:, 0:3]
-        quat = (rot * Rotation.from_quat(values[:, 3:7])).as_quat()
-        values = np.concatenate([pos, quat], axis=1)
+        values = _compose(link_v[idx], values)
     root = chain[-1]
     return values, root, chain
+
+
+def _compose(parent: FloatArray, child: FloatArray) -> FloatArray:
+    """Poses (N, 7) x y z qx qy qz qw: ``parent * child`` (child expressed in the parent's frame)."""
+    pn = np.sqrt(np.einsum("ij,ij->i", parent[:, 3:7], parent[:, 3:7]))
+    cn = np.sqrt(np.einsum("ij,ij->i", child[:, 3:7], child[:, 3:7]))
+    if len(pn) and (min(pn.min(), cn.min()) < 1e-12 or not np.isfinite(pn).all() or not np.isfinite(cn).all()):
+        from scipy.spatial.transform import Rotation  # says what is wrong with such quaternions
+
+        rot = Rotation.from_quat(parent[:, 3:7])
+        out: FloatArray = np.concatenate([rot.apply(child[:, 0:3]) + parent[:, 0:3],
+                                          (rot * Rotation.from_quat(child[:, 3:7])).as_quat()], axis=1)
+        return out
+    p = parent[:, 3:7] / pn[:, None]
+    c = child[:, 3:7] / cn[:, None]
+    u, w = p[:, 0:3], p[:, 3:4]
+    v = child[:, 0:3]
+    uv = np.cross(u, v)
+    position = v + 2.0 * (w * uv + np.cross(u, uv)) + parent[:, 0:3]  # unit-quaternion rotation of v
+    px, py, pz, pw = p.T
+    cx, cy, cz, cw = c.T
+    quat = np.stack([pw * cx + px * cw + py * cz - pz * cy,
+                     pw * cy - px * cz + py * cw + pz * cx,
+                     pw * cz + px * cy - py * cx + pz * cw,
+                     pw * cw - px * cx - py * cy - pz * cz], axis=1)
+    return np.concatenate([position, quat], axis=1)
 
 
 # ------------------------------------------------------------------------------------ build run
