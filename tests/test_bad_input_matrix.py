@@ -11,6 +11,7 @@ import sqlite3
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -65,55 +66,92 @@ def mcap(tmp: Path, name: str = "log.mcap", run: Run | None = None) -> Path:
     return write_run(run or press_run(), tmp / name)
 
 
-def stamped_mcap(tmp: Path, name: str, header_ns: Callable[[np.ndarray], np.ndarray]) -> Path:
-    """MCAP of the press in recording order: log time steady at 200 Hz, header stamps ``header_ns(log_ns)``."""
-    from mcap.writer import Writer
+def stamped_log(tmp: Path, name: str, header_ns: Callable[[np.ndarray], np.ndarray]) -> Path:
+    """The press in recording order (log time steady at 200 Hz), header stamps ``header_ns(log_ns)``.
 
+    MCAP (``.mcap``), ROS 1 bag (``.bag``) or ROS 2 bag (no suffix), written message by message so
+    that the file keeps what the header stamps say (the project's writers use the stamps as log time).
+    """
     from deftrack_cli.io import ros_codec
 
-    store = ros_codec.typestore("cdr")
+    fmt = {".mcap": "mcap", ".bag": "ros1bag", "": "ros2bag"}[Path(name).suffix]
+    store = ros_codec.typestore("ros1" if fmt == "ros1bag" else "cdr")
     t = store.types
+    serialize = store.serialize_ros1 if fmt == "ros1bag" else store.serialize_cdr
     path = tmp / name
     _, x, f = plain_rows(press_run())
     log_ns = T0 + np.arange(len(x), dtype=np.int64) * 5_000_000
     stamps = header_ns(log_ns)
     vec, point, quat = t["geometry_msgs/msg/Vector3"], t["geometry_msgs/msg/Point"], t["geometry_msgs/msg/Quaternion"]
-    with path.open("wb") as handle:
-        writer = Writer(handle)
-        writer.start(profile="ros2", library="test")
-        ids = []
-        for topic, msg_type in (("/robot/tcp_pose", "geometry_msgs/msg/PoseStamped"),
-                                ("/robot/wrench", "geometry_msgs/msg/WrenchStamped")):
-            msgdef, _ = store.generate_msgdef(msg_type, ros_version=2)
-            sid = writer.register_schema(name=msg_type, encoding="ros2msg", data=msgdef.encode())
-            ids.append(writer.register_channel(topic=topic, message_encoding="cdr", schema_id=sid))
+    topics = (("/robot/tcp_pose", "geometry_msgs/msg/PoseStamped"),
+              ("/robot/wrench", "geometry_msgs/msg/WrenchStamped"))
+
+    def messages() -> list[tuple[int, int, bytes]]:
+        out = []
         for i in range(len(x)):
             sec, nsec = divmod(int(stamps[i]), 1_000_000_000)
-            header = t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec),
-                                              frame_id="base")
+            stamp = t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
+            fields: dict[str, Any] = {"stamp": stamp, "frame_id": "base"}
+            if "seq" in t["std_msgs/msg/Header"].__dataclass_fields__:
+                fields["seq"] = i
+            header = t["std_msgs/msg/Header"](**fields)
             pose = t["geometry_msgs/msg/PoseStamped"](header=header, pose=t["geometry_msgs/msg/Pose"](
                 position=point(x=x[i, 0], y=x[i, 1], z=x[i, 2]), orientation=quat(x=0.0, y=1.0, z=0.0, w=0.0)))
             wrench = t["geometry_msgs/msg/WrenchStamped"](header=header, wrench=t["geometry_msgs/msg/Wrench"](
                 force=vec(x=f[i, 0], y=f[i, 1], z=f[i, 2]), torque=vec(x=0.0, y=0.0, z=0.0)))
-            for cid, msg, typ in ((ids[0], pose, "geometry_msgs/msg/PoseStamped"),
-                                  (ids[1], wrench, "geometry_msgs/msg/WrenchStamped")):
-                writer.add_message(cid, log_time=int(log_ns[i]), publish_time=int(log_ns[i]),
-                                   data=bytes(store.serialize_cdr(msg, typ)))
-        writer.finish()
+            out.append((int(log_ns[i]), 0, bytes(serialize(pose, topics[0][1]))))
+            out.append((int(log_ns[i]), 1, bytes(serialize(wrench, topics[1][1]))))
+        return out
+
+    if fmt == "mcap":
+        from mcap.writer import Writer
+
+        with path.open("wb") as handle:
+            writer = Writer(handle)
+            writer.start(profile="ros2", library="test")
+            ids = []
+            for topic, msg_type in topics:
+                msgdef, _ = store.generate_msgdef(msg_type, ros_version=2)
+                sid = writer.register_schema(name=msg_type, encoding="ros2msg", data=msgdef.encode())
+                ids.append(writer.register_channel(topic=topic, message_encoding="cdr", schema_id=sid))
+            for log, k, data in messages():
+                writer.add_message(ids[k], log_time=log, publish_time=log, data=data)
+            writer.finish()
+    elif fmt == "ros1bag":
+        from rosbags.rosbag1 import Writer as Writer1
+
+        with Writer1(path) as bag1:
+            conns = [bag1.add_connection(topic, msg_type, typestore=store) for topic, msg_type in topics]
+            for log, k, data in messages():
+                bag1.write(conns[k], log, data)
+    else:
+        from rosbags.rosbag2 import StoragePlugin
+        from rosbags.rosbag2 import Writer as Writer2
+
+        with Writer2(path, version=9, storage_plugin=StoragePlugin.MCAP) as bag2:
+            conns = [bag2.add_connection(topic, msg_type, typestore=store) for topic, msg_type in topics]
+            for log, k, data in messages():
+                bag2.write(conns[k], log, data)
     return path
 
 
-def header_stamps_zero_mcap(tmp: Path) -> Path:
-    return stamped_mcap(tmp, "zero_stamps.mcap", np.zeros_like)
+def header_stamps_zero(name: str) -> Callable[[Path], Path]:
+    return lambda tmp: stamped_log(tmp, name, np.zeros_like)
+
+
+def robot_clock_set_back(log_ns: np.ndarray) -> np.ndarray:
+    """Header stamps from a robot clock that is set back by 0.5 s mid-log (the recorder's clock is fine)."""
+    out = log_ns - 3_000_000
+    out[len(out) // 2 :] -= 500_000_000
+    return out
+
+
+def robot_clock_jumps(name: str) -> Callable[[Path], Path]:
+    return lambda tmp: stamped_log(tmp, name, robot_clock_set_back)
 
 
 def robot_clock_jumps_mcap(tmp: Path) -> Path:
-    """Header stamps from a robot clock that is set back by 0.5 s mid-log (the recorder's clock is fine)."""
-    def stamps(log_ns: np.ndarray) -> np.ndarray:
-        out = log_ns - 3_000_000
-        out[len(out) // 2 :] -= 500_000_000
-        return out
-    return stamped_mcap(tmp, "jump.mcap", stamps)
+    return stamped_log(tmp, "jump.mcap", robot_clock_set_back)
 
 
 def big_run(n: int = 40_000) -> Run:
@@ -328,10 +366,20 @@ CASES = [
          "/robot/tcp_pose jumps backwards by 0.495 s (1 times); pass --allow-clock-jumps"),
     Case("clock-jumps-back-mcap-allowed", robot_clock_jumps_mcap, ("info", "{log}", "--allow-clock-jumps"), 0,
          "out-of-order stamps sorted"),
-    Case("clock-jumps-back-ros2-allowed", lambda tmp: write_run(read_jumping(tmp), tmp / "bag2"),
-         ("segment", "{log}", "--allow-clock-jumps"), 0, "phase"),
+    Case("clock-jumps-back-ros1", robot_clock_jumps("jump.bag"), ("segment", "{log}"), 1,
+         "/robot/tcp_pose jumps backwards by 0.495 s (1 times); pass --allow-clock-jumps"),
+    Case("clock-jumps-back-ros1-allowed", robot_clock_jumps("jump.bag"), ("info", "{log}", "--allow-clock-jumps"),
+         0, "/robot/wrench: 100 samples with a duplicated stamp dropped"),  # the 0.5 s replayed on the 5 ms grid
+    Case("clock-jumps-back-ros2", robot_clock_jumps("jump_bag2"), ("info", "{log}"), 1,
+         "jumps backwards by 0.495 s (1 times); pass --allow-clock-jumps"),
+    Case("clock-jumps-back-ros2-allowed", robot_clock_jumps("jump_bag2"),
+         ("estimate", "{log}", "--allow-clock-jumps"), 0, "stiffness"),
     Case("constant-time-column", lambda tmp: csv_from(tmp, constant_time), ("estimate", "{log}"), 1, "log.csv"),
-    Case("header-stamps-zero", header_stamps_zero_mcap, ("info", "{log}"), 0, "header stamps are zero, log time used"),
+    Case("header-stamps-zero", header_stamps_zero("zero.mcap"), ("info", "{log}"), 0,
+         "/robot/tcp_pose: header stamps are zero, log time used"),
+    Case("header-stamps-zero-ros1", header_stamps_zero("zero.bag"), ("estimate", "{log}"), 0, "stiffness"),
+    Case("header-stamps-zero-ros2", header_stamps_zero("zero_bag2"), ("info", "{log}"), 0,
+         "/robot/wrench: header stamps are zero, log time used"),
     Case("csv-in-mm", lambda tmp: csv_from(tmp, header="time_s,x_mm,y_mm,z_mm,fx,fy,fz", pos_scale=1000.0),
          ("info", "{log}"), 0, "in mm, converted to m"),
     Case("mixed-units-mm-and-m", lambda tmp: csv_from(tmp, header="time_s,x_mm,y_m,z_mm,fx,fy,fz"),
@@ -380,14 +428,6 @@ CASES = [
     Case("bad-units-override", lambda tmp: csv_from(tmp), ("info", "{log}", "--units", "position=furlong"), 1,
          "furlong"),
 ]
-
-
-def read_jumping(tmp: Path) -> Run:
-    """The robot-clock jump read with --allow-clock-jumps, to be written again (a ROS 2 bag of sorted samples)."""
-    from deftrack_cli.io import read_run
-    from deftrack_cli.io.base import ReadOptions
-
-    return read_run(robot_clock_jumps_mcap(tmp), ReadOptions(allow_clock_jumps=True))
 
 
 def test_matrix_is_large_enough() -> None:
