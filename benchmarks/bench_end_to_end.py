@@ -81,7 +81,7 @@ def main() -> None:
         path = paths[fmt]
         est = run_child(path)
         read_rate = est["messages"] / est["read_s"]
-        line = (f"{args.size} {fmt:8s} estimate {est['total_s']:6.2f} s (read {est['read_s']:.2f} s = "
+        line = (f"{args.size} {fmt:15s} estimate {est['total_s']:6.2f} s (read {est['read_s']:.2f} s = "
                 f"{read_rate:,.0f} msg/s, analysis {est['total_s'] - est['read_s']:.2f} s), "
                 f"peak {est['peak_mb']:,.0f} MB")
         if not args.no_rosbags:

@@ -2,7 +2,8 @@
 
 Generates (once; ``--keep`` reuses what is in ``--dir``) synthetic contact logs of 1 kHz pose +
 1 kHz wrench (PoseStamped + WrenchStamped, plus 1 Hz truth topics) with deftrack's own writers, in
-MCAP (zstd chunks), ROS 1 bag and ROS 2 bag (mcap storage):
+MCAP (zstd chunks), ROS 1 bag, ROS 2 bag (mcap storage) and ROS 2 bag (sqlite3 storage, copied from
+the mcap one with rosbags):
 
 * ``1M``: 500 s, 1,000,000 messages;
 * ``1h``: one hour, 7,200,000 messages;
@@ -28,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 SIZES = {"1M": 500.0, "1h": 3600.0}  # seconds of 1 kHz pose + 1 kHz wrench
-FORMATS = {"mcap": "log.mcap", "ros1bag": "log.bag", "ros2bag": "log_ros2"}
+FORMATS = {"mcap": "log.mcap", "ros1bag": "log.bag", "ros2bag": "log_ros2", "ros2bag-sqlite3": "log_ros2_sqlite3"}
 
 
 def log_paths(root: Path, size: str) -> dict[str, Path]:
@@ -42,6 +43,8 @@ def ensure_logs(root: Path, size: str, keep: bool) -> dict[str, Path]:
     paths = log_paths(root, size)
     done = root / size / "complete"
     if keep and done.is_file():
+        if not paths["ros2bag-sqlite3"].exists():
+            to_sqlite3(paths["ros2bag"], paths["ros2bag-sqlite3"])
         return paths
     from deftrack_cli.io import write_run
     from deftrack_cli.synthetic import SyntheticSpec, generate
@@ -64,10 +67,31 @@ def ensure_logs(root: Path, size: str, keep: bool) -> dict[str, Path]:
         else:
             path.unlink(missing_ok=True)
         start = time.perf_counter()
-        write_run(run, path, fmt)
+        if fmt == "ros2bag-sqlite3":
+            to_sqlite3(paths["ros2bag"], path)
+        else:
+            write_run(run, path, fmt)
         print(f"wrote {path} in {time.perf_counter() - start:.1f} s", flush=True)
     done.write_text("ok\n")
     return paths
+
+
+def to_sqlite3(source: Path, target: Path) -> None:
+    """Copy a ROS 2 bag (mcap storage) into sqlite3 storage with rosbags, custom_data included."""
+    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+    from ruamel.yaml import YAML
+
+    from deftrack_cli.io import ros_codec
+
+    store = ros_codec.typestore("cdr")
+    info = YAML(typ="safe").load((source / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    writer = Writer(target, version=9, storage_plugin=StoragePlugin.SQLITE3)
+    for key, value in (info.get("custom_data") or {}).items():
+        writer.set_custom_data(str(key), str(value))
+    with Reader(source) as reader, writer:
+        conns = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=store) for c in reader.connections}
+        for conn, t_ns, raw in reader.messages():
+            writer.write(conns[conn.id], t_ns, raw)
 
 
 TYPE_TOPICS = (("/tf", "tf2_msgs/msg/TFMessage"), ("/robot/joint_states", "sensor_msgs/msg/JointState"),
@@ -134,6 +158,8 @@ def ensure_type_logs(root: Path, n: int, keep: bool) -> dict[str, Path]:
     paths = log_paths(root, "types")
     done = root / "types" / "complete"
     if keep and done.is_file():
+        if not paths["ros2bag-sqlite3"].exists():
+            to_sqlite3(paths["ros2bag"], paths["ros2bag-sqlite3"])
         return paths
     (root / "types").mkdir(parents=True, exist_ok=True)
     done.unlink(missing_ok=True)
@@ -144,6 +170,9 @@ def ensure_type_logs(root: Path, n: int, keep: bool) -> dict[str, Path]:
         else:
             path.unlink(missing_ok=True)
         start = time.perf_counter()
+        if fmt == "ros2bag-sqlite3":
+            to_sqlite3(paths["ros2bag"], path)
+            continue
         encoding = "ros1" if fmt == "ros1bag" else "cdr"
         raws = _type_messages(encoding, n)
         from deftrack_cli.io import ros_codec
@@ -255,7 +284,7 @@ def main() -> None:
         for fmt in args.formats.split(","):
             path = paths[fmt]
             ours = measure("ours", path)
-            line = (f"{size:3s} {fmt:8s} deftrack {ours['messages'] / ours['wall_s']:10,.0f} msg/s "
+            line = (f"{size:5s} {fmt:15s} deftrack {ours['messages'] / ours['wall_s']:10,.0f} msg/s "
                     f"(wall {ours['wall_s']:.2f} s, cpu {ours['cpu_s']:.2f} s, peak {ours['peak_mb']:,.0f} MB)")
             if not args.no_rosbags:
                 base = measure("rosbags", path)

@@ -1,8 +1,8 @@
 """ROS 2 bag folder reader (metadata.yaml; sqlite3 or mcap storage; split bags read as one run).
 
 Uncompressed mcap storage is walked by deftrack's MCAP scanner (fastest, and it keeps the
-complete chunks of a cut storage file); sqlite3 storage, compressed bags and anything the
-scanner cannot walk go through rosbags' reader.
+complete chunks of a cut storage file); uncompressed sqlite3 storage is queried directly in
+batches of rows; compressed bags and anything these cannot read go through rosbags' reader.
 """
 
 from __future__ import annotations
@@ -41,6 +41,17 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Run:
             with decoding(path):
                 return build_run(str(path), "ros2bag", time_ordered(list(scanned.values())), options, custom,
                                  scan_notes)
+    sqlite = _mcap_storage(path, "sqlite3")
+    if sqlite is not None:
+        files, custom = sqlite
+        try:
+            queried, query_notes = _query_sqlite_storage(files)
+        except Exception:
+            pass  # rosbags' reader below reports what is wrong
+        else:
+            with decoding(path):
+                return build_run(str(path), "ros2bag", time_ordered(list(queried.values())), options, custom,
+                                 query_notes)
     try:
         reader = Reader(path)
         reader.open()
@@ -78,13 +89,13 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Run:
                          {str(k): unescape_custom_data(str(v)) for k, v in metadata.items()}, notes)
 
 
-def _mcap_storage(path: Path) -> tuple[list[Path], dict[str, str]] | None:
-    """Storage files and custom_data of an uncompressed mcap-storage bag, else None."""
+def _mcap_storage(path: Path, identifier: str = "mcap") -> tuple[list[Path], dict[str, str]] | None:
+    """Storage files and custom_data of an uncompressed bag with that storage (mcap, sqlite3), else None."""
     from ruamel.yaml import YAML
 
     try:
         info: Any = YAML(typ="safe").load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-        if info.get("storage_identifier") != "mcap" or str(info.get("compression_mode", "") or "").lower() not in (
+        if info.get("storage_identifier") != identifier or str(info.get("compression_mode", "") or "").lower() not in (
                 "", "none"):
             return None
         files = [path / Path(str(name)).name for name in info["relative_file_paths"]]
@@ -107,6 +118,45 @@ def _scan_mcap_storage(files: list[Path]) -> tuple[dict[str, TopicData], list[st
         if lost:
             notes.append(f"{storage.name}: {lost}")
         _merge(by_topic, topics)
+    return by_topic, notes
+
+
+def _query_sqlite_storage(files: list[Path], batch: int = 200_000) -> tuple[dict[str, TopicData], list[str]]:
+    """Fast path for sqlite3 storage: the messages table read in id (recording) order, in batches of rows
+    whose blobs are joined into one :class:`~deftrack_cli.io.ros_codec.Packed` buffer."""
+    import contextlib
+    import sqlite3
+
+    import numpy as np
+
+    from deftrack_cli.io.ros_codec import Packed
+
+    by_topic: dict[str, TopicData] = {}
+    notes = [f"split bag: {len(files)} storage files read as one run"] if len(files) > 1 else []
+    for storage in files:
+        with contextlib.closing(sqlite3.connect(f"file:{storage}?mode=ro", uri=True)) as db:
+            topic_of: dict[int, TopicData] = {}
+            for tid, name, msg_type in db.execute("SELECT id, name, type FROM topics ORDER BY id"):
+                data = by_topic.get(name)
+                if data is None:
+                    data = by_topic[name] = TopicData(name, normalise_type(msg_type), encoding="cdr")
+                topic_of[int(tid)] = data
+            supported = [tid for tid, data in topic_of.items() if data.supported]
+            marks = ",".join(str(tid) for tid in supported) or "NULL"
+            cursor = db.execute(f"SELECT topic_id, timestamp, CASE WHEN topic_id IN ({marks}) THEN data "
+                                "ELSE x'' END FROM messages ORDER BY id")
+            while rows := cursor.fetchmany(batch):
+                tids, stamps, blobs = zip(*rows, strict=True)
+                tid_arr, log_ns = np.array(tids, np.int64), np.array(stamps, np.int64)
+                piece = Packed.from_bytes(blobs)
+                for tid in np.unique(tid_arr).tolist():
+                    data = topic_of.get(tid)
+                    if data is None:
+                        continue  # a message of no topic: rosbags' reader skips it too
+                    sel = np.flatnonzero(tid_arr == tid)
+                    data.log_ns = concat_log(data.log_ns, [log_ns[sel]])
+                    if data.supported:
+                        data.pieces.append(piece.take(sel))
     return by_topic, notes
 
 

@@ -334,3 +334,15 @@ def test_truncated_message_is_a_decode_error() -> None:
     raws = _serialized("cdr", _wrench, 3, "geometry_msgs/msg/WrenchStamped")
     with pytest.raises(struct.error):
         ros_codec.decode_fixed([raws[0], raws[1][:30]], "geometry_msgs/msg/WrenchStamped", "cdr")
+
+
+def test_sqlite3_storage_is_queried_directly(logs: dict[str, Path], monkeypatch: pytest.MonkeyPatch) -> None:
+    """The sqlite3 bag is read without rosbags' reader (which would fail here) and equals the reference."""
+    import rosbags.rosbag2
+
+    ref = reference_run(logs["ros2bag-sqlite3"], "ros2bag-sqlite3", ReadOptions(), monkeypatch)
+
+    def refuse(*_args: Any) -> None:
+        raise AssertionError("rosbags' reader used")
+    monkeypatch.setattr(rosbags.rosbag2, "Reader", refuse)
+    assert_same_run(read_run(logs["ros2bag-sqlite3"]), ref)
