@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from typing import Annotated
 
 import typer
@@ -32,8 +31,9 @@ def _root(
                                           help="Print the version and exit.")] = False,
     debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks of user-facing errors.")] = False,
 ) -> None:
-    if debug:
-        os.environ["DEFTRACK_DEBUG"] = "1"
+    from deftrack_cli.cli.common import set_debug
+
+    set_debug(debug)
 
 
 def _register() -> None:

@@ -19,8 +19,16 @@ from deftrack_cli.errors import DeftrackError
 F = TypeVar("F", bound=Callable[..., Any])
 
 
+_debug_flag = False  # set by the root callback on every invocation (never leaks into the next one)
+
+
+def set_debug(enabled: bool) -> None:
+    global _debug_flag
+    _debug_flag = enabled
+
+
 def debug_enabled() -> bool:
-    return os.environ.get("DEFTRACK_DEBUG", "") not in ("", "0")
+    return _debug_flag or os.environ.get("DEFTRACK_DEBUG", "") not in ("", "0")
 
 
 def user_errors(func: F) -> F:
