@@ -453,13 +453,16 @@ def test_bad_input(tmp_path: Path, case: Case) -> None:
 
 
 def test_debug_shows_the_traceback_of_a_user_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.delenv("DEFTRACK_DEBUG", raising=False)
+    monkeypatch.setenv("DEFTRACK_DEBUG", "0")  # restored (removed) after the test, whatever --debug sets
     log = write_bytes("empty.csv", b"")(tmp_path)
     result = runner.invoke(app, ["--debug", "info", str(log)])
     assert result.exit_code == 1
     from deftrack_cli.errors import LogError
 
     assert isinstance(result.exception, LogError)
+    again = runner.invoke(app, ["info", str(log)])  # --debug does not leak into the next invocation
+    assert again.exit_code == 1 and "error: " in again.output
+    assert not isinstance(again.exception, LogError)
 
 
 def test_a_bug_keeps_its_traceback(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -468,7 +471,7 @@ def test_a_bug_keeps_its_traceback(tmp_path: Path, monkeypatch: pytest.MonkeyPat
     def broken(*_args: object, **_kwargs: object) -> None:
         raise ZeroDivisionError("a bug")
 
-    monkeypatch.delenv("DEFTRACK_DEBUG", raising=False)
+    monkeypatch.setenv("DEFTRACK_DEBUG", "0")
     monkeypatch.setattr(deftrack_cli.inspect, "describe_log", broken)
     result = runner.invoke(app, ["info", str(csv_from(tmp_path))])
     assert result.exit_code == 1 and isinstance(result.exception, ZeroDivisionError)
