@@ -152,6 +152,17 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     return EstimateResult(table, MappingProxyType(summary), tuple(warnings), contacts, geometry, result, segments)
 
 
+_FIRST_PASS_RATE_HZ = 200.0
+
+
+def _thinning(t_ns: IntArray, rate_hz: float) -> slice:
+    """Every k-th sample so that a stream runs at about ``rate_hz`` (all samples when it is slower)."""
+    if len(t_ns) < 2:
+        return slice(None)
+    dt_s = float(t_ns[-1] - t_ns[0]) * 1e-9 / (len(t_ns) - 1)
+    return slice(None, None, max(1, int(1.0 / (rate_hz * max(dt_s, 1e-12)))))
+
+
 def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray, force: FloatArray,
                       contacts: Sequence[ContactInterval], windows: Sequence[tuple[int, int | None]],
                       contact_cfg: ContactConfig, obs_cfg: ObserverConfig, normal: FloatArray | None,
@@ -182,12 +193,16 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
             geometries.append(geometry)
             continue
         pt, pp, wt, wf = pose_t[p_sel], position[p_sel], wrench_t[w_sel], force[w_sel]
-        result = run_observer(pt, pp, wt, wf, geometry, obs_cfg, windows=[(start, end)], backend=backend)
         # a first pass gives K̂_e(t); the rest position is then refined over the steady stretches of the
-        # contact and the filter run again (see contact.refine_rest_position)
+        # contact and the filter run again (see contact.refine_rest_position).  The first pass only has
+        # to say where K̂_e is steady, so it runs on the streams thinned to about 200 Hz (5× less work
+        # on 1 kHz logs); the pass that is reported always uses every sample.
         for _ in range(contact_cfg.refine_passes):
-            geometry = refine_rest_position(geometry, pt, pp, wt, wf, pt, result.stiffness_n_per_m)
-            result = run_observer(pt, pp, wt, wf, geometry, obs_cfg, windows=[(start, end)], backend=backend)
+            ps, ws = _thinning(pt, _FIRST_PASS_RATE_HZ), _thinning(wt, _FIRST_PASS_RATE_HZ)
+            first = run_observer(pt[ps], pp[ps], wt[ws], wf[ws], geometry, obs_cfg, windows=[(start, end)],
+                                 backend=backend)
+            geometry = refine_rest_position(geometry, pt, pp, wt, wf, pt[ps], first.stiffness_n_per_m)
+        result = run_observer(pt, pp, wt, wf, geometry, obs_cfg, windows=[(start, end)], backend=backend)
         geometries.append(geometry)
         rows = np.flatnonzero(p_sel)
         for name in fields:
