@@ -1,7 +1,7 @@
 """``deftrack estimate`` end to end on one hour of 1 kHz pose + 1 kHz wrench (7.2 M messages), per format.
 
 Uses the logs of ``bench_ingest.py`` (generated once into ``--dir``; ``--keep`` reuses them): MCAP,
-ROS 1 bag and ROS 2 bag (mcap storage).  For each format, in fresh subprocesses:
+ROS 1 bag, ROS 2 bag (mcap storage) and ROS 2 bag (sqlite3 storage).  For each format, in fresh subprocesses:
 
 * ``deftrack_cli.estimate.estimate_log`` (the library function behind ``deftrack estimate``, no
   output files): total wall time, the split read (``read_run``) / analysis (everything after),

@@ -122,8 +122,9 @@ def _scan_mcap_storage(files: list[Path]) -> tuple[dict[str, TopicData], list[st
 
 
 def _query_sqlite_storage(files: list[Path], batch: int = 200_000) -> tuple[dict[str, TopicData], list[str]]:
-    """Fast path for sqlite3 storage: the messages table read in id (recording) order, in batches of rows
-    whose blobs are joined into one :class:`~deftrack_cli.io.ros_codec.Packed` buffer."""
+    """Fast path for sqlite3 storage: per topic, the messages in id (recording) order, in batches of rows
+    whose blobs are joined into one :class:`~deftrack_cli.io.ros_codec.Packed` buffer (topics deftrack does
+    not convert: their timestamps only)."""
     import contextlib
     import sqlite3
 
@@ -135,28 +136,22 @@ def _query_sqlite_storage(files: list[Path], batch: int = 200_000) -> tuple[dict
     notes = [f"split bag: {len(files)} storage files read as one run"] if len(files) > 1 else []
     for storage in files:
         with contextlib.closing(sqlite3.connect(f"file:{storage}?mode=ro", uri=True)) as db:
-            topic_of: dict[int, TopicData] = {}
-            for tid, name, msg_type in db.execute("SELECT id, name, type FROM topics ORDER BY id"):
+            for tid, name, msg_type in db.execute("SELECT id, name, type FROM topics ORDER BY id").fetchall():
                 data = by_topic.get(name)
                 if data is None:
                     data = by_topic[name] = TopicData(name, normalise_type(msg_type), encoding="cdr")
-                topic_of[int(tid)] = data
-            supported = [tid for tid, data in topic_of.items() if data.supported]
-            marks = ",".join(str(tid) for tid in supported) or "NULL"
-            cursor = db.execute(f"SELECT topic_id, timestamp, CASE WHEN topic_id IN ({marks}) THEN data "
-                                "ELSE x'' END FROM messages ORDER BY id")
-            while rows := cursor.fetchmany(batch):
-                tids, stamps, blobs = zip(*rows, strict=True)
-                tid_arr, log_ns = np.array(tids, np.int64), np.array(stamps, np.int64)
-                piece = Packed.from_bytes(blobs)
-                for tid in np.unique(tid_arr).tolist():
-                    data = topic_of.get(tid)
-                    if data is None:
-                        continue  # a message of no topic: rosbags' reader skips it too
-                    sel = np.flatnonzero(tid_arr == tid)
-                    data.log_ns = concat_log(data.log_ns, [log_ns[sel]])
-                    if data.supported:
-                        data.pieces.append(piece.take(sel))
+                if not data.supported:
+                    stamps = db.execute("SELECT timestamp FROM messages WHERE topic_id = ? ORDER BY id",
+                                        (tid,)).fetchall()
+                    data.log_ns = concat_log(data.log_ns, [np.array(stamps, np.int64).reshape(-1)])
+                    continue
+                cursor = db.execute("SELECT timestamp, data FROM messages WHERE topic_id = ? ORDER BY id", (tid,))
+                parts = []
+                while rows := cursor.fetchmany(batch):  # the Python sqlite3 rows (~2 us each) are the limit here
+                    log_ns, blobs = zip(*rows, strict=True)
+                    parts.append(np.array(log_ns, np.int64))
+                    data.pieces.append(Packed.from_bytes(blobs))
+                data.log_ns = concat_log(data.log_ns, parts)
     return by_topic, notes
 
 
