@@ -159,8 +159,8 @@ def merge_events(pose_t_ns: IntArray, wrench_t_ns: IntArray) -> tuple[IntArray, 
     order = np.lexsort((kind, t_all))
     kind = kind[order]
     index = index[order]
-    pose_row = np.where(kind == 0, index, -1).astype(np.int64)
-    return t_all[order], kind, index.astype(np.int64), pose_row
+    pose_row = np.where(kind == 0, index, -1).astype(np.int64, copy=False)
+    return t_all[order], kind, index.astype(np.int64, copy=False), pose_row
 
 
 def _active_mask(t_ns: IntArray, windows: Sequence[tuple[int, int | None]] | None) -> Any:
@@ -236,12 +236,17 @@ def run_observer(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntAr
     nis_f: dict[int, FloatArray] = {}
     restarts: list[Restart] = []
     is_pose = kind == 0
+    # event -> sample row, gathered once for all axes (a 1-hour 1 kHz log has ~7 M events: no per-axis
+    # temporaries of that length beyond z itself)
+    pose_ev, wrench_ev = np.flatnonzero(is_pose), np.flatnonzero(~is_pose)
+    pose_idx, wrench_idx = index[pose_ev], index[wrench_ev]
+    del index
+    z = np.empty(len(t_all), dtype=np.float64)
     for axis in geometry.axes:
-        z = np.where(is_pose, deformation[np.where(is_pose, index, 0), axis],
-                     env_force[np.where(is_pose, 0, index), axis]) if len(t_all) else np.zeros(0)
+        z[pose_ev] = deformation[pose_idx, axis]
+        z[wrench_ev] = env_force[wrench_idx, axis]
         k0 = geometry.fitted_stiffness_n_per_m[axis] if config.start_from_fit else None
-        states, variances, nis, codes = run_axis(t_all, kind, np.ascontiguousarray(z, dtype=np.float64), active,
-                                                 pose_row, n, config.params(axis, k0))
+        states, variances, nis, codes = run_axis(t_all, kind, z, active, pose_row, n, config.params(axis, k0))
         out["x"][:, axis], out["k"][:, axis] = states[:, 0], states[:, 1]
         out["d"][:, axis], out["f"][:, axis] = states[:, 2], states[:, 3]
         out["b"][:, axis] = states[:, 4]
@@ -251,6 +256,7 @@ def run_observer(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntAr
         nis_f[axis] = nis[~is_pose & np.isfinite(nis)]
         for i in np.flatnonzero(codes):
             restarts.append(Restart(int(t_all[i]), axis, "contact" if codes[i] == 1 else "breakdown"))
+        del states, variances, nis, codes  # before the next axis allocates its own
     restarts.sort(key=lambda r: (r.t_ns, r.axis))
     return ObserverResult(pose_t_ns, out["k"], out["ks"], out["d"], out["ds"], out["x"], out["f"], out["b"], nis_p,
                           nis_f, tuple(restarts), saturated_intervals, int(saturated.sum()), nonfinite)

@@ -1,0 +1,63 @@
+"""Every recording in ../shared/real_logs through info, estimate and segment (CLI): a result or one sentence.
+
+What each file must give is written down here (exit code and a fragment), so a change in behaviour on
+real data shows up as a test failure rather than as a surprise for a user.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from deftrack_cli.cli.app import app
+
+REAL_LOGS = Path(__file__).resolve().parents[1].parent / "shared" / "real_logs"
+runner = CliRunner()
+
+pytestmark = [
+    pytest.mark.real_logs,
+    pytest.mark.skipif(not REAL_LOGS.is_dir(), reason=f"{REAL_LOGS} is absent (real recordings are not shipped)"),
+]
+
+# (file, command) -> (exit code, fragment of the output)
+EXPECTED = {
+    ("dvrk_palpation/ContPalpRAL18T1.csv", "info"): (0, "pos_x_mm, pos_y_mm, pos_z_mm in mm, converted to m"),
+    ("dvrk_palpation/ContPalpRAL18T1.csv", "estimate"): (0, "stiffness N/m"),
+    ("dvrk_palpation/ContPalpRAL18T1.csv", "segment"): (0, "phases found"),
+    ("dvrk_palpation/ContPalpTrial4.csv", "info"): (0, "csv:wrench"),
+    ("dvrk_palpation/ContPalpTrial4.csv", "estimate"): (0, "contact lost and regained"),
+    ("dvrk_palpation/ContPalpTrial4.csv", "segment"): (0, "phases found"),
+    ("dvrk_palpation/probingRAL2018_T1_probes.csv", "info"): (1, "no time column"),
+    ("dvrk_palpation/probingRAL2018_T1_probes.csv", "estimate"): (1, "--rate HZ"),
+    ("dvrk_palpation/probingRAL2018_T1_probes.csv", "segment"): (1, "--columns time=NAME"),
+    ("franka_taskboard/data_trial1_with_time.csv", "info"): (0, "samples with a duplicated stamp dropped"),
+    ("franka_taskboard/data_trial1_with_time.csv", "estimate"): (0, "stiffness N/m"),  # was an IndexError
+    ("franka_taskboard/data_trial1_with_time.csv", "segment"): (0, "phases found"),
+    ("sarafun_snapfit/Trial_3.csv", "info"): (0, "1000 Hz taken from the description line"),
+    ("sarafun_snapfit/Trial_3.csv", "estimate"): (0, "stiffness N/m"),
+    ("sarafun_snapfit/Trial_3.csv", "segment"): (0, "phases found"),
+    ("json_mcap/trajectory_20250527_003442_00m02s.mcap", "info"): (0, "/joint_states"),
+    ("json_mcap/trajectory_20250527_003442_00m02s.mcap", "estimate"): (1, "no wrench (force) stream found"),
+    ("json_mcap/trajectory_20250527_003442_00m02s.mcap", "segment"): (1, "--wrench-topic"),
+    ("pr2_2010_bag/joints_2010-08-17-19-51-09.bag", "info"): (0, "r_arm_controller/state"),
+    ("pr2_2010_bag/joints_2010-08-17-19-51-09.bag", "estimate"): (1, "no measured pose stream found"),
+    ("pr2_2010_bag/joints_2010-08-17-19-51-09.bag", "segment"): (1, "--pose-topic"),
+}
+
+
+def test_every_real_log_is_listed() -> None:
+    present = {str(p.relative_to(REAL_LOGS)) for p in REAL_LOGS.rglob("*") if p.is_file() and p.name != "README.md"}
+    assert present == {name for name, _ in EXPECTED}
+
+
+@pytest.mark.parametrize(("name", "command"), list(EXPECTED), ids=[f"{n.split('/')[0]}-{c}" for n, c in EXPECTED])
+def test_real_log(name: str, command: str) -> None:
+    code, fragment = EXPECTED[(name, command)]
+    result = runner.invoke(app, [command, str(REAL_LOGS / name)])
+    assert result.exit_code == code, result.output
+    assert fragment in result.output
+    assert "Traceback" not in result.output
+    if code == 1:
+        assert [line.startswith("error: ") for line in result.stderr.splitlines()] == [True]
