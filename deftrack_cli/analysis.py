@@ -28,7 +28,7 @@ from deftrack_cli.contact import (
 from deftrack_cli.control import ControlConfig, replay_control
 from deftrack_cli.errors import DataError
 from deftrack_cli.metrics import lag_s, nis_statistics, segment_metrics, summary_of, tracking_error, truth_at
-from deftrack_cli.model import FloatArray, IntArray, Role, Run
+from deftrack_cli.model import PHASE_LABELS, FloatArray, IntArray, Role, Run
 from deftrack_cli.observer import ObserverConfig, ObserverResult, run_observer
 from deftrack_cli.phases import label_samples
 from deftrack_cli.segment import SegmentResult, segment_parts, summary_of_segments
@@ -145,7 +145,8 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     table = pd.DataFrame(columns, columns=list(TABLE_COLUMNS))
     tell("phases")
     segments = segment_parts(run, config, contacts=contacts, geometry=geometry, table=table)
-    table["phase"] = label_samples(segments.segmentation.intervals, pose_t).astype(object)
+    table["phase"] = pd.Categorical(label_samples(segments.segmentation.intervals, pose_t),
+                                    categories=[*PHASE_LABELS, ""])
     summary = _summary(run, contacts, geometries, result, ctrl_cfg, replay.ref_pose_m, x0_source, pose_t, origin,
                        obs_cfg, warnings)
     summary["phases"] = summary_of_segments(segments)

@@ -89,15 +89,15 @@ def segment_parts(run: Run, config: Config, *, contacts: Sequence[ContactInterva
         contacts = detect_contacts(wrench.t_ns[ok], wrench.force_n[ok], contact_cfg, origin_ns=run.start_ns)
     oriented = has_orientation(run)
     cmd = run.get(Role.CMD_POSE)
-    normal_force, deformation, stiffness = _normal_signals(run, geometry, table, pose.t_ns)
+    t_ns, position, quat = pose.t_ns, pose.position_m, pose.quaternion_xyzw
+    normal_force, deformation, stiffness = _normal_signals(run, geometry, table, t_ns)
     desired = _known_desired_deformation(run, config, geometry)
-    seg = segment_phases(pose.t_ns, pose.position_m, pose.quaternion_xyzw if oriented else None, contacts, phase_cfg,
+    seg = segment_phases(t_ns, position, quat if oriented else None, contacts, phase_cfg,
                          cmd_t_ns=cmd.t_ns if (cmd is not None and oriented) else None,
                          cmd_quat_xyzw=cmd.quaternion_xyzw if (cmd is not None and oriented) else None,
                          origin_ns=run.start_ns, wrench_t_ns=wrench.t_ns[ok], force_n=wrench.force_n[ok],
                          deformation_m=deformation if desired is not None else None, desired_deformation_m=desired)
-    stats = phase_statistics(seg.intervals, pose.t_ns, normal_force, deformation, stiffness,
-                             pose.quaternion_xyzw if oriented else None)
+    stats = phase_statistics(seg.intervals, t_ns, normal_force, deformation, stiffness, quat if oriented else None)
     rows = []
     for iv, st in zip(seg.intervals, stats, strict=True):
         rows.append({"phase": iv.phase, "start_ns": iv.start_ns, "end_ns": iv.end_ns,
@@ -148,7 +148,10 @@ def _normal_signals(run: Run, geometry: ContactGeometry | None, table: Any,
     if table is None:
         return normal_force, nan, nan.copy()
     stamps = table["stamp_ns"].to_numpy()
-    idx = np.clip(np.searchsorted(stamps, t_ns), 0, len(stamps) - 1)
+    if len(stamps) == len(t_ns) and np.array_equal(stamps, t_ns):
+        idx: Any = slice(None)  # the table is on this very timeline (the usual case): no search
+    else:
+        idx = np.clip(np.searchsorted(stamps, t_ns), 0, len(stamps) - 1)
 
     def cols(template: str) -> FloatArray:
         out: FloatArray = np.column_stack([table[template.format(a=a)].to_numpy(dtype=np.float64)[idx]
