@@ -47,7 +47,8 @@ def decode_errors() -> tuple[type[BaseException], ...]:
     from rosbags.serde import SerdeError
     from rosbags.typesys import TypesysError
 
-    return (struct.error, SerdeError, TypesysError, IndexError, UnicodeDecodeError, json_error())
+    # OverflowError: a corrupted log time beyond int64 ns (year 2262)
+    return (struct.error, SerdeError, TypesysError, IndexError, UnicodeDecodeError, OverflowError, json_error())
 
 
 def json_error() -> Any:

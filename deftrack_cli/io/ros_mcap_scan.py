@@ -143,7 +143,7 @@ class _Walker:
     def commit(self, sink: Sink) -> None:
         for cid, (logs, raws) in sink.items():
             chan = self.channels[cid]
-            chan.log_parts.append(np.array(logs, np.uint64).astype(np.int64))
+            chan.log_parts.append(np.array(logs, np.int64))  # OverflowError past int64: corrupted
             if chan.keep:
                 chan.pieces.append(Packed.from_bytes(raws))
         sink.clear()
@@ -208,7 +208,10 @@ class _Walker:
                 return False
             if sink:
                 return False
-        log_ns = column(head, 15, "<u8").astype(np.int64)
+        log_u8 = column(head, 15, "<u8")
+        if int(log_u8.max()) >= 2**63:
+            return False  # corrupted log time: the record walk reports it
+        log_ns = log_u8.astype(np.int64)
         for channel_id, sel in by_index(order, [(c, len(p)) for (c, _), p in zip(indexes, parts, strict=True)]):
             chan = self.channels.get(channel_id)
             if chan is None:
@@ -313,7 +316,7 @@ def _walk_top(walker: _Walker, buf: Any, size: int) -> str:
             n = sum(c.count for c in walker.channels.values())
             return (f"the MCAP file of {size} bytes is truncated: the {n} messages of its complete chunks "
                     f"were read, the rest is lost")
-        except (ValueError, struct.error, OSError) as err:
+        except (ValueError, struct.error, OSError, OverflowError) as err:
             n = sum(c.count for c in walker.channels.values())
             if n == 0:
                 raise

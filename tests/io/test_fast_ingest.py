@@ -346,3 +346,32 @@ def test_sqlite3_storage_is_queried_directly(logs: dict[str, Path], monkeypatch:
         raise AssertionError("rosbags' reader used")
     monkeypatch.setattr(rosbags.rosbag2, "Reader", refuse)
     assert_same_run(read_run(logs["ros2bag-sqlite3"]), ref)
+
+
+def test_log_time_beyond_int64_is_reported_not_wrapped(tmp_path: Path) -> None:
+    """A corrupted u64 log time past 2262 is neither wrapped to a negative time nor a traceback."""
+    from mcap.writer import Writer
+
+    from deftrack_cli.errors import LogError
+
+    m = Msgs("cdr")
+    path = tmp_path / "future.mcap"
+    with path.open("wb") as handle:
+        writer = Writer(handle, chunk_size=256)
+        writer.start(profile="ros2", library="test")
+        msgdef, _ = m.store.generate_msgdef("geometry_msgs/msg/WrenchStamped", ros_version=2)
+        sid = writer.register_schema(name="geometry_msgs/msg/WrenchStamped", encoding="ros2msg", data=msgdef.encode())
+        cid = writer.register_channel(topic="/robot/wrench", message_encoding="cdr", schema_id=sid)
+        for i, log_ns in enumerate([T0, T0 + MS, 2**63 + 5]):
+            msg = _wrench(m, T0 + i * MS, i, np.ones(10))
+            data = bytes(m.store.serialize_cdr(msg, "geometry_msgs/msg/WrenchStamped"))
+            writer.add_message(cid, log_time=log_ns, data=data, publish_time=log_ns)
+        writer.finish()  # type: ignore[no-untyped-call]
+    try:
+        run = read_run(path)
+    except LogError as err:
+        assert "cannot be decoded" in str(err) or "corrupted" in str(err)
+    else:
+        assert any("corrupted" in n for n in run.notes)
+        wrench = run.get(Role.WRENCH)
+        assert wrench is not None and (wrench.t_ns > 0).all()
