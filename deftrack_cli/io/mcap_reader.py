@@ -1,10 +1,10 @@
 """MCAP reader: ROS 2 CDR channels, ROS 1 channels and JSON channels (jsonschema or no schema).
 
-The file is walked record by record by :mod:`deftrack_cli.io.ros_mcap_scan` (measured by
-``benchmarks/bench_readers.py``: faster than both rosbags' MCAP storage reader and the ``mcap``
-package's record stream, because it builds no object per message).  It keeps the complete chunks
-of a truncated file and a note says how much was lost.  Files the scanner cannot walk are read
-with the ``mcap`` package's record stream, whose error message then names the problem.
+The file is walked by :mod:`deftrack_cli.io.ros_mcap_scan`, which takes indexed chunks apart with
+numpy (no object per message; ``benchmarks/bench_ingest.py`` measures it against rosbags'
+``AnyReader`` + ``deserialize``).  It keeps the complete chunks of a truncated file and a note
+says how much was lost.  Files the scanner cannot walk are read with the ``mcap`` package's
+record stream, whose error message then names the problem.
 
 Supported types are decoded column-wise by :mod:`deftrack_cli.io.ros_codec`.
 """

@@ -1,8 +1,8 @@
 """ROS 1 bag (v2.0, uncompressed, bz2 or lz4 chunks) reader, no ROS installation needed.
 
-The records are walked in file order by :mod:`deftrack_cli.io.ros_bag1_scan` (about 4x faster
-than rosbags' indexed reader, and it keeps the complete chunks of a truncated bag); rosbags'
-reader is the fallback for bags the scanner cannot walk.  The embedded message definitions are
+The records are walked in file order by :mod:`deftrack_cli.io.ros_bag1_scan` (chunks taken apart
+with numpy through their index data records, and it keeps the complete chunks of a truncated
+bag); rosbags' reader is the fallback for bags the scanner cannot walk.  The embedded message definitions are
 not needed: deftrack only decodes standard types whose wire layout has not changed since ROS 1
 began, so old bags whose definitions name ``roslib/Header`` (pre-2011) load like any other.
 Other types are listed with their counts.
