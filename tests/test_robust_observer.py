@@ -223,3 +223,20 @@ def test_online_observer_skips_non_finite_samples(bad: float) -> None:
         obs.update_position(int(t[i]), np.full(3, bad) if i % 7 == 0 else pos[i])
         obs.update_force(int(wt[i]), np.full(3, bad) if i % 5 == 0 else force[i])
     assert np.isfinite(obs.stiffness_n_per_m[2]) and obs.stiffness_n_per_m[2] > 0
+
+
+@settings(max_examples=200, deadline=None, derandomize=True, database=None)
+@given(p=st.lists(st.integers(0, 30), max_size=40), w=st.lists(st.integers(0, 30), max_size=40))
+def test_sorted_merge_equals_the_general_sort(p: list[int], w: list[int]) -> None:
+    """The binary-search merge of sorted streams gives what a stable sort by (stamp, pose first) gives."""
+    from deftrack_cli.observer import merge_events
+
+    pose_t, wrench_t = np.sort(np.array(p, dtype=np.int64)), np.sort(np.array(w, dtype=np.int64))
+    t_all, kind, index, pose_row = merge_events(pose_t, wrench_t)
+    all_t = np.concatenate([pose_t, wrench_t])
+    all_kind = np.concatenate([np.zeros(len(p), np.int8), np.ones(len(w), np.int8)])
+    order = np.lexsort((all_kind, all_t))
+    np.testing.assert_array_equal(t_all, all_t[order])
+    np.testing.assert_array_equal(kind, all_kind[order])
+    np.testing.assert_array_equal(index, np.concatenate([np.arange(len(p)), np.arange(len(w))])[order])
+    np.testing.assert_array_equal(pose_row, np.where(kind == 0, index, -1))

@@ -153,7 +153,21 @@ def merge_events(pose_t_ns: IntArray, wrench_t_ns: IntArray) -> tuple[IntArray, 
     pose_row : (M,) the pose row for pose events, -1 for wrench events.
     """
     n_p, n_w = len(pose_t_ns), len(wrench_t_ns)
-    t_all = np.concatenate([np.asarray(pose_t_ns, np.int64), np.asarray(wrench_t_ns, np.int64)])
+    pose_t_ns, wrench_t_ns = np.asarray(pose_t_ns, np.int64), np.asarray(wrench_t_ns, np.int64)
+    if (pose_t_ns[1:] >= pose_t_ns[:-1]).all() and (wrench_t_ns[1:] >= wrench_t_ns[:-1]).all():
+        # both sorted (what the readers give): place each stream by binary search, no sort of the union
+        at_p = np.arange(n_p) + np.searchsorted(wrench_t_ns, pose_t_ns, side="left")  # pose first on ties
+        at_w = np.arange(n_w) + np.searchsorted(pose_t_ns, wrench_t_ns, side="right")
+        t_merged = np.empty(n_p + n_w, dtype=np.int64)
+        t_merged[at_p], t_merged[at_w] = pose_t_ns, wrench_t_ns
+        kind_merged = np.ones(n_p + n_w, dtype=np.int8)
+        kind_merged[at_p] = 0
+        index_merged = np.empty(n_p + n_w, dtype=np.int64)
+        index_merged[at_p], index_merged[at_w] = np.arange(n_p), np.arange(n_w)
+        row = np.full(n_p + n_w, -1, dtype=np.int64)
+        row[at_p] = np.arange(n_p)
+        return t_merged, kind_merged, index_merged, row
+    t_all = np.concatenate([pose_t_ns, wrench_t_ns])
     kind = np.concatenate([np.zeros(n_p, np.int8), np.ones(n_w, np.int8)])
     index = np.concatenate([np.arange(n_p), np.arange(n_w)])
     order = np.lexsort((kind, t_all))
@@ -219,16 +233,7 @@ def run_observer(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntAr
         env_force = geometry.environment_force_n(force_n)
     t_all, kind, index, pose_row = merge_events(pose_t_ns, wrench_t_ns)
     active = _active_mask(t_all, windows)
-    run_axis: Any
-    if backend == "numba":
-        from deftrack_cli.observer import kernel
-
-        run_axis = kernel.run_axis
-    elif backend == "numpy":
-        from deftrack_cli.observer import model
-
-        run_axis = model.run_axis
-    else:
+    if backend not in ("numba", "numpy"):
         raise ValueError(f"unknown backend {backend!r}")
     n = len(pose_t_ns)
     out = {name: np.full((n, 3), np.nan) for name in ("k", "ks", "d", "ds", "x", "f", "b")}
@@ -237,26 +242,37 @@ def run_observer(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntAr
     restarts: list[Restart] = []
     is_pose = kind == 0
     # event -> sample row, gathered once for all axes (a 1-hour 1 kHz log has ~7 M events: no per-axis
-    # temporaries of that length beyond z itself)
+    # temporaries of that length beyond z, nis and the restart codes, which are reused)
     pose_ev, wrench_ev = np.flatnonzero(is_pose), np.flatnonzero(~is_pose)
     pose_idx, wrench_idx = index[pose_ev], index[wrench_ev]
     del index
     z = np.empty(len(t_all), dtype=np.float64)
+    nis = np.empty(len(t_all), dtype=np.float64)
+    codes = np.empty(len(t_all), dtype=np.int8)
     for axis in geometry.axes:
         z[pose_ev] = deformation[pose_idx, axis]
         z[wrench_ev] = env_force[wrench_idx, axis]
-        k0 = geometry.fitted_stiffness_n_per_m[axis] if config.start_from_fit else None
-        states, variances, nis, codes = run_axis(t_all, kind, z, active, pose_row, n, config.params(axis, k0))
-        out["x"][:, axis], out["k"][:, axis] = states[:, 0], states[:, 1]
-        out["d"][:, axis], out["f"][:, axis] = states[:, 2], states[:, 3]
-        out["b"][:, axis] = states[:, 4]
-        out["ks"][:, axis] = np.sqrt(variances[:, 1])
-        out["ds"][:, axis] = np.sqrt(variances[:, 2])
-        nis_p[axis] = nis[is_pose & np.isfinite(nis)]
-        nis_f[axis] = nis[~is_pose & np.isfinite(nis)]
+        params = config.params(axis, geometry.fitted_stiffness_n_per_m[axis] if config.start_from_fit else None)
+        columns = [out[name][:, axis] for name in ("x", "k", "d", "f", "b", "ks", "ds")]
+        if backend == "numba":
+            from deftrack_cli.observer import kernel
+
+            run_into: Any = kernel.run_axis_into  # numba's Dispatcher hides the signature from mypy
+            run_into(t_all, kind, z, active, pose_row, params, *columns, nis, codes)
+        else:
+            from deftrack_cli.observer import model
+
+            states, variances, nis[:], codes[:] = model.run_axis(t_all, kind, z, active, pose_row, n, params)
+            for j, column in enumerate(columns[:5]):
+                column[:] = states[:, j]
+            columns[5][:], columns[6][:] = variances[:, 1], variances[:, 2]
+            del states, variances
+        np.sqrt(columns[5], out=columns[5])  # variances -> standard deviations, in place
+        np.sqrt(columns[6], out=columns[6])
+        nis_p[axis] = nis[pose_ev][np.isfinite(nis[pose_ev])]
+        nis_f[axis] = nis[wrench_ev][np.isfinite(nis[wrench_ev])]
         for i in np.flatnonzero(codes):
             restarts.append(Restart(int(t_all[i]), axis, "contact" if codes[i] == 1 else "breakdown"))
-        del states, variances, nis, codes  # before the next axis allocates its own
     restarts.sort(key=lambda r: (r.t_ns, r.axis))
     return ObserverResult(pose_t_ns, out["k"], out["ks"], out["d"], out["ds"], out["x"], out["f"], out["b"], nis_p,
                           nis_f, tuple(restarts), saturated_intervals, int(saturated.sum()), nonfinite)

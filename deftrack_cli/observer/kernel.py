@@ -252,13 +252,13 @@ def initialise(state: Any, cov: Any, deformation: float, force: float, params: A
 @njit(cache=True)
 def run_axis(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, n_pose: int,
              params: Any) -> tuple[Any, Any, Any, Any]:  # pragma: no cover - compiled
-    """Run one axis over a merged, time-ordered event sequence.
+    """Run one axis over a merged, time-ordered event sequence (allocating :func:`run_axis_into`).
 
     Parameters
     ----------
     t_ns : (M,) int64, non-decreasing
     kind : (M,) int8, EVENT_POSE (z is a deformation, m) or EVENT_WRENCH (z is a force, N)
-    z : (M,) float64
+    z : (M,) float64; NaN/inf are missing measurements
     active : (M,) bool, True inside contact; a False->True edge (re)starts the filter
     pose_row : (M,) int64, row of the pose output written after a pose event (-1 otherwise)
     params : (N_PARAMS,) float64
@@ -266,15 +266,34 @@ def run_axis(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, n_pose: i
     Returns
     -------
     states : (n_pose, 5) posterior state [Δx_e, K_e, D_e, f, b] after each pose sample, NaN when inactive
-    variances : (n_pose, 5) diagonal of P
+    variances : (n_pose, 5) diagonal of P for K_e and D_e (columns 1 and 2; the others NaN)
     nis : (M,) NaN where no update was made
     restarts : (M,) int8 RESTART_* codes
     """
     m_events = t_ns.shape[0]
     states = np.full((n_pose, N), np.nan)
     variances = np.full((n_pose, N), np.nan)
-    nis = np.full(m_events, np.nan)
-    restarts = np.zeros(m_events, dtype=np.int8)
+    nis = np.empty(m_events)
+    restarts = np.empty(m_events, dtype=np.int8)
+    run_axis_into(t_ns, kind, z, active, pose_row, params, states[:, 0], states[:, 1], states[:, 2], states[:, 3],
+                  states[:, 4], variances[:, 1], variances[:, 2], nis, restarts)
+    return states, variances, nis, restarts
+
+
+@njit(cache=True)
+def run_axis_into(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, params: Any, out_x: Any, out_k: Any,
+                  out_d: Any, out_f: Any, out_b: Any, var_k: Any, var_d: Any, nis: Any,
+                  restarts: Any) -> None:  # pragma: no cover - compiled
+    """:func:`run_axis` writing into caller-owned arrays (no (n_pose, 5) temporaries on long logs).
+
+    ``out_x .. out_b`` : (n_pose,) state components after each pose sample, ``var_k``, ``var_d`` :
+    (n_pose,) their variances; rows are written only while the filter runs (fill them with NaN
+    first).  ``nis`` (M,) and ``restarts`` (M,) are overwritten entirely.
+    """
+    m_events = t_ns.shape[0]
+    for i in range(m_events):
+        nis[i] = np.nan
+        restarts[i] = RESTART_NONE
     state = np.zeros(N)
     cov = np.zeros((N, N))
     work = np.empty((8, N))
@@ -318,7 +337,10 @@ def run_axis(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, n_pose: i
                 nis[i] = np.nan
         if running and is_pose and pose_row[i] >= 0:
             r = pose_row[i]
-            for j in range(N):
-                states[r, j] = state[j]
-                variances[r, j] = cov[j, j]
-    return states, variances, nis, restarts
+            out_x[r] = state[0]
+            out_k[r] = state[1]
+            out_d[r] = state[2]
+            out_f[r] = state[3]
+            out_b[r] = state[4]
+            var_k[r] = cov[1, 1]
+            var_d[r] = cov[2, 2]

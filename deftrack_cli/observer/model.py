@@ -56,9 +56,11 @@ def phi_integrals(a0_per_s: float, dt_s: float) -> tuple[float, float, float]:
             s2 += power * (2.0 ** (m + 2) - 2.0) / math.factorial(m + 3)
             power *= x
         return s0 * dt_s, s1 * dt_s**2, s2 * dt_s**3
-    e1 = math.expm1(x)
-    e2 = math.expm1(2.0 * x)
-    return (e1 / x) * dt_s, (e1 - x) / (x * x) * dt_s**2, (0.5 * e2 - 2.0 * e1 + x) / (x**3) * dt_s**3
+    # overflow gives inf (as in the compiled kernel), not Python's OverflowError: the filter restarts
+    e1 = math.expm1(x) if x < 709.0 else math.inf
+    e2 = math.expm1(2.0 * x) if x < 354.0 else math.inf
+    return ((e1 / x) * dt_s, (e1 - x) / (x * x) * (dt_s * dt_s),
+            (0.5 * e2 - 2.0 * e1 + x) / (x * x * x) * (dt_s * dt_s * dt_s))
 
 
 def dynamics_row(state: FloatArray) -> FloatArray:
