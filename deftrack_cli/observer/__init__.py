@@ -228,9 +228,6 @@ def run_observer(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntAr
         position_m = position_m.copy()
         for first, last in saturated_intervals:
             position_m[(pose_t_ns >= first) & (pose_t_ns <= last)] = np.nan
-    with np.errstate(over="ignore", invalid="ignore"):
-        deformation = geometry.deformation_m(position_m)
-        env_force = geometry.environment_force_n(force_n)
     t_all, kind, index, pose_row = merge_events(pose_t_ns, wrench_t_ns)
     active = _active_mask(t_all, windows)
     if backend not in ("numba", "numpy"):
@@ -250,8 +247,11 @@ def run_observer(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntAr
     nis = np.empty(len(t_all), dtype=np.float64)
     codes = np.empty(len(t_all), dtype=np.int8)
     for axis in geometry.axes:
-        z[pose_ev] = deformation[pose_idx, axis]
-        z[wrench_ev] = env_force[wrench_idx, axis]
+        # ContactGeometry.deformation_m / environment_force_n, one axis at a time (no (N, 3) copies)
+        with np.errstate(over="ignore", invalid="ignore"):
+            z[pose_ev] = (position_m[pose_idx, axis] - geometry.rest_position_m[axis]) * geometry.axis_signs[axis]
+            z[wrench_ev] = (force_n[wrench_idx, axis] - geometry.bias_n[axis]) * (
+                geometry.force_sign * geometry.axis_signs[axis])
         params = config.params(axis, geometry.fitted_stiffness_n_per_m[axis] if config.start_from_fit else None)
         columns = [out[name][:, axis] for name in ("x", "k", "d", "f", "b", "ks", "ds")]
         if backend == "numba":
