@@ -21,13 +21,14 @@ runner = CliRunner()
 def _check_accuracy(summary: dict) -> None:  # type: ignore[type-arg]
     """Paper's figures: steady-state error < 1 %, settling < 0.5 s after each step.
 
-    Exception: the 600 N/m segment, where 0.15 N force noise is 12 % of the force, is held to 2 %
-    (measured 0.3-1.6 % over seeds 0-7).
+    Exception: the 600 N/m segment, where 0.15 N force noise is 12 % of the force, is held to 1.5 %
+    (measured 0.22-1.59 % over seeds 0-7, 1.24 % on seed 0; even with the true rest position the
+    observer's error there is 0.4 ± 0.8 % over those seeds: see benchmarks/tune_observer.py).
     """
     segs = summary["truth_metrics"]["z"]["segments"]
     assert len(segs) == 4
     for seg in segs:
-        assert seg["steady_state_error"] < (0.02 if seg["truth"] < 1000 else 0.01), seg
+        assert seg["steady_state_error"] < (0.015 if seg["truth"] < 1000 else 0.01), seg
     for seg in segs[1:]:
         assert seg["settling_time_s"] is not None and seg["settling_time_s"] < 0.5, seg
 
