@@ -16,6 +16,7 @@ constant 5 / 50 N·s/m) and ``d5to50`` (D_e 5 -> 50 ramp, force logged on the en
     python benchmarks/tune_observer.py --vary 'observer.force_variance_n2=0.0225|0.05' \\
         --vary 'contact.refine_passes=1|2'                    # 4 candidates, one summary line each
     python benchmarks/tune_observer.py --vary ... --detail   # per-case rows for every candidate
+    python benchmarks/tune_observer.py --true-rest           # the observer with the true rest position
 
 Values in ``--vary`` are JSON (lists for ``process_psd``); keys are dotted like ``load_config``'s
 overrides.  Runs are generated once and reused for every candidate (about 0.1 s an estimate).
@@ -87,7 +88,34 @@ def _candidates(vary: list[str]) -> list[dict[str, Any]]:
     return [dict(combo) for combo in itertools.product(*axes)]
 
 
-def _evaluate(run: Any, overrides: dict[str, Any]) -> Outcome:
+def _true_rest_segments(run: Any, result: Any, overrides: dict[str, Any]) -> list[dict[str, Any]]:
+    """Segment metrics of the observer run again with the TRUE rest position (first contact only).
+
+    Separates the observer's own error from the rest-position fit's: what the filter would do if
+    x_e,eq were known exactly.
+    """
+    from dataclasses import asdict, replace
+
+    from deftrack_cli.config import load_config, section
+    from deftrack_cli.metrics import segment_metrics, truth_at
+    from deftrack_cli.model import Role
+    from deftrack_cli.observer import ObserverConfig, run_observer
+
+    rest = np.array([float(v) for v in run.metadata["deftrack.truth.rest_position_m"].split(",")])
+    geometry = replace(result.geometry, rest_position_m=rest)
+    contact = result.contacts[0]
+    config = ObserverConfig.from_config(section(load_config(overrides=overrides), "observer"))
+    pose, wrench, truth = run.pose, run.wrench, run.require(Role.TRUTH_STIFFNESS)
+    observed = run_observer(pose.t_ns, pose.position_m, wrench.t_ns, wrench.force_n, geometry, config,
+                            windows=[(contact.start_ns, contact.end_ns)])
+    axis = geometry.axes[0]
+    t_s = (pose.t_ns - run.start_ns).astype(np.float64) * 1e-9
+    truth_k = truth_at(pose.t_ns, truth.t_ns, truth.values)[:, axis]
+    segs = segment_metrics(t_s, observed.stiffness_n_per_m[:, axis], truth_k)
+    return [asdict(seg) for seg in segs]
+
+
+def _evaluate(run: Any, overrides: dict[str, Any], true_rest: bool = False) -> Outcome:
     from deftrack_cli.analysis import estimate_run
     from deftrack_cli.config import load_config
 
@@ -95,8 +123,11 @@ def _evaluate(run: Any, overrides: dict[str, Any]) -> Outcome:
     summary = result.summary
     axis = int(np.argmax(np.abs(result.geometry.normal)))
     truth = float(run.metadata["deftrack.truth.rest_position_m"].split(",")[axis])
-    rest_error = float(result.geometry.rest_position_m[axis]) - truth
-    segs = (summary["truth_metrics"] or {}).get("z", {}).get("segments", [])
+    rest_error = 0.0 if true_rest else float(result.geometry.rest_position_m[axis]) - truth
+    if true_rest:
+        segs = _true_rest_segments(run, result, overrides)
+    else:
+        segs = (summary["truth_metrics"] or {}).get("z", {}).get("segments", [])
     sse, sse_truth, settle, settle_truth = 0.0, math.nan, 0.0, math.nan
     for i, seg in enumerate(segs):
         if seg["steady_state_error"] >= sse:
@@ -122,6 +153,8 @@ def main() -> None:
     parser.add_argument("--vary", action="append", default=[], help="KEY=V1|V2|... (JSON values), repeatable")
     parser.add_argument("--set", action="append", default=[], help="KEY=VALUE fixed for every candidate")
     parser.add_argument("--detail", action="store_true", help="per-case rows for every candidate")
+    parser.add_argument("--true-rest", action="store_true",
+                        help="run the observer with the true rest position (the observer's own error)")
     args = parser.parse_args()
 
     from deftrack_cli.synthetic import generate
@@ -137,7 +170,7 @@ def main() -> None:
     ranking: list[tuple[tuple[int, float], int]] = []
     for number, overrides in enumerate(candidates):
         start = time.perf_counter()
-        outcomes = {name: _evaluate(run, overrides) for name, run in runs.items()}
+        outcomes = {name: _evaluate(run, overrides, args.true_rest) for name, run in runs.items()}
         elapsed = time.perf_counter() - start
         label = json.dumps(overrides) if overrides else "(default preset)"
         if detail:
