@@ -31,7 +31,7 @@ def sniff_format(path: Path) -> str:
         The path does not exist, is empty, or is not a format deftrack reads.
     """
     if not path.exists():
-        raise LogError(f"{path}: no such file or directory")
+        raise LogError(f"{path}: no such file or directory; check the path")
     if path.is_dir():
         if (path / "metadata.yaml").is_file():
             return "ros2bag"
@@ -40,21 +40,21 @@ def sniff_format(path: Path) -> str:
     with path.open("rb") as handle:
         head = handle.read(64)
     if not head:
-        raise LogError(f"{path}: the file is empty")
+        raise LogError(f"{path}: the file is empty (0 bytes), so the recording holds no data; pass another log")
     if head.startswith(MCAP_MAGIC):
         return "mcap"
     if head.startswith(ROS1_MAGIC):
         return "ros1bag"
     if head.startswith(b"#ROSBAG"):
         raise LogError(f"{path}: ROS bag version {head[8:11].decode(errors='replace')} is not supported "
-                       "(only v2.0)")
+                       "(only v2.0); convert it to v2.0 with the ROS 1 rosbag tools first")
     if head.startswith(SQLITE_MAGIC):
         if (path.parent / "metadata.yaml").is_file():
             return "ros2bag"
         raise LogError(f"{path}: an sqlite3 file without metadata.yaml beside it; pass the ROS 2 bag folder")
     if _looks_like_text(head):
         return "csv"
-    raise LogError(f"{path}: unknown log format (not MCAP, ROS 1 bag, ROS 2 bag or CSV)")
+    raise LogError(f"{path}: unknown log format (not MCAP, ROS 1 bag, ROS 2 bag or CSV); pass one of those")
 
 
 def _looks_like_text(head: bytes) -> bool:
