@@ -288,6 +288,13 @@ def nan_rows(t: np.ndarray, x: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, .
     return t, x, f
 
 
+def corrupted_values(t: np.ndarray, x: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, ...]:
+    x, f = x.copy(), f.copy()
+    x[500, 2] = -1e300  # a flipped exponent bit, in contact
+    f[600, 1] = 3e38
+    return t, x, f
+
+
 def all_nan_force(t: np.ndarray, x: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, ...]:
     return t, x, np.full_like(f, np.nan)
 
@@ -353,6 +360,10 @@ CASES = [
     Case("missing-wrench-csv", lambda tmp: csv_from(tmp, lambda t, x, f: (t, x, None)), ("estimate", "{log}"), 1,
          "no wrench (force) stream found"),
     Case("nan-inf-values", lambda tmp: csv_from(tmp, nan_rows), ("info", "{log}"), 0, "NaN/inf values dropped"),
+    Case("non-physical-values", lambda tmp: csv_from(tmp, corrupted_values), ("info", "{log}"), 0,
+         "csv:pose: 1 samples with non-physical values (beyond 1e+12 in SI units: corrupted) dropped"),
+    Case("non-physical-values-estimate", lambda tmp: csv_from(tmp, corrupted_values), ("estimate", "{log}"), 0,
+         "stiffness N/m"),
     Case("all-nan-force", lambda tmp: csv_from(tmp, all_nan_force), ("estimate", "{log}"), 1, "log.csv"),
     Case("duplicated-stamps", lambda tmp: csv_from(tmp, duplicate), ("info", "{log}"), 0,
          "3 samples with a duplicated stamp dropped"),

@@ -13,6 +13,10 @@ from deftrack_cli.errors import DataError
 from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.model import POSE_COLUMNS, FloatArray, IntArray, Role, Run, Stream
 
+# No robot measurement in SI units comes near this (a position of 10^9 km, a force of 10^12 N): such a
+# value is a corrupted sample (a flipped exponent bit, a garbage float), dropped like a NaN.
+NON_PHYSICAL = 1e12
+
 
 def clean_samples(
     source: str,
@@ -20,6 +24,8 @@ def clean_samples(
     t_ns: IntArray,
     values: FloatArray,
     options: ReadOptions,
+    *,
+    max_abs: float | None = None,
 ) -> tuple[IntArray, FloatArray, list[str]]:
     """Sort (stable), drop duplicated stamps and non-finite rows; refuse large backward jumps.
 
@@ -29,6 +35,10 @@ def clean_samples(
         Stamps as recorded.
     values : (N, C) float64
         Samples in SI units.
+    max_abs : float or None
+        Rows with a value beyond this magnitude are dropped as corrupted (pass
+        :data:`NON_PHYSICAL` for measured pose and wrench streams; not for free-form columns,
+        which may hold epoch stamps or counters).
 
     Returns
     -------
@@ -63,6 +73,12 @@ def clean_samples(
         bad = int((~finite).sum())
         t_ns, values = t_ns[finite], values[finite]
         notes.append(f"{topic}: {bad} samples with NaN/inf values dropped")
+    if max_abs is not None and values.size:
+        huge = (np.abs(values) > max_abs).any(axis=1)
+        if huge.any():
+            t_ns, values = t_ns[~huge], values[~huge]
+            notes.append(f"{topic}: {int(huge.sum())} samples with non-physical values (beyond {max_abs:.0e} in SI "
+                         "units: corrupted) dropped")
     return t_ns, values, notes
 
 

@@ -31,7 +31,13 @@ import numpy as np
 
 from deftrack_cli.errors import ConfigError, LogError
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.cleanup import clean_samples, express_wrench_in_base, normalise_quaternions, pose_stream
+from deftrack_cli.io.cleanup import (
+    NON_PHYSICAL,
+    clean_samples,
+    express_wrench_in_base,
+    normalise_quaternions,
+    pose_stream,
+)
 from deftrack_cli.model import (
     PHASE_LABELS,
     POSE_COLUMNS,
@@ -645,7 +651,9 @@ class _Builder:
         keep = (_rows(values) if rows is None else rows) & self.valid_time
         if not keep.any():
             return None
-        t, v, notes = clean_samples(str(self.path), topic, self.t_ns[keep], values[keep], self.options)
+        measured = role in (Role.POSE, Role.CMD_POSE, Role.WRENCH)
+        t, v, notes = clean_samples(str(self.path), topic, self.t_ns[keep], values[keep], self.options,
+                                    max_abs=NON_PHYSICAL if measured else None)
         self.notes.extend(notes)
         return Stream(topic, "csv", role, t, v, tuple(columns), tuple(units), frame_id=self.frames.get(key, ""),
                       labels=labels, time_source=self.time_source)
@@ -663,7 +671,9 @@ class _Builder:
                                                                 "m"))
         rows = _rows(position) & self.valid_time
         unitless = [fields[k] for k in "xyz" if _tokens(fields[k])[1] not in _UNITS]
-        peak_m = float(np.nanmax(np.abs(position))) if np.isfinite(position).any() else 0.0
+        plausible = np.abs(position[np.isfinite(position)])
+        plausible = plausible[plausible <= NON_PHYSICAL]  # a corrupted sample is not a unit hint
+        peak_m = float(plausible.max()) if plausible.size else 0.0
         if unitless and "position" not in self.options.units and peak_m > 5.0:
             self.notes.append(f"{what}: positions reach {peak_m:.4g} m, large for a robot; if the columns are in "
                               "mm pass --units position=mm")
