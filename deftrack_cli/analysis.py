@@ -118,6 +118,11 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     geometries, result = _observe_contacts(pose_t, position, wrench_t, force, contacts, windows, contact_cfg,
                                            obs_cfg, normal, backend)
     geometry = geometries[0]
+    if result.saturated_samples:
+        first_s = (result.saturated_intervals[0][0] - origin) * 1e-9
+        warnings.append(f"{wrench.topic}: the force sat at its limit in {result.saturated_samples} samples "
+                        f"({len(result.saturated_intervals)} stretches, first at {first_s:.3f} s); they were left "
+                        "out of the estimation")
     breakdowns = [r for r in result.restarts if r.reason == "breakdown"]
     if breakdowns:
         warnings.append(f"the filter broke down numerically {len(breakdowns)} times (first at "
@@ -177,10 +182,13 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
     n = len(pose_t)
     fields = ("stiffness_n_per_m", "stiffness_std_n_per_m", "damping_ns_per_m", "damping_std_ns_per_m",
               "deformation_m", "force_n", "rest_offset_m")
-    out = {name: np.full((n, 3), np.nan) for name in fields}
+    single = len(contacts) == 1  # the usual long log: one contact, no stitching copy (half the peak memory)
+    out = {} if single else {name: np.full((n, 3), np.nan) for name in fields}
     nis_p: dict[int, list[FloatArray]] = {}
     nis_f: dict[int, list[FloatArray]] = {}
     restarts: list[Any] = []
+    saturated: list[tuple[int, int]] = []
+    saturated_samples = nonfinite = 0
     geometries: list[ContactGeometry] = []
     for contact, (start, end) in zip(contacts, windows, strict=True):
         p_sel = (pose_t >= start) & ((pose_t < end) if end is not None else True)
@@ -203,8 +211,13 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
             first = run_observer(pt[ps], pp[ps], wt[ws], wf[ws], geometry, obs_cfg, windows=[(start, end)],
                                  backend=backend)
             geometry = refine_rest_position(geometry, pt, pp, wt, wf, pt[ps], first.stiffness_n_per_m)
-        result = run_observer(pt, pp, wt, wf, geometry, obs_cfg, windows=[(start, end)], backend=backend)
         geometries.append(geometry)
+        if single:  # the whole log through the filter, active in the contact window only
+            del pt, pp, wt, wf
+            result = run_observer(pose_t, position, wrench_t, force, geometry, obs_cfg, windows=[(start, end)],
+                                  backend=backend)
+            return geometries, result
+        result = run_observer(pt, pp, wt, wf, geometry, obs_cfg, windows=[(start, end)], backend=backend)
         rows = np.flatnonzero(p_sel)
         for name in fields:
             out[name][rows] = getattr(result, name)
@@ -213,10 +226,17 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
         for axis, values in result.nis_force.items():
             nis_f.setdefault(axis, []).append(values)
         restarts.extend(result.restarts)
+        saturated.extend(result.saturated_intervals)
+        saturated_samples += result.saturated_samples
+        nonfinite += result.nonfinite_samples
+        del result
+    if single:  # the only contact was too short to run the filter
+        out = {name: np.full((n, 3), np.nan) for name in fields}
     merged = ObserverResult(pose_t, out["stiffness_n_per_m"], out["stiffness_std_n_per_m"], out["damping_ns_per_m"],
                             out["damping_std_ns_per_m"], out["deformation_m"], out["force_n"], out["rest_offset_m"],
                             {a: np.concatenate(v) for a, v in nis_p.items()},
-                            {a: np.concatenate(v) for a, v in nis_f.items()}, tuple(restarts))
+                            {a: np.concatenate(v) for a, v in nis_f.items()}, tuple(restarts), tuple(saturated),
+                            saturated_samples, nonfinite)
     return geometries, merged
 
 
@@ -250,8 +270,17 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
                 "mean_stiffness_n_per_m": float(np.mean(k[tail])) if len(tail) else None,
                 "mean_damping_ns_per_m": float(np.mean(result.damping_ns_per_m[tail, a])) if len(tail) else None,
             })
+        final_k = float(k[last]) if last >= 0 else None
+        final_std = float(result.stiffness_std_n_per_m[last, a]) if last >= 0 else None
+        # a filter that never left its prior or sits on the positivity bound has not observed K_e
+        identifiable = (final_k is not None and final_std is not None
+                        and final_k > 1.5 * obs_cfg.min_stiffness_n_per_m and final_std < final_k)
+        if final_k is not None and not identifiable:
+            warnings.append(f"axis {name}: the stiffness is not identifiable from this log (K̂ = {final_k:.3g} N/m, "
+                            f"±{final_std:.3g}); too little deformation or force along {name}")
         axes[name] = {
-            "final_stiffness_n_per_m": float(k[last]) if last >= 0 else None,
+            "identifiable": identifiable,
+            "final_stiffness_n_per_m": final_k,
             "final_stiffness_std_n_per_m": float(result.stiffness_std_n_per_m[last, a]) if last >= 0 else None,
             "final_damping_ns_per_m": float(result.damping_ns_per_m[last, a]) if last >= 0 else None,
             "final_damping_std_ns_per_m": float(result.damping_std_ns_per_m[last, a]) if last >= 0 else None,

@@ -131,10 +131,15 @@ def format_summary(summary: Mapping[str, Any]) -> str:
     lines.append("")
     lines.append(f"{'axis':<5}{'stiffness N/m':>15}{'± std':>10}{'damping N·s/m':>15}{'per contact N/m':>28}")
     for name, axis in summary["axes"].items():
-        per = " / ".join(_num(p["mean_stiffness_n_per_m"], ".0f") for p in axis["per_contact"])
+        shown = axis["per_contact"][:4]
+        per = " / ".join(_num(p["mean_stiffness_n_per_m"], ".0f") for p in shown)
+        if len(axis["per_contact"]) > len(shown):
+            per += f" (+{len(axis['per_contact']) - len(shown)})"
+        if not axis.get("identifiable", True):
+            per += "  not identifiable"
         lines.append(f"{name:<5}{_num(axis['final_stiffness_n_per_m'], '.1f'):>15}"
                      f"{_num(axis['final_stiffness_std_n_per_m'], '.1f'):>10}"
-                     f"{_num(axis['final_damping_ns_per_m'], '.2f'):>15}{per:>28}")
+                     f"{_num(axis['final_damping_ns_per_m'], '.2f'):>15}  {per:>26}")
     truth = summary.get("truth_metrics")
     if truth:
         lines.append("")
