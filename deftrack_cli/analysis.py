@@ -6,8 +6,9 @@ batch runs call it too.  The result is immutable: a per-pose-sample table and a 
 
 from __future__ import annotations
 
+import contextlib
 import itertools
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
@@ -90,7 +91,8 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     origin = run.start_ns
     tell("contact")
     contact_cfg = ContactConfig.from_config(section(config, "contact"))
-    contacts = detect_contacts(wrench_t, force, contact_cfg, origin_ns=origin)
+    with _naming(run.source):
+        contacts = detect_contacts(wrench_t, force, contact_cfg, origin_ns=origin)
     if not contacts:
         floor = contact_cfg.threshold_n or max(contact_cfg.min_threshold_n, contact_cfg.threshold_factor * float(
             np.linalg.norm(np.std(force[: max(2, len(force) // 10)], axis=0))))
@@ -115,8 +117,9 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
                         "each time")
     tell("observer")
     obs_cfg = ObserverConfig.from_config(section(config, "observer"))
-    geometries, result = _observe_contacts(pose_t, position, wrench_t, force, contacts, windows, contact_cfg,
-                                           obs_cfg, normal, backend)
+    with _naming(run.source):
+        geometries, result = _observe_contacts(pose_t, position, wrench_t, force, contacts, windows, contact_cfg,
+                                               obs_cfg, normal, backend)
     geometry = geometries[0]
     if result.saturated_samples:
         first_s = (result.saturated_intervals[0][0] - origin) * 1e-9
@@ -159,6 +162,17 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
 
 
 _FIRST_PASS_RATE_HZ = 200.0
+
+
+@contextlib.contextmanager
+def _naming(source: str) -> Iterator[None]:
+    """Prefix data errors raised by the pure parts (contact, observer) with the log they came from."""
+    try:
+        yield
+    except DataError as err:
+        if source in str(err):
+            raise
+        raise DataError(f"{source}: {err}") from None
 
 
 def _thinning(t_ns: IntArray, rate_hz: float) -> slice:
