@@ -150,7 +150,7 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
         for a, name in enumerate(AXIS_NAMES):
             columns[template.format(a=name)] = block[:, a]
     columns["phase"] = np.full(len(pose_t), "", dtype=object)
-    table = pd.DataFrame(columns, columns=list(TABLE_COLUMNS))
+    table = pd.DataFrame(columns, columns=list(TABLE_COLUMNS), copy=False)  # the columns are fresh arrays
     tell("phases")
     segments = segment_parts(run, config, contacts=contacts, geometry=geometry, table=table)
     table["phase"] = pd.Categorical(label_samples(segments.segmentation.intervals, pose_t),
