@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import mmap
 import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -167,6 +168,9 @@ class _Walker:
             raise ValueError("a chunk is shorter than its records say")
         ready = self.prefetch.take(start) if self.prefetch is not None else None
         inner = ready if ready is not None else _decompress(kind, buf[p + 8:p + 8 + rec_len], size)
+        (crc,) = struct.unpack_from("<I", buf, start + 24)
+        if crc and zlib.crc32(inner) != crc:  # 0 = the writer computed none
+            raise ValueError("a chunk fails its CRC check")
         if indexes and self._indexed(bytes(inner), indexes):
             return
         sink: Sink = {}

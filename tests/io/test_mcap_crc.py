@@ -1,0 +1,44 @@
+"""A corrupted MCAP chunk is never read back as data: its CRC fails and the loss is said."""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import numpy as np
+
+from deftrack_cli.io import read_run, write_run
+from deftrack_cli.synthetic import SyntheticSpec, generate
+
+
+def _chunk_offsets(data: bytes) -> list[int]:
+    offsets, pos = [], 8
+    while pos < len(data) - 9:
+        op = data[pos]
+        (length,) = struct.unpack_from("<Q", data, pos + 1)
+        if op == 0x06:
+            offsets.append(pos)
+        if op == 0x0F or (length == 0 and op == 0):  # footer / padding
+            break
+        pos += 9 + length
+    return offsets
+
+
+def test_corrupted_chunk_bytes_fail_the_crc_and_are_reported(tmp_path: Path) -> None:
+    good = write_run(generate(SyntheticSpec(duration_s=20.0, seed=3)), tmp_path / "good.mcap")
+    data = bytearray(good.read_bytes())
+    chunks = _chunk_offsets(bytes(data))
+    assert len(chunks) >= 3
+    target = chunks[len(chunks) // 2] + 9 + 40 + 5000  # inside the compressed records of a middle chunk
+    data[target:target + 256] = np.random.default_rng(0).bytes(256)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    run = read_run(bad)
+    reference = read_run(good)
+    # zstd notices some corruptions itself; the others decompress and are caught by the chunk CRC
+    assert any(("CRC" in note or "corrupt" in note) and "lost" in note for note in run.notes), run.notes
+    # what is returned is a prefix of the true data, never altered values
+    n = len(run.pose)
+    assert 0 < n < len(reference.pose)
+    assert (run.pose.values == reference.pose.values[:n]).all()
+    assert (run.pose.t_ns == reference.pose.t_ns[:n]).all()
