@@ -99,6 +99,28 @@ def load_config(path: str | Path | None = None, preset: str | None = None,
     return config
 
 
+def vector3(value: Any, what: str) -> Any:
+    """A per-axis setting as a (3,) float64 array: one number for all axes, three numbers, or "a,b,c".
+
+    Raises ConfigError naming ``what`` (e.g. ``[observer] initial_stiffness_n_per_m``) otherwise.
+    """
+    import numpy as np
+
+    try:
+        if isinstance(value, str):
+            value = [float(v) for v in value.replace(";", ",").split(",") if v.strip()]
+        if isinstance(value, bool):
+            raise TypeError
+        arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{what} must be a number or 3 numbers, got {value!r}") from None
+    if arr.size == 1:
+        arr = np.repeat(arr, 3)
+    if arr.shape != (3,) or not np.isfinite(arr).all():
+        raise ConfigError(f"{what} must be a number or 3 numbers, got {value!r}")
+    return arr
+
+
 def section(config: Mapping[str, Any], name: str) -> Mapping[str, Any]:
     value = config.get(name)
     if not isinstance(value, Mapping):

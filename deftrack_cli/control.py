@@ -18,26 +18,13 @@ from typing import Any
 
 import numpy as np
 
+from deftrack_cli.config import vector3
 from deftrack_cli.errors import ConfigError
 from deftrack_cli.model import FloatArray, IntArray
 
 METADATA_ROBOT_STIFFNESS = "deftrack.robot_stiffness_n_per_m"
 METADATA_KP = "deftrack.kp"
 METADATA_DEFORMATION = "deftrack.desired_deformation_m"
-
-
-def _vec3(value: Any, what: str) -> FloatArray:
-    try:
-        if isinstance(value, str):
-            value = [float(v) for v in value.replace(";", ",").split(",") if v.strip()]
-        arr = np.asarray(value, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{what} must be a number or 3 numbers, got {value!r}") from None
-    if arr.size == 1:
-        arr = np.repeat(arr, 3)
-    if arr.shape != (3,) or not np.isfinite(arr).all():
-        raise ConfigError(f"{what} must be a number or 3 numbers, got {value!r}")
-    return arr
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,15 +65,15 @@ class ControlConfig:
                               ("desired_deformation_m", METADATA_DEFORMATION)):
             configured = section.get(key, [])
             if configured not in ([], None, ""):
-                values[key], sources[key] = _vec3(configured, f"[control] {key}"), "config"
+                values[key], sources[key] = vector3(configured, f"[control] {key}"), "config"
             elif meta_key in metadata:
-                values[key] = _vec3(metadata[meta_key], f"log metadata {meta_key}")
+                values[key] = vector3(metadata[meta_key], f"log metadata {meta_key}")
                 sources[key] = f"log metadata {meta_key}"
             else:
-                values[key] = _vec3(section.get(f"fallback_{key}", cls._fallback(key)), f"[control] fallback_{key}")
+                values[key] = vector3(section.get(f"fallback_{key}", cls._fallback(key)), f"[control] fallback_{key}")
                 sources[key] = "default (not in config or log metadata)"
         if deformation_m is not None:
-            values["desired_deformation_m"] = _vec3(deformation_m, "--deformation")
+            values["desired_deformation_m"] = vector3(deformation_m, "--deformation")
             sources["desired_deformation_m"] = "--deformation"
         if (values["robot_stiffness_n_per_m"] <= 0).any():
             raise ConfigError("the robot stiffness K must be > 0 on every axis")

@@ -18,20 +18,12 @@ from typing import Any
 
 import numpy as np
 
+from deftrack_cli.config import vector3
 from deftrack_cli.contact import ContactGeometry
 from deftrack_cli.errors import ConfigError
 from deftrack_cli.model import FloatArray, IntArray
 
 __all__ = ["ObserverConfig", "ObserverResult", "OnlineObserver", "merge_events", "run_observer"]
-
-
-def _vec3(value: Any, key: str) -> FloatArray:
-    arr = np.asarray(value, dtype=np.float64).reshape(-1)
-    if arr.size == 1:
-        arr = np.repeat(arr, 3)
-    if arr.shape != (3,) or not np.isfinite(arr).all():
-        raise ConfigError(f"[observer] {key} must be a number or a list of 3 numbers, got {value!r}")
-    return arr
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,7 +75,7 @@ class ObserverConfig:
         kwargs: dict[str, Any] = {k: v for k, v in values.items() if k in known}
         for key in ("initial_stiffness_n_per_m", "initial_damping_ns_per_m"):
             if key in kwargs:
-                kwargs[key] = _vec3(kwargs[key], key)
+                kwargs[key] = vector3(kwargs[key], f"[observer] {key}")
         config = cls(process_psd=psd, **kwargs)
         scalars = (config.position_variance_m2, config.force_variance_n2, config.initial_stiffness_std_n_per_m,
                    config.initial_damping_std_ns_per_m, config.min_stiffness_n_per_m, config.min_damping_ns_per_m)

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from deftrack_cli.config import vector3
 from deftrack_cli.errors import ConfigError, SimError
 from deftrack_cli.model import (
     PHASE_LABELS,
@@ -38,14 +39,6 @@ from deftrack_cli.model import (
 
 SCENARIOS = ("press", "assembly")
 START_NS = 1_700_000_000 * 1_000_000_000  # a fixed wall-clock origin: same seed, same file
-
-
-def _vec3(value: Any, key: str) -> tuple[float, float, float]:
-    if isinstance(value, int | float):
-        return float(value), float(value), float(value)
-    if isinstance(value, list | tuple) and len(value) == 3 and all(isinstance(v, int | float) for v in value):
-        return float(value[0]), float(value[1]), float(value[2])
-    raise ConfigError(f"[sim] {key} must be a number or a list of three numbers, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -106,7 +99,7 @@ class SimConfig:
             value = section[f.name]
             default: Any = f.default
             if isinstance(default, tuple):
-                values[f.name] = _vec3(value, f.name)
+                values[f.name] = tuple(float(v) for v in vector3(value, f"[sim] {f.name}"))
             else:
                 values[f.name] = type(default)(value)
         config = cls(**values)
