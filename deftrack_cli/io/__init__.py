@@ -84,6 +84,11 @@ def read_run(path: str | Path, options: ReadOptions | None = None) -> Run:
         from deftrack_cli.io.csv_reader import read_csv as reader
     run = reader(path if fmt != "ros2bag" or path.is_dir() else path.parent, options)
     trim_heap()  # the readers' decode buffers are freed by now; give their pages back
+    if not any(len(stream) for stream in run.streams):
+        size = sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) if path.is_dir() else path.stat().st_size
+        if size <= 64:
+            raise LogError(f"{path}: the {fmt} file ends after its {size}-byte header; no message was recorded")
+        raise LogError(f"{path}: the log holds no messages on any topic; check that the recording ran")
     if suffix_fmt is not None and suffix_fmt != fmt:
         run = run.with_notes(f"the file extension {path.suffix} says {suffix_fmt} but the content is {fmt}; "
                              f"read as {fmt}")

@@ -42,3 +42,15 @@ def test_corrupted_chunk_bytes_fail_the_crc_and_are_reported(tmp_path: Path) -> 
     assert 0 < n < len(reference.pose)
     assert (run.pose.values == reference.pose.values[:n]).all()
     assert (run.pose.t_ns == reference.pose.t_ns[:n]).all()
+
+
+def test_header_only_files_say_so(tmp_path: Path) -> None:
+    import pytest
+
+    from deftrack_cli.errors import LogError
+
+    for name, head in (("h.mcap", b"\x89MCAP0\r\n"), ("h.bag", b"#ROSBAG V2.0\n")):
+        path = tmp_path / name
+        path.write_bytes(head)
+        with pytest.raises(LogError, match="ends after its .*header; no message was recorded"):
+            read_run(path)
