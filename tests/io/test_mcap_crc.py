@@ -52,5 +52,5 @@ def test_header_only_files_say_so(tmp_path: Path) -> None:
     for name, head in (("h.mcap", b"\x89MCAP0\r\n"), ("h.bag", b"#ROSBAG V2.0\n")):
         path = tmp_path / name
         path.write_bytes(head)
-        with pytest.raises(LogError, match="ends after its .*header; no message was recorded"):
+        with pytest.raises(LogError, match=r"ends after its .*header; no message was recorded"):
             read_run(path)
