@@ -28,6 +28,7 @@ from deftrack_cli.contact import (
 )
 from deftrack_cli.control import ControlConfig, replay_control
 from deftrack_cli.errors import DataError
+from deftrack_cli.io import trim_heap
 from deftrack_cli.metrics import lag_s, nis_statistics, segment_metrics, summary_of, tracking_error, truth_at
 from deftrack_cli.model import PHASE_LABELS, FloatArray, IntArray, Role, Run
 from deftrack_cli.observer import ObserverConfig, ObserverResult, run_observer
@@ -59,8 +60,9 @@ class EstimateResult:
 
 def _finite_rows(t_ns: IntArray, values: FloatArray, what: str, warnings: list[str]) -> tuple[IntArray, FloatArray]:
     ok = np.isfinite(values).all(axis=1)
-    if not ok.all():
-        warnings.append(f"{int((~ok).sum())} {what} samples with NaN/inf values ignored")
+    if ok.all():  # the usual case (readers drop non-finite rows): no copy of an hour of samples
+        return t_ns, values
+    warnings.append(f"{int((~ok).sum())} {what} samples with NaN/inf values ignored")
     return t_ns[ok], values[ok]
 
 
@@ -81,7 +83,11 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     ------
     DataError : no contact in the log, or too little data.
     """
-    tell = stage or (lambda _label: None)
+    def tell(label: str) -> None:
+        trim_heap()  # each stage frees large temporaries; give their pages back (long logs)
+        if stage is not None:
+            stage(label)
+
     warnings: list[str] = []
     pose, wrench = run.pose, run.wrench
     pose_t, position = _finite_rows(pose.t_ns, pose.position_m, f"{pose.topic}", warnings)

@@ -154,9 +154,12 @@ def linear_speed_m_s(t_ns: IntArray, position_m: FloatArray, window_s: float) ->
     p = np.asarray(position_m, dtype=np.float64)
     if len(p) < 2:
         return np.zeros(len(p))
-    smooth = np.column_stack([moving_average(t_ns, p[:, a], window_s / 2) for a in range(p.shape[1])])
     lo, hi, span_s = _window_ends(t_ns, window_s)
-    out: FloatArray = np.linalg.norm(smooth[hi] - smooth[lo], axis=1) / span_s
+    squared = np.zeros(len(p))
+    for a in range(p.shape[1]):  # one axis at a time: a few (N,) temporaries, not (N, 3) ones
+        smooth = moving_average(t_ns, p[:, a], window_s / 2)
+        squared += (smooth[hi] - smooth[lo]) ** 2
+    out: FloatArray = np.sqrt(squared) / span_s
     return out
 
 
@@ -170,8 +173,11 @@ def angular_speed_rad_s(t_ns: IntArray, quat_xyzw: FloatArray, window_s: float) 
     if len(q) < 2:
         return np.zeros(len(q))
     lo, hi, span_s = _window_ends(t_ns, window_s)
-    dot = np.abs(np.sum(q[lo] * q[hi], axis=1))
-    out: FloatArray = 2.0 * np.arccos(np.clip(dot, 0.0, 1.0)) / span_s
+    dot = np.zeros(len(q))
+    for k in range(4):
+        column = q[:, k]
+        dot += column[lo] * column[hi]
+    out: FloatArray = 2.0 * np.arccos(np.clip(np.abs(dot), 0.0, 1.0)) / span_s
     return out
 
 
@@ -190,6 +196,18 @@ def noise_speed(t_ns: IntArray, increments: FloatArray, window_s: float) -> floa
     dt_s = float(np.median(np.diff(t_ns))) * 1e-9
     n = max(window_s / 2 / max(dt_s, 1e-9), 1.0)
     return float(np.sqrt(2.0 * np.sum(sigma**2) / n) / window_s)
+
+
+def _noise_blocks(n: int, block: int = 20_000, count: int = 5) -> list[slice]:
+    """Stretches of consecutive samples spread over a run, enough for a robust noise floor.
+
+    Short runs are taken whole; an hour at 1 kHz is sampled in ``count`` blocks instead of forming
+    (N, 3) increment arrays of every sample (memory).
+    """
+    if n <= block * count:
+        return [slice(0, n)]
+    starts = np.linspace(0, n - block, count).astype(int)
+    return [slice(int(s0), int(s0) + block) for s0 in starts]
 
 
 def rotation_increments(quat_xyzw: FloatArray) -> FloatArray:
@@ -284,7 +302,8 @@ def segment_phases(
     # the speed windows span at least 4 samples, so that 20-70 Hz logs get meaningful speeds
     smoothing_s = max(config.smoothing_s, 4e-9 * float(np.median(np.diff(t)))) if len(t) > 1 else config.smoothing_s
     speed = linear_speed_m_s(t, position_m, smoothing_s)
-    v_noise = noise_speed(t, np.diff(position_m, axis=0), smoothing_s)
+    blocks = _noise_blocks(len(t))
+    v_noise = noise_speed(t, np.concatenate([np.diff(position_m[b], axis=0) for b in blocks]), smoothing_s)
     v_thr = config.translation_threshold_m_s or max(config.translation_floor_m_s, config.translation_factor * v_noise)
 
     has_rotation = quat_xyzw is not None
@@ -292,7 +311,7 @@ def segment_phases(
     w_noise = 0.0
     if quat_xyzw is not None:
         omega = angular_speed_rad_s(t, quat_xyzw, smoothing_s)
-        w_noise = noise_speed(t, rotation_increments(quat_xyzw), smoothing_s)
+        w_noise = noise_speed(t, np.concatenate([rotation_increments(quat_xyzw[b]) for b in blocks]), smoothing_s)
         if cmd_t_ns is not None and cmd_quat_xyzw is not None and len(cmd_t_ns) > 1:
             cmd_omega = angular_speed_rad_s(cmd_t_ns, cmd_quat_xyzw, smoothing_s)
             omega = np.maximum(omega, np.interp(t.astype(np.float64), np.asarray(cmd_t_ns, np.float64), cmd_omega))

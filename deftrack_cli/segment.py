@@ -141,10 +141,17 @@ def _normal_signals(run: Run, geometry: ContactGeometry | None, table: Any,
     wrench = run.wrench
     ok = np.isfinite(wrench.force_n).all(axis=1)
     wt = wrench.t_ns[ok].astype(np.float64)
-    force = np.column_stack([np.interp(t_ns.astype(np.float64), wt, wrench.force_n[ok, a]) for a in range(3)])
-    if geometry is None:  # no geometry: the magnitude of the force is the best "normal force"
-        return np.linalg.norm(force, axis=1), nan, nan.copy()
-    normal_force = ((force - geometry.bias_n) * geometry.force_sign) @ geometry.normal
+    t_float = t_ns.astype(np.float64)
+    # the force on the pose stamps, reduced axis by axis (no (N, 3) temporaries on long logs)
+    normal_force = np.zeros(len(t_ns))
+    for a in range(3):
+        f_a = np.interp(t_float, wt, wrench.force_n[ok, a])
+        if geometry is None:  # no geometry: the magnitude of the force is the best "normal force"
+            normal_force += f_a**2
+        else:
+            normal_force += (f_a - geometry.bias_n[a]) * geometry.force_sign * geometry.normal[a]
+    if geometry is None:
+        return np.sqrt(normal_force), nan, nan.copy()
     if table is None:
         return normal_force, nan, nan.copy()
     stamps = table["stamp_ns"].to_numpy()
@@ -153,19 +160,22 @@ def _normal_signals(run: Run, geometry: ContactGeometry | None, table: Any,
     else:
         idx = np.clip(np.searchsorted(stamps, t_ns), 0, len(stamps) - 1)
 
-    def cols(template: str) -> FloatArray:
-        out: FloatArray = np.column_stack([table[template.format(a=a)].to_numpy(dtype=np.float64)[idx]
-                                           for a in AXIS_NAMES])
+    def col(name: str) -> FloatArray:
+        out: FloatArray = table[name].to_numpy(dtype=np.float64)[idx]
         return out
 
-    # each contact has its own estimated axes: take, per sample, the estimated axis carrying the most force
-    force_hat = np.abs(cols("force_{a}_n"))
-    stiffness = cols("stiffness_{a}_n_per_m")
-    force_hat[~np.isfinite(stiffness)] = -np.inf
-    main = np.argmax(np.nan_to_num(force_hat, nan=-np.inf), axis=1)
-    rows = np.arange(len(t_ns))
-    picked_k = stiffness[rows, main]
-    picked_x = cols("deformation_{a}_m")[rows, main]
+    # each contact has its own estimated axes: take, per sample, the estimated axis carrying the most
+    # force (one axis at a time, so an hour at 1 kHz needs no (N, 3) temporaries)
+    best = np.full(len(t_ns), -np.inf)
+    picked_k = np.full(len(t_ns), np.nan)
+    picked_x = np.full(len(t_ns), np.nan)
+    for name in AXIS_NAMES:
+        stiffness = col(f"stiffness_{name}_n_per_m")
+        force_hat = np.abs(col(f"force_{name}_n"))
+        better = np.isfinite(stiffness) & np.isfinite(force_hat) & (force_hat > best)
+        best[better] = force_hat[better]
+        picked_k[better] = stiffness[better]
+        picked_x[better] = col(f"deformation_{name}_m")[better]
     return normal_force, picked_x, picked_k
 
 
