@@ -124,6 +124,10 @@ class Stream:
     def columns_of(self, names: Iterable[str]) -> FloatArray:
         """Return several columns by name, shape (N, len(names))."""
         indices = [self.columns.index(n) for n in names]
+        if indices == list(range(indices[0], indices[0] + len(indices))):
+            # consecutive columns (x y z, qx..qw, fx fy fz): a read-only view, no copy of an hour of data
+            view: FloatArray = self.values[:, indices[0]:indices[0] + len(indices)]
+            return view
         out: FloatArray = self.values[:, indices]
         return out
 
