@@ -155,12 +155,13 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     for template, block in zip(TABLE_QUANTITIES, blocks, strict=True):
         for a, name in enumerate(AXIS_NAMES):
             columns[template.format(a=name)] = block[:, a]
-    columns["phase"] = np.full(len(pose_t), "", dtype=object)
-    table = pd.DataFrame(columns, columns=list(TABLE_COLUMNS), copy=False)  # the columns are fresh arrays
     tell("phases")
-    segments = segment_parts(run, config, contacts=contacts, geometry=geometry, table=table)
-    table["phase"] = pd.Categorical(label_samples(segments.segmentation.intervals, pose_t),
-                                    categories=[*PHASE_LABELS, ""])
+    segments = segment_parts(run, config, contacts=contacts, geometry=geometry, table=columns)
+    columns["phase"] = pd.Categorical(label_samples(segments.segmentation.intervals, pose_t),
+                                      categories=[*PHASE_LABELS, ""])
+    trim_heap()
+    # built once, from the finished columns, without copying them (an hour at 1 kHz is ~0.7 GB of columns)
+    table = pd.DataFrame(columns, columns=list(TABLE_COLUMNS), copy=False)
     summary = _summary(run, contacts, geometries, result, ctrl_cfg, replay.ref_pose_m, x0_source, pose_t, origin,
                        obs_cfg, warnings)
     summary["phases"] = summary_of_segments(segments)
@@ -311,7 +312,7 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
                                                    np.full(len(k), ctrl.desired_deformation_m[a])),
         }
         if truth_k is not None and len(truth_k):
-            tk = truth_at(pose_t, truth_k.t_ns, truth_k.values)[:, a]
+            tk = truth_at(pose_t, truth_k.t_ns, truth_k.values[:, a:a + 1])[:, 0]
             segs = segment_metrics(t_s, k, tk)
             entry = summary_of(segs)
             entry["lag_s"] = lag_s(t_s, k, tk)
@@ -324,7 +325,7 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
             entry["mean_relative_error"] = float(np.mean(relative)) if len(relative) else None
             entry["median_relative_error"] = float(np.median(relative)) if len(relative) else None
             if truth_d is not None and len(truth_d):
-                td = truth_at(pose_t, truth_d.t_ns, truth_d.values)[:, a]
+                td = truth_at(pose_t, truth_d.t_ns, truth_d.values[:, a:a + 1])[:, 0]
                 dd = result.damping_ns_per_m[:, a]
                 ok = np.isfinite(dd) & np.isfinite(td) & (td > 0)
                 entry["damping_mean_relative_error"] = float(np.mean(np.abs(dd[ok] - td[ok]) / td[ok])) if ok.any() \

@@ -78,6 +78,8 @@ def segment_parts(run: Run, config: Config, *, contacts: Sequence[ContactInterva
                   geometry: ContactGeometry | None = None, table: Any = None) -> SegmentResult:
     """Segmentation from the pieces an estimate already computed (contacts, geometry, table).
 
+    ``table``: the estimate's per-sample columns (a DataFrame or a mapping of column name -> array).
+
     Without them the contacts are detected here and the statistics use the force magnitude only.
     """
     pose = run.pose
@@ -154,14 +156,14 @@ def _normal_signals(run: Run, geometry: ContactGeometry | None, table: Any,
         return np.sqrt(normal_force), nan, nan.copy()
     if table is None:
         return normal_force, nan, nan.copy()
-    stamps = table["stamp_ns"].to_numpy()
+    stamps = np.asarray(table["stamp_ns"])
     if len(stamps) == len(t_ns) and np.array_equal(stamps, t_ns):
         idx: Any = slice(None)  # the table is on this very timeline (the usual case): no search
     else:
         idx = np.clip(np.searchsorted(stamps, t_ns), 0, len(stamps) - 1)
 
     def col(name: str) -> FloatArray:
-        out: FloatArray = table[name].to_numpy(dtype=np.float64)[idx]
+        out: FloatArray = np.asarray(table[name], dtype=np.float64)[idx]
         return out
 
     # each contact has its own estimated axes: take, per sample, the estimated axis carrying the most
