@@ -3,26 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
-from deftrack_cli.cli.common import (
-    AllowClockJumps,
-    CmdTopic,
-    Columns,
-    PoseTopic,
-    RateHz,
-    ToolFrame,
-    Units,
-    WrenchFrameOpt,
-    WrenchTopic,
-    read_options,
-    user_errors,
-)
+from deftrack_cli.cli.common import reads_logs, user_errors
 
 
 @user_errors
+@reads_logs
 def batch(
     paths: Annotated[list[str], typer.Argument(
         metavar="PATHS", show_default=False,
@@ -47,21 +36,11 @@ def batch(
     no_segment: Annotated[bool, typer.Option("--no-segment", help="Only estimate; skip the phase segmentation.")]
     = False,
     force: Annotated[bool, typer.Option("--force", help="Overwrite an existing output file.")] = False,
-    pose_topic: PoseTopic = None,
-    wrench_topic: WrenchTopic = None,
-    cmd_topic: CmdTopic = None,
-    tool_frame: ToolFrame = None,
-    wrench_frame: WrenchFrameOpt = None,
-    columns: Columns = None,
-    units: Units = None,
-    rate: RateHz = None,
-    allow_clock_jumps: AllowClockJumps = False,
+    options: Any = None,
 ) -> None:
     """Estimate (and segment) many logs, over a parameter grid, into one table; a failed run is recorded, not fatal."""
     from deftrack_cli.batch import run_batch
 
-    options = read_options(pose_topic, wrench_topic, cmd_topic, tool_frame, wrench_frame, columns, units, rate,
-                           allow_clock_jumps)
     result = run_batch(paths, out, sets=sets or (), config_path=config, preset=preset, options=options,
                        segment=not no_segment, jobs=jobs, scheduler=scheduler, scheduler_timeout_s=scheduler_timeout,
                        force=force)

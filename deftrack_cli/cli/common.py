@@ -7,6 +7,7 @@ stays instant; each command imports the heavy parts of the library inside its bo
 from __future__ import annotations
 
 import functools
+import inspect
 import os
 import sys
 from collections.abc import Callable
@@ -115,3 +116,37 @@ def read_options(pose_topic: str | None = None, wrench_topic: str | None = None,
 
 def stderr_is_tty() -> bool:
     return sys.stderr.isatty()
+
+
+_READ_PARAMETERS: tuple[tuple[str, Any, Any], ...] = (
+    ("pose_topic", PoseTopic, None), ("wrench_topic", WrenchTopic, None), ("cmd_topic", CmdTopic, None),
+    ("tool_frame", ToolFrame, None), ("wrench_frame", WrenchFrameOpt, None), ("columns", Columns, None),
+    ("units", Units, None), ("rate", RateHz, None), ("allow_clock_jumps", AllowClockJumps, False),
+)
+
+
+def reads_logs(func: F) -> F:
+    """Give a command the options shared by every command that reads a log.
+
+    The command declares one parameter ``options`` instead of the nine shared ones and receives a
+    :class:`deftrack_cli.io.base.ReadOptions`; its signature, as typer sees it, gets ``--pose-topic``,
+    ``--wrench-topic``, ``--cmd-topic``, ``--tool-frame``, ``--wrench-frame``, ``--columns``,
+    ``--units``, ``--rate`` and ``--allow-clock-jumps``, declared once here.
+    """
+    signature = inspect.signature(func, eval_str=True)
+    own = [p for name, p in signature.parameters.items() if name != "options"]
+    shared = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation)
+              for name, annotation, default in _READ_PARAMETERS]
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        values = {name: kwargs.pop(name, default) for name, _, default in _READ_PARAMETERS}
+        kwargs["options"] = read_options(values["pose_topic"], values["wrench_topic"], values["cmd_topic"],
+                                         values["tool_frame"], values["wrench_frame"], values["columns"],
+                                         values["units"], values["rate"], values["allow_clock_jumps"])
+        return func(*args, **kwargs)
+
+    parameters = [*own, *shared]
+    wrapper.__signature__ = signature.replace(parameters=parameters)  # type: ignore[attr-defined]
+    wrapper.__annotations__ = {p.name: p.annotation for p in parameters} | {"return": signature.return_annotation}
+    return wrapper  # type: ignore[return-value]

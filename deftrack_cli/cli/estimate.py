@@ -3,28 +3,16 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
-from deftrack_cli.cli.common import (
-    AllowClockJumps,
-    CmdTopic,
-    Columns,
-    PoseTopic,
-    RateHz,
-    ToolFrame,
-    Units,
-    WrenchFrameOpt,
-    WrenchTopic,
-    read_options,
-    user_errors,
-    warn,
-)
+from deftrack_cli.cli.common import reads_logs, user_errors, warn
 from deftrack_cli.cli.viz_options import Connect, Plot, Rrd, Viewer
 
 
 @user_errors
+@reads_logs
 def estimate(
     log: Annotated[Path, typer.Argument(metavar="LOG", help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV.",
                                              show_default=False)],
@@ -41,22 +29,12 @@ def estimate(
     viewer: Viewer = False,
     connect: Connect = None,
     plot: Plot = None,
-    pose_topic: PoseTopic = None,
-    wrench_topic: WrenchTopic = None,
-    cmd_topic: CmdTopic = None,
-    tool_frame: ToolFrame = None,
-    wrench_frame: WrenchFrameOpt = None,
-    columns: Columns = None,
-    units: Units = None,
-    rate: RateHz = None,
-    allow_clock_jumps: AllowClockJumps = False,
+    options: Any = None,
 ) -> None:
     """Estimate the environment stiffness/damping (EKF, paper eqs. 6-15) and replay the control law (1)-(2)."""
     from deftrack_cli.estimate import estimate_log
     from deftrack_cli.viz.view import ResultSinks
 
-    options = read_options(pose_topic, wrench_topic, cmd_topic, tool_frame, wrench_frame, columns, units, rate,
-                           allow_clock_jumps)
     _, text = estimate_log(log, options, config_path=config, preset=preset, normal=normal,
                            deformation_m=deformation, out=out, summary_path=summary, force=force, warn=warn,
                            sinks=ResultSinks(rrd, viewer, connect, plot))

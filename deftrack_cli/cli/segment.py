@@ -3,28 +3,16 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
-from deftrack_cli.cli.common import (
-    AllowClockJumps,
-    CmdTopic,
-    Columns,
-    PoseTopic,
-    RateHz,
-    ToolFrame,
-    Units,
-    WrenchFrameOpt,
-    WrenchTopic,
-    read_options,
-    user_errors,
-    warn,
-)
+from deftrack_cli.cli.common import reads_logs, user_errors, warn
 from deftrack_cli.cli.viz_options import Connect, Plot, Rrd, Viewer
 
 
 @user_errors
+@reads_logs
 def segment(
     log: Annotated[Path, typer.Argument(metavar="LOG", help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV.",
                                         show_default=False)],
@@ -36,22 +24,12 @@ def segment(
     viewer: Viewer = False,
     connect: Connect = None,
     plot: Plot = None,
-    pose_topic: PoseTopic = None,
-    wrench_topic: WrenchTopic = None,
-    cmd_topic: CmdTopic = None,
-    tool_frame: ToolFrame = None,
-    wrench_frame: WrenchFrameOpt = None,
-    columns: Columns = None,
-    units: Units = None,
-    rate: RateHz = None,
-    allow_clock_jumps: AllowClockJumps = False,
+    options: Any = None,
 ) -> None:
     """Split a run into the phases of the paper's section IV: A approach, B exploration, C insertion, D holding."""
     from deftrack_cli.segment import segment_log
     from deftrack_cli.viz.view import ResultSinks
 
-    options = read_options(pose_topic, wrench_topic, cmd_topic, tool_frame, wrench_frame, columns, units, rate,
-                           allow_clock_jumps)
     _, text = segment_log(log, options, config_path=config, preset=preset, out=out, force=force, warn=warn,
                           sinks=ResultSinks(rrd, viewer, connect, plot))
     typer.echo(text)

@@ -3,28 +3,16 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
-from deftrack_cli.cli.common import (
-    AllowClockJumps,
-    CmdTopic,
-    Columns,
-    PoseTopic,
-    RateHz,
-    ToolFrame,
-    Units,
-    WrenchFrameOpt,
-    WrenchTopic,
-    read_options,
-    user_errors,
-    warn,
-)
+from deftrack_cli.cli.common import reads_logs, user_errors, warn
 from deftrack_cli.cli.viz_options import Connect, Plot, Rrd, Viewer
 
 
 @user_errors
+@reads_logs
 def view(
     log: Annotated[Path, typer.Argument(metavar="LOG", help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV.",
                                              show_default=False)],
@@ -39,22 +27,12 @@ def view(
         "--normal", help="Contact normal into the environment: x, y, z, -x, -y, -z or 'nx,ny,nz'.")] = None,
     deformation: Annotated[float | None, typer.Option(
         "--deformation", help="Desired deformation x_d of the control law (m).")] = None,
-    pose_topic: PoseTopic = None,
-    wrench_topic: WrenchTopic = None,
-    cmd_topic: CmdTopic = None,
-    tool_frame: ToolFrame = None,
-    wrench_frame: WrenchFrameOpt = None,
-    columns: Columns = None,
-    units: Units = None,
-    rate: RateHz = None,
-    allow_clock_jumps: AllowClockJumps = False,
+    options: Any = None,
 ) -> None:
     """Show a log and its analysis in the Rerun viewer (spawned when no --rrd, --connect or --plot is
     given), save it as a .rrd recording, and/or draw the four panels of the paper's Fig. 8."""
     from deftrack_cli.viz.view import view_log
 
-    options = read_options(pose_topic, wrench_topic, cmd_topic, tool_frame, wrench_frame, columns, units, rate,
-                           allow_clock_jumps)
     text = view_log(log, options, config_path=config, preset=preset, normal=normal, deformation_m=deformation,
                     rrd=rrd, spawn=viewer, connect_url=connect, plot=plot, force=force, warn=warn)
     if text:
