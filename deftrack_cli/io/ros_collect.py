@@ -79,6 +79,25 @@ def concat_log(log_ns: Any, parts: Sequence[Any]) -> IntArray:
     return np.concatenate(arrays) if arrays else np.zeros(0, np.int64)
 
 
+def collect_messages(reader: Any, encoding: str) -> dict[str, TopicData]:
+    """Every message of an open rosbags reader, grouped by topic (log times always, raw bytes for the
+    types deftrack converts) — the rosbags fallback shared by the ROS 1 and ROS 2 readers."""
+    by_conn: dict[int, TopicData] = {}
+    by_topic: dict[str, TopicData] = {}
+    for conn in reader.connections:
+        data = by_topic.get(conn.topic)
+        if data is None:
+            data = by_topic[conn.topic] = TopicData(conn.topic, conn.msgtype, encoding=encoding)
+        by_conn[conn.id] = data
+    supported = {cid: d.supported for cid, d in by_conn.items()}
+    for conn, t_ns, raw in reader.messages():
+        data = by_conn[conn.id]
+        data.log_ns.append(t_ns)
+        if supported[conn.id]:
+            data.raws.append(raw)
+    return by_topic
+
+
 def time_ordered(topics: list[TopicData]) -> list[TopicData]:
     """Sort each topic's messages by log time (stable) when the file stored them out of order."""
     for t in topics:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from deftrack_cli.errors import LogError
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.ros_collect import brief, concat_log, decoding, library_errors, time_ordered
+from deftrack_cli.io.ros_collect import brief, collect_messages, concat_log, decoding, library_errors, time_ordered
 from deftrack_cli.io.ros_messages import (
     METADATA_TOPIC,
     STRING,
@@ -83,19 +83,7 @@ def _read_with_rosbags(path: Path, scan_error: Exception) -> dict[str, TopicData
                        f"recovered ({brief(scan_error)}; {brief(err)})") from err
     try:
         with library_errors(path, "reading messages"):
-            by_conn: dict[int, TopicData] = {}
-            by_topic: dict[str, TopicData] = {}
-            for conn in reader.connections:
-                data = by_topic.get(conn.topic)
-                if data is None:
-                    data = by_topic[conn.topic] = TopicData(conn.topic, conn.msgtype, encoding="ros1")
-                by_conn[conn.id] = data
-            supported = {cid: d.supported for cid, d in by_conn.items()}
-            for conn, t_ns, raw in reader.messages():
-                data = by_conn[conn.id]
-                data.log_ns.append(t_ns)
-                if supported[conn.id]:
-                    data.raws.append(raw)
+            by_topic = collect_messages(reader, "ros1")
     finally:
         reader.close()
     return by_topic

@@ -12,7 +12,7 @@ from typing import Any
 
 from deftrack_cli.errors import LogError
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.ros_collect import brief, concat_log, decoding, library_errors, time_ordered
+from deftrack_cli.io.ros_collect import brief, collect_messages, concat_log, decoding, library_errors, time_ordered
 from deftrack_cli.io.ros_messages import TopicData, build_run, normalise_type, unescape_custom_data
 from deftrack_cli.model import Run
 
@@ -64,19 +64,7 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Run:
     notes: list[str] = []
     try:
         with library_errors(path, "reading messages (a storage file is truncated or corrupted)"):
-            by_conn: dict[int, TopicData] = {}
-            by_topic: dict[str, TopicData] = {}
-            for conn in reader.connections:
-                data = by_topic.get(conn.topic)
-                if data is None:
-                    data = by_topic[conn.topic] = TopicData(conn.topic, conn.msgtype, encoding="cdr")
-                by_conn[conn.id] = data
-            supported = {cid: d.supported for cid, d in by_conn.items()}
-            for conn, t_ns, raw in reader.messages():
-                data = by_conn[conn.id]
-                data.log_ns.append(t_ns)
-                if supported[conn.id]:
-                    data.raws.append(raw)
+            by_topic = collect_messages(reader, "cdr")
             reader_meta = getattr(getattr(reader, "storage", None), "metadata", None)
             metadata = dict(getattr(reader_meta, "custom", None) or {})
             files = getattr(getattr(reader, "storage", None), "storages", None) or []
