@@ -121,6 +121,17 @@ def vector3(value: Any, what: str) -> Any:
     return arr
 
 
+def known_fields(cls: type, values: Mapping[str, Any]) -> dict[str, Any]:
+    """The entries of a configuration section that are fields of the dataclass ``cls``.
+
+    The section may carry keys read by other parts (presets list everything); the dataclass takes its own.
+    """
+    import dataclasses
+
+    names = {f.name for f in dataclasses.fields(cls)}
+    return {k: v for k, v in values.items() if k in names}
+
+
 def section(config: Mapping[str, Any], name: str) -> Mapping[str, Any]:
     value = config.get(name)
     if not isinstance(value, Mapping):

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from deftrack_cli.config import known_fields
 from deftrack_cli.errors import ConfigError, DataError
 from deftrack_cli.model import FloatArray, IntArray
 
@@ -74,8 +75,7 @@ class ContactConfig:
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any]) -> ContactConfig:
-        known = set(cls.__dataclass_fields__)
-        config = cls(**{k: v for k, v in section.items() if k in known})
+        config = cls(**known_fields(cls, section))
         if config.threshold_n < 0 or config.debounce_s < 0 or not 0 < config.release_ratio <= 1:
             raise ConfigError("[contact] threshold_n and debounce_s must be >= 0 and release_ratio in (0, 1]")
         if config.axes != "auto" and (not config.axes or set(config.axes) - set("xyz")):

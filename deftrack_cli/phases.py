@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from deftrack_cli.config import known_fields
 from deftrack_cli.contact import ContactInterval
 from deftrack_cli.errors import ConfigError
 from deftrack_cli.model import PHASE_LABELS, FloatArray, IntArray
@@ -98,8 +99,7 @@ class PhaseConfig:
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any]) -> PhaseConfig:
-        known = set(cls.__dataclass_fields__)
-        config = cls(**{k: v for k, v in section.items() if k in known})
+        config = cls(**known_fields(cls, section))
         if config.smoothing_s <= 0 or config.settle_window_s <= 0:
             raise ConfigError("[phases] smoothing_s and settle_window_s must be positive")
         return config

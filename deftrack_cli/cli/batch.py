@@ -7,7 +7,7 @@ from typing import Annotated, Any
 
 import typer
 
-from deftrack_cli.cli.common import reads_logs, user_errors
+from deftrack_cli.cli.common import ConfigFile, Force, Preset, reads_logs, user_errors
 
 
 @user_errors
@@ -31,11 +31,11 @@ def batch(
         "--set", metavar="KEY=V1,V2",
         help="Sweep a configuration key over values in TOML syntax, e.g. observer.process_psd=[0.1,4e6,1,10],"
              "[0.1,1e7,1,10]; several --set make a grid.")] = None,
-    config: Annotated[Path | None, typer.Option("--config", help="TOML configuration file.")] = None,
-    preset: Annotated[str | None, typer.Option("--preset", help="Configuration preset (default, paper).")] = None,
+    config: ConfigFile = None,
+    preset: Preset = None,
     no_segment: Annotated[bool, typer.Option("--no-segment", help="Only estimate; skip the phase segmentation.")]
     = False,
-    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing output file.")] = False,
+    force: Force = False,
     options: Any = None,
 ) -> None:
     """Estimate (and segment) many logs, over a parameter grid, into one table; a failed run is recorded, not fatal."""

@@ -11,6 +11,7 @@ import inspect
 import os
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
 import typer
@@ -80,6 +81,13 @@ def parse_mapping(text: str | None, option: str) -> dict[str, str]:
         out[key.strip()] = value.strip()
     return out
 
+
+# Arguments and options several commands share, declared once.
+LogArg = Annotated[Path, typer.Argument(metavar="LOG", help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV.",
+                                        show_default=False)]
+ConfigFile = Annotated[Path | None, typer.Option("--config", help="TOML configuration file.")]
+Preset = Annotated[str | None, typer.Option("--preset", help="Configuration preset (default, paper).")]
+Force = Annotated[bool, typer.Option("--force", help="Overwrite existing output files.")]
 
 # Options shared by every command that reads a log.
 PoseTopic = Annotated[str | None, typer.Option("--pose-topic", help="Topic of the measured tool pose.")]

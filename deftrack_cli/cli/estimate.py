@@ -7,24 +7,23 @@ from typing import Annotated, Any
 
 import typer
 
-from deftrack_cli.cli.common import reads_logs, user_errors, warn
+from deftrack_cli.cli.common import ConfigFile, Force, LogArg, Preset, reads_logs, user_errors, warn
 from deftrack_cli.cli.viz_options import Connect, Plot, Rrd, Viewer
 
 
 @user_errors
 @reads_logs
 def estimate(
-    log: Annotated[Path, typer.Argument(metavar="LOG", help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV.",
-                                             show_default=False)],
-    config: Annotated[Path | None, typer.Option("--config", help="TOML configuration file.")] = None,
-    preset: Annotated[str | None, typer.Option("--preset", help="Configuration preset (default, paper).")] = None,
+    log: LogArg,
+    config: ConfigFile = None,
+    preset: Preset = None,
     normal: Annotated[str | None, typer.Option(
         "--normal", help="Contact normal into the environment: x, y, z, -x, -y, -z or 'nx,ny,nz'.")] = None,
     deformation: Annotated[float | None, typer.Option(
         "--deformation", help="Desired deformation x_d of the control law [m].")] = None,
     out: Annotated[Path | None, typer.Option("--out", help="Per-sample table, .csv or .parquet.")] = None,
     summary: Annotated[Path | None, typer.Option("--summary", help="Summary as JSON.")] = None,
-    force: Annotated[bool, typer.Option("--force", help="Overwrite existing output files.")] = False,
+    force: Force = False,
     rrd: Rrd = None,
     viewer: Viewer = False,
     connect: Connect = None,

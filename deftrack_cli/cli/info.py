@@ -3,19 +3,17 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-from deftrack_cli.cli.common import reads_logs, user_errors
+from deftrack_cli.cli.common import LogArg, reads_logs, user_errors
 
 
 @user_errors
 @reads_logs
 def info(
-    log: Annotated[Path, typer.Argument(metavar="LOG", help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV.",
-                                             show_default=False)],
+    log: LogArg,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of the table.")] = False,
     options: Any = None,
 ) -> None:

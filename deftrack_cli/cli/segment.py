@@ -7,19 +7,18 @@ from typing import Annotated, Any
 
 import typer
 
-from deftrack_cli.cli.common import reads_logs, user_errors, warn
+from deftrack_cli.cli.common import ConfigFile, Force, LogArg, Preset, reads_logs, user_errors, warn
 from deftrack_cli.cli.viz_options import Connect, Plot, Rrd, Viewer
 
 
 @user_errors
 @reads_logs
 def segment(
-    log: Annotated[Path, typer.Argument(metavar="LOG", help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV.",
-                                        show_default=False)],
+    log: LogArg,
     out: Annotated[Path | None, typer.Option("--out", help="Intervals as .csv or .json.")] = None,
-    config: Annotated[Path | None, typer.Option("--config", help="TOML configuration file.")] = None,
-    preset: Annotated[str | None, typer.Option("--preset", help="Configuration preset (default, paper).")] = None,
-    force: Annotated[bool, typer.Option("--force", help="Overwrite existing output files.")] = False,
+    config: ConfigFile = None,
+    preset: Preset = None,
+    force: Force = False,
     rrd: Rrd = None,
     viewer: Viewer = False,
     connect: Connect = None,

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from deftrack_cli.cli.common import user_errors, warn
+from deftrack_cli.cli.common import ConfigFile, Force, user_errors, warn
 from deftrack_cli.cli.viz_options import Connect, Plot, Rrd, Viewer
 
 
@@ -28,8 +28,8 @@ def simulate(
     deformation: Annotated[float | None, typer.Option(
         "--deformation", help="Desired deformation x_e^d in m (default from the sim config).")] = None,
     fmt: Annotated[str | None, typer.Option("--format", help="mcap, ros1bag, ros2bag or csv.")] = None,
-    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing output.")] = False,
-    config: Annotated[Path | None, typer.Option("--config", help="TOML configuration file.")] = None,
+    force: Force = False,
+    config: ConfigFile = None,
     gui: Annotated[bool, typer.Option("--gui", help="Show the pybullet window (needs a display).")] = False,
     rrd: Rrd = None,
     viewer: Viewer = False,

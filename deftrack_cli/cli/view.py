@@ -2,27 +2,25 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-from deftrack_cli.cli.common import reads_logs, user_errors, warn
+from deftrack_cli.cli.common import ConfigFile, Force, LogArg, Preset, reads_logs, user_errors, warn
 from deftrack_cli.cli.viz_options import Connect, Plot, Rrd, Viewer
 
 
 @user_errors
 @reads_logs
 def view(
-    log: Annotated[Path, typer.Argument(metavar="LOG", help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV.",
-                                             show_default=False)],
+    log: LogArg,
     rrd: Rrd = None,
     viewer: Viewer = False,
     connect: Connect = None,
     plot: Plot = None,
-    force: Annotated[bool, typer.Option("--force", help="Overwrite existing output files.")] = False,
-    config: Annotated[Path | None, typer.Option("--config", help="TOML configuration file.")] = None,
-    preset: Annotated[str | None, typer.Option("--preset", help="Configuration preset (default, paper).")] = None,
+    force: Force = False,
+    config: ConfigFile = None,
+    preset: Preset = None,
     normal: Annotated[str | None, typer.Option(
         "--normal", help="Contact normal into the environment: x, y, z, -x, -y, -z or 'nx,ny,nz'.")] = None,
     deformation: Annotated[float | None, typer.Option(

@@ -17,29 +17,23 @@ from deftrack_cli.model import IntArray
 
 
 @contextlib.contextmanager
-def library_errors(path: Path, what: str) -> Iterator[None]:
+def _rewrapped(error: type[DeftrackError], verb: str, path: Path, what: str) -> Iterator[None]:
+    try:
+        yield
+    except (DeftrackError, KeyboardInterrupt, MemoryError):
+        raise
+    except Exception as err:
+        raise error(f"{verb} {path}: {what}: {brief(err)}") from err
+
+
+def library_errors(path: Path, what: str) -> contextlib.AbstractContextManager[None]:
     """Re-raise any library exception as ``LogError("reading {path}: {what}: {err}")``."""
-    try:
-        yield
-    except DeftrackError:
-        raise
-    except (KeyboardInterrupt, MemoryError):
-        raise
-    except Exception as err:
-        raise LogError(f"reading {path}: {what}: {brief(err)}") from err
+    return _rewrapped(LogError, "reading", path, what)
 
 
-@contextlib.contextmanager
-def writing_errors(path: Path, what: str) -> Iterator[None]:
+def writing_errors(path: Path, what: str) -> contextlib.AbstractContextManager[None]:
     """Re-raise any library exception while writing as ``OutputError("writing {path}: {what}: {err}")``."""
-    try:
-        yield
-    except DeftrackError:
-        raise
-    except (KeyboardInterrupt, MemoryError):
-        raise
-    except Exception as err:
-        raise OutputError(f"writing {path}: {what}: {brief(err)}") from err
+    return _rewrapped(OutputError, "writing", path, what)
 
 
 def decode_errors() -> tuple[type[BaseException], ...]:

@@ -30,28 +30,19 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Run:
     path = Path(path)
     if not (path / "metadata.yaml").is_file():
         raise LogError(f"reading {path}: a directory without metadata.yaml is not a ROS 2 bag; pass the bag folder")
-    storage = _mcap_storage(path)
-    if storage is not None:
+    # our own column-wise readers per storage plugin; rosbags' reader is the fallback
+    for plugin, read_storage in (("mcap", _scan_mcap_storage), ("sqlite3", _query_sqlite_storage)):
+        storage = _storage_files(path, plugin)
+        if storage is None:
+            continue
         files, custom = storage
         try:
-            scanned, scan_notes = _scan_mcap_storage(files)
+            topics, storage_notes = read_storage(files)
         except Exception:
-            pass  # rosbags' reader below reports what is wrong
-        else:
-            with decoding(path):
-                return build_run(str(path), "ros2bag", time_ordered(list(scanned.values())), options, custom,
-                                 scan_notes)
-    sqlite = _mcap_storage(path, "sqlite3")
-    if sqlite is not None:
-        files, custom = sqlite
-        try:
-            queried, query_notes = _query_sqlite_storage(files)
-        except Exception:
-            pass  # rosbags' reader below reports what is wrong
-        else:
-            with decoding(path):
-                return build_run(str(path), "ros2bag", time_ordered(list(queried.values())), options, custom,
-                                 query_notes)
+            continue  # rosbags' reader below reports what is wrong
+        with decoding(path):
+            return build_run(str(path), "ros2bag", time_ordered(list(topics.values())), options, custom,
+                             storage_notes)
     try:
         reader = Reader(path)
         reader.open()
@@ -77,7 +68,7 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Run:
                          {str(k): unescape_custom_data(str(v)) for k, v in metadata.items()}, notes)
 
 
-def _mcap_storage(path: Path, identifier: str = "mcap") -> tuple[list[Path], dict[str, str]] | None:
+def _storage_files(path: Path, identifier: str = "mcap") -> tuple[list[Path], dict[str, str]] | None:
     """Storage files and custom_data of an uncompressed bag with that storage (mcap, sqlite3), else None."""
     from ruamel.yaml import YAML
 
@@ -158,7 +149,7 @@ def _recover_mcap_storage(path: Path, options: ReadOptions, err: Exception) -> R
     """A bag with damaged mcap storage: read each file with the mcap package and keep what is readable."""
     from deftrack_cli.io.mcap_reader import collect_sequential
 
-    storage = _mcap_storage(path)
+    storage = _storage_files(path)
     if storage is None:
         return None
     files, custom = storage

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from deftrack_cli.config import vector3
+from deftrack_cli.config import known_fields, vector3
 from deftrack_cli.contact import ContactGeometry
 from deftrack_cli.errors import ConfigError
 from deftrack_cli.model import FloatArray, IntArray
@@ -71,8 +71,7 @@ class ObserverConfig:
         except (TypeError, ValueError):
             raise ConfigError("[observer] process_psd must be 4 non-negative numbers "
                               "[ν_x, ν_K, ν_D, ν_f]") from None
-        known = set(cls.__dataclass_fields__)
-        kwargs: dict[str, Any] = {k: v for k, v in values.items() if k in known}
+        kwargs: dict[str, Any] = known_fields(cls, values)
         for key in ("initial_stiffness_n_per_m", "initial_damping_ns_per_m"):
             if key in kwargs:
                 kwargs[key] = vector3(kwargs[key], f"[observer] {key}")
