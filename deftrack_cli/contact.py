@@ -43,8 +43,10 @@ class ContactConfig:
         A contact must last, and a release must last, this long [s].
     noise_window_s : float
         Length of the first stretch of the log used for the noise floor and force bias [s].
-    subtract_bias : bool
-        Remove the median free-space force (sensor bias) before everything else.
+    subtract_bias : bool or "auto"
+        Remove the median free-space force (sensor bias) before everything else; ``"auto"`` removes
+        only the components that differ from zero by more than 3 standard errors (a tared sensor's
+        bias estimate is noise: at 1 N of contact force, 0.01 N of it is 1 % of K̂_e).
     fit_window_s : float
         Stretch of contact after onset used to refine the rest position [s].
     approach_window_s : float
@@ -65,7 +67,7 @@ class ContactConfig:
     release_ratio: float = 0.5
     debounce_s: float = 0.02
     noise_window_s: float = 0.5
-    subtract_bias: bool = True
+    subtract_bias: bool | str = "auto"
     fit_window_s: float = 1.0
     approach_window_s: float = 0.2
     axes: str = "auto"
@@ -80,6 +82,8 @@ class ContactConfig:
             raise ConfigError("[contact] threshold_n and debounce_s must be >= 0 and release_ratio in (0, 1]")
         if config.axes != "auto" and (not config.axes or set(config.axes) - set("xyz")):
             raise ConfigError(f"[contact] axes must be 'auto' or letters among x, y, z, got {config.axes!r}")
+        if config.subtract_bias not in (True, False, "auto"):
+            raise ConfigError(f"[contact] subtract_bias must be true, false or \"auto\", got {config.subtract_bias!r}")
         return config
 
 
@@ -90,6 +94,7 @@ class NoiseFloor:
     bias_n: tuple[float, float, float]
     noise_floor_n: float
     starts_in_contact: bool
+    bias_note: str = ""
 
 
 @dataclass(frozen=True)
@@ -103,6 +108,7 @@ class ContactInterval:
     release_threshold_n: float = 0.0
     noise_floor_n: float = 0.0
     bias_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    bias_note: str = ""
 
 
 @dataclass(frozen=True, eq=False)
@@ -182,9 +188,22 @@ def noise_floor(t_ns: IntArray, force_n: FloatArray, config: ContactConfig) -> N
     starts_in_contact = magnitude > on and (spread > config.threshold_factor * max(floor, 1e-3)
                                             or magnitude > config.static_contact_n)
     bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    if not (starts_in_contact or not config.subtract_bias):
-        bias = (float(median[0]), float(median[1]), float(median[2]))
-    return NoiseFloor(bias, max(floor, 1e-6), bool(starts_in_contact))
+    note = ""
+    if starts_in_contact or not config.subtract_bias:
+        note = "no force bias removed (" + ("the log starts in contact" if starts_in_contact
+                                            else "subtract_bias = false") + ")"
+    else:
+        keep = np.ones(3, dtype=np.bool_)
+        # standard error of a median of n samples: 1.2533 sigma / sqrt(n)
+        std_err = 1.2533 * sigma / np.sqrt(max(len(window), 1))
+        if config.subtract_bias == "auto":
+            keep = np.abs(median) > 3.0 * std_err
+        bias = (float(median[0]) if keep[0] else 0.0, float(median[1]) if keep[1] else 0.0,
+                float(median[2]) if keep[2] else 0.0)
+        parts = ", ".join(f"{axis} {m:+.3f} ± {e:.3f} N" + ("" if k else " (not significant, kept 0)")
+                          for axis, m, e, k in zip("xyz", median, std_err, keep, strict=True))
+        note = f"free-space force bias over the first {config.noise_window_s:g} s: {parts}"
+    return NoiseFloor(bias, max(floor, 1e-6), bool(starts_in_contact), note)
 
 
 def detect_contacts(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, *,
@@ -204,7 +223,8 @@ def detect_contacts(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, 
     tuple of ContactInterval, in time order (empty when the force never rises above threshold).
     A contact starts where |f - bias| rises above the on threshold and stays above the off
     threshold for ``debounce_s``; it ends where |f| falls below the off threshold and does not
-    rise above the on threshold again within ``debounce_s``.
+    rise above the on threshold again within ``debounce_s``, its mean over that time also below
+    the off threshold.
     """
     t_ns = np.asarray(t_ns, dtype=np.int64)
     force_n = np.asarray(force_n, dtype=np.float64).reshape(len(t_ns), 3)
@@ -229,6 +249,7 @@ def detect_contacts(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, 
     seg_level = level[seg_start]
     debounce = int(config.debounce_s * 1e9)
     end_t = int(t_ns[-1])
+    cumulative = np.concatenate([[0.0], np.cumsum(magnitude)])
 
     def next_seg(i: int, want: int) -> int:
         for j in range(i, len(seg_start)):
@@ -256,16 +277,25 @@ def detect_contacts(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, 
         end_ns: int | None = None
         release_text = ""
         while search >= 0:
-            t_d = int(t_ns[seg_start[search]])
+            first = int(seg_start[search])
+            t_d = int(t_ns[first])
             back = next_seg(search + 1, 2)
             t_back = int(t_ns[seg_start[back]]) if back >= 0 else end_t
             if back >= 0 and t_back - t_d < debounce:
                 search = next_seg(back + 1, 0)
                 continue
-            if back < 0 and t_back - t_d < debounce:
+            if t_d + debounce > end_t:
                 break  # the log ends before the release is confirmed: still in contact
+            # a light contact hovering near the release threshold dips below it with every noise
+            # sample: the release needs |f| below it on average over the debounce window as well
+            last = int(np.searchsorted(t_ns, t_d + debounce, side="right"))
+            mean_after = (cumulative[last] - cumulative[first]) / max(last - first, 1)
+            if mean_after >= off:
+                search = next_seg(search + 1, 0)
+                continue
             end_ns = t_d
-            release_text = (f"; |f| fell below {off:.3g} N at {(t_d - origin) * 1e-9:.3f} s and stayed below "
+            release_text = (f"; |f| fell below {off:.3g} N at {(t_d - origin) * 1e-9:.3f} s, averaged "
+                            f"{mean_after:.3g} N over the next {debounce * 1e-6:.0f} ms and stayed below "
                             f"{on:.3g} N for {(t_back - t_d) * 1e-6:.0f} ms")
             break
         stay_ns = (t_drop if drop >= 0 else end_t) - t_up
@@ -273,7 +303,7 @@ def detect_contacts(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, 
                                                   and seg_start[up] == 0) else ""
         evidence = (f"{lead}|f| rose above {on:.3g} N ({how}) at {(t_up - origin) * 1e-9:.3f} s and stayed "
                     f"{stay_ns * 1e-6:.0f} ms above {off:.3g} N{release_text}")
-        intervals.append(ContactInterval(t_up, end_ns, on, evidence, off, floor.noise_floor_n, bias))
+        intervals.append(ContactInterval(t_up, end_ns, on, evidence, off, floor.noise_floor_n, bias, floor.bias_note))
         if end_ns is None or search < 0:
             break
         seg = search
@@ -317,7 +347,7 @@ def locate_environment(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns:
     ``∫f dt = K ∫(x - x_eq) dt + D (x - x_0)``, over ``fit_window_s`` after onset: integrating
     avoids differentiating a noisy position while keeping the damping force of the approach.
     """
-    notes: list[str] = []
+    notes: list[str] = [interval.bias_note] if interval.bias_note else []
     pose_t_ns = np.asarray(pose_t_ns, dtype=np.int64)
     position_m = np.asarray(position_m, dtype=np.float64)
     bias = np.asarray(interval.bias_n, dtype=np.float64)
