@@ -344,3 +344,64 @@ def run_axis_into(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, para
             out_b[r] = state[4]
             var_k[r] = cov[1, 1]
             var_d[r] = cov[2, 2]
+
+
+@njit(cache=True)
+def run_online_axis(t_ns: Any, kind: Any, z: Any, t0_ns: int, state: Any, cov: Any, params: Any, clock: Any,
+                    last: Any, restarts: Any) -> int:  # pragma: no cover - compiled
+    """A batch of samples through one axis of the online filter, exactly as one call per sample would.
+
+    The step-wise form of :class:`~deftrack_cli.observer.OnlineObserver`: the filter starts at the
+    first sample at or after ``t0_ns`` once both a deformation and a force are known, then predicts
+    over each interval, updates with the sample and restarts after a numerical breakdown.
+
+    Parameters
+    ----------
+    t_ns : (M,) int64 sample stamps in arrival order; kind : (M,) int8 EVENT_POSE / EVENT_WRENCH
+    z : (M,) float64 deformation [m] or force on the environment [N], all finite
+    t0_ns : earliest start of the filter
+    state : (N,), cov : (N, N) the filter, carried from batch to batch (updated in place)
+    params : (N_PARAMS,)
+    clock : (4,) int64 carried between batches: running, have deformation, have force, previous stamp
+    last : (2,) float64 carried between batches: latest deformation [m] and force [N]
+    restarts : (M,) int8 RESTART_* code of each sample (overwritten)
+
+    Returns the number of samples with a restart.
+    """
+    work = np.empty((8, N))
+    mwork = np.empty((N, N))
+    dwork = np.empty(N)
+    count = 0
+    for i in range(t_ns.shape[0]):
+        restarts[i] = RESTART_NONE
+        pose = kind[i] == EVENT_POSE
+        if pose:
+            last[0] = z[i]
+            clock[1] = 1
+        else:
+            last[1] = z[i]
+            clock[2] = 1
+        t = t_ns[i]
+        if t < t0_ns or clock[1] == 0 or clock[2] == 0:
+            continue
+        if clock[0] == 0:
+            initialise(state, cov, last[0], last[1], params)
+            clock[0] = 1
+            clock[3] = t
+            restarts[i] = RESTART_CONTACT
+            count += 1
+            continue
+        dt = (t - clock[3]) * 1e-9
+        if t > clock[3]:
+            clock[3] = t
+        _predict(state, cov, dt, params, work)
+        if pose:
+            _update(state, cov, z[i], 0, params[0], work, mwork)
+        else:
+            _update(state, cov, z[i], 3, params[1], work, mwork)
+        project(state, params)
+        if not _healthy(state, cov, mwork, dwork):
+            initialise(state, cov, last[0], last[1], params)
+            restarts[i] = RESTART_BREAKDOWN
+            count += 1
+    return count
