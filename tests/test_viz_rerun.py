@@ -88,11 +88,11 @@ def test_rrd_has_every_entity_and_a_blueprint(written: Any) -> None:
                        "plots/damping", "plots/wrench", "plots/phase"}
     expected = {"/world/tcp", "/world/cmd", "/world/force", "/phases", "/plots/phase/truth",
                 *(f"/plots/phase/{p}" for p in "ABCD"),
-                *(f"/plots/{p}/{n}" for p, n in [
-                    ("position", "measured"), ("position", "commanded"), ("deformation", "desired"),
-                    ("deformation", "obtained"), ("force", "desired"), ("force", "measured"),
-                    ("stiffness", "estimate"), ("stiffness", "plus_2sigma"), ("stiffness", "minus_2sigma"),
-                    ("stiffness", "truth"), ("damping", "estimate"), ("damping", "truth"), ("wrench", "force")])}
+                # what the log carries, one entity per stream
+                "/plots/position/measured", "/plots/position/commanded", "/plots/wrench/force",
+                "/plots/stiffness/truth", "/plots/damping/truth",
+                # the analysis table, one entity per panel (the commanded pose makes x⁰ unnecessary)
+                *(f"/plots/{p}/analysis" for p in ("deformation", "force", "stiffness", "damping"))}
     assert set(temporal) == expected
     assert {f"/{e}" for e in counts} == expected
     for entity in ("/world/tcp_path", "/world/cmd_path", "/world/environment/rest",
@@ -117,23 +117,42 @@ def test_time_series_values_and_both_timelines_match_the_run(written: Any) -> No
     raw = temporal["/plots/wrench/force"]  # the logged wrench, at its own stamps
     np.testing.assert_array_equal(stamps_ns(raw["log_time"]), run.wrench.t_ns)
     np.testing.assert_array_equal(scalars(raw["Scalars:scalars"], 3), run.wrench.force_n)
-    force = temporal["/plots/force/measured"]  # the analysis' force, same convention as f_d
+    force = temporal["/plots/force/analysis"]  # desired, then the analysis' force (same convention as f_d)
     np.testing.assert_array_equal(stamps_ns(force["log_time"]), table["stamp_ns"].to_numpy())
-    np.testing.assert_array_equal(scalars(force["Scalars:scalars"], 3),
-                                  table[["force_x_n", "force_y_n", "force_z_n"]].to_numpy())
+    np.testing.assert_array_equal(stamps_ns(force["time"]), table["stamp_ns"].to_numpy() - run.start_ns)
+    both = scalars(force["Scalars:scalars"], 6)
+    np.testing.assert_array_equal(both[:, 3:], table[["force_x_n", "force_y_n", "force_z_n"]].to_numpy())
+    np.testing.assert_array_equal(both[:, :3], table[["force_setpoint_x_n", "force_setpoint_y_n",
+                                                      "force_setpoint_z_n"]].to_numpy())
 
     k = table[["stiffness_x_n_per_m", "stiffness_y_n_per_m", "stiffness_z_n_per_m"]].to_numpy()
     sd = table[["stiffness_std_x_n_per_m", "stiffness_std_y_n_per_m", "stiffness_std_z_n_per_m"]].to_numpy()
-    est = scalars(temporal["/plots/stiffness/estimate"]["Scalars:scalars"], 3)
-    np.testing.assert_array_equal(est, k)  # NaN where not estimated survives the trip
-    upper = scalars(temporal["/plots/stiffness/plus_2sigma"]["Scalars:scalars"], 3)
-    np.testing.assert_allclose(upper, k + 2 * sd)
+    stiffness = scalars(temporal["/plots/stiffness/analysis"]["Scalars:scalars"], 9)  # +2σ, −2σ, estimate
+    np.testing.assert_array_equal(stiffness[:, 6:], k)  # NaN where not estimated survives the trip
+    np.testing.assert_allclose(stiffness[:, :3], k + 2 * sd)
+    np.testing.assert_allclose(stiffness[:, 3:6], k - 2 * sd)
+    damping = scalars(temporal["/plots/damping/analysis"]["Scalars:scalars"], 3)
+    np.testing.assert_array_equal(damping, table[["damping_x_ns_per_m", "damping_y_ns_per_m",
+                                                  "damping_z_ns_per_m"]].to_numpy())
     truth = run.get(Role.TRUTH_STIFFNESS)
     np.testing.assert_array_equal(scalars(temporal["/plots/stiffness/truth"]["Scalars:scalars"], 3),
                                   truth.values)
-    desired = scalars(temporal["/plots/deformation/desired"]["Scalars:scalars"], 3)
+    deformation = scalars(temporal["/plots/deformation/analysis"]["Scalars:scalars"], 6)  # desired, obtained
     contact = np.isfinite(k[:, 2])
-    np.testing.assert_allclose(desired[contact, 2], 0.004)  # eq. (1): f_d / K̂
+    np.testing.assert_allclose(deformation[contact, 2], 0.004)  # eq. (1): f_d / K̂
+    np.testing.assert_array_equal(deformation[:, 3:], table[["deformation_x_m", "deformation_y_m",
+                                                             "deformation_z_m"]].to_numpy())
+
+
+def test_each_instance_of_a_packed_entity_is_named_and_coloured(written: Any) -> None:
+    _run, _table, _phases, _counts, path = written
+    _temporal, static, _reader = read_back(path)
+    lines = static["/plots/stiffness/analysis"][0]
+    names = lines.column("SeriesLines:names").flatten().to_pylist()
+    assert names == [f"{a} {n}" for n in ("+2σ", "−2σ", "estimate") for a in "xyz"]
+    assert len(lines.column("SeriesLines:colors").flatten()) == 9
+    assert static["/plots/force/analysis"][0].column("SeriesLines:names").flatten().to_pylist() == [
+        f"{a} {n}" for n in ("desired", "measured") for a in "xyz"]
 
 
 def test_3d_pose_and_force_are_decimated_for_the_scene_only(written: Any) -> None:
@@ -182,19 +201,55 @@ def test_phase_boundaries_are_text_log_entries_with_evidence_and_colours(written
     assert scalars(truth["Scalars:scalars"], 1)[:, 0].tolist() == [0.0, 1.0, 2.0, 3.0, 3.0]
 
 
-def test_long_series_are_decimated_with_exact_stamps(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(rv, "SERIES_MAX_ROWS", 700)
+def test_logged_streams_stay_complete_and_a_long_table_is_decimated_with_exact_stamps(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(rv, "ANALYSIS_MAX_ROWS", 700)
     run = make_run(2.0, 1000.0, truth=False, cmd=False)
+    table = make_table(run)
     path = tmp_path / "dec.rrd"
     recording = rv.open_recording("deftrack-test", path)
-    counts = rv.log_run(recording, run)  # no table, no phases: measured pose and force only
+    counts = rv.log_run(recording, run, table)
     rv.close_recording(recording)
     temporal, _static, _reader = read_back(path)
+    measured = temporal["/plots/position/measured"]
+    np.testing.assert_array_equal(stamps_ns(measured["log_time"]), run.pose.t_ns)  # every sample
+    analysis = temporal["/plots/stiffness/analysis"]
+    np.testing.assert_array_equal(stamps_ns(analysis["log_time"]), run.pose.t_ns[::3])
+    np.testing.assert_array_equal(scalars(analysis["Scalars:scalars"], 9)[:, 6:],
+                                  table[["stiffness_x_n_per_m", "stiffness_y_n_per_m",
+                                         "stiffness_z_n_per_m"]].to_numpy()[::3])
+    assert counts["plots/stiffness/analysis"] == len(run.pose.t_ns[::3])
+    reference = scalars(temporal["/plots/position/analysis"]["Scalars:scalars"], 3)  # no command: x⁰ of eq. (2)
+    np.testing.assert_array_equal(reference, table[["ref_pose_x_m", "ref_pose_y_m", "ref_pose_z_m"]].to_numpy()[::3])
+    assert "/plots/force/measured" not in temporal  # the analysis has the force; the logged one is in wrench/
+
+    monkeypatch.setattr(rv, "STREAM_MAX_ROWS", 900)
+    recording = rv.open_recording("deftrack-test", tmp_path / "raw.rrd")
+    counts = rv.log_run(recording, run)  # no table, no phases: measured pose and force only
+    rv.close_recording(recording)
+    temporal, _static, _reader = read_back(tmp_path / "raw.rrd")
     assert set(temporal) == {"/world/tcp", "/world/force", "/plots/position/measured", "/plots/force/measured",
                              "/plots/wrench/force"}
-    measured = temporal["/plots/position/measured"]
-    np.testing.assert_array_equal(stamps_ns(measured["log_time"]), run.pose.t_ns[::3])
+    np.testing.assert_array_equal(stamps_ns(temporal["/plots/position/measured"]["log_time"]), run.pose.t_ns[::3])
+    np.testing.assert_array_equal(scalars(temporal["/plots/force/measured"]["Scalars:scalars"], 3),
+                                  run.wrench.force_n[::3])  # without an analysis the logged force
     assert counts["plots/position/measured"] == len(run.pose.t_ns[::3])
+
+
+def test_streams_logged_before_the_analysis_are_not_logged_again(tmp_path: Path) -> None:
+    run = make_run(1.0, 500.0)
+    table, phases = make_table(run), make_phases(run)
+    path = tmp_path / "early.rrd"
+    recording = rv.open_recording("deftrack-test", path)
+    early = dict(rv.log_streams(recording, run))
+    assert "plots/position/measured" in early and not any(e.endswith("/analysis") for e in early)
+    assert rv.log_streams(recording, run) == early  # a second call adds nothing
+    counts = rv.log_run(recording, run, table, phases, rest_position_m=REST, normal=NORMAL)
+    rv.close_recording(recording)
+    assert set(early) < set(counts)
+    temporal, _static, _reader = read_back(path)
+    for entity, rows in counts.items():
+        assert len(temporal[f"/{entity}"]["log_time"]) == rows, entity  # each entity logged exactly once
 
 
 def test_rrd_is_atomic_and_refuses_to_overwrite(tmp_path: Path) -> None:

@@ -42,11 +42,12 @@ def test_view_writes_rrd_and_plot(log: tuple[Path, Run], tmp_path: Path) -> None
     assert png.read_bytes()[:4] == b"\x89PNG"
     temporal, static, reader = read_back(rrd)
     assert len(reader.blueprints()) == 1
-    estimate = temporal["/plots/stiffness/estimate"]
+    estimate = temporal["/plots/stiffness/analysis"]  # +2σ, −2σ, estimate
     pose = run.get(Role.POSE)
     assert pose is not None
     np.testing.assert_array_equal(stamps_ns(estimate["log_time"]), pose.t_ns)  # every pose sample, exact stamps
-    k = scalars(estimate["Scalars:scalars"], 3)[:, 2]
+    np.testing.assert_array_equal(stamps_ns(temporal["/plots/position/measured"]["log_time"]), pose.t_ns)
+    k = scalars(estimate["Scalars:scalars"], 9)[:, 8]
     assert np.isfinite(k).sum() > len(k) // 2  # estimated along z once in contact
     assert 500.0 < np.nanmedian(k[len(k) // 2:]) < 5000.0
     assert len(temporal["/phases"]["log_time"]) >= 2  # at least approach and contact
@@ -69,7 +70,7 @@ def test_view_log_without_contact_still_shows_the_data(tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     assert "warning:" in result.stderr and "no contact" in result.stderr and "without an analysis" in result.stderr
     temporal, _static, _reader = read_back(rrd)
-    assert "/plots/position/measured" in temporal and "/plots/stiffness/estimate" not in temporal
+    assert "/plots/position/measured" in temporal and "/plots/stiffness/analysis" not in temporal
 
 
 def test_view_connect_without_viewer_fails_before_the_analysis(log: tuple[Path, Run]) -> None:

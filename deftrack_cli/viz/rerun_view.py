@@ -7,19 +7,28 @@ only fail in ``flush``, so reachability is checked here first, with short timeou
 or no listener is reported in one sentence (:class:`ViewerError`) within a few seconds.
 
 Everything is logged on two timelines: ``log_time`` (the log's absolute stamps) and ``time``
-(duration since the run's first sample).  Data goes in with one ``send_columns`` call per
-signal; stamps are passed as ``datetime64[ns]`` / ``timedelta64[ns]`` (int64 numbers would be
-taken as seconds and come back as nulls).
+(duration since the run's first sample), built once per stamp array and shared by the entities
+logged at those stamps.  Data goes in with one ``send_columns`` call per entity; stamps are passed
+as ``datetime64[ns]`` / ``timedelta64[ns]`` (int64 numbers would be taken as seconds and come back
+as nulls), scalars as arrow arrays over the numpy buffers (no per-sample Python).
+
+Two steps, so that ``deftrack view`` overlaps the Rerun encoding with the analysis:
+:func:`log_streams` right after reading (what the log carries, complete up to STREAM_MAX_ROWS),
+:func:`log_run` once the analysis is done (its table, every k-th row past ANALYSIS_MAX_ROWS).
 
 Entity layout (the default blueprint of :func:`fig8_blueprint` opens on it)::
 
-    world/tcp, world/cmd               Transform3D (measured / commanded tool pose) + axes
+    world/tcp, world/cmd               Transform3D (measured / commanded tool pose) + axes (decimated)
     world/tcp_path, world/cmd_path     LineStrips3D (static, decimated)
     world/force                        Arrows3D at the TCP (decimated)
     world/environment/rest, /surface, /normal   rest position x_e,eq, contact plane, normal
-    plots/<panel>/<name>               Scalars, three instances x, y, z per row (Fig. 8 panels;
-                                       plots/force/* in the analysis' sign convention, the raw
-                                       logged force in plots/wrench/force)
+    plots/position/measured, plots/position/commanded, plots/wrench/force,
+    plots/stiffness/truth, plots/damping/truth
+                                       Scalars of the logged streams, three instances x, y, z
+    plots/<panel>/analysis             Scalars of the analysis table, one entity per panel, three
+                                       instances per signal (e.g. stiffness: −2σ, +2σ, estimate;
+                                       force: desired, measured, in the analysis' sign convention)
+    plots/force/measured               the logged force, only when there is no analysis
     plots/phase/<A..D>, plots/phase/truth        phase lanes (value = phase index)
     phases                             TextLog, one entry per phase boundary with its evidence
 """
@@ -52,15 +61,18 @@ from deftrack_cli.viz import (
     lighten,
     phase_color,
 )
-from deftrack_cli.viz.series import PANELS, Series, decimation_stride, fig8_series
+from deftrack_cli.viz.series import PANELS, Series, decimation_stride, stream_series, table_series
 
 APP_ID = "deftrack"
 TIMELINE_STAMP = "log_time"  # absolute stamps of the log (timestamp timeline)
 TIMELINE_SINCE_START = "time"  # since the run's first sample (duration timeline)
 
 # What a viewer can usefully show; the file stays small enough to write a 1 h, 1 kHz run in < 10 s.
-# Time series keep every sample up to SERIES_MAX_ROWS (8 min at 1 kHz), then keep every k-th.
-SERIES_MAX_ROWS = 500_000
+# The logged streams keep every sample up to STREAM_MAX_ROWS (an hour at 1 kHz, then every k-th):
+# rerun encodes them while the analysis runs.  The analysis table is logged after it, so it keeps
+# every sample up to ANALYSIS_MAX_ROWS (8 min at 1 kHz), then every k-th.
+STREAM_MAX_ROWS = 4_000_000
+ANALYSIS_MAX_ROWS = 500_000
 SCENE_MAX_RATE_HZ = 30.0  # transforms and force arrows of the 3D view
 PATH_MAX_POINTS = 20_000
 AXES_LENGTH_M = 0.05
@@ -88,6 +100,8 @@ class Recording:
     rrd_path: Path | None
     viewer_url: str | None
     viewer_error: ViewerError | None = None
+    counts: dict[str, int] = field(default_factory=dict)  # entity path -> temporal rows logged
+    _streams_run: Run | None = field(default=None, repr=False)  # the run log_streams logged
     _stack: contextlib.ExitStack = field(default_factory=contextlib.ExitStack, repr=False)
     _closed: bool = False
 
@@ -358,14 +372,37 @@ def fig8_blueprint() -> Any:
 # -------------------------------------------------------------------------------------- logging
 
 
-def _times(t_ns: IntArray, start_ns: int) -> list[Any]:
+class _Indexes:
+    """Both timeline columns of a stamp array, built once and shared by every entity at those stamps."""
+
+    def __init__(self, start_ns: int) -> None:
+        self.start_ns = np.int64(start_ns)
+        self._built: list[tuple[IntArray, list[Any]]] = []
+
+    def __call__(self, t_ns: IntArray) -> list[Any]:
+        import rerun as rr
+
+        for known, columns in self._built:
+            if known is t_ns or (len(known) == len(t_ns) and np.array_equal(known, t_ns)):
+                return columns
+        t_ns = np.asarray(t_ns, dtype=np.int64)
+        # datetime64 / timedelta64 views: int64 numbers would be read as seconds (and come back as nulls)
+        columns = [rr.TimeColumn(TIMELINE_STAMP, timestamp=t_ns.view("datetime64[ns]")),
+                   rr.TimeColumn(TIMELINE_SINCE_START, duration=(t_ns - self.start_ns).view("timedelta64[ns]"))]
+        self._built.append((t_ns, columns))
+        return columns
+
+
+def _scalars(values: FloatArray) -> Any:
+    """(N, K) values -> a Scalars column of N rows of K instances; contiguous float64 is not copied."""
+    import pyarrow as pa
     import rerun as rr
 
-    t_ns = np.asarray(t_ns, dtype=np.int64)
-    return [
-        rr.TimeColumn(TIMELINE_STAMP, timestamp=t_ns.view("datetime64[ns]")),
-        rr.TimeColumn(TIMELINE_SINCE_START, duration=(t_ns - np.int64(start_ns)).view("timedelta64[ns]")),
-    ]
+    block = np.ascontiguousarray(values, dtype=np.float64)
+    n, k = block.shape
+    batch = rr.components.ScalarBatch(pa.array(block.reshape(-1)))  # an arrow array is taken as it is
+    return rr.ComponentColumn(rr.Scalars.descriptor_scalars(), batch,
+                              offsets=np.arange(0, n * k + 1, k, dtype=np.int32))
 
 
 def _series_style(series: Series) -> tuple[list[RGB], float]:
@@ -379,31 +416,38 @@ def _series_style(series: Series) -> tuple[list[RGB], float]:
     return colors, 1.5
 
 
-def _log_series(stream: Any, series: Series, start_ns: int, counts: dict[str, int]) -> None:
+def _series_label(series: Series) -> str:
+    return series.name.replace("plus_2sigma", "+2σ").replace("minus_2sigma", "−2σ")
+
+
+def _log_lines(stream: Any, entity: str, group: Sequence[Series], indexes: _Indexes,
+               counts: dict[str, int]) -> None:
+    """Series at the same stamps as one entity (three instances x, y, z each), one send_columns call."""
     import rerun as rr
 
-    entity = f"plots/{series.panel}/{series.name}"
-    t_ns, values = series.t_ns, series.values  # already decimated by fig8_series(max_rows=...)
-    colors, width = _series_style(series)
-    label = series.name.replace("_2sigma", " 2σ").replace("plus", "+").replace("minus", "−")
-    stream.log(entity, rr.SeriesLines(names=[f"{a} {label}" for a in AXIS_NAMES], colors=colors,
-                                      widths=[width] * 3), static=True)
-    n = len(t_ns)
-    stream.send_columns(entity, indexes=_times(t_ns, start_ns),
-                        columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values).reshape(-1))
-                        .partition(np.full(n, 3, dtype=np.int32)))
-    counts[entity] = n
+    names: list[str] = []
+    colors: list[RGB] = []
+    widths: list[float] = []
+    for series in group:
+        series_colors, width = _series_style(series)
+        names += [f"{a} {_series_label(series)}" for a in AXIS_NAMES]
+        colors += series_colors
+        widths += [width] * 3
+    stream.log(entity, rr.SeriesLines(names=names, colors=colors, widths=widths), static=True)
+    values = group[0].values if len(group) == 1 else np.hstack([s.values for s in group])
+    stream.send_columns(entity, indexes=indexes(group[0].t_ns), columns=[_scalars(values)])
+    counts[entity] = len(group[0])
 
 
-def _log_pose(stream: Any, entity: str, pose: Stream, start_ns: int, counts: dict[str, int]) -> None:
+def _log_pose(stream: Any, entity: str, pose: Stream, indexes: _Indexes, counts: dict[str, int]) -> None:
     import rerun as rr
 
-    stride = decimation_stride(pose.t_ns, SCENE_MAX_RATE_HZ, SERIES_MAX_ROWS)
+    stride = decimation_stride(pose.t_ns, SCENE_MAX_RATE_HZ, STREAM_MAX_ROWS)
     values = pose.values[::stride]
     translation = values[:, [pose.columns.index(c) for c in POSE_COLUMNS[:3]]]
     quaternion = values[:, [pose.columns.index(c) for c in POSE_COLUMNS[3:]]]
     t_ns = pose.t_ns[::stride]
-    stream.send_columns(entity, indexes=_times(t_ns, start_ns),
+    stream.send_columns(entity, indexes=indexes(t_ns),
                         columns=rr.Transform3D.columns(translation=translation, quaternion=quaternion))
     counts[entity] = len(t_ns)
 
@@ -429,24 +473,24 @@ def _rotation_z_to(normal: FloatArray) -> FloatArray:
     return out
 
 
-def _log_scene(stream: Any, run: Run, start_ns: int, rest_position_m: Any, normal: Any,
-               counts: dict[str, int]) -> None:
+def _log_scene(stream: Any, run: Run, indexes: _Indexes, counts: dict[str, int]) -> None:
+    """The 3D view of the logged data: tool and commanded poses, their paths, the force arrow."""
     import rerun as rr
 
     stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     pose, cmd, wrench = run.get(Role.POSE), run.get(Role.CMD_POSE), run.get(Role.WRENCH)
     if pose is not None and len(pose):
         stream.log("world/tcp", rr.TransformAxes3D(AXES_LENGTH_M), static=True)
-        _log_pose(stream, "world/tcp", pose, start_ns, counts)
+        _log_pose(stream, "world/tcp", pose, indexes, counts)
         stream.log("world/tcp_path", rr.LineStrips3D([_path(pose.position_m)], colors=[(230, 230, 230)],
                                                      radii=[0.001], labels=["TCP path"]), static=True)
     if cmd is not None and len(cmd):
         stream.log("world/cmd", rr.TransformAxes3D(AXES_LENGTH_M * 0.6), static=True)
-        _log_pose(stream, "world/cmd", cmd, start_ns, counts)
+        _log_pose(stream, "world/cmd", cmd, indexes, counts)
         stream.log("world/cmd_path", rr.LineStrips3D([_path(cmd.position_m)], colors=[(150, 150, 220)],
                                                      radii=[0.0007], labels=["commanded path"]), static=True)
     if wrench is not None and len(wrench) and pose is not None and len(pose):
-        stride = decimation_stride(wrench.t_ns, SCENE_MAX_RATE_HZ, SERIES_MAX_ROWS)
+        stride = decimation_stride(wrench.t_ns, SCENE_MAX_RATE_HZ, STREAM_MAX_ROWS)
         t_ns = wrench.t_ns[::stride]
         force_n = wrench.values[::stride][:, [wrench.columns.index(c) for c in WRENCH_COLUMNS[:3]]]
         # The arrow starts at the TCP: its position at the wrench stamps, linearly interpolated.
@@ -457,67 +501,108 @@ def _log_scene(stream: Any, run: Run, start_ns: int, rest_position_m: Any, norma
         reference_n = float(np.percentile(magnitude, 99)) if len(magnitude) else 0.0
         m_per_n = ARROW_MAX_LENGTH_M / reference_n if reference_n > 0 else 0.0
         stream.log("world/force", rr.Arrows3D.from_fields(colors=[(240, 180, 0)], radii=[0.002]), static=True)
-        stream.send_columns("world/force", indexes=_times(t_ns, start_ns),
+        stream.send_columns("world/force", indexes=indexes(t_ns),
                             columns=rr.Arrows3D.columns(origins=origins, vectors=force_n * m_per_n))
         counts["world/force"] = len(t_ns)
-    if rest_position_m is not None:
-        rest = np.asarray(rest_position_m, dtype=np.float64).reshape(3)
-        stream.log("world/environment/rest", rr.Points3D([rest], radii=[0.004], colors=[(255, 80, 80)],
-                                                         labels=["rest position x_e,eq"]), static=True)
-        if normal is not None and np.linalg.norm(np.asarray(normal, dtype=np.float64)) > 0:
-            n = np.asarray(normal, dtype=np.float64).reshape(3)
-            n = n / np.linalg.norm(n)
-            half = SURFACE_HALF_SIZE_M
-            stream.log("world/environment/surface",
-                       rr.Boxes3D(half_sizes=[[half, half, 0.0005]], centers=[rest + n * 0.0005],
-                                  quaternions=[_rotation_z_to(n)], colors=[(160, 120, 90, 110)],
-                                  fill_mode="solid", labels=["environment surface"]), static=True)
-            stream.log("world/environment/normal", rr.Arrows3D(origins=[rest], vectors=[n * 0.05],
-                                                               colors=[(255, 80, 80)], labels=["normal"]),
-                       static=True)
 
 
-def _log_phases(stream: Any, run: Run, phases: Sequence[PhaseLike], start_ns: int,
+def _log_environment(stream: Any, rest_position_m: Any, normal: Any) -> None:
+    import rerun as rr
+
+    if rest_position_m is None:
+        return
+    rest = np.asarray(rest_position_m, dtype=np.float64).reshape(3)
+    stream.log("world/environment/rest", rr.Points3D([rest], radii=[0.004], colors=[(255, 80, 80)],
+                                                     labels=["rest position x_e,eq"]), static=True)
+    if normal is not None and np.linalg.norm(np.asarray(normal, dtype=np.float64)) > 0:
+        n = np.asarray(normal, dtype=np.float64).reshape(3)
+        n = n / np.linalg.norm(n)
+        half = SURFACE_HALF_SIZE_M
+        stream.log("world/environment/surface",
+                   rr.Boxes3D(half_sizes=[[half, half, 0.0005]], centers=[rest + n * 0.0005],
+                              quaternions=[_rotation_z_to(n)], colors=[(160, 120, 90, 110)],
+                              fill_mode="solid", labels=["environment surface"]), static=True)
+        stream.log("world/environment/normal", rr.Arrows3D(origins=[rest], vectors=[n * 0.05],
+                                                           colors=[(255, 80, 80)], labels=["normal"]),
+                   static=True)
+
+
+def _log_truth_phase(stream: Any, run: Run, indexes: _Indexes, counts: dict[str, int]) -> None:
+    import rerun as rr
+
+    truth = run.get(Role.TRUTH_PHASE)
+    if truth is None or not len(truth):
+        return
+    lookup = np.array([float(PHASE_LABELS.index(x)) if x in PHASE_LABELS else -1.0 for x in truth.labels])
+    heights = lookup[truth.values[:, 0].astype(np.int64)]
+    keep = np.ones(len(heights), dtype=bool)
+    keep[1:] = heights[1:] != heights[:-1]  # changes only; drawn as steps
+    keep[-1] = True
+    stream.log("plots/phase/truth", rr.SeriesLines(names=["phase (truth)"], colors=[(60, 60, 60)],
+                                                   widths=[1.5], interpolation_mode="StepAfter"), static=True)
+    stream.send_columns("plots/phase/truth", indexes=indexes(truth.t_ns[keep]),
+                        columns=[_scalars(heights[keep][:, None])])
+    counts["plots/phase/truth"] = int(keep.sum())
+
+
+def _log_phases(stream: Any, run: Run, phases: Sequence[PhaseLike], indexes: _Indexes,
                 counts: dict[str, int]) -> None:
     import rerun as rr
 
     # (label, start, end, evidence); an open interval (end None) runs to the end of the log
     intervals = sorted(((str(p.phase), int(p.start_ns), int(run.end_ns if p.end_ns is None else p.end_ns),
                          str(p.evidence)) for p in phases), key=lambda p: p[1])
-    if intervals:
-        # One lane per phase at height = its index; a NaN row after each interval breaks the line.
-        for label in sorted({p[0] for p in intervals}):
-            height = float(PHASE_LABELS.index(label)) if label in PHASE_LABELS else -1.0
-            t_rows: list[int] = []
-            values: list[float] = []
-            for _label, start, end, _evidence in (p for p in intervals if p[0] == label):
-                t_rows += [start, end, end + 1]
-                values += [height, height, float("nan")]
-            entity = f"plots/phase/{label}"
-            stream.log(entity, rr.SeriesLines(names=[f"phase {label}"], colors=[phase_color(label)],
-                                              widths=[6.0]), static=True)
-            stream.send_columns(entity, indexes=_times(np.array(t_rows, dtype=np.int64), start_ns),
-                                columns=rr.Scalars.columns(scalars=np.array(values)))
-            counts[entity] = len(t_rows)
-        texts = [f"phase {label} from {(start - start_ns) * 1e-9:.3f} s to {(end - start_ns) * 1e-9:.3f} s: "
-                 f"{evidence}" for label, start, end, evidence in intervals]
-        stream.send_columns("phases", indexes=_times(np.array([p[1] for p in intervals], dtype=np.int64),
-                                                     start_ns),
-                            columns=rr.TextLog.columns(text=texts, level=["INFO"] * len(texts),
-                                                       color=[phase_color(p[0]) for p in intervals]))
-        counts["phases"] = len(texts)
-    truth = run.get(Role.TRUTH_PHASE)
-    if truth is not None and len(truth):
-        lookup = np.array([float(PHASE_LABELS.index(x)) if x in PHASE_LABELS else -1.0 for x in truth.labels])
-        heights = lookup[truth.values[:, 0].astype(np.int64)]
-        keep = np.ones(len(heights), dtype=bool)
-        keep[1:] = heights[1:] != heights[:-1]  # changes only; drawn as steps
-        keep[-1] = True
-        stream.log("plots/phase/truth", rr.SeriesLines(names=["phase (truth)"], colors=[(60, 60, 60)],
-                                                       widths=[1.5], interpolation_mode="StepAfter"), static=True)
-        stream.send_columns("plots/phase/truth", indexes=_times(truth.t_ns[keep], start_ns),
-                            columns=rr.Scalars.columns(scalars=heights[keep]))
-        counts["plots/phase/truth"] = int(keep.sum())
+    if not intervals:
+        return
+    # One lane per phase at height = its index; a NaN row after each interval breaks the line.
+    for label in sorted({p[0] for p in intervals}):
+        height = float(PHASE_LABELS.index(label)) if label in PHASE_LABELS else -1.0
+        t_rows: list[int] = []
+        values: list[float] = []
+        for _label, start, end, _evidence in (p for p in intervals if p[0] == label):
+            t_rows += [start, end, end + 1]
+            values += [height, height, float("nan")]
+        entity = f"plots/phase/{label}"
+        stream.log(entity, rr.SeriesLines(names=[f"phase {label}"], colors=[phase_color(label)],
+                                          widths=[6.0]), static=True)
+        stream.send_columns(entity, indexes=indexes(np.array(t_rows, dtype=np.int64)),
+                            columns=[_scalars(np.array(values)[:, None])])
+        counts[entity] = len(t_rows)
+    start_ns = int(indexes.start_ns)
+    texts = [f"phase {label} from {(start - start_ns) * 1e-9:.3f} s to {(end - start_ns) * 1e-9:.3f} s: "
+             f"{evidence}" for label, start, end, evidence in intervals]
+    stream.send_columns("phases", indexes=indexes(np.array([p[1] for p in intervals], dtype=np.int64)),
+                        columns=rr.TextLog.columns(text=texts, level=["INFO"] * len(texts),
+                                                   color=[phase_color(p[0]) for p in intervals]))
+    counts["phases"] = len(texts)
+
+
+def log_streams(recording: Recording, run: Run) -> Mapping[str, int]:
+    """Log what the log itself carries, before (and while) it is analysed.
+
+    The 3D scene (tool and commanded poses as transforms, their paths, the force arrow; decimated
+    to SCENE_MAX_RATE_HZ), the measured and commanded position, the logged force and the ground
+    truth (stiffness, damping, phase) when present.  Time series keep every sample up to
+    STREAM_MAX_ROWS (an hour at 1 kHz).  Rerun encodes and writes them in its own threads, so
+    calling this right after reading overlaps that work with the analysis.  Calling it again for
+    the same run does nothing; :func:`log_run` calls it when it has not been called.
+
+    Returns
+    -------
+    mapping entity path -> number of temporal rows logged (so far, for this recording)
+    """
+    if recording._streams_run is run:
+        return recording.counts
+    recording._streams_run = run
+    stream, counts = recording.stream, recording.counts
+    stream.send_recording_name(Path(run.source).name or run.source)
+    stream.send_recording_start_time_nanos(int(run.start_ns))
+    indexes = _Indexes(run.start_ns)
+    _log_scene(stream, run, indexes, counts)
+    for series in stream_series(run, max_rows=STREAM_MAX_ROWS):
+        _log_lines(stream, f"plots/{series.panel}/{series.name}", [series], indexes, counts)
+    _log_truth_phase(stream, run, indexes, counts)
+    return counts
 
 
 def log_run(
@@ -535,9 +620,12 @@ def log_run(
     recording : Recording
         From :func:`open_recording`.
     run : Run
-        POSE, CMD_POSE, WRENCH, TRUTH_* streams are drawn when present.
+        POSE, CMD_POSE, WRENCH, TRUTH_* streams are drawn when present (by :func:`log_streams`,
+        unless it was called already).
     table : pandas.DataFrame or None
-        Per-pose-sample analysis table (``stamp_ns`` and the ``*_{x,y,z}_*`` columns).
+        Per-pose-sample analysis table (``stamp_ns`` and the ``*_{x,y,z}_*`` columns).  Its
+        signals go to one entity per panel, ``plots/<panel>/analysis``, every row up to
+        ANALYSIS_MAX_ROWS (then every k-th).
     phases : sequence of PhaseLike
         Intervals with ``phase`` ("A".."D"), ``start_ns``, ``end_ns``, ``evidence``.
     rest_position_m : (3,) array or None
@@ -548,17 +636,24 @@ def log_run(
     Returns
     -------
     mapping entity path -> number of temporal rows logged
-        Time series keep every sample up to SERIES_MAX_ROWS rows (then every k-th); the 3D
-        scene is decimated to SCENE_MAX_RATE_HZ.
+        The logged streams keep every sample up to STREAM_MAX_ROWS; the 3D scene is decimated
+        to SCENE_MAX_RATE_HZ.
     """
+    counts = dict(log_streams(recording, run))
     stream = recording.stream
-    start_ns = run.start_ns
-    stream.send_recording_name(Path(run.source).name or run.source)
-    stream.send_recording_start_time_nanos(int(start_ns))
-    counts: dict[str, int] = {}
-    _log_scene(stream, run, start_ns, rest_position_m, normal, counts)
-    for series in fig8_series(run, table, max_rows=SERIES_MAX_ROWS):
-        if len(series):
-            _log_series(stream, series, start_ns, counts)
-    _log_phases(stream, run, phases, start_ns, counts)
+    indexes = _Indexes(run.start_ns)
+    has_cmd = "plots/position/commanded" in counts
+    analysis = table_series(table, max_rows=ANALYSIS_MAX_ROWS, reference=not has_cmd)
+    for panel in PANELS:
+        group = [s for s in analysis if s.panel == panel]
+        if group:
+            _log_lines(stream, f"plots/{panel}/analysis", group, indexes, counts)
+    if not any(s.panel == "force" and s.name == "measured" for s in analysis):
+        # no analysis: the logged force is the measured force of the force panel
+        fallback = [s for s in stream_series(run, max_rows=STREAM_MAX_ROWS) if s.panel == "wrench"]
+        if fallback:
+            _log_lines(stream, "plots/force/measured", fallback, indexes, counts)
+    _log_environment(stream, rest_position_m, normal)
+    _log_phases(stream, run, phases, indexes, counts)
+    recording.counts.update(counts)
     return counts

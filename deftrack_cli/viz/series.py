@@ -59,31 +59,42 @@ class Series:
         return int(self.t_ns.shape[0])
 
 
-def _table_block(table: Any, pattern: str) -> FloatArray | None:
-    """(N, 3) block of table columns ``pattern.format(a)`` for a in x, y, z; None if absent or all NaN."""
+def _table_block(table: Any, pattern: str, stride: int = 1) -> FloatArray | None:
+    """(N, 3) block of table columns ``pattern.format(a)`` for a in x, y, z, every ``stride``-th row;
+    None if absent or all NaN."""
     if table is None:
         return None
     names = [pattern.format(a) for a in AXIS_NAMES]
     if not all(n in table.columns for n in names):
         return None
-    block = np.column_stack([np.asarray(table[n], dtype=np.float64) for n in names])
+    block = np.empty((-(-len(table) // stride), 3))
+    for i, n in enumerate(names):  # column views sliced before copying: no copy of the whole table
+        block[:, i] = np.asarray(table[n], dtype=np.float64)[::stride]
     if block.size == 0 or not np.isfinite(block).any():
         return None
     out: FloatArray = block
     return out
 
 
-def desired_deformation_m(table: Any) -> FloatArray | None:
-    """(N, 3) desired deformation Δx_d of the table, m; NaN where undefined.
+def _columns(values: FloatArray, index: list[int]) -> FloatArray:
+    """C-contiguous copy of some columns of ``values`` (a slice when they are consecutive)."""
+    if index == list(range(index[0], index[0] + len(index))):
+        out: FloatArray = np.ascontiguousarray(values[:, index[0]:index[0] + len(index)])
+        return out
+    return np.take(values, index, axis=1)
+
+
+def desired_deformation_m(table: Any, stride: int = 1) -> FloatArray | None:
+    """(N, 3) desired deformation Δx_d of the table (every ``stride``-th row), m; NaN where undefined.
 
     Taken from ``deformation_desired_{a}_m`` when the analysis provides it, otherwise recovered
     from eq. (1), f_d = K̂_e Δx_d, as ``force_setpoint / stiffness``.
     """
-    given = _table_block(table, "deformation_desired_{}_m")
+    given = _table_block(table, "deformation_desired_{}_m", stride)
     if given is not None:
         return given
-    force_d = _table_block(table, "force_setpoint_{}_n")
-    stiffness = _table_block(table, "stiffness_{}_n_per_m")
+    force_d = _table_block(table, "force_setpoint_{}_n", stride)
+    stiffness = _table_block(table, "stiffness_{}_n_per_m", stride)
     if force_d is None or stiffness is None:
         return None
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -91,16 +102,113 @@ def desired_deformation_m(table: Any) -> FloatArray | None:
     return out if np.isfinite(out).any() else None
 
 
+_KIND_ORDER: dict[str, int] = {"band": 0, "target": 1, "truth": 2, "actual": 3}
+
+
+def _stride(n: int, max_rows: int | None) -> int:
+    return 1 if max_rows is None else max(1, -(-n // max_rows))
+
+
+def _from_stream(run: Run, role: Role, panel: str, name: str, columns: tuple[str, ...], kind: Kind,
+                 max_rows: int | None) -> Series | None:
+    stream = run.get(role)
+    if stream is None or not len(stream):
+        return None
+    k = _stride(len(stream), max_rows)
+    index = [stream.columns.index(c) for c in columns]
+    return Series(panel, name, stream.t_ns[::k], _columns(stream.values[::k], index), kind)
+
+
+def stream_series(run: Run, *, max_rows: int | None = None) -> list[Series]:
+    """The signals of Fig. 8 that the log itself carries (no analysis needed).
+
+    Parameters
+    ----------
+    run : Run
+        CMD_POSE (position/commanded), POSE (position/measured), WRENCH (wrench/force, the raw
+        logged force in the base frame), TRUTH_STIFFNESS and TRUTH_DAMPING (``*/truth``).
+    max_rows : int or None
+        Keep every k-th sample of a stream longer than this; None keeps every sample.
+
+    Returns
+    -------
+    list of Series
+        Panel by panel, targets before actuals.
+    """
+    wanted = [(Role.CMD_POSE, "position", "commanded", ("x", "y", "z"), "target"),
+              (Role.POSE, "position", "measured", ("x", "y", "z"), "actual"),
+              (Role.WRENCH, "wrench", "force", ("fx", "fy", "fz"), "actual"),
+              (Role.TRUTH_STIFFNESS, "stiffness", "truth", AXIS_NAMES, "truth"),
+              (Role.TRUTH_DAMPING, "damping", "truth", AXIS_NAMES, "truth")]
+    out = [_from_stream(run, role, panel, name, columns, kind, max_rows)  # type: ignore[arg-type]
+           for role, panel, name, columns, kind in wanted]
+    return [s for s in out if s is not None]
+
+
+def table_series(table: Any | None, *, max_rows: int | None = None, reference: bool = True) -> list[Series]:
+    """The signals of Fig. 8 that the analysis table provides, all at the table's stamps.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame or None
+        Per-pose-sample analysis table (``stamp_ns`` plus the ``*_{x,y,z}_*`` columns of
+        ``deftrack_cli.analysis``); missing columns just leave their series out.
+    max_rows : int or None
+        Keep every k-th row of a longer table (sliced before any column is copied).
+    reference : bool
+        Include position/reference, the x⁰ replayed by eq. (2) (wanted when the log has no
+        commanded pose).
+
+    Returns
+    -------
+    list of Series
+        Panel by panel, bands and targets before actuals; empty without a table.
+    """
+    if table is None or "stamp_ns" not in table.columns or not len(table):
+        return []
+    k = _stride(len(table), max_rows)
+    table_t: IntArray = np.ascontiguousarray(np.asarray(table["stamp_ns"], dtype=np.int64)[::k])
+    out: list[Series] = []
+
+    def add(panel: str, name: str, pattern: str, kind: Kind) -> None:
+        block = _table_block(table, pattern, k)
+        if block is not None:
+            out.append(Series(panel, name, table_t, block, kind))
+
+    if reference:
+        add("position", "reference", "ref_pose_{}_m", "target")
+    desired = desired_deformation_m(table, k)
+    if desired is not None:
+        out.append(Series("deformation", "desired", table_t, desired, "target"))
+    add("deformation", "obtained", "deformation_{}_m", "actual")
+    # Desired and measured force in the analysis' convention (on the environment, positive into
+    # it, bias removed); the raw logged wrench keeps its own panel since its sign may differ.
+    add("force", "desired", "force_setpoint_{}_n", "target")
+    add("force", "measured", "force_{}_n", "actual")
+    stiffness = _table_block(table, "stiffness_{}_n_per_m", k)
+    std = _table_block(table, "stiffness_std_{}_n_per_m", k)
+    if stiffness is not None and std is not None:
+        out.append(Series("stiffness", "plus_2sigma", table_t, stiffness + 2.0 * std, "band"))
+        out.append(Series("stiffness", "minus_2sigma", table_t, stiffness - 2.0 * std, "band"))
+    if stiffness is not None:
+        out.append(Series("stiffness", "estimate", table_t, stiffness, "actual"))
+    add("damping", "estimate", "damping_{}_ns_per_m", "actual")
+    return out
+
+
 def fig8_series(run: Run, table: Any | None = None, *, max_rows: int | None = None) -> list[Series]:
     """Every signal of Fig. 8 (plus damping) that the run and the table provide.
+
+    :func:`stream_series` and :func:`table_series` together; position/reference only when the
+    log has no commanded pose, and the logged wrench stands in for the measured force when the
+    table has none.
 
     Parameters
     ----------
     run : Run
         POSE, CMD_POSE, WRENCH, TRUTH_STIFFNESS and TRUTH_DAMPING are used when present.
     table : pandas.DataFrame or None
-        Per-pose-sample analysis table (``stamp_ns`` plus the ``*_{x,y,z}_*`` columns of
-        ``deftrack_cli.analysis``); missing columns just leave their series out.
+        Per-pose-sample analysis table.
     max_rows : int or None
         Keep every k-th sample of a source longer than this (k = ceil(N / max_rows)); slicing
         happens before any column is copied, so long runs stay cheap.  None keeps every sample.
@@ -108,64 +216,18 @@ def fig8_series(run: Run, table: Any | None = None, *, max_rows: int | None = No
     Returns
     -------
     list of Series
-        In drawing order (targets before actuals so that actuals are drawn on top).
+        Panel by panel (order of :data:`PANELS`), targets before actuals so that actuals are
+        drawn on top.
     """
-    out: list[Series] = []
-
-    def stride(n: int) -> int:
-        return 1 if max_rows is None else max(1, -(-n // max_rows))
-
-    def from_stream(role: Role, panel: str, name: str, columns: tuple[str, ...], kind: Kind) -> bool:
-        stream = run.get(role)
-        if stream is None or not len(stream):
-            return False
-        k = stride(len(stream))
-        index = [stream.columns.index(c) for c in columns]
-        out.append(Series(panel, name, stream.t_ns[::k], stream.values[::k][:, index], kind))
-        return True
-
-    table_t: IntArray | None = None
-    if table is not None and "stamp_ns" in table.columns and len(table):
-        k = stride(len(table))
-        if k > 1:
-            table = table.iloc[::k]
-        table_t = np.asarray(table["stamp_ns"], dtype=np.int64)
-
-    def add_table(panel: str, name: str, pattern: str, kind: Kind) -> None:
-        block = _table_block(table, pattern)
-        if table_t is not None and block is not None:
-            out.append(Series(panel, name, table_t, block, kind))
-
-    xyz, force = ("x", "y", "z"), ("fx", "fy", "fz")
-    if not from_stream(Role.CMD_POSE, "position", "commanded", xyz, "target"):
-        add_table("position", "reference", "ref_pose_{}_m", "target")  # x⁰ replayed by eq. (2)
-    from_stream(Role.POSE, "position", "measured", xyz, "actual")
-
-    desired = desired_deformation_m(table)
-    if table_t is not None and desired is not None:
-        out.append(Series("deformation", "desired", table_t, desired, "target"))
-    add_table("deformation", "obtained", "deformation_{}_m", "actual")
-
-    # Desired and measured force in the analysis' convention (on the environment, positive into
-    # it, bias removed); the raw logged wrench keeps its own panel since its sign may differ.
-    add_table("force", "desired", "force_setpoint_{}_n", "target")
-    if _table_block(table, "force_{}_n") is not None:
-        add_table("force", "measured", "force_{}_n", "actual")
-    else:
-        from_stream(Role.WRENCH, "force", "measured", force, "actual")
-    from_stream(Role.WRENCH, "wrench", "force", force, "actual")
-
-    stiffness = _table_block(table, "stiffness_{}_n_per_m")
-    std = _table_block(table, "stiffness_std_{}_n_per_m")
-    if table_t is not None and stiffness is not None and std is not None:
-        out.append(Series("stiffness", "plus_2sigma", table_t, stiffness + 2.0 * std, "band"))
-        out.append(Series("stiffness", "minus_2sigma", table_t, stiffness - 2.0 * std, "band"))
-    from_stream(Role.TRUTH_STIFFNESS, "stiffness", "truth", AXIS_NAMES, "truth")
-    add_table("stiffness", "estimate", "stiffness_{}_n_per_m", "actual")
-
-    from_stream(Role.TRUTH_DAMPING, "damping", "truth", AXIS_NAMES, "truth")
-    add_table("damping", "estimate", "damping_{}_ns_per_m", "actual")
-    return out
+    out = stream_series(run, max_rows=max_rows)
+    has_cmd = any(s.panel == "position" and s.name == "commanded" for s in out)
+    out += table_series(table, max_rows=max_rows, reference=not has_cmd)
+    if not any(s.panel == "force" and s.name == "measured" for s in out):
+        fallback = _from_stream(run, Role.WRENCH, "force", "measured", ("fx", "fy", "fz"), "actual", max_rows)
+        if fallback is not None:
+            out.append(fallback)
+    panels = list(PANELS)
+    return sorted(out, key=lambda s: (panels.index(s.panel), _KIND_ORDER[s.kind]))
 
 
 def decimation_stride(t_ns: IntArray, max_rate_hz: float, max_rows: int) -> int:

@@ -41,6 +41,14 @@ class SinkSession:
         self.sinks, self.recording, self.force, self.say = sinks, recording, force, say
         self.lines: list[str] = []
 
+    def show_streams(self, run: Run) -> None:
+        """Log what ``run`` itself carries now; Rerun encodes it in its own threads while the caller
+        analyses the run (``send`` then adds only the analysis)."""
+        if self.recording is not None:
+            from deftrack_cli.viz.rerun_view import log_streams
+
+            log_streams(self.recording, run)
+
     def send(self, run: Run, estimate: Any | None = None) -> None:
         """Show ``run`` with the table, contact geometry and phases of ``estimate`` (when there is one)."""
         table = phases = rest = normal = None
@@ -138,6 +146,7 @@ def view_log(log: str | Path, options: ReadOptions | None = None, *, config_path
             assert session is not None
             bar.update(0, "reading")
             run = read_run(log, options or ReadOptions())
+            session.show_streams(run)  # encoded by rerun while the analysis runs
             result = None
             try:
                 result = estimate_run(run, config, normal=normal_vec, deformation_m=deformation_m,
