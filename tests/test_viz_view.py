@@ -110,3 +110,21 @@ def test_view_refuses_to_overwrite(log: tuple[Path, Run], tmp_path: Path) -> Non
     assert (tmp_path / "a.rrd").read_bytes() == b"old"
     result = runner.invoke(app, ["view", str(path), "--plot", str(tmp_path / "a.gif")])
     assert result.exit_code == 1 and "use .png, .svg, .pdf" in result.stderr
+
+
+def test_a_failure_while_logging_the_streams_reaches_the_caller(tmp_path: Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    from deftrack_cli.viz import rerun_view
+    from deftrack_cli.viz.view import ResultSinks, sink_session
+
+    def broken(recording: object, run: object) -> None:
+        raise RuntimeError("stream logging broke")
+
+    monkeypatch.setattr(rerun_view, "log_streams", broken)
+    run = generate(SyntheticSpec(duration_s=0.5, seed=1))
+    rrd = tmp_path / "broken.rrd"
+    with pytest.raises(RuntimeError, match="stream logging broke"), sink_session(ResultSinks(rrd=rrd)) as session:
+        assert session is not None
+        session.show_streams(run)  # runs in a thread; its error comes out of send
+        session.send(run)
+    assert not rrd.exists() and list(tmp_path.iterdir()) == []  # the partial recording is discarded

@@ -10,6 +10,7 @@ seconds, not after minutes, and sends its run and estimate to it afterwards.  ``
 from __future__ import annotations
 
 import contextlib
+import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,14 +41,39 @@ class SinkSession:
     def __init__(self, sinks: ResultSinks, recording: Any | None, force: bool, say: Callable[[str], None]) -> None:
         self.sinks, self.recording, self.force, self.say = sinks, recording, force, say
         self.lines: list[str] = []
+        self._worker: threading.Thread | None = None
+        self._worker_error: BaseException | None = None
 
     def show_streams(self, run: Run) -> None:
-        """Log what ``run`` itself carries now; Rerun encodes it in its own threads while the caller
-        analyses the run (``send`` then adds only the analysis)."""
-        if self.recording is not None:
-            from deftrack_cli.viz.rerun_view import log_streams
+        """Start logging what ``run`` itself carries, in a thread, and return at once.
 
-            log_streams(self.recording, run)
+        Meant to be called right after reading: the conversion runs beside the caller's analysis
+        (numpy and numba leave the GIL to it) and Rerun encodes in its own threads, so that
+        :meth:`send`, which waits for it, only adds the analysis.
+        """
+        if self.recording is None or self._worker is not None:
+            return
+        from deftrack_cli.viz.rerun_view import log_streams
+
+        recording = self.recording
+
+        def work() -> None:
+            try:
+                log_streams(recording, run)
+            except BaseException as err:  # handed to the main thread by _wait
+                self._worker_error = err
+
+        self._worker = threading.Thread(target=work, name="deftrack-rerun-streams", daemon=True)
+        self._worker.start()
+
+    def _wait(self) -> None:
+        """Join the :meth:`show_streams` thread; re-raise what it raised."""
+        if self._worker is not None:
+            self._worker.join()
+            self._worker = None
+        error, self._worker_error = self._worker_error, None
+        if error is not None:
+            raise error
 
     def send(self, run: Run, estimate: Any | None = None) -> None:
         """Show ``run`` with the table, contact geometry and phases of ``estimate`` (when there is one)."""
@@ -56,6 +82,7 @@ class SinkSession:
             table = estimate.table
             phases = tuple(estimate.segments.segmentation.intervals)
             rest, normal = estimate.geometry.rest_position_m, estimate.geometry.normal
+        self._wait()
         if self.recording is not None:
             from deftrack_cli.viz.rerun_view import close_recording, log_run
 
@@ -74,6 +101,8 @@ class SinkSession:
             self.lines.append(f"wrote {plot_fig8(run, table, phases or (), self.sinks.plot, force=self.force)}")
 
     def discard(self) -> None:
+        with contextlib.suppress(BaseException):  # the command failed already; that error is the one to report
+            self._wait()
         if self.recording is not None:
             from deftrack_cli.viz.rerun_view import close_recording
 
@@ -146,7 +175,7 @@ def view_log(log: str | Path, options: ReadOptions | None = None, *, config_path
             assert session is not None
             bar.update(0, "reading")
             run = read_run(log, options or ReadOptions())
-            session.show_streams(run)  # encoded by rerun while the analysis runs
+            session.show_streams(run)  # logged and encoded beside the analysis
             result = None
             try:
                 result = estimate_run(run, config, normal=normal_vec, deformation_m=deformation_m,
