@@ -270,7 +270,13 @@ def run_observer(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntAr
 
 
 class OnlineObserver:
-    """Step-wise EKF for a running loop (the simulator): call the updates as samples arrive.
+    """Step-wise EKF for a running loop (the simulator): give it the samples as they arrive.
+
+    Samples go through the compiled kernel in batches, one call per axis
+    (:func:`deftrack_cli.observer.kernel.run_online_rows`): :meth:`update_rows` runs rows of
+    recorded samples at once; single samples (:meth:`update_position`, :meth:`update_force`) are
+    buffered until an estimate is read, :meth:`flush` is called or the buffer is full.  The result
+    is the same as one filter step per sample.
 
     Parameters
     ----------
@@ -278,6 +284,8 @@ class OnlineObserver:
     geometry : where deformation is measured from and which axes are estimated
     t0_ns : time the filter may start (contact onset); samples before it are only remembered
     """
+
+    _BUFFER_SAMPLES = 4096  # buffered single samples go through the kernel at least this often
 
     def __init__(self, config: ObserverConfig, geometry: ContactGeometry, t0_ns: int) -> None:
         from deftrack_cli.observer import kernel
@@ -288,59 +296,98 @@ class OnlineObserver:
                                          else None) for a in geometry.axes}
         self._state = {a: np.zeros(kernel.N) for a in geometry.axes}
         self._cov = {a: np.zeros((kernel.N, kernel.N)) for a in geometry.axes}
-        self._last_x: FloatArray | None = None
-        self._last_f: FloatArray | None = None
-        self._t_prev = 0
-        self.running = False
+        # carried between batches, per axis: running, have deformation, have force, previous stamp;
+        # and the latest deformation and force (what a restart starts from)
+        self._clock = {a: np.zeros(4, dtype=np.int64) for a in geometry.axes}
+        self._last = {a: np.zeros(2) for a in geometry.axes}
+        # ContactGeometry.deformation_m / environment_force_n of one axis, as the kernel applies them
+        g = geometry
+        self._geometry = {a: np.array([g.rest_position_m[a], g.axis_signs[a], g.bias_n[a],
+                                       g.force_sign * g.axis_signs[a]], dtype=np.float64) for a in g.axes}
+        self._ones = np.ones(0, dtype=np.bool_)
+        self._pending_t: list[int] = []
+        self._pending_pose: list[bool] = []
+        self._pending_values: list[FloatArray] = []
         self.restarts: list[Restart] = []
 
-    def _step(self, t_ns: int, index: int) -> None:
-        if t_ns < self.t0_ns or self._last_x is None or self._last_f is None:
-            return
-        k = self._k
-        if not self.running:
-            for a in self.geometry.axes:
-                k.initialise(self._state[a], self._cov[a], float(self._last_x[a]), float(self._last_f[a]),
-                             self._params[a])
-                self.restarts.append(Restart(t_ns, a, "contact"))
-            self.running, self._t_prev = True, t_ns
-            return
-        dt_s = (t_ns - self._t_prev) * 1e-9
-        self._t_prev = max(self._t_prev, t_ns)
-        source = self._last_x if index == 0 else self._last_f
-        for a in self.geometry.axes:
-            s, p, par = self._state[a], self._cov[a], self._params[a]
-            k.predict(s, p, dt_s, par)
-            k.update(s, p, float(source[a]), index, float(par[0] if index == 0 else par[1]))
-            k.project(s, par)
-            if not k.healthy(s, p):
-                k.initialise(s, p, float(self._last_x[a]), float(self._last_f[a]), par)
-                self.restarts.append(Restart(t_ns, a, "breakdown"))
+    @property
+    def running(self) -> bool:
+        """The filter has started (and not been restarted since)."""
+        self.flush()
+        return any(bool(self._clock[a][0]) for a in self.geometry.axes)
 
     def update_position(self, t_ns: int, position_m: FloatArray) -> None:
-        """Pose sample: (3,) measured tool position [m] at ``t_ns``."""
-        position_m = np.asarray(position_m, dtype=np.float64).reshape(1, 3)
-        if not np.isfinite(position_m).all():
-            return  # a missing measurement: keep the last good one
-        self._last_x = self.geometry.deformation_m(position_m)[0]
-        self._step(int(t_ns), 0)
+        """Pose sample: (3,) measured tool position [m] at ``t_ns`` (a non-finite one is skipped)."""
+        self._buffer(t_ns, True, position_m)
 
     def update_force(self, t_ns: int, force_n: FloatArray) -> None:
         """Wrench sample: (3,) logged force [N] at ``t_ns`` (same sign convention as the log)."""
-        force_n = np.asarray(force_n, dtype=np.float64).reshape(1, 3)
-        if not np.isfinite(force_n).all():
-            return  # a missing measurement: keep the last good one
-        self._last_f = self.geometry.environment_force_n(force_n)[0]
-        self._step(int(t_ns), 3)
+        self._buffer(t_ns, False, force_n)
+
+    def _buffer(self, t_ns: int, pose: bool, values: FloatArray) -> None:
+        self._pending_t.append(int(t_ns))
+        self._pending_pose.append(pose)
+        self._pending_values.append(np.asarray(values, dtype=np.float64).reshape(3))
+        if len(self._pending_t) >= self._BUFFER_SAMPLES:
+            self.flush()
+
+    def update_rows(self, t_ns: IntArray, position_m: FloatArray, force_n: FloatArray, position_valid: Any = None,
+                    force_valid: Any = None, start: int = 0, stop: int | None = None) -> None:
+        """Rows ``start`` to ``stop - 1`` of recorded samples: each a pose, then a wrench sample, at its stamp.
+
+        t_ns : (R,) int64; position_m : (R, >=3) m; force_n : (R, >=3) N (log's sign convention), only
+        the first three columns used (a recorder's pose and wrench arrays can be passed as they are);
+        position_valid, force_valid : (R,) bool, False where a row has no such sample (None: all have).
+        Non-finite samples are skipped, as missing measurements.
+        """
+        self.flush()
+        stop = len(t_ns) if stop is None else stop
+        if stop <= start:
+            return
+        if position_valid is None or force_valid is None:
+            if len(self._ones) < stop:
+                self._ones = np.ones(stop, dtype=np.bool_)
+            position_valid = self._ones if position_valid is None else position_valid
+            force_valid = self._ones if force_valid is None else force_valid
+        self._run(t_ns, position_m, position_valid, force_n, force_valid, start, stop)
+
+    def flush(self) -> None:
+        """Run the buffered single samples through the filter now."""
+        if not self._pending_t:
+            return
+        t = np.array(self._pending_t, dtype=np.int64)
+        pose = np.array(self._pending_pose, dtype=np.bool_)
+        values = np.array(self._pending_values, dtype=np.float64).reshape(-1, 3)
+        self._pending_t, self._pending_pose, self._pending_values = [], [], []
+        self._run(t, values, pose, values, ~pose, 0, len(t))
+
+    def _run(self, t_ns: IntArray, position_m: FloatArray, position_valid: Any, force_n: FloatArray,
+             force_valid: Any, start: int, stop: int) -> None:
+        k = self._k
+        codes = np.empty((stop - start, 2), dtype=np.int8)
+        found: list[tuple[int, int, int, int]] = []  # (sample, axis order, axis, code)
+        run_rows: Any = k.run_online_rows  # numba's Dispatcher hides the signature from mypy
+        for order, a in enumerate(self.geometry.axes):
+            if run_rows(t_ns, position_m, position_valid, force_n, force_valid, start, stop, a, self._geometry[a],
+                        self.t0_ns, self._state[a], self._cov[a], self._params[a], self._clock[a], self._last[a],
+                        codes):
+                flat = codes.reshape(-1)
+                found.extend((int(i), order, a, int(flat[i])) for i in np.flatnonzero(flat))
+        for i, _, a, code in sorted(found):  # in time order (a row's pose sample first), then by axis
+            reason = "contact" if code == k.RESTART_CONTACT else "breakdown"
+            self.restarts.append(Restart(int(t_ns[start + i // 2]), a, reason))
 
     def restart(self) -> None:
         """Forget the state; the filter starts again at the next sample (contact regained)."""
-        self.running = False
+        self.flush()
+        for a in self.geometry.axes:
+            self._clock[a][0] = 0
 
     def _component(self, i: int, variance: bool = False) -> FloatArray:
+        self.flush()
         out = np.full(3, np.nan)
-        if self.running:
-            for a in self.geometry.axes:
+        for a in self.geometry.axes:
+            if self._clock[a][0]:
                 out[a] = np.sqrt(self._cov[a][i, i]) if variance else self._state[a][i]
         return out
 

@@ -347,24 +347,31 @@ def run_axis_into(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, para
 
 
 @njit(cache=True)
-def run_online_axis(t_ns: Any, kind: Any, z: Any, t0_ns: int, state: Any, cov: Any, params: Any, clock: Any,
+def run_online_rows(t_ns: Any, position_m: Any, position_valid: Any, force_n: Any, force_valid: Any, start: int,
+                    stop: int, axis: int, geometry: Any, t0_ns: int, state: Any, cov: Any, params: Any, clock: Any,
                     last: Any, restarts: Any) -> int:  # pragma: no cover - compiled
-    """A batch of samples through one axis of the online filter, exactly as one call per sample would.
+    """Rows of samples through one axis of the online filter, exactly as one step per sample.
 
-    The step-wise form of :class:`~deftrack_cli.observer.OnlineObserver`: the filter starts at the
-    first sample at or after ``t0_ns`` once both a deformation and a force are known, then predicts
-    over each interval, updates with the sample and restarts after a numerical breakdown.
+    The step-wise form of :class:`~deftrack_cli.observer.OnlineObserver`: each row holds a pose
+    sample, then a wrench sample, at the same stamp (either may be absent); a sample with a
+    non-finite component on any axis is skipped (a missing measurement).  The filter starts at the
+    first sample at or after ``t0_ns`` once a deformation and a force are known, then predicts over
+    each interval, updates with the sample and restarts after a numerical breakdown.
 
     Parameters
     ----------
-    t_ns : (M,) int64 sample stamps in arrival order; kind : (M,) int8 EVENT_POSE / EVENT_WRENCH
-    z : (M,) float64 deformation [m] or force on the environment [N], all finite
+    t_ns : (R,) int64 stamps; rows ``start`` to ``stop - 1`` are used
+    position_m : (R, >=3) measured position [m]; position_valid : (R,) bool, a pose sample in the row
+    force_n : (R, >=3) logged force [N]; force_valid : (R,) bool, a wrench sample in the row
+    axis : the axis (column) filtered
+    geometry : (4,) rest position [m], deformation sign, force bias [N], force scale:
+        z = (position - rest) * sign and (force - bias) * scale (ContactGeometry's conversions)
     t0_ns : earliest start of the filter
-    state : (N,), cov : (N, N) the filter, carried from batch to batch (updated in place)
+    state : (N,), cov : (N, N) the filter, carried from call to call (updated in place)
     params : (N_PARAMS,)
-    clock : (4,) int64 carried between batches: running, have deformation, have force, previous stamp
-    last : (2,) float64 carried between batches: latest deformation [m] and force [N]
-    restarts : (M,) int8 RESTART_* code of each sample (overwritten)
+    clock : (4,) int64 carried: running, have deformation, have force, previous stamp
+    last : (2,) float64 carried: latest deformation [m] and force [N] (what a restart starts from)
+    restarts : (R - start, 2) int8 RESTART_* code of each row's pose and wrench sample (written)
 
     Returns the number of samples with a restart.
     """
@@ -372,36 +379,49 @@ def run_online_axis(t_ns: Any, kind: Any, z: Any, t0_ns: int, state: Any, cov: A
     mwork = np.empty((N, N))
     dwork = np.empty(N)
     count = 0
-    for i in range(t_ns.shape[0]):
-        restarts[i] = RESTART_NONE
-        pose = kind[i] == EVENT_POSE
-        if pose:
-            last[0] = z[i]
-            clock[1] = 1
-        else:
-            last[1] = z[i]
-            clock[2] = 1
-        t = t_ns[i]
-        if t < t0_ns or clock[1] == 0 or clock[2] == 0:
-            continue
-        if clock[0] == 0:
-            initialise(state, cov, last[0], last[1], params)
-            clock[0] = 1
-            clock[3] = t
-            restarts[i] = RESTART_CONTACT
-            count += 1
-            continue
-        dt = (t - clock[3]) * 1e-9
-        if t > clock[3]:
-            clock[3] = t
-        _predict(state, cov, dt, params, work)
-        if pose:
-            _update(state, cov, z[i], 0, params[0], work, mwork)
-        else:
-            _update(state, cov, z[i], 3, params[1], work, mwork)
-        project(state, params)
-        if not _healthy(state, cov, mwork, dwork):
-            initialise(state, cov, last[0], last[1], params)
-            restarts[i] = RESTART_BREAKDOWN
-            count += 1
+    for r in range(start, stop):
+        for pose in (True, False):
+            out = r - start
+            restarts[out, 0 if pose else 1] = RESTART_NONE
+            if pose:
+                if not position_valid[r]:
+                    continue
+                if not (math.isfinite(position_m[r, 0]) and math.isfinite(position_m[r, 1])
+                        and math.isfinite(position_m[r, 2])):
+                    continue
+                z = (position_m[r, axis] - geometry[0]) * geometry[1]
+                last[0] = z
+                clock[1] = 1
+            else:
+                if not force_valid[r]:
+                    continue
+                if not (math.isfinite(force_n[r, 0]) and math.isfinite(force_n[r, 1])
+                        and math.isfinite(force_n[r, 2])):
+                    continue
+                z = (force_n[r, axis] - geometry[2]) * geometry[3]
+                last[1] = z
+                clock[2] = 1
+            t = t_ns[r]
+            if t < t0_ns or clock[1] == 0 or clock[2] == 0:
+                continue
+            if clock[0] == 0:
+                initialise(state, cov, last[0], last[1], params)
+                clock[0] = 1
+                clock[3] = t
+                restarts[out, 0 if pose else 1] = RESTART_CONTACT
+                count += 1
+                continue
+            dt = (t - clock[3]) * 1e-9
+            if t > clock[3]:
+                clock[3] = t
+            _predict(state, cov, dt, params, work)
+            if pose:
+                _update(state, cov, z, 0, params[0], work, mwork)
+            else:
+                _update(state, cov, z, 3, params[1], work, mwork)
+            project(state, params)
+            if not _healthy(state, cov, mwork, dwork):
+                initialise(state, cov, last[0], last[1], params)
+                restarts[out, 0 if pose else 1] = RESTART_BREAKDOWN
+                count += 1
     return count

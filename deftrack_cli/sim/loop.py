@@ -177,6 +177,7 @@ class Tracker:
         self.observer: Any = None
         self.law: Any = None
         self._bias = np.zeros(3)
+        self._fed = 0  # first recorded step the observer has not seen yet
         self.notes: list[str] = []
         self.hold_mask = np.ones(3)
         self._warm_up()
@@ -188,22 +189,27 @@ class Tracker:
 
         dummy = ContactGeometry(np.zeros(3), np.array([0.0, 0.0, -1.0]), (2,))
         observer = OnlineObserver(self.observer_config, dummy, 0)
-        for k in range(3):
-            observer.update_position(k * 1_000_000, np.array([0.0, 0.0, -1e-3]))
-            observer.update_force(k * 1_000_000, np.array([0.0, 0.0, 1.0]))
+        # the argument types of feed(): int64 stamps, float64 (N, 7) poses and (N, 6) wrenches, bool rows
+        observer.update_rows(np.arange(3, dtype=np.int64) * 1_000_000, np.tile([0.0, 0.0, -1e-3, 0, 0, 0, 1], (3, 1)),
+                             np.tile([0.0, 0.0, 1.0, 0, 0, 0], (3, 1)), None, np.ones(3, dtype=np.bool_))
 
-    # -- per step ----------------------------------------------------------------------------
+    # -- per control period ------------------------------------------------------------------
     def feed(self, i: int) -> None:
-        """Give the observer the samples recorded at step ``i`` (pose and force, 1 kHz)."""
+        """Give the observer the samples recorded up to step ``i`` (pose and force, 1 kHz).
+
+        They go in one batch per control period (the filter's result is the same as one update per
+        sample); the estimate is recorded at every control step, what the controller believes.
+        """
         if self.observer is None:
             return
-        rec = self.rec
-        t = int(rec.t_ns[i])
-        self.observer.update_position(t, rec.pose[i, :3])
-        if rec.wrench_valid[i]:
-            self.observer.update_force(t, rec.wrench[i, :3])
-        if i % self.period_steps == 0:  # what the controller believes, at the control rate
-            rec.estimate_k[i] = self.observer.stiffness_n_per_m
+        rec, period = self.rec, self.period_steps
+        while self._fed <= i:
+            start = self._fed
+            end = min(i, start + (-start) % period)  # the next control step, or i
+            self.observer.update_rows(rec.t_ns, rec.pose, rec.wrench, None, rec.wrench_valid, start, end + 1)
+            self._fed = end + 1
+            if end % period == 0:
+                rec.estimate_k[end] = self.observer.stiffness_n_per_m
 
     def control(self, i: int) -> FloatArray | None:
         """Reference update Δx⁰ (3,) [m] when a control period is due, else None."""
@@ -271,8 +277,8 @@ class Tracker:
         self.geometry = locate_environment(rec.t_ns[:n], rec.pose[:n, :3], rec.t_ns[:n][valid],
                                            rec.wrench[:n, :3][valid], self._interval, self.contact_config)
         self.observer = OnlineObserver(self.observer_config, self.geometry, int(self._interval.start_ns))
-        for j in range(self.onset_index or 0, n):  # catch up from the onset
-            self.feed(j)
+        self._fed = self.onset_index or 0  # catch up from the onset
+        self.feed(i)
         self.law = ControlLaw(self.control_config)
         self.hold_mask = (np.abs(self.geometry.normal) >= 0.5).astype(np.float64)
         self.mode = "track"
@@ -342,9 +348,8 @@ class Tracker:
         self.geometry = ContactGeometry(rest, normal, (0, 1, 2), signs, parts[0].force_sign, bias, onset_ns,
                                         fitted, notes)
         self.observer = OnlineObserver(self.observer_config, self.geometry, onset_ns)
-        first = int(np.searchsorted(rec.t_ns[:n], onset_ns))
-        for j in range(first, n):
-            self.feed(j)
+        self._fed = int(np.searchsorted(rec.t_ns[:n], onset_ns))
+        self.feed(i)
         from dataclasses import replace as replace_config
 
         self.law = ControlLaw(replace_config(self.control_config,
@@ -356,7 +361,12 @@ class Tracker:
 
 
 class Recorder:
-    """Preallocated 1 kHz arrays of everything the run writes."""
+    """Preallocated 1 kHz arrays of everything the run writes.
+
+    The loop appends each step's raw values to Python lists (``position_rows`` … ``phase_rows``:
+    cheap at 1 kHz, no noise added); :meth:`sync` moves the measured pose and wrench, noise added,
+    into the arrays the controller reads (at every control step), :meth:`finish` the rest.
+    """
 
     def __init__(self, n_steps: int, n_joints: int, dt_s: float) -> None:
         step_ns = round(dt_s * 1e9)
@@ -371,6 +381,43 @@ class Recorder:
         self.phase = np.zeros(n_steps)
         self.estimate_k = np.full((n_steps, 3), np.nan)
         self.n = 0
+        self.position_rows: list[tuple[float, ...]] = []  # (3,) true TCP position per step [m]
+        self.quaternion_rows: list[tuple[float, ...]] = []  # (4,) TCP orientation per step
+        self.wrench_rows: list[tuple[float, ...]] = []  # (6,) true wrench of the step's F/T sample [N, N·m]
+        self.cmd_position_rows: list[tuple[float, ...]] = []
+        self.cmd_quaternion_rows: list[tuple[float, ...]] = []
+        self.phase_rows: list[int] = []
+        self._synced = 0
+        self._position_noise = np.zeros((n_steps, 3))
+        self._wrench_noise = np.zeros((n_steps, 6))
+        self._wrench_stride = 1
+
+    def set_sensors(self, position_noise_m: FloatArray, wrench_noise: FloatArray, wrench_stride: int) -> None:
+        """Noise (n, 3) [m] and (n, 6) [N, N·m] (bias included) added to the recorded pose and wrench;
+        the F/T sensor samples every ``wrench_stride`` steps and holds its value in between."""
+        self._position_noise, self._wrench_noise = position_noise_m, wrench_noise
+        self._wrench_stride = wrench_stride
+        self.wrench_valid[:] = np.arange(len(self.wrench_valid)) % wrench_stride == 0
+
+    def sync(self, n: int) -> None:
+        """Measured positions and wrenches of steps < ``n`` into ``pose[:, :3]`` and ``wrench``."""
+        a = self._synced
+        if n <= a:
+            return
+        self.pose[a:n, :3] = np.array(self.position_rows[a:n]) + self._position_noise[a:n]
+        sample = np.arange(a, n)
+        sample -= sample % self._wrench_stride  # between F/T samples the sensor holds the last one
+        self.wrench[a:n] = np.array(self.wrench_rows[a:n]) + self._wrench_noise[sample]
+        self._synced = n
+
+    def finish(self, n: int) -> None:
+        """Everything of the first ``n`` steps into the arrays."""
+        self.sync(n)
+        self.pose[:n, 3:] = self.quaternion_rows[:n]
+        self.cmd[:n, :3] = self.cmd_position_rows[:n]
+        self.cmd[:n, 3:] = self.cmd_quaternion_rows[:n]
+        self.phase[:n] = self.phase_rows[:n]
+        self.n = n
 
 
 def simulate(params: SimParams) -> Run:
@@ -412,51 +459,65 @@ def simulate(params: SimParams) -> Run:
     scenario_setup = _setup_assembly if params.scenario == "assembly" else _setup_press
     world, scenario, tracker, rec = scenario_setup(config, cfg, rng, gains, desired, n_steps, params.gui)
     # Sensor noise drawn up front so the loop only indexes (and the same seed gives the same data).
-    force_noise = (rng.normal(0.0, cfg.force_noise_n, (n_steps, 3)) + np.array(cfg.force_bias_n)).tolist()
-    torque_noise = rng.normal(0.0, cfg.torque_noise_nm, (n_steps, 3)).tolist()
-    pos_noise = rng.normal(0.0, cfg.position_noise_m, (n_steps, 3)).tolist()
+    force_noise = rng.normal(0.0, cfg.force_noise_n, (n_steps, 3)) + np.array(cfg.force_bias_n)
+    torque_noise = rng.normal(0.0, cfg.torque_noise_nm, (n_steps, 3))
+    pos_noise = rng.normal(0.0, cfg.position_noise_m, (n_steps, 3))
     truth_k_list, truth_d_list = truth_k_all.tolist(), truth_d_all.tolist()
     t_list = t_s.tolist()
     js_stride = max(1, round(1.0 / (cfg.joint_states_rate_hz * cfg.dt_s)))
     wrench_stride = max(1, round(1.0 / (cfg.wrench_rate_hz * cfg.dt_s)))
-    n_joints = len(world.joints)
+    rec.set_sensors(pos_noise, np.hstack([force_noise, torque_noise]), wrench_stride)
+    force_noise_z = force_noise[:, 2].tolist()
+    period = tracker.period_steps
     progress = Progress(f"simulate {params.scenario}", params.duration_s, enabled=params.progress)
     wall0 = time.perf_counter()
     is_assembly = params.scenario == "assembly"
+    # the step's values go to plain lists (Recorder.sync / finish turn them into the arrays)
+    add_position, add_quaternion = rec.position_rows.append, rec.quaternion_rows.append
+    add_wrench, add_phase = rec.wrench_rows.append, rec.phase_rows.append
+    add_cmd_position, add_cmd_quaternion = rec.cmd_position_rows.append, rec.cmd_quaternion_rows.append
+    no_torque = (0.0,) * len(world.joints)
+    wrench: tuple[float, ...] = (0.0,) * 6
+    measured_z = 0.0
+    phase = scenario.phase
     try:
         state = world.state
         for i in range(n_steps):
             truth_k, truth_d, t_i = truth_k_list[i], truth_d_list[i], t_list[i]
             # What the sensors report about the current state (recorded, and all the controller sees).
-            p, pn, fn, tn = state.position_m, pos_noise[i], force_noise[i], torque_noise[i]
-            rec.pose[i] = (p[0] + pn[0], p[1] + pn[1], p[2] + pn[2], *state.quaternion_xyzw)
+            add_position(state.position_m)
+            add_quaternion(state.quaternion_xyzw)
+            sample = i % wrench_stride == 0  # between F/T samples the sensor holds the last one
             if is_assembly:
                 disp, vel = world.substrate_state()
-                if i % wrench_stride == 0:
+                if sample:
                     f_true, tq_true = world.contact_wrench()
-                    rec.wrench[i] = (*(f_true + fn), *(tq_true + tn))
+                    wrench = (*f_true, *tq_true)
+                    measured_z = f_true[2] + force_noise_z[i]
             else:
                 fz = scenario.environment_force(state, truth_k[2], truth_d[2])
-                if i % wrench_stride == 0:
-                    rec.wrench[i] = (fn[0], fn[1], fz + fn[2], tn[0], tn[1], tn[2])
-            if i % wrench_stride:  # between F/T samples the controller holds the last one
-                rec.wrench[i] = rec.wrench[i - 1]
-                rec.wrench_valid[i] = False
-            tracker.feed(i)
+                if sample:
+                    wrench = (0.0, 0.0, fz, 0.0, 0.0, 0.0)
+            add_wrench(wrench)
+            if i % period == 0:  # the controller's turn: measured samples into the arrays, then the observer
+                rec.sync(i + 1)
+                tracker.feed(i)
             if is_assembly:
-                cmd = scenario.step(t_i, i, state, world.in_contact(), rec.wrench[i, 2])
+                cmd = scenario.step(t_i, i, state, world.in_contact(), measured_z)
                 cmd.substrate_force_n = scenario.substrate_force(disp, vel, truth_k, truth_d)
             else:
                 cmd = scenario.step(t_i, i, state, fz)
-            rec.cmd[i] = (*cmd.x0_position_m, *cmd.x0_quaternion_xyzw)
-            rec.phase[i] = scenario.phase
-            began_s = getattr(scenario, "phase_began_s", None)
-            if began_s is not None and i > 0 and rec.phase[i - 1] != scenario.phase:
-                rec.phase[max(0, round(began_s / cfg.dt_s)):i] = scenario.phase  # relabel back to the true start
+            add_cmd_position(cmd.x0_position_m)
+            add_cmd_quaternion(cmd.x0_quaternion_xyzw)
+            if scenario.phase != phase:
+                began_s = getattr(scenario, "phase_began_s", None)
+                if began_s is not None and i > 0:  # relabel back to the true start
+                    start = max(0, round(began_s / cfg.dt_s))
+                    rec.phase_rows[start:i] = [scenario.phase] * len(rec.phase_rows[start:i])
+                phase = scenario.phase
+            add_phase(phase)
             if i % js_stride == 0:
-                rec.joints[i, :n_joints] = state.q_rad
-                rec.joints[i, n_joints:2 * n_joints] = state.dq_rad_s
-                rec.joints[i, 2 * n_joints:] = state.tau_nm or (0.0,) * n_joints
+                rec.joints[i] = (*state.q_rad, *state.dq_rad_s, *(state.tau_nm or no_torque))
             state = world.step(cmd.x0_position_m, cmd.x0_quaternion_xyzw, cmd.tool_force_n, cmd.substrate_force_n,
                                read_joints=(i + 1) % js_stride == 0)
             if i % 1000 == 999:
@@ -465,7 +526,8 @@ def simulate(params: SimParams) -> Run:
                                    "environment stiffness or the damping")
                 wall = time.perf_counter() - wall0
                 progress.update(t_i, f"{t_i / max(wall, 1e-9):5.1f}x real time")
-        rec.n = n_steps
+        rec.finish(n_steps)
+        tracker.feed(n_steps - 1)  # the observer sees every sample (its final state)
         rec.truth_k[:] = truth_k_all
         rec.truth_d[:] = truth_d_all
     finally:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -77,7 +78,7 @@ class SubstrateSpec:
     segments: int = 16
 
 
-@dataclass
+@dataclass(slots=True)
 class RobotState:
     """Measured state after a physics step (world = base frame); plain tuples, cheap to make at 1 kHz."""
 
@@ -186,6 +187,9 @@ class SimWorld:
         """The iiwa URDF plus a fixed tool link whose frame is at the tool tip (mesh paths made absolute)."""
         text = urdf.read_text(encoding="utf-8")
         text = text.replace('filename="meshes/', f'filename="{urdf.parent}/meshes/')
+        # Only the tool collides (with the substrate): the arm's collision meshes, which its collision
+        # filter left out anyway, would only cost time in every step (the inertia is the URDF's).
+        text = re.sub(r"<collision>.*?</collision>", "", text, flags=re.DOTALL)
         half = peg.length_m / 2.0
         box = f'<cylinder radius="{peg.radius_m!r}" length="{peg.length_m!r}"/>'
         link = f"""
@@ -270,13 +274,16 @@ class SimWorld:
 
     # --- stepping -----------------------------------------------------------------------------
     def read(self, joints: bool = True) -> RobotState:
-        """TCP pose / twist in the base frame, and the joint states (kept from before unless ``joints``)."""
+        """TCP pose / twist in the base frame, and the joint states (kept from before unless ``joints``).
+
+        The link frame is recomputed by forward kinematics: without it pybullet returns the one from
+        before its last integration (one step old).
+        """
         pb, cid = self.pb, self.client
-        ls = pb.getLinkState(self.robot, self.ee_link, computeLinkVelocity=1, computeForwardKinematics=1,
-                             physicsClientId=cid)
+        ls = pb.getLinkState(self.robot, self.ee_link, 1, 1, physicsClientId=cid)
         if joints or not hasattr(self, "state"):
             js = pb.getJointStates(self.robot, self.joints, physicsClientId=cid)
-            q, dq = tuple(s[0] for s in js), tuple(s[1] for s in js)
+            q, dq = tuple([s[0] for s in js]), tuple([s[1] for s in js])
         else:
             q, dq = self.state.q_rad, self.state.dq_rad_s
         return RobotState(q_rad=q, dq_rad_s=dq, position_m=ls[4], quaternion_xyzw=ls[5], velocity_m_s=ls[6],
