@@ -6,7 +6,7 @@ runs ``deftrack estimate LOG --out table.parquet`` in a fresh process and sample
 size (psutil, every 20 ms) until it exits; ``ru_maxrss`` of the child confirms the peak.  With
 ``--profile`` it also reports, in-process with tracemalloc, which stage allocates the most.
 
-    python benchmarks/bench_memory.py [--minutes 60] [--rate 1000] [--format mcap] [--profile]
+    python benchmarks/bench_memory.py [--minutes 60] [--rate 1000] [--format mcap] [--profile] [--keep DIR]
 
 Prints the peak and its ratio to the 2 GB budget (< 1 passes).
 """
@@ -14,6 +14,7 @@ Prints the peak and its ratio to the 2 GB budget (< 1 passes).
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import tempfile
@@ -103,16 +104,23 @@ def main() -> None:
     parser.add_argument("--rate", type=float, default=1000.0, help="pose and wrench rate [Hz]")
     parser.add_argument("--format", default="mcap", choices=["mcap", "ros1bag", "ros2bag", "csv"])
     parser.add_argument("--profile", action="store_true", help="also show per-stage allocations (tracemalloc)")
+    parser.add_argument("--keep", type=Path, help="generate the log into this folder once and reuse it next time")
     args = parser.parse_args()
     suffix = {"mcap": ".mcap", "ros1bag": ".bag", "ros2bag": "", "csv": ".csv"}[args.format]
     with tempfile.TemporaryDirectory() as tmp:
-        log = Path(tmp) / f"long{suffix}"
+        folder = args.keep if args.keep is not None else Path(tmp)
+        folder.mkdir(parents=True, exist_ok=True)
+        log = folder / f"long_{args.minutes:g}min_{args.rate:g}hz{suffix}"
+        count = folder / f"{log.name}.messages"
         start = time.perf_counter()
-        out = subprocess.run([sys.executable, "-c", GENERATE, str(args.minutes * 60), str(args.rate), str(log)],
-                             check=True, capture_output=True, text=True)
+        if not (args.keep is not None and count.is_file()):
+            out = subprocess.run([sys.executable, "-c", GENERATE, str(args.minutes * 60), str(args.rate), str(log)],
+                                 check=True, capture_output=True, text=True)
+            count.write_text(out.stdout.strip())
         size = sum(p.stat().st_size for p in ([log] if log.is_file() else log.rglob("*")))
-        print(f"log: {args.minutes:g} min at {args.rate:g} Hz, {int(out.stdout.strip()):,} messages, {args.format}, "
-              f"{size / 2**20:.0f} MB on disk (generated and written in {time.perf_counter() - start:.0f} s)")
+        print(f"log: {args.minutes:g} min at {args.rate:g} Hz, {int(count.read_text()):,} messages, {args.format}, "
+              f"{size / 2**20:.0f} MB on disk (generated or found in {time.perf_counter() - start:.0f} s)")
+        print(f"load: {' '.join(f'{v:.2f}' for v in os.getloadavg())} (1, 5, 15 min)")
         table = Path(tmp) / "table.parquet"
         cmd = [sys.executable, "-c", ESTIMATE, "estimate", str(log), "--out", str(table), "--force"]
         peak, wall_s, code, err = peak_rss(cmd)

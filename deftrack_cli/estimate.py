@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -72,22 +72,44 @@ def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_
     return result, text
 
 
+TABLE_ROWS_PER_GROUP = 1 << 18
+
+
 def write_table(result: EstimateResult, path: Path, *, force: bool = False) -> None:
-    """The per-pose-sample table as CSV or Parquet, atomically (Arrow writers: fast, exact floats)."""
+    """The per-pose-sample table as CSV or Parquet, atomically (Arrow writers: fast, exact floats).
+
+    Written in blocks of :data:`TABLE_ROWS_PER_GROUP` rows (one Parquet row group each), so an hour
+    at 1 kHz never has a second, Arrow copy of the whole table in memory.  Only the phase column is
+    dictionary-encoded: the float columns hardly repeat, and trying a dictionary on them first
+    doubled the Parquet writing time.
+    """
+    import pandas as pd
     import pyarrow as pa
 
     from deftrack_cli.io.atomic import atomic_output
 
-    table = pa.Table.from_pandas(result.table, preserve_index=False)
+    frame = result.table
+    schema = pa.Schema.from_pandas(frame.iloc[:0], preserve_index=False)
+
+    def blocks() -> Iterator[Any]:
+        for start in range(0, max(len(frame), 1), TABLE_ROWS_PER_GROUP):
+            yield pa.Table.from_pandas(frame.iloc[start:start + TABLE_ROWS_PER_GROUP], schema=schema,
+                                       preserve_index=False)
+
     with atomic_output(path, force=force) as tmp:
+        writer: Any
         if path.suffix.lower() == ".parquet":
             import pyarrow.parquet as pq
 
-            pq.write_table(table, tmp)
+            dictionary = [name for name, dtype in frame.dtypes.items() if isinstance(dtype, pd.CategoricalDtype)]
+            writer = pq.ParquetWriter(tmp, schema, use_dictionary=dictionary)
         else:
             import pyarrow.csv as pacsv
 
-            pacsv.write_csv(table, tmp)
+            writer = pacsv.CSVWriter(tmp, schema)
+        with writer:
+            for block in blocks():
+                writer.write_table(block)
 
 
 def _clean(value: Any) -> Any:

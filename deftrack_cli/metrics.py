@@ -1,4 +1,4 @@
-"""Estimation and tracking metrics against ground truth; pure numpy.
+"""Estimation and tracking metrics against ground truth; pure numpy (sorted searches in :mod:`deftrack_cli.timeline`).
 
 Used by ``estimate`` (when the log carries truth), the simulator's tests and batch runs.
 """
@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from deftrack_cli.model import FloatArray, IntArray
+from deftrack_cli.timeline import search_sorted
 
 
 @dataclass(frozen=True)
@@ -31,20 +32,12 @@ def constant_segments(t_s: FloatArray, truth: FloatArray, min_duration_s: float 
                       rel_tol: float = 1e-6) -> list[tuple[int, int]]:
     """Index ranges [i0, i1) where ``truth`` is constant (ramps give no segment); shape (N,) inputs."""
     same = np.abs(np.diff(truth)) <= rel_tol * np.maximum(np.abs(truth[1:]), 1e-12)
-    out: list[tuple[int, int]] = []
-    i = 0
-    n = len(truth)
-    while i < n - 1:
-        if not same[i]:
-            i += 1
-            continue
-        j = i
-        while j < n - 1 and same[j]:
-            j += 1
-        if t_s[j] - t_s[i] >= min_duration_s:
-            out.append((i, j + 1))
-        i = j + 1
-    return out
+    # runs of equal neighbours: same[i:j] all True gives the samples [i, j] (vectorised, an hour at
+    # 1 kHz has 3.6 M samples)
+    change = np.diff(np.concatenate([[0], same.astype(np.int8), [0]]))
+    starts, stops = np.flatnonzero(change == 1), np.flatnonzero(change == -1)
+    keep = np.asarray(t_s)[stops] - np.asarray(t_s)[starts] >= min_duration_s
+    return [(int(i), int(j) + 1) for i, j in zip(starts[keep], stops[keep], strict=True)]
 
 
 def segment_metrics(t_s: FloatArray, estimate: FloatArray, truth: FloatArray, *, band: float = 0.05,
@@ -154,7 +147,7 @@ def nis_statistics(nis: FloatArray) -> dict[str, float]:
 
 def truth_at(t_ns: IntArray, truth_t_ns: IntArray, truth: FloatArray) -> FloatArray:
     """Zero-order-hold truth (M, C) at stamps (N,) -> (N, C); NaN before the first truth sample."""
-    idx = np.searchsorted(truth_t_ns, t_ns, side="right") - 1
+    idx = search_sorted(truth_t_ns, t_ns, "right") - 1
     out: FloatArray = np.where((idx >= 0)[:, None], truth[np.clip(idx, 0, None)], np.nan)
     return out
 

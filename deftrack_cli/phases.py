@@ -26,6 +26,7 @@ from deftrack_cli.config import known_fields
 from deftrack_cli.contact import ContactInterval
 from deftrack_cli.errors import ConfigError
 from deftrack_cli.model import PHASE_LABELS, FloatArray, IntArray
+from deftrack_cli.timeline import search_sorted
 
 BoolArray = npt.NDArray[np.bool_]
 StrArray = npt.NDArray[np.str_]
@@ -128,22 +129,32 @@ class Segmentation:
         return "".join(dict.fromkeys(i.phase for i in self.intervals))
 
 
-def moving_average(t_ns: IntArray, values: FloatArray, window_s: float) -> FloatArray:
-    """Centred moving average over a time window, for irregular sampling; (N,) -> (N,)."""
+def moving_average(t_ns: IntArray, values: FloatArray, window_s: float, *,
+                   bounds: tuple[IntArray, IntArray] | None = None) -> FloatArray:
+    """Centred moving average over a time window, for irregular sampling; (N,) -> (N,).
+
+    ``bounds``: the ``(lo, hi)`` of :func:`window_bounds` for this window, when several signals
+    share the stamps (computed here otherwise).
+    """
     t_ns = np.asarray(t_ns, dtype=np.int64)
-    half = int(window_s * 0.5e9)
+    lo, hi = bounds if bounds is not None else window_bounds(t_ns, window_s)
     csum = np.concatenate([[0.0], np.cumsum(values)])
-    lo = np.searchsorted(t_ns, t_ns - half, side="left")
-    hi = np.searchsorted(t_ns, t_ns + half, side="right")
     out: FloatArray = (csum[hi] - csum[lo]) / np.maximum(hi - lo, 1)
     return out
 
 
+def window_bounds(t_ns: IntArray, window_s: float) -> tuple[IntArray, IntArray]:
+    """First index at or after ``t - window_s / 2`` and first index after ``t + window_s / 2``, per stamp (N,)."""
+    half = int(window_s * 0.5e9)
+    return search_sorted(t_ns, t_ns, "left", -half), search_sorted(t_ns, t_ns, "right", half)
+
+
 def _window_ends(t_ns: IntArray, window_s: float) -> tuple[IntArray, IntArray, FloatArray]:
     """Indices of the samples ``window_s / 2`` before and after each stamp, and their time apart [s]."""
-    half = int(window_s * 0.5e9)
-    lo = np.clip(np.searchsorted(t_ns, t_ns - half, side="left"), 0, len(t_ns) - 1)
-    hi = np.clip(np.searchsorted(t_ns, t_ns + half, side="right") - 1, 0, len(t_ns) - 1)
+    lo, hi = window_bounds(t_ns, window_s)
+    np.clip(lo, 0, len(t_ns) - 1, out=lo)
+    hi -= 1
+    np.clip(hi, 0, len(t_ns) - 1, out=hi)
     span_s = (t_ns[hi] - t_ns[lo]).astype(np.float64) * 1e-9
     return lo, hi, np.maximum(span_s, 1e-9)
 
@@ -155,9 +166,10 @@ def linear_speed_m_s(t_ns: IntArray, position_m: FloatArray, window_s: float) ->
     if len(p) < 2:
         return np.zeros(len(p))
     lo, hi, span_s = _window_ends(t_ns, window_s)
+    bounds = window_bounds(t_ns, window_s / 2)  # the smoothing window, shared by the three axes
     squared = np.zeros(len(p))
     for a in range(p.shape[1]):  # one axis at a time: a few (N,) temporaries, not (N, 3) ones
-        smooth = moving_average(t_ns, p[:, a], window_s / 2)
+        smooth = moving_average(t_ns, p[:, a], window_s / 2, bounds=bounds)
         squared += (smooth[hi] - smooth[lo]) ** 2
     out: FloatArray = np.sqrt(squared) / span_s
     return out

@@ -152,3 +152,26 @@ def test_nan_samples_are_ignored_with_a_warning() -> None:
     assert any("NaN/inf" in w for w in result.warnings)
     k = result.table["stiffness_z_n_per_m"].to_numpy()
     assert np.isfinite(k[-500:]).all()
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".csv"])
+def test_table_written_in_row_groups_reads_back_whole(tmp_path: Path, suffix: str,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    import pyarrow.parquet as pq
+
+    from deftrack_cli import estimate
+
+    result = estimate_run(generate(SyntheticSpec(duration_s=3.0)), load_config(None, None))
+    monkeypatch.setattr(estimate, "TABLE_ROWS_PER_GROUP", 300)  # several blocks, the last one short
+    path = tmp_path / f"table{suffix}"
+    estimate.write_table(result, path)
+    if suffix == ".parquet":
+        assert pq.ParquetFile(path).num_row_groups == -(-len(result.table) // 300)
+        pd.testing.assert_frame_equal(pd.read_parquet(path), result.table, check_exact=True)
+    else:
+        back = pd.read_csv(path, keep_default_na=False, na_values=[""])
+        assert list(back.columns) == list(TABLE_COLUMNS) and len(back) == len(result.table)
+        floats = [c for c in TABLE_COLUMNS if c not in ("stamp_ns", "phase")]
+        np.testing.assert_array_equal(back["stamp_ns"].to_numpy(), result.table["stamp_ns"].to_numpy())
+        np.testing.assert_array_equal(back[floats].to_numpy(), result.table[floats].to_numpy())
+        assert list(back["phase"].fillna("")) == list(result.table["phase"].astype(str))

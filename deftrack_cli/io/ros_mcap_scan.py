@@ -95,6 +95,12 @@ def _decompress(kind: str, data: Any, size: int) -> Any:
     raise ValueError(f"unknown chunk compression {kind!r}")
 
 
+def _decompress_with_crc(kind: str, data: Any, size: int) -> tuple[Any, int]:
+    """:func:`_decompress` and the CRC-32 of the result (a worker thread's job: zlib releases the GIL)."""
+    inner = _decompress(kind, data, size)
+    return inner, zlib.crc32(inner)
+
+
 class _Walker:
     def __init__(self, keep: Any) -> None:
         self.keep = keep  # callable(Channel) -> bool
@@ -167,9 +173,12 @@ class _Walker:
         if p + 8 + rec_len > stop:
             raise ValueError("a chunk is shorter than its records say")
         ready = self.prefetch.take(start) if self.prefetch is not None else None
-        inner = ready if ready is not None else _decompress(kind, buf[p + 8:p + 8 + rec_len], size)
+        if ready is not None:
+            inner, actual = ready
+        else:
+            inner, actual = _decompress(kind, buf[p + 8:p + 8 + rec_len], size), None
         (crc,) = struct.unpack_from("<I", buf, start + 24)
-        if crc and zlib.crc32(inner) != crc:  # 0 = the writer computed none
+        if crc and (zlib.crc32(inner) if actual is None else actual) != crc:  # 0 = the writer computed none
             raise ValueError("a chunk fails its CRC check")
         if indexes and self._indexed(bytes(inner), indexes):
             return
@@ -230,7 +239,7 @@ class _Walker:
 class _Prefetch:
     """Decompresses the next few chunks in worker threads while the current one is taken apart.
 
-    zstd / lz4 release the GIL, so on a machine with a free core this hides most of the
+    zstd / lz4 and the CRC-32 check release the GIL, so on a machine with a free core this hides most of the
     decompression time; results are taken in file order and at most ``ahead`` are held.
     """
 
@@ -262,7 +271,8 @@ class _Prefetch:
         kind, p = _string(buf, start + 28)
         (rec_len,) = _U64.unpack_from(buf, p)
         if kind in ("zstd", "lz4"):
-            self.futures[start] = self.pool.submit(_decompress, kind, bytes(buf[p + 8:p + 8 + rec_len]), size)
+            self.futures[start] = self.pool.submit(_decompress_with_crc, kind, bytes(buf[p + 8:p + 8 + rec_len]),
+                                                   size)
 
     def close(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)

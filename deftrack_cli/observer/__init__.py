@@ -12,7 +12,7 @@ and times outside contact, give NaN.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -180,6 +180,79 @@ def _active_mask(t_ns: IntArray, windows: Sequence[tuple[int, int | None]] | Non
     return active
 
 
+AxisRunner = Callable[[int, FloatArray, FloatArray, ContactGeometry, FloatArray, list[FloatArray]],
+                      tuple[FloatArray, FloatArray, list[Restart]]]
+
+
+def _streams_runner(pose_t_ns: IntArray, wrench_t_ns: IntArray,
+                    windows: Sequence[tuple[int, int | None]] | None) -> AxisRunner:
+    """Per-axis runs of the compiled kernel on the two streams, merged inside the kernel.
+
+    The runner takes (axis, position (N, 3), force (M, 3), geometry, params, output columns
+    [x, k, d, f, b, var_k, var_d]) and returns the finite NIS of the pose and wrench updates and the
+    restarts.  Unsorted streams are sorted here (stably: the order of :func:`merge_events`).
+    """
+    from deftrack_cli.observer import kernel
+
+    def order(t_ns: IntArray) -> Any:
+        return None if (t_ns[1:] >= t_ns[:-1]).all() else np.argsort(t_ns, kind="stable")
+
+    order_p, order_w = order(pose_t_ns), order(wrench_t_ns)
+    pose_t = pose_t_ns if order_p is None else pose_t_ns[order_p]
+    wrench_t = wrench_t_ns if order_w is None else wrench_t_ns[order_w]
+    rows = np.zeros(0, np.int64) if order_p is None else order_p.astype(np.int64)
+    spans = [(np.iinfo(np.int64).min, None)] if windows is None else list(windows)
+    starts = np.array([w[0] for w in spans], dtype=np.int64)
+    ends = np.array([np.iinfo(np.int64).max if w[1] is None else w[1] for w in spans], dtype=np.int64)
+    run: Any = kernel.run_axis_streams  # numba's Dispatcher hides the signature from mypy
+
+    def runner(axis: int, position_m: FloatArray, force_n: FloatArray, geometry: ContactGeometry,
+               params: FloatArray, columns: list[FloatArray]) -> tuple[FloatArray, FloatArray, list[Restart]]:
+        position = position_m[:, axis] if order_p is None else position_m[order_p, axis]
+        force = force_n[:, axis] if order_w is None else force_n[order_w, axis]
+        nis_pose, nis_wrench = np.empty(len(pose_t)), np.empty(len(wrench_t))
+        codes_pose, codes_wrench = np.empty(len(pose_t), np.int8), np.empty(len(wrench_t), np.int8)
+        run(pose_t, position, float(geometry.rest_position_m[axis]), float(geometry.axis_signs[axis]), wrench_t,
+            force, float(geometry.bias_n[axis]), float(geometry.force_sign * geometry.axis_signs[axis]), starts,
+            ends, params, rows, *columns, nis_pose, nis_wrench, codes_pose, codes_wrench)
+        restarts = [Restart(int(stamps[i]), axis, "contact" if codes[i] == 1 else "breakdown")
+                    for stamps, codes in ((pose_t, codes_pose), (wrench_t, codes_wrench))
+                    for i in np.flatnonzero(codes)]
+        return nis_pose[np.isfinite(nis_pose)], nis_wrench[np.isfinite(nis_wrench)], restarts
+
+    return runner
+
+
+def _merged_runner(pose_t_ns: IntArray, wrench_t_ns: IntArray,
+                   windows: Sequence[tuple[int, int | None]] | None) -> AxisRunner:
+    """:func:`_streams_runner` for the numpy reference, on the merged event sequence (one axis at a time)."""
+    from deftrack_cli.observer import model
+
+    t_all, kind, index, pose_row = merge_events(pose_t_ns, wrench_t_ns)
+    active = _active_mask(t_all, windows)
+    is_pose = kind == 0
+    pose_ev, wrench_ev = np.flatnonzero(is_pose), np.flatnonzero(~is_pose)
+    pose_idx, wrench_idx = index[pose_ev], index[wrench_ev]
+    z = np.empty(len(t_all), dtype=np.float64)
+
+    def runner(axis: int, position_m: FloatArray, force_n: FloatArray, geometry: ContactGeometry,
+               params: FloatArray, columns: list[FloatArray]) -> tuple[FloatArray, FloatArray, list[Restart]]:
+        # ContactGeometry.deformation_m / environment_force_n, one axis at a time (no (N, 3) copies)
+        with np.errstate(over="ignore", invalid="ignore"):
+            z[pose_ev] = (position_m[pose_idx, axis] - geometry.rest_position_m[axis]) * geometry.axis_signs[axis]
+            z[wrench_ev] = (force_n[wrench_idx, axis] - geometry.bias_n[axis]) * (
+                geometry.force_sign * geometry.axis_signs[axis])
+        states, variances, nis, codes = model.run_axis(t_all, kind, z, active, pose_row, len(pose_t_ns), params)
+        for j, column in enumerate(columns[:5]):
+            column[:] = states[:, j]
+        columns[5][:], columns[6][:] = variances[:, 1], variances[:, 2]
+        restarts = [Restart(int(t_all[i]), axis, "contact" if codes[i] == 1 else "breakdown")
+                    for i in np.flatnonzero(codes)]
+        return nis[pose_ev][np.isfinite(nis[pose_ev])], nis[wrench_ev][np.isfinite(nis[wrench_ev])], restarts
+
+    return runner
+
+
 def run_observer(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntArray, force_n: FloatArray,
                  geometry: ContactGeometry, config: ObserverConfig, *,
                  windows: Sequence[tuple[int, int | None]] | None = None,
@@ -219,51 +292,32 @@ def run_observer(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntAr
         position_m = position_m.copy()
         for first, last in saturated_intervals:
             position_m[(pose_t_ns >= first) & (pose_t_ns <= last)] = np.nan
-    t_all, kind, index, pose_row = merge_events(pose_t_ns, wrench_t_ns)
-    active = _active_mask(t_all, windows)
     if backend not in ("numba", "numpy"):
         raise ValueError(f"unknown backend {backend!r}")
     n = len(pose_t_ns)
     out = {name: np.full((n, 3), np.nan) for name in ("k", "ks", "d", "ds", "x", "f", "b")}
-    nis_p: dict[int, FloatArray] = {}
-    nis_f: dict[int, FloatArray] = {}
-    restarts: list[Restart] = []
-    is_pose = kind == 0
-    # event -> sample row, gathered once for all axes (a 1-hour 1 kHz log has ~7 M events: no per-axis
-    # temporaries of that length beyond z, nis and the restart codes, which are reused)
-    pose_ev, wrench_ev = np.flatnonzero(is_pose), np.flatnonzero(~is_pose)
-    pose_idx, wrench_idx = index[pose_ev], index[wrench_ev]
-    del index
-    z = np.empty(len(t_all), dtype=np.float64)
-    nis = np.empty(len(t_all), dtype=np.float64)
-    codes = np.empty(len(t_all), dtype=np.int8)
-    for axis in geometry.axes:
-        # ContactGeometry.deformation_m / environment_force_n, one axis at a time (no (N, 3) copies)
-        with np.errstate(over="ignore", invalid="ignore"):
-            z[pose_ev] = (position_m[pose_idx, axis] - geometry.rest_position_m[axis]) * geometry.axis_signs[axis]
-            z[wrench_ev] = (force_n[wrench_idx, axis] - geometry.bias_n[axis]) * (
-                geometry.force_sign * geometry.axis_signs[axis])
-        params = config.params(axis, geometry.fitted_stiffness_n_per_m[axis] if config.start_from_fit else None)
+    runner = (_streams_runner if backend == "numba" else _merged_runner)(pose_t_ns, wrench_t_ns, windows)
+
+    def one_axis(axis: int) -> tuple[FloatArray, FloatArray, list[Restart]]:
         columns = [out[name][:, axis] for name in ("x", "k", "d", "f", "b", "ks", "ds")]
-        if backend == "numba":
-            from deftrack_cli.observer import kernel
-
-            run_into: Any = kernel.run_axis_into  # numba's Dispatcher hides the signature from mypy
-            run_into(t_all, kind, z, active, pose_row, params, *columns, nis, codes)
-        else:
-            from deftrack_cli.observer import model
-
-            states, variances, nis[:], codes[:] = model.run_axis(t_all, kind, z, active, pose_row, n, params)
-            for j, column in enumerate(columns[:5]):
-                column[:] = states[:, j]
-            columns[5][:], columns[6][:] = variances[:, 1], variances[:, 2]
-            del states, variances
+        params = config.params(axis, geometry.fitted_stiffness_n_per_m[axis] if config.start_from_fit else None)
+        done = runner(axis, position_m, force_n, geometry, params, columns)
         np.sqrt(columns[5], out=columns[5])  # variances -> standard deviations, in place
         np.sqrt(columns[6], out=columns[6])
-        nis_p[axis] = nis[pose_ev][np.isfinite(nis[pose_ev])]
-        nis_f[axis] = nis[wrench_ev][np.isfinite(nis[wrench_ev])]
-        for i in np.flatnonzero(codes):
-            restarts.append(Restart(int(t_all[i]), axis, "contact" if codes[i] == 1 else "breakdown"))
+        return done
+
+    axes = list(geometry.axes)
+    if backend == "numba" and len(axes) > 1:
+        # the compiled kernel releases the GIL: the axes are independent filters, one thread each
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=len(axes)) as pool:
+            done = list(pool.map(one_axis, axes))
+    else:
+        done = [one_axis(axis) for axis in axes]
+    nis_p = {axis: d[0] for axis, d in zip(axes, done, strict=True)}
+    nis_f = {axis: d[1] for axis, d in zip(axes, done, strict=True)}
+    restarts = [r for d in done for r in d[2]]
     restarts.sort(key=lambda r: (r.t_ns, r.axis))
     return ObserverResult(pose_t_ns, out["k"], out["ks"], out["d"], out["ds"], out["x"], out["f"], out["b"], nis_p,
                           nis_f, tuple(restarts), saturated_intervals, int(saturated.sum()), nonfinite)

@@ -280,7 +280,7 @@ def run_axis(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, n_pose: i
     return states, variances, nis, restarts
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def run_axis_into(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, params: Any, out_x: Any, out_k: Any,
                   out_d: Any, out_f: Any, out_b: Any, var_k: Any, var_d: Any, nis: Any,
                   restarts: Any) -> None:  # pragma: no cover - compiled
@@ -344,6 +344,110 @@ def run_axis_into(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, para
             out_b[r] = state[4]
             var_k[r] = cov[1, 1]
             var_d[r] = cov[2, 2]
+
+
+@njit(cache=True, nogil=True)
+def run_axis_streams(pose_t_ns: Any, position_m: Any, rest_m: float, position_sign: float, wrench_t_ns: Any,
+                     force_n: Any, bias_n: float, force_scale: float, window_start_ns: Any, window_end_ns: Any,
+                     params: Any, pose_rows: Any, out_x: Any, out_k: Any, out_d: Any, out_f: Any, out_b: Any,
+                     var_k: Any, var_d: Any, nis_pose: Any, nis_wrench: Any, restarts_pose: Any,
+                     restarts_wrench: Any) -> None:  # pragma: no cover - compiled
+    """:func:`run_axis_into` on the pose and wrench streams themselves, merged on the fly.
+
+    The same events in the same order as :func:`deftrack_cli.observer.merge_events` (a pose first on
+    equal stamps) and the same steps as :func:`run_axis_into` (a test compares them), without the
+    (M,) merged arrays, which an hour at 1 kHz makes ~0.5 GB of.  The loop body is written out
+    again rather than shared through a helper: carrying the filter's flags in an array made the
+    hour-long run 60 % slower.
+
+    Parameters
+    ----------
+    pose_t_ns : (P,) int64 sorted; position_m : (P,) measured position along the axis [m]
+    rest_m, position_sign : deformation z = (position - rest) * sign (eq. 6's Δx_e)
+    wrench_t_ns : (W,) int64 sorted; force_n : (W,) logged force along the axis [N]
+    bias_n, force_scale : force on the environment z = (force - bias) * scale
+    window_start_ns, window_end_ns : (K,) int64 contact windows [start, end): the filter runs inside them
+    params : (N_PARAMS,) float64
+    pose_rows : (P,) int64 output row of each pose sample, or empty for row = sample index
+    out_x .. var_d : as :func:`run_axis_into` (rows written only while the filter runs)
+    nis_pose (P,), nis_wrench (W,) : NIS of each update, NaN where none was made (overwritten)
+    restarts_pose (P,), restarts_wrench (W,) : int8 RESTART_* code of each sample (overwritten)
+    """
+    state = np.zeros(N)
+    cov = np.zeros((N, N))
+    work = np.empty((8, N))
+    mwork = np.empty((N, N))
+    dwork = np.empty(N)
+    running = False
+    have_x = False
+    have_f = False
+    last_x = 0.0
+    last_f = 0.0
+    t_prev = 0
+    n_pose = pose_t_ns.shape[0]
+    n_wrench = wrench_t_ns.shape[0]
+    identity = pose_rows.shape[0] == 0
+    ip = 0
+    iw = 0
+    while ip < n_pose or iw < n_wrench:
+        is_pose = iw >= n_wrench or (ip < n_pose and pose_t_ns[ip] <= wrench_t_ns[iw])
+        if is_pose:
+            t = pose_t_ns[ip]
+            z = (position_m[ip] - rest_m) * position_sign
+        else:
+            t = wrench_t_ns[iw]
+            z = (force_n[iw] - bias_n) * force_scale
+        active = False
+        for k in range(window_start_ns.shape[0]):
+            if window_start_ns[k] <= t < window_end_ns[k]:
+                active = True
+                break
+        finite = math.isfinite(z)  # a NaN/inf sample is a missing measurement: predict only
+        if is_pose and finite:
+            last_x = z
+            have_x = True
+        elif finite:
+            last_f = z
+            have_f = True
+        code = RESTART_NONE
+        nis = np.nan
+        if not active:
+            running = False
+        elif not running:
+            if have_x and have_f:
+                initialise(state, cov, last_x, last_f, params)
+                running = True
+                t_prev = t
+                code = RESTART_CONTACT
+        else:
+            _predict(state, cov, (t - t_prev) * 1e-9, params, work)
+            t_prev = t
+            if finite and is_pose:
+                nis = _update(state, cov, z, 0, params[0], work, mwork)
+            elif finite:
+                nis = _update(state, cov, z, 3, params[1], work, mwork)
+            project(state, params)
+            if not _healthy(state, cov, mwork, dwork):
+                initialise(state, cov, last_x, last_f, params)
+                code = RESTART_BREAKDOWN
+                nis = np.nan
+        if is_pose:
+            nis_pose[ip] = nis
+            restarts_pose[ip] = code
+            if running:
+                r = ip if identity else pose_rows[ip]
+                out_x[r] = state[0]
+                out_k[r] = state[1]
+                out_d[r] = state[2]
+                out_f[r] = state[3]
+                out_b[r] = state[4]
+                var_k[r] = cov[1, 1]
+                var_d[r] = cov[2, 2]
+            ip += 1
+        else:
+            nis_wrench[iw] = nis
+            restarts_wrench[iw] = code
+            iw += 1
 
 
 @njit(cache=True)
