@@ -126,6 +126,9 @@ class ContactGeometry:
     onset_ns : contact onset (threshold crossing)
     fitted_stiffness_n_per_m : (3,) stiffness of the rest-position fit (NaN where not fitted)
     notes : what was assumed or refined, in words
+    fitted_damping_ns_per_m : (3,) damping of the onset / whole-contact fits (NaN where not fitted)
+    onset_profiles : per axis, (rest positions [m] (G,), residual sum of squares [N²] (G,)) of the
+        onset fit (:func:`onset_fit`), which the whole-contact refinement adds to its own residual
     """
 
     rest_position_m: FloatArray
@@ -137,6 +140,8 @@ class ContactGeometry:
     onset_ns: int = 0
     fitted_stiffness_n_per_m: FloatArray = field(default_factory=lambda: np.full(3, np.nan))
     notes: tuple[str, ...] = ()
+    fitted_damping_ns_per_m: FloatArray = field(default_factory=lambda: np.full(3, np.nan))
+    onset_profiles: Mapping[int, tuple[FloatArray, FloatArray]] = field(default_factory=dict)
 
     def deformation_m(self, position_m: FloatArray) -> FloatArray:
         """(N, 3) deformation along each axis, positive into the environment, from (N, 3) positions."""
@@ -397,9 +402,20 @@ def locate_environment(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns:
             signs[a] = np.sign(env_force[a])
     rest = p_on.copy()
     fitted = np.full(3, np.nan)
+    fitted_damping = np.full(3, np.nan)
+    profiles: dict[int, tuple[FloatArray, FloatArray]] = {}
     ft = wrench_t_ns[in_fit]
     for a in axes:
         result = _fit_rest(pose_t_ns, position_m[:, a], ft, force[in_fit, a], signs[a], force_sign, p_on[a])
+        hinge = onset_fit(pose_t_ns, position_m[:, a], wrench_t_ns, force_sign * signs[a] * force[:, a], signs[a],
+                          start, p_on[a] if result is None else result[0])
+        if hinge is not None:
+            rest[a], fitted[a], fitted_damping[a] = hinge.rest_m, hinge.stiffness_n_per_m, hinge.damping_ns_per_m
+            profiles[a] = (hinge.rest_grid_m, hinge.rss_n2)
+            notes.append(f"axis {AXIS_NAMES[a]}: rest position {(rest[a] - p_on[a]) * 1e3:+.3f} mm from the onset "
+                         f"position, where the force of eq. (6) starts (fit K = {fitted[a]:.0f} N/m, "
+                         f"D = {fitted_damping[a]:.1f} N·s/m)")
+            continue
         if result is None:
             notes.append(f"axis {AXIS_NAMES[a]}: rest position could not be fitted (too little motion in the "
                          f"first {config.fit_window_s:g} s of contact); the position at onset is used")
@@ -407,7 +423,92 @@ def locate_environment(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns:
         rest[a], fitted[a] = result
         notes.append(f"axis {AXIS_NAMES[a]}: rest position refined by {(rest[a] - p_on[a]) * 1e3:+.3f} mm from "
                      f"the onset position (fit K = {fitted[a]:.0f} N/m)")
-    return ContactGeometry(rest, n, axes, signs, force_sign, bias, start, fitted, tuple(notes))
+    return ContactGeometry(rest, n, axes, signs, force_sign, bias, start, fitted, tuple(notes), fitted_damping,
+                           profiles)
+
+
+@dataclass(frozen=True, eq=False)
+class OnsetFit:
+    """Result of :func:`onset_fit` along one axis."""
+
+    rest_m: float
+    stiffness_n_per_m: float
+    damping_ns_per_m: float
+    rest_grid_m: FloatArray
+    rss_n2: FloatArray
+
+
+_ONSET_BEFORE_S = 0.15   # free-space stretch before the threshold crossing used by the onset fit
+_ONSET_AFTER_S = 0.6     # contact stretch after it
+_ONSET_SPAN_M = 1e-3     # rest positions tried: ± this around the first guess ...
+_ONSET_STEP_M = 2e-6     # ... on this grid
+_ONSET_SMOOTH_S = 0.021  # Savitzky-Golay window of the position and velocity
+
+
+def onset_fit(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArray, f_env_n: FloatArray, sign: float,
+              onset_ns: int, guess_m: float) -> OnsetFit | None:
+    """Rest position where the environment force of eq. (6) starts, from the approach through it.
+
+    Fits ``f = c + [y > y_eq] (K (y - y_eq) + D ẏ)`` (eq. 6 switched on at the surface; ``c``: a
+    residual force bias) to the force samples from ``_ONSET_BEFORE_S`` before to ``_ONSET_AFTER_S``
+    after the threshold crossing, with ``y`` the position along the axis (positive into the
+    environment) and ``ẏ`` its velocity, both from a Savitzky-Golay fit to the pose samples.  The
+    free-space samples pin the force at zero and the damping term makes it jump at the surface, so
+    the kink is located far better than by the threshold crossing (which lags by f_threshold/K_e
+    plus the damping force of the approach).  For each trial ``y_eq`` on a grid the rest is linear
+    least squares.
+
+    Parameters
+    ----------
+    pose_t_ns : (N,) int64; x_m : (N,) measured position along the axis [m]
+    wrench_t_ns : (M,) int64; f_env_n : (M,) force on the environment along the axis [N]
+    sign : +1/-1, deformation = sign (x - x_eq)
+    onset_ns : threshold crossing; guess_m : first estimate of x_eq [m]
+
+    Returns the fit, or None when the data cannot locate the kink (no free-space stretch before the
+    onset, no approach motion, too few samples, the best rest position on the edge of the grid).
+    """
+    from scipy.signal import savgol_filter
+
+    before, after = int(_ONSET_BEFORE_S * 1e9), int(_ONSET_AFTER_S * 1e9)
+    p_sel = (pose_t_ns >= onset_ns - before - 50_000_000) & (pose_t_ns <= onset_ns + after + 50_000_000)
+    w_sel = (wrench_t_ns >= onset_ns - before) & (wrench_t_ns <= onset_ns + after)
+    if p_sel.sum() < 40 or w_sel.sum() < 30 or pose_t_ns[p_sel][0] > onset_ns - before // 2:
+        return None
+    tp = (pose_t_ns[p_sel] - onset_ns).astype(np.float64) * 1e-9
+    dt = float(np.median(np.diff(tp)))
+    if not dt > 0:
+        return None
+    window = max(5, round(_ONSET_SMOOTH_S / dt) | 1)
+    if window >= len(tp):
+        return None
+    y_pose = sign * (x_m[p_sel] - guess_m)
+    tw = (wrench_t_ns[w_sel] - onset_ns).astype(np.float64) * 1e-9
+    y = np.interp(tw, tp, savgol_filter(y_pose, window, 2))
+    v = np.interp(tw, tp, savgol_filter(y_pose, window, 2, deriv=1, delta=dt))
+    f = f_env_n[w_sel]
+    if not (np.isfinite(y).all() and np.isfinite(v).all() and np.isfinite(f).all()):
+        return None
+    grid = np.arange(-_ONSET_SPAN_M, _ONSET_SPAN_M + 0.5 * _ONSET_STEP_M, _ONSET_STEP_M)
+    on = y[None, :] > grid[:, None]                         # (G, M)
+    u = np.where(on, y[None, :] - grid[:, None], 0.0)
+    w = np.where(on, v[None, :], 0.0)
+    n = float(len(f))
+    su, sw, suu, suw, sww = u.sum(1), w.sum(1), (u * u).sum(1), (u * w).sum(1), (w * w).sum(1)
+    normal = np.stack([np.stack([np.full_like(su, n), su, sw], -1), np.stack([su, suu, suw], -1),
+                       np.stack([sw, suw, sww], -1)], -2)   # (G, 3, 3)
+    rhs = np.stack([np.full_like(su, f.sum()), u @ f, w @ f], -1)
+    ridge = 1e-12 * np.trace(normal, axis1=1, axis2=2)[:, None, None] * np.eye(3)
+    coef = np.linalg.solve(normal + ridge, rhs[..., None])[..., 0]
+    rss = float(f @ f) - np.einsum("gi,gi->g", coef, rhs)
+    best = int(np.argmin(rss))
+    if best in (0, len(grid) - 1) or not coef[best, 1] > 0 or not np.isfinite(rss[best]):
+        return None
+    # free space before the kink and contact after it must both be in the data
+    if not (on[best].any() and (~on[best]).sum() >= 10):
+        return None
+    return OnsetFit(guess_m + sign * float(grid[best]), float(coef[best, 1]), float(coef[best, 2]),
+                    guess_m + sign * grid, np.maximum(rss, 0.0))
 
 
 def _window_means(pose_t_ns: IntArray, x_m: FloatArray, ft_ns: IntArray, f_n: FloatArray,
@@ -487,6 +588,7 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
     from scipy.optimize import minimize_scalar
 
     rest = geometry.rest_position_m.copy()
+    damping = geometry.fitted_damping_ns_per_m.copy()
     notes = list(geometry.notes)
     env_force = geometry.environment_force_n(force_n)
     for a in geometry.axes:
@@ -520,8 +622,8 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
         f_k, v_k = f_mean[keep], geometry.axis_signs[a] * vel[keep]
         y_k = geometry.axis_signs[a] * (x_mean[keep] - rest[a])
 
-        def rss(y_eq: float, f_k: FloatArray = f_k, v_k: FloatArray = v_k, y_k: FloatArray = y_k,
-                c_idx: IntArray = c_idx) -> float:
+        def fit(y_eq: float, f_k: FloatArray = f_k, v_k: FloatArray = v_k, y_k: FloatArray = y_k,
+                c_idx: IntArray = c_idx) -> tuple[float, float]:
             # stiffness per chunk, damping shared: project the chunk regressors out (Frisch-Waugh)
             u = y_k - y_eq
             uu = np.bincount(c_idx, u * u)
@@ -533,9 +635,22 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
             vv = float(v_res @ v_res)
             damping = float(f_res @ v_res) / vv if vv > 0 else 0.0
             r = f_res - damping * v_res
-            return float(r @ r)
+            return float(r @ r), damping
 
-        best = minimize_scalar(rss, bounds=(-search_m, search_m), method="bounded",
+        per_window = win_s / (1e-9 * float(np.median(np.diff(wrench_t_ns[sel]))))  # force samples a window
+        profile = geometry.onset_profiles.get(a)
+
+        def objective(y_eq: float, a: int = a, per_window: float = per_window,
+                      profile: tuple[FloatArray, FloatArray] | None = profile) -> float:
+            # both residuals in per-sample units: window means carry 1/per_window of a sample's variance
+            total = per_window * fit(y_eq)[0]
+            if profile is not None:
+                grid, rss_n2 = profile
+                order = np.argsort(grid)
+                total += float(np.interp(rest[a] + geometry.axis_signs[a] * y_eq, grid[order], rss_n2[order]))
+            return total
+
+        best = minimize_scalar(objective, bounds=(-search_m, search_m), method="bounded",
                                options={"xatol": 1e-8})
         y_eq = float(best.x)
         if abs(y_eq) >= 0.999 * search_m:
@@ -543,10 +658,13 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
                          "onset fit")
             continue
         rest[a] = rest[a] + geometry.axis_signs[a] * y_eq
+        damping_fit = fit(y_eq)[1]
+        if damping_fit > 0:
+            damping[a] = damping_fit
         shift_um = y_eq * 1e6 * geometry.axis_signs[a]
         notes.append(f"axis {AXIS_NAMES[a]}: rest position refined by a further {shift_um:+.1f} um over "
-                     f"{int(good.sum())} steady stretches of the contact")
-    return replace(geometry, rest_position_m=rest, notes=tuple(notes))
+                     f"{int(good.sum())} steady stretches of the contact (fit D = {damping[a]:.1f} N·s/m)")
+    return replace(geometry, rest_position_m=rest, fitted_damping_ns_per_m=damping, notes=tuple(notes))
 
 
 def interval_windows(intervals: Sequence[ContactInterval]) -> list[tuple[int, int | None]]:

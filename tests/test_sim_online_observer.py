@@ -18,6 +18,7 @@ class PerSampleObserver:
     def __init__(self, config: ObserverConfig, geometry: ContactGeometry, t0_ns: int) -> None:
         self.g, self.t0_ns = geometry, t0_ns
         self.params = {a: config.params(a, geometry.fitted_stiffness_n_per_m[a]) for a in geometry.axes}
+        self.means = {a: np.zeros(7) for a in geometry.axes}  # the step detector's (kernel.adapt)
         self.state = {a: np.zeros(K.N) for a in geometry.axes}
         self.cov = {a: np.zeros((K.N, K.N)) for a in geometry.axes}
         self.last: dict[int, Any] = {}
@@ -35,6 +36,7 @@ class PerSampleObserver:
         if not self.running:
             for a in self.g.axes:
                 K.initialise(self.state[a], self.cov[a], float(x[a]), float(f[a]), self.params[a])
+                self.means[a][:] = 0.0
                 self.restarts.append(Restart(t_ns, a, "contact"))
             self.running, self.t_prev = True, t_ns
             return
@@ -43,10 +45,12 @@ class PerSampleObserver:
         for a in self.g.axes:
             s, p, par = self.state[a], self.cov[a], self.params[a]
             K.predict(s, p, dt_s, par)
-            K.update(s, p, float(self.last[index][a]), index, float(par[0] if index == 0 else par[1]))
+            nis = K.update(s, p, float(self.last[index][a]), index, float(par[0] if index == 0 else par[1]))
             K.project(s, par)
+            K.adapt(s, p, nis, index == 0, max(dt_s, 0.0), par, self.means[a])
             if not K.healthy(s, p):
                 K.initialise(s, p, float(x[a]), float(f[a]), par)
+                self.means[a][:] = 0.0
                 self.restarts.append(Restart(t_ns, a, "breakdown"))
 
 

@@ -39,33 +39,44 @@ class ObserverConfig:
     initial_damping_ns_per_m : (3,) D_e at filter start
     initial_stiffness_std_n_per_m, initial_damping_std_ns_per_m : prior spreads at start
     min_stiffness_n_per_m, min_damping_ns_per_m : projection bounds (K_e, D_e stay positive)
-    start_from_fit : start K_e from the rest-position fit's stiffness when available
+    start_from_fit : start K_e and D_e from the onset / whole-contact fits when available
     rest_offset_std_m : prior spread of the rest-position offset state b [m]; 0 fixes the rest
         position where the contact detector put it (the paper's four-state filter)
     rest_offset_psd_m2_per_s : random-walk density of b [m²/s] (0: constant rest position)
     relative_stiffness_noise : ν_K multiplies K_e (dK_e/dt = K_e ν_K, G_a[1,1] = K_e in eq. 14), so
         ``process_psd[1]`` is in 1/s: stiffness changes are relative, as between 500 and 5000 N/m
+    stiffness_noise_floor_n_per_m : G_a[1,1] = max(K_e, this) with relative noise, so that K̂_e at
+        its projection bound still moves [N/m]
+    step_nis_ratio : step detection (0 = off, the paper's filter): when the mean NIS over
+        ``step_short_s`` exceeds this × its mean over ``step_long_s``, the stiffness variance is
+        raised to at least (``step_stiffness_fraction`` K̂_e)², at most once per ``step_hold_s``
     """
 
     position_variance_m2: float = 4e-10
     force_variance_n2: float = 0.0225
-    process_psd: FloatArray = field(default_factory=lambda: np.array([0.3, 10.0, 0.01, 10.0]))
+    process_psd: FloatArray = field(default_factory=lambda: np.array([0.01, 0.2, 0.0, 10.0]))
     initial_stiffness_n_per_m: FloatArray = field(default_factory=lambda: np.full(3, 1000.0))
     initial_damping_ns_per_m: FloatArray = field(default_factory=lambda: np.full(3, 20.0))
     initial_stiffness_std_n_per_m: float = 2000.0
-    initial_damping_std_ns_per_m: float = 2.0
+    initial_damping_std_ns_per_m: float = 0.01
     min_stiffness_n_per_m: float = 1.0
     min_damping_ns_per_m: float = 0.1
     start_from_fit: bool = True
     rest_offset_std_m: float = 0.0
     rest_offset_psd_m2_per_s: float = 0.0
     relative_stiffness_noise: bool = True
+    stiffness_noise_floor_n_per_m: float = 100.0
+    step_nis_ratio: float = 4.0
+    step_short_s: float = 0.02
+    step_long_s: float = 1.0
+    step_stiffness_fraction: float = 0.3
+    step_hold_s: float = 0.1
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any]) -> ObserverConfig:
         values = dict(section)
         try:
-            psd = np.asarray(values.pop("process_psd", [0.3, 10.0, 0.01, 10.0]), dtype=np.float64)
+            psd = np.asarray(values.pop("process_psd", [0.01, 0.2, 0.0, 10.0]), dtype=np.float64)
             if psd.shape != (4,) or not np.isfinite(psd).all() or (psd < 0).any():
                 raise ValueError
         except (TypeError, ValueError):
@@ -80,23 +91,40 @@ class ObserverConfig:
                    config.initial_damping_std_ns_per_m, config.min_stiffness_n_per_m, config.min_damping_ns_per_m)
         if not all(np.isfinite(v) and v > 0 for v in scalars):
             raise ConfigError("[observer] variances, initial spreads and minimum stiffness/damping must be > 0")
+        if config.step_nis_ratio < 0 or config.stiffness_noise_floor_n_per_m < 0 or not all(
+                v > 0 for v in (config.step_short_s, config.step_long_s, config.step_stiffness_fraction)) \
+                or config.step_hold_s < 0:
+            raise ConfigError("[observer] step_nis_ratio, stiffness_noise_floor_n_per_m and step_hold_s must be "
+                              ">= 0, step_short_s, step_long_s and step_stiffness_fraction > 0")
         if config.rest_offset_std_m < 0 or config.rest_offset_psd_m2_per_s < 0:
             raise ConfigError("[observer] rest_offset_std_m and rest_offset_psd_m2_per_s must be >= 0")
         if (config.initial_stiffness_n_per_m <= 0).any() or (config.initial_damping_ns_per_m <= 0).any():
             raise ConfigError("[observer] initial stiffness and damping must be > 0")
         return config
 
-    def params(self, axis: int, stiffness0_n_per_m: float | None = None) -> FloatArray:
+    def params(self, axis: int, stiffness0_n_per_m: float | None = None,
+               damping0_ns_per_m: float | None = None) -> FloatArray:
         """Kernel parameter vector of one axis (see :mod:`deftrack_cli.observer.kernel`)."""
         k0 = float(self.initial_stiffness_n_per_m[axis])
         if stiffness0_n_per_m is not None and np.isfinite(stiffness0_n_per_m) and stiffness0_n_per_m > 0:
             k0 = float(stiffness0_n_per_m)
+        d0 = float(self.initial_damping_ns_per_m[axis])
+        if damping0_ns_per_m is not None and np.isfinite(damping0_ns_per_m) and damping0_ns_per_m > 0:
+            d0 = float(damping0_ns_per_m)
         return np.array([self.position_variance_m2, self.force_variance_n2, *self.process_psd, k0,
-                         float(self.initial_damping_ns_per_m[axis]), self.initial_stiffness_std_n_per_m,
+                         d0, self.initial_stiffness_std_n_per_m,
                          self.initial_damping_std_ns_per_m, self.min_stiffness_n_per_m,
                          self.min_damping_ns_per_m, self.rest_offset_std_m, self.rest_offset_psd_m2_per_s,
-                         1.0 if self.relative_stiffness_noise else 0.0],
+                         1.0 if self.relative_stiffness_noise else 0.0, self.stiffness_noise_floor_n_per_m,
+                         self.step_nis_ratio, self.step_short_s, self.step_long_s, self.step_stiffness_fraction,
+                         self.step_hold_s],
                         dtype=np.float64)
+
+    def params_for(self, geometry: ContactGeometry, axis: int) -> FloatArray:
+        """:meth:`params` of one axis, started from the located environment's fits when configured."""
+        if not self.start_from_fit:
+            return self.params(axis)
+        return self.params(axis, geometry.fitted_stiffness_n_per_m[axis], geometry.fitted_damping_ns_per_m[axis])
 
 
 @dataclass(frozen=True, eq=False)
@@ -300,8 +328,7 @@ def run_observer(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntAr
 
     def one_axis(axis: int) -> tuple[FloatArray, FloatArray, list[Restart]]:
         columns = [out[name][:, axis] for name in ("x", "k", "d", "f", "b", "ks", "ds")]
-        params = config.params(axis, geometry.fitted_stiffness_n_per_m[axis] if config.start_from_fit else None)
-        done = runner(axis, position_m, force_n, geometry, params, columns)
+        done = runner(axis, position_m, force_n, geometry, config.params_for(geometry, axis), columns)
         np.sqrt(columns[5], out=columns[5])  # variances -> standard deviations, in place
         np.sqrt(columns[6], out=columns[6])
         return done
@@ -346,14 +373,13 @@ class OnlineObserver:
 
         self._k = kernel
         self.config, self.geometry, self.t0_ns = config, geometry, int(t0_ns)
-        self._params = {a: config.params(a, geometry.fitted_stiffness_n_per_m[a] if config.start_from_fit
-                                         else None) for a in geometry.axes}
+        self._params = {a: config.params_for(geometry, a) for a in geometry.axes}
         self._state = {a: np.zeros(kernel.N) for a in geometry.axes}
         self._cov = {a: np.zeros((kernel.N, kernel.N)) for a in geometry.axes}
         # carried between batches, per axis: running, have deformation, have force, previous stamp;
-        # and the latest deformation and force (what a restart starts from)
+        # and the latest deformation and force (what a restart starts from), then the step detector's means
         self._clock = {a: np.zeros(4, dtype=np.int64) for a in geometry.axes}
-        self._last = {a: np.zeros(2) for a in geometry.axes}
+        self._last = {a: np.zeros(9) for a in geometry.axes}
         # ContactGeometry.deformation_m / environment_force_n of one axis, as the kernel applies them
         g = geometry
         self._geometry = {a: np.array([g.rest_position_m[a], g.axis_signs[a], g.bias_n[a],

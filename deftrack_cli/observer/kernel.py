@@ -17,6 +17,12 @@ Parameter vector ``params`` (float64, length ``N_PARAMS``)::
     12 sB0  initial std of the rest-position offset b [m] (0: rest position fixed, the paper's 4 states)
     13 q_B  random-walk density of b [m²/s]
     14 rel  1.0: ν_K is relative (dK/dt = K ν_K, G_a[1,1] = K of eq. 14, q_K in 1/s); 0.0: absolute
+    15 K_floor  relative noise: G_a[1,1] = max(K, K_floor), so K_e near its bound is not a trap [N/m]
+    16 a_ratio  step detection: a short-window NIS mean this many times the long-window one
+                inflates P's stiffness variance (0: off, the paper's filter)
+    17 a_short  18 a_long  time constants of the two NIS means [s]
+    19 a_frac   the stiffness variance is raised to at least (a_frac K)²
+    20 a_hold   no new inflation for this long after one [s]
 
 The state carries a fifth component ``b``, the offset of the true rest position from the one
 :mod:`deftrack_cli.contact` located, so that the position measurement is ``y = Δx_e + b``: the rest
@@ -31,7 +37,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-N_PARAMS = 15
+N_PARAMS = 21
 N = 5
 EVENT_POSE = 0
 EVENT_WRENCH = 1
@@ -96,7 +102,8 @@ def _predict(state: Any, cov: Any, dt: float, params: Any, work: Any) -> None:  
     state[0] = dx + rate * phi
     q = work[1]
     q[0] = params[2] / (d * d)
-    q[1] = params[3] * (k * k if params[14] > 0.5 else 1.0)
+    k_noise = max(k, params[15])
+    q[1] = params[3] * (k_noise * k_noise if params[14] > 0.5 else 1.0)
     q[2] = params[4]
     q[3] = params[5]
     q[4] = params[13]
@@ -180,6 +187,44 @@ def _update(state: Any, cov: Any, z: float, index: int, variance: float, work: A
             cov[j, i] = mm
     nis: float = innovation * innovation / s
     return nis
+
+
+@njit(cache=True)
+def adapt(state: Any, cov: Any, nis: float, is_pose: bool, dt: float, params: Any,
+          means: Any) -> bool:  # pragma: no cover - compiled
+    """Step detection on the innovations: True when P's stiffness variance was inflated.
+
+    ``means`` (7,) carries, for the position and then the force updates, the short and long
+    exponential means of their NIS and the time since their last update [s], then the hold time
+    left [s].  A change of K_e makes the model's predictions wrong for a while: the short mean of
+    either kind rises well above its long one (the filter's usual consistency for that kind), and
+    the stiffness variance is raised so that K̂_e moves quickly; a steady K_e keeps its small
+    process noise.  Called after every event (``nis`` NaN when there was no update).
+    """
+    if params[16] <= 0.0:
+        return False
+    means[2] += dt
+    means[5] += dt
+    means[6] -= dt
+    if not math.isfinite(nis):
+        return False
+    j = 0 if is_pose else 3
+    if means[j + 1] <= 0.0:  # first update of this kind after a (re)start
+        means[j] = nis
+        means[j + 1] = nis
+    else:
+        means[j] += (nis - means[j]) * -math.expm1(-means[j + 2] / params[17])
+        means[j + 1] += (nis - means[j + 1]) * -math.expm1(-means[j + 2] / params[18])
+    means[j + 2] = 0.0
+    if means[6] > 0.0 or means[j] <= params[16] * means[j + 1]:
+        return False
+    floor = params[19] * state[1]
+    if cov[1, 1] < floor * floor:
+        cov[1, 1] = floor * floor
+    means[0] = means[1]
+    means[3] = means[4]
+    means[6] = params[20]
+    return True
 
 
 @njit(cache=True)
@@ -299,6 +344,7 @@ def run_axis_into(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, para
     work = np.empty((8, N))
     mwork = np.empty((N, N))
     dwork = np.empty(N)
+    means = np.zeros(7)  # adapt's NIS means, update ages and hold time, reset at each (re)start
     running = False
     have_x = False
     have_f = False
@@ -320,19 +366,23 @@ def run_axis_into(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, para
         if not running:
             if have_x and have_f:
                 initialise(state, cov, last_x, last_f, params)
+                means[:] = 0.0
                 running = True
                 t_prev = t_ns[i]
                 restarts[i] = RESTART_CONTACT
         else:
-            _predict(state, cov, (t_ns[i] - t_prev) * 1e-9, params, work)
+            dt = (t_ns[i] - t_prev) * 1e-9
+            _predict(state, cov, dt, params, work)
             t_prev = t_ns[i]
             if finite and is_pose:
                 nis[i] = _update(state, cov, z[i], 0, params[0], work, mwork)
             elif finite:
                 nis[i] = _update(state, cov, z[i], 3, params[1], work, mwork)
             project(state, params)
+            adapt(state, cov, nis[i], is_pose, dt, params, means)
             if not _healthy(state, cov, mwork, dwork):
                 initialise(state, cov, last_x, last_f, params)
+                means[:] = 0.0
                 restarts[i] = RESTART_BREAKDOWN
                 nis[i] = np.nan
         if running and is_pose and pose_row[i] >= 0:
@@ -378,6 +428,7 @@ def run_axis_streams(pose_t_ns: Any, position_m: Any, rest_m: float, position_si
     work = np.empty((8, N))
     mwork = np.empty((N, N))
     dwork = np.empty(N)
+    means = np.zeros(7)  # adapt's NIS means, update ages and hold time, reset at each (re)start
     running = False
     have_x = False
     have_f = False
@@ -416,19 +467,23 @@ def run_axis_streams(pose_t_ns: Any, position_m: Any, rest_m: float, position_si
         elif not running:
             if have_x and have_f:
                 initialise(state, cov, last_x, last_f, params)
+                means[:] = 0.0
                 running = True
                 t_prev = t
                 code = RESTART_CONTACT
         else:
-            _predict(state, cov, (t - t_prev) * 1e-9, params, work)
+            dt = (t - t_prev) * 1e-9
+            _predict(state, cov, dt, params, work)
             t_prev = t
             if finite and is_pose:
                 nis = _update(state, cov, z, 0, params[0], work, mwork)
             elif finite:
                 nis = _update(state, cov, z, 3, params[1], work, mwork)
             project(state, params)
+            adapt(state, cov, nis, is_pose, dt, params, means)
             if not _healthy(state, cov, mwork, dwork):
                 initialise(state, cov, last_x, last_f, params)
+                means[:] = 0.0
                 code = RESTART_BREAKDOWN
                 nis = np.nan
         if is_pose:
@@ -474,7 +529,8 @@ def run_online_rows(t_ns: Any, position_m: Any, position_valid: Any, force_n: An
     state : (N,), cov : (N, N) the filter, carried from call to call (updated in place)
     params : (N_PARAMS,)
     clock : (4,) int64 carried: running, have deformation, have force, previous stamp
-    last : (2,) float64 carried: latest deformation [m] and force [N] (what a restart starts from)
+    last : (9,) float64 carried: latest deformation [m] and force [N] (what a restart starts from),
+        then the step detector's means (:func:`adapt`)
     restarts : (R - start, 2) int8 RESTART_* code of each row's pose and wrench sample (written)
 
     Returns the number of samples with a restart.
@@ -510,6 +566,7 @@ def run_online_rows(t_ns: Any, position_m: Any, position_valid: Any, force_n: An
                 continue
             if clock[0] == 0:
                 initialise(state, cov, last[0], last[1], params)
+                last[2:9] = 0.0
                 clock[0] = 1
                 clock[3] = t
                 restarts[out, 0 if pose else 1] = RESTART_CONTACT
@@ -520,12 +577,14 @@ def run_online_rows(t_ns: Any, position_m: Any, position_valid: Any, force_n: An
                 clock[3] = t
             _predict(state, cov, dt, params, work)
             if pose:
-                _update(state, cov, z, 0, params[0], work, mwork)
+                nis = _update(state, cov, z, 0, params[0], work, mwork)
             else:
-                _update(state, cov, z, 3, params[1], work, mwork)
+                nis = _update(state, cov, z, 3, params[1], work, mwork)
             project(state, params)
+            adapt(state, cov, nis, pose, dt if dt > 0.0 else 0.0, params, last[2:9])
             if not _healthy(state, cov, mwork, dwork):
                 initialise(state, cov, last[0], last[1], params)
+                last[2:9] = 0.0
                 restarts[out, 0 if pose else 1] = RESTART_BREAKDOWN
                 count += 1
     return count

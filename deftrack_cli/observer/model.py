@@ -72,20 +72,23 @@ def dynamics_row(state: FloatArray) -> FloatArray:
     return np.array([-k / d, -dx / d, (k * dx - f) / (d * d), 1.0 / d, 0.0])
 
 
-def process_density(state: FloatArray, psd: FloatArray, relative_stiffness: bool = False) -> FloatArray:
+def process_density(state: FloatArray, psd: FloatArray, relative_stiffness: bool = False,
+                    stiffness_floor: float = 0.0) -> FloatArray:
     """Continuous process-noise density ``G_a V G_aᵀ`` of eqs. (14)-(15), shape (5, 5).
 
     ``G_a = diag(1/D_e, 1, 1, 1, 1)``; ``psd = [ν_x (N²/s), ν_K ((N/m)²/s), ν_D ((N·s/m)²/s), ν_f (N²/s),
     ν_b (m²/s)]``.  With ``relative_stiffness`` the stiffness noise is multiplicative,
-    ``dK_e/dt = K_e ν_K``, so ``G_a[1, 1] = K_e`` (eq. 14 evaluated at the estimate) and ν_K is in 1/s.
+    ``dK_e/dt = K_e ν_K``, so ``G_a[1, 1] = K_e`` (eq. 14 evaluated at the estimate) and ν_K is in 1/s;
+    ``stiffness_floor`` [N/m] bounds that factor from below (K̂_e at its projection bound is no trap).
     """
-    g = np.diag([1.0 / state[DAMPING], state[STIFFNESS] if relative_stiffness else 1.0, 1.0, 1.0, 1.0])
+    g_k = max(state[STIFFNESS], stiffness_floor) if relative_stiffness else 1.0
+    g = np.diag([1.0 / state[DAMPING], g_k, 1.0, 1.0, 1.0])
     out: FloatArray = g @ np.diag(psd) @ g.T
     return out
 
 
 def predict(state: FloatArray, cov: FloatArray, dt_s: float, psd: FloatArray,
-            relative_stiffness: bool = False) -> tuple[FloatArray, FloatArray]:
+            relative_stiffness: bool = False, stiffness_floor: float = 0.0) -> tuple[FloatArray, FloatArray]:
     """Propagate state (8) and covariance (13, without the measurement term) over ``dt_s``.
 
     Parameters
@@ -94,7 +97,7 @@ def predict(state: FloatArray, cov: FloatArray, dt_s: float, psd: FloatArray,
     cov : (5, 5)
     dt_s : float, s, >= 0
     psd : (5,) continuous noise densities, see :func:`process_density`
-    relative_stiffness : multiplicative stiffness noise, see :func:`process_density`
+    relative_stiffness, stiffness_floor : multiplicative stiffness noise, see :func:`process_density`
 
     Returns
     -------
@@ -110,7 +113,7 @@ def predict(state: FloatArray, cov: FloatArray, dt_s: float, psd: FloatArray,
     big_a = np.zeros((N_STATE, N_STATE))
     big_a[0] = a
     transition = np.eye(N_STATE) + big_a * phi  # expm(A dt)
-    qc = process_density(state, psd, relative_stiffness)
+    qc = process_density(state, psd, relative_stiffness, stiffness_floor)
     qd = qc * dt_s + (big_a @ qc + qc @ big_a.T) * i1 + big_a @ qc @ big_a.T * i2
     new_cov = transition @ cov @ transition.T + qd
     new_cov = 0.5 * (new_cov + new_cov.T)
@@ -140,6 +143,39 @@ def update(state: FloatArray, cov: FloatArray, z: float, index: int,
     new_cov = i_kh @ cov @ i_kh.T + variance * np.outer(gain, gain)
     new_cov = 0.5 * (new_cov + new_cov.T)
     return new_state, new_cov, innovation * innovation / s
+
+
+def adapt(state: FloatArray, cov: FloatArray, nis: float, is_pose: bool, dt_s: float, params: FloatArray,
+          means: list[float]) -> FloatArray:
+    """Step detection on the innovations (the kernel's ``adapt``); returns the new covariance.
+
+    ``means`` = [short, long NIS mean, time since the update] for the position and then the force
+    updates, then the hold time left [s]; updated in place.  When the short exponential mean of
+    either kind (time constant ``params[17]``) exceeds ``params[16]`` times its long one
+    (``params[18]``), P's stiffness variance is raised to at least ``(params[19] K̂_e)²`` and no
+    other inflation follows for ``params[20]`` s: a change of K_e is followed quickly, a steady one
+    keeps the small process noise.
+    """
+    if params[16] <= 0.0:
+        return cov
+    means[2] += dt_s
+    means[5] += dt_s
+    means[6] -= dt_s
+    if not math.isfinite(nis):
+        return cov
+    j = 0 if is_pose else 3
+    if means[j + 1] <= 0.0:
+        means[j] = means[j + 1] = nis
+    else:
+        means[j] += (nis - means[j]) * -math.expm1(-means[j + 2] / params[17])
+        means[j + 1] += (nis - means[j + 1]) * -math.expm1(-means[j + 2] / params[18])
+    means[j + 2] = 0.0
+    if means[6] > 0.0 or means[j] <= params[16] * means[j + 1]:
+        return cov
+    out = cov.copy()
+    out[STIFFNESS, STIFFNESS] = max(out[STIFFNESS, STIFFNESS], (params[19] * state[STIFFNESS]) ** 2)
+    means[0], means[3], means[6] = means[1], means[4], float(params[20])
+    return out
 
 
 def project(state: FloatArray, min_stiffness: float, min_damping: float) -> FloatArray:
@@ -178,6 +214,7 @@ def run_axis(t_ns: np.ndarray, kind: np.ndarray, z: FloatArray, active: np.ndarr
     state = np.zeros(N_STATE)
     cov = np.zeros((N_STATE, N_STATE))
     running, last_x, last_f = False, None, None
+    means = [0.0] * 7
     t_prev = 0
     for i in range(len(t_ns)):
         is_pose = int(kind[i]) == 0
@@ -194,18 +231,22 @@ def run_axis(t_ns: np.ndarray, kind: np.ndarray, z: FloatArray, active: np.ndarr
                 state = np.array([last_x, params[6], params[7], last_f, 0.0])
                 cov = initial_covariance(params)
                 running, t_prev = True, int(t_ns[i])
+                means = [0.0] * 7
                 restarts[i] = 1
         else:
-            state, cov = predict(state, cov, (int(t_ns[i]) - t_prev) * 1e-9, psd, bool(params[14] > 0.5))
+            dt_s = (int(t_ns[i]) - t_prev) * 1e-9
+            state, cov = predict(state, cov, dt_s, psd, bool(params[14] > 0.5), float(params[15]))
             t_prev = int(t_ns[i])
             index, variance = (DEFORMATION, params[0]) if is_pose else (FORCE, params[1])
             if finite:
                 state, cov, nis[i] = update(state, cov, float(z[i]), index, float(variance))
             state = project(state, float(params[10]), float(params[11]))
+            cov = adapt(state, cov, float(nis[i]), is_pose, dt_s, params, means)
             if not healthy(state, cov):
                 assert last_x is not None and last_f is not None
                 state = np.array([last_x, params[6], params[7], last_f, 0.0])
                 cov = initial_covariance(params)
+                means = [0.0] * 7
                 restarts[i], nis[i] = 2, np.nan
         if running and is_pose and pose_row[i] >= 0:
             states[pose_row[i]] = state
