@@ -34,6 +34,7 @@ def read_back(path: Path) -> tuple[dict[str, dict[str, Any]], dict[str, list[Any
     from rerun.chunk import RrdReader
 
     reader = RrdReader(path)
+    reader.store()  # needs the footer (manifest): the recording was closed, not cut off
     temporal: dict[str, dict[str, list[Any]]] = {}
     static: dict[str, list[Any]] = {}
     for chunk in reader.stream().to_chunks():
