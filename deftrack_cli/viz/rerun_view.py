@@ -41,9 +41,10 @@ import shutil
 import socket
 import subprocess
 import sys
+import threading
 import time
 import urllib.parse
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -93,17 +94,29 @@ class Recording:
     """An open recording and where it goes; make it with :func:`open_recording`.
 
     ``viewer_error`` is set when a viewer was asked for but cannot be reached while an ``.rrd``
-    still is written; the caller reports it.
+    still is written; the caller reports it.  The rerun stream itself is made on first use of
+    :attr:`stream` (importing rerun takes ~0.5 s; ``deftrack view`` pays it beside the analysis).
     """
 
-    stream: Any  # rerun.RecordingStream
     rrd_path: Path | None
     viewer_url: str | None
     viewer_error: ViewerError | None = None
     counts: dict[str, int] = field(default_factory=dict)  # entity path -> temporal rows logged
+    _make_stream: Callable[[], Any] | None = field(default=None, repr=False)
+    _stream: Any = field(default=None, repr=False)  # rerun.RecordingStream once made
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
     _streams_run: Run | None = field(default=None, repr=False)  # the run log_streams logged
     _stack: contextlib.ExitStack = field(default_factory=contextlib.ExitStack, repr=False)
     _closed: bool = False
+
+    @property
+    def stream(self) -> Any:
+        """The rerun.RecordingStream with its sinks and the Fig. 8 blueprint (made on first use)."""
+        with self._lock:
+            if self._stream is None:
+                assert self._make_stream is not None, "a Recording comes from open_recording"
+                self._stream = self._make_stream()
+            return self._stream
 
 
 # --------------------------------------------------------------------------------------- sinks
@@ -227,6 +240,9 @@ def open_recording(
 ) -> Recording:
     """Open a recording that goes to an ``.rrd`` file and/or a viewer, with the Fig. 8 blueprint.
 
+    Paths and viewers are checked now; rerun itself is imported and its stream made when the
+    recording is first used (:attr:`Recording.stream`).
+
     Parameters
     ----------
     app_id : str
@@ -278,9 +294,9 @@ def open_recording(
         _discard(stack)
         raise
 
-    import rerun as rr
+    def make_stream() -> Any:
+        import rerun as rr
 
-    try:
         stream = rr.RecordingStream(app_id, recording_id=recording_id)
         # Only our timelines: rerun's automatic wall-clock `log_time` / `log_tick` would clash with ours.
         stream.set_log_time_enabled(False)
@@ -291,11 +307,10 @@ def open_recording(
         if url is not None:
             sinks.append(rr.GrpcSink(url))
         stream.set_sinks(*sinks, default_blueprint=fig8_blueprint())
-    except BaseException:
-        _discard(stack)
-        raise
-    return Recording(stream=stream, rrd_path=None if rrd_path is None else Path(rrd_path), viewer_url=url,
-                     viewer_error=viewer_error, _stack=stack)
+        return stream
+
+    return Recording(rrd_path=None if rrd_path is None else Path(rrd_path), viewer_url=url,
+                     viewer_error=viewer_error, _make_stream=make_stream, _stack=stack)
 
 
 def _discard(stack: contextlib.ExitStack) -> None:
@@ -313,8 +328,11 @@ def close_recording(recording: Recording, *, discard: bool = False) -> Path | No
     if recording._closed:
         return recording.rrd_path
     recording._closed = True
-    stream = recording.stream
+    if discard and recording._stream is None:  # nothing was logged: no need to make the stream
+        _discard(recording._stack)
+        return None
     try:
+        stream = recording.stream
         try:
             stream.flush(timeout_sec=FLUSH_TIMEOUT_S)
         except Exception as err:  # rerun raises a plain RuntimeError when a gRPC sink is gone
