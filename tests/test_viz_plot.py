@@ -13,7 +13,13 @@ from deftrack_cli.errors import OutputError
 from deftrack_cli.model import Role
 from deftrack_cli.viz import PHASE_COLORS, hex_color, lighten, phase_color
 from deftrack_cli.viz.plot import check_plot_path, plot_fig8
-from deftrack_cli.viz.series import decimation_stride, desired_deformation_m, fig8_series
+from deftrack_cli.viz.series import (
+    decimation_stride,
+    desired_deformation_m,
+    fig8_series,
+    stream_series,
+    table_series,
+)
 
 
 @pytest.fixture(scope="module")
@@ -92,6 +98,25 @@ def test_series_fall_back_and_derive(data: tuple[object, object, object]) -> Non
     sliced = fig8_series(run, table, max_rows=100)  # type: ignore[arg-type]
     assert all(len(s) <= 100 for s in sliced) and {(s.panel, s.name) for s in sliced} == {
         (s.panel, s.name) for s in fig8_series(run, table)}  # type: ignore[arg-type]
+
+
+def test_fig8_series_is_the_logged_streams_plus_the_table(data: tuple[object, object, object]) -> None:
+    run, table, _phases = data
+    streams = {(s.panel, s.name) for s in stream_series(run)}  # type: ignore[arg-type]
+    tables = {(s.panel, s.name) for s in table_series(table, reference=False)}
+    assert streams == {("position", "commanded"), ("position", "measured"), ("wrench", "force"),
+                       ("stiffness", "truth"), ("damping", "truth")}
+    assert streams.isdisjoint(tables) and ("position", "reference") not in tables
+    every = fig8_series(run, table)  # type: ignore[arg-type]
+    assert {(s.panel, s.name) for s in every} == streams | tables
+    # drawing order: bands, targets, truth, then the actual signal on top
+    assert [s.name for s in every if s.panel == "stiffness"] == ["plus_2sigma", "minus_2sigma", "truth", "estimate"]
+    assert [s.name for s in every if s.panel == "position"] == ["commanded", "measured"]
+    sliced = table_series(table, max_rows=100)
+    assert {len(s) for s in sliced} == {100}  # 3000 rows, every 30th
+    np.testing.assert_array_equal(sliced[0].t_ns, np.asarray(table["stamp_ns"])[::30])  # type: ignore[index]
+    assert table_series(None) == [] and stream_series(make_run(1.0, 100.0, truth=False, cmd=False))[0].name == \
+        "measured"
 
 
 def test_decimation_stride() -> None:

@@ -135,13 +135,13 @@ def stream_series(run: Run, *, max_rows: int | None = None) -> list[Series]:
     list of Series
         Panel by panel, targets before actuals.
     """
-    wanted = [(Role.CMD_POSE, "position", "commanded", ("x", "y", "z"), "target"),
-              (Role.POSE, "position", "measured", ("x", "y", "z"), "actual"),
-              (Role.WRENCH, "wrench", "force", ("fx", "fy", "fz"), "actual"),
-              (Role.TRUTH_STIFFNESS, "stiffness", "truth", AXIS_NAMES, "truth"),
-              (Role.TRUTH_DAMPING, "damping", "truth", AXIS_NAMES, "truth")]
-    out = [_from_stream(run, role, panel, name, columns, kind, max_rows)  # type: ignore[arg-type]
-           for role, panel, name, columns, kind in wanted]
+    wanted: list[tuple[Role, str, str, tuple[str, ...], Kind]] = [
+        (Role.CMD_POSE, "position", "commanded", ("x", "y", "z"), "target"),
+        (Role.POSE, "position", "measured", ("x", "y", "z"), "actual"),
+        (Role.WRENCH, "wrench", "force", ("fx", "fy", "fz"), "actual"),
+        (Role.TRUTH_STIFFNESS, "stiffness", "truth", AXIS_NAMES, "truth"),
+        (Role.TRUTH_DAMPING, "damping", "truth", AXIS_NAMES, "truth")]
+    out = [_from_stream(run, role, panel, name, columns, kind, max_rows) for role, panel, name, columns, kind in wanted]
     return [s for s in out if s is not None]
 
 
