@@ -3,12 +3,14 @@
 Usage: python benchmarks/bench_sim.py [DURATION_S]   (default 60)
 
 Prints the wall time of the whole call (imports of pybullet / numba included, as a user sees it)
-and of the 1 kHz loop alone, each as a real-time factor (simulated seconds per wall second).
+and of the 1 kHz loop alone, each as a real-time factor (simulated seconds per wall second), and
+the load average before and after (the machine is shared: a busy one gives lower factors).
 Target (issue 4): >= 20x for a 60 s press.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
@@ -17,6 +19,7 @@ from tempfile import TemporaryDirectory
 
 def main() -> None:
     duration_s = float(sys.argv[1]) if len(sys.argv) > 1 else 60.0
+    load_before = os.getloadavg()
     t0 = time.perf_counter()
     from deftrack_cli.config import load_config
     from deftrack_cli.sim.loop import SimParams, simulate, simulate_to_file
@@ -34,6 +37,8 @@ def main() -> None:
     run = simulate(SimParams(scenario="press", duration_s=duration_s, seed=0, progress=False,
                              config=load_config(overrides={"sim.wrench_rate_hz": 500.0})))
     print(f"  F/T at 500 Hz  : {run.notes[0].split('), ', 1)[1]}")
+    print("load average (1, 5, 15 min) before: {:.2f} {:.2f} {:.2f}, after: {:.2f} {:.2f} {:.2f}".format(
+        *load_before, *os.getloadavg()))
 
 
 if __name__ == "__main__":

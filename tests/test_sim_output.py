@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sim_helpers import fast_config
+from sim_helpers import fast_config, online_estimate
 from typer.testing import CliRunner
 
 from deftrack_cli.cli.app import app
@@ -75,6 +75,20 @@ def test_wrench_rate_is_configurable_and_the_pose_stays_at_1khz() -> None:
     run = simulate(SimParams(duration_s=1.0, seed=1, config=fast_config(**{"sim.wrench_rate_hz": 500.0})))
     assert len(run.pose) == 1000 and len(run.wrench) == 500
     assert np.all(np.diff(run.wrench.t_ns) == 2_000_000)
+
+
+def test_slower_sensor_and_truth_rates() -> None:
+    """A 500 Hz F/T sensor: contact found from its own samples (the held values in between would fake
+    a noise-free start and a contact at once); truth K_e, D_e at 100 Hz, the true phase at every step."""
+    config = fast_config(**{"sim.wrench_rate_hz": 500.0, "sim.truth_rate_hz": 100.0})
+    run = simulate(SimParams(duration_s=3.0, seed=1, stiffness_profile="const:1800", config=config))
+    assert len(run.require(Role.TRUTH_STIFFNESS)) == 300 and len(run.require(Role.TRUTH_DAMPING)) == 300
+    phase = run.require(Role.TRUTH_PHASE)
+    assert len(phase) == 3000
+    touch_ns = run.pose.t_ns[[phase.label_at(i) for i in range(len(phase))].index("B")]
+    t_ns, est, _ = online_estimate(run)
+    assert t_ns[0] > touch_ns  # the observer started after the real touch
+    assert abs(est[-1, 2] / 1800.0 - 1.0) < 0.05
 
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_logs"

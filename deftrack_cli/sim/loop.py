@@ -1,9 +1,10 @@
 """The closed loop of the paper's Fig. 2 in pybullet: ``simulate(params) -> Run``.
 
 Per 1 ms physics step: the robot's impedance law (eqs. (4)-(5), :mod:`deftrack_cli.sim.robot`),
-the environment's Kelvin-Voigt force (eq. (6)) with the profile's K_e(t), D_e(t), the F/T sensor
-(noise and bias), and the observer update (:class:`deftrack_cli.observer.OnlineObserver`, every
-sample).  Every control period (10 ms) the deformation-tracking law
+the environment's Kelvin-Voigt force (eq. (6)) with the profile's K_e(t), D_e(t), and the F/T
+sensor (noise and bias).  Every control period (10 ms) the observer
+(:class:`deftrack_cli.observer.OnlineObserver`) takes the period's pose and wrench samples in one
+batch (the same result as one update per sample) and the deformation-tracking law
 (:class:`deftrack_cli.control.ControlLaw`, eqs. (1)-(2)) moves the reference x⁰.  Contact is
 found with :mod:`deftrack_cli.contact`, exactly as ``deftrack estimate`` finds it offline.
 
@@ -183,15 +184,34 @@ class Tracker:
         self._warm_up()
 
     def _warm_up(self) -> None:
-        """Load the observer's compiled kernel now: a real-time loop must not stall at first contact."""
-        from deftrack_cli.contact import ContactGeometry
+        """Load what the first contact needs now, so that the real-time loop does not stall there.
+
+        The observer's compiled kernel (with the argument types of :meth:`feed`), and whatever the
+        contact detector and locator load on first use, run once on a synthetic press: 1 s of
+        approach at 20 mm/s, then 1 s against a 1000 N/m spring.
+        """
+        from deftrack_cli.contact import ContactGeometry, detect_contacts, locate_environment
+        from deftrack_cli.errors import DeftrackError
         from deftrack_cli.observer import OnlineObserver
 
         dummy = ContactGeometry(np.zeros(3), np.array([0.0, 0.0, -1.0]), (2,))
         observer = OnlineObserver(self.observer_config, dummy, 0)
-        # the argument types of feed(): int64 stamps, float64 (N, 7) poses and (N, 6) wrenches, bool rows
+        # int64 stamps, float64 (N, 7) poses and (N, 6) wrenches, bool rows, as the recorder has them
         observer.update_rows(np.arange(3, dtype=np.int64) * 1_000_000, np.tile([0.0, 0.0, -1e-3, 0, 0, 0, 1], (3, 1)),
                              np.tile([0.0, 0.0, 1.0, 0, 0, 0], (3, 1)), None, np.ones(3, dtype=np.bool_))
+        noise = np.random.default_rng(0)  # its own generator: the run's draws stay as they are
+        t_s = np.arange(2000) * 1e-3
+        position = np.zeros((len(t_s), 3))
+        position[:, 2] = -0.02 * np.minimum(t_s, 1.0 + 0.1 * (t_s - 1.0))
+        force = noise.normal(0.0, 0.1, (len(t_s), 3))
+        force[:, 2] += 1000.0 * np.maximum(0.0, -0.02 - position[:, 2])
+        t_ns = (t_s * 1e9).astype(np.int64)
+        try:
+            intervals = detect_contacts(t_ns, force, self.contact_config)
+            if intervals:
+                locate_environment(t_ns, position, t_ns, force, intervals[0], self.contact_config)
+        except DeftrackError:
+            pass  # only a warm-up: the real contact is located from the run's own data
 
     # -- per control period ------------------------------------------------------------------
     def feed(self, i: int) -> None:
@@ -256,7 +276,8 @@ class Tracker:
         n = i + 1
         if n * self.cfg.dt_s < self.contact_config.noise_window_s + 0.05:
             return  # the detector learns the noise floor from the free-space start
-        intervals = detect_contacts(rec.t_ns[:n], rec.wrench[:n, :3], self.contact_config)
+        valid = rec.wrench_valid[:n]  # the F/T samples themselves, not the values held between them
+        intervals = detect_contacts(rec.t_ns[:n][valid], rec.wrench[:n, :3][valid], self.contact_config)
         if not intervals:
             return
         first = intervals[0]
@@ -314,23 +335,26 @@ class Tracker:
         start = max(0, self._push_start - round(cfg.noise_window_s / self.cfg.dt_s))
         n = i + 1
         t = rec.t_ns[start:n]
+        valid = rec.wrench_valid[start:n]  # the F/T samples themselves, not the values held between them
+        t_wrench = t[valid]
+        stride = max(1, round(len(t) / max(1, len(t_wrench))))
         fit_steps = round(cfg.fit_window_s / self.cfg.dt_s) + 20
         for a in range(3):
             if a in self._axis_geometry:
                 continue
-            force = np.zeros((n - start, 3))
-            force[:, a] = rec.wrench[start:n, a]
-            intervals = detect_contacts(t, force, cfg)
+            force = np.zeros((len(t_wrench), 3))
+            force[:, a] = rec.wrench[start:n, a][valid]
+            intervals = detect_contacts(t_wrench, force, cfg)
             if not intervals:
                 continue
-            onset = int(np.searchsorted(t, intervals[0].start_ns))
-            if len(t) - onset < fit_steps:
+            onset = int(np.searchsorted(t_wrench, intervals[0].start_ns))
+            if (len(t_wrench) - onset) * stride < fit_steps:
                 continue
             axis_config = replace(cfg, axes="xyz"[a])
             normal = np.zeros(3)
             normal[a] = -np.sign(np.mean(force[onset:, a]))  # into the environment: against the force on the tool
             self._axis_geometry[a] = (intervals[0], locate_environment(
-                t, rec.pose[start:n, :3], t, force, intervals[0], axis_config, normal=normal))
+                t, rec.pose[start:n, :3], t_wrench, force, intervals[0], axis_config, normal=normal))
         if len(self._axis_geometry) < 3:
             return
         from deftrack_cli.contact import ContactGeometry
@@ -639,8 +663,9 @@ def _make_run(rec: Recorder, joint_names: list[str], cfg: SimConfig, metadata: d
                t[::truth_stride], rec.truth_k[:n:truth_stride], VECTOR_COLUMNS, ("N/m",) * 3, frame_id="base"),
         Stream("/deftrack/truth/damping", "geometry_msgs/msg/Vector3Stamped", Role.TRUTH_DAMPING,
                t[::truth_stride], rec.truth_d[:n:truth_stride], VECTOR_COLUMNS, ("N·s/m",) * 3, frame_id="base"),
-        Stream("/deftrack/truth/phase", "std_msgs/msg/String", Role.TRUTH_PHASE, t[::truth_stride],
-               rec.phase[:n:truth_stride], ("label",), ("",), labels=PHASE_LABELS),
+        # the true phase at every step (issue 4), whatever the rate of the stiffness / damping truth
+        Stream("/deftrack/truth/phase", "std_msgs/msg/String", Role.TRUTH_PHASE, t, rec.phase[:n], ("label",), ("",),
+               labels=PHASE_LABELS),
     ]
     online = np.isfinite(rec.estimate_k[:n]).any(axis=1)
     if online.any():  # what the controller believed (NaN axes written as 0 would lie: keep rows with data)

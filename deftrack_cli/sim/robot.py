@@ -166,9 +166,11 @@ class SimWorld:
                                      physicsClientId=cid)
         self._kp = [float(v) for v in (*gains.stiffness_n_per_m, *gains.rot_stiffness_nm_per_rad)]
         self._kd = [float(v) for v in (*gains.damping_ns_per_m, *gains.rot_damping_nms_per_rad)]
-        self._jac_t = np.zeros((n, 6))  # Jᵀ, refreshed every model_period_steps
+        # Jᵀ as n rows of 6 plain floats and the joint torque bias, refreshed every model_period_steps
+        # (the torque of each step is a few dozen float operations: numpy would cost more than it saves)
+        self._jac_t_rows: list[tuple[float, ...]] = [(0.0,) * 6] * n
         self._null = np.eye(n)
-        self._bias = np.zeros(n)
+        self._bias: list[float] = [0.0] * n
         self._eye, self._eps6 = np.eye(n), 1e-9 * np.eye(6)
         self._steps = 0
         # Only the tool collides (with the substrate); the arm's meshes would only cost time.
@@ -293,13 +295,14 @@ class SimWorld:
         pb, cid = self.pb, self.client
         lin, ang = pb.calculateJacobian(self.robot, self.ee_link, [0.0, 0.0, 0.0], q, dq, self._zeros,
                                         physicsClientId=cid)
-        jac = np.array((lin, ang)).reshape(6, -1)
-        self._jac_t = jac.T.copy()
+        self._jac_t_rows = list(zip(*lin, *ang, strict=True))  # row j: J_v (3) and J_w (3) of joint j
         if self._steps % (10 * self.model_period_steps) == 0:  # the projector varies slowly with q
+            jac = np.array((lin, ang)).reshape(6, -1)
             self._null = self._eye - jac.T @ np.linalg.solve(jac @ jac.T + self._eps6, jac)
         # g(q) + C(q, q̇)·q̇, and the null-space damping −d_ns·N·q̇, held until the next refresh
-        self._bias = np.array(pb.calculateInverseDynamics(self.robot, q, dq, self._zeros, physicsClientId=cid)) \
+        bias = np.array(pb.calculateInverseDynamics(self.robot, q, dq, self._zeros, physicsClientId=cid)) \
             - self.gains.nullspace_damping_nms_per_rad * (self._null @ np.array(dq))
+        self._bias = bias.tolist()
 
     def step(self, x0_position_m: tuple[float, ...], x0_quaternion_xyzw: tuple[float, ...],
              tool_force_n: tuple[float, float, float] | None = None,
@@ -322,11 +325,12 @@ class SimWorld:
         rot = orientation_error(st.quaternion_xyzw, x0_quaternion_xyzw)
         kp, kd = self._kp, self._kd
         # eq. (4): f_r = −K·Δx − D·ẋ, then eq. (5) through Jᵀ, plus g + C·q̇ and null-space damping
-        wrench = [-kp[0] * (p[0] - x0_position_m[0]) - kd[0] * v[0],
-                  -kp[1] * (p[1] - x0_position_m[1]) - kd[1] * v[1],
-                  -kp[2] * (p[2] - x0_position_m[2]) - kd[2] * v[2],
-                  -kp[3] * rot[0] - kd[3] * w[0], -kp[4] * rot[1] - kd[4] * w[1], -kp[5] * rot[2] - kd[5] * w[2]]
-        tau = (self._jac_t @ np.array(wrench) + self._bias).tolist()
+        f0 = -kp[0] * (p[0] - x0_position_m[0]) - kd[0] * v[0]
+        f1 = -kp[1] * (p[1] - x0_position_m[1]) - kd[1] * v[1]
+        f2 = -kp[2] * (p[2] - x0_position_m[2]) - kd[2] * v[2]
+        m0, m1, m2 = -kp[3] * rot[0] - kd[3] * w[0], -kp[4] * rot[1] - kd[4] * w[1], -kp[5] * rot[2] - kd[5] * w[2]
+        tau = [b + (j0 * f0 + j1 * f1 + j2 * f2 + j3 * m0 + j4 * m1 + j5 * m2)
+               for (j0, j1, j2, j3, j4, j5), b in zip(self._jac_t_rows, self._bias, strict=True)]
         pb.setJointMotorControlArray(self.robot, self.joints, pb.TORQUE_CONTROL, forces=tau, physicsClientId=cid)
         if tool_force_n is not None:
             pb.applyExternalForce(self.robot, self.ee_link, tool_force_n, p, pb.WORLD_FRAME, physicsClientId=cid)
