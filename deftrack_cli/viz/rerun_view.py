@@ -68,12 +68,14 @@ APP_ID = "deftrack"
 TIMELINE_STAMP = "log_time"  # absolute stamps of the log (timestamp timeline)
 TIMELINE_SINCE_START = "time"  # since the run's first sample (duration timeline)
 
-# What a viewer can usefully show; the file stays small enough to write a 1 h, 1 kHz run in < 10 s.
+# What a viewer can usefully show, written fast enough for `deftrack view` of 1 h at 1 kHz.
 # The logged streams keep every sample up to STREAM_MAX_ROWS (an hour at 1 kHz, then every k-th):
-# rerun encodes them while the analysis runs.  The analysis table is logged after it, so it keeps
-# every sample up to ANALYSIS_MAX_ROWS (8 min at 1 kHz), then every k-th.
+# rerun encodes them while the analysis runs.  The analysis table can only be logged after it,
+# so it keeps every row up to ANALYSIS_MAX_ROWS (4 min at 1 kHz; an hour at 69 Hz, plenty for
+# estimates that settle in ~0.3 s), then every k-th: 250k rows cost ~1 s after the analysis on
+# the team machine, 500k ~2 s.
 STREAM_MAX_ROWS = 4_000_000
-ANALYSIS_MAX_ROWS = 500_000
+ANALYSIS_MAX_ROWS = 250_000
 SCENE_MAX_RATE_HZ = 30.0  # transforms and force arrows of the 3D view
 PATH_MAX_POINTS = 20_000
 AXES_LENGTH_M = 0.05
