@@ -261,7 +261,7 @@ class Tracker:
                 self._start_tracking(i)
             out: FloatArray = float(np.asarray(du).reshape(-1)[0]) * self.approach
             return out
-        stiffness = np.asarray(self.observer.stiffness_n_per_m, dtype=np.float64)
+        stiffness = self.rec.estimate_k[i]  # the observer's K̂_e, recorded by feed(i) just before
         f_env = self.geometry.environment_force_n(force.reshape(1, 3))[0]
         update = self.law.step(int(self.rec.t_ns[i]), stiffness, f_env, self.geometry.normal)
         if update is None:
