@@ -650,8 +650,11 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
                 total += float(np.interp(rest[a] + geometry.axis_signs[a] * y_eq, grid[order], rss_n2[order]))
             return total
 
-        best = minimize_scalar(objective, bounds=(-search_m, search_m), method="bounded",
-                               options={"xatol": 1e-8})
+        # the onset profile has local minima: the best point of a 5 um grid, then Brent around it
+        trial = np.arange(-search_m, search_m + 1e-9, 5e-6)
+        start = float(trial[int(np.argmin([objective(float(y)) for y in trial]))])
+        best = minimize_scalar(objective, bounds=(max(start - 5e-6, -search_m), min(start + 5e-6, search_m)),
+                               method="bounded", options={"xatol": 1e-8})
         y_eq = float(best.x)
         if abs(y_eq) >= 0.999 * search_m:
             notes.append(f"axis {AXIS_NAMES[a]}: the whole-contact rest-position fit did not converge; kept the "

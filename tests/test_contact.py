@@ -90,3 +90,74 @@ def test_normal_override_and_parse() -> None:
         parse_normal("up")
     with pytest.raises(ConfigError):
         ContactConfig.from_config({"axes": "xq"})
+
+
+def test_onset_fit_locates_the_kink_far_better_than_the_crossing() -> None:
+    """eq. (6) switched on at the surface, fitted through the approach: tens of um, not 0.5 mm."""
+    from deftrack_cli.contact import onset_fit
+
+    errors = []
+    for seed in range(6):
+        run = generate(SyntheticSpec(duration_s=2.0, seed=seed, damping_knots=((0.0, 5.0 + 9.0 * seed),)))
+        p, w = run.pose, run.wrench
+        (c,) = detect_contacts(w.t_ns, w.force_n, ContactConfig())
+        fit = onset_fit(p.t_ns, p.position_m[:, 2], w.t_ns, w.force_n[:, 2], -1.0, c.start_ns,
+                        float(np.interp(c.start_ns, p.t_ns, p.position_m[:, 2])))
+        assert fit is not None
+        errors.append(abs(fit.rest_m - _truth_rest(run)[2]))
+        assert 900.0 < fit.stiffness_n_per_m < 1100.0  # K_e = 1000 N/m
+        assert abs(fit.damping_ns_per_m - (5.0 + 9.0 * seed)) < 6.0
+        assert fit.rss_n2.shape == fit.rest_grid_m.shape and fit.rss_n2.min() >= 0
+    assert max(errors) < 6e-5 and np.median(errors) < 3e-5
+
+
+def test_onset_fit_needs_free_space_before_the_contact() -> None:
+    from deftrack_cli.contact import onset_fit
+
+    run = generate(SyntheticSpec(duration_s=2.0, seed=0))
+    p, w = run.pose, run.wrench
+    (c,) = detect_contacts(w.t_ns, w.force_n, ContactConfig())
+    inside = p.t_ns >= c.start_ns - 10_000_000  # the log starts just before the crossing
+    assert onset_fit(p.t_ns[inside], p.position_m[inside, 2], w.t_ns, w.force_n[:, 2], -1.0, c.start_ns,
+                     0.3) is None
+
+
+def test_force_bias_removed_only_when_significant() -> None:
+    from deftrack_cli.contact import noise_floor
+
+    tared = generate(SyntheticSpec(duration_s=1.5, seed=2))
+    biased = generate(SyntheticSpec(duration_s=1.5, seed=2, force_bias_n=(0.4, -0.25, 0.1)))
+    auto = ContactConfig()
+    assert auto.subtract_bias == "auto"
+    floor = noise_floor(tared.wrench.t_ns, tared.wrench.force_n, auto)
+    assert floor.bias_n == (0.0, 0.0, 0.0) and "not significant" in floor.bias_note
+    floor = noise_floor(biased.wrench.t_ns, biased.wrench.force_n, auto)
+    np.testing.assert_allclose(floor.bias_n, (0.4, -0.25, 0.1), atol=0.04)
+    assert "not significant" not in floor.bias_note
+    # always / never, as configured; and the note reaches the geometry
+    always = ContactConfig.from_config({"subtract_bias": True})
+    assert all(b != 0.0 for b in noise_floor(tared.wrench.t_ns, tared.wrench.force_n, always).bias_n)
+    never = ContactConfig.from_config({"subtract_bias": False})
+    assert noise_floor(biased.wrench.t_ns, biased.wrench.force_n, never).bias_n == (0.0, 0.0, 0.0)
+    (c,) = detect_contacts(biased.wrench.t_ns, biased.wrench.force_n, auto)
+    g = locate_environment(biased.pose.t_ns, biased.pose.position_m, biased.wrench.t_ns, biased.wrench.force_n, c,
+                           auto)
+    assert any("free-space force bias" in n for n in g.notes)
+    with pytest.raises(ConfigError, match="subtract_bias"):
+        ContactConfig.from_config({"subtract_bias": "sometimes"})
+
+
+def test_light_contact_near_the_release_threshold_is_not_split() -> None:
+    """A force hovering just above the release threshold dips below it with the noise: one contact."""
+    rng = np.random.default_rng(1)
+    t = np.arange(3000, dtype=np.int64) * 2_000_000  # 500 Hz, 6 s
+    true = np.zeros(3000)
+    true[500:2500] = 0.65  # on 1.0 N, off 0.5 N
+    true[500:550] = 2.0    # a firm touch first
+    f = rng.normal(0.0, 0.1, (3000, 3))
+    f[:, 2] += true
+    cfg = ContactConfig.from_config({"threshold_n": 1.0})
+    contacts = detect_contacts(t, f, cfg)
+    assert len(contacts) == 1, [c.evidence for c in contacts]
+    assert contacts[0].end_ns is not None and abs(contacts[0].end_ns - int(t[2500])) < 40_000_000
+    assert "averaged" in contacts[0].evidence

@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -189,3 +191,38 @@ def test_free_space_axes_are_nan() -> None:
     assert np.isnan(res.stiffness_n_per_m[before, 2]).all()
     assert [r.reason for r in res.restarts] == ["contact"]
     assert isinstance(g, ContactGeometry)
+
+
+def test_step_detection_speeds_up_settling_and_keeps_the_estimate_quiet() -> None:
+    """With a small ν_K the estimate is quiet but slow after a step; the innovation test restores the speed."""
+    from deftrack_cli.metrics import segment_metrics, truth_at
+    from deftrack_cli.model import Role
+
+    knots = ((0.0, 3000.0), (3.5, 3000.0), (3.5, 600.0), (6.0, 600.0))
+    run, g, windows = _setup(6.0, seed=3, stiffness_knots=knots)
+    p, w, truth = run.pose, run.wrench, run.require(Role.TRUTH_STIFFNESS)
+    t_s = (p.t_ns - run.start_ns) * 1e-9
+    settle = {}
+    for ratio in (0.0, 4.0):
+        cfg = ObserverConfig(step_nis_ratio=ratio)
+        out = run_observer(p.t_ns, p.position_m, w.t_ns, w.force_n, g, cfg, windows=windows)
+        segs = segment_metrics(t_s, out.stiffness_n_per_m[:, 2], truth_at(p.t_ns, truth.t_ns, truth.values)[:, 2])
+        settle[ratio] = segs[1].settling_time_s
+        assert segs[1].steady_state_error < 0.01
+    assert settle[4.0] is not None and settle[4.0] < 0.3
+    assert settle[0.0] is None or settle[0.0] > 2 * settle[4.0]
+
+
+@pytest.mark.parametrize("floor", [0.0, 100.0])
+def test_relative_noise_floor_frees_an_estimate_stuck_at_its_bound(floor: float) -> None:
+    """Relative stiffness noise (and inflation) at K̂_e = K_min is worth (K_min)²: nothing moves it unless floored."""
+    run, g, windows = _setup(4.0, seed=2, stiffness_knots=((0.0, 1000.0),))
+    p, w = run.pose, run.wrench
+    g = replace(g, fitted_stiffness_n_per_m=np.full(3, 1.0))  # collapsed onto the projection bound
+    cfg = ObserverConfig(stiffness_noise_floor_n_per_m=floor, initial_stiffness_std_n_per_m=1.0)
+    out = run_observer(p.t_ns, p.position_m, w.t_ns, w.force_n, g, cfg, windows=windows)
+    final = float(np.nanmean(out.stiffness_n_per_m[-500:, 2]))
+    if floor > 0:
+        assert abs(final - 1000.0) < 30.0
+    else:
+        assert final < 100.0

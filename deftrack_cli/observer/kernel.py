@@ -218,7 +218,7 @@ def adapt(state: Any, cov: Any, nis: float, is_pose: bool, dt: float, params: An
     means[j + 2] = 0.0
     if means[6] > 0.0 or means[j] <= params[16] * means[j + 1]:
         return False
-    floor = params[19] * state[1]
+    floor = params[19] * max(state[1], params[15])
     if cov[1, 1] < floor * floor:
         cov[1, 1] = floor * floor
     means[0] = means[1]

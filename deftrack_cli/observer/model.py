@@ -173,7 +173,7 @@ def adapt(state: FloatArray, cov: FloatArray, nis: float, is_pose: bool, dt_s: f
     if means[6] > 0.0 or means[j] <= params[16] * means[j + 1]:
         return cov
     out = cov.copy()
-    out[STIFFNESS, STIFFNESS] = max(out[STIFFNESS, STIFFNESS], (params[19] * state[STIFFNESS]) ** 2)
+    out[STIFFNESS, STIFFNESS] = max(out[STIFFNESS, STIFFNESS], (params[19] * max(state[STIFFNESS], params[15])) ** 2)
     means[0], means[3], means[6] = means[1], means[4], float(params[20])
     return out
 
