@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
@@ -33,7 +34,7 @@ from deftrack_cli.metrics import lag_s, nis_statistics, segment_metrics, summary
 from deftrack_cli.model import PHASE_LABELS, FloatArray, IntArray, Role, Run
 from deftrack_cli.observer import ObserverConfig, ObserverResult, run_observer
 from deftrack_cli.phases import label_samples
-from deftrack_cli.segment import SegmentResult, segment_parts, summary_of_segments
+from deftrack_cli.segment import SegmentResult, motion_of, segment_parts, summary_of_segments
 
 TABLE_QUANTITIES = ("stiffness_{a}_n_per_m", "stiffness_std_{a}_n_per_m", "damping_{a}_ns_per_m",
                     "deformation_{a}_m", "force_{a}_n", "force_setpoint_{a}_n", "ref_update_{a}_m", "ref_pose_{a}_m")
@@ -123,9 +124,15 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
                         "each time")
     tell("observer")
     obs_cfg = ObserverConfig.from_config(section(config, "observer"))
-    with _naming(run.source):
-        geometries, result = _observe_contacts(pose_t, position, wrench_t, force, contacts, windows, contact_cfg,
-                                               obs_cfg, normal, backend)
+    # the compiled filter releases the GIL: the tool speeds of the segmentation, which need neither
+    # the contacts nor the filter, are computed meanwhile on the other core
+    with ThreadPoolExecutor(max_workers=1) as pool, _naming(run.source):
+        observing = pool.submit(_observe_contacts, pose_t, position, wrench_t, force, contacts, windows,
+                                contact_cfg, obs_cfg, normal, backend)
+        try:
+            motion = motion_of(run, config)
+        finally:
+            geometries, result = observing.result()
     geometry = geometries[0]
     if result.saturated_samples:
         first_s = (result.saturated_intervals[0][0] - origin) * 1e-9
@@ -156,7 +163,8 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
         for a, name in enumerate(AXIS_NAMES):
             columns[template.format(a=name)] = block[:, a]
     tell("phases")
-    segments = segment_parts(run, config, contacts=contacts, geometry=geometry, table=columns)
+    segments = segment_parts(run, config, contacts=contacts, geometry=geometry, table=columns, motion=motion)
+    del motion
     columns["phase"] = pd.Categorical(label_samples(segments.segmentation.intervals, pose_t),
                                       categories=[*PHASE_LABELS, ""])
     trim_heap()

@@ -183,17 +183,21 @@ def replay_control(t_ns: IntArray, stiffness_n_per_m: FloatArray, force_n: Float
     tick = np.ones(len(bins), dtype=bool)
     tick[1:] = bins[1:] != bins[:-1]
     rows = np.flatnonzero(tick) + i0
-    k, f = stiffness_n_per_m[rows], force_n[rows]
-    valid = np.isfinite(k) & np.isfinite(f)
-    fd_t = np.where(valid, force_setpoint(np.where(valid, k, 0.0), config.desired_deformation_m), np.nan)
-    dx = reference_update(np.where(valid, fd_t, 0.0), np.where(valid, f, 0.0), config.kp,
-                          config.robot_stiffness_n_per_m)
-    signs = np.where(np.asarray(normal) < 0, -1.0, 1.0)
-    up_t = np.where(valid, dx * signs, 0.0)
-    x0_t = np.asarray(x0_start_m, dtype=np.float64) + np.cumsum(up_t, axis=0)
     last_tick = np.cumsum(tick) - 1  # index into rows of the latest tick at or before each sample
-    est = np.isfinite(stiffness_n_per_m[i0:])
-    f_d[i0:] = np.where(est, fd_t[last_tick], np.nan)
-    upd[i0:] = np.where(est, up_t[last_tick], np.nan)
-    ref[i0:] = x0_t[last_tick]
+    del bins, tick
+    signs = np.where(np.asarray(normal) < 0, -1.0, 1.0)
+    gain = np.asarray(config.kp, dtype=np.float64) / np.asarray(config.robot_stiffness_n_per_m, dtype=np.float64)
+    desired = np.asarray(config.desired_deformation_m, dtype=np.float64)
+    x0_start = np.asarray(x0_start_m, dtype=np.float64)
+    for a in range(3):  # one axis at a time: (ticks,) temporaries, not (ticks, 3) ones (an hour at 1 kHz)
+        k, f = stiffness_n_per_m[rows, a], force_n[rows, a]
+        valid = np.isfinite(k) & np.isfinite(f)
+        fd_t = np.where(valid, np.where(valid, k, 0.0) * desired[a], np.nan)  # eq. (1)
+        dx = gain[a] * (np.where(valid, fd_t, 0.0) - np.where(valid, f, 0.0))  # eq. (2)
+        up_t = np.where(valid, dx * signs[a], 0.0)
+        x0_t = x0_start[a] + np.cumsum(up_t)
+        est = np.isfinite(stiffness_n_per_m[i0:, a])
+        f_d[i0:, a] = np.where(est, fd_t[last_tick], np.nan)
+        upd[i0:, a] = np.where(est, up_t[last_tick], np.nan)
+        ref[i0:, a] = x0_t[last_tick]
     return ControlReplay(f_d, upd, ref, np.asarray(t_ns[rows], dtype=np.int64))

@@ -255,6 +255,43 @@ def _first_steady(t_ns: IntArray, active: BoolArray, start: int, stop: int, wind
 
 
 
+@dataclass(frozen=True, eq=False)
+class MotionSignals:
+    """Windowed tool speeds on the pose stamps and the thresholds derived from their noise floors.
+
+    ``speed_m_s`` (N,) translational speed, ``angular_speed_rad_s`` (N,) angular speed (zeros
+    without orientation; the commanded one's counts too), thresholds in m/s and rad/s.
+    """
+
+    speed_m_s: FloatArray
+    angular_speed_rad_s: FloatArray
+    speed_threshold_m_s: float
+    rotation_threshold_rad_s: float
+
+
+def motion_signals(pose_t_ns: IntArray, position_m: FloatArray, quat_xyzw: FloatArray | None, config: PhaseConfig,
+                   *, cmd_t_ns: IntArray | None = None, cmd_quat_xyzw: FloatArray | None = None) -> MotionSignals:
+    """The speeds and thresholds :func:`segment_phases` judges motion by (same parameters as it)."""
+    t = np.asarray(pose_t_ns, dtype=np.int64)
+    position_m = np.asarray(position_m, dtype=np.float64)
+    # the speed windows span at least 4 samples, so that 20-70 Hz logs get meaningful speeds
+    smoothing_s = max(config.smoothing_s, 4e-9 * float(np.median(np.diff(t)))) if len(t) > 1 else config.smoothing_s
+    speed = linear_speed_m_s(t, position_m, smoothing_s)
+    blocks = _noise_blocks(len(t))
+    v_noise = noise_speed(t, np.concatenate([np.diff(position_m[b], axis=0) for b in blocks]), smoothing_s)
+    v_thr = config.translation_threshold_m_s or max(config.translation_floor_m_s, config.translation_factor * v_noise)
+    omega = np.zeros(len(t))
+    w_noise = 0.0
+    if quat_xyzw is not None:
+        omega = angular_speed_rad_s(t, quat_xyzw, smoothing_s)
+        w_noise = noise_speed(t, np.concatenate([rotation_increments(quat_xyzw[b]) for b in blocks]), smoothing_s)
+        if cmd_t_ns is not None and cmd_quat_xyzw is not None and len(cmd_t_ns) > 1:
+            cmd_omega = angular_speed_rad_s(cmd_t_ns, cmd_quat_xyzw, smoothing_s)
+            omega = np.maximum(omega, np.interp(t.astype(np.float64), np.asarray(cmd_t_ns, np.float64), cmd_omega))
+    w_thr = config.rotation_threshold_rad_s or max(config.rotation_floor_rad_s, config.rotation_factor * w_noise)
+    return MotionSignals(speed, omega, float(v_thr), float(w_thr))
+
+
 def segment_phases(
     pose_t_ns: IntArray,
     position_m: FloatArray,
@@ -269,6 +306,7 @@ def segment_phases(
     force_n: FloatArray | None = None,
     deformation_m: FloatArray | None = None,
     desired_deformation_m: float | None = None,
+    motion: MotionSignals | None = None,
 ) -> Segmentation:
     """Split a run into phase intervals A-D.
 
@@ -294,6 +332,9 @@ def segment_phases(
         The control law's desired deformation [m], when the log or the configuration says it: then
         a press only counts as holding (D) once the deformation is near it, not while it rests at the
         small force of the estimation transient (section III).
+    motion : MotionSignals, optional
+        :func:`motion_signals` of these pose (and commanded orientation) samples, when computed
+        beforehand (``estimate`` does it while the observer runs); computed here otherwise.
 
     Returns
     -------
@@ -311,26 +352,14 @@ def segment_phases(
         return f"{(ns - origin) * 1e-9:.3f} s"
 
     position_m = np.asarray(position_m, dtype=np.float64)
-    # the speed windows span at least 4 samples, so that 20-70 Hz logs get meaningful speeds
-    smoothing_s = max(config.smoothing_s, 4e-9 * float(np.median(np.diff(t)))) if len(t) > 1 else config.smoothing_s
-    speed = linear_speed_m_s(t, position_m, smoothing_s)
-    blocks = _noise_blocks(len(t))
-    v_noise = noise_speed(t, np.concatenate([np.diff(position_m[b], axis=0) for b in blocks]), smoothing_s)
-    v_thr = config.translation_threshold_m_s or max(config.translation_floor_m_s, config.translation_factor * v_noise)
-
+    if motion is None:
+        motion = motion_signals(t, position_m, quat_xyzw, config, cmd_t_ns=cmd_t_ns, cmd_quat_xyzw=cmd_quat_xyzw)
+    speed, omega, v_thr, w_thr = motion.speed_m_s, motion.angular_speed_rad_s, motion.speed_threshold_m_s, \
+        motion.rotation_threshold_rad_s
     has_rotation = quat_xyzw is not None
-    omega = np.zeros(len(t))
-    w_noise = 0.0
-    if quat_xyzw is not None:
-        omega = angular_speed_rad_s(t, quat_xyzw, smoothing_s)
-        w_noise = noise_speed(t, np.concatenate([rotation_increments(quat_xyzw[b]) for b in blocks]), smoothing_s)
-        if cmd_t_ns is not None and cmd_quat_xyzw is not None and len(cmd_t_ns) > 1:
-            cmd_omega = angular_speed_rad_s(cmd_t_ns, cmd_quat_xyzw, smoothing_s)
-            omega = np.maximum(omega, np.interp(t.astype(np.float64), np.asarray(cmd_t_ns, np.float64), cmd_omega))
-    else:
+    if not has_rotation:
         notes.append("the log has no orientation, so phase C (insertion with rotations) cannot be detected; "
                      "only A, B and D are reported")
-    w_thr = config.rotation_threshold_rad_s or max(config.rotation_floor_rad_s, config.rotation_factor * w_noise)
 
     off_target = None
     if deformation_m is not None and desired_deformation_m is not None and desired_deformation_m > 0:

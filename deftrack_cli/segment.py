@@ -14,13 +14,15 @@ import numpy as np
 from deftrack_cli.config import Config, section
 from deftrack_cli.contact import AXIS_NAMES, ContactConfig, ContactGeometry, ContactInterval, detect_contacts
 from deftrack_cli.errors import DataError, OutputError
-from deftrack_cli.model import FloatArray, Role, Run
+from deftrack_cli.model import FloatArray, IntArray, Role, Run
 from deftrack_cli.phases import (
     STAT_COLUMNS,
+    MotionSignals,
     PhaseConfig,
     Segmentation,
     compare_with_truth,
     label_samples,
+    motion_signals,
     phase_statistics,
     segment_phases,
 )
@@ -74,21 +76,37 @@ def segment_run(run: Run, config: Config, *, estimate: Any = None) -> SegmentRes
     return segment_parts(run, config)
 
 
-def segment_parts(run: Run, config: Config, *, contacts: Sequence[ContactInterval] | None = None,
-                  geometry: ContactGeometry | None = None, table: Any = None) -> SegmentResult:
-    """Segmentation from the pieces an estimate already computed (contacts, geometry, table).
+def motion_of(run: Run, config: Config) -> MotionSignals:
+    """The tool speeds and thresholds the segmentation of ``run`` judges motion by.
 
-    ``table``: the estimate's per-sample columns (a DataFrame or a mapping of column name -> array).
+    They need neither the contacts nor the observer, so ``estimate`` computes them while the
+    observer runs and passes them to :func:`segment_parts`.
+    """
+    pose = run.pose
+    oriented = has_orientation(run)
+    cmd = run.get(Role.CMD_POSE) if oriented else None
+    return motion_signals(pose.t_ns, pose.position_m, pose.quaternion_xyzw if oriented else None,
+                          PhaseConfig.from_config(section(config, "phases")),
+                          cmd_t_ns=cmd.t_ns if cmd is not None else None,
+                          cmd_quat_xyzw=cmd.quaternion_xyzw if cmd is not None else None)
+
+
+def segment_parts(run: Run, config: Config, *, contacts: Sequence[ContactInterval] | None = None,
+                  geometry: ContactGeometry | None = None, table: Any = None,
+                  motion: MotionSignals | None = None) -> SegmentResult:
+    """Segmentation from the pieces an estimate already computed (contacts, geometry, table, motion).
+
+    ``table``: the estimate's per-sample columns (a DataFrame or a mapping of column name -> array);
+    ``motion``: :func:`motion_of` the run.
 
     Without them the contacts are detected here and the statistics use the force magnitude only.
     """
     pose = run.pose
-    wrench = run.wrench
     phase_cfg = PhaseConfig.from_config(section(config, "phases"))
-    ok = np.isfinite(wrench.force_n).all(axis=1)
+    wrench_t, force = _finite_force(run)
     if contacts is None:
         contact_cfg = ContactConfig.from_config(section(config, "contact"))
-        contacts = detect_contacts(wrench.t_ns[ok], wrench.force_n[ok], contact_cfg, origin_ns=run.start_ns)
+        contacts = detect_contacts(wrench_t, force, contact_cfg, origin_ns=run.start_ns)
     oriented = has_orientation(run)
     cmd = run.get(Role.CMD_POSE)
     t_ns, position, quat = pose.t_ns, pose.position_m, pose.quaternion_xyzw
@@ -97,8 +115,9 @@ def segment_parts(run: Run, config: Config, *, contacts: Sequence[ContactInterva
     seg = segment_phases(t_ns, position, quat if oriented else None, contacts, phase_cfg,
                          cmd_t_ns=cmd.t_ns if (cmd is not None and oriented) else None,
                          cmd_quat_xyzw=cmd.quaternion_xyzw if (cmd is not None and oriented) else None,
-                         origin_ns=run.start_ns, wrench_t_ns=wrench.t_ns[ok], force_n=wrench.force_n[ok],
-                         deformation_m=deformation if desired is not None else None, desired_deformation_m=desired)
+                         origin_ns=run.start_ns, wrench_t_ns=wrench_t, force_n=force,
+                         deformation_m=deformation if desired is not None else None, desired_deformation_m=desired,
+                         motion=motion)
     stats = phase_statistics(seg.intervals, t_ns, normal_force, deformation, stiffness, quat if oriented else None)
     rows = []
     for iv, st in zip(seg.intervals, stats, strict=True):
@@ -136,18 +155,26 @@ def summary_of_segments(result: SegmentResult) -> dict[str, Any]:
             "notes": list(result.notes), "truth_agreement": result.truth_agreement}
 
 
+def _finite_force(run: Run) -> tuple[IntArray, FloatArray]:
+    """The wrench stream's stamps and force without rows holding NaN/inf (no copy when there are none)."""
+    wrench = run.wrench
+    ok = np.isfinite(wrench.force_n).all(axis=1)
+    if ok.all():
+        return wrench.t_ns, wrench.force_n
+    return wrench.t_ns[ok], wrench.force_n[ok]
+
+
 def _normal_signals(run: Run, geometry: ContactGeometry | None, table: Any,
                     t_ns: Any) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Normal force, deformation and stiffness on the pose timeline (NaN when unknown)."""
     nan = np.full(len(t_ns), np.nan)
-    wrench = run.wrench
-    ok = np.isfinite(wrench.force_n).all(axis=1)
-    wt = wrench.t_ns[ok].astype(np.float64)
+    wrench_t, force = _finite_force(run)
+    wt = wrench_t.astype(np.float64)
     t_float = t_ns.astype(np.float64)
     # the force on the pose stamps, reduced axis by axis (no (N, 3) temporaries on long logs)
     normal_force = np.zeros(len(t_ns))
     for a in range(3):
-        f_a = np.interp(t_float, wt, wrench.force_n[ok, a])
+        f_a = np.interp(t_float, wt, force[:, a])
         if geometry is None:  # no geometry: the magnitude of the force is the best "normal force"
             normal_force += f_a**2
         else:
