@@ -237,7 +237,11 @@ def test_logged_streams_stay_complete_and_a_long_table_is_decimated_with_exact_s
     assert counts["plots/position/measured"] == len(run.pose.t_ns[::3])
 
 
-def test_streams_logged_before_the_analysis_are_not_logged_again(tmp_path: Path) -> None:
+def test_streams_logged_before_the_analysis_are_not_logged_again(tmp_path: Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    from rerun.chunk import RrdReader
+
+    monkeypatch.setattr(rv, "CHUNK_MAX_ROWS", 128)  # 500 rows -> 4 chunks per series
     run = make_run(1.0, 500.0)
     table, phases = make_table(run), make_phases(run)
     path = tmp_path / "early.rrd"
@@ -251,6 +255,13 @@ def test_streams_logged_before_the_analysis_are_not_logged_again(tmp_path: Path)
     temporal, _static, _reader = read_back(path)
     for entity, rows in counts.items():
         assert len(temporal[f"/{entity}"]["log_time"]) == rows, entity  # each entity logged exactly once
+    chunks = [c.num_rows for c in RrdReader(path).stream().to_chunks()
+              if c.entity_path == "/plots/position/measured" and not c.is_static]
+    assert chunks == [128, 128, 128, 116]
+    measured = temporal["/plots/position/measured"]  # the chunks put back together: every sample, in order
+    np.testing.assert_array_equal(stamps_ns(measured["log_time"]), run.pose.t_ns)
+    np.testing.assert_array_equal(stamps_ns(measured["time"]), run.pose.t_ns - run.start_ns)
+    np.testing.assert_array_equal(scalars(measured["Scalars:scalars"], 3), run.pose.position_m)
 
 
 def test_rrd_is_atomic_and_refuses_to_overwrite(tmp_path: Path) -> None:

@@ -76,6 +76,7 @@ TIMELINE_SINCE_START = "time"  # since the run's first sample (duration timeline
 # the team machine, 500k ~2 s.
 STREAM_MAX_ROWS = 4_000_000
 ANALYSIS_MAX_ROWS = 250_000
+CHUNK_MAX_ROWS = 32_768  # rows per send_columns call of a time series: ~2 MB, the size rerun's batcher aims at
 SCENE_MAX_RATE_HZ = 30.0  # transforms and force arrows of the 3D view
 PATH_MAX_POINTS = 20_000
 AXES_LENGTH_M = 0.05
@@ -392,25 +393,39 @@ def fig8_blueprint() -> Any:
 # -------------------------------------------------------------------------------------- logging
 
 
+class _Times:
+    """The two timeline columns of one stamp array, as datetime64 / timedelta64 views.
+
+    Those dtypes matter: int64 numbers would be read as seconds (and come back as nulls).
+    """
+
+    def __init__(self, t_ns: IntArray, start_ns: np.int64) -> None:
+        self.t_ns = t_ns
+        self.stamp = t_ns.view("datetime64[ns]")
+        self.since_start = (t_ns - start_ns).view("timedelta64[ns]")
+
+    def columns(self, start: int = 0, stop: int | None = None) -> list[Any]:
+        """rr.TimeColumn of both timelines for rows ``start:stop``."""
+        import rerun as rr
+
+        return [rr.TimeColumn(TIMELINE_STAMP, timestamp=self.stamp[start:stop]),
+                rr.TimeColumn(TIMELINE_SINCE_START, duration=self.since_start[start:stop])]
+
+
 class _Indexes:
-    """Both timeline columns of a stamp array, built once and shared by every entity at those stamps."""
+    """:class:`_Times` of each stamp array, built once and shared by every entity at those stamps."""
 
     def __init__(self, start_ns: int) -> None:
         self.start_ns = np.int64(start_ns)
-        self._built: list[tuple[IntArray, list[Any]]] = []
+        self._built: list[_Times] = []
 
-    def __call__(self, t_ns: IntArray) -> list[Any]:
-        import rerun as rr
-
-        for known, columns in self._built:
-            if known is t_ns or (len(known) == len(t_ns) and np.array_equal(known, t_ns)):
-                return columns
-        t_ns = np.asarray(t_ns, dtype=np.int64)
-        # datetime64 / timedelta64 views: int64 numbers would be read as seconds (and come back as nulls)
-        columns = [rr.TimeColumn(TIMELINE_STAMP, timestamp=t_ns.view("datetime64[ns]")),
-                   rr.TimeColumn(TIMELINE_SINCE_START, duration=(t_ns - self.start_ns).view("timedelta64[ns]"))]
-        self._built.append((t_ns, columns))
-        return columns
+    def __call__(self, t_ns: IntArray) -> _Times:
+        for known in self._built:
+            if known.t_ns is t_ns or (len(known.t_ns) == len(t_ns) and np.array_equal(known.t_ns, t_ns)):
+                return known
+        times = _Times(np.asarray(t_ns, dtype=np.int64), self.start_ns)
+        self._built.append(times)
+        return times
 
 
 def _scalars(values: FloatArray) -> Any:
@@ -442,7 +457,7 @@ def _series_label(series: Series) -> str:
 
 def _log_lines(stream: Any, entity: str, group: Sequence[Series], indexes: _Indexes,
                counts: dict[str, int]) -> None:
-    """Series at the same stamps as one entity (three instances x, y, z each), one send_columns call."""
+    """Series at the same stamps as one entity, three instances x, y, z each (one row per stamp)."""
     import rerun as rr
 
     names: list[str] = []
@@ -455,7 +470,12 @@ def _log_lines(stream: Any, entity: str, group: Sequence[Series], indexes: _Inde
         widths += [width] * 3
     stream.log(entity, rr.SeriesLines(names=names, colors=colors, widths=widths), static=True)
     values = group[0].values if len(group) == 1 else np.hstack([s.values for s in group])
-    stream.send_columns(entity, indexes=indexes(group[0].t_ns), columns=[_scalars(values)])
+    times = indexes(group[0].t_ns)
+    # Chunks of at most CHUNK_MAX_ROWS: rerun starts encoding the first while the next are converted,
+    # its buffers stay small (an hour in one chunk kept ~0.2 GB until close), the viewer loads piecewise.
+    for start in range(0, len(values), CHUNK_MAX_ROWS):
+        stop = min(len(values), start + CHUNK_MAX_ROWS)
+        stream.send_columns(entity, indexes=times.columns(start, stop), columns=[_scalars(values[start:stop])])
     counts[entity] = len(group[0])
 
 
@@ -467,7 +487,7 @@ def _log_pose(stream: Any, entity: str, pose: Stream, indexes: _Indexes, counts:
     translation = values[:, [pose.columns.index(c) for c in POSE_COLUMNS[:3]]]
     quaternion = values[:, [pose.columns.index(c) for c in POSE_COLUMNS[3:]]]
     t_ns = pose.t_ns[::stride]
-    stream.send_columns(entity, indexes=indexes(t_ns),
+    stream.send_columns(entity, indexes=indexes(t_ns).columns(),
                         columns=rr.Transform3D.columns(translation=translation, quaternion=quaternion))
     counts[entity] = len(t_ns)
 
@@ -521,7 +541,7 @@ def _log_scene(stream: Any, run: Run, indexes: _Indexes, counts: dict[str, int])
         reference_n = float(np.percentile(magnitude, 99)) if len(magnitude) else 0.0
         m_per_n = ARROW_MAX_LENGTH_M / reference_n if reference_n > 0 else 0.0
         stream.log("world/force", rr.Arrows3D.from_fields(colors=[(240, 180, 0)], radii=[0.002]), static=True)
-        stream.send_columns("world/force", indexes=indexes(t_ns),
+        stream.send_columns("world/force", indexes=indexes(t_ns).columns(),
                             columns=rr.Arrows3D.columns(origins=origins, vectors=force_n * m_per_n))
         counts["world/force"] = len(t_ns)
 
@@ -560,7 +580,7 @@ def _log_truth_phase(stream: Any, run: Run, indexes: _Indexes, counts: dict[str,
     keep[-1] = True
     stream.log("plots/phase/truth", rr.SeriesLines(names=["phase (truth)"], colors=[(60, 60, 60)],
                                                    widths=[1.5], interpolation_mode="StepAfter"), static=True)
-    stream.send_columns("plots/phase/truth", indexes=indexes(truth.t_ns[keep]),
+    stream.send_columns("plots/phase/truth", indexes=indexes(truth.t_ns[keep]).columns(),
                         columns=[_scalars(heights[keep][:, None])])
     counts["plots/phase/truth"] = int(keep.sum())
 
@@ -585,13 +605,13 @@ def _log_phases(stream: Any, run: Run, phases: Sequence[PhaseLike], indexes: _In
         entity = f"plots/phase/{label}"
         stream.log(entity, rr.SeriesLines(names=[f"phase {label}"], colors=[phase_color(label)],
                                           widths=[6.0]), static=True)
-        stream.send_columns(entity, indexes=indexes(np.array(t_rows, dtype=np.int64)),
+        stream.send_columns(entity, indexes=indexes(np.array(t_rows, dtype=np.int64)).columns(),
                             columns=[_scalars(np.array(values)[:, None])])
         counts[entity] = len(t_rows)
     start_ns = int(indexes.start_ns)
     texts = [f"phase {label} from {(start - start_ns) * 1e-9:.3f} s to {(end - start_ns) * 1e-9:.3f} s: "
              f"{evidence}" for label, start, end, evidence in intervals]
-    stream.send_columns("phases", indexes=indexes(np.array([p[1] for p in intervals], dtype=np.int64)),
+    stream.send_columns("phases", indexes=indexes(np.array([p[1] for p in intervals], dtype=np.int64)).columns(),
                         columns=rr.TextLog.columns(text=texts, level=["INFO"] * len(texts),
                                                    color=[phase_color(p[0]) for p in intervals]))
     counts["phases"] = len(texts)
