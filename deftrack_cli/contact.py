@@ -662,11 +662,13 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
             continue
         rest[a] = rest[a] + geometry.axis_signs[a] * y_eq
         damping_fit = fit(y_eq)[1]
-        if damping_fit > 0:
+        # the onset fit sees the approach speed (a damping force ~10x that of the small motions in
+        # contact): its D is kept when there is one
+        if damping_fit > 0 and not np.isfinite(damping[a]):
             damping[a] = damping_fit
         shift_um = y_eq * 1e6 * geometry.axis_signs[a]
         notes.append(f"axis {AXIS_NAMES[a]}: rest position refined by a further {shift_um:+.1f} um over "
-                     f"{int(good.sum())} steady stretches of the contact (fit D = {damping[a]:.1f} N·s/m)")
+                     f"{int(good.sum())} steady stretches of the contact (D = {damping[a]:.1f} N·s/m)")
     return replace(geometry, rest_position_m=rest, fitted_damping_ns_per_m=damping, notes=tuple(notes))
 
 
