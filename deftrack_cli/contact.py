@@ -427,6 +427,24 @@ def locate_environment(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns:
                            profiles)
 
 
+def _savgol2(y: FloatArray, window: int, dt_s: float) -> tuple[FloatArray, FloatArray]:
+    """Savitzky-Golay (quadratic, odd ``window``) value and first derivative of uniformly sampled ``y``.
+
+    The closed-form coefficients of a centred quadratic least-squares fit (Savitzky & Golay 1964),
+    applied by convolution; the ``window // 2`` samples at each end are NaN.  Written out rather
+    than taken from scipy.signal, whose import alone costs 1-3 s of every ``estimate``.
+    """
+    m = window // 2
+    i = np.arange(-m, m + 1, dtype=np.float64)
+    smooth = (3.0 * (3 * m * m + 3 * m - 1) - 15.0 * i * i) / ((2 * m + 1) * (4 * m * m + 4 * m - 3))
+    slope = 3.0 * i / (m * (m + 1) * (2 * m + 1) * dt_s)
+    value = np.convolve(y, smooth[::-1], mode="same")
+    rate = np.convolve(y, slope[::-1], mode="same")
+    value[:m] = value[len(y) - m:] = np.nan
+    rate[:m] = rate[len(y) - m:] = np.nan
+    return value, rate
+
+
 @dataclass(frozen=True, eq=False)
 class OnsetFit:
     """Result of :func:`onset_fit` along one axis."""
@@ -468,8 +486,6 @@ def onset_fit(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArray, f_env
     Returns the fit, or None when the data cannot locate the kink (no free-space stretch before the
     onset, no approach motion, too few samples, the best rest position on the edge of the grid).
     """
-    from scipy.signal import savgol_filter
-
     before, after = int(_ONSET_BEFORE_S * 1e9), int(_ONSET_AFTER_S * 1e9)
     p_sel = (pose_t_ns >= onset_ns - before - 50_000_000) & (pose_t_ns <= onset_ns + after + 50_000_000)
     w_sel = (wrench_t_ns >= onset_ns - before) & (wrench_t_ns <= onset_ns + after)
@@ -484,8 +500,9 @@ def onset_fit(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArray, f_env
         return None
     y_pose = sign * (x_m[p_sel] - guess_m)
     tw = (wrench_t_ns[w_sel] - onset_ns).astype(np.float64) * 1e-9
-    y = np.interp(tw, tp, savgol_filter(y_pose, window, 2))
-    v = np.interp(tw, tp, savgol_filter(y_pose, window, 2, deriv=1, delta=dt))
+    y_smooth, v_smooth = _savgol2(y_pose, window, dt)
+    y = np.interp(tw, tp, y_smooth)
+    v = np.interp(tw, tp, v_smooth)
     f = f_env_n[w_sel]
     if not (np.isfinite(y).all() and np.isfinite(v).all() and np.isfinite(f).all()):
         return None
@@ -585,8 +602,6 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
     pose_t_ns, position_m : (N,), (N, 3); wrench_t_ns, force_n : (M,), (M, 3) — logged streams
     stiffness_t_ns, stiffness_n_per_m : (L,), (L, 3) first-pass estimates (NaN outside contact)
     """
-    from scipy.optimize import minimize_scalar
-
     rest = geometry.rest_position_m.copy()
     damping = geometry.fitted_damping_ns_per_m.copy()
     notes = list(geometry.notes)
@@ -639,23 +654,23 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
 
         per_window = win_s / (1e-9 * float(np.median(np.diff(wrench_t_ns[sel]))))  # force samples a window
         profile = geometry.onset_profiles.get(a)
+        if profile is not None:
+            order = np.argsort(profile[0])
+            profile = (profile[0][order], profile[1][order])
 
         def objective(y_eq: float, a: int = a, per_window: float = per_window,
                       profile: tuple[FloatArray, FloatArray] | None = profile) -> float:
             # both residuals in per-sample units: window means carry 1/per_window of a sample's variance
             total = per_window * fit(y_eq)[0]
             if profile is not None:
-                grid, rss_n2 = profile
-                order = np.argsort(grid)
-                total += float(np.interp(rest[a] + geometry.axis_signs[a] * y_eq, grid[order], rss_n2[order]))
+                total += float(np.interp(rest[a] + geometry.axis_signs[a] * y_eq, profile[0], profile[1]))
             return total
 
-        # the onset profile has local minima: the best point of a 5 um grid, then Brent around it
-        trial = np.arange(-search_m, search_m + 1e-9, 5e-6)
-        start = float(trial[int(np.argmin([objective(float(y)) for y in trial]))])
-        best = minimize_scalar(objective, bounds=(max(start - 5e-6, -search_m), min(start + 5e-6, search_m)),
-                               method="bounded", options={"xatol": 1e-8})
-        y_eq = float(best.x)
+        # the onset profile has local minima: the best point of a 5 um grid, then of a 0.25 um one around it
+        coarse = np.arange(-search_m, search_m + 1e-9, 5e-6)
+        start = float(coarse[int(np.argmin([objective(float(y)) for y in coarse]))])
+        fine = np.clip(start + np.arange(-5e-6, 5e-6 + 1e-12, 2.5e-7), -search_m, search_m)
+        y_eq = float(fine[int(np.argmin([objective(float(y)) for y in fine]))])
         if abs(y_eq) >= 0.999 * search_m:
             notes.append(f"axis {AXIS_NAMES[a]}: the whole-contact rest-position fit did not converge; kept the "
                          "onset fit")

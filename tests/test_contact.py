@@ -161,3 +161,18 @@ def test_light_contact_near_the_release_threshold_is_not_split() -> None:
     assert len(contacts) == 1, [c.evidence for c in contacts]
     assert contacts[0].end_ns is not None and abs(contacts[0].end_ns - int(t[2500])) < 40_000_000
     assert "averaged" in contacts[0].evidence
+
+
+@pytest.mark.parametrize("window", [5, 21, 31])
+def test_savitzky_golay_matches_scipy(window: int) -> None:
+    from scipy.signal import savgol_filter
+
+    from deftrack_cli.contact import _savgol2
+
+    y = np.cumsum(np.random.default_rng(window).normal(size=400))
+    value, rate = _savgol2(y, window, 1e-3)
+    m = window // 2
+    np.testing.assert_allclose(value[m:-m], savgol_filter(y, window, 2)[m:-m], rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(rate[m:-m], savgol_filter(y, window, 2, deriv=1, delta=1e-3)[m:-m], rtol=1e-9,
+                               atol=1e-7)
+    assert np.isnan(value[:m]).all() and np.isnan(rate[-m:]).all()
