@@ -33,7 +33,7 @@ from deftrack_cli.io import trim_heap
 from deftrack_cli.metrics import lag_s, nis_statistics, segment_metrics, summary_of, tracking_error, truth_at
 from deftrack_cli.model import PHASE_LABELS, FloatArray, IntArray, Role, Run
 from deftrack_cli.observer import ObserverConfig, ObserverResult, run_observer
-from deftrack_cli.phases import label_samples
+from deftrack_cli.phases import label_codes
 from deftrack_cli.segment import SegmentResult, motion_of, segment_parts, summary_of_segments
 
 TABLE_QUANTITIES = ("stiffness_{a}_n_per_m", "stiffness_std_{a}_n_per_m", "damping_{a}_ns_per_m",
@@ -165,8 +165,8 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     tell("phases")
     segments = segment_parts(run, config, contacts=contacts, geometry=geometry, table=columns, motion=motion)
     del motion
-    columns["phase"] = pd.Categorical(label_samples(segments.segmentation.intervals, pose_t),
-                                      categories=[*PHASE_LABELS, ""])
+    columns["phase"] = pd.Categorical.from_codes(label_codes(segments.segmentation.intervals, pose_t),
+                                                 categories=[*PHASE_LABELS, ""])
     trim_heap()
     # built once, from the finished columns, without copying them (an hour at 1 kHz is ~0.7 GB of columns)
     table = pd.DataFrame(columns, columns=list(TABLE_COLUMNS), copy=False)
@@ -286,8 +286,9 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
     for a in estimated:
         name = AXIS_NAMES[a]
         k = result.stiffness_n_per_m[:, a]
-        finite = np.flatnonzero(np.isfinite(k))
-        last = int(finite[-1]) if len(finite) else -1
+        finite = np.isfinite(k)
+        last = len(k) - 1 - int(np.argmax(finite[::-1])) if finite.any() else -1  # the last finite row
+        del finite
         per_contact = []
         for c in contacts:
             sel = (pose_t >= c.start_ns) & ((pose_t < c.end_ns) if c.end_ns is not None else True) & np.isfinite(k)
@@ -329,9 +330,15 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
             settled = np.isfinite(k) & np.isfinite(tk) & (tk > 0)
             for c in contacts:
                 settled &= ~((pose_t >= c.start_ns) & (pose_t < c.start_ns + int(_SETTLING_ALLOWANCE_S * 1e9)))
-            relative = np.abs(k[settled] - tk[settled]) / tk[settled]
+            relative = k[settled]  # |K̂ - K| / K, in place (an hour at 1 kHz: few temporaries)
+            relative -= tk[settled]
+            np.abs(relative, out=relative)
+            relative /= tk[settled]
+            del settled
             entry["mean_relative_error"] = float(np.mean(relative)) if len(relative) else None
-            entry["median_relative_error"] = float(np.median(relative)) if len(relative) else None
+            entry["median_relative_error"] = float(np.median(relative, overwrite_input=True)) if len(relative) \
+                else None
+            del relative
             if truth_d is not None and len(truth_d):
                 td = truth_at(pose_t, truth_d.t_ns, truth_d.values[:, a:a + 1])[:, 0]
                 dd = result.damping_ns_per_m[:, a]

@@ -86,8 +86,10 @@ def write_table(result: EstimateResult, path: Path, *, force: bool = False) -> N
     import pandas as pd
     import pyarrow as pa
 
+    from deftrack_cli.io import trim_heap
     from deftrack_cli.io.atomic import atomic_output
 
+    trim_heap()  # the analysis' freed temporaries (~0.3 GB on an hour at 1 kHz) go back before the blocks come
     frame = result.table
     schema = pa.Schema.from_pandas(frame.iloc[:0], preserve_index=False)
 

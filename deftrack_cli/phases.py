@@ -138,8 +138,16 @@ def moving_average(t_ns: IntArray, values: FloatArray, window_s: float, *,
     """
     t_ns = np.asarray(t_ns, dtype=np.int64)
     lo, hi = bounds if bounds is not None else window_bounds(t_ns, window_s)
-    csum = np.concatenate([[0.0], np.cumsum(values)])
-    out: FloatArray = (csum[hi] - csum[lo]) / np.maximum(hi - lo, 1)
+    csum = np.empty(len(values) + 1)
+    csum[0] = 0.0
+    np.cumsum(values, out=csum[1:])
+    # (csum[hi] - csum[lo]) / max(hi - lo, 1), in place: an hour at 1 kHz makes each temporary 29 MB
+    out: FloatArray = csum[hi]
+    out -= csum[lo]
+    del csum
+    count = hi - lo
+    np.maximum(count, 1, out=count)
+    out /= count
     return out
 
 
@@ -168,10 +176,17 @@ def linear_speed_m_s(t_ns: IntArray, position_m: FloatArray, window_s: float) ->
     lo, hi, span_s = _window_ends(t_ns, window_s)
     bounds = window_bounds(t_ns, window_s / 2)  # the smoothing window, shared by the three axes
     squared = np.zeros(len(p))
-    for a in range(p.shape[1]):  # one axis at a time: a few (N,) temporaries, not (N, 3) ones
+    for a in range(p.shape[1]):  # one axis at a time and in place: a few (N,) temporaries, not (N, 3) ones
         smooth = moving_average(t_ns, p[:, a], window_s / 2, bounds=bounds)
-        squared += (smooth[hi] - smooth[lo]) ** 2
-    out: FloatArray = np.sqrt(squared) / span_s
+        step = smooth[hi]
+        step -= smooth[lo]
+        del smooth
+        step *= step
+        squared += step
+        del step
+    del bounds, lo, hi
+    out: FloatArray = np.sqrt(squared, out=squared)
+    out /= span_s
     return out
 
 
@@ -188,8 +203,16 @@ def angular_speed_rad_s(t_ns: IntArray, quat_xyzw: FloatArray, window_s: float) 
     dot = np.zeros(len(q))
     for k in range(4):
         column = q[:, k]
-        dot += column[lo] * column[hi]
-    out: FloatArray = 2.0 * np.arccos(np.clip(np.abs(dot), 0.0, 1.0)) / span_s
+        term = column[lo]
+        term *= column[hi]
+        dot += term
+        del term
+    del lo, hi
+    np.abs(dot, out=dot)
+    np.clip(dot, 0.0, 1.0, out=dot)
+    out: FloatArray = np.arccos(dot, out=dot)
+    out *= 2.0
+    out /= span_s
     return out
 
 
@@ -569,6 +592,18 @@ def label_samples(intervals: Sequence[PhaseInterval], t_ns: IntArray) -> StrArra
         mask = (t_ns >= iv.start_ns) & ((t_ns <= iv.end_ns) if last else (t_ns < iv.end_ns))
         labels[mask] = iv.phase
     return labels
+
+
+def label_codes(intervals: Sequence[PhaseInterval], t_ns: IntArray) -> Any:
+    """:func:`label_samples` as (N,) int8 indices into :data:`PHASE_LABELS` (its length outside every
+    interval): the codes of a categorical column, without an array of strings."""
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    codes = np.full(len(t_ns), len(PHASE_LABELS), dtype=np.int8)
+    for k, iv in enumerate(intervals):
+        last = k == len(intervals) - 1
+        mask = (t_ns >= iv.start_ns) & ((t_ns <= iv.end_ns) if last else (t_ns < iv.end_ns))
+        codes[mask] = PHASE_LABELS.index(iv.phase)
+    return codes
 
 
 def phase_index(labels: StrArray) -> IntArray:

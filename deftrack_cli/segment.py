@@ -110,7 +110,7 @@ def segment_parts(run: Run, config: Config, *, contacts: Sequence[ContactInterva
     oriented = has_orientation(run)
     cmd = run.get(Role.CMD_POSE)
     t_ns, position, quat = pose.t_ns, pose.position_m, pose.quaternion_xyzw
-    normal_force, deformation, stiffness = _normal_signals(run, geometry, table, t_ns)
+    normal_force, deformation, stiffness = _normal_signals(run, geometry, table, t_ns, wrench_t, force)
     desired = _known_desired_deformation(run, config, geometry)
     seg = segment_phases(t_ns, position, quat if oriented else None, contacts, phase_cfg,
                          cmd_t_ns=cmd.t_ns if (cmd is not None and oriented) else None,
@@ -164,21 +164,30 @@ def _finite_force(run: Run) -> tuple[IntArray, FloatArray]:
     return wrench.t_ns[ok], wrench.force_n[ok]
 
 
-def _normal_signals(run: Run, geometry: ContactGeometry | None, table: Any,
-                    t_ns: Any) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Normal force, deformation and stiffness on the pose timeline (NaN when unknown)."""
-    nan = np.full(len(t_ns), np.nan)
-    wrench_t, force = _finite_force(run)
+def _normal_signals(run: Run, geometry: ContactGeometry | None, table: Any, t_ns: Any, wrench_t: IntArray,
+                    force: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Normal force, deformation and stiffness on the pose timeline (NaN when unknown).
+
+    ``wrench_t``, ``force``: the finite wrench samples (:func:`_finite_force`).
+    """
     wt = wrench_t.astype(np.float64)
     t_float = t_ns.astype(np.float64)
-    # the force on the pose stamps, reduced axis by axis (no (N, 3) temporaries on long logs)
+    # the force on the pose stamps, reduced axis by axis and in place (no (N, 3) temporaries on long logs)
     normal_force = np.zeros(len(t_ns))
     for a in range(3):
+        if geometry is not None and geometry.normal[a] == 0.0:
+            continue  # a finite force times 0 adds nothing
         f_a = np.interp(t_float, wt, force[:, a])
         if geometry is None:  # no geometry: the magnitude of the force is the best "normal force"
-            normal_force += f_a**2
+            f_a *= f_a
         else:
-            normal_force += (f_a - geometry.bias_n[a]) * geometry.force_sign * geometry.normal[a]
+            f_a -= geometry.bias_n[a]
+            f_a *= geometry.force_sign
+            f_a *= geometry.normal[a]
+        normal_force += f_a
+        del f_a
+    del wt, t_float
+    nan = np.full(len(t_ns), np.nan)
     if geometry is None:
         return np.sqrt(normal_force), nan, nan.copy()
     if table is None:
