@@ -228,9 +228,11 @@ def test_logged_streams_stay_complete_and_a_long_table_is_decimated_with_exact_s
     recording = rv.open_recording("deftrack-test", tmp_path / "raw.rrd")
     counts = rv.log_run(recording, run)  # no table, no phases: measured pose and force only
     rv.close_recording(recording)
-    temporal, _static, _reader = read_back(tmp_path / "raw.rrd")
+    temporal, static, _reader = read_back(tmp_path / "raw.rrd")
     assert set(temporal) == {"/world/tcp", "/world/force", "/plots/position/measured", "/plots/force/measured",
                              "/plots/wrench/force"}
+    assert static["/plots/force/measured"][0].column("SeriesLines:names").flatten().to_pylist() == [
+        "x measured", "y measured", "z measured"]
     np.testing.assert_array_equal(stamps_ns(temporal["/plots/position/measured"]["log_time"]), run.pose.t_ns[::3])
     np.testing.assert_array_equal(scalars(temporal["/plots/force/measured"]["Scalars:scalars"], 3),
                                   run.wrench.force_n[::3])  # without an analysis the logged force

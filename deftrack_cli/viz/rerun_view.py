@@ -62,7 +62,14 @@ from deftrack_cli.viz import (
     lighten,
     phase_color,
 )
-from deftrack_cli.viz.series import PANELS, Series, decimation_stride, stream_series, table_series
+from deftrack_cli.viz.series import (
+    PANELS,
+    Series,
+    decimation_stride,
+    logged_force_series,
+    stream_series,
+    table_series,
+)
 
 APP_ID = "deftrack"
 TIMELINE_STAMP = "log_time"  # absolute stamps of the log (timestamp timeline)
@@ -690,9 +697,9 @@ def log_run(
             _log_lines(stream, f"plots/{panel}/analysis", group, indexes, counts)
     if not any(s.panel == "force" and s.name == "measured" for s in analysis):
         # no analysis: the logged force is the measured force of the force panel
-        fallback = [s for s in stream_series(run, max_rows=STREAM_MAX_ROWS) if s.panel == "wrench"]
-        if fallback:
-            _log_lines(stream, "plots/force/measured", fallback, indexes, counts)
+        fallback = logged_force_series(run, max_rows=STREAM_MAX_ROWS)
+        if fallback is not None:
+            _log_lines(stream, "plots/force/measured", [fallback], indexes, counts)
     _log_environment(stream, rest_position_m, normal)
     _log_phases(stream, run, phases, indexes, counts)
     recording.counts.update(counts)

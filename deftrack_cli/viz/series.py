@@ -145,6 +145,11 @@ def stream_series(run: Run, *, max_rows: int | None = None) -> list[Series]:
     return [s for s in out if s is not None]
 
 
+def logged_force_series(run: Run, *, max_rows: int | None = None) -> Series | None:
+    """force/measured from the logged wrench (base frame), for when there is no analysis table."""
+    return _from_stream(run, Role.WRENCH, "force", "measured", ("fx", "fy", "fz"), "actual", max_rows)
+
+
 def table_series(table: Any | None, *, max_rows: int | None = None, reference: bool = True) -> list[Series]:
     """The signals of Fig. 8 that the analysis table provides, all at the table's stamps.
 
@@ -223,7 +228,7 @@ def fig8_series(run: Run, table: Any | None = None, *, max_rows: int | None = No
     has_cmd = any(s.panel == "position" and s.name == "commanded" for s in out)
     out += table_series(table, max_rows=max_rows, reference=not has_cmd)
     if not any(s.panel == "force" and s.name == "measured" for s in out):
-        fallback = _from_stream(run, Role.WRENCH, "force", "measured", ("fx", "fy", "fz"), "actual", max_rows)
+        fallback = logged_force_series(run, max_rows=max_rows)
         if fallback is not None:
             out.append(fallback)
     panels = list(PANELS)
