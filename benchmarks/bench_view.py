@@ -4,9 +4,9 @@ Three modes; each prints its times and the ratio to the 10 s target.
 
 * default: a synthetic 1-hour run with a made-up analysis table and phases (tests/test_viz_data.py)
   logged with deftrack_cli.viz.rerun_view, one step after the other with nothing to overlap:
-  ``log_streams`` (what the log carries; calling thread), rerun encoding it (its own threads:
-  what deftrack view hides behind the analysis), ``log_run`` (the table) and flush + close (what
-  is left after the analysis).  ``--plot`` also times plot_fig8.
+  ``log_streams`` (what the log carries, and importing rerun; calling thread), rerun encoding
+  it (its own threads: what deftrack view hides behind the analysis), ``log_run`` (the table)
+  and flush + close (what is left after the analysis).  ``--plot`` also times plot_fig8.
 * ``--view``: ``deftrack view LOG --rrd`` (deftrack_cli.viz.view.view_log) end to end on the 1-hour
   MCAP of bench_ingest.py (``--dir``; generated there when missing), in fresh subprocesses:
   total wall, read / logged streams / analysis / after the analysis (table + flush + close),
@@ -160,7 +160,7 @@ def full(minutes: float) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         t = time.perf_counter()
         recording = open_recording("deftrack-bench", Path(tmp) / "full.rrd")
-        log_streams(recording, run)  # as deftrack view does: encoded while the analysis runs
+        log_streams(recording, run)  # before the analysis as in deftrack view (there in a thread)
         t_streams = time.perf_counter() - t
         result = estimate_run(run, config)
         t_estimate = time.perf_counter() - t - t_streams
