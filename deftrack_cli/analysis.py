@@ -166,7 +166,7 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     segments = segment_parts(run, config, contacts=contacts, geometry=geometry, table=columns, motion=motion)
     del motion
     columns["phase"] = pd.Categorical.from_codes(label_codes(segments.segmentation.intervals, pose_t),
-                                                 categories=[*PHASE_LABELS, ""])
+                                                 dtype=pd.CategoricalDtype([*PHASE_LABELS, ""]))
     trim_heap()
     # built once, from the finished columns, without copying them (an hour at 1 kHz is ~0.7 GB of columns)
     table = pd.DataFrame(columns, columns=list(TABLE_COLUMNS), copy=False)
@@ -177,6 +177,22 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
 
 
 _FIRST_PASS_RATE_HZ = 200.0
+
+
+def warm_up() -> None:
+    """Load the compiled parts (numba's cache: observer kernel, sorted searches) before they are needed.
+
+    Meant for a background thread while a log is read; a failure here only means the first real
+    call loads them itself.
+    """
+    from deftrack_cli.observer import warm_up_kernel
+    from deftrack_cli.timeline import search_sorted
+
+    try:
+        search_sorted(np.arange(2, dtype=np.int64), np.arange(2, dtype=np.int64), "left", 0)
+        warm_up_kernel()
+    except Exception:  # best effort: the real call reports any problem
+        return
 
 
 @contextlib.contextmanager

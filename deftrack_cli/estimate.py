@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-from deftrack_cli.analysis import EstimateResult, estimate_run
+from deftrack_cli.analysis import EstimateResult, estimate_run, warm_up
 from deftrack_cli.errors import OutputError
 from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.viz.view import ResultSinks, sink_session
@@ -52,6 +53,8 @@ def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_
     try:
         with sink_session(sinks, force=force, warn=warn) as session:
             bar.update(0, "reading")
+            # numba's cache loads (~1-2 s) on the other core while the log is read
+            threading.Thread(target=warm_up, name="deftrack-warm-up", daemon=True).start()
             run = read_run(log, options or ReadOptions())
             result = estimate_run(run, config, normal=normal_vec, deformation_m=deformation_m, stage=stage)
             bar.update(stages.index("write"), "writing")

@@ -23,7 +23,7 @@ from deftrack_cli.contact import ContactGeometry
 from deftrack_cli.errors import ConfigError
 from deftrack_cli.model import FloatArray, IntArray
 
-__all__ = ["ObserverConfig", "ObserverResult", "OnlineObserver", "merge_events", "run_observer"]
+__all__ = ["ObserverConfig", "ObserverResult", "OnlineObserver", "merge_events", "run_observer", "warm_up_kernel"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -226,8 +226,9 @@ def _streams_runner(pose_t_ns: IntArray, wrench_t_ns: IntArray,
         return None if (t_ns[1:] >= t_ns[:-1]).all() else np.argsort(t_ns, kind="stable")
 
     order_p, order_w = order(pose_t_ns), order(wrench_t_ns)
-    pose_t = pose_t_ns if order_p is None else pose_t_ns[order_p]
-    wrench_t = wrench_t_ns if order_w is None else wrench_t_ns[order_w]
+    # contiguous stamps (a thinned stream is a strided view): one compiled specialisation for every call
+    pose_t = np.ascontiguousarray(pose_t_ns if order_p is None else pose_t_ns[order_p])
+    wrench_t = np.ascontiguousarray(wrench_t_ns if order_w is None else wrench_t_ns[order_w])
     rows = np.zeros(0, np.int64) if order_p is None else order_p.astype(np.int64)
     spans = [(np.iinfo(np.int64).min, None)] if windows is None else list(windows)
     starts = np.array([w[0] for w in spans], dtype=np.int64)
@@ -249,6 +250,21 @@ def _streams_runner(pose_t_ns: IntArray, wrench_t_ns: IntArray,
         return nis_pose[np.isfinite(nis_pose)], nis_wrench[np.isfinite(nis_wrench)], restarts
 
     return runner
+
+
+def warm_up_kernel() -> None:
+    """Load the offline kernel from numba's cache (~1-2 s in a fresh process) on a tiny input of the
+    array layouts :func:`run_observer` passes; ``estimate`` calls it in a thread while the log is read."""
+    from deftrack_cli.observer import kernel
+
+    stamps = np.arange(2, dtype=np.int64)
+    samples = np.zeros((2, 3))
+    columns = [np.full((2, 3), np.nan)[:, 0] for _ in range(7)]
+    no_window = np.zeros(0, dtype=np.int64)
+    run: Any = kernel.run_axis_streams
+    run(stamps, samples[:, 0], 0.0, 1.0, stamps, samples[:, 1], 0.0, 1.0, no_window, no_window,
+        ObserverConfig().params(0), np.zeros(0, np.int64), *columns, np.empty(2), np.empty(2), np.empty(2, np.int8),
+        np.empty(2, np.int8))
 
 
 def _merged_runner(pose_t_ns: IntArray, wrench_t_ns: IntArray,
