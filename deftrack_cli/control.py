@@ -189,15 +189,18 @@ def replay_control(t_ns: IntArray, stiffness_n_per_m: FloatArray, force_n: Float
     gain = np.asarray(config.kp, dtype=np.float64) / np.asarray(config.robot_stiffness_n_per_m, dtype=np.float64)
     desired = np.asarray(config.desired_deformation_m, dtype=np.float64)
     x0_start = np.asarray(x0_start_m, dtype=np.float64)
+    every = len(rows) == len(t_ns) - i0  # a tick at every sample (control period <= sample period)
+    ticks: Any = slice(i0, None) if every else rows
+    held: Any = slice(None) if every else last_tick
     for a in range(3):  # one axis at a time: (ticks,) temporaries, not (ticks, 3) ones (an hour at 1 kHz)
-        k, f = stiffness_n_per_m[rows, a], force_n[rows, a]
+        k, f = stiffness_n_per_m[ticks, a], force_n[ticks, a]
         valid = np.isfinite(k) & np.isfinite(f)
         fd_t = np.where(valid, np.where(valid, k, 0.0) * desired[a], np.nan)  # eq. (1)
         dx = gain[a] * (np.where(valid, fd_t, 0.0) - np.where(valid, f, 0.0))  # eq. (2)
         up_t = np.where(valid, dx * signs[a], 0.0)
         x0_t = x0_start[a] + np.cumsum(up_t)
         est = np.isfinite(stiffness_n_per_m[i0:, a])
-        f_d[i0:, a] = np.where(est, fd_t[last_tick], np.nan)
-        upd[i0:, a] = np.where(est, up_t[last_tick], np.nan)
-        ref[i0:, a] = x0_t[last_tick]
+        f_d[i0:, a] = np.where(est, fd_t[held], np.nan)
+        upd[i0:, a] = np.where(est, up_t[held], np.nan)
+        ref[i0:, a] = x0_t[held]
     return ControlReplay(f_d, upd, ref, np.asarray(t_ns[rows], dtype=np.int64))
