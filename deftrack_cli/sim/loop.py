@@ -266,7 +266,11 @@ class Tracker:
         update = self.law.step(int(self.rec.t_ns[i]), stiffness, f_env, self.geometry.normal)
         if update is None:
             return None
-        return np.nan_to_num(np.asarray(update, dtype=np.float64)) * self.hold_mask
+        update = np.asarray(update, dtype=np.float64)
+        if not np.isfinite(update).all():
+            update = np.nan_to_num(update)
+        out_update: FloatArray = update * self.hold_mask
+        return out_update
 
     # -- transitions -------------------------------------------------------------------------
     def _detect(self, i: int) -> None:
@@ -428,10 +432,13 @@ class Recorder:
         a = self._synced
         if n <= a:
             return
-        self.pose[a:n, :3] = np.array(self.position_rows[a:n]) + self._position_noise[a:n]
-        sample = np.arange(a, n)
-        sample -= sample % self._wrench_stride  # between F/T samples the sensor holds the last one
-        self.wrench[a:n] = np.array(self.wrench_rows[a:n]) + self._wrench_noise[sample]
+        np.add(self.position_rows[a:n], self._position_noise[a:n], out=self.pose[a:n, :3])
+        if self._wrench_stride == 1:
+            np.add(self.wrench_rows[a:n], self._wrench_noise[a:n], out=self.wrench[a:n])
+        else:
+            sample = np.arange(a, n)
+            sample -= sample % self._wrench_stride  # between F/T samples the sensor holds the last one
+            np.add(self.wrench_rows[a:n], self._wrench_noise[sample], out=self.wrench[a:n])
         self._synced = n
 
     def finish(self, n: int) -> None:

@@ -19,6 +19,7 @@ import math
 import os
 import re
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -88,7 +89,7 @@ class RobotState:
     quaternion_xyzw: tuple[float, float, float, float]
     velocity_m_s: tuple[float, float, float]
     angular_velocity_rad_s: tuple[float, float, float]
-    tau_nm: tuple[float, ...] = ()
+    tau_nm: Sequence[float] = ()  # the joint torques commanded for the step that led here [N·m]
 
 
 def orientation_error(q: tuple[float, ...], q0: tuple[float, ...]) -> tuple[float, float, float]:
@@ -281,15 +282,13 @@ class SimWorld:
         The link frame is recomputed by forward kinematics: without it pybullet returns the one from
         before its last integration (one step old).
         """
-        pb, cid = self.pb, self.client
-        ls = pb.getLinkState(self.robot, self.ee_link, 1, 1, physicsClientId=cid)
+        ls = self.pb.getLinkState(self.robot, self.ee_link, 1, 1, physicsClientId=self.client)
         if joints or not hasattr(self, "state"):
-            js = pb.getJointStates(self.robot, self.joints, physicsClientId=cid)
+            js = self.pb.getJointStates(self.robot, self.joints, physicsClientId=self.client)
             q, dq = tuple([s[0] for s in js]), tuple([s[1] for s in js])
         else:
             q, dq = self.state.q_rad, self.state.dq_rad_s
-        return RobotState(q_rad=q, dq_rad_s=dq, position_m=ls[4], quaternion_xyzw=ls[5], velocity_m_s=ls[6],
-                          angular_velocity_rad_s=ls[7])
+        return RobotState(q, dq, ls[4], ls[5], ls[6], ls[7])
 
     def _refresh_model(self, q: list[float], dq: list[float]) -> None:
         pb, cid = self.pb, self.client
@@ -317,31 +316,41 @@ class SimWorld:
         substrate_force_n : (3,) spring-damper force on the substrate's prismatic joints [N]
         read_joints : refresh the joint states of the returned state (they are read anyway when the
             next step refreshes the model; otherwise the previous ones are kept, which saves time)
+
+        Plain floats throughout: at 1 kHz the Python around pybullet costs as much as its physics.
         """
-        pb, cid, st = self.pb, self.client, self.state
-        if self._steps % self.model_period_steps == 0:
+        pb, cid, st, robot = self.pb, self.client, self.state, self.robot
+        period = self.model_period_steps
+        if self._steps % period == 0:
             self._refresh_model(list(st.q_rad), list(st.dq_rad_s))
         p, v, w = st.position_m, st.velocity_m_s, st.angular_velocity_rad_s
-        rot = orientation_error(st.quaternion_xyzw, x0_quaternion_xyzw)
-        kp, kd = self._kp, self._kd
+        rx, ry, rz = orientation_error(st.quaternion_xyzw, x0_quaternion_xyzw)
+        kp0, kp1, kp2, kp3, kp4, kp5 = self._kp
+        kd0, kd1, kd2, kd3, kd4, kd5 = self._kd
         # eq. (4): f_r = −K·Δx − D·ẋ, then eq. (5) through Jᵀ, plus g + C·q̇ and null-space damping
-        f0 = -kp[0] * (p[0] - x0_position_m[0]) - kd[0] * v[0]
-        f1 = -kp[1] * (p[1] - x0_position_m[1]) - kd[1] * v[1]
-        f2 = -kp[2] * (p[2] - x0_position_m[2]) - kd[2] * v[2]
-        m0, m1, m2 = -kp[3] * rot[0] - kd[3] * w[0], -kp[4] * rot[1] - kd[4] * w[1], -kp[5] * rot[2] - kd[5] * w[2]
+        f0 = -kp0 * (p[0] - x0_position_m[0]) - kd0 * v[0]
+        f1 = -kp1 * (p[1] - x0_position_m[1]) - kd1 * v[1]
+        f2 = -kp2 * (p[2] - x0_position_m[2]) - kd2 * v[2]
+        m0, m1, m2 = -kp3 * rx - kd3 * w[0], -kp4 * ry - kd4 * w[1], -kp5 * rz - kd5 * w[2]
         tau = [b + (j0 * f0 + j1 * f1 + j2 * f2 + j3 * m0 + j4 * m1 + j5 * m2)
                for (j0, j1, j2, j3, j4, j5), b in zip(self._jac_t_rows, self._bias, strict=True)]
-        pb.setJointMotorControlArray(self.robot, self.joints, pb.TORQUE_CONTROL, forces=tau, physicsClientId=cid)
+        pb.setJointMotorControlArray(robot, self.joints, pb.TORQUE_CONTROL, forces=tau, physicsClientId=cid)
         if tool_force_n is not None:
-            pb.applyExternalForce(self.robot, self.ee_link, tool_force_n, p, pb.WORLD_FRAME, physicsClientId=cid)
+            pb.applyExternalForce(robot, self.ee_link, tool_force_n, p, pb.WORLD_FRAME, physicsClientId=cid)
         if substrate_force_n is not None and self.substrate_id is not None:
             pb.setJointMotorControlArray(self.substrate_id, [0, 1, 2], pb.TORQUE_CONTROL,
                                          forces=list(substrate_force_n), physicsClientId=cid)
         pb.stepSimulation(physicsClientId=cid)
         self._steps += 1
-        self.state = self.read(read_joints or self._steps % self.model_period_steps == 0)
-        self.state.tau_nm = tuple(tau)
-        return self.state
+        # what read() does, inline
+        ls = pb.getLinkState(robot, self.ee_link, 1, 1, physicsClientId=cid)
+        if read_joints or self._steps % period == 0:
+            js = pb.getJointStates(robot, self.joints, physicsClientId=cid)
+            q, dq = tuple([s[0] for s in js]), tuple([s[1] for s in js])
+        else:
+            q, dq = st.q_rad, st.dq_rad_s
+        self.state = state = RobotState(q, dq, ls[4], ls[5], ls[6], ls[7], tau)
+        return state
 
     def substrate_state(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """Displacement [m] and velocity [m/s] of the substrate from its rest position, per axis."""
