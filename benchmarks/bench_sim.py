@@ -28,17 +28,16 @@ def main() -> None:
         summary = simulate_to_file(SimParams(scenario="press", duration_s=duration_s, seed=0, progress=False),
                                    Path(tmp) / "press.mcap")
         total_s, cpu_s = time.perf_counter() - t0, time.process_time() - cpu0
-    loop_line = summary.splitlines()[-1]  # "simulated by deftrack (press), 60 s in X s (Nx real time)"
+    loop_line = summary.splitlines()[-1]  # "simulated by deftrack (press), 60 s in X s (Nx real time, Y s CPU)"
     print(f"press {duration_s:g} s simulated (pose and F/T at 1 kHz)")
     print(f"  loop alone     : {loop_line.split('), ', 1)[1]}")
     print(f"  whole command  : {total_s:.2f} s wall = {duration_s / total_s:.1f}x real time "
           f"(imports, numba cache load, MCAP writing included; {cpu_s:.2f} s CPU)")
     # The same loop with a 500 Hz F/T sensor (half the observer's force updates), for comparison.
-    config = load_config(overrides={"sim.wrench_rate_hz": 500.0})
-    cpu0 = time.process_time()
-    run = simulate(SimParams(scenario="press", duration_s=duration_s, seed=0, progress=False, config=config))
-    print(f"  F/T at 500 Hz  : {run.notes[0].split('), ', 1)[1]} ({time.process_time() - cpu0:.2f} s CPU with "
-          "the setup: on a busy machine the CPU time is the steadier figure)")
+    run = simulate(SimParams(scenario="press", duration_s=duration_s, seed=0, progress=False,
+                             config=load_config(overrides={"sim.wrench_rate_hz": 500.0})))
+    print(f"  F/T at 500 Hz  : {run.notes[0].split('), ', 1)[1]}")
+    print("  (on a shared machine the CPU seconds vary less than the wall time)")
     print("load average (1, 5, 15 min) before: {:.2f} {:.2f} {:.2f}, after: {:.2f} {:.2f} {:.2f}".format(
         *load_before, *os.getloadavg()))
 

@@ -501,7 +501,7 @@ def simulate(params: SimParams) -> Run:
     force_noise_z = force_noise[:, 2].tolist()
     period = tracker.period_steps
     progress = Progress(f"simulate {params.scenario}", params.duration_s, enabled=params.progress)
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     is_assembly = params.scenario == "assembly"
     # the step's values go to plain lists (Recorder.sync / finish turn them into the arrays)
     add_position, add_quaternion = rec.position_rows.append, rec.quaternion_rows.append
@@ -564,9 +564,10 @@ def simulate(params: SimParams) -> Run:
     finally:
         world.close()
         progress.close()
-    wall = time.perf_counter() - wall0
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    # the CPU time too: on a shared machine the wall time says more about the others' load
     notes = [f"simulated by deftrack ({params.scenario}), {params.duration_s:g} s in {wall:.1f} s "
-             f"({params.duration_s / max(wall, 1e-9):.1f}x real time)",
+             f"({params.duration_s / max(wall, 1e-9):.1f}x real time, {cpu:.1f} s CPU)",
              "wrench: the force the environment applies to the tool (F/T sensor, ROS convention), base frame",
              "/deftrack/sim/online_stiffness: the simulated controller's own estimate K̂_e at the control rate "
              "(0 on axes it does not estimate); /deftrack/truth/*: the simulator's ground truth",
