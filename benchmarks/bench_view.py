@@ -56,6 +56,7 @@ def synthetic(minutes: float, plot: bool) -> None:
           f"table {table.shape}, built in {time.perf_counter() - t:.1f} s")
     with tempfile.TemporaryDirectory() as tmp:
         rrd = Path(tmp) / "bench.rrd"
+        cpu = os.times()
         t = time.perf_counter()
         recording = open_recording("deftrack-bench", rrd)
         log_streams(recording, run)
@@ -67,12 +68,14 @@ def synthetic(minutes: float, plot: bool) -> None:
         t_table = time.perf_counter() - t
         close_recording(recording)
         t_after = time.perf_counter() - t
+        now = os.times()
+        cpu_s = now.user - cpu.user + now.system - cpu.system  # every thread of the process, rerun's too
         size_mb = rrd.stat().st_size / 1e6
         total = t_streams + t_encode + t_after
         print(f"rrd: {total:.2f} s one step after the other = streams {t_streams:.2f} s (calling thread) + their "
               f"encoding {t_encode:.2f} s (rerun's threads; overlaps the analysis in deftrack view) + table "
               f"{t_table:.2f} s and flush+close {t_after - t_table:.2f} s (after the analysis); "
-              f"{size_mb:.0f} MB, {sum(counts.values()):,} rows in {len(counts)} entities")
+              f"{size_mb:.0f} MB, {sum(counts.values()):,} rows in {len(counts)} entities; CPU {cpu_s:.2f} s")
         print(f"rrd work outside the analysis in deftrack view: {t_streams + t_after:.2f} s; "
               f"target {TARGET_S:.0f} s for the whole view -> ratio {(t_streams + t_after) / TARGET_S:.2f}")
         if plot:
@@ -112,9 +115,11 @@ def view_child(log: str, rrd: str, sequential: bool) -> None:
     timed(view.SinkSession, "send", "after_s")
     if sequential:
         view.SinkSession.show_streams = lambda self, run: None  # type: ignore[method-assign]
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), os.times()
     view.view_log(log, rrd=rrd, progress=False, warn=lambda _message: None)
     seen["total_s"] = time.perf_counter() - start
+    now = os.times()
+    seen["cpu_s"] = now.user - cpu.user + now.system - cpu.system
     seen["peak_mb"] = peak_rss_mb()
     seen["rrd_mb"] = Path(rrd).stat().st_size / 1e6
     print(json.dumps(seen))
@@ -141,7 +146,8 @@ def view_end_to_end(root: Path, repeat: int, sequential: bool) -> None:
         r = run_view_child(log, sequential)
         streams = f", logged streams {r['streams_s']:.2f} s" if "streams_s" in r else ""
         print(f"  total {r['total_s']:.2f} s (read {r['read_s']:.2f} s{streams}, analysis {r['analysis_s']:.2f} s, "
-              f"after the analysis {r['after_s']:.2f} s), peak {r['peak_mb']:,.0f} MB, rrd {r['rrd_mb']:.0f} MB; "
+              f"after the analysis {r['after_s']:.2f} s), CPU {r['cpu_s']:.1f} s, peak {r['peak_mb']:,.0f} MB, "
+              f"rrd {r['rrd_mb']:.0f} MB; "
               f"target {TARGET_S:.0f} s -> ratio {r['total_s'] / TARGET_S:.2f}; "
               f"rrd work outside the analysis {r['total_s'] - r['read_s'] - r['analysis_s']:.2f} s", flush=True)
 
