@@ -156,7 +156,7 @@ def view_log(log: str | Path, options: ReadOptions | None = None, *, config_path
     OutputError, ViewerError, ConfigError, LogError
         Bad output path, unreachable viewer without ``--rrd``, bad option, unreadable log.
     """
-    from deftrack_cli.analysis import estimate_run
+    from deftrack_cli.analysis import estimate_run, warm_up
     from deftrack_cli.config import load_config
     from deftrack_cli.contact import parse_normal
     from deftrack_cli.io import read_run
@@ -174,6 +174,8 @@ def view_log(log: str | Path, options: ReadOptions | None = None, *, config_path
         with sink_session(sinks, force=force, warn=say) as session:
             assert session is not None
             bar.update(0, "reading")
+            # numba's cache loads (~1-2 s) on the other core while the log is read, as in estimate
+            threading.Thread(target=warm_up, name="deftrack-warm-up", daemon=True).start()
             run = read_run(log, options or ReadOptions())
             session.show_streams(run)  # logged and encoded beside the analysis
             result = None
