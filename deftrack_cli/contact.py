@@ -637,20 +637,25 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
         f_k, v_k = f_mean[keep], geometry.axis_signs[a] * vel[keep]
         y_k = geometry.axis_signs[a] * (x_mean[keep] - rest[a])
 
-        def fit(y_eq: float, f_k: FloatArray = f_k, v_k: FloatArray = v_k, y_k: FloatArray = y_k,
-                c_idx: IntArray = c_idx) -> tuple[float, float]:
-            # stiffness per chunk, damping shared: project the chunk regressors out (Frisch-Waugh)
-            u = y_k - y_eq
-            uu = np.bincount(c_idx, u * u)
-            uf = np.bincount(c_idx, u * f_k)
-            uv = np.bincount(c_idx, u * v_k)
-            uu = np.where(uu > 0, uu, 1e-30)
-            f_res = f_k - u * (uf / uu)[c_idx]
-            v_res = v_k - u * (uv / uu)[c_idx]
-            vv = float(v_res @ v_res)
-            damping = float(f_res @ v_res) / vv if vv > 0 else 0.0
-            r = f_res - damping * v_res
-            return float(r @ r), damping
+        # per-chunk sums, once: each trial y_eq below then costs O(chunks), not O(windows) (an hour
+        # at 1 kHz has ~70 k windows and the search tries ~440 values)
+        sums: dict[str, FloatArray] = {name: np.bincount(c_idx, w).astype(np.float64) for name, w in (
+            ("n", None), ("y", y_k), ("f", f_k), ("v", v_k), ("yy", y_k * y_k), ("yf", y_k * f_k),
+            ("yv", y_k * v_k), ("ff", f_k * f_k), ("fv", f_k * v_k), ("vv", v_k * v_k))}
+
+        def fit(y_eq: float, s: dict[str, FloatArray] = sums) -> tuple[float, float]:
+            # stiffness per chunk, damping shared: project the chunk regressors out (Frisch-Waugh), with
+            # u = y - y_eq the chunk sums of u², u f, u v and of the residual products follow from s
+            uu_sum = s["yy"] - 2.0 * y_eq * s["y"] + y_eq * y_eq * s["n"]
+            uf = s["yf"] - y_eq * s["f"]
+            uv = s["yv"] - y_eq * s["v"]
+            uu = np.where(uu_sum > 0, uu_sum, 1e-30)
+            beta, gamma = uf / uu, uv / uu  # per-chunk slopes of f and v on u
+            ff = float(np.sum(s["ff"] - 2.0 * beta * uf + beta * beta * uu_sum))
+            fv = float(np.sum(s["fv"] - gamma * uf - beta * uv + beta * gamma * uu_sum))
+            vv = float(np.sum(s["vv"] - 2.0 * gamma * uv + gamma * gamma * uu_sum))
+            damping = fv / vv if vv > 0 else 0.0
+            return ff - 2.0 * damping * fv + damping * damping * vv, damping
 
         per_window = win_s / (1e-9 * float(np.median(np.diff(wrench_t_ns[sel]))))  # force samples a window
         profile = geometry.onset_profiles.get(a)
