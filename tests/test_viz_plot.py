@@ -131,3 +131,16 @@ def test_colours() -> None:
     assert phase_color("C") == PHASE_COLORS["C"] and phase_color("?") != PHASE_COLORS["A"]
     assert lighten((0, 0, 0), 1.0) == (255, 255, 255)
     assert hex_color((255, 0, 16)) == "#ff0010"
+
+
+def test_positions_are_drawn_in_mm_from_the_measured_start() -> None:
+    from deftrack_cli.viz.plot import _relative_to_start_mm
+    from deftrack_cli.viz.series import Series
+
+    t = np.arange(3, dtype=np.int64)
+    measured = Series("position", "measured", t, np.array([[np.nan, 0.5, 0.3], [0.6, 0.5, 0.299], [0.6, 0.5, 0.298]]),
+                      "actual")
+    commanded = Series("position", "commanded", t, np.full((3, 3), [0.6, 0.5, 0.295]), "target")
+    out = {s.name: s.values for s in _relative_to_start_mm([commanded, measured])}
+    np.testing.assert_allclose(out["measured"][1:], [[0.0, 0.0, -1.0], [0.0, 0.0, -2.0]], atol=1e-9)
+    np.testing.assert_allclose(out["commanded"][0], [0.0, 0.0, -5.0], atol=1e-9)

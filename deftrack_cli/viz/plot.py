@@ -112,6 +112,22 @@ def _limit_to_lines(ax: Any, lines: Sequence[Series], shown: Sequence[bool]) -> 
     ax.set_ylim(lo - pad, hi + pad)
 
 
+def _relative_to_start_mm(mine: Sequence[Series]) -> list[Series]:
+    """Positions as mm from the measured start, per axis: in metres in the base frame, an arm half a
+    metre out flattens the millimetres of a press into a straight line."""
+    from dataclasses import replace
+
+    source = next((s for s in mine if s.name == "measured"), mine[0] if mine else None)
+    if source is None:
+        return []
+    origin = np.full(3, np.nan)
+    for i in range(3):
+        finite = np.flatnonzero(np.isfinite(source.values[:, i]))
+        if len(finite):
+            origin[i] = source.values[finite[0], i]
+    return [replace(s, values=(s.values - origin) * 1e3) for s in mine]
+
+
 def _legend(ax: Any, mine: Sequence[Series]) -> None:
     """Colour = axis, line style = role: one entry each instead of one per line."""
     from matplotlib.lines import Line2D
@@ -177,6 +193,9 @@ def plot_fig8(run: Run, table: Any | None, phases: Sequence[PhaseLike], path: st
     strip.set_ylabel("phase", rotation=0, ha="right", va="center", fontsize=8)
     for ax, panel in zip(axes, PLOT_PANELS, strict=True):
         mine = by_panel[panel]
+        name, unit = PANELS[panel]
+        if panel == "position":
+            mine, name, unit = _relative_to_start_mm(mine), f"{name} (from the start)", "mm"
         bands = {s.name: s for s in mine if s.kind == "band"}
         if "plus_2sigma" in bands and "minus_2sigma" in bands:
             _draw_band(ax, bands["plus_2sigma"], bands["minus_2sigma"], start_ns)
@@ -185,7 +204,6 @@ def plot_fig8(run: Run, table: Any | None, phases: Sequence[PhaseLike], path: st
                 _draw_series(ax, s, start_ns, _shown_axes(mine))
         if bands:
             _limit_to_lines(ax, [s for s in mine if s.kind != "band"], _shown_axes(mine))
-        name, unit = PANELS[panel]
         ax.set_ylabel(f"{panel} [{unit}]")
         ax.set_title(name, fontsize=9, loc="left")
         ax.grid(True, linewidth=0.4, alpha=0.5)
