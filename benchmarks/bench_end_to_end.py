@@ -90,6 +90,7 @@ def main() -> None:
             line += (f" | rosbags AnyReader+deserialize {rate:,.0f} msg/s ({base['wall_s']:.1f} s, "
                      f"peak {base['peak_mb']:,.0f} MB) | ingest ratio {read_rate / rate:.1f}x")
         print(line, flush=True)
+    print(f"load after: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} (1, 5, 15 min)")
 
 
 if __name__ == "__main__":
