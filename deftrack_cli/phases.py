@@ -41,7 +41,8 @@ class PhaseConfig:
     Parameters
     ----------
     smoothing_s : float
-        Length of the moving-average window applied to the speeds [s].
+        Length of the moving-average window applied to the speeds (and to the deformation tested
+        against its band) [s].
     settle_window_s : float
         A speed must stay below its threshold this long to count as steady [s].
     rotation_threshold_rad_s : float
@@ -386,8 +387,16 @@ def segment_phases(
 
     off_target = None
     if deformation_m is not None and desired_deformation_m is not None and desired_deformation_m > 0:
-        off_target = ~(np.abs(np.asarray(deformation_m) - desired_deformation_m)
-                       <= config.deformation_band * desired_deformation_m)
+        # averaged over the speed window: at the edge of the band the position noise alone would
+        # keep restarting the settle window
+        deformation = np.asarray(deformation_m, dtype=np.float64)
+        finite = np.isfinite(deformation)
+        bounds = window_bounds(t, config.smoothing_s)
+        smooth = moving_average(t, np.where(finite, deformation, 0.0), config.smoothing_s, bounds=bounds)
+        smooth /= np.maximum(moving_average(t, finite.astype(np.float64), config.smoothing_s, bounds=bounds), 1e-12)
+        smooth[~finite] = np.nan
+        off_target = ~(np.abs(smooth - desired_deformation_m) <= config.deformation_band * desired_deformation_m)
+        del smooth, finite
     window_ns = int(config.settle_window_s * 1e9)
     if has_rotation:
         contacts = _merge_engagements(contacts, t, position_m, omega, w_thr, window_ns, config, notes, at)

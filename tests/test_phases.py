@@ -191,3 +191,23 @@ def test_snap_ends_the_insertion_even_while_rotations_go_on() -> None:
     snap_s = (phases["D"].start_ns - T0_NS) * 1e-9
     assert abs(snap_s - 3.0) < 0.02
     assert "snap" in phases["D"].evidence
+
+
+def test_press_holding_at_the_edge_of_the_deformation_band_is_d_promptly() -> None:
+    """The deformation creeps to 2.71 mm (band 2.7-3.3 mm) with 15 um noise: D from where it enters."""
+    rng = np.random.default_rng(4)
+    t_s = np.arange(0, 5.0, 1 / RATE_HZ)
+    t_ns = T0_NS + np.round(t_s * 1e9).astype(np.int64)
+    deformation = np.where(t_s < 1.0, np.nan, np.clip(2.6e-3 + 0.05e-3 * (t_s - 2.0), 0.0, 2.71e-3))
+    deformation = deformation + rng.normal(0, 15e-6, len(t_s))
+    enters_s = 2.0 + 0.1 / 0.05  # 2.6 mm + 0.05 mm/s reaches 2.7 mm at 4.0 s
+    position = np.column_stack([np.full_like(t_s, 0.5), np.full_like(t_s, 0.1),
+                                0.2 - np.nan_to_num(deformation)]) + rng.normal(0, 5e-6, (len(t_s), 3))
+    force = np.zeros((len(t_s), 3))
+    force[:, 2] = np.where(t_s < 1.0, 0.0, 3.0) + rng.normal(0, 0.05, len(t_s))
+    contacts = detect_contacts(t_ns, force, ContactConfig())
+    seg = segment_phases(t_ns, position, None, contacts, PhaseConfig(), wrench_t_ns=t_ns, force_n=force,
+                         deformation_m=deformation, desired_deformation_m=3e-3)
+    phases = {iv.phase: iv for iv in seg.intervals}
+    assert "D" in phases, seg.intervals
+    assert abs((phases["D"].start_ns - T0_NS) * 1e-9 - enters_s) < 0.1
