@@ -391,9 +391,9 @@ def segment_phases(
         # keep restarting the settle window
         deformation = np.asarray(deformation_m, dtype=np.float64)
         finite = np.isfinite(deformation)
-        bounds = window_bounds(t, config.smoothing_s)
-        smooth = moving_average(t, np.where(finite, deformation, 0.0), config.smoothing_s, bounds=bounds)
-        smooth /= np.maximum(moving_average(t, finite.astype(np.float64), config.smoothing_s, bounds=bounds), 1e-12)
+        window = window_bounds(t, config.smoothing_s)
+        smooth = moving_average(t, np.where(finite, deformation, 0.0), config.smoothing_s, bounds=window)
+        smooth /= np.maximum(moving_average(t, finite.astype(np.float64), config.smoothing_s, bounds=window), 1e-12)
         smooth[~finite] = np.nan
         off_target = ~(np.abs(smooth - desired_deformation_m) <= config.deformation_band * desired_deformation_m)
         del smooth, finite
