@@ -46,6 +46,10 @@ RESTART_CONTACT = 1
 RESTART_BREAKDOWN = 2
 _SERIES_LIMIT = 0.1
 _SERIES_TERMS = 14
+# series coefficients of φ/dt, ∫φ/dt², ∫φ²/dt³ (see the reference): 1/(m+1)!, 1/(m+2)!, (2^(m+2) - 2)/(m+3)!
+_PHI_C0 = np.array([1.0 / math.factorial(m + 1) for m in range(_SERIES_TERMS)])
+_PHI_C1 = np.array([1.0 / math.factorial(m + 2) for m in range(_SERIES_TERMS)])
+_PHI_C2 = np.array([(2.0 ** (m + 2) - 2.0) / math.factorial(m + 3) for m in range(_SERIES_TERMS)])
 
 
 @njit(cache=True)
@@ -53,23 +57,14 @@ def phi_integrals(a0: float, dt: float) -> tuple[float, float, float]:  # pragma
     """φ(dt), ∫φ, ∫φ² for φ(t) = (e^{a0 t} - 1)/a0 (see the reference)."""
     x = a0 * dt
     if abs(x) < _SERIES_LIMIT:
+        # Horner on precomputed coefficients: no divisions in the hot loop
         s0 = 0.0
         s1 = 0.0
         s2 = 0.0
-        power = 1.0
-        f1 = 1.0  # (m+1)!
-        f2 = 2.0  # (m+2)!
-        f3 = 6.0  # (m+3)!
-        p2 = 4.0  # 2^(m+2)
-        for m in range(_SERIES_TERMS):
-            s0 += power / f1
-            s1 += power / f2
-            s2 += power * (p2 - 2.0) / f3
-            power *= x
-            f1 *= m + 2
-            f2 *= m + 3
-            f3 *= m + 4
-            p2 *= 2.0
+        for m in range(_SERIES_TERMS - 1, -1, -1):
+            s0 = s0 * x + _PHI_C0[m]
+            s1 = s1 * x + _PHI_C1[m]
+            s2 = s2 * x + _PHI_C2[m]
         return s0 * dt, s1 * dt * dt, s2 * dt * dt * dt
     e1 = math.expm1(x)
     e2 = math.expm1(2.0 * x)
@@ -189,6 +184,19 @@ def _update(state: Any, cov: Any, z: float, index: int, variance: float, work: A
     return nis
 
 
+@njit(cache=True, inline="always")
+def ewma_weight(x: float) -> float:  # pragma: no cover - compiled
+    """1 - e^(-x), the weight of a new sample in an exponential mean after x time constants.
+
+    Seven series terms below x = 0.1 (relative error < 3e-12; a sample every 1-2 ms against 20 ms
+    and 1 s means is always there), ``expm1`` above: the hot loop calls it twice per update.
+    """
+    if x < 0.1:
+        return x * (1.0 - x * (1.0 / 2.0 - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x * (1.0 / 120.0 - x * (
+            1.0 / 720.0 - x * (1.0 / 5040.0)))))))
+    return -math.expm1(-x)
+
+
 @njit(cache=True)
 def adapt(state: Any, cov: Any, nis: float, is_pose: bool, dt: float, params: Any,
           means: Any) -> bool:  # pragma: no cover - compiled
@@ -213,8 +221,8 @@ def adapt(state: Any, cov: Any, nis: float, is_pose: bool, dt: float, params: An
         means[j] = nis
         means[j + 1] = nis
     else:
-        means[j] += (nis - means[j]) * -math.expm1(-means[j + 2] / params[17])
-        means[j + 1] += (nis - means[j + 1]) * -math.expm1(-means[j + 2] / params[18])
+        means[j] += (nis - means[j]) * ewma_weight(means[j + 2] / params[17])
+        means[j + 1] += (nis - means[j + 1]) * ewma_weight(means[j + 2] / params[18])
     means[j + 2] = 0.0
     if means[6] > 0.0 or means[j] <= params[16] * means[j + 1]:
         return False
@@ -249,12 +257,12 @@ def _healthy(state: Any, cov: Any, low: Any, d: Any) -> bool:  # pragma: no cove
     PSD by a tolerant LDLᵀ factorisation: a pivot below -1e-9 of its diagonal entry fails; a zero
     pivot (b fixed) must have a zero column below it.  About 60 flops on the 5×5 P.
     """
+    # P is symmetrised after every predict and update, so one triangle says all about finiteness
     for i in range(N):
         if not math.isfinite(state[i]) or not cov[i, i] >= 0.0 or (i < 4 and not cov[i, i] > 0.0):
             return False
-        for j in range(N):
-            c = cov[i, j]
-            if not math.isfinite(c) or abs(c - cov[j, i]) > 1e-9 * (abs(c) + abs(cov[j, i])) + 1e-300:
+        for j in range(i + 1, N):
+            if not math.isfinite(cov[i, j]) or cov[i, j] != cov[j, i]:
                 return False
     for j in range(N):
         acc = cov[j, j]

@@ -145,6 +145,14 @@ def update(state: FloatArray, cov: FloatArray, z: float, index: int,
     return new_state, new_cov, innovation * innovation / s
 
 
+def _ewma_weight(x: float) -> float:
+    """``1 - e^(-x)``: seven series terms below x = 0.1, as the kernel (same rounding), expm1 above."""
+    if x < 0.1:
+        return x * (1.0 - x * (1.0 / 2.0 - x * (1.0 / 6.0 - x * (1.0 / 24.0 - x * (1.0 / 120.0 - x * (
+            1.0 / 720.0 - x * (1.0 / 5040.0)))))))
+    return -math.expm1(-x)
+
+
 def adapt(state: FloatArray, cov: FloatArray, nis: float, is_pose: bool, dt_s: float, params: FloatArray,
           means: list[float]) -> FloatArray:
     """Step detection on the innovations (the kernel's ``adapt``); returns the new covariance.
@@ -167,8 +175,8 @@ def adapt(state: FloatArray, cov: FloatArray, nis: float, is_pose: bool, dt_s: f
     if means[j + 1] <= 0.0:
         means[j] = means[j + 1] = nis
     else:
-        means[j] += (nis - means[j]) * -math.expm1(-means[j + 2] / params[17])
-        means[j + 1] += (nis - means[j + 1]) * -math.expm1(-means[j + 2] / params[18])
+        means[j] += (nis - means[j]) * _ewma_weight(means[j + 2] / params[17])
+        means[j + 1] += (nis - means[j + 1]) * _ewma_weight(means[j + 2] / params[18])
     means[j + 2] = 0.0
     if means[6] > 0.0 or means[j] <= params[16] * means[j + 1]:
         return cov
