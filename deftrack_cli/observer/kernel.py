@@ -302,6 +302,32 @@ def initialise(state: Any, cov: Any, deformation: float, force: float, params: A
     cov[4, 4] = params[12] * params[12]
 
 
+@njit(cache=True, inline="always")
+def _restart(state: Any, cov: Any, deformation: float, force: float, params: Any,
+             means: Any) -> None:  # pragma: no cover - compiled
+    """(Re)start: :func:`initialise` and a fresh step detector."""
+    initialise(state, cov, deformation, force, params)
+    means[:] = 0.0
+
+
+@njit(cache=True, inline="always")
+def _step(state: Any, cov: Any, work: Any, mwork: Any, dwork: Any, means: Any, dt: float, z: float, finite: bool,
+          is_pose: bool, last_x: float, last_f: float, params: Any) -> tuple[float, bool]:  # pragma: no cover
+    """One step of the running filter, the same in every driver: (8) and (13) over ``dt``, the update
+    with ``z`` when finite, projection, step detection and the health check; a numerical breakdown
+    restarts from the latest deformation and force.  Returns (NIS or NaN, restarted)."""
+    _predict(state, cov, dt, params, work)
+    nis = np.nan
+    if finite:
+        nis = _update(state, cov, z, 0 if is_pose else 3, params[0] if is_pose else params[1], work, mwork)
+    project(state, params)
+    adapt(state, cov, nis, is_pose, dt if dt > 0.0 else 0.0, params, means)
+    if not _healthy(state, cov, mwork, dwork):
+        _restart(state, cov, last_x, last_f, params, means)
+        return np.nan, True
+    return nis, False
+
+
 @njit(cache=True)
 def run_axis(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, n_pose: int,
              params: Any) -> tuple[Any, Any, Any, Any]:  # pragma: no cover - compiled
@@ -373,26 +399,17 @@ def run_axis_into(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, para
             continue
         if not running:
             if have_x and have_f:
-                initialise(state, cov, last_x, last_f, params)
-                means[:] = 0.0
+                _restart(state, cov, last_x, last_f, params, means)
                 running = True
                 t_prev = t_ns[i]
                 restarts[i] = RESTART_CONTACT
         else:
             dt = (t_ns[i] - t_prev) * 1e-9
-            _predict(state, cov, dt, params, work)
             t_prev = t_ns[i]
-            if finite and is_pose:
-                nis[i] = _update(state, cov, z[i], 0, params[0], work, mwork)
-            elif finite:
-                nis[i] = _update(state, cov, z[i], 3, params[1], work, mwork)
-            project(state, params)
-            adapt(state, cov, nis[i], is_pose, dt, params, means)
-            if not _healthy(state, cov, mwork, dwork):
-                initialise(state, cov, last_x, last_f, params)
-                means[:] = 0.0
+            nis[i], broke = _step(state, cov, work, mwork, dwork, means, dt, z[i], finite, is_pose, last_x, last_f,
+                                  params)
+            if broke:
                 restarts[i] = RESTART_BREAKDOWN
-                nis[i] = np.nan
         if running and is_pose and pose_row[i] >= 0:
             r = pose_row[i]
             out_x[r] = state[0]
@@ -474,26 +491,16 @@ def run_axis_streams(pose_t_ns: Any, position_m: Any, rest_m: float, position_si
             running = False
         elif not running:
             if have_x and have_f:
-                initialise(state, cov, last_x, last_f, params)
-                means[:] = 0.0
+                _restart(state, cov, last_x, last_f, params, means)
                 running = True
                 t_prev = t
                 code = RESTART_CONTACT
         else:
             dt = (t - t_prev) * 1e-9
-            _predict(state, cov, dt, params, work)
             t_prev = t
-            if finite and is_pose:
-                nis = _update(state, cov, z, 0, params[0], work, mwork)
-            elif finite:
-                nis = _update(state, cov, z, 3, params[1], work, mwork)
-            project(state, params)
-            adapt(state, cov, nis, is_pose, dt, params, means)
-            if not _healthy(state, cov, mwork, dwork):
-                initialise(state, cov, last_x, last_f, params)
-                means[:] = 0.0
+            nis, broke = _step(state, cov, work, mwork, dwork, means, dt, z, finite, is_pose, last_x, last_f, params)
+            if broke:
                 code = RESTART_BREAKDOWN
-                nis = np.nan
         if is_pose:
             nis_pose[ip] = nis
             restarts_pose[ip] = code
@@ -573,8 +580,7 @@ def run_online_rows(t_ns: Any, position_m: Any, position_valid: Any, force_n: An
             if t < t0_ns or clock[1] == 0 or clock[2] == 0:
                 continue
             if clock[0] == 0:
-                initialise(state, cov, last[0], last[1], params)
-                last[2:9] = 0.0
+                _restart(state, cov, last[0], last[1], params, last[2:9])
                 clock[0] = 1
                 clock[3] = t
                 restarts[out, 0 if pose else 1] = RESTART_CONTACT
@@ -583,16 +589,7 @@ def run_online_rows(t_ns: Any, position_m: Any, position_valid: Any, force_n: An
             dt = (t - clock[3]) * 1e-9
             if t > clock[3]:
                 clock[3] = t
-            _predict(state, cov, dt, params, work)
-            if pose:
-                nis = _update(state, cov, z, 0, params[0], work, mwork)
-            else:
-                nis = _update(state, cov, z, 3, params[1], work, mwork)
-            project(state, params)
-            adapt(state, cov, nis, pose, dt if dt > 0.0 else 0.0, params, last[2:9])
-            if not _healthy(state, cov, mwork, dwork):
-                initialise(state, cov, last[0], last[1], params)
-                last[2:9] = 0.0
+            if _step(state, cov, work, mwork, dwork, last[2:9], dt, z, True, pose, last[0], last[1], params)[1]:
                 restarts[out, 0 if pose else 1] = RESTART_BREAKDOWN
                 count += 1
     return count
