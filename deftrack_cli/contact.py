@@ -507,14 +507,27 @@ def onset_fit(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArray, f_env
     if not (np.isfinite(y).all() and np.isfinite(v).all() and np.isfinite(f).all()):
         return None
     grid = np.arange(-_ONSET_SPAN_M, _ONSET_SPAN_M + 0.5 * _ONSET_STEP_M, _ONSET_STEP_M)
-    on = y[None, :] > grid[:, None]                         # (G, M)
-    u = np.where(on, y[None, :] - grid[:, None], 0.0)
-    w = np.where(on, v[None, :], 0.0)
+    # the samples in contact for a trial y_eq are those with y > y_eq: a suffix of the samples sorted
+    # by y, so every sum of the normal equations comes from suffix sums (no (grid, samples) arrays)
+    order = np.argsort(y, kind="stable")
+    ys, vs, fs = y[order], v[order], f[order]
+
+    def suffix(x: FloatArray) -> FloatArray:
+        out: FloatArray = np.concatenate([np.cumsum(x[::-1])[::-1], [0.0]])
+        return out
+
+    first_on = np.searchsorted(ys, grid, side="right")       # index of the first sample with y > y_eq
+    n_on = (len(ys) - first_on).astype(np.float64)
+    s_y, s_yy, s_v, s_yv, s_vv = (suffix(ys)[first_on], suffix(ys * ys)[first_on], suffix(vs)[first_on],
+                                  suffix(ys * vs)[first_on], suffix(vs * vs)[first_on])
+    s_yf, s_vf = suffix(ys * fs)[first_on], suffix(vs * fs)[first_on]
+    su = s_y - grid * n_on                                      # Σ u, u = (y - y_eq) in contact, else 0
+    suu = s_yy - 2.0 * grid * s_y + grid * grid * n_on
+    sw, suw, sww = s_v, s_yv - grid * s_v, s_vv                 # w = ẏ in contact, else 0
     n = float(len(f))
-    su, sw, suu, suw, sww = u.sum(1), w.sum(1), (u * u).sum(1), (u * w).sum(1), (w * w).sum(1)
     normal = np.stack([np.stack([np.full_like(su, n), su, sw], -1), np.stack([su, suu, suw], -1),
                        np.stack([sw, suw, sww], -1)], -2)   # (G, 3, 3)
-    rhs = np.stack([np.full_like(su, f.sum()), u @ f, w @ f], -1)
+    rhs = np.stack([np.full_like(su, f.sum()), s_yf - grid * suffix(fs)[first_on], s_vf], -1)
     ridge = 1e-12 * np.trace(normal, axis1=1, axis2=2)[:, None, None] * np.eye(3)
     coef = np.linalg.solve(normal + ridge, rhs[..., None])[..., 0]
     rss = float(f @ f) - np.einsum("gi,gi->g", coef, rhs)
@@ -522,7 +535,7 @@ def onset_fit(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArray, f_env
     if best in (0, len(grid) - 1) or not coef[best, 1] > 0 or not np.isfinite(rss[best]):
         return None
     # free space before the kink and contact after it must both be in the data
-    if not (on[best].any() and (~on[best]).sum() >= 10):
+    if not (n_on[best] > 0 and len(ys) - n_on[best] >= 10):
         return None
     return OnsetFit(guess_m + sign * float(grid[best]), float(coef[best, 1]), float(coef[best, 2]),
                     guess_m + sign * grid, np.maximum(rss, 0.0))

@@ -176,3 +176,17 @@ def test_savitzky_golay_matches_scipy(window: int) -> None:
     np.testing.assert_allclose(rate[m:-m], savgol_filter(y, window, 2, deriv=1, delta=1e-3)[m:-m], rtol=1e-9,
                                atol=1e-7)
     assert np.isnan(value[:m]).all() and np.isnan(rate[-m:]).all()
+
+
+def test_onset_fit_at_a_high_force_rate() -> None:
+    """A 5 kHz F/T sensor: the same fit from suffix sums, no (grid x samples) arrays."""
+    from deftrack_cli.contact import onset_fit
+
+    run = generate(SyntheticSpec(duration_s=2.0, seed=1, wrench_rate_hz=5000.0))
+    p, w = run.pose, run.wrench
+    (c,) = detect_contacts(w.t_ns, w.force_n, ContactConfig())
+    fit = onset_fit(p.t_ns, p.position_m[:, 2], w.t_ns, w.force_n[:, 2], -1.0, c.start_ns,
+                    float(np.interp(c.start_ns, p.t_ns, p.position_m[:, 2])))
+    assert fit is not None
+    assert abs(fit.rest_m - _truth_rest(run)[2]) < 4e-5
+    assert 900.0 < fit.stiffness_n_per_m < 1100.0
