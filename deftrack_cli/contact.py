@@ -127,7 +127,7 @@ class ContactGeometry:
     fitted_stiffness_n_per_m : (3,) stiffness of the rest-position fit (NaN where not fitted)
     notes : what was assumed or refined, in words
     fitted_damping_ns_per_m : (3,) damping of the onset / whole-contact fits (NaN where not fitted)
-    onset_profiles : per axis, (rest positions [m] (G,), residual sum of squares [N²] (G,)) of the
+    onset_profiles : per axis, (rest positions [m] (G,) ascending, residual sum of squares [N²] (G,)) of the
         onset fit (:func:`onset_fit`), which the whole-contact refinement adds to its own residual
     """
 
@@ -447,7 +447,8 @@ def _savgol2(y: FloatArray, window: int, dt_s: float) -> tuple[FloatArray, Float
 
 @dataclass(frozen=True, eq=False)
 class OnsetFit:
-    """Result of :func:`onset_fit` along one axis."""
+    """Result of :func:`onset_fit` along one axis: x_eq [m], K [N/m], D [N·s/m], and the residual sum of
+    squares ``rss_n2`` [N²] (G,) at each trial rest position ``rest_grid_m`` [m] (G,, ascending)."""
 
     rest_m: float
     stiffness_n_per_m: float
@@ -537,8 +538,10 @@ def onset_fit(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArray, f_env
     # free space before the kink and contact after it must both be in the data
     if not (n_on[best] > 0 and len(ys) - n_on[best] >= 10):
         return None
-    return OnsetFit(guess_m + sign * float(grid[best]), float(coef[best, 1]), float(coef[best, 2]),
-                    guess_m + sign * grid, np.maximum(rss, 0.0))
+    positions, rss = guess_m + sign * grid, np.maximum(rss, 0.0)
+    if sign < 0:  # ascending positions, as np.interp wants them
+        positions, rss = positions[::-1], rss[::-1]
+    return OnsetFit(guess_m + sign * float(grid[best]), float(coef[best, 1]), float(coef[best, 2]), positions, rss)
 
 
 def _window_means(pose_t_ns: IntArray, x_m: FloatArray, ft_ns: IntArray, f_n: FloatArray,
@@ -605,9 +608,12 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
     than ``max_change`` (steps and ramps are left out).  Each chunk has its own stiffness, all share
     the rest position and the damping: ``f̄ = K_c (ȳ - y_eq) + D v`` on window means (eq. 6); a
     damping that changes during the contact biases it (per-chunk damping was tried: too noisy).
-    For a trial ``y_eq`` the chunk stiffnesses and D follow by linear least squares; ``y_eq`` is the
-    minimiser of the residual over ±``search_m`` around the current value.  Stiff chunks carry the
-    most information (the force noise is worth σ_f/K_e of position).
+    For a trial ``y_eq`` the chunk stiffnesses and D follow by linear least squares; the onset fit's
+    residual profile (``geometry.onset_profiles``, :func:`onset_fit`) is added, both in per-sample
+    units, and ``y_eq`` is the minimiser of the sum on a 5 µm then a 0.25 µm grid within
+    ±``search_m`` of the current value (the profile has local minima).  Stiff chunks carry the most
+    information (the force noise is worth σ_f/K_e of position).  The onset fit's damping, seen at the
+    approach speed, is kept; this fit's D only fills in where the onset fit gave none.
 
     Parameters
     ----------
@@ -672,9 +678,6 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
 
         per_window = win_s / (1e-9 * float(np.median(np.diff(wrench_t_ns[sel]))))  # force samples a window
         profile = geometry.onset_profiles.get(a)
-        if profile is not None:
-            order = np.argsort(profile[0])
-            profile = (profile[0][order], profile[1][order])
 
         def objective(y_eq: float, a: int = a, per_window: float = per_window,
                       profile: tuple[FloatArray, FloatArray] | None = profile) -> float:

@@ -5,6 +5,7 @@ import pytest
 
 from deftrack_cli.contact import ContactConfig, detect_contacts, locate_environment, parse_normal
 from deftrack_cli.errors import ConfigError
+from deftrack_cli.model import Role
 from deftrack_cli.synthetic import SyntheticSpec, generate
 
 
@@ -190,3 +191,27 @@ def test_onset_fit_at_a_high_force_rate() -> None:
     assert fit is not None
     assert abs(fit.rest_m - _truth_rest(run)[2]) < 4e-5
     assert 900.0 < fit.stiffness_n_per_m < 1100.0
+
+
+def test_whole_contact_refinement_adds_the_onset_profile() -> None:
+    """The refinement minimises its residual plus the onset fit's: a sharp onset profile pulls it there."""
+    from dataclasses import replace
+
+    from deftrack_cli.contact import refine_rest_position
+
+    run = generate(SyntheticSpec(duration_s=9.0, seed=0))
+    p, w = run.pose, run.wrench
+    (c,) = detect_contacts(w.t_ns, w.force_n, ContactConfig())
+    g = locate_environment(p.t_ns, p.position_m, w.t_ns, w.force_n, c, ContactConfig())
+    grid, _ = g.onset_profiles[2]
+    assert np.all(np.diff(grid) > 0)  # ascending, as np.interp needs
+    k = np.full((len(p.t_ns), 3), np.nan)
+    k[p.t_ns >= c.start_ns, 2] = np.interp(p.t_ns[p.t_ns >= c.start_ns], run.require(Role.TRUTH_STIFFNESS).t_ns,
+                                           run.require(Role.TRUTH_STIFFNESS).values[:, 2])
+    without = refine_rest_position(replace(g, onset_profiles={}), p.t_ns, p.position_m, w.t_ns, w.force_n, p.t_ns, k)
+    target = float(without.rest_position_m[2]) + 1.5e-4  # a profile 150 um away, far sharper than the data
+    sharp = {2: (grid, 1e6 * (grid - target) ** 2 / 1e-12)}
+    pulled = refine_rest_position(replace(g, onset_profiles=sharp), p.t_ns, p.position_m, w.t_ns, w.force_n, p.t_ns,
+                                  k)
+    assert abs(pulled.rest_position_m[2] - target) < 1e-6
+    assert abs(without.rest_position_m[2] - target) > 1e-4
