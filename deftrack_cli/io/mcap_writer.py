@@ -6,33 +6,32 @@ from pathlib import Path
 
 from deftrack_cli.io import ros_codec
 from deftrack_cli.io.ros_collect import writing_errors
-from deftrack_cli.io.ros_messages import METADATA_RECORD, encode_run, merged_order, output_metadata
+from deftrack_cli.io.ros_messages import METADATA_RECORD, encode_run, output_metadata
 from deftrack_cli.model import Run
+
+CHUNK_SIZE = 1024 * 1024  # 1 MiB chunks: a cut file loses at most the chunk being written
 
 
 def write_mcap(run: Run, path: Path) -> None:
-    """Write the canonical topics of ``run`` to ``path`` (profile ros2, log time = header stamp = t_ns)."""
-    from mcap.writer import CompressionType, Writer
+    """Write the canonical topics of ``run`` to ``path`` (profile ros2, log time = header stamp = t_ns).
+
+    Messages go in log-time order (ties in topic order), sequence = index within the topic; the
+    file is the one ``mcap.writer.Writer`` would write message by message, built a chunk at a time
+    (:mod:`deftrack_cli.io.mcap_chunks`).
+    """
+    from deftrack_cli.io.mcap_chunks import ChannelMessages, write_chunked
 
     topics = encode_run(run, "cdr")
     store = ros_codec.typestore("cdr")
+    schemas: dict[str, bytes] = {}
+    channels = []
+    for t in topics:
+        if t.msg_type not in schemas:
+            msgdef, _digest = store.generate_msgdef(t.msg_type, ros_version=2)
+            schemas[t.msg_type] = msgdef.encode("utf-8")
+        channels.append(ChannelMessages(topic=t.topic, message_encoding="cdr", schema_name=t.msg_type,
+                                        schema_encoding="ros2msg", schema_data=schemas[t.msg_type],
+                                        log_time_ns=t.t_ns, data=t.raws))
     with writing_errors(path, "the MCAP writer failed"), Path(path).open("wb") as handle:
-        # 1 MiB chunks: a cut file loses at most the chunk being written
-        writer = Writer(handle, compression=CompressionType.ZSTD, chunk_size=1024 * 1024)
-        writer.start(profile="ros2", library="deftrack")
-        schema_ids: dict[str, int] = {}
-        channel_ids = []
-        for t in topics:
-            if t.msg_type not in schema_ids:
-                msgdef, _digest = store.generate_msgdef(t.msg_type, ros_version=2)
-                schema_ids[t.msg_type] = writer.register_schema(name=t.msg_type, encoding="ros2msg",
-                                                                data=msgdef.encode("utf-8"))
-            channel_ids.append(writer.register_channel(topic=t.topic, message_encoding="cdr",
-                                                       schema_id=schema_ids[t.msg_type]))
-        for which, index in merged_order(topics):
-            t = topics[which]
-            stamp = int(t.t_ns[index])
-            writer.add_message(channel_ids[which], log_time=stamp, data=t.raws[index], publish_time=stamp,
-                               sequence=index)
-        writer.add_metadata(METADATA_RECORD, output_metadata(run))
-        writer.finish()  # type: ignore[no-untyped-call]
+        write_chunked(handle, channels, [(METADATA_RECORD, output_metadata(run))], profile="ros2",
+                      library="deftrack", chunk_size=CHUNK_SIZE)

@@ -1,0 +1,243 @@
+"""Whole-chunk MCAP writing: the file ``mcap.writer.Writer`` writes, built a chunk at a time.
+
+``Writer.add_message`` costs ~12 µs of Python per message (a record object, a dozen
+``struct.pack`` calls, bookkeeping), seconds for the ~370 000 messages of a one-minute simulation.
+Here the 31-byte message record headers of a whole chunk come from one numpy structured array,
+a chunk's records are one ``bytes.join``, and its message indexes are numpy ``tobytes``.  Every
+other record (header, schemas, channels, metadata, chunk indexes, statistics, summary offsets,
+footer) is written by the mcap library's own record classes, with the Writer's layout and
+choices: schemas and channels inside the first chunk, a chunk closed as soon as its records
+exceed ``chunk_size``, metadata written before the still open last chunk, zstd at the library's
+default level, CRCs of the chunks and of the summary.  The result is byte-for-byte the file the
+Writer gives for the same calls (tests/io/test_mcap_chunks.py checks it).
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import IO, Any
+
+import numpy as np
+import numpy.typing as npt
+
+IntArray = npt.NDArray[np.int64]
+
+MAGIC = b"\x89MCAP0\r\n"
+_OP_MESSAGE, _OP_MESSAGE_INDEX = 0x05, 0x07
+# Message record: opcode, record length, channel id, sequence, log time, publish time (then the data)
+_MESSAGE_HEADER = np.dtype([("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
+                            ("log_time", "<u8"), ("publish_time", "<u8")])
+_MESSAGE_OVERHEAD = _MESSAGE_HEADER.itemsize - 9  # record content besides the data (22 bytes)
+_INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
+
+
+@dataclass(frozen=True)
+class ChannelMessages:
+    """One channel and its messages, in the order they were logged.
+
+    topic, message_encoding : the channel; schema_name, schema_encoding, schema_data : its schema
+    (channels naming the same schema share one record); log_time_ns : (N,) int64 log time = publish
+    time [ns]; data : N serialised messages (the sequence number written is the index in ``data``).
+    """
+
+    topic: str
+    message_encoding: str
+    schema_name: str
+    schema_encoding: str
+    schema_data: bytes
+    log_time_ns: IntArray
+    data: Sequence[bytes]
+    metadata: Mapping[str, str] = field(default_factory=dict)
+
+
+def merged_indices(times: Sequence[IntArray]) -> tuple[IntArray, IntArray]:
+    """(channel, index) of every message in log-time order across channels, ties in channel order.
+
+    The order of :func:`deftrack_cli.io.ros_messages.merged_order` (a stable sort), as two (N,)
+    arrays instead of a list of pairs.
+    """
+    if not times:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    which = np.concatenate([np.full(len(t), c, np.int64) for c, t in enumerate(times)])
+    index = np.concatenate([np.arange(len(t), dtype=np.int64) for t in times])
+    order = np.argsort(np.concatenate([np.asarray(t, dtype=np.int64) for t in times]), kind="stable")
+    return which[order], index[order]
+
+
+def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
+                  metadata: Sequence[tuple[str, Mapping[str, str]]] = (), *, profile: str = "",
+                  library: str = "", chunk_size: int = 1024 * 1024) -> None:
+    """Write a complete zstd-chunked MCAP file to ``handle``.
+
+    The same bytes as ``mcap.writer.Writer(handle, chunk_size=chunk_size, compression=ZSTD)`` with
+    ``start(profile, library)``, ``register_schema`` / ``register_channel`` in ``channels`` order,
+    ``add_message(channel, log_time, data, publish_time=log_time, sequence=index)`` for every
+    message in log-time order (:func:`merged_indices`), ``add_metadata`` for each of ``metadata``
+    and ``finish()``.
+    """
+    import zstandard
+    from mcap.data_stream import RecordBuilder
+    from mcap.opcode import Opcode
+    from mcap.records import (
+        Channel,
+        Chunk,
+        ChunkIndex,
+        DataEnd,
+        Footer,
+        Header,
+        Metadata,
+        MetadataIndex,
+        Schema,
+        Statistics,
+        SummaryOffset,
+    )
+
+    position = 0
+
+    def emit(data: bytes) -> None:
+        nonlocal position
+        handle.write(data)
+        position += len(data)
+
+    builder: Any = RecordBuilder()
+    emit(MAGIC)
+    Header(profile, library).write(builder)
+    emit(builder.end())
+    schemas: dict[str, Schema] = {}
+    channel_records: list[Channel] = []
+    for ch in channels:  # registered in order: they open the first chunk
+        if ch.schema_name not in schemas:
+            schemas[ch.schema_name] = Schema(id=len(schemas) + 1, data=ch.schema_data, encoding=ch.schema_encoding,
+                                             name=ch.schema_name)
+            schemas[ch.schema_name].write(builder)
+        channel_records.append(Channel(id=len(channel_records) + 1, topic=ch.topic,
+                                       message_encoding=ch.message_encoding,
+                                       schema_id=schemas[ch.schema_name].id, metadata=dict(ch.metadata)))
+        channel_records[-1].write(builder)
+    prefix = builder.end()
+
+    which, index = merged_indices([ch.log_time_ns for ch in channels])
+    n = len(which)
+    lengths = [np.fromiter(map(len, ch.data), dtype=np.int64, count=len(ch.data)) for ch in channels]
+    flat = np.concatenate(lengths) if lengths else np.zeros(0, np.int64)
+    starts = np.cumsum([0] + [len(d) for d in lengths[:-1]], dtype=np.int64) if lengths else np.zeros(0, np.int64)
+    global_index = starts[which] + index if n else np.zeros(0, np.int64)
+    record_size = flat[global_index] + _MESSAGE_HEADER.itemsize
+    end_offset = np.cumsum(record_size)  # chunk bytes after each message, as if all were in one chunk
+    log_times = np.concatenate([np.asarray(ch.log_time_ns, dtype=np.int64) for ch in channels])[global_index] \
+        if n else np.zeros(0, np.int64)
+    all_data = [d for ch in channels for d in ch.data]
+    ids = np.arange(1, len(channels) + 1, dtype=np.int64)
+
+    # Chunk boundaries: the Writer closes a chunk right after the message that takes it past
+    # chunk_size (the first chunk starts with the schema and channel records).
+    bounds: list[tuple[int, int, int]] = []  # (first message, end, bytes before the first message)
+    first, base = 0, len(prefix)
+    while first < n:
+        consumed = int(end_offset[first - 1]) if first else 0
+        # smallest last message with base + (end_offset[last] - consumed) > chunk_size
+        last = int(np.searchsorted(end_offset, chunk_size - base + consumed, side="right"))
+        bounds.append((first, min(last + 1, n), base))
+        first, base = min(last + 1, n), 0
+    closed_last = bool(bounds) and (bounds[-1][2] + int(end_offset[bounds[-1][1] - 1])
+                                    - (int(end_offset[bounds[-1][0] - 1]) if bounds[-1][0] else 0) > chunk_size)
+
+    chunk_indexes: list[ChunkIndex] = []
+    metadata_indexes: list[MetadataIndex] = []
+
+    def write_metadata() -> None:
+        for name, values in metadata:
+            record = Metadata(name=name, metadata=dict(values))
+            record.write(builder)
+            data = builder.end()
+            metadata_indexes.append(MetadataIndex(offset=position, length=len(data), name=name))
+            emit(data)
+
+    for number, (lo, hi, base) in enumerate(bounds):
+        if number == len(bounds) - 1 and not closed_last:
+            write_metadata()  # Writer.add_metadata does not close the open chunk
+        header = np.empty(hi - lo, dtype=_MESSAGE_HEADER)
+        header["op"] = _OP_MESSAGE
+        header["length"] = record_size[lo:hi] - 9
+        header["channel"] = ids[which[lo:hi]]
+        header["sequence"] = index[lo:hi]
+        header["log_time"] = log_times[lo:hi]
+        header["publish_time"] = log_times[lo:hi]
+        head = header.tobytes()
+        size = _MESSAGE_HEADER.itemsize
+        parts: list[bytes] = [b""] * (2 * (hi - lo))
+        parts[0::2] = [head[k:k + size] for k in range(0, len(head), size)]
+        parts[1::2] = [all_data[g] for g in global_index[lo:hi].tolist()]
+        records = (prefix if number == 0 else b"") + b"".join(parts)
+        offsets = base + np.concatenate([[0], end_offset[lo:hi - 1] - (end_offset[lo - 1] if lo else 0)])
+        compressed = zstandard.compress(records)
+        chunk = Chunk(compression="zstd", data=compressed, message_start_time=int(log_times[lo:hi].min()),
+                      message_end_time=int(log_times[lo:hi].max()), uncompressed_crc=zlib.crc32(records),
+                      uncompressed_size=len(records))
+        chunk.write(builder)
+        chunk_bytes = builder.end()
+        chunk_start = position
+        emit(chunk_bytes)
+        # one message index per channel, in the order the channels first appear in the chunk
+        chunk_channels = which[lo:hi]
+        present, first_seen = np.unique(chunk_channels, return_index=True)
+        index_offsets: dict[int, int] = {}
+        index_parts: list[bytes] = []
+        index_position = position
+        for c in present[np.argsort(first_seen)].tolist():
+            mine = chunk_channels == c
+            entries = np.empty(int(mine.sum()), dtype=_INDEX_ENTRY)
+            entries["log_time"] = log_times[lo:hi][mine]
+            entries["offset"] = offsets[mine]
+            body = struct.pack("<HI", c + 1, entries.nbytes) + entries.tobytes()
+            index_offsets[c + 1] = index_position
+            index_parts.append(struct.pack("<BQ", _OP_MESSAGE_INDEX, len(body)) + body)
+            index_position += len(index_parts[-1])
+        index_bytes = b"".join(index_parts)
+        emit(index_bytes)
+        chunk_indexes.append(ChunkIndex(
+            message_start_time=chunk.message_start_time, message_end_time=chunk.message_end_time,
+            chunk_start_offset=chunk_start, chunk_length=len(chunk_bytes), message_index_offsets=index_offsets,
+            message_index_length=len(index_bytes), compression="zstd", compressed_size=len(compressed),
+            uncompressed_size=len(records)))
+    if not bounds or closed_last:
+        write_metadata()
+
+    DataEnd(0).write(builder)
+    emit(builder.end())
+    counts: dict[int, int] = {}
+    if n:  # channels in the order of their first message
+        present, first_seen = np.unique(which, return_index=True)
+        totals = np.bincount(which, minlength=len(channels))
+        counts = {int(c) + 1: int(totals[c]) for c in present[np.argsort(first_seen)]}
+    statistics = Statistics(
+        message_count=n, schema_count=len(schemas), channel_count=len(channel_records), attachment_count=0,
+        metadata_count=len(metadata), chunk_count=len(bounds),
+        message_start_time=int(log_times.min()) if n else 0, message_end_time=int(log_times.max()) if n else 0,
+        channel_message_counts=counts)
+
+    summary_start = position
+    summary: Any = RecordBuilder()
+    offsets_records: list[SummaryOffset] = []
+    groups: list[tuple[int, Sequence[Schema | Channel | Statistics | ChunkIndex | MetadataIndex]]] = [
+        (Opcode.SCHEMA, list(schemas.values())), (Opcode.CHANNEL, channel_records), (Opcode.STATISTICS, [statistics]),
+        (Opcode.CHUNK_INDEX, chunk_indexes), (Opcode.ATTACHMENT_INDEX, []), (Opcode.METADATA_INDEX, metadata_indexes)]
+    for opcode, records_of_group in groups:
+        group_start = summary.count
+        for record in records_of_group:
+            record.write(summary)
+        offsets_records.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + group_start,
+                                             group_length=summary.count - group_start))
+    summary_offset_start = summary_start + summary.count
+    for offset_record in offsets_records:
+        offset_record.write(summary)
+    summary_data = summary.end()
+    crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start),
+                     zlib.crc32(summary_data))
+    emit(summary_data)
+    Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc).write(builder)
+    emit(builder.end())
+    emit(MAGIC)
