@@ -35,6 +35,7 @@ from deftrack_cli.model import PHASE_LABELS, FloatArray, IntArray, Role, Run
 from deftrack_cli.observer import ObserverConfig, ObserverResult, run_observer
 from deftrack_cli.phases import label_codes
 from deftrack_cli.segment import SegmentResult, motion_of, segment_parts, summary_of_segments
+from deftrack_cli.timeline import all_finite, interp_at, sorted_range
 
 TABLE_QUANTITIES = ("stiffness_{a}_n_per_m", "stiffness_std_{a}_n_per_m", "damping_{a}_ns_per_m",
                     "deformation_{a}_m", "force_{a}_n", "force_setpoint_{a}_n", "ref_update_{a}_m", "ref_pose_{a}_m")
@@ -60,9 +61,9 @@ class EstimateResult:
 
 
 def _finite_rows(t_ns: IntArray, values: FloatArray, what: str, warnings: list[str]) -> tuple[IntArray, FloatArray]:
-    ok = np.isfinite(values).all(axis=1)
-    if ok.all():  # the usual case (readers drop non-finite rows): no copy of an hour of samples
+    if all_finite(values):  # the usual case (readers drop non-finite rows): no mask, no copy
         return t_ns, values
+    ok = np.isfinite(values).all(axis=1)
     warnings.append(f"{int((~ok).sum())} {what} samples with NaN/inf values ignored")
     return t_ns[ok], values[ok]
 
@@ -148,10 +149,10 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     cmd = run.get(Role.CMD_POSE)
     onset = contacts[0].start_ns
     if cmd is not None and len(cmd):
-        x0 = np.array([np.interp(float(onset), cmd.t_ns.astype(float), cmd.position_m[:, a]) for a in range(3)])
+        x0 = np.array([interp_at(float(onset), cmd.t_ns, cmd.position_m[:, a]) for a in range(3)])
         x0_source = f"commanded pose {cmd.topic} at contact onset"
     else:
-        x0 = np.array([np.interp(float(onset), pose_t.astype(float), position[:, a]) for a in range(3)])
+        x0 = np.array([interp_at(float(onset), pose_t, position[:, a]) for a in range(3)])
         x0_source = "measured pose at contact onset"
     replay = replay_control(pose_t, result.stiffness_n_per_m, result.force_n, geometry.axis_signs, ctrl_cfg, x0,
                             start_ns=onset)
@@ -236,14 +237,15 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
     saturated_samples = nonfinite = 0
     geometries: list[ContactGeometry] = []
     for contact, (start, end) in zip(contacts, windows, strict=True):
-        p_sel = (pose_t >= start) & ((pose_t < end) if end is not None else True)
-        w_sel = (wrench_t >= start) & ((wrench_t < end) if end is not None else True)
+        # the stamps are sorted: each window is a slice (views, not masks and copies of an hour of samples)
+        p_sel = sorted_range(pose_t, start, end)
+        w_sel = sorted_range(wrench_t, start, end)
         # the locator looks back at the approach motion, so it gets the stretch before the onset too
         lookback = int(contact_cfg.approach_window_s * 2e9)
-        p_ctx = (pose_t >= start - lookback) & ((pose_t < end) if end is not None else True)
+        p_ctx = sorted_range(pose_t, start - lookback, end)
         geometry = locate_environment(pose_t[p_ctx], position[p_ctx], wrench_t, force, contact, contact_cfg,
                                       normal=normal)
-        if p_sel.sum() < 2 or w_sel.sum() < 2:
+        if p_sel.stop - p_sel.start < 2 or w_sel.stop - w_sel.start < 2:
             geometries.append(geometry)
             continue
         pt, pp, wt, wf = pose_t[p_sel], position[p_sel], wrench_t[w_sel], force[w_sel]
@@ -263,9 +265,8 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
                                   backend=backend)
             return geometries, result
         result = run_observer(pt, pp, wt, wf, geometry, obs_cfg, windows=[(start, end)], backend=backend)
-        rows = np.flatnonzero(p_sel)
         for name in fields:
-            out[name][rows] = getattr(result, name)
+            out[name][p_sel] = getattr(result, name)
         for axis, values in result.nis_position.items():
             nis_p.setdefault(axis, []).append(values)
         for axis, values in result.nis_force.items():

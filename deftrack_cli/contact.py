@@ -11,15 +11,18 @@ the force acting on the environment is ``force_sign * (F - bias)`` whatever the 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from deftrack_cli.config import known_fields
 from deftrack_cli.errors import ConfigError, DataError
 from deftrack_cli.model import FloatArray, IntArray
+from deftrack_cli.timeline import interp_at, search_sorted_float, sorted_range
 
 AXIS_NAMES = ("x", "y", "z")
 _MAD_TO_SIGMA = 1.4826
@@ -171,8 +174,8 @@ def noise_floor(t_ns: IntArray, force_n: FloatArray, config: ContactConfig) -> N
     force_n = np.asarray(force_n, dtype=np.float64)
     if len(t_ns) == 0:
         raise DataError("the wrench stream is empty")
-    first = t_ns <= t_ns[0] + int(config.noise_window_s * 1e9)
-    window = force_n[first]
+    first = sorted_range(t_ns, None, int(t_ns[0]) + int(config.noise_window_s * 1e9), inclusive=True)
+    window = np.ascontiguousarray(force_n[first])  # the layout of the mask-gathered copy it replaces (same sums)
     median = np.median(window, axis=0)
     if len(window) >= 3:
         steps = np.diff(window, axis=0)
@@ -237,7 +240,6 @@ def detect_contacts(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, 
         return ()
     origin = int(t_ns[0] if origin_ns is None else origin_ns)
     floor = noise_floor(t_ns, force_n, config)
-    magnitude = np.linalg.norm(force_n - np.asarray(floor.bias_n), axis=1)
     explicit = threshold_n if threshold_n is not None else (config.threshold_n or None)
     if explicit is not None:
         on = float(explicit)
@@ -248,13 +250,17 @@ def detect_contacts(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, 
         if on == config.min_threshold_n:
             how += f", raised to the {config.min_threshold_n:g} N minimum"
     off = config.release_ratio * on
-    level = np.where(magnitude > on, 2, np.where(magnitude < off, 0, 1)).astype(np.int8)
+    # |f - bias| against both thresholds (2 above on, 0 below off, 1 between) and its running sum, in
+    # one compiled pass: the numpy form made ~8 temporaries of an hour's samples
+    level = np.empty(len(t_ns), dtype=np.int8)
+    cumulative = np.empty(len(t_ns) + 1)
+    _contact_levels(force_n, np.asarray(floor.bias_n, dtype=np.float64), float(on), float(off), level, cumulative)
     change = np.flatnonzero(np.diff(level)) + 1
     seg_start = np.concatenate([[0], change])
     seg_level = level[seg_start]
+    del level
     debounce = int(config.debounce_s * 1e9)
     end_t = int(t_ns[-1])
-    cumulative = np.concatenate([[0.0], np.cumsum(magnitude)])
 
     def next_seg(i: int, want: int) -> int:
         for j in range(i, len(seg_start)):
@@ -315,6 +321,30 @@ def detect_contacts(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, 
     return tuple(intervals)
 
 
+@njit(cache=True, nogil=True)
+def _contact_levels(force: Any, bias: Any, on: float, off: float, level: Any,
+                    cumulative: Any) -> None:  # pragma: no cover - compiled
+    """level[i] = 2 / 1 / 0 for |f_i - bias| above ``on`` / between / below ``off``; cumulative: [0, cumsum |f - bias|].
+
+    |f - bias| as np.linalg.norm(axis=1) computes it: sqrt((dx² + dy²) + dz²).
+    """
+    acc = 0.0
+    cumulative[0] = 0.0
+    for i in range(force.shape[0]):
+        dx = force[i, 0] - bias[0]
+        dy = force[i, 1] - bias[1]
+        dz = force[i, 2] - bias[2]
+        magnitude = np.sqrt(dx * dx + dy * dy + dz * dz)
+        if magnitude > on:
+            level[i] = 2
+        elif magnitude < off:
+            level[i] = 0
+        else:
+            level[i] = 1
+        acc += magnitude
+        cumulative[i + 1] = acc
+
+
 def parse_normal(text: str) -> FloatArray:
     """``x``, ``-z``, ``+y`` or ``0,0,-1`` -> unit (3,) vector; one sentence on bad input."""
     text = text.strip().lower()
@@ -356,21 +386,24 @@ def locate_environment(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns:
     pose_t_ns = np.asarray(pose_t_ns, dtype=np.int64)
     position_m = np.asarray(position_m, dtype=np.float64)
     bias = np.asarray(interval.bias_n, dtype=np.float64)
-    force = np.asarray(force_n, dtype=np.float64) - bias
+    force_n = np.asarray(force_n, dtype=np.float64)
     start = interval.start_ns
     stop = start + int(config.fit_window_s * 1e9)
     if interval.end_ns is not None:
         stop = min(stop, interval.end_ns)
-    in_fit = (wrench_t_ns >= start) & (wrench_t_ns <= stop)
-    if in_fit.sum() < 3:
-        in_fit = wrench_t_ns >= start
-    mean_force = force[in_fit].mean(axis=0) if in_fit.any() else force[-1]
+    # the stamps are sorted: the fit window is a slice, and the bias is removed from its rows only
+    # (the whole (M, 3) difference of an hour at 1 kHz is 86 MB, of which the fits read ~1 s)
+    in_fit = sorted_range(wrench_t_ns, start, stop, inclusive=True)
+    if in_fit.stop - in_fit.start < 3:
+        in_fit = sorted_range(wrench_t_ns, start, None)
+    force = force_n[in_fit] - bias  # (fit rows, 3), contiguous as the masked copy was
+    mean_force = force.mean(axis=0) if len(force) else force_n[-1] - bias
     if np.linalg.norm(mean_force) < 1e-12:
         raise DataError("the contact force has no direction (all zero); pass --normal")
     direction = mean_force / np.linalg.norm(mean_force)
 
     def position_at(t: int) -> FloatArray:
-        return np.array([np.interp(float(t), pose_t_ns.astype(np.float64), position_m[:, a]) for a in range(3)])
+        return np.array([interp_at(float(t), pose_t_ns, position_m[:, a]) for a in range(3)])
 
     p_on = position_at(start)
     motion = p_on - position_at(start - int(config.approach_window_s * 1e9))
@@ -405,9 +438,13 @@ def locate_environment(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns:
     fitted_damping = np.full(3, np.nan)
     profiles: dict[int, tuple[FloatArray, FloatArray]] = {}
     ft = wrench_t_ns[in_fit]
+    # the onset fit reads the force from _ONSET_BEFORE_S before to _ONSET_AFTER_S after the onset only
+    around = sorted_range(wrench_t_ns, start - int(_ONSET_BEFORE_S * 1e9), start + int(_ONSET_AFTER_S * 1e9),
+                          inclusive=True)
     for a in axes:
-        result = _fit_rest(pose_t_ns, position_m[:, a], ft, force[in_fit, a], signs[a], force_sign, p_on[a])
-        hinge = onset_fit(pose_t_ns, position_m[:, a], wrench_t_ns, force_sign * signs[a] * force[:, a], signs[a],
+        result = _fit_rest(pose_t_ns, position_m[:, a], ft, force[:, a], signs[a], force_sign, p_on[a])
+        hinge = onset_fit(pose_t_ns, position_m[:, a], wrench_t_ns[around],
+                          force_sign * signs[a] * (force_n[around, a] - bias[a]), signs[a],
                           start, p_on[a] if result is None else result[0])
         if hinge is not None:
             rest[a], fitted[a], fitted_damping[a] = hinge.rest_m, hinge.stiffness_n_per_m, hinge.damping_ns_per_m
@@ -488,9 +525,9 @@ def onset_fit(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArray, f_env
     onset, no approach motion, too few samples, the best rest position on the edge of the grid).
     """
     before, after = int(_ONSET_BEFORE_S * 1e9), int(_ONSET_AFTER_S * 1e9)
-    p_sel = (pose_t_ns >= onset_ns - before - 50_000_000) & (pose_t_ns <= onset_ns + after + 50_000_000)
-    w_sel = (wrench_t_ns >= onset_ns - before) & (wrench_t_ns <= onset_ns + after)
-    if p_sel.sum() < 40 or w_sel.sum() < 30 or pose_t_ns[p_sel][0] > onset_ns - before // 2:
+    p_sel = sorted_range(pose_t_ns, onset_ns - before - 50_000_000, onset_ns + after + 50_000_000, inclusive=True)
+    w_sel = sorted_range(wrench_t_ns, onset_ns - before, onset_ns + after, inclusive=True)
+    if p_sel.stop - p_sel.start < 40 or w_sel.stop - w_sel.start < 30 or pose_t_ns[p_sel][0] > onset_ns - before // 2:
         return None
     tp = (pose_t_ns[p_sel] - onset_ns).astype(np.float64) * 1e-9
     dt = float(np.median(np.diff(tp)))
@@ -552,21 +589,32 @@ def _window_means(pose_t_ns: IntArray, x_m: FloatArray, ft_ns: IntArray, f_n: Fl
     (from window end points, each averaged over ±2 pose samples) [m/s]; windows with fewer than
     3 force samples are dropped.
     """
-    pt = pose_t_ns.astype(np.float64)
     t_s = (ft_ns - ft_ns[0]).astype(np.float64) * 1e-9
-    y = np.interp(ft_ns.astype(np.float64), pt, x_m)
     edges = np.arange(0.0, t_s[-1] + 1e-12, window_s)
-    which = np.searchsorted(edges, t_s, side="right") - 1
+    # only the pose samples around the force stamps and window ends are read (by np.interp and the
+    # search below): converting those, not the whole pose stream, gives the same numbers
+    span = _covering(pose_t_ns, float(ft_ns[0]), float(ft_ns[-1]) + window_s * 1e9)
+    pt = pose_t_ns[span].astype(np.float64)
+    y = np.interp(ft_ns.astype(np.float64), pt, x_m[span])
+    which = search_sorted_float(edges, t_s, "right") - 1
     counts = np.bincount(which)
     full = np.flatnonzero(counts >= 3)
     f_mean = np.bincount(which, f_n)[full] / counts[full]
     y_mean = np.bincount(which, y)[full] / counts[full]
     ends = np.stack([edges[full], edges[full] + window_s]) * 1e9 + float(ft_ns[0])
-    idx = np.clip(np.searchsorted(pt, ends), 2, len(pt) - 3)
+    idx = np.clip(np.searchsorted(pt, ends) + span.start, 2, len(pose_t_ns) - 3)
     pos_end = np.mean([x_m[idx + k] for k in range(-2, 3)], axis=0)
     vel = (pos_end[1] - pos_end[0]) / window_s
     centre = (edges[full] + 0.5 * window_s) * 1e9 + float(ft_ns[0])
     return centre, f_mean, y_mean, vel
+
+
+def _covering(t_ns: IntArray, first: float, last: float) -> slice:
+    """Rows of sorted ``t_ns`` whose float64 values np.interp / np.searchsorted read for keys in
+    ``[first, last]`` (float64 ns): a margin of samples on each side, or the stream's end."""
+    lo = int(np.searchsorted(t_ns, math.floor(first), side="left")) - 3
+    hi = int(np.searchsorted(t_ns, math.ceil(last), side="right")) + 3
+    return slice(max(lo, 0), min(hi, len(t_ns)))
 
 
 def _fit_rest(pose_t_ns: IntArray, x_m: FloatArray, ft_ns: IntArray, f_axis_n: FloatArray, sign: float,
@@ -624,18 +672,21 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
     rest = geometry.rest_position_m.copy()
     damping = geometry.fitted_damping_ns_per_m.copy()
     notes = list(geometry.notes)
-    env_force = geometry.environment_force_n(force_n)
+    env_scale = geometry.force_sign * geometry.axis_signs  # ContactGeometry.environment_force_n, per axis
     for a in geometry.axes:
         k_hat = stiffness_n_per_m[:, a]
-        valid = np.isfinite(k_hat)
-        if valid.sum() < 10:
+        valid = np.flatnonzero(np.isfinite(k_hat))
+        if len(valid) < 10:
             continue
-        sel = (wrench_t_ns >= stiffness_t_ns[valid][0]) & (wrench_t_ns <= stiffness_t_ns[valid][-1])
-        if sel.sum() < 50:
+        # the stamps are sorted: the contact is a slice of the wrench stream
+        sel = sorted_range(wrench_t_ns, int(stiffness_t_ns[valid[0]]), int(stiffness_t_ns[valid[-1]]), inclusive=True)
+        if sel.stop - sel.start < 50:
             continue
-        win_s = max(window_s, 4e-9 * float(np.median(np.diff(wrench_t_ns[sel]))))
-        centre, f_mean, x_mean, vel = _window_means(pose_t_ns, position_m[:, a], wrench_t_ns[sel],
-                                                    env_force[sel, a], win_s)
+        gap_ns = float(np.median(np.diff(wrench_t_ns[sel])))  # once: a partition of an hour of steps
+        win_s = max(window_s, 4e-9 * gap_ns)
+        env_force = (force_n[sel, a] - geometry.bias_n[a]) * env_scale[a]
+        centre, f_mean, x_mean, vel = _window_means(pose_t_ns, position_m[:, a], wrench_t_ns[sel], env_force, win_s)
+        del env_force
         if len(centre) < 12:
             notes.append(f"axis {AXIS_NAMES[a]}: too little contact data to refine the rest position further")
             continue
@@ -676,7 +727,7 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
             damping = fv / vv if vv > 0 else 0.0
             return ff - 2.0 * damping * fv + damping * damping * vv, damping
 
-        per_window = win_s / (1e-9 * float(np.median(np.diff(wrench_t_ns[sel]))))  # force samples a window
+        per_window = win_s / (1e-9 * gap_ns)  # force samples a window
         profile = geometry.onset_profiles.get(a)
 
         def objective(y_eq: float, a: int = a, per_window: float = per_window,

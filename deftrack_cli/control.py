@@ -1,4 +1,4 @@
-"""Deformation-tracking control law, eqs. (1)-(2) of the paper; pure numpy.
+"""Deformation-tracking control law, eqs. (1)-(2) of the paper (its replay over a log compiled, in timeline.py).
 
 Per estimated axis, in the deformation convention (positive into the environment)::
 
@@ -21,6 +21,7 @@ import numpy as np
 from deftrack_cli.config import vector3
 from deftrack_cli.errors import ConfigError
 from deftrack_cli.model import FloatArray, IntArray
+from deftrack_cli.timeline import first_finite_row, replay_law
 
 METADATA_ROBOT_STIFFNESS = "deftrack.robot_stiffness_n_per_m"
 METADATA_KP = "deftrack.kp"
@@ -169,38 +170,23 @@ def replay_control(t_ns: IntArray, stiffness_n_per_m: FloatArray, force_n: Float
     start_ns : first tick (default: first row with a finite estimate)
     """
     n = len(t_ns)
-    f_d = np.full((n, 3), np.nan)
-    upd = np.full((n, 3), np.nan)
-    ref = np.full((n, 3), np.nan)
-    finite = np.isfinite(stiffness_n_per_m).any(axis=1)
-    if not finite.any():
-        return ControlReplay(f_d, upd, ref, np.zeros(0, np.int64))
-    first = int(t_ns[np.argmax(finite)]) if start_ns is None else int(start_ns)
+    found = first_finite_row(np.asarray(stiffness_n_per_m, dtype=np.float64))
+    if found < 0:
+        return ControlReplay(np.full((n, 3), np.nan), np.full((n, 3), np.nan), np.full((n, 3), np.nan),
+                             np.zeros(0, np.int64))
+    first = int(t_ns[found]) if start_ns is None else int(start_ns)
     i0 = int(np.searchsorted(t_ns, first))
+    # rows from i0 on are all written below: NaN-fill only those before (an hour at 1 kHz: 3 x 86 MB)
+    f_d, upd, ref = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+    for block in (f_d, upd, ref):
+        block[:i0] = np.nan
     period_ns = round(config.period_s * 1e9)
-    # a tick is due at the first sample of each period bin after ``first`` (what ControlLaw.step does)
-    bins = (np.asarray(t_ns[i0:], dtype=np.int64) - first) // period_ns
-    tick = np.ones(len(bins), dtype=bool)
-    tick[1:] = bins[1:] != bins[:-1]
-    rows = np.flatnonzero(tick) + i0
-    last_tick = np.cumsum(tick) - 1  # index into rows of the latest tick at or before each sample
-    del bins, tick
     signs = np.where(np.asarray(normal) < 0, -1.0, 1.0)
     gain = np.asarray(config.kp, dtype=np.float64) / np.asarray(config.robot_stiffness_n_per_m, dtype=np.float64)
     desired = np.asarray(config.desired_deformation_m, dtype=np.float64)
     x0_start = np.asarray(x0_start_m, dtype=np.float64)
-    every = len(rows) == len(t_ns) - i0  # a tick at every sample (control period <= sample period)
-    ticks: Any = slice(i0, None) if every else rows
-    held: Any = slice(None) if every else last_tick
-    for a in range(3):  # one axis at a time: (ticks,) temporaries, not (ticks, 3) ones (an hour at 1 kHz)
-        k, f = stiffness_n_per_m[ticks, a], force_n[ticks, a]
-        valid = np.isfinite(k) & np.isfinite(f)
-        fd_t = np.where(valid, np.where(valid, k, 0.0) * desired[a], np.nan)  # eq. (1)
-        dx = gain[a] * (np.where(valid, fd_t, 0.0) - np.where(valid, f, 0.0))  # eq. (2)
-        up_t = np.where(valid, dx * signs[a], 0.0)
-        x0_t = x0_start[a] + np.cumsum(up_t)
-        est = np.isfinite(stiffness_n_per_m[i0:, a])
-        f_d[i0:, a] = np.where(est, fd_t[held], np.nan)
-        upd[i0:, a] = np.where(est, up_t[held], np.nan)
-        ref[i0:, a] = x0_t[held]
+    # one compiled pass per axis (an hour at 1 kHz made ~20 temporaries of 29 MB in numpy): a tick
+    # is due at the first sample of each period bin after ``first`` (what ControlLaw.step does)
+    rows = replay_law(t_ns, stiffness_n_per_m, force_n, i0, first, period_ns, desired, gain, signs, x0_start,
+                      f_d, upd, ref)
     return ControlReplay(f_d, upd, ref, np.asarray(t_ns[rows], dtype=np.int64))

@@ -26,7 +26,8 @@ from deftrack_cli.config import known_fields
 from deftrack_cli.contact import ContactInterval
 from deftrack_cli.errors import ConfigError
 from deftrack_cli.model import PHASE_LABELS, FloatArray, IntArray
-from deftrack_cli.timeline import search_sorted
+from deftrack_cli.timeline import first_quiet, is_sorted, linear_speed, moving_sums_mean, off_band, sorted_range
+from deftrack_cli.timeline import window_bounds as stamp_windows
 
 BoolArray = npt.NDArray[np.bool_]
 StrArray = npt.NDArray[np.str_]
@@ -139,23 +140,13 @@ def moving_average(t_ns: IntArray, values: FloatArray, window_s: float, *,
     """
     t_ns = np.asarray(t_ns, dtype=np.int64)
     lo, hi = bounds if bounds is not None else window_bounds(t_ns, window_s)
-    csum = np.empty(len(values) + 1)
-    csum[0] = 0.0
-    np.cumsum(values, out=csum[1:])
-    # (csum[hi] - csum[lo]) / max(hi - lo, 1), in place: an hour at 1 kHz makes each temporary 29 MB
-    out: FloatArray = csum[hi]
-    out -= csum[lo]
-    del csum
-    count = hi - lo
-    np.maximum(count, 1, out=count)
-    out /= count
-    return out
+    # (csum[hi] - csum[lo]) / max(hi - lo, 1) in one compiled pass (an hour at 1 kHz: no 29 MB temporaries)
+    return moving_sums_mean(values, lo, hi)
 
 
 def window_bounds(t_ns: IntArray, window_s: float) -> tuple[IntArray, IntArray]:
     """First index at or after ``t - window_s / 2`` and first index after ``t + window_s / 2``, per stamp (N,)."""
-    half = int(window_s * 0.5e9)
-    return search_sorted(t_ns, t_ns, "left", -half), search_sorted(t_ns, t_ns, "right", half)
+    return stamp_windows(t_ns, int(window_s * 0.5e9))
 
 
 def _window_ends(t_ns: IntArray, window_s: float) -> tuple[IntArray, IntArray, FloatArray]:
@@ -169,26 +160,17 @@ def _window_ends(t_ns: IntArray, window_s: float) -> tuple[IntArray, IntArray, F
 
 
 def linear_speed_m_s(t_ns: IntArray, position_m: FloatArray, window_s: float) -> FloatArray:
-    """Tool speed [m/s], (N,): displacement of the window-averaged position across ``window_s``."""
+    """Tool speed [m/s], (N,): displacement of the window-averaged position across ``window_s``.
+
+    The position is averaged over ``window_s / 2`` (:func:`moving_average`), its change taken between
+    the samples ``window_s / 2`` before and after each stamp and divided by their time apart.
+    """
     t_ns = np.asarray(t_ns, dtype=np.int64)
     p = np.asarray(position_m, dtype=np.float64)
     if len(p) < 2:
         return np.zeros(len(p))
-    lo, hi, span_s = _window_ends(t_ns, window_s)
-    bounds = window_bounds(t_ns, window_s / 2)  # the smoothing window, shared by the three axes
-    squared = np.zeros(len(p))
-    for a in range(p.shape[1]):  # one axis at a time and in place: a few (N,) temporaries, not (N, 3) ones
-        smooth = moving_average(t_ns, p[:, a], window_s / 2, bounds=bounds)
-        step = smooth[hi]
-        step -= smooth[lo]
-        del smooth
-        step *= step
-        squared += step
-        del step
-    del bounds, lo, hi
-    out: FloatArray = np.sqrt(squared, out=squared)
-    out /= span_s
-    return out
+    # one compiled pass per axis, the same arithmetic as the moving averages and window ends above
+    return linear_speed(t_ns, p, int(window_s / 2 * 0.5e9), int(window_s * 0.5e9))
 
 
 def angular_speed_rad_s(t_ns: IntArray, quat_xyzw: FloatArray, window_s: float) -> FloatArray:
@@ -261,22 +243,11 @@ def rotation_increments(quat_xyzw: FloatArray) -> FloatArray:
 def _first_steady(t_ns: IntArray, active: BoolArray, start: int, stop: int, window_ns: int) -> int | None:
     """Index of the first sample in ``[start, stop)`` from which ``active`` stays False for ``window_ns``.
 
-    Vectorised over runs of inactive samples: a run qualifies when the time from its first sample to
-    the next active sample (or to the last sample before ``stop``) is at least ``window_ns``.
+    A run of inactive samples qualifies when the time from its first sample to the next active
+    sample (or to the last sample before ``stop``) is at least ``window_ns``; one compiled pass.
     Returns None when no run qualifies.
     """
-    quiet = ~np.asarray(active[start:stop], dtype=bool)
-    if not quiet.any():
-        return None
-    t = np.asarray(t_ns[start:stop], dtype=np.int64)
-    change = np.diff(np.concatenate([[0], quiet.astype(np.int8), [0]]))
-    run_start = np.flatnonzero(change == 1)
-    run_stop = np.flatnonzero(change == -1)  # exclusive
-    run_end_t = np.where(run_stop < len(t), t[np.minimum(run_stop, len(t) - 1)], t[-1])
-    ok = np.flatnonzero(run_end_t - t[run_start] >= window_ns)
-    return int(start + run_start[ok[0]]) if len(ok) else None
-
-
+    return first_quiet(t_ns, active, start, stop, window_ns)
 
 
 @dataclass(frozen=True, eq=False)
@@ -389,21 +360,17 @@ def segment_phases(
     if deformation_m is not None and desired_deformation_m is not None and desired_deformation_m > 0:
         # averaged over the speed window: at the edge of the band the position noise alone would
         # keep restarting the settle window
-        deformation = np.asarray(deformation_m, dtype=np.float64)
-        finite = np.isfinite(deformation)
-        window = window_bounds(t, config.smoothing_s)
-        smooth = moving_average(t, np.where(finite, deformation, 0.0), config.smoothing_s, bounds=window)
-        smooth /= np.maximum(moving_average(t, finite.astype(np.float64), config.smoothing_s, bounds=window), 1e-12)
-        smooth[~finite] = np.nan
-        off_target = ~(np.abs(smooth - desired_deformation_m) <= config.deformation_band * desired_deformation_m)
-        del smooth, finite
+        # (the mean of the finite samples in the window: moving averages of the zero-filled values and of
+        # the finite mask, divided; NaN samples are off target), in one compiled pass
+        off_target = off_band(t, np.asarray(deformation_m, dtype=np.float64), int(config.smoothing_s * 0.5e9),
+                              desired_deformation_m, config.deformation_band * desired_deformation_m)
     window_ns = int(config.settle_window_s * 1e9)
     if has_rotation:
         contacts = _merge_engagements(contacts, t, position_m, omega, w_thr, window_ns, config, notes, at)
     in_contact = np.zeros(len(t), dtype=bool)
-    for c in contacts:
+    for c in contacts:  # the stamps are sorted: each contact is a slice
         stop = end_ns + 1 if c.end_ns is None else c.end_ns
-        in_contact |= (t >= c.start_ns) & (t < stop)
+        in_contact[sorted_range(t, c.start_ns, stop)] = True
     intervals: list[PhaseInterval] = []
 
     def add(phase: str, start: int, stop: int, evidence: str) -> None:
@@ -597,9 +564,7 @@ def label_samples(intervals: Sequence[PhaseInterval], t_ns: IntArray) -> StrArra
     t_ns = np.asarray(t_ns, dtype=np.int64)
     labels = np.full(len(t_ns), "", dtype="<U1")
     for k, iv in enumerate(intervals):
-        last = k == len(intervals) - 1
-        mask = (t_ns >= iv.start_ns) & ((t_ns <= iv.end_ns) if last else (t_ns < iv.end_ns))
-        labels[mask] = iv.phase
+        labels[_rows_of(t_ns, iv, k == len(intervals) - 1)] = iv.phase
     return labels
 
 
@@ -609,10 +574,16 @@ def label_codes(intervals: Sequence[PhaseInterval], t_ns: IntArray) -> Any:
     t_ns = np.asarray(t_ns, dtype=np.int64)
     codes = np.full(len(t_ns), len(PHASE_LABELS), dtype=np.int8)
     for k, iv in enumerate(intervals):
-        last = k == len(intervals) - 1
-        mask = (t_ns >= iv.start_ns) & ((t_ns <= iv.end_ns) if last else (t_ns < iv.end_ns))
-        codes[mask] = PHASE_LABELS.index(iv.phase)
+        codes[_rows_of(t_ns, iv, k == len(intervals) - 1)] = PHASE_LABELS.index(iv.phase)
     return codes
+
+
+def _rows_of(t_ns: IntArray, interval: PhaseInterval, last: bool) -> Any:
+    """The stamps in ``[start_ns, end_ns)`` of an interval (``end_ns`` included for the last one): a slice
+    of sorted stamps (the usual pose stream), the mask otherwise."""
+    if is_sorted(t_ns):
+        return sorted_range(t_ns, interval.start_ns, interval.end_ns, inclusive=last)
+    return (t_ns >= interval.start_ns) & ((t_ns <= interval.end_ns) if last else (t_ns < interval.end_ns))
 
 
 def phase_index(labels: StrArray) -> IntArray:
@@ -693,9 +664,7 @@ def phase_statistics(intervals: Sequence[PhaseInterval], t_ns: IntArray, normal_
     step_angle = np.zeros(len(t_ns))
     if quat_xyzw is not None and len(t_ns) > 1:
         step_angle[1:] = angular_speed_rad_s(t_ns, quat_xyzw, 0.05)[1:] * np.diff(t_ns) * 1e-9
-    labels_at = [((t_ns >= iv.start_ns) & (t_ns < iv.end_ns)) for iv in intervals]
-    if intervals:
-        labels_at[-1] |= t_ns == intervals[-1].end_ns
+    labels_at = [_rows_of(t_ns, iv, k == len(intervals) - 1) for k, iv in enumerate(intervals)]
 
     def mean(values: FloatArray, mask: BoolArray) -> float:
         chosen = values[mask]

@@ -26,6 +26,7 @@ from deftrack_cli.phases import (
     phase_statistics,
     segment_phases,
 )
+from deftrack_cli.timeline import all_finite, column_ptp, pick_strongest_axis
 
 OUT_COLUMNS = ("phase", "start_ns", "end_ns", "start_s", "end_s", "duration_s", *STAT_COLUMNS, "evidence")
 OUT_SUFFIXES = (".csv", ".json")
@@ -46,7 +47,8 @@ def has_orientation(run: Run) -> bool:
     pose = run.pose
     if any("no orientation" in n for n in run.notes):
         return False
-    return bool(len(pose) > 1 and np.ptp(pose.quaternion_xyzw, axis=0).max() > 0)
+    # np.ptp(q, axis=0).max() > 0 in one compiled pass (np.ptp made ~6 temporaries of an hour's samples)
+    return bool(len(pose) > 1 and column_ptp(pose.quaternion_xyzw).max() > 0)
 
 
 def truth_labels(run: Run, t_ns: Any) -> Any:
@@ -158,9 +160,9 @@ def summary_of_segments(result: SegmentResult) -> dict[str, Any]:
 def _finite_force(run: Run) -> tuple[IntArray, FloatArray]:
     """The wrench stream's stamps and force without rows holding NaN/inf (no copy when there are none)."""
     wrench = run.wrench
-    ok = np.isfinite(wrench.force_n).all(axis=1)
-    if ok.all():
+    if all_finite(wrench.force_n):  # the usual case, checked without an (N, 3) mask
         return wrench.t_ns, wrench.force_n
+    ok = np.isfinite(wrench.force_n).all(axis=1)
     return wrench.t_ns[ok], wrench.force_n[ok]
 
 
@@ -187,13 +189,11 @@ def _normal_signals(run: Run, geometry: ContactGeometry | None, table: Any, t_ns
         normal_force += f_a
         del f_a
     del wt, t_float
-    nan = np.full(len(t_ns), np.nan)
-    if geometry is None:
-        return np.sqrt(normal_force), nan, nan.copy()
-    if table is None:
-        return normal_force, nan, nan.copy()
+    if geometry is None or table is None:
+        nan = np.full(len(t_ns), np.nan)
+        return (np.sqrt(normal_force) if geometry is None else normal_force), nan, nan.copy()
     stamps = np.asarray(table["stamp_ns"])
-    if len(stamps) == len(t_ns) and np.array_equal(stamps, t_ns):
+    if stamps is t_ns or (len(stamps) == len(t_ns) and np.array_equal(stamps, t_ns)):
         idx: Any = slice(None)  # the table is on this very timeline (the usual case): no search
     else:
         idx = np.clip(np.searchsorted(stamps, t_ns), 0, len(stamps) - 1)
@@ -203,17 +203,10 @@ def _normal_signals(run: Run, geometry: ContactGeometry | None, table: Any, t_ns
         return out
 
     # each contact has its own estimated axes: take, per sample, the estimated axis carrying the most
-    # force (one axis at a time, so an hour at 1 kHz needs no (N, 3) temporaries)
-    best = np.full(len(t_ns), -np.inf)
-    picked_k = np.full(len(t_ns), np.nan)
-    picked_x = np.full(len(t_ns), np.nan)
-    for name in AXIS_NAMES:
-        stiffness = col(f"stiffness_{name}_n_per_m")
-        force_hat = np.abs(col(f"force_{name}_n"))
-        better = np.isfinite(stiffness) & np.isfinite(force_hat) & (force_hat > best)
-        best[better] = force_hat[better]
-        picked_k[better] = stiffness[better]
-        picked_x[better] = col(f"deformation_{name}_m")[better]
+    # force (one compiled pass, no (N, 3) temporaries or masks of an hour at 1 kHz)
+    picked_x, picked_k = pick_strongest_axis(tuple(col(f"stiffness_{a}_n_per_m") for a in AXIS_NAMES),
+                                             tuple(col(f"force_{a}_n") for a in AXIS_NAMES),
+                                             tuple(col(f"deformation_{a}_m") for a in AXIS_NAMES))
     return normal_force, picked_x, picked_k
 
 

@@ -1,32 +1,39 @@
-"""Searches on sorted int64 timelines in one linear pass (numba), for hour-long 1 kHz logs.
+"""Linear passes over sorted int64 timelines (numba), for hour-long 1 kHz logs.
 
 ``np.searchsorted`` costs a binary search per key (~0.1 s for 3.6 M keys); when the keys are
 sorted too (window ends around every stamp, one stream's stamps in another's), a two-pointer
 merge gives the same indices ~20x faster.  Unsorted keys fall back to ``np.searchsorted``.
+
+The other kernels replace chains of whole-array numpy passes (masks, ``np.where``, temporaries)
+by one loop each, with the same floating-point operations in the same order: their results are
+bit-identical to the numpy forms they replace (tests/test_timeline.py compares them).
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 from numba import njit
 
-from deftrack_cli.model import IntArray
+from deftrack_cli.model import FloatArray, IntArray
 
 
 @njit(cache=True, nogil=True)
 def _sorted_keys(keys: Any) -> bool:  # pragma: no cover - compiled
     ordered = True
     for i in range(1, keys.shape[0]):
-        if keys[i] < keys[i - 1]:
+        if not keys[i] >= keys[i - 1]:  # also False for NaN (np.searchsorted sorts NaN last)
             ordered = False
             break
+    if ordered and keys.shape[0] == 1 and keys[0] != keys[0]:
+        ordered = False
     return ordered
 
 
 @njit(cache=True, nogil=True)
-def _merge_search(stamps: Any, keys: Any, offset: int, right: bool, out: Any) -> None:  # pragma: no cover
+def _merge_search(stamps: Any, keys: Any, offset: Any, right: bool, out: Any) -> None:  # pragma: no cover
     """out[i] = np.searchsorted(stamps, keys[i] + offset, side); keys sorted."""
     j = 0
     n = stamps.shape[0]
@@ -56,3 +63,393 @@ def search_sorted(stamps_ns: IntArray, keys_ns: IntArray, side: str = "left", of
     result = np.empty(len(keys), dtype=np.int64)
     _merge_search(stamps, keys, int(offset_ns), side == "right", result)
     return result
+
+
+def is_sorted(values: Any) -> bool:
+    """Whether (N,) ``values`` never decrease (no NaN): one compiled pass."""
+    return bool(_sorted_keys(np.ascontiguousarray(values)))
+
+
+def search_sorted_float(stamps: FloatArray, keys: FloatArray, side: str = "left") -> IntArray:
+    """``np.searchsorted(stamps, keys, side)`` for sorted float64 ``stamps`` without NaN; (M,) int64.
+
+    Keys that are not sorted (or hold NaN) take numpy's binary search.
+    """
+    edges = np.ascontiguousarray(stamps, dtype=np.float64)
+    values = np.ascontiguousarray(keys, dtype=np.float64)
+    if side not in ("left", "right"):
+        raise ValueError(f"side must be 'left' or 'right', not {side!r}")
+    if not _sorted_keys(values):
+        out: IntArray = np.searchsorted(edges, values, side=side)  # type: ignore[call-overload]
+        return out
+    result = np.empty(len(values), dtype=np.int64)
+    _merge_search(edges, values, 0.0, side == "right", result)
+    return result
+
+
+def sorted_range(t_ns: IntArray, start_ns: int | None, stop_ns: int | None, *, inclusive: bool = False) -> slice:
+    """The rows of sorted ``t_ns`` with ``start_ns <= t < stop_ns`` (``<=`` with ``inclusive``) as a slice.
+
+    The same rows as the mask ``(t_ns >= start_ns) & (t_ns < stop_ns)``, without an (N,) mask or
+    a gathered copy; None leaves that side open.
+    """
+    lo = 0 if start_ns is None else int(np.searchsorted(t_ns, start_ns, side="left"))
+    hi = len(t_ns) if stop_ns is None else int(np.searchsorted(t_ns, stop_ns, side="right" if inclusive else "left"))
+    return slice(lo, max(lo, hi))
+
+
+def interp_at(x: float, xp: Any, fp: Any) -> float:
+    """``np.interp(x, xp.astype(float), fp)`` for one point: numpy on the few samples around it (same result).
+
+    np.interp reads only the bracketing pair of samples (and the ends, for ``x`` outside): an
+    hour-long ``xp`` costs a binary search here instead of a float copy and a pass.  Integer
+    ``xp`` (ns stamps) is searched as integers; their rounding to float64 can move the bracket by
+    one sample at most, which the margin of the slice covers.
+    """
+    n = len(xp)
+    if n <= 8 or not math.isfinite(x):
+        return float(np.interp(x, np.asarray(xp, dtype=np.float64), fp))
+    key: Any = math.floor(x) if np.asarray(xp).dtype.kind in "iu" else x
+    j = int(np.searchsorted(xp, key, side="right"))
+    lo, hi = max(0, j - 3), min(n, j + 3)
+    return float(np.interp(x, np.asarray(xp[lo:hi], dtype=np.float64), fp[lo:hi]))
+
+
+@njit(cache=True, nogil=True)
+def _all_finite(values: Any) -> bool:  # pragma: no cover - compiled
+    for i in range(values.shape[0]):
+        for j in range(values.shape[1]):
+            v = values[i, j]
+            if v - v != 0.0:  # NaN and ±inf give NaN
+                return False
+    return True
+
+
+def all_finite(values: FloatArray) -> bool:
+    """``np.isfinite(values).all()`` for (N, C) float64 values (views too), without an (N, C) mask."""
+    block = np.asarray(values, dtype=np.float64)
+    if block.ndim == 1:
+        block = block.reshape(-1, 1)
+    if block.ndim != 2 or block.shape[0] == 0:
+        return bool(np.isfinite(block).all())
+    return bool(_all_finite(block))
+
+
+@njit(cache=True, nogil=True)
+def _column_ranges(values: Any, lo: Any, hi: Any) -> bool:  # pragma: no cover - compiled
+    """Per-column min and max into lo, hi; False when a NaN was met (then lo/hi are not used)."""
+    for j in range(values.shape[1]):
+        lo[j] = values[0, j]
+        hi[j] = values[0, j]
+    for i in range(values.shape[0]):
+        for j in range(values.shape[1]):
+            v = values[i, j]
+            if v != v:
+                return False
+            if v < lo[j]:
+                lo[j] = v
+            elif v > hi[j]:
+                hi[j] = v
+    return True
+
+
+def column_ptp(values: FloatArray) -> FloatArray:
+    """``np.ptp(values, axis=0)`` for (N, C) float64 values, N >= 1: one pass, no temporaries (C,)."""
+    block = np.asarray(values, dtype=np.float64)
+    lo = np.empty(block.shape[1])
+    hi = np.empty(block.shape[1])
+    if not _column_ranges(block, lo, hi):
+        out: FloatArray = np.ptp(block, axis=0)  # NaN somewhere: numpy's propagation rules
+        return out
+    spread: FloatArray = hi - lo
+    return spread
+
+
+@njit(cache=True, nogil=True)
+def _window_bounds(t: Any, half: int, lo: Any, hi: Any) -> None:  # pragma: no cover - compiled
+    """lo[i] = searchsorted(t, t[i] - half, left), hi[i] = searchsorted(t, t[i] + half, right)."""
+    n = t.shape[0]
+    j = 0
+    k = 0
+    for i in range(n):
+        low = t[i] - half
+        while j < n and t[j] < low:
+            j += 1
+        lo[i] = j
+        high = t[i] + half
+        while k < n and t[k] <= high:
+            k += 1
+        hi[i] = k
+
+
+def window_bounds(t_ns: IntArray, half_ns: int) -> tuple[IntArray, IntArray]:
+    """First index at or after ``t - half_ns`` and first index after ``t + half_ns`` per stamp of sorted
+    ``t_ns`` (N,): ``np.searchsorted(t_ns, t_ns ∓ half_ns, side=left / right)`` in one pass."""
+    t = np.ascontiguousarray(t_ns, dtype=np.int64)
+    lo = np.empty(len(t), dtype=np.int64)
+    hi = np.empty(len(t), dtype=np.int64)
+    if len(t) and not _sorted_keys(t):
+        return np.searchsorted(t, t - half_ns, side="left"), np.searchsorted(t, t + half_ns, side="right")
+    _window_bounds(t, int(half_ns), lo, hi)
+    return lo, hi
+
+
+@njit(cache=True, nogil=True)
+def _moving_average(values: Any, lo: Any, hi: Any, out: Any) -> None:  # pragma: no cover - compiled
+    """out[i] = (csum[hi[i]] - csum[lo[i]]) / max(hi[i] - lo[i], 1), csum the prefix sums of values."""
+    n = values.shape[0]
+    csum = np.empty(n + 1)
+    csum[0] = 0.0
+    acc = 0.0
+    for i in range(n):
+        acc = values[i] if i == 0 else acc + values[i]  # as np.cumsum: starts at the first value (-0.0 stays)
+        csum[i + 1] = acc
+    for i in range(lo.shape[0]):
+        count = hi[i] - lo[i]
+        if count < 1:
+            count = 1
+        out[i] = (csum[hi[i]] - csum[lo[i]]) / count
+
+
+def moving_sums_mean(values: FloatArray, lo: IntArray, hi: IntArray) -> FloatArray:
+    """Means of ``values`` over the index windows ``[lo, hi)`` from prefix sums; (N,) float64.
+
+    Same arithmetic as ``(csum[hi] - csum[lo]) / np.maximum(hi - lo, 1)`` with
+    ``csum = [0, cumsum(values)]`` (sequential sums, as np.cumsum).
+    """
+    out = np.empty(len(lo))
+    _moving_average(np.asarray(values, dtype=np.float64), np.ascontiguousarray(lo, dtype=np.int64),
+                    np.ascontiguousarray(hi, dtype=np.int64), out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _linear_speed(t: Any, p: Any, lo_s: Any, hi_s: Any, lo_w: Any, hi_w: Any, out: Any) -> None:  # pragma: no cover
+    """Speed of the smoothed position between the window ends (see phases.linear_speed_m_s)."""
+    n = t.shape[0]
+    last = n - 1
+    smooth = np.empty(n)
+    csum = np.empty(n + 1)
+    out[:] = 0.0
+    for a in range(p.shape[1]):
+        csum[0] = 0.0
+        acc = 0.0
+        for i in range(n):
+            acc = p[i, a] if i == 0 else acc + p[i, a]
+            csum[i + 1] = acc
+        for i in range(n):
+            count = hi_s[i] - lo_s[i]
+            if count < 1:
+                count = 1
+            smooth[i] = (csum[hi_s[i]] - csum[lo_s[i]]) / count
+        for i in range(n):
+            lo = min(max(lo_w[i], 0), last)
+            hi = min(max(hi_w[i] - 1, 0), last)
+            step = smooth[hi] - smooth[lo]
+            out[i] += step * step
+    for i in range(n):
+        lo = min(max(lo_w[i], 0), last)
+        hi = min(max(hi_w[i] - 1, 0), last)
+        span = (t[hi] - t[lo]) * 1e-9
+        if span < 1e-9:
+            span = 1e-9
+        out[i] = np.sqrt(out[i]) / span
+
+
+def linear_speed(t_ns: IntArray, position_m: FloatArray, smooth_half_ns: int, window_half_ns: int) -> FloatArray:
+    """Speed [m/s] (N,) between the positions averaged over ``± smooth_half_ns`` at the ends of the window
+    ``± window_half_ns`` around each stamp of sorted ``t_ns`` (N,); position (N, C) [m]."""
+    t = np.ascontiguousarray(t_ns, dtype=np.int64)
+    lo_s, hi_s = window_bounds(t, smooth_half_ns)
+    lo_w, hi_w = window_bounds(t, window_half_ns)
+    out = np.empty(len(t))
+    _linear_speed(t, np.asarray(position_m, dtype=np.float64), lo_s, hi_s, lo_w, hi_w, out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def first_finite_row(values: Any) -> int:  # pragma: no cover - compiled
+    """Index of the first row of (N, C) ``values`` with a finite entry, -1 when there is none."""
+    for i in range(values.shape[0]):
+        for j in range(values.shape[1]):
+            v = values[i, j]
+            if v - v == 0.0:
+                return i
+    return -1
+
+
+@njit(cache=True, nogil=True)
+def _replay_ticks(t: Any, i0: int, first: int, period: int, rows: Any, last_tick: Any) -> int:  # pragma: no cover
+    """Control ticks: the first sample of each period bin after ``first``; returns their count."""
+    count = 0
+    prev = 0
+    for j in range(i0, t.shape[0]):
+        b = (t[j] - first) // period
+        if j == i0 or b != prev:
+            rows[count] = j
+            count += 1
+            prev = b
+        last_tick[j - i0] = count - 1
+    return count
+
+
+@njit(cache=True, nogil=True)
+def _replay_law(stiffness: Any, force: Any, rows: Any, n_ticks: int, last_tick: Any, i0: int, every: bool,
+                desired: Any, gain: Any, signs: Any, x0_start: Any, f_d: Any, upd: Any,
+                ref: Any) -> None:  # pragma: no cover - compiled
+    """Eqs. (1)-(2) at the ticks, held to the samples (control.replay_control; same operations)."""
+    nan = np.nan
+    fd_t = np.empty(n_ticks)
+    up_t = np.empty(n_ticks)
+    x0_t = np.empty(n_ticks)
+    for a in range(stiffness.shape[1]):
+        cum = 0.0
+        for m in range(n_ticks):
+            r = rows[m]
+            k = stiffness[r, a]
+            f = force[r, a]
+            valid = (k - k == 0.0) and (f - f == 0.0)
+            if valid:
+                fd = k * desired[a]  # eq. (1)
+                dx = gain[a] * (fd - f)  # eq. (2)
+                fd_t[m] = fd
+                up_t[m] = dx * signs[a]
+            else:
+                fd_t[m] = nan
+                up_t[m] = 0.0
+            cum += up_t[m]
+            x0_t[m] = x0_start[a] + cum
+        for j in range(i0, stiffness.shape[0]):
+            h = j - i0 if every else last_tick[j - i0]
+            k = stiffness[j, a]
+            if k - k == 0.0:
+                f_d[j, a] = fd_t[h]
+                upd[j, a] = up_t[h]
+            else:
+                f_d[j, a] = nan
+                upd[j, a] = nan
+            ref[j, a] = x0_t[h]
+
+
+def replay_law(t_ns: IntArray, stiffness_n_per_m: FloatArray, force_n: FloatArray, i0: int, first_ns: int,
+               period_ns: int, desired_m: FloatArray, gain: FloatArray, signs: FloatArray, x0_start_m: FloatArray,
+               f_d: FloatArray, upd: FloatArray, ref: FloatArray) -> IntArray:
+    """The compiled body of :func:`deftrack_cli.control.replay_control`: fills ``f_d``, ``upd``, ``ref``
+    (N, 3) from row ``i0`` on and returns the tick rows."""
+    t = np.ascontiguousarray(t_ns, dtype=np.int64)
+    rows = np.empty(max(len(t) - i0, 0), dtype=np.int64)
+    last_tick = np.empty(max(len(t) - i0, 0), dtype=np.int64)
+    n_ticks = _replay_ticks(t, i0, first_ns, period_ns, rows, last_tick)
+    every = n_ticks == len(t) - i0  # a tick at every sample (control period <= sample period)
+    _replay_law(np.asarray(stiffness_n_per_m, dtype=np.float64), np.asarray(force_n, dtype=np.float64), rows,
+                n_ticks, last_tick, i0, every, desired_m, gain, signs, x0_start_m, f_d, upd, ref)
+    return rows[:n_ticks]
+
+
+@njit(cache=True, nogil=True)
+def _pick_axis(k_x: Any, k_y: Any, k_z: Any, f_x: Any, f_y: Any, f_z: Any, x_x: Any, x_y: Any, x_z: Any,
+               picked_k: Any, picked_x: Any) -> None:  # pragma: no cover - compiled
+    for i in range(picked_k.shape[0]):
+        best = -np.inf
+        k_best = np.nan
+        x_best = np.nan
+        for a in range(3):
+            k = k_x[i] if a == 0 else (k_y[i] if a == 1 else k_z[i])
+            f = abs(f_x[i] if a == 0 else (f_y[i] if a == 1 else f_z[i]))
+            if k - k == 0.0 and f - f == 0.0 and f > best:
+                best = f
+                k_best = k
+                x_best = x_x[i] if a == 0 else (x_y[i] if a == 1 else x_z[i])
+        picked_k[i] = k_best
+        picked_x[i] = x_best
+
+
+def pick_strongest_axis(stiffness: tuple[FloatArray, ...], force: tuple[FloatArray, ...],
+                        deformation: tuple[FloatArray, ...]) -> tuple[FloatArray, FloatArray]:
+    """Per sample, the stiffness and deformation of the axis (x, y, z order, first on ties) whose force
+    has the largest magnitude among the axes with a finite stiffness and force; NaN when there is none.
+
+    Each argument: three (N,) arrays, one per axis.  Returns (deformation (N,), stiffness (N,)).
+    """
+    cols = [np.asarray(c, dtype=np.float64) for c in (*stiffness, *force, *deformation)]
+    n = len(cols[0])
+    picked_k = np.empty(n)
+    picked_x = np.empty(n)
+    _pick_axis(*cols, picked_k, picked_x)
+    return picked_x, picked_k
+
+
+@njit(cache=True, nogil=True)
+def _first_quiet(t: Any, active: Any, start: int, stop: int, window_ns: int) -> int:  # pragma: no cover
+    """First index of a run of inactive samples in [start, stop) lasting >= window_ns, -1 if none.
+
+    A run's duration reaches from its first sample to the next active sample, or to the last
+    sample before ``stop`` (phases._first_steady).
+    """
+    run = -1
+    for i in range(start, stop):
+        if active[i]:
+            if run >= 0 and t[i] - t[run] >= window_ns:
+                return run
+            run = -1
+        elif run < 0:
+            run = i
+    if run >= 0 and t[stop - 1] - t[run] >= window_ns:
+        return run
+    return -1
+
+
+def first_quiet(t_ns: IntArray, active: Any, start: int, stop: int, window_ns: int) -> int | None:
+    """Index of the first sample in ``[start, stop)`` from which ``active`` (N,) bool stays False for
+    ``window_ns`` (see :func:`deftrack_cli.phases._first_steady`), None when no stretch does."""
+    stop = min(stop, len(active))
+    if stop <= start:
+        return None
+    found = _first_quiet(np.asarray(t_ns, dtype=np.int64), np.asarray(active, dtype=np.bool_), int(start), int(stop),
+                         int(window_ns))
+    return None if found < 0 else int(found)
+
+
+@njit(cache=True, nogil=True)
+def _off_band(t: Any, deformation: Any, lo: Any, hi: Any, desired: float, band: float,
+              out: Any) -> None:  # pragma: no cover - compiled
+    n = deformation.shape[0]
+    sums = np.empty(n + 1)
+    counts = np.empty(n + 1)
+    sums[0] = 0.0
+    counts[0] = 0.0
+    acc = 0.0
+    seen = 0.0
+    for i in range(n):
+        d = deformation[i]
+        finite = d - d == 0.0
+        v = d if finite else 0.0  # np.where(finite, d, 0.0), summed as np.cumsum does
+        acc = v if i == 0 else acc + v
+        seen += 1.0 if finite else 0.0
+        sums[i + 1] = acc
+        counts[i + 1] = seen
+    for i in range(n):
+        d = deformation[i]
+        if d - d != 0.0:
+            out[i] = True  # NaN is off the band
+            continue
+        width = hi[i] - lo[i]
+        if width < 1:
+            width = 1
+        mean = (sums[hi[i]] - sums[lo[i]]) / width
+        share = (counts[hi[i]] - counts[lo[i]]) / width
+        if share < 1e-12:
+            share = 1e-12
+        mean /= share
+        out[i] = not (abs(mean - desired) <= band)
+
+
+def off_band(t_ns: IntArray, deformation_m: FloatArray, half_ns: int, desired_m: float, band_m: float) -> Any:
+    """(N,) bool: the deformation averaged over its finite samples within ``± half_ns`` (moving averages
+    of the zero-filled values and of the finite mask, divided) is farther than ``band_m`` from
+    ``desired_m``, or the sample is NaN.  Same arithmetic as the numpy form in phases.segment_phases."""
+    t = np.ascontiguousarray(t_ns, dtype=np.int64)
+    lo, hi = window_bounds(t, half_ns)
+    out = np.empty(len(t), dtype=np.bool_)
+    _off_band(t, np.asarray(deformation_m, dtype=np.float64), lo, hi, float(desired_m), float(band_m), out)
+    return out
