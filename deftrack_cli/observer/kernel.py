@@ -1,9 +1,16 @@
 """Numba kernel of the per-axis EKF; the same mathematics as :mod:`deftrack_cli.observer.model`.
 
 The algebra is unrolled using the single non-zero row of the Jacobian (see the reference's
-docstring), so a step costs a few dozen flops.  ``run_axis`` processes a whole merged event
-sequence offline; ``predict``/``update``/``initialise`` are what :class:`OnlineObserver` calls
-step by step, so offline and online share one implementation.
+docstring), so a step costs about a hundred flops.  ``run_axis_streams`` (what ``estimate`` runs)
+and ``run_axis`` / ``run_axis_into`` process a whole run offline; ``run_online_rows`` is what
+:class:`~deftrack_cli.observer.OnlineObserver` calls as samples arrive; all share :func:`_step`.
+
+Inside the loops the filter lives in tuples of floats, not arrays: the state ``s = (Δx_e, K_e, D_e,
+f, b)``, the upper triangle of P row by row ``p = (p00, p01, p02, p03, p04, p11, ..., p34, p44)``,
+the step detector's means ``m`` and the parameters.  Arrays handed from one compiled function to
+another are reference-counted with atomic instructions, which made two thirds of the hot loop;
+tuples of floats stay in registers.  ``predict``, ``update``, ``healthy``, ... are array wrappers of
+the same functions for tests and the step-by-step reference comparisons.
 
 Parameter vector ``params`` (float64, length ``N_PARAMS``)::
 
@@ -50,9 +57,12 @@ _SERIES_TERMS = 14
 _PHI_C0 = np.array([1.0 / math.factorial(m + 1) for m in range(_SERIES_TERMS)])
 _PHI_C1 = np.array([1.0 / math.factorial(m + 2) for m in range(_SERIES_TERMS)])
 _PHI_C2 = np.array([(2.0 ** (m + 2) - 2.0) / math.factorial(m + 3) for m in range(_SERIES_TERMS)])
+# index of P[i, j] (i <= j) in the upper-triangle tuple
+_UPPER = tuple((i, j) for i in range(N) for j in range(i, N))
+_ZERO_MEANS = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def phi_integrals(a0: float, dt: float) -> tuple[float, float, float]:  # pragma: no cover - compiled
     """φ(dt), ∫φ, ∫φ² for φ(t) = (e^{a0 t} - 1)/a0 (see the reference)."""
     x = a0 * dt
@@ -71,117 +81,128 @@ def phi_integrals(a0: float, dt: float) -> tuple[float, float, float]:  # pragma
     return (e1 / x) * dt, (e1 - x) / (x * x) * dt * dt, (0.5 * e2 - 2.0 * e1 + x) / (x * x * x) * dt * dt * dt
 
 
-@njit(cache=True)
-def predict(state: Any, cov: Any, dt: float, params: Any) -> None:  # pragma: no cover - compiled
-    """In place: state by the exact solution of (8), covariance by (13) without measurement term."""
-    _predict(state, cov, dt, params, np.empty((8, N)))
+@njit(cache=True, inline="always")
+def _params_tuple(params: Any) -> Any:  # pragma: no cover - compiled
+    """The (N_PARAMS,) parameter array as a tuple of floats (read once per call of a driver)."""
+    return (params[0], params[1], params[2], params[3], params[4], params[5], params[6], params[7], params[8],
+            params[9], params[10], params[11], params[12], params[13], params[14], params[15], params[16],
+            params[17], params[18], params[19], params[20])
 
 
-@njit(cache=True)
-def _predict(state: Any, cov: Any, dt: float, params: Any, work: Any) -> None:  # pragma: no cover - compiled
-    """:func:`predict` with caller-provided scratch ``work`` (8, N), so the offline loop does not allocate."""
+@njit(cache=True, inline="always")
+def _load(state: Any, cov: Any) -> Any:  # pragma: no cover - compiled
+    """(state tuple, upper-triangle tuple) of the arrays ``state`` (N,) and ``cov`` (N, N)."""
+    s = (state[0], state[1], state[2], state[3], state[4])
+    p = (cov[0, 0], cov[0, 1], cov[0, 2], cov[0, 3], cov[0, 4], cov[1, 1], cov[1, 2], cov[1, 3], cov[1, 4],
+         cov[2, 2], cov[2, 3], cov[2, 4], cov[3, 3], cov[3, 4], cov[4, 4])
+    return s, p
+
+
+@njit(cache=True, inline="always")
+def _store(s: Any, p: Any, state: Any, cov: Any) -> None:  # pragma: no cover - compiled
+    """Write the tuples back into ``state`` (N,) and both triangles of ``cov`` (N, N)."""
+    for i in range(N):
+        state[i] = s[i]
+    k = 0
+    for i in range(N):
+        for j in range(i, N):
+            cov[i, j] = p[k]
+            cov[j, i] = p[k]
+            k += 1
+
+
+@njit(cache=True, inline="always")
+def _predict(s: Any, p: Any, dt: float, prm: Any) -> Any:  # pragma: no cover - compiled
+    """State by the exact solution of (8), covariance by (13) without measurement term; returns (s, p).
+
+    Φ = I + e0 aᵀ φ touches row and column 0 only; Q_d = Q_c dt + (A Q_c + Q_c Aᵀ) ∫φ + A Q_c Aᵀ ∫φ²
+    with A = e0 aᵀ, a = [-K/D, -Δx/D, (K Δx - f)/D², 1/D, 0] (eq. 14).
+    """
     if dt <= 0.0:
-        return
-    dx = state[0]
-    k = state[1]
-    d = state[2]
-    f = state[3]
-    a = work[0]
-    a[4] = 0.0
-    a[0] = -k / d
-    a[1] = -dx / d
-    a[2] = (k * dx - f) / (d * d)
-    a[3] = 1.0 / d
-    phi, i1, i2 = phi_integrals(a[0], dt)
-    rate = (f - k * dx) / d
-    state[0] = dx + rate * phi
-    q = work[1]
-    q[0] = params[2] / (d * d)
-    k_noise = max(k, params[15])
-    q[1] = params[3] * (k_noise * k_noise if params[14] > 0.5 else 1.0)
-    q[2] = params[4]
-    q[3] = params[5]
-    q[4] = params[13]
-    # Φ P Φᵀ with Φ = I + e0 aᵀ φ
-    v = work[2]
-    for i in range(N):
-        v[i] = 0.0
-        for j in range(N):
-            v[i] += cov[i, j] * a[j]
-    av = 0.0
-    for j in range(N):
-        av += a[j] * v[j]
-    for j in range(N):
-        cov[0, j] += phi * v[j]
-    for i in range(N):
-        cov[i, 0] += phi * v[i]
-    cov[0, 0] += phi * phi * av
-    # Q_d = Q_c dt + (A Q_c + Q_c Aᵀ) ∫φ + A Q_c Aᵀ ∫φ²
-    aqa = 0.0
-    for j in range(N):
-        aqa += a[j] * a[j] * q[j]
-        cov[j, j] += q[j] * dt
-        cov[0, j] += i1 * a[j] * q[j]
-        cov[j, 0] += i1 * a[j] * q[j]
-    cov[0, 0] += i2 * aqa
-    for i in range(N):
-        for j in range(i + 1, N):
-            m = 0.5 * (cov[i, j] + cov[j, i])
-            cov[i, j] = m
-            cov[j, i] = m
+        return s, p
+    dx, k, d, f, b = s
+    p00, p01, p02, p03, p04, p11, p12, p13, p14, p22, p23, p24, p33, p34, p44 = p
+    a3 = 1.0 / d  # one division: the loop is bound by them
+    a0 = -k * a3
+    a1 = -dx * a3
+    a2 = (k * dx - f) * (a3 * a3)
+    phi, i1, i2 = phi_integrals(a0, dt)
+    q0 = prm[2] * (a3 * a3)
+    k_noise = max(k, prm[15])
+    q1 = prm[3] * (k_noise * k_noise if prm[14] > 0.5 else 1.0)
+    q2 = prm[4]
+    q3 = prm[5]
+    q4 = prm[13]
+    # v = P a (a4 = 0)
+    v0 = p00 * a0 + p01 * a1 + p02 * a2 + p03 * a3
+    v1 = p01 * a0 + p11 * a1 + p12 * a2 + p13 * a3
+    v2 = p02 * a0 + p12 * a1 + p22 * a2 + p23 * a3
+    v3 = p03 * a0 + p13 * a1 + p23 * a2 + p33 * a3
+    v4 = p04 * a0 + p14 * a1 + p24 * a2 + p34 * a3
+    av = a0 * v0 + a1 * v1 + a2 * v2 + a3 * v3
+    aqa = a0 * a0 * q0 + a1 * a1 * q1 + a2 * a2 * q2 + a3 * a3 * q3
+    s_new = (dx + (f - k * dx) * a3 * phi, k, d, f, b)
+    p_new = (p00 + (2.0 * phi * v0 + phi * phi * av + q0 * dt + 2.0 * i1 * a0 * q0 + i2 * aqa),
+             p01 + (phi * v1 + i1 * a1 * q1), p02 + (phi * v2 + i1 * a2 * q2), p03 + (phi * v3 + i1 * a3 * q3),
+             p04 + phi * v4,
+             p11 + q1 * dt, p12, p13, p14,
+             p22 + q2 * dt, p23, p24,
+             p33 + q3 * dt, p34,
+             p44 + q4 * dt)
+    return s_new, p_new
 
 
-@njit(cache=True)
-def update(state: Any, cov: Any, z: float, index: int, variance: float) -> float:  # pragma: no cover
-    """In place scalar Joseph-form update; ``index`` 0: position (y = Δx_e + b), 3: force. Returns the NIS."""
-    return _update(state, cov, z, index, variance, np.empty((8, N)), np.empty((N, N)))
+@njit(cache=True, inline="always")
+def _update(s: Any, p: Any, z: float, is_pose: bool, variance: float) -> Any:  # pragma: no cover - compiled
+    """Scalar Joseph-form update with the position (y = Δx_e + b) or the force; returns (s, p, NIS).
 
-
-@njit(cache=True)
-def _update(state: Any, cov: Any, z: float, index: int, variance: float, work: Any,
-            m: Any) -> float:  # pragma: no cover - compiled
-    """:func:`update` with caller-provided scratch ``work`` (8, N) and ``m`` (N, N)."""
-    h = work[3]
-    for i in range(N):
-        h[i] = 0.0
-    h[index] = 1.0
-    if index == 0:
-        h[4] = 1.0
-    innovation = z - state[index]
-    if index == 0:
-        innovation -= state[4]
-    ph = work[4]  # P h
-    for i in range(N):
-        ph[i] = 0.0
-        for j in range(N):
-            ph[i] += cov[i, j] * h[j]
-    s = variance
-    for i in range(N):
-        s += h[i] * ph[i]
-    g = work[5]
-    for i in range(N):
-        g[i] = ph[i] / s
-    for i in range(N):
-        state[i] += g[i] * innovation
-    # m = (I - g hᵀ) P
-    for i in range(N):
-        for j in range(N):
-            m[i, j] = cov[i, j] - g[i] * ph[j]
-    mh = work[6]
-    for i in range(N):
-        mh[i] = 0.0
-        for j in range(N):
-            mh[i] += m[i, j] * h[j]
-    for i in range(N):
-        for j in range(N):
-            cov[i, j] = m[i, j] - mh[i] * g[j] + variance * g[i] * g[j]
-    for i in range(N):
-        for j in range(i + 1, N):
-            mm = 0.5 * (cov[i, j] + cov[j, i])
-            cov[i, j] = mm
-            cov[j, i] = mm
-    nis: float = innovation * innovation / s
-    return nis
+    With Ph = P h, S = hᵀPh + r and any gain g, the Joseph form is
+    (I - g hᵀ) P (I - g hᵀ)ᵀ + r g gᵀ = P - g (Ph)ᵀ - (Ph) gᵀ + S g gᵀ: symmetric term by term.
+    """
+    dx, k, d, f, b = s
+    p00, p01, p02, p03, p04, p11, p12, p13, p14, p22, p23, p24, p33, p34, p44 = p
+    if is_pose:  # h = e0 + e4
+        ph0 = p00 + p04
+        ph1 = p01 + p14
+        ph2 = p02 + p24
+        ph3 = p03 + p34
+        ph4 = p04 + p44
+        s_ = variance + (ph0 + ph4)
+        innovation = z - dx - b
+    else:  # h = e3
+        ph0 = p03
+        ph1 = p13
+        ph2 = p23
+        ph3 = p33
+        ph4 = p34
+        s_ = variance + ph3
+        innovation = z - f
+    inv_s = 1.0 / s_
+    g0 = ph0 * inv_s
+    g1 = ph1 * inv_s
+    g2 = ph2 * inv_s
+    g3 = ph3 * inv_s
+    g4 = ph4 * inv_s
+    s_new = (dx + g0 * innovation, k + g1 * innovation, d + g2 * innovation, f + g3 * innovation,
+             b + g4 * innovation)
+    p_new = (
+        p00 + (s_ * g0 * g0 - 2.0 * g0 * ph0),
+        p01 + (s_ * g0 * g1 - g0 * ph1 - ph0 * g1),
+        p02 + (s_ * g0 * g2 - g0 * ph2 - ph0 * g2),
+        p03 + (s_ * g0 * g3 - g0 * ph3 - ph0 * g3),
+        p04 + (s_ * g0 * g4 - g0 * ph4 - ph0 * g4),
+        p11 + (s_ * g1 * g1 - 2.0 * g1 * ph1),
+        p12 + (s_ * g1 * g2 - g1 * ph2 - ph1 * g2),
+        p13 + (s_ * g1 * g3 - g1 * ph3 - ph1 * g3),
+        p14 + (s_ * g1 * g4 - g1 * ph4 - ph1 * g4),
+        p22 + (s_ * g2 * g2 - 2.0 * g2 * ph2),
+        p23 + (s_ * g2 * g3 - g2 * ph3 - ph2 * g3),
+        p24 + (s_ * g2 * g4 - g2 * ph4 - ph2 * g4),
+        p33 + (s_ * g3 * g3 - 2.0 * g3 * ph3),
+        p34 + (s_ * g3 * g4 - g3 * ph4 - ph3 * g4),
+        p44 + (s_ * g4 * g4 - 2.0 * g4 * ph4),
+    )
+    return s_new, p_new, innovation * innovation * inv_s
 
 
 @njit(cache=True, inline="always")
@@ -197,135 +218,255 @@ def ewma_weight(x: float) -> float:  # pragma: no cover - compiled
     return -math.expm1(-x)
 
 
-@njit(cache=True)
-def adapt(state: Any, cov: Any, nis: float, is_pose: bool, dt: float, params: Any,
-          means: Any) -> bool:  # pragma: no cover - compiled
-    """Step detection on the innovations: True when P's stiffness variance was inflated.
+@njit(cache=True, inline="always")
+def _adapt(s: Any, p: Any, nis: float, is_pose: bool, dt: float, prm: Any, m: Any) -> Any:  # pragma: no cover
+    """Step detection on the innovations; returns (p, m, inflated).
 
-    ``means`` (7,) carries, for the position and then the force updates, the short and long
+    ``m`` (7 floats) carries, for the position and then the force updates, the short and long
     exponential means of their NIS and the time since their last update [s], then the hold time
     left [s].  A change of K_e makes the model's predictions wrong for a while: the short mean of
     either kind rises well above its long one (the filter's usual consistency for that kind), and
     the stiffness variance is raised so that K̂_e moves quickly; a steady K_e keeps its small
     process noise.  Called after every event (``nis`` NaN when there was no update).
     """
-    if params[16] <= 0.0:
-        return False
-    means[2] += dt
-    means[5] += dt
-    means[6] -= dt
+    if prm[16] <= 0.0:
+        return p, m, False
+    short_x, long_x, age_x, short_f, long_f, age_f, hold = m
+    age_x += dt
+    age_f += dt
+    hold -= dt
     if not math.isfinite(nis):
-        return False
-    j = 0 if is_pose else 3
-    if means[j + 1] <= 0.0:  # first update of this kind after a (re)start
-        means[j] = nis
-        means[j + 1] = nis
+        return p, (short_x, long_x, age_x, short_f, long_f, age_f, hold), False
+    if is_pose:
+        if long_x <= 0.0:  # first update of this kind after a (re)start
+            short_x = nis
+            long_x = nis
+        else:
+            short_x += (nis - short_x) * ewma_weight(age_x / prm[17])
+            long_x += (nis - long_x) * ewma_weight(age_x / prm[18])
+        age_x = 0.0
+        short, long = short_x, long_x
     else:
-        means[j] += (nis - means[j]) * ewma_weight(means[j + 2] / params[17])
-        means[j + 1] += (nis - means[j + 1]) * ewma_weight(means[j + 2] / params[18])
-    means[j + 2] = 0.0
-    if means[6] > 0.0 or means[j] <= params[16] * means[j + 1]:
+        if long_f <= 0.0:
+            short_f = nis
+            long_f = nis
+        else:
+            short_f += (nis - short_f) * ewma_weight(age_f / prm[17])
+            long_f += (nis - long_f) * ewma_weight(age_f / prm[18])
+        age_f = 0.0
+        short, long = short_f, long_f
+    if hold > 0.0 or short <= prm[16] * long:
+        return p, (short_x, long_x, age_x, short_f, long_f, age_f, hold), False
+    floor = prm[19] * max(s[1], prm[15])
+    p11 = max(p[5], floor * floor)
+    p = (p[0], p[1], p[2], p[3], p[4], p11, p[6], p[7], p[8], p[9], p[10], p[11], p[12], p[13], p[14])
+    return p, (long_x, long_x, age_x, long_f, long_f, age_f, prm[20]), True
+
+
+@njit(cache=True, inline="always")
+def _project(s: Any, prm: Any) -> Any:  # pragma: no cover - compiled
+    """Keep K_e and D_e above their bounds."""
+    return (s[0], max(s[1], prm[10]), max(s[2], prm[11]), s[3], s[4])
+
+
+@njit(cache=True, inline="always")
+def _healthy(s: Any, p: Any) -> bool:  # pragma: no cover - compiled
+    """Finite state and P, P positive semi-definite with positive variances (b's may be 0).
+
+    PSD by a tolerant LDLᵀ factorisation written out on scalars: a pivot below -1e-9 of its
+    diagonal entry fails; a zero pivot (b fixed) must have a zero column below it.
+    """
+    for i in range(N):
+        if not math.isfinite(s[i]):
+            return False
+    for i in range(15):
+        if not math.isfinite(p[i]):
+            return False
+    p00, p01, p02, p03, p04, p11, p12, p13, p14, p22, p23, p24, p33, p34, p44 = p
+    if not (p00 > 0.0 and p11 > 0.0 and p22 > 0.0 and p33 > 0.0 and p44 >= 0.0):
         return False
-    floor = params[19] * max(state[1], params[15])
-    if cov[1, 1] < floor * floor:
-        cov[1, 1] = floor * floor
-    means[0] = means[1]
-    means[3] = means[4]
-    means[6] = params[20]
-    return True
+    acc = p00
+    if acc < -1e-9 * p00:
+        return False
+    d0 = acc if acc > 1e-12 * p00 else 0.0
+    inv_d0 = 1.0 / d0 if d0 > 0.0 else 0.0
+    acc = p01
+    if d0 > 0.0:
+        l10 = acc * inv_d0
+    elif abs(acc) > 1e-9 * math.sqrt(p11 * p00) + 1e-300:
+        return False
+    else:
+        l10 = 0.0
+    acc = p02
+    if d0 > 0.0:
+        l20 = acc * inv_d0
+    elif abs(acc) > 1e-9 * math.sqrt(p22 * p00) + 1e-300:
+        return False
+    else:
+        l20 = 0.0
+    acc = p03
+    if d0 > 0.0:
+        l30 = acc * inv_d0
+    elif abs(acc) > 1e-9 * math.sqrt(p33 * p00) + 1e-300:
+        return False
+    else:
+        l30 = 0.0
+    acc = p04
+    if d0 > 0.0:
+        l40 = acc * inv_d0
+    elif abs(acc) > 1e-9 * math.sqrt(p44 * p00) + 1e-300:
+        return False
+    else:
+        l40 = 0.0
+    acc = p11 - l10 * l10 * d0
+    if acc < -1e-9 * p11:
+        return False
+    d1 = acc if acc > 1e-12 * p11 else 0.0
+    inv_d1 = 1.0 / d1 if d1 > 0.0 else 0.0
+    acc = p12 - l20 * l10 * d0
+    if d1 > 0.0:
+        l21 = acc * inv_d1
+    elif abs(acc) > 1e-9 * math.sqrt(p22 * p11) + 1e-300:
+        return False
+    else:
+        l21 = 0.0
+    acc = p13 - l30 * l10 * d0
+    if d1 > 0.0:
+        l31 = acc * inv_d1
+    elif abs(acc) > 1e-9 * math.sqrt(p33 * p11) + 1e-300:
+        return False
+    else:
+        l31 = 0.0
+    acc = p14 - l40 * l10 * d0
+    if d1 > 0.0:
+        l41 = acc * inv_d1
+    elif abs(acc) > 1e-9 * math.sqrt(p44 * p11) + 1e-300:
+        return False
+    else:
+        l41 = 0.0
+    acc = p22 - l20 * l20 * d0 - l21 * l21 * d1
+    if acc < -1e-9 * p22:
+        return False
+    d2 = acc if acc > 1e-12 * p22 else 0.0
+    inv_d2 = 1.0 / d2 if d2 > 0.0 else 0.0
+    acc = p23 - l30 * l20 * d0 - l31 * l21 * d1
+    if d2 > 0.0:
+        l32 = acc * inv_d2
+    elif abs(acc) > 1e-9 * math.sqrt(p33 * p22) + 1e-300:
+        return False
+    else:
+        l32 = 0.0
+    acc = p24 - l40 * l20 * d0 - l41 * l21 * d1
+    if d2 > 0.0:
+        l42 = acc * inv_d2
+    elif abs(acc) > 1e-9 * math.sqrt(p44 * p22) + 1e-300:
+        return False
+    else:
+        l42 = 0.0
+    acc = p33 - l30 * l30 * d0 - l31 * l31 * d1 - l32 * l32 * d2
+    if acc < -1e-9 * p33:
+        return False
+    d3 = acc if acc > 1e-12 * p33 else 0.0
+    inv_d3 = 1.0 / d3 if d3 > 0.0 else 0.0
+    acc = p34 - l40 * l30 * d0 - l41 * l31 * d1 - l42 * l32 * d2
+    if d3 > 0.0:
+        l43 = acc * inv_d3
+    elif abs(acc) > 1e-9 * math.sqrt(p44 * p33) + 1e-300:
+        return False
+    else:
+        l43 = 0.0
+    acc = p44 - l40 * l40 * d0 - l41 * l41 * d1 - l42 * l42 * d2 - l43 * l43 * d3
+    ok: bool = acc >= -1e-9 * p44
+    return ok
+
+
+@njit(cache=True, inline="always")
+def _initial(deformation: float, force: float, prm: Any) -> Any:  # pragma: no cover - compiled
+    """(s, p) at contact from the latest deformation and force samples (b = 0)."""
+    s = (deformation, prm[6], prm[7], force, 0.0)
+    p = (prm[0], 0.0, 0.0, 0.0, 0.0, prm[8] * prm[8], 0.0, 0.0, 0.0, prm[9] * prm[9], 0.0, 0.0, prm[1], 0.0,
+         prm[12] * prm[12])
+    return s, p
+
+
+@njit(cache=True, inline="always")
+def _step(s: Any, p: Any, m: Any, dt: float, z: float, finite: bool, is_pose: bool, last_x: float,
+          last_f: float, prm: Any) -> Any:  # pragma: no cover - compiled
+    """One step of the running filter, the same in every driver: (8) and (13) over ``dt``, the update
+    with ``z`` when finite, projection, step detection and the health check; a numerical breakdown
+    restarts from the latest deformation and force.  Returns (s, p, m, NIS or NaN, restarted)."""
+    s, p = _predict(s, p, dt, prm)
+    nis = np.nan
+    if finite:
+        s, p, nis = _update(s, p, z, is_pose, prm[0] if is_pose else prm[1])
+    s = _project(s, prm)
+    p, m, _ = _adapt(s, p, nis, is_pose, dt if dt > 0.0 else 0.0, prm, m)
+    if not _healthy(s, p):
+        s, p = _initial(last_x, last_f, prm)
+        return s, p, _ZERO_MEANS, np.nan, True
+    return s, p, m, nis, False
+
+
+# array wrappers (tests, the step-by-step comparison with the reference)
+
+
+@njit(cache=True)
+def predict(state: Any, cov: Any, dt: float, params: Any) -> None:  # pragma: no cover - compiled
+    """In place: state by the exact solution of (8), covariance by (13) without measurement term."""
+    s, p = _load(state, cov)
+    s, p = _predict(s, p, dt, _params_tuple(params))
+    _store(s, p, state, cov)
+
+
+@njit(cache=True)
+def update(state: Any, cov: Any, z: float, index: int, variance: float) -> float:  # pragma: no cover
+    """In place scalar Joseph-form update; ``index`` 0: position (y = Δx_e + b), 3: force. Returns the NIS."""
+    s, p = _load(state, cov)
+    s, p, nis = _update(s, p, z, index == 0, variance)
+    _store(s, p, state, cov)
+    out: float = nis
+    return out
+
+
+@njit(cache=True)
+def adapt(state: Any, cov: Any, nis: float, is_pose: bool, dt: float, params: Any,
+          means: Any) -> bool:  # pragma: no cover - compiled
+    """In place: step detection (:func:`_adapt`) with ``means`` (7,); True when P was inflated."""
+    s, p = _load(state, cov)
+    m = (means[0], means[1], means[2], means[3], means[4], means[5], means[6])
+    p, m, inflated = _adapt(s, p, nis, is_pose, dt, _params_tuple(params), m)
+    _store(s, p, state, cov)
+    for i in range(7):
+        means[i] = m[i]
+    out: bool = inflated
+    return out
 
 
 @njit(cache=True)
 def project(state: Any, params: Any) -> None:  # pragma: no cover - compiled
-    """Keep K_e and D_e above their bounds."""
-    if state[1] < params[10]:
-        state[1] = params[10]
-    if state[2] < params[11]:
-        state[2] = params[11]
+    """In place: keep K_e and D_e above their bounds."""
+    s = _project((state[0], state[1], state[2], state[3], state[4]), _params_tuple(params))
+    for i in range(N):
+        state[i] = s[i]
 
 
 @njit(cache=True)
 def healthy(state: Any, cov: Any) -> bool:  # pragma: no cover - compiled
     """Finite state, P symmetric positive semi-definite with positive variances (b's may be 0)."""
-    return _healthy(state, cov, np.empty((N, N)), np.empty(N))
-
-
-@njit(cache=True)
-def _healthy(state: Any, cov: Any, low: Any, d: Any) -> bool:  # pragma: no cover - compiled
-    """:func:`healthy` with scratch arrays (N, N) and (N,), so the offline loop does not allocate.
-
-    PSD by a tolerant LDLᵀ factorisation: a pivot below -1e-9 of its diagonal entry fails; a zero
-    pivot (b fixed) must have a zero column below it.  About 60 flops on the 5×5 P.
-    """
-    # P is symmetrised after every predict and update, so one triangle says all about finiteness
     for i in range(N):
-        if not math.isfinite(state[i]) or not cov[i, i] >= 0.0 or (i < 4 and not cov[i, i] > 0.0):
-            return False
         for j in range(i + 1, N):
-            if not math.isfinite(cov[i, j]) or cov[i, j] != cov[j, i]:
+            if cov[i, j] != cov[j, i]:
                 return False
-    for j in range(N):
-        acc = cov[j, j]
-        for k in range(j):
-            acc -= low[j, k] * low[j, k] * d[k]
-        if acc < -1e-9 * cov[j, j]:
-            return False
-        d[j] = acc if acc > 1e-12 * cov[j, j] else 0.0
-        for i in range(j + 1, N):
-            acc_ij = cov[i, j]
-            for k in range(j):
-                acc_ij -= low[i, k] * low[j, k] * d[k]
-            if d[j] > 0.0:
-                low[i, j] = acc_ij / d[j]
-            elif abs(acc_ij) > 1e-9 * math.sqrt(cov[i, i] * cov[j, j]) + 1e-300:
-                return False
-            else:
-                low[i, j] = 0.0
-    return True
+    s, p = _load(state, cov)
+    ok: bool = _healthy(s, p)
+    return ok
 
 
 @njit(cache=True)
 def initialise(state: Any, cov: Any, deformation: float, force: float, params: Any) -> None:  # pragma: no cover
     """Start the filter at contact from the latest deformation and force samples (b = 0)."""
-    state[0] = deformation
-    state[1] = params[6]
-    state[2] = params[7]
-    state[3] = force
-    state[4] = 0.0
-    for i in range(N):
-        for j in range(N):
-            cov[i, j] = 0.0
-    cov[0, 0] = params[0]
-    cov[1, 1] = params[8] * params[8]
-    cov[2, 2] = params[9] * params[9]
-    cov[3, 3] = params[1]
-    cov[4, 4] = params[12] * params[12]
-
-
-@njit(cache=True, inline="always")
-def _restart(state: Any, cov: Any, deformation: float, force: float, params: Any,
-             means: Any) -> None:  # pragma: no cover - compiled
-    """(Re)start: :func:`initialise` and a fresh step detector."""
-    initialise(state, cov, deformation, force, params)
-    means[:] = 0.0
-
-
-@njit(cache=True, inline="always")
-def _step(state: Any, cov: Any, work: Any, mwork: Any, dwork: Any, means: Any, dt: float, z: float, finite: bool,
-          is_pose: bool, last_x: float, last_f: float, params: Any) -> tuple[float, bool]:  # pragma: no cover
-    """One step of the running filter, the same in every driver: (8) and (13) over ``dt``, the update
-    with ``z`` when finite, projection, step detection and the health check; a numerical breakdown
-    restarts from the latest deformation and force.  Returns (NIS or NaN, restarted)."""
-    _predict(state, cov, dt, params, work)
-    nis = np.nan
-    if finite:
-        nis = _update(state, cov, z, 0 if is_pose else 3, params[0] if is_pose else params[1], work, mwork)
-    project(state, params)
-    adapt(state, cov, nis, is_pose, dt if dt > 0.0 else 0.0, params, means)
-    if not _healthy(state, cov, mwork, dwork):
-        _restart(state, cov, last_x, last_f, params, means)
-        return np.nan, True
-    return nis, False
+    s, p = _initial(deformation, force, _params_tuple(params))
+    _store(s, p, state, cov)
 
 
 @njit(cache=True)
@@ -373,12 +514,10 @@ def run_axis_into(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, para
     for i in range(m_events):
         nis[i] = np.nan
         restarts[i] = RESTART_NONE
-    state = np.zeros(N)
-    cov = np.zeros((N, N))
-    work = np.empty((8, N))
-    mwork = np.empty((N, N))
-    dwork = np.empty(N)
-    means = np.zeros(7)  # adapt's NIS means, update ages and hold time, reset at each (re)start
+    prm = _params_tuple(params)
+    s = (0.0, 0.0, 0.0, 0.0, 0.0)
+    p = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    m = _ZERO_MEANS  # the step detector's NIS means, update ages and hold time, reset at each (re)start
     running = False
     have_x = False
     have_f = False
@@ -399,26 +538,26 @@ def run_axis_into(t_ns: Any, kind: Any, z: Any, active: Any, pose_row: Any, para
             continue
         if not running:
             if have_x and have_f:
-                _restart(state, cov, last_x, last_f, params, means)
+                s, p = _initial(last_x, last_f, prm)
+                m = _ZERO_MEANS
                 running = True
                 t_prev = t_ns[i]
                 restarts[i] = RESTART_CONTACT
         else:
             dt = (t_ns[i] - t_prev) * 1e-9
             t_prev = t_ns[i]
-            nis[i], broke = _step(state, cov, work, mwork, dwork, means, dt, z[i], finite, is_pose, last_x, last_f,
-                                  params)
+            s, p, m, nis[i], broke = _step(s, p, m, dt, z[i], finite, is_pose, last_x, last_f, prm)
             if broke:
                 restarts[i] = RESTART_BREAKDOWN
         if running and is_pose and pose_row[i] >= 0:
             r = pose_row[i]
-            out_x[r] = state[0]
-            out_k[r] = state[1]
-            out_d[r] = state[2]
-            out_f[r] = state[3]
-            out_b[r] = state[4]
-            var_k[r] = cov[1, 1]
-            var_d[r] = cov[2, 2]
+            out_x[r] = s[0]
+            out_k[r] = s[1]
+            out_d[r] = s[2]
+            out_f[r] = s[3]
+            out_b[r] = s[4]
+            var_k[r] = p[5]
+            var_d[r] = p[9]
 
 
 @njit(cache=True, nogil=True)
@@ -448,12 +587,10 @@ def run_axis_streams(pose_t_ns: Any, position_m: Any, rest_m: float, position_si
     nis_pose (P,), nis_wrench (W,) : NIS of each update, NaN where none was made (overwritten)
     restarts_pose (P,), restarts_wrench (W,) : int8 RESTART_* code of each sample (overwritten)
     """
-    state = np.zeros(N)
-    cov = np.zeros((N, N))
-    work = np.empty((8, N))
-    mwork = np.empty((N, N))
-    dwork = np.empty(N)
-    means = np.zeros(7)  # adapt's NIS means, update ages and hold time, reset at each (re)start
+    prm = _params_tuple(params)
+    s = (0.0, 0.0, 0.0, 0.0, 0.0)
+    p = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    m = _ZERO_MEANS  # the step detector's NIS means, update ages and hold time, reset at each (re)start
     running = False
     have_x = False
     have_f = False
@@ -491,14 +628,15 @@ def run_axis_streams(pose_t_ns: Any, position_m: Any, rest_m: float, position_si
             running = False
         elif not running:
             if have_x and have_f:
-                _restart(state, cov, last_x, last_f, params, means)
+                s, p = _initial(last_x, last_f, prm)
+                m = _ZERO_MEANS
                 running = True
                 t_prev = t
                 code = RESTART_CONTACT
         else:
             dt = (t - t_prev) * 1e-9
             t_prev = t
-            nis, broke = _step(state, cov, work, mwork, dwork, means, dt, z, finite, is_pose, last_x, last_f, params)
+            s, p, m, nis, broke = _step(s, p, m, dt, z, finite, is_pose, last_x, last_f, prm)
             if broke:
                 code = RESTART_BREAKDOWN
         if is_pose:
@@ -506,13 +644,13 @@ def run_axis_streams(pose_t_ns: Any, position_m: Any, rest_m: float, position_si
             restarts_pose[ip] = code
             if running:
                 r = ip if identity else pose_rows[ip]
-                out_x[r] = state[0]
-                out_k[r] = state[1]
-                out_d[r] = state[2]
-                out_f[r] = state[3]
-                out_b[r] = state[4]
-                var_k[r] = cov[1, 1]
-                var_d[r] = cov[2, 2]
+                out_x[r] = s[0]
+                out_k[r] = s[1]
+                out_d[r] = s[2]
+                out_f[r] = s[3]
+                out_b[r] = s[4]
+                var_k[r] = p[5]
+                var_d[r] = p[9]
             ip += 1
         else:
             nis_wrench[iw] = nis
@@ -545,14 +683,14 @@ def run_online_rows(t_ns: Any, position_m: Any, position_valid: Any, force_n: An
     params : (N_PARAMS,)
     clock : (4,) int64 carried: running, have deformation, have force, previous stamp
     last : (9,) float64 carried: latest deformation [m] and force [N] (what a restart starts from),
-        then the step detector's means (:func:`adapt`)
+        then the step detector's means (:func:`_adapt`)
     restarts : (R - start, 2) int8 RESTART_* code of each row's pose and wrench sample (written)
 
     Returns the number of samples with a restart.
     """
-    work = np.empty((8, N))
-    mwork = np.empty((N, N))
-    dwork = np.empty(N)
+    prm = _params_tuple(params)
+    s, p = _load(state, cov)
+    m = (last[2], last[3], last[4], last[5], last[6], last[7], last[8])
     count = 0
     for r in range(start, stop):
         for pose in (True, False):
@@ -580,7 +718,8 @@ def run_online_rows(t_ns: Any, position_m: Any, position_valid: Any, force_n: An
             if t < t0_ns or clock[1] == 0 or clock[2] == 0:
                 continue
             if clock[0] == 0:
-                _restart(state, cov, last[0], last[1], params, last[2:9])
+                s, p = _initial(last[0], last[1], prm)
+                m = _ZERO_MEANS
                 clock[0] = 1
                 clock[3] = t
                 restarts[out, 0 if pose else 1] = RESTART_CONTACT
@@ -589,7 +728,11 @@ def run_online_rows(t_ns: Any, position_m: Any, position_valid: Any, force_n: An
             dt = (t - clock[3]) * 1e-9
             if t > clock[3]:
                 clock[3] = t
-            if _step(state, cov, work, mwork, dwork, last[2:9], dt, z, True, pose, last[0], last[1], params)[1]:
+            s, p, m, _, broke = _step(s, p, m, dt, z, True, pose, last[0], last[1], prm)
+            if broke:
                 restarts[out, 0 if pose else 1] = RESTART_BREAKDOWN
                 count += 1
+    _store(s, p, state, cov)
+    for i in range(7):
+        last[2 + i] = m[i]
     return count
