@@ -30,12 +30,12 @@ from deftrack_cli.contact import (
 from deftrack_cli.control import ControlConfig, replay_control
 from deftrack_cli.errors import DataError
 from deftrack_cli.io import trim_heap
-from deftrack_cli.metrics import lag_s, nis_statistics, segment_metrics, summary_of, tracking_error, truth_at
+from deftrack_cli.metrics import lag_s, nis_statistics, segment_metrics, summary_of, tracking_error
 from deftrack_cli.model import PHASE_LABELS, FloatArray, IntArray, Role, Run
 from deftrack_cli.observer import ObserverConfig, ObserverResult, run_observer
 from deftrack_cli.phases import label_codes
 from deftrack_cli.segment import SegmentResult, motion_of, segment_parts, summary_of_segments
-from deftrack_cli.timeline import all_finite, interp_at, sorted_range
+from deftrack_cli.timeline import all_finite, interp_at, last_finite, search_sorted, sorted_range
 
 TABLE_QUANTITIES = ("stiffness_{a}_n_per_m", "stiffness_std_{a}_n_per_m", "damping_{a}_ns_per_m",
                     "deformation_{a}_m", "force_{a}_n", "force_setpoint_{a}_n", "ref_update_{a}_m", "ref_pose_{a}_m")
@@ -108,8 +108,10 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
                         f"{floor:.2g} N for {contact_cfg.debounce_s * 1e3:.0f} ms); set [contact] threshold_n "
                         f"lower or check --wrench-topic")
     windows: list[tuple[int, int | None]] = [(c.start_ns, c.end_ns) for c in contacts]
-    wrench_gap = float(np.median(np.diff(wrench_t))) if len(wrench_t) > 1 else 0.0
-    if pose_t[-1] - wrench_t[-1] > max(10 * wrench_gap, 0.05e9):
+    # the median gap (a partition of an hour of steps) only matters when the wrench ends 50 ms early
+    ends_early = pose_t[-1] - wrench_t[-1] > 0.05e9
+    wrench_gap = float(np.median(np.diff(wrench_t))) if len(wrench_t) > 1 and ends_early else 0.0
+    if ends_early and pose_t[-1] - wrench_t[-1] > max(10 * wrench_gap, 0.05e9):
         end = int(wrench_t[-1])
         warnings.append(f"the wrench stream {wrench.topic} ends at {(end - origin) * 1e-9:.3f} s, "
                         f"{(pose_t[-1] - end) * 1e-9:.3f} s before the pose; estimates after it are NaN "
@@ -125,15 +127,36 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
                         "each time")
     tell("observer")
     obs_cfg = ObserverConfig.from_config(section(config, "observer"))
-    # the compiled filter releases the GIL: the tool speeds of the segmentation, which need neither
-    # the contacts nor the filter, are computed meanwhile on the other core
-    with ThreadPoolExecutor(max_workers=1) as pool, _naming(run.source):
-        observing = pool.submit(_observe_contacts, pose_t, position, wrench_t, force, contacts, windows,
-                                contact_cfg, obs_cfg, normal, backend)
-        try:
-            motion = motion_of(run, config)
-        finally:
-            geometries, result = observing.result()
+    # the compiled filter releases the GIL: the tool speeds of the segmentation and the truth lookups of
+    # the metrics, which need neither the contacts nor the filter, are computed meanwhile on the other core
+    time_s = np.asarray((pose_t - origin) * 1e-9, dtype=np.float64)  # the time column, and the metrics' time base
+    pool = ThreadPoolExecutor(max_workers=1)
+    try:
+        with _naming(run.source):
+            observing = pool.submit(_observe_contacts, pose_t, position, wrench_t, force, contacts, windows,
+                                    contact_cfg, obs_cfg, normal, backend)
+            try:
+                motion = motion_of(run, config)
+                truth = _TruthOnPose(run, pose_t)
+            finally:
+                geometries, result = observing.result()
+        return _after_observer(run, config, pose_t, position, origin, time_s, contacts, geometries, result, motion,
+                               truth, obs_cfg, deformation_m, warnings, tell, pool)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatArray, origin: int, time_s: FloatArray,
+                    contacts: tuple[ContactInterval, ...], geometries: list[ContactGeometry], result: ObserverResult,
+                    motion: Any, truth: _TruthOnPose, obs_cfg: ObserverConfig, deformation_m: float | None,
+                    warnings: list[str], tell: Callable[[str], None], pool: ThreadPoolExecutor) -> EstimateResult:
+    """Control-law replay, table, phases and summary once the filter has run (estimate_run's second half).
+
+    The summary's metrics need only the filter's result: they are computed on the other core (numpy
+    leaves the GIL in its loops over an hour of samples) while this thread replays the control law and
+    segments the phases.
+    """
+    wrench = run.wrench
     geometry = geometries[0]
     if result.saturated_samples:
         first_s = (result.saturated_intervals[0][0] - origin) * 1e-9
@@ -146,6 +169,8 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
                         f"{(breakdowns[0].t_ns - origin) * 1e-9:.3f} s) and was restarted each time")
     tell("control")
     ctrl_cfg = ControlConfig.resolve(section(config, "control"), run.metadata, deformation_m)
+    summarising = pool.submit(_summary, run, contacts, geometries, result, ctrl_cfg, time_s, pose_t, origin, truth,
+                              obs_cfg, warnings)
     cmd = run.get(Role.CMD_POSE)
     onset = contacts[0].start_ns
     if cmd is not None and len(cmd):
@@ -157,7 +182,8 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     replay = replay_control(pose_t, result.stiffness_n_per_m, result.force_n, geometry.axis_signs, ctrl_cfg, x0,
                             start_ns=onset)
     tell("metrics")
-    columns: dict[str, Any] = {"stamp_ns": pose_t, "time_s": (pose_t - origin) * 1e-9}
+    cmd_rms = _commanded_rms(run, pose_t, geometries, replay.ref_pose_m)
+    columns: dict[str, Any] = {"stamp_ns": pose_t, "time_s": time_s}
     blocks = (result.stiffness_n_per_m, result.stiffness_std_n_per_m, result.damping_ns_per_m, result.deformation_m,
               result.force_n, replay.force_setpoint_n, replay.ref_update_m, replay.ref_pose_m)
     for template, block in zip(TABLE_QUANTITIES, blocks, strict=True):
@@ -171,8 +197,9 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     trim_heap()
     # built once, from the finished columns, without copying them (an hour at 1 kHz is ~0.7 GB of columns)
     table = pd.DataFrame(columns, columns=list(TABLE_COLUMNS), copy=False)
-    summary = _summary(run, contacts, geometries, result, ctrl_cfg, replay.ref_pose_m, x0_source, pose_t, origin,
-                       obs_cfg, warnings)
+    summary = summarising.result()
+    summary["control"]["reference_start"] = x0_source
+    summary["control"]["replayed_vs_commanded_rms_m"] = cmd_rms
     summary["phases"] = summary_of_segments(segments)
     return EstimateResult(table, MappingProxyType(summary), tuple(warnings), contacts, geometry, result, segments)
 
@@ -181,16 +208,18 @@ _FIRST_PASS_RATE_HZ = 200.0
 
 
 def warm_up() -> None:
-    """Load the compiled parts (numba's cache: observer kernel, sorted searches) before they are needed.
+    """Load the compiled parts (numba's cache: observer kernel, timeline and contact passes) before they are needed.
 
     Meant for a background thread while a log is read; a failure here only means the first real
     call loads them itself.
     """
+    from deftrack_cli.contact import warm_up_contact
     from deftrack_cli.observer import warm_up_kernel
-    from deftrack_cli.timeline import search_sorted
+    from deftrack_cli.timeline import warm_up_kernels
 
     try:
-        search_sorted(np.arange(2, dtype=np.int64), np.arange(2, dtype=np.int64), "left", 0)
+        warm_up_kernels()
+        warm_up_contact()
         warm_up_kernel()
     except Exception:  # best effort: the real call reports any problem
         return
@@ -289,27 +318,62 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
 _SETTLING_ALLOWANCE_S = 0.5  # the paper's estimation delay (section III)
 
 
+class _TruthOnPose:
+    """The logged true stiffness / damping held at the pose stamps (zero-order hold, metrics.truth_at).
+
+    Made while the filter runs: the searches of the pose stamps in the truth stamps are done once
+    (shared by both streams when they have the same stamps); :meth:`column` gathers one axis.
+    """
+
+    def __init__(self, run: Run, pose_t: IntArray) -> None:
+        self.stiffness = run.get(Role.TRUTH_STIFFNESS)
+        self.damping = run.get(Role.TRUTH_DAMPING)
+        self._rows: list[tuple[IntArray, IntArray]] = []
+        for stream in (self.stiffness, self.damping):
+            if stream is not None and len(stream) and not any(t is stream.t_ns for t, _ in self._rows):
+                same = [r for t, r in self._rows if len(t) == len(stream) and np.array_equal(t, stream.t_ns)]
+                self._rows.append((stream.t_ns, same[0] if same else search_sorted(stream.t_ns, pose_t, "right") - 1))
+
+    def column(self, stream: Any, axis: int) -> FloatArray:
+        """(N,) truth of ``stream`` (its column ``axis``) at the pose stamps, NaN before its first sample."""
+        rows = next(r for t, r in self._rows if t is stream.t_ns or np.array_equal(t, stream.t_ns))
+        # as metrics.truth_at: np.where(idx >= 0, truth[max(idx, 0)], nan), for one column
+        out: FloatArray = np.where(rows >= 0, stream.values[np.clip(rows, 0, None), axis], np.nan)
+        return out
+
+
+def _commanded_rms(run: Run, pose_t: IntArray, geometries: Sequence[ContactGeometry],
+                   ref_pose: FloatArray) -> float | None:
+    """RMS distance [m] between the replayed reference x⁰ and the logged command, on the estimated axes."""
+    cmd = run.get(Role.CMD_POSE)
+    if cmd is None or not len(cmd):
+        return None
+    est_axes = sorted(set().union(*(g.axes for g in geometries)))
+    cmd_at = np.column_stack([np.interp(pose_t.astype(float), cmd.t_ns.astype(float), cmd.position_m[:, a])
+                              for a in est_axes])
+    diff = ref_pose[:, est_axes] - cmd_at
+    ok = np.isfinite(diff).all(axis=1)
+    return float(np.sqrt(np.mean(diff[ok] ** 2))) if ok.any() else None
+
+
 def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequence[ContactGeometry],
-             result: ObserverResult,
-             ctrl: ControlConfig, ref_pose: FloatArray, x0_source: str, pose_t: IntArray, origin: int,
-             obs_cfg: ObserverConfig, warnings: list[str]) -> dict[str, Any]:
-    t_s: FloatArray = (pose_t - origin).astype(np.float64) * 1e-9
+             result: ObserverResult, ctrl: ControlConfig, t_s: FloatArray, pose_t: IntArray, origin: int,
+             truth: _TruthOnPose, obs_cfg: ObserverConfig, warnings: list[str]) -> dict[str, Any]:
+    """The JSON-ready summary; ``control.reference_start`` and ``control.replayed_vs_commanded_rms_m``
+    are filled in by the caller (they need the control-law replay, computed meanwhile)."""
     geometry = geometries[0]
     estimated = sorted(set().union(*(g.axes for g in geometries)))
     axes: dict[str, Any] = {}
-    truth_k = run.get(Role.TRUTH_STIFFNESS)
-    truth_d = run.get(Role.TRUTH_DAMPING)
+    truth_k, truth_d = truth.stiffness, truth.damping
     metrics: dict[str, Any] = {}
     for a in estimated:
         name = AXIS_NAMES[a]
         k = result.stiffness_n_per_m[:, a]
-        finite = np.isfinite(k)
-        last = len(k) - 1 - int(np.argmax(finite[::-1])) if finite.any() else -1  # the last finite row
-        del finite
+        last = last_finite(k)  # the last finite row (-1: none)
         per_contact = []
         for c in contacts:
-            sel = (pose_t >= c.start_ns) & ((pose_t < c.end_ns) if c.end_ns is not None else True) & np.isfinite(k)
-            idx = np.flatnonzero(sel)
+            rows = sorted_range(pose_t, c.start_ns, c.end_ns)  # sorted stamps: the contact is a slice
+            idx = rows.start + np.flatnonzero(np.isfinite(k[rows]))
             tail = idx[int(0.4 * len(idx)):]
             per_contact.append({
                 "start_s": (c.start_ns - origin) * 1e-9,
@@ -334,11 +398,12 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
             "per_contact": per_contact,
             "nis_position": nis_statistics(result.nis_position.get(a, np.zeros(0))),
             "nis_force": nis_statistics(result.nis_force.get(a, np.zeros(0))),
+            # a constant desired deformation: a broadcast view, not an hour of copies of one number
             "deformation_tracking": tracking_error(result.deformation_m[:, a],
-                                                   np.full(len(k), ctrl.desired_deformation_m[a])),
+                                                   np.broadcast_to(ctrl.desired_deformation_m[a], len(k))),
         }
         if truth_k is not None and len(truth_k):
-            tk = truth_at(pose_t, truth_k.t_ns, truth_k.values[:, a:a + 1])[:, 0]
+            tk = truth.column(truth_k, a)
             segs = segment_metrics(t_s, k, tk)
             entry = summary_of(segs)
             entry["lag_s"] = lag_s(t_s, k, tk)
@@ -346,7 +411,7 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
             # a settling allowance at each (re)start of the filter
             settled = np.isfinite(k) & np.isfinite(tk) & (tk > 0)
             for c in contacts:
-                settled &= ~((pose_t >= c.start_ns) & (pose_t < c.start_ns + int(_SETTLING_ALLOWANCE_S * 1e9)))
+                settled[sorted_range(pose_t, c.start_ns, c.start_ns + int(_SETTLING_ALLOWANCE_S * 1e9))] = False
             relative = k[settled]  # |K̂ - K| / K, in place (an hour at 1 kHz: few temporaries)
             relative -= tk[settled]
             np.abs(relative, out=relative)
@@ -357,21 +422,14 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
                 else None
             del relative
             if truth_d is not None and len(truth_d):
-                td = truth_at(pose_t, truth_d.t_ns, truth_d.values[:, a:a + 1])[:, 0]
+                td = truth.column(truth_d, a)
                 dd = result.damping_ns_per_m[:, a]
                 ok = np.isfinite(dd) & np.isfinite(td) & (td > 0)
                 entry["damping_mean_relative_error"] = float(np.mean(np.abs(dd[ok] - td[ok]) / td[ok])) if ok.any() \
                     else None
             metrics[name] = entry
-    cmd_rms: float | None = None
-    cmd = run.get(Role.CMD_POSE)
-    if cmd is not None and len(cmd):
-        est_axes = list(estimated)
-        cmd_at = np.column_stack([np.interp(pose_t.astype(float), cmd.t_ns.astype(float), cmd.position_m[:, a])
-                                  for a in est_axes])
-        diff = ref_pose[:, est_axes] - cmd_at
-        ok = np.isfinite(diff).all(axis=1)
-        cmd_rms = float(np.sqrt(np.mean(diff[ok] ** 2))) if ok.any() else None
+    cmd_rms: float | None = None  # filled in by the caller (_commanded_rms)
+    x0_source = ""  # filled in by the caller
     return {
         "source": run.source,
         "format": run.format,

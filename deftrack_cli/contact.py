@@ -345,6 +345,12 @@ def _contact_levels(force: Any, bias: Any, on: float, off: float, level: Any,
         cumulative[i + 1] = acc
 
 
+def warm_up_contact() -> None:
+    """Load :func:`_contact_levels` from numba's cache (analysis.warm_up), on a view like a wrench stream's."""
+    wrench = np.zeros((4, 6))
+    _contact_levels(wrench[:, :3], np.zeros(3), 1.0, 0.5, np.empty(4, dtype=np.int8), np.empty(5))
+
+
 def parse_normal(text: str) -> FloatArray:
     """``x``, ``-z``, ``+y`` or ``0,0,-1`` -> unit (3,) vector; one sentence on bad input."""
     text = text.strip().lower()

@@ -5,7 +5,7 @@ Used by ``estimate`` (when the log carries truth), the simulator's tests and bat
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -26,6 +26,9 @@ class Segment:
     steady_state_rms: float  # RMS of (est - truth)/truth over the same window
     settling_time_s: float | None  # after a step: time until the estimate stays within ±5 %
     overshoot: float | None  # after a step: peak excursion beyond the new value / step size
+
+
+_SEGMENT_FIELDS = tuple(f.name for f in fields(Segment))
 
 
 def constant_segments(t_s: FloatArray, truth: FloatArray, min_duration_s: float = 0.2,
@@ -160,5 +163,6 @@ def summary_of(segments: list[Segment]) -> dict[str, Any]:
         "max_steady_state_error": max((s.steady_state_error for s in segments), default=float("nan")),
         "max_settling_time_s": max(settles, default=None),
         "steps_never_settled": len(unsettled),
-        "segments": [asdict(s) for s in segments],
+        # the fields as asdict gives them, without its deep copies (an hour of 5 s steps: 720 segments)
+        "segments": [{f: getattr(s, f) for f in _SEGMENT_FIELDS} for s in segments],
     }

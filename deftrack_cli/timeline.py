@@ -375,7 +375,7 @@ def pick_strongest_axis(stiffness: tuple[FloatArray, ...], force: tuple[FloatArr
     n = len(cols[0])
     picked_k = np.empty(n)
     picked_x = np.empty(n)
-    _pick_axis(*cols, picked_k, picked_x)
+    _pick_axis(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], cols[6], cols[7], cols[8], picked_k, picked_x)
     return picked_x, picked_k
 
 
@@ -453,3 +453,39 @@ def off_band(t_ns: IntArray, deformation_m: FloatArray, half_ns: int, desired_m:
     out = np.empty(len(t), dtype=np.bool_)
     _off_band(t, np.asarray(deformation_m, dtype=np.float64), lo, hi, float(desired_m), float(band_m), out)
     return out
+
+
+@njit(cache=True, nogil=True)
+def last_finite(values: Any) -> int:  # pragma: no cover - compiled
+    """Index of the last finite entry of (N,) ``values``, -1 when there is none."""
+    for i in range(values.shape[0] - 1, -1, -1):
+        v = values[i]
+        if v - v == 0.0:
+            return i
+    return -1
+
+
+def warm_up_kernels() -> None:
+    """Call every kernel above once on a few samples laid out as a log's streams are (column views of
+    (N, 7) pose and (N, 6) wrench values, contiguous (N, 3) estimates), so that numba loads their
+    cached machine code now (a background thread while the log is read) instead of at first use."""
+    t = np.arange(0, 40_000_000, 1_000_000, dtype=np.int64)
+    pose = np.linspace(0.0, 1.0, len(t) * 7).reshape(-1, 7)
+    wrench = np.linspace(0.0, 1.0, len(t) * 6).reshape(-1, 6)
+    estimate = np.linspace(0.0, 1.0, len(t) * 3).reshape(-1, 3)
+    search_sorted(t, t, "left", 0)
+    search_sorted_float(t.astype(np.float64), t.astype(np.float64), "right")
+    all_finite(pose[:, :3])
+    all_finite(wrench[:, :3])
+    column_ptp(pose[:, 3:])
+    moving_sums_mean(pose[:, 0], *window_bounds(t, 2_000_000))
+    linear_speed(t, pose[:, :3], 1_000_000, 2_000_000)
+    first_finite_row(estimate)
+    f_d, upd, ref = np.empty((len(t), 3)), np.empty((len(t), 3)), np.empty((len(t), 3))
+    replay_law(t, estimate, estimate, 0, int(t[0]), 3_000_000, np.ones(3), np.ones(3), np.ones(3), np.zeros(3),
+               f_d, upd, ref)
+    columns = tuple(estimate[:, a] for a in range(3))
+    pick_strongest_axis(columns, columns, columns)
+    first_quiet(t, estimate[:, 0] > 0.5, 0, len(t), 2_000_000)
+    off_band(t, estimate[:, 0], 2_000_000, 0.5, 0.1)
+    last_finite(estimate[:, 0])
