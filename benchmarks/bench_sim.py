@@ -1,43 +1,84 @@
 """Real-time factor of `deftrack simulate --scenario press` in DIRECT mode.
 
-Usage: python benchmarks/bench_sim.py [DURATION_S]   (default 60)
+Usage: python benchmarks/bench_sim.py [DURATION_S] [--ft500]   (default 60)
 
-Prints the wall time of the whole call (imports of pybullet / numba included, as a user sees it)
-and of the 1 kHz loop alone, each as a real-time factor (simulated seconds per wall second), and
-the load average before and after (the machine is shared: a busy one gives lower factors).
-Target (issue 4): >= 20x for a 60 s press.
+1. The whole command as a user runs it (`deftrack simulate --scenario press --duration D`, a fresh
+   process: interpreter, imports, numba cache load, pybullet, the loop, MCAP writing): its wall
+   time and CPU time, each as a real-time factor (simulated seconds per second).
+2. The same in this process, split: imports, set-up (pybullet world, controller warm-up: numba's
+   cache), the 1 kHz loop (wall and CPU, from the run's own note) and the MCAP writing.
+3. With --ft500: the loop with a 500 Hz F/T sensor (half the observer's force updates).
+
+The load average before and after is printed: the machine is shared, a busy one gives lower wall
+factors; the CPU-time factors vary less.  Target (issue 4): >= 20x for a 60 s press.
 """
 
 from __future__ import annotations
 
 import os
+import resource
+import shutil
+import subprocess
 import sys
 import time
 from pathlib import Path
 from tempfile import TemporaryDirectory
 
 
-def main() -> None:
-    duration_s = float(sys.argv[1]) if len(sys.argv) > 1 else 60.0
-    load_before = os.getloadavg()
-    t0, cpu0 = time.perf_counter(), time.process_time()
-    from deftrack_cli.config import load_config
-    from deftrack_cli.sim.loop import SimParams, simulate, simulate_to_file
+def _whole_command(duration_s: float, out: Path) -> tuple[float, float]:
+    """Wall and CPU seconds of `deftrack simulate` in a child process."""
+    exe = shutil.which("deftrack") or str(Path(sys.executable).with_name("deftrack"))
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run([exe, "simulate", "--scenario", "press", "--duration", f"{duration_s:g}", "--out", str(out)],
+                   check=True, stdout=subprocess.DEVNULL)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
+
+def main() -> None:
+    args = [a for a in sys.argv[1:] if not a.startswith("--")]
+    duration_s = float(args[0]) if args else 60.0
+    load_before = os.getloadavg()
+    print(f"press {duration_s:g} s simulated (pose and F/T at 1 kHz), DIRECT mode")
     with TemporaryDirectory() as tmp:
-        summary = simulate_to_file(SimParams(scenario="press", duration_s=duration_s, seed=0, progress=False),
-                                   Path(tmp) / "press.mcap")
-        total_s, cpu_s = time.perf_counter() - t0, time.process_time() - cpu0
-    loop_line = summary.splitlines()[-1]  # "simulated by deftrack (press), 60 s in X s (Nx real time, Y s CPU)"
-    print(f"press {duration_s:g} s simulated (pose and F/T at 1 kHz)")
-    print(f"  loop alone     : {loop_line.split('), ', 1)[1]}")
-    print(f"  whole command  : {total_s:.2f} s wall = {duration_s / total_s:.1f}x real time "
-          f"(imports, numba cache load, MCAP writing included; {cpu_s:.2f} s CPU)")
-    # The same loop with a 500 Hz F/T sensor (half the observer's force updates), for comparison.
-    run = simulate(SimParams(scenario="press", duration_s=duration_s, seed=0, progress=False,
-                             config=load_config(overrides={"sim.wrench_rate_hz": 500.0})))
-    print(f"  F/T at 500 Hz  : {run.notes[0].split('), ', 1)[1]}")
-    print("  (on a shared machine the CPU seconds vary less than the wall time)")
+        wall, cpu = _whole_command(duration_s, Path(tmp) / "cli.mcap")
+        print(f"  whole command : {wall:6.2f} s wall = {duration_s / wall:5.1f}x real time; "
+              f"{cpu:6.2f} s CPU = {duration_s / cpu:5.1f}x")
+
+        clock = [(time.perf_counter(), time.process_time())]
+
+        def lap() -> tuple[float, float]:
+            clock.append((time.perf_counter(), time.process_time()))
+            return clock[-1][0] - clock[-2][0], clock[-1][1] - clock[-2][1]
+
+        from deftrack_cli.config import load_config
+        from deftrack_cli.io import write_run
+        from deftrack_cli.sim.loop import SimParams, simulate
+
+        imports = lap()
+        run = simulate(SimParams(scenario="press", duration_s=duration_s, seed=0, progress=False,
+                                 config=load_config()))
+        sim = lap()
+        write_run(run, Path(tmp) / "press.mcap")
+        write = lap()
+    note = run.notes[0]  # "simulated by deftrack (press), 60 s in X s (Nx real time, Y s CPU)"
+    loop_wall = float(note.split(" in ", 1)[1].split(" s ", 1)[0])
+    loop_cpu = float(note.rsplit(", ", 1)[1].split(" s CPU", 1)[0])
+    setup = (sim[0] - loop_wall, sim[1] - loop_cpu)
+    print("  in-process parts (wall s / CPU s):")
+    for name, (w, c) in (("imports", imports), ("set-up", setup), ("1 kHz loop", (loop_wall, loop_cpu)),
+                         ("MCAP writing", write)):
+        print(f"    {name:13s}: {w:6.2f} / {c:6.2f}")
+    total = tuple(a + b + c for a, b, c in zip(imports, sim, write, strict=True))
+    print(f"    {'sum':13s}: {total[0]:6.2f} / {total[1]:6.2f}  = {duration_s / total[0]:.1f}x wall, "
+          f"{duration_s / total[1]:.1f}x CPU")
+    print(f"  loop alone    : {duration_s / loop_wall:5.1f}x real time wall, {duration_s / loop_cpu:5.1f}x CPU")
+    if "--ft500" in sys.argv:
+        run = simulate(SimParams(scenario="press", duration_s=duration_s, seed=0, progress=False,
+                                 config=load_config(overrides={"sim.wrench_rate_hz": 500.0})))
+        print(f"  F/T at 500 Hz : {run.notes[0].split('), ', 1)[1]}")
     print("load average (1, 5, 15 min) before: {:.2f} {:.2f} {:.2f}, after: {:.2f} {:.2f} {:.2f}".format(
         *load_before, *os.getloadavg()))
 

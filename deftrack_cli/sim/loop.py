@@ -181,6 +181,7 @@ class Tracker:
         self._fed = 0  # first recorded step the observer has not seen yet
         self.notes: list[str] = []
         self.hold_mask = np.ones(3)
+        self._hold: tuple[float, float, float] = (1.0, 1.0, 1.0)  # hold_mask as floats
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -226,12 +227,12 @@ class Tracker:
         while self._fed <= i:
             start = self._fed
             end = min(i, start + (-start) % period)  # the next control step, or i
-            self.observer.update_rows(rec.t_ns, rec.pose, rec.wrench, None, rec.wrench_valid, start, end + 1)
+            self.observer.update_rows(rec.t_ns, rec.pose, rec.wrench, rec.pose_valid, rec.wrench_valid, start, end + 1)
             self._fed = end + 1
             if end % period == 0:
                 rec.estimate_k[end] = self.observer.stiffness_n_per_m
 
-    def control(self, i: int) -> FloatArray | None:
+    def control(self, i: int) -> FloatArray | tuple[float, float, float] | None:
         """Reference update Δx⁰ (3,) [m] when a control period is due, else None."""
         if i % self.period_steps or i == 0:
             return None
@@ -262,15 +263,16 @@ class Tracker:
             out: FloatArray = float(np.asarray(du).reshape(-1)[0]) * self.approach
             return out
         stiffness = self.rec.estimate_k[i]  # the observer's K̂_e, recorded by feed(i) just before
-        f_env = self.geometry.environment_force_n(force.reshape(1, 3))[0]
-        update = self.law.step(int(self.rec.t_ns[i]), stiffness, f_env, self.geometry.normal)
+        update = self.law.step(int(self.rec.t_ns[i]), stiffness, self.geometry.environment_force_n(force),
+                               self.geometry.normal)
         if update is None:
             return None
-        update = np.asarray(update, dtype=np.float64)
-        if not np.isfinite(update).all():
-            update = np.nan_to_num(update)
-        out_update: FloatArray = update * self.hold_mask
-        return out_update
+        # three plain floats (numpy's per-call overhead on 3-vectors is most of a control tick)
+        u0, u1, u2 = np.asarray(update, dtype=np.float64).tolist()
+        m0, m1, m2 = self._hold
+        isfinite = math.isfinite
+        return (u0 * m0 if isfinite(u0) else 0.0, u1 * m1 if isfinite(u1) else 0.0,
+                u2 * m2 if isfinite(u2) else 0.0)
 
     # -- transitions -------------------------------------------------------------------------
     def _detect(self, i: int) -> None:
@@ -306,6 +308,8 @@ class Tracker:
         self.feed(i)
         self.law = ControlLaw(self.control_config)
         self.hold_mask = (np.abs(self.geometry.normal) >= 0.5).astype(np.float64)
+        hold = self.hold_mask.tolist()
+        self._hold = (hold[0], hold[1], hold[2])
         self.mode = "track"
         self.notes.extend(f"online contact location: {note}" for note in self.geometry.notes)
         rest = ", ".join(f"{v:.6f}" for v in self.geometry.rest_position_m)
@@ -383,6 +387,7 @@ class Tracker:
         self.law = ControlLaw(replace_config(self.control_config,
                                              desired_deformation_m=np.array(self.cfg.hold_deformation_m)))
         self.hold_mask = np.ones(3)
+        self._hold = (1.0, 1.0, 1.0)
         self.mode = "track"
         self.notes.append("phase D: contact located per axis, rest position "
                           + ", ".join(f"{v:.6f}" for v in rest) + " m; deformation tracked on x, y, z")
@@ -403,6 +408,7 @@ class Recorder:
         self.cmd = np.zeros((n_steps, 7))
         self.wrench = np.zeros((n_steps, 6))
         self.wrench_valid = np.ones(n_steps, dtype=bool)
+        self.pose_valid = np.ones(n_steps, dtype=bool)  # every step has a pose sample
         self.joints = np.zeros((n_steps, 3 * n_joints))
         self.truth_k = np.zeros((n_steps, 3))
         self.truth_d = np.zeros((n_steps, 3))
@@ -432,23 +438,32 @@ class Recorder:
         a = self._synced
         if n <= a:
             return
-        np.add(self.position_rows[a:n], self._position_noise[a:n], out=self.pose[a:n, :3])
+        np.add(_rows(self.position_rows, a, n, 3), self._position_noise[a:n], out=self.pose[a:n, :3])
         if self._wrench_stride == 1:
-            np.add(self.wrench_rows[a:n], self._wrench_noise[a:n], out=self.wrench[a:n])
+            np.add(_rows(self.wrench_rows, a, n, 6), self._wrench_noise[a:n], out=self.wrench[a:n])
         else:
             sample = np.arange(a, n)
             sample -= sample % self._wrench_stride  # between F/T samples the sensor holds the last one
-            np.add(self.wrench_rows[a:n], self._wrench_noise[sample], out=self.wrench[a:n])
+            np.add(_rows(self.wrench_rows, a, n, 6), self._wrench_noise[sample], out=self.wrench[a:n])
         self._synced = n
 
     def finish(self, n: int) -> None:
         """Everything of the first ``n`` steps into the arrays."""
         self.sync(n)
-        self.pose[:n, 3:] = self.quaternion_rows[:n]
-        self.cmd[:n, :3] = self.cmd_position_rows[:n]
-        self.cmd[:n, 3:] = self.cmd_quaternion_rows[:n]
+        self.pose[:n, 3:] = _rows(self.quaternion_rows, 0, n, 4)
+        self.cmd[:n, :3] = _rows(self.cmd_position_rows, 0, n, 3)
+        self.cmd[:n, 3:] = _rows(self.cmd_quaternion_rows, 0, n, 4)
         self.phase[:n] = self.phase_rows[:n]
         self.n = n
+
+
+def _rows(rows: list[tuple[float, ...]], a: int, n: int, width: int) -> FloatArray:
+    """``rows[a:n]`` (tuples of ``width`` floats) as an (n - a, width) array (np.fromiter: the
+    element-wise list conversion of np.asarray costs several times more)."""
+    from itertools import chain, islice
+
+    flat = np.fromiter(chain.from_iterable(islice(rows, a, n)), dtype=np.float64, count=(n - a) * width)
+    return flat.reshape(n - a, width)
 
 
 def simulate(params: SimParams) -> Run:

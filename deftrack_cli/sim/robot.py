@@ -167,10 +167,12 @@ class SimWorld:
                                      physicsClientId=cid)
         self._kp = [float(v) for v in (*gains.stiffness_n_per_m, *gains.rot_stiffness_nm_per_rad)]
         self._kd = [float(v) for v in (*gains.damping_ns_per_m, *gains.rot_damping_nms_per_rad)]
-        # Jᵀ as n rows of 6 plain floats and the joint torque bias, refreshed every model_period_steps
+        # J as 6 rows of n plain floats and the joint torque bias, refreshed every model_period_steps
         # (the torque of each step is a few dozen float operations: numpy would cost more than it saves)
-        self._jac_t_rows: list[tuple[float, ...]] = [(0.0,) * 6] * n
-        self._null = np.eye(n)
+        self._jacobian: tuple[tuple[float, ...], ...] = ((0.0,) * n,) * 6
+        # rows of d_ns·N (the null-space projector times its damping), plain floats like Jᵀ
+        self._null_damping_rows: list[tuple[float, ...]] = [tuple(r) for r in
+                                                            (gains.nullspace_damping_nms_per_rad * np.eye(n)).tolist()]
         self._bias: list[float] = [0.0] * n
         self._eye, self._eps6 = np.eye(n), 1e-9 * np.eye(6)
         self._steps = 0
@@ -294,14 +296,17 @@ class SimWorld:
         pb, cid = self.pb, self.client
         lin, ang = pb.calculateJacobian(self.robot, self.ee_link, [0.0, 0.0, 0.0], q, dq, self._zeros,
                                         physicsClientId=cid)
-        self._jac_t_rows = list(zip(*lin, *ang, strict=True))  # row j: J_v (3) and J_w (3) of joint j
+        self._jacobian = (*lin, *ang)  # J_v (3 rows) and J_w (3 rows), one column per joint
         if self._steps % (10 * self.model_period_steps) == 0:  # the projector varies slowly with q
             jac = np.array((lin, ang)).reshape(6, -1)
-            self._null = self._eye - jac.T @ np.linalg.solve(jac @ jac.T + self._eps6, jac)
-        # g(q) + C(q, q̇)·q̇, and the null-space damping −d_ns·N·q̇, held until the next refresh
-        bias = np.array(pb.calculateInverseDynamics(self.robot, q, dq, self._zeros, physicsClientId=cid)) \
-            - self.gains.nullspace_damping_nms_per_rad * (self._null @ np.array(dq))
-        self._bias = bias.tolist()
+            null = self._eye - jac.T @ np.linalg.solve(jac @ jac.T + self._eps6, jac)
+            self._null_damping_rows = [tuple(r) for r in (self.gains.nullspace_damping_nms_per_rad * null).tolist()]
+        # g(q) + C(q, q̇)·q̇, and the null-space damping −d_ns·N·q̇, held until the next refresh (plain
+        # floats: on 7-vectors numpy's per-call overhead costs more than the arithmetic)
+        gc = pb.calculateInverseDynamics(self.robot, q, dq, self._zeros, physicsClientId=cid)
+        d0, d1, d2, d3, d4, d5, d6 = dq
+        self._bias = [g - (n0 * d0 + n1 * d1 + n2 * d2 + n3 * d3 + n4 * d4 + n5 * d5 + n6 * d6)
+                      for g, (n0, n1, n2, n3, n4, n5, n6) in zip(gc, self._null_damping_rows, strict=True)]
 
     def step(self, x0_position_m: tuple[float, ...], x0_quaternion_xyzw: tuple[float, ...],
              tool_force_n: tuple[float, float, float] | None = None,
@@ -333,7 +338,7 @@ class SimWorld:
         f2 = -kp2 * (p[2] - x0_position_m[2]) - kd2 * v[2]
         m0, m1, m2 = -kp3 * rx - kd3 * w[0], -kp4 * ry - kd4 * w[1], -kp5 * rz - kd5 * w[2]
         tau = [b + (j0 * f0 + j1 * f1 + j2 * f2 + j3 * m0 + j4 * m1 + j5 * m2)
-               for (j0, j1, j2, j3, j4, j5), b in zip(self._jac_t_rows, self._bias, strict=True)]
+               for j0, j1, j2, j3, j4, j5, b in zip(*self._jacobian, self._bias, strict=True)]
         pb.setJointMotorControlArray(robot, self.joints, pb.TORQUE_CONTROL, forces=tau, physicsClientId=cid)
         if tool_force_n is not None:
             pb.applyExternalForce(robot, self.ee_link, tool_force_n, p, pb.WORLD_FRAME, physicsClientId=cid)

@@ -76,11 +76,12 @@ class PressScenario:
         dt = self.cfg.dt_s
         if tr.mode == "approach":
             self.x0[2] -= self.cfg.approach_speed_m_s * dt
-        update = tr.control(i)
+        update = None if i % tr.period_steps else tr.control(i)  # a call per control period, not per step
         if update is not None:
-            self.x0[0] += update[0]
-            self.x0[1] += update[1]
-            self.x0[2] += update[2]
+            # plain floats: a numpy scalar here would make every torque of every later step numpy arithmetic
+            self.x0[0] += float(update[0])
+            self.x0[1] += float(update[1])
+            self.x0[2] += float(update[2])
         depth = self.surface_z_m - state.position_m[2]
         if self.phase == PHASE_A and depth > 0.0:
             self.phase = PHASE_B
