@@ -460,9 +460,9 @@ class Recorder:
 def _rows(rows: list[tuple[float, ...]], a: int, n: int, width: int) -> FloatArray:
     """``rows[a:n]`` (tuples of ``width`` floats) as an (n - a, width) array (np.fromiter: the
     element-wise list conversion of np.asarray costs several times more)."""
-    from itertools import chain, islice
+    from itertools import chain
 
-    flat = np.fromiter(chain.from_iterable(islice(rows, a, n)), dtype=np.float64, count=(n - a) * width)
+    flat = np.fromiter(chain.from_iterable(rows[a:n]), dtype=np.float64, count=(n - a) * width)
     return flat.reshape(n - a, width)
 
 
