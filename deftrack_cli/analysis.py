@@ -9,7 +9,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
@@ -34,8 +34,16 @@ from deftrack_cli.metrics import lag_s, nis_statistics, segment_metrics, summary
 from deftrack_cli.model import PHASE_LABELS, FloatArray, IntArray, Role, Run
 from deftrack_cli.observer import ObserverConfig, ObserverResult, run_observer
 from deftrack_cli.phases import label_codes
-from deftrack_cli.segment import SegmentResult, motion_of, segment_parts, summary_of_segments
-from deftrack_cli.timeline import all_finite, interp_at, last_finite, search_sorted, sorted_range
+from deftrack_cli.segment import SegmentResult, motion_of, normal_force_of, segment_parts, summary_of_segments
+from deftrack_cli.timeline import (
+    all_finite,
+    held_column,
+    interp_at,
+    last_finite,
+    relative_errors,
+    search_sorted,
+    sorted_range,
+)
 
 TABLE_QUANTITIES = ("stiffness_{a}_n_per_m", "stiffness_std_{a}_n_per_m", "damping_{a}_ns_per_m",
                     "deformation_{a}_m", "force_{a}_n", "force_setpoint_{a}_n", "ref_update_{a}_m", "ref_pose_{a}_m")
@@ -131,24 +139,32 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     # the metrics, which need neither the contacts nor the filter, are computed meanwhile on the other core
     time_s = np.asarray((pose_t - origin) * 1e-9, dtype=np.float64)  # the time column, and the metrics' time base
     pool = ThreadPoolExecutor(max_workers=1)
+    located: Future[ContactGeometry] = Future()  # the first contact's final geometry, before the last pass
     try:
         with _naming(run.source):
             observing = pool.submit(_observe_contacts, pose_t, position, wrench_t, force, contacts, windows,
-                                    contact_cfg, obs_cfg, normal, backend)
+                                    contact_cfg, obs_cfg, normal, backend, located.set_result)
+            normal_force = None
             try:
                 motion = motion_of(run, config)
                 truth = _TruthOnPose(run, pose_t)
+                # the segmentation's normal force needs the geometry only: computed during the filter's last pass
+                pending: list[Future[Any]] = [located, observing]
+                wait(pending, return_when=FIRST_COMPLETED)
+                if located.done():
+                    normal_force = normal_force_of(run, located.result())
             finally:
                 geometries, result = observing.result()
         return _after_observer(run, config, pose_t, position, origin, time_s, contacts, geometries, result, motion,
-                               truth, obs_cfg, deformation_m, warnings, tell, pool)
+                               truth, normal_force, obs_cfg, deformation_m, warnings, tell, pool)
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatArray, origin: int, time_s: FloatArray,
                     contacts: tuple[ContactInterval, ...], geometries: list[ContactGeometry], result: ObserverResult,
-                    motion: Any, truth: _TruthOnPose, obs_cfg: ObserverConfig, deformation_m: float | None,
+                    motion: Any, truth: _TruthOnPose, normal_force: FloatArray | None, obs_cfg: ObserverConfig,
+                    deformation_m: float | None,
                     warnings: list[str], tell: Callable[[str], None], pool: ThreadPoolExecutor) -> EstimateResult:
     """Control-law replay, table, phases and summary once the filter has run (estimate_run's second half).
 
@@ -190,8 +206,9 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
         for a, name in enumerate(AXIS_NAMES):
             columns[template.format(a=name)] = block[:, a]
     tell("phases")
-    segments = segment_parts(run, config, contacts=contacts, geometry=geometry, table=columns, motion=motion)
-    del motion
+    segments = segment_parts(run, config, contacts=contacts, geometry=geometry, table=columns, motion=motion,
+                             normal_force=normal_force)
+    del motion, normal_force
     columns["phase"] = pd.Categorical.from_codes(label_codes(segments.segmentation.intervals, pose_t),
                                                  dtype=pd.CategoricalDtype([*PHASE_LABELS, ""]))
     trim_heap()
@@ -247,8 +264,12 @@ def _thinning(t_ns: IntArray, rate_hz: float) -> slice:
 def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray, force: FloatArray,
                       contacts: Sequence[ContactInterval], windows: Sequence[tuple[int, int | None]],
                       contact_cfg: ContactConfig, obs_cfg: ObserverConfig, normal: FloatArray | None,
-                      backend: str) -> tuple[list[ContactGeometry], ObserverResult]:
+                      backend: str, on_first_geometry: Callable[[ContactGeometry], Any] | None = None,
+                      ) -> tuple[list[ContactGeometry], ObserverResult]:
     """Locate the environment and run the EKF separately for every contact, then stitch the results.
+
+    ``on_first_geometry`` is called with the first contact's geometry as soon as it is final (located
+    and refined), before the filter's last pass over that contact.
 
     Each new contact is a new environment location (the tool may touch another face, a hole's wall
     after an insertion): its own normal, axes and rest position, located at its onset and refined
@@ -276,6 +297,8 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
                                       normal=normal)
         if p_sel.stop - p_sel.start < 2 or w_sel.stop - w_sel.start < 2:
             geometries.append(geometry)
+            if len(geometries) == 1 and on_first_geometry is not None:
+                on_first_geometry(geometry)
             continue
         pt, pp, wt, wf = pose_t[p_sel], position[p_sel], wrench_t[w_sel], force[w_sel]
         # a first pass gives K̂_e(t); the rest position is then refined over the steady stretches of the
@@ -288,6 +311,8 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
                                  backend=backend)
             geometry = refine_rest_position(geometry, pt, pp, wt, wf, pt[ps], first.stiffness_n_per_m)
         geometries.append(geometry)
+        if len(geometries) == 1 and on_first_geometry is not None:
+            on_first_geometry(geometry)
         if single:  # the whole log through the filter, active in the contact window only
             del pt, pp, wt, wf
             result = run_observer(pose_t, position, wrench_t, force, geometry, obs_cfg, windows=[(start, end)],
@@ -337,9 +362,7 @@ class _TruthOnPose:
     def column(self, stream: Any, axis: int) -> FloatArray:
         """(N,) truth of ``stream`` (its column ``axis``) at the pose stamps, NaN before its first sample."""
         rows = next(r for t, r in self._rows if t is stream.t_ns or np.array_equal(t, stream.t_ns))
-        # as metrics.truth_at: np.where(idx >= 0, truth[max(idx, 0)], nan), for one column
-        out: FloatArray = np.where(rows >= 0, stream.values[np.clip(rows, 0, None), axis], np.nan)
-        return out
+        return held_column(rows, stream.values, axis)  # metrics.truth_at for one column
 
 
 def _commanded_rms(run: Run, pose_t: IntArray, geometries: Sequence[ContactGeometry],
@@ -409,23 +432,18 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
             entry["lag_s"] = lag_s(t_s, k, tk)
             # for truth that never stays constant (operator, sine): error over the whole contact, after
             # a settling allowance at each (re)start of the filter
-            settled = np.isfinite(k) & np.isfinite(tk) & (tk > 0)
-            for c in contacts:
-                settled[sorted_range(pose_t, c.start_ns, c.start_ns + int(_SETTLING_ALLOWANCE_S * 1e9))] = False
-            relative = k[settled]  # |K̂ - K| / K, in place (an hour at 1 kHz: few temporaries)
-            relative -= tk[settled]
-            np.abs(relative, out=relative)
-            relative /= tk[settled]
-            del settled
+            # |K̂ - K| / K where both are known (K > 0), outside those allowances, in one pass
+            allowances = [sorted_range(pose_t, c.start_ns, c.start_ns + int(_SETTLING_ALLOWANCE_S * 1e9))
+                          for c in contacts]
+            relative = relative_errors(k, tk, [(r.start, r.stop) for r in allowances])
             entry["mean_relative_error"] = float(np.mean(relative)) if len(relative) else None
             entry["median_relative_error"] = float(np.median(relative, overwrite_input=True)) if len(relative) \
                 else None
             del relative
             if truth_d is not None and len(truth_d):
                 td = truth.column(truth_d, a)
-                dd = result.damping_ns_per_m[:, a]
-                ok = np.isfinite(dd) & np.isfinite(td) & (td > 0)
-                entry["damping_mean_relative_error"] = float(np.mean(np.abs(dd[ok] - td[ok]) / td[ok])) if ok.any() \
+                damping_errors = relative_errors(result.damping_ns_per_m[:, a], td)
+                entry["damping_mean_relative_error"] = float(np.mean(damping_errors)) if len(damping_errors) \
                     else None
             metrics[name] = entry
     cmd_rms: float | None = None  # filled in by the caller (_commanded_rms)

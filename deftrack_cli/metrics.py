@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from deftrack_cli.model import FloatArray, IntArray
-from deftrack_cli.timeline import search_sorted
+from deftrack_cli.timeline import all_finite, constant_runs, finite_differences, search_sorted
 
 
 @dataclass(frozen=True)
@@ -33,14 +33,13 @@ _SEGMENT_FIELDS = tuple(f.name for f in fields(Segment))
 
 def constant_segments(t_s: FloatArray, truth: FloatArray, min_duration_s: float = 0.2,
                       rel_tol: float = 1e-6) -> list[tuple[int, int]]:
-    """Index ranges [i0, i1) where ``truth`` is constant (ramps give no segment); shape (N,) inputs."""
-    same = np.abs(np.diff(truth)) <= rel_tol * np.maximum(np.abs(truth[1:]), 1e-12)
-    # runs of equal neighbours: same[i:j] all True gives the samples [i, j] (vectorised, an hour at
-    # 1 kHz has 3.6 M samples)
-    change = np.diff(np.concatenate([[0], same.astype(np.int8), [0]]))
-    starts, stops = np.flatnonzero(change == 1), np.flatnonzero(change == -1)
-    keep = np.asarray(t_s)[stops] - np.asarray(t_s)[starts] >= min_duration_s
-    return [(int(i), int(j) + 1) for i, j in zip(starts[keep], stops[keep], strict=True)]
+    """Index ranges [i0, i1) where ``truth`` is constant (ramps give no segment); shape (N,) inputs.
+
+    Neighbours are equal when ``|Δtruth| <= rel_tol max(|truth|, 1e-12)`` (of the later one); a run
+    of equal neighbours over the samples [i, j] counts when ``t_s[j] - t_s[i] >= min_duration_s``.
+    One compiled pass (an hour at 1 kHz has 3.6 M samples).
+    """
+    return constant_runs(t_s, truth, min_duration_s, rel_tol)
 
 
 def segment_metrics(t_s: FloatArray, estimate: FloatArray, truth: FloatArray, *, band: float = 0.05,
@@ -129,10 +128,9 @@ def _correlation(a: FloatArray, b: FloatArray) -> float:
 
 def tracking_error(deformation_m: FloatArray, desired_m: FloatArray) -> dict[str, float]:
     """Deformation tracking error of the control law: RMS and final |x_d - Δx| [m], (N,) inputs."""
-    ok = np.isfinite(deformation_m)
-    if not ok.any():
+    err = finite_differences(deformation_m, desired_m)  # desired - deformation where it is finite
+    if not len(err):
         return {"rms_m": float("nan"), "final_m": float("nan")}
-    err = np.asarray(desired_m)[ok] - deformation_m[ok]
     tail = err[int(0.6 * len(err)):]
     return {"rms_m": float(np.sqrt(np.mean(err**2))), "final_m": float(abs(np.mean(tail)))}
 
@@ -141,11 +139,12 @@ def nis_statistics(nis: FloatArray) -> dict[str, float]:
     """Consistency of a scalar-measurement filter: mean NIS (≈1 when consistent) and the fraction
     inside the two-sided 95 % χ²(1) interval [0.00098, 5.024]."""
     nis = np.asarray(nis)
-    nis = nis[np.isfinite(nis)]
+    if not (nis.dtype == np.float64 and nis.ndim == 1 and nis.flags.c_contiguous and all_finite(nis)):
+        nis = nis[np.isfinite(nis)]  # (the usual all-finite float array is used as it is: no copy)
     if len(nis) == 0:
         return {"count": 0.0, "mean": float("nan"), "fraction_in_95": float("nan")}
-    inside = (nis >= 0.000982) & (nis <= 5.0239)
-    return {"count": float(len(nis)), "mean": float(np.mean(nis)), "fraction_in_95": float(np.mean(inside))}
+    inside = np.count_nonzero((nis >= 0.000982) & (nis <= 5.0239))  # the mean of the mask, counted exactly
+    return {"count": float(len(nis)), "mean": float(np.mean(nis)), "fraction_in_95": float(inside / len(nis))}
 
 
 def truth_at(t_ns: IntArray, truth_t_ns: IntArray, truth: FloatArray) -> FloatArray:

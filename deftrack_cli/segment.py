@@ -95,11 +95,12 @@ def motion_of(run: Run, config: Config) -> MotionSignals:
 
 def segment_parts(run: Run, config: Config, *, contacts: Sequence[ContactInterval] | None = None,
                   geometry: ContactGeometry | None = None, table: Any = None,
-                  motion: MotionSignals | None = None) -> SegmentResult:
+                  motion: MotionSignals | None = None, normal_force: FloatArray | None = None) -> SegmentResult:
     """Segmentation from the pieces an estimate already computed (contacts, geometry, table, motion).
 
     ``table``: the estimate's per-sample columns (a DataFrame or a mapping of column name -> array);
-    ``motion``: :func:`motion_of` the run.
+    ``motion``: :func:`motion_of` the run; ``normal_force``: :func:`normal_force_of` the run and
+    ``geometry`` (``estimate`` computes both while the observer runs).
 
     Without them the contacts are detected here and the statistics use the force magnitude only.
     """
@@ -112,7 +113,8 @@ def segment_parts(run: Run, config: Config, *, contacts: Sequence[ContactInterva
     oriented = has_orientation(run)
     cmd = run.get(Role.CMD_POSE)
     t_ns, position, quat = pose.t_ns, pose.position_m, pose.quaternion_xyzw
-    normal_force, deformation, stiffness = _normal_signals(run, geometry, table, t_ns, wrench_t, force)
+    normal_force, deformation, stiffness = _normal_signals(run, geometry, table, t_ns, wrench_t, force,
+                                                           normal_force=normal_force)
     desired = _known_desired_deformation(run, config, geometry)
     seg = segment_phases(t_ns, position, quat if oriented else None, contacts, phase_cfg,
                          cmd_t_ns=cmd.t_ns if (cmd is not None and oriented) else None,
@@ -166,12 +168,14 @@ def _finite_force(run: Run) -> tuple[IntArray, FloatArray]:
     return wrench.t_ns[ok], wrench.force_n[ok]
 
 
-def _normal_signals(run: Run, geometry: ContactGeometry | None, table: Any, t_ns: Any, wrench_t: IntArray,
-                    force: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Normal force, deformation and stiffness on the pose timeline (NaN when unknown).
+def normal_force_of(run: Run, geometry: ContactGeometry | None) -> FloatArray:
+    """(N,) force on the environment along the contact normal [N] at the pose stamps (the force magnitude
+    without a geometry), from the finite wrench samples: what :func:`segment_parts` reports per phase."""
+    wrench_t, force = _finite_force(run)
+    return _normal_force(geometry, run.pose.t_ns, wrench_t, force)
 
-    ``wrench_t``, ``force``: the finite wrench samples (:func:`_finite_force`).
-    """
+
+def _normal_force(geometry: ContactGeometry | None, t_ns: Any, wrench_t: IntArray, force: FloatArray) -> FloatArray:
     wt = wrench_t.astype(np.float64)
     t_float = t_ns.astype(np.float64)
     # the force on the pose stamps, reduced axis by axis and in place (no (N, 3) temporaries on long logs)
@@ -189,9 +193,22 @@ def _normal_signals(run: Run, geometry: ContactGeometry | None, table: Any, t_ns
         normal_force += f_a
         del f_a
     del wt, t_float
+    return np.sqrt(normal_force) if geometry is None else normal_force
+
+
+def _normal_signals(run: Run, geometry: ContactGeometry | None, table: Any, t_ns: Any, wrench_t: IntArray,
+                    force: FloatArray, *, normal_force: FloatArray | None = None) -> tuple[FloatArray, FloatArray,
+                                                                                           FloatArray]:
+    """Normal force, deformation and stiffness on the pose timeline (NaN when unknown).
+
+    ``wrench_t``, ``force``: the finite wrench samples (:func:`_finite_force`); ``normal_force``: the
+    first of the three when computed beforehand (:func:`normal_force_of`).
+    """
+    if normal_force is None:
+        normal_force = _normal_force(geometry, t_ns, wrench_t, force)
     if geometry is None or table is None:
         nan = np.full(len(t_ns), np.nan)
-        return (np.sqrt(normal_force) if geometry is None else normal_force), nan, nan.copy()
+        return normal_force, nan, nan.copy()
     stamps = np.asarray(table["stamp_ns"])
     if stamps is t_ns or (len(stamps) == len(t_ns) and np.array_equal(stamps, t_ns)):
         idx: Any = slice(None)  # the table is on this very timeline (the usual case): no search

@@ -465,6 +465,113 @@ def last_finite(values: Any) -> int:  # pragma: no cover - compiled
     return -1
 
 
+
+@njit(cache=True, nogil=True)
+def _constant_runs(t_s: Any, truth: Any, min_duration_s: float, rel_tol: float, starts: Any,
+                   stops: Any) -> int:  # pragma: no cover - compiled
+    count = 0
+    run = -1
+    n = truth.shape[0]
+    for i in range(n):
+        same = False
+        if i < n - 1:
+            scale = abs(truth[i + 1])
+            if not scale >= 1e-12 and scale == scale:  # np.maximum(|x|, 1e-12), NaN kept
+                scale = 1e-12
+            same = abs(truth[i + 1] - truth[i]) <= rel_tol * scale
+        if same:
+            if run < 0:
+                run = i
+        elif run >= 0:
+            if t_s[i] - t_s[run] >= min_duration_s:
+                starts[count] = run
+                stops[count] = i + 1
+                count += 1
+            run = -1
+    return count
+
+
+def constant_runs(t_s: FloatArray, truth: FloatArray, min_duration_s: float, rel_tol: float) -> list[tuple[int, int]]:
+    """Index ranges [i0, i1) of (N,) ``truth`` whose neighbours differ by at most ``rel_tol`` of the later
+    one (at least 1e-12) and that last ``min_duration_s`` in (N,) ``t_s``: metrics.constant_segments."""
+    values = np.asarray(truth, dtype=np.float64)
+    room = len(values) // 2 + 1
+    starts = np.empty(room, dtype=np.int64)
+    stops = np.empty(room, dtype=np.int64)
+    count = _constant_runs(np.asarray(t_s, dtype=np.float64), values, float(min_duration_s), float(rel_tol),
+                           starts, stops)
+    return [(int(i), int(j)) for i, j in zip(starts[:count], stops[:count], strict=True)]
+
+
+@njit(cache=True, nogil=True)
+def _relative_errors(estimate: Any, truth: Any, excluded: Any, out: Any) -> int:  # pragma: no cover - compiled
+    count = 0
+    r = 0
+    for i in range(estimate.shape[0]):
+        while r < excluded.shape[0] and excluded[r, 1] <= i:
+            r += 1
+        if r < excluded.shape[0] and excluded[r, 0] <= i:
+            continue
+        e = estimate[i]
+        g = truth[i]
+        if e - e == 0.0 and g - g == 0.0 and g > 0:
+            out[count] = abs(e - g) / g
+            count += 1
+    return count
+
+
+def relative_errors(estimate: FloatArray, truth: FloatArray, excluded: Any = ()) -> FloatArray:
+    """``|estimate - truth| / truth`` (M,) at the samples where both are finite and truth > 0, outside the
+    index ranges ``excluded`` ((start, stop) pairs, in any order): the numpy form
+    ``np.abs(e[ok] - g[ok]) / g[ok]`` in one pass and one array."""
+    e = np.asarray(estimate, dtype=np.float64)
+    merged: list[list[int]] = []
+    for lo, hi in sorted((int(lo), int(hi)) for lo, hi in excluded):
+        if merged and lo <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], hi)
+        elif hi > lo:
+            merged.append([lo, hi])
+    ranges = np.asarray(merged, dtype=np.int64).reshape(-1, 2)
+    out = np.empty(len(e))
+    count = _relative_errors(e, np.asarray(truth, dtype=np.float64), ranges, out)
+    kept: FloatArray = out[:count].copy() if count < 0.75 * len(e) else out[:count]
+    return kept
+
+
+@njit(cache=True, nogil=True)
+def _held_column(rows: Any, values: Any, axis: int, out: Any) -> None:  # pragma: no cover - compiled
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        out[i] = values[r, axis] if r >= 0 else np.nan
+
+
+def held_column(rows: IntArray, values: FloatArray, axis: int) -> FloatArray:
+    """``np.where(rows >= 0, values[max(rows, 0), axis], nan)`` (N,): a zero-order hold through the
+    rows of :func:`search_sorted` (``side="right"`` minus one)."""
+    out = np.empty(len(rows))
+    _held_column(np.asarray(rows, dtype=np.int64), np.asarray(values, dtype=np.float64), int(axis), out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _finite_differences(values: Any, reference: Any, out: Any) -> int:  # pragma: no cover - compiled
+    count = 0
+    for i in range(values.shape[0]):
+        v = values[i]
+        if v - v == 0.0:
+            out[count] = reference[i] - v
+            count += 1
+    return count
+
+
+def finite_differences(values: FloatArray, reference: FloatArray) -> FloatArray:
+    """``reference[ok] - values[ok]`` with ``ok = np.isfinite(values)``, (M,), in one pass."""
+    v = np.asarray(values, dtype=np.float64)
+    out = np.empty(len(v))
+    count = _finite_differences(v, np.asarray(reference, dtype=np.float64), out)
+    kept: FloatArray = out[:count]
+    return kept
+
 def warm_up_kernels() -> None:
     """Call every kernel above once on a few samples laid out as a log's streams are (column views of
     (N, 7) pose and (N, 6) wrench values, contiguous (N, 3) estimates), so that numba loads their
@@ -477,6 +584,7 @@ def warm_up_kernels() -> None:
     search_sorted_float(t.astype(np.float64), t.astype(np.float64), "right")
     all_finite(pose[:, :3])
     all_finite(wrench[:, :3])
+    all_finite(np.ones(3))
     column_ptp(pose[:, 3:])
     moving_sums_mean(pose[:, 0], *window_bounds(t, 2_000_000))
     linear_speed(t, pose[:, :3], 1_000_000, 2_000_000)
@@ -487,5 +595,10 @@ def warm_up_kernels() -> None:
     columns = tuple(estimate[:, a] for a in range(3))
     pick_strongest_axis(columns, columns, columns)
     first_quiet(t, estimate[:, 0] > 0.5, 0, len(t), 2_000_000)
-    off_band(t, estimate[:, 0], 2_000_000, 0.5, 0.1)
+    contiguous = np.ones(len(t))  # a truth column, a picked deformation: contiguous (N,)
+    off_band(t, contiguous, 2_000_000, 0.5, 0.1)
     last_finite(estimate[:, 0])
+    constant_runs(t.astype(np.float64), contiguous, 0.2, 1e-6)
+    relative_errors(estimate[:, 0], contiguous, [(0, 2)])
+    held_column(np.arange(len(t)) - 1, estimate, 0)
+    finite_differences(estimate[:, 0], np.broadcast_to(0.002, len(t)))
