@@ -14,6 +14,7 @@ topics and metadata of docs/architecture.md; the same seed gives the same run.
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -526,6 +527,10 @@ def simulate(params: SimParams) -> Run:
     wrench: tuple[float, ...] = (0.0,) * 6
     measured_z = 0.0
     phase = scenario.phase
+    # The loop makes tuples by the million and keeps most (the recorded rows): the cyclic garbage
+    # collector would walk all of them again and again (~6 % of the loop); it makes no cycles.
+    gc_was_enabled = gc.isenabled()
+    gc.disable()
     try:
         state = world.state
         for i in range(n_steps):
@@ -577,6 +582,8 @@ def simulate(params: SimParams) -> Run:
         rec.truth_k[:] = truth_k_all
         rec.truth_d[:] = truth_d_all
     finally:
+        if gc_was_enabled:
+            gc.enable()
         world.close()
         progress.close()
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
