@@ -119,18 +119,21 @@ def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
         channel_records[-1].write(builder)
     prefix = builder.end()
 
+    # Per message in file order only its place in the concatenated channels (``order``) and the
+    # chunk bytes up to its end are kept (a 1-hour log has tens of millions of messages); channel,
+    # sequence, time and size are looked up a chunk at a time.
     which, index = merged_indices([ch.log_time_ns for ch in channels])
     n = len(which)
-    lengths = [np.fromiter(map(len, ch.data), dtype=np.int64, count=len(ch.data)) for ch in channels]
-    flat = np.concatenate(lengths) if lengths else np.zeros(0, np.int64)
-    starts = np.cumsum([0] + [len(d) for d in lengths[:-1]], dtype=np.int64) if lengths else np.zeros(0, np.int64)
-    global_index = starts[which] + index if n else np.zeros(0, np.int64)
-    record_size = flat[global_index] + _MESSAGE_HEADER.itemsize
-    end_offset = np.cumsum(record_size)  # chunk bytes after each message, as if all were in one chunk
-    log_times = np.concatenate([np.asarray(ch.log_time_ns, dtype=np.int64) for ch in channels])[global_index] \
-        if n else np.zeros(0, np.int64)
+    counts = np.array([len(ch.data) for ch in channels], dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64) if len(channels) else counts
+    order = starts[which] + index
+    del which, index
+    lengths = np.concatenate([np.fromiter(map(len, ch.data), dtype=np.int64, count=len(ch.data))
+                              for ch in channels]) if channels else np.zeros(0, np.int64)
+    times = np.concatenate([np.asarray(ch.log_time_ns, dtype=np.int64) for ch in channels]) if channels \
+        else np.zeros(0, np.int64)
+    end_offset = np.cumsum(lengths[order] + _MESSAGE_HEADER.itemsize)  # as if all were in one chunk
     all_data = [d for ch in channels for d in ch.data]
-    ids = np.arange(1, len(channels) + 1, dtype=np.int64)
 
     # Chunk boundaries: the Writer closes a chunk right after the message that takes it past
     # chunk_size (the first chunk starts with the schema and channel records).
@@ -139,13 +142,14 @@ def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
     while first < n:
         consumed = int(end_offset[first - 1]) if first else 0
         # smallest last message with base + (end_offset[last] - consumed) > chunk_size
-        last = int(np.searchsorted(end_offset, chunk_size - base + consumed, side="right"))
+        last = max(first, int(np.searchsorted(end_offset, chunk_size - base + consumed, side="right")))
         bounds.append((first, min(last + 1, n), base))
         first, base = min(last + 1, n), 0
     closed_last = bool(bounds) and (bounds[-1][2] + int(end_offset[bounds[-1][1] - 1])
                                     - (int(end_offset[bounds[-1][0] - 1]) if bounds[-1][0] else 0) > chunk_size)
 
     chunk_indexes: list[ChunkIndex] = []
+    seen_channels: dict[int, None] = {}
     metadata_indexes: list[MetadataIndex] = []
 
     def write_metadata() -> None:
@@ -159,38 +163,42 @@ def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
     for number, (lo, hi, base) in enumerate(bounds):
         if number == len(bounds) - 1 and not closed_last:
             write_metadata()  # Writer.add_metadata does not close the open chunk
+        rows = order[lo:hi]
+        channel = np.searchsorted(starts, rows, side="right") - 1  # 0-based channel of each message
+        chunk_times = times[rows]
         header = np.empty(hi - lo, dtype=_MESSAGE_HEADER)
         header["op"] = _OP_MESSAGE
-        header["length"] = record_size[lo:hi] - 9
-        header["channel"] = ids[which[lo:hi]]
-        header["sequence"] = index[lo:hi]
-        header["log_time"] = log_times[lo:hi]
-        header["publish_time"] = log_times[lo:hi]
+        header["length"] = lengths[rows] + _MESSAGE_OVERHEAD
+        header["channel"] = channel + 1
+        header["sequence"] = rows - starts[channel]
+        header["log_time"] = chunk_times
+        header["publish_time"] = chunk_times
         head = header.tobytes()
         size = _MESSAGE_HEADER.itemsize
         parts: list[bytes] = [b""] * (2 * (hi - lo))
         parts[0::2] = [head[k:k + size] for k in range(0, len(head), size)]
-        parts[1::2] = [all_data[g] for g in global_index[lo:hi].tolist()]
+        parts[1::2] = [all_data[g] for g in rows.tolist()]
         records = (prefix if number == 0 else b"") + b"".join(parts)
         offsets = base + np.concatenate([[0], end_offset[lo:hi - 1] - (end_offset[lo - 1] if lo else 0)])
         compressed = zstandard.compress(records)
-        chunk = Chunk(compression="zstd", data=compressed, message_start_time=int(log_times[lo:hi].min()),
-                      message_end_time=int(log_times[lo:hi].max()), uncompressed_crc=zlib.crc32(records),
+        chunk = Chunk(compression="zstd", data=compressed, message_start_time=int(chunk_times.min()),
+                      message_end_time=int(chunk_times.max()), uncompressed_crc=zlib.crc32(records),
                       uncompressed_size=len(records))
         chunk.write(builder)
         chunk_bytes = builder.end()
         chunk_start = position
         emit(chunk_bytes)
         # one message index per channel, in the order the channels first appear in the chunk
-        chunk_channels = which[lo:hi]
-        present, first_seen = np.unique(chunk_channels, return_index=True)
+        present, first_seen = np.unique(channel, return_index=True)
         index_offsets: dict[int, int] = {}
         index_parts: list[bytes] = []
         index_position = position
         for c in present[np.argsort(first_seen)].tolist():
-            mine = chunk_channels == c
+            if c not in seen_channels:
+                seen_channels[c] = None
+            mine = channel == c
             entries = np.empty(int(mine.sum()), dtype=_INDEX_ENTRY)
-            entries["log_time"] = log_times[lo:hi][mine]
+            entries["log_time"] = chunk_times[mine]
             entries["offset"] = offsets[mine]
             body = struct.pack("<HI", c + 1, entries.nbytes) + entries.tobytes()
             index_offsets[c + 1] = index_position
@@ -208,16 +216,13 @@ def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
 
     DataEnd(0).write(builder)
     emit(builder.end())
-    counts: dict[int, int] = {}
-    if n:  # channels in the order of their first message
-        present, first_seen = np.unique(which, return_index=True)
-        totals = np.bincount(which, minlength=len(channels))
-        counts = {int(c) + 1: int(totals[c]) for c in present[np.argsort(first_seen)]}
+    # channels in the order of their first message (the Writer's statistics are a dict filled so)
+    message_counts = {c + 1: int(counts[c]) for c in seen_channels}
     statistics = Statistics(
         message_count=n, schema_count=len(schemas), channel_count=len(channel_records), attachment_count=0,
         metadata_count=len(metadata), chunk_count=len(bounds),
-        message_start_time=int(log_times.min()) if n else 0, message_end_time=int(log_times.max()) if n else 0,
-        channel_message_counts=counts)
+        message_start_time=int(times.min()) if n else 0, message_end_time=int(times.max()) if n else 0,
+        channel_message_counts=message_counts)
 
     summary_start = position
     summary: Any = RecordBuilder()
