@@ -315,6 +315,8 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
             on_first_geometry(geometry)
         if single:  # the whole log through the filter, active in the contact window only
             del pt, pp, wt, wf
+            if contact_cfg.refine_passes:
+                del first  # the first pass's ~120 MB of estimates are not needed during the last pass
             result = run_observer(pose_t, position, wrench_t, force, geometry, obs_cfg, windows=[(start, end)],
                                   backend=backend)
             return geometries, result

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from deftrack_cli.model import FloatArray, IntArray
-from deftrack_cli.timeline import all_finite, constant_runs, finite_differences, search_sorted
+from deftrack_cli.timeline import all_finite, constant_runs, finite_differences, finite_pair_rows, search_sorted
 
 
 @dataclass(frozen=True)
@@ -90,10 +90,10 @@ def lag_s(t_s: FloatArray, estimate: FloatArray, truth: FloatArray, max_lag_s: f
     Both are resampled on a uniform ``grid_hz`` grid (NaN stretches dropped), mean-removed, and
     correlated by FFT; the resolution is 1/grid_hz.
     """
-    ok = np.isfinite(estimate) & np.isfinite(truth)
-    if ok.sum() < 10:
-        return float("nan")
+    ok = finite_pair_rows(estimate, truth)  # a slice in the usual case: views, not three gathered copies
     t, e, g = t_s[ok], estimate[ok], truth[ok]
+    if len(t) < 10:
+        return float("nan")
     dt = 1.0 / grid_hz
     grid = np.arange(t[0], t[-1], dt)
     if len(grid) < 4:

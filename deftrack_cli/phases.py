@@ -661,7 +661,7 @@ def phase_statistics(intervals: Sequence[PhaseInterval], t_ns: IntArray, normal_
     noise from accumulating the way summed sample-to-sample angles would.
     """
     t_ns = np.asarray(t_ns, dtype=np.int64)
-    step_angle = np.zeros(len(t_ns))
+    step_angle = np.zeros(len(t_ns) if quat_xyzw is not None else 0)  # (only read with an orientation)
     if quat_xyzw is not None and len(t_ns) > 1:
         step_angle[1:] = angular_speed_rad_s(t_ns, quat_xyzw, 0.05)[1:] * np.diff(t_ns) * 1e-9
     labels_at = [_rows_of(t_ns, iv, k == len(intervals) - 1) for k, iv in enumerate(intervals)]

@@ -411,7 +411,7 @@ def first_quiet(t_ns: IntArray, active: Any, start: int, stop: int, window_ns: i
 
 
 @njit(cache=True, nogil=True)
-def _off_band(t: Any, deformation: Any, lo: Any, hi: Any, desired: float, band: float,
+def _off_band(t: Any, deformation: Any, half: int, desired: float, band: float,
               out: Any) -> None:  # pragma: no cover - compiled
     n = deformation.shape[0]
     sums = np.empty(n + 1)
@@ -428,16 +428,23 @@ def _off_band(t: Any, deformation: Any, lo: Any, hi: Any, desired: float, band: 
         seen += 1.0 if finite else 0.0
         sums[i + 1] = acc
         counts[i + 1] = seen
+    lo = 0
+    hi = 0
     for i in range(n):
+        # the window [t - half, t + half] as window_bounds gives it (two pointers, no index arrays)
+        while lo < n and t[lo] < t[i] - half:
+            lo += 1
+        while hi < n and t[hi] <= t[i] + half:
+            hi += 1
         d = deformation[i]
         if d - d != 0.0:
             out[i] = True  # NaN is off the band
             continue
-        width = hi[i] - lo[i]
+        width = hi - lo
         if width < 1:
             width = 1
-        mean = (sums[hi[i]] - sums[lo[i]]) / width
-        share = (counts[hi[i]] - counts[lo[i]]) / width
+        mean = (sums[hi] - sums[lo]) / width
+        share = (counts[hi] - counts[lo]) / width
         if share < 1e-12:
             share = 1e-12
         mean /= share
@@ -449,9 +456,10 @@ def off_band(t_ns: IntArray, deformation_m: FloatArray, half_ns: int, desired_m:
     of the zero-filled values and of the finite mask, divided) is farther than ``band_m`` from
     ``desired_m``, or the sample is NaN.  Same arithmetic as the numpy form in phases.segment_phases."""
     t = np.ascontiguousarray(t_ns, dtype=np.int64)
-    lo, hi = window_bounds(t, half_ns)
+    if len(t) and not _sorted_keys(t):
+        raise ValueError("off_band needs sorted stamps")
     out = np.empty(len(t), dtype=np.bool_)
-    _off_band(t, np.asarray(deformation_m, dtype=np.float64), lo, hi, float(desired_m), float(band_m), out)
+    _off_band(t, np.asarray(deformation_m, dtype=np.float64), int(half_ns), float(desired_m), float(band_m), out)
     return out
 
 
@@ -484,8 +492,9 @@ def _constant_runs(t_s: Any, truth: Any, min_duration_s: float, rel_tol: float, 
                 run = i
         elif run >= 0:
             if t_s[i] - t_s[run] >= min_duration_s:
-                starts[count] = run
-                stops[count] = i + 1
+                if starts.shape[0]:
+                    starts[count] = run
+                    stops[count] = i + 1
                 count += 1
             run = -1
     return count
@@ -495,11 +504,12 @@ def constant_runs(t_s: FloatArray, truth: FloatArray, min_duration_s: float, rel
     """Index ranges [i0, i1) of (N,) ``truth`` whose neighbours differ by at most ``rel_tol`` of the later
     one (at least 1e-12) and that last ``min_duration_s`` in (N,) ``t_s``: metrics.constant_segments."""
     values = np.asarray(truth, dtype=np.float64)
-    room = len(values) // 2 + 1
+    times = np.asarray(t_s, dtype=np.float64)
+    room = _constant_runs(times, values, float(min_duration_s), float(rel_tol), np.empty(0, np.int64),
+                          np.empty(0, np.int64))  # counting pass: exact arrays, not N/2 of them
     starts = np.empty(room, dtype=np.int64)
     stops = np.empty(room, dtype=np.int64)
-    count = _constant_runs(np.asarray(t_s, dtype=np.float64), values, float(min_duration_s), float(rel_tol),
-                           starts, stops)
+    count = _constant_runs(times, values, float(min_duration_s), float(rel_tol), starts, stops)
     return [(int(i), int(j)) for i, j in zip(starts[:count], stops[:count], strict=True)]
 
 
@@ -515,7 +525,8 @@ def _relative_errors(estimate: Any, truth: Any, excluded: Any, out: Any) -> int:
         e = estimate[i]
         g = truth[i]
         if e - e == 0.0 and g - g == 0.0 and g > 0:
-            out[count] = abs(e - g) / g
+            if out.shape[0]:
+                out[count] = abs(e - g) / g
             count += 1
     return count
 
@@ -532,10 +543,10 @@ def relative_errors(estimate: FloatArray, truth: FloatArray, excluded: Any = ())
         elif hi > lo:
             merged.append([lo, hi])
     ranges = np.asarray(merged, dtype=np.int64).reshape(-1, 2)
-    out = np.empty(len(e))
-    count = _relative_errors(e, np.asarray(truth, dtype=np.float64), ranges, out)
-    kept: FloatArray = out[:count].copy() if count < 0.75 * len(e) else out[:count]
-    return kept
+    g = np.asarray(truth, dtype=np.float64)
+    out = np.empty(_relative_errors(e, g, ranges, np.empty(0)))  # counting pass: an exact array
+    _relative_errors(e, g, ranges, out)
+    return out
 
 
 @njit(cache=True, nogil=True)
@@ -559,7 +570,8 @@ def _finite_differences(values: Any, reference: Any, out: Any) -> int:  # pragma
     for i in range(values.shape[0]):
         v = values[i]
         if v - v == 0.0:
-            out[count] = reference[i] - v
+            if out.shape[0]:
+                out[count] = reference[i] - v
             count += 1
     return count
 
@@ -567,10 +579,37 @@ def _finite_differences(values: Any, reference: Any, out: Any) -> int:  # pragma
 def finite_differences(values: FloatArray, reference: FloatArray) -> FloatArray:
     """``reference[ok] - values[ok]`` with ``ok = np.isfinite(values)``, (M,), in one pass."""
     v = np.asarray(values, dtype=np.float64)
-    out = np.empty(len(v))
-    count = _finite_differences(v, np.asarray(reference, dtype=np.float64), out)
-    kept: FloatArray = out[:count]
-    return kept
+    r = np.asarray(reference, dtype=np.float64)
+    out = np.empty(_finite_differences(v, r, np.empty(0)))  # counting pass: an exact array
+    _finite_differences(v, r, out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _finite_pair_span(a: Any, b: Any) -> Any:  # pragma: no cover - compiled
+    """(first, stop, count) of the rows where both a and b are finite."""
+    first = -1
+    last = -1
+    count = 0
+    for i in range(a.shape[0]):
+        x = a[i]
+        y = b[i]
+        if x - x == 0.0 and y - y == 0.0:
+            if first < 0:
+                first = i
+            last = i
+            count += 1
+    return first, last + 1, count
+
+
+def finite_pair_rows(a: FloatArray, b: FloatArray) -> Any:
+    """The rows where (N,) ``a`` and ``b`` are both finite: a slice when they are consecutive (the usual
+    estimate inside one contact: views instead of gathered copies), the boolean mask otherwise."""
+    first, stop, count = _finite_pair_span(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64))
+    if count == stop - first:
+        return slice(max(first, 0), max(stop, 0))
+    return np.isfinite(a) & np.isfinite(b)
+
 
 def warm_up_kernels() -> None:
     """Call every kernel above once on a few samples laid out as a log's streams are (column views of
@@ -602,3 +641,4 @@ def warm_up_kernels() -> None:
     relative_errors(estimate[:, 0], contiguous, [(0, 2)])
     held_column(np.arange(len(t)) - 1, estimate, 0)
     finite_differences(estimate[:, 0], np.broadcast_to(0.002, len(t)))
+    finite_pair_rows(estimate[:, 0], contiguous)
