@@ -16,6 +16,7 @@ from deftrack_cli.model import POSE_COLUMNS, FloatArray, IntArray, Role, Run, St
 # No robot measurement in SI units comes near this (a position of 10^9 km, a force of 10^12 N): such a
 # value is a corrupted sample (a flipped exponent bit, a garbage float), dropped like a NaN.
 NON_PHYSICAL = 1e12
+_COMPILED_FROM = 100_000  # samples: longer streams are first checked in one compiled pass (numba)
 
 
 def clean_samples(
@@ -48,6 +49,14 @@ def clean_samples(
     notes: list[str] = []
     t_ns = np.asarray(t_ns, dtype=np.int64)
     values = np.asarray(values, dtype=np.float64).reshape(len(t_ns), -1)
+    if len(t_ns) >= _COMPILED_FROM and (max_abs is None or max_abs >= 0):
+        from deftrack_cli.io.kernels import needs_cleaning
+
+        # one pass instead of the (N,) and (N, C) temporaries below: most streams need no repair at all
+        limit = np.uint64(2**64 - 1) if max_abs is None else np.array(float(max_abs)).view(np.uint64)
+        bits = np.ascontiguousarray(values).reshape(-1).view(np.uint64)
+        if not needs_cleaning(np.ascontiguousarray(t_ns), bits, limit):
+            return t_ns, values, notes
     if len(t_ns) > 1:
         steps = np.diff(t_ns)
         backwards = steps < 0

@@ -6,11 +6,13 @@ of the file, also recovers the complete chunks of a truncated bag.  Format: the 
 records ``<header_len><header fields name=value><data_len><data>``; chunks (op 5) hold connection
 (op 7) and message data (op 2) records, compressed with bz2, lz4 or not at all, and are followed
 by one index data record (op 4) per connection: ``(sec u32, nsec u32, offset u32)`` per message.
-With those, a chunk is taken apart with numpy: the message records' headers are read as one
-``(n, 50)`` byte matrix (checked against the first record's field layout, the index's
-connection, lengths and overlaps; the bytes between messages hold no other message) and each
-connection's payloads are copied into one :class:`~deftrack_cli.io.ros_codec.Packed` batch.
-Chunks without a usable index are walked record by record.
+A chunk of plain message data records (the usual one) is taken apart in one compiled pass
+(:func:`~deftrack_cli.io.kernels.split_bag1_chunk`: headers parsed field by field, grouped by
+connection, each connection's payloads copied into one :class:`~deftrack_cli.io.ros_codec.Packed`
+batch).  Other chunks (connection records inside) go through their index with numpy: the message
+records' headers are read as one ``(n, 50)`` byte matrix (checked against the first record's field
+layout, the index's connection, lengths and overlaps; the bytes between messages hold no other
+message).  Chunks without a usable index are walked record by record.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from deftrack_cli.io import kernels
 from deftrack_cli.io.ros_codec import Packed, by_index, column, equal_ranges, gather_rows
 from deftrack_cli.model import IntArray
 
@@ -135,13 +138,37 @@ def _records(buf: Any, start: int, end: int, conns: dict[int, Connection], wante
                 conns[cid] = Connection(bytes(fields[b"topic"]).decode(), bytes(info[b"type"]).decode())
         elif op == OP_CHUNK and not in_chunk:
             inner = _decompress(bytes(fields[b"compression"]), buf[dstart:dstart + dlen])
-            if not (indexes and _indexed(bytes(inner), indexes, conns, wanted, parts)):
+            if not (_split(inner, conns, wanted, parts) or (indexes and _indexed(bytes(inner), indexes, conns, wanted,
+                                                                                parts))):
                 try:
                     _records(inner, 0, len(inner), conns, wanted, True, sink, parts)
                 except Truncated:
                     raise ValueError("a chunk is shorter than its records say") from None
         pos = dstart + dlen
     return pos
+
+
+def _split(inner: Any, conns: dict[int, Connection], wanted: set[str] | None, parts: Parts) -> bool:
+    """Take a chunk of plain message records apart in one compiled pass (:func:`~deftrack_cli.io.kernels.
+    split_bag1_chunk`); False (nothing added) for anything else: connection records, other header fields, a
+    cut record, an unknown connection (the index or the record walk then reads it)."""
+    ids = np.array(sorted(conns), np.int64)
+    keep = np.array([wanted is None or conns[c].msg_type in wanted for c in ids.tolist()], bool)
+    status, groups, log_ns, payload, sizes = kernels.split_bag1_chunk(np.frombuffer(inner, np.uint8), ids, keep)
+    if status != kernels.WALK_OK:
+        return False
+    for cid, wanted_here, (a, b, p, q, width) in zip(ids.tolist(), keep.tolist(), groups.tolist(), strict=True):
+        if a == b:
+            continue
+        piece = None
+        if wanted_here:
+            if width > 0:
+                piece = Packed(payload[p:q], None, None, width)
+            else:
+                size = sizes[a:b]
+                piece = Packed(payload[p:q], np.cumsum(size) - size, size)
+        parts.append((cid, log_ns[a:b], piece))
+    return True
 
 
 def _message_layout(first: bytes) -> tuple[tuple[tuple[int, int], ...], int, int] | None:

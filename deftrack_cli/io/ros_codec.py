@@ -8,7 +8,10 @@ lengths, frame ids, padding).  All messages whose other bytes equal the template
 layout, so their stamps and doubles are read for the whole group with numpy slices of an
 ``(n, L)`` byte matrix; the rest of the group gets its own template.  A frame id of another
 length changes the message length (and in CDR the alignment of what follows), so it lands in
-another group with its own template.  Types: PoseStamped, WrenchStamped, Vector3Stamped,
+another group with its own template.  Fixed-layout batches whose messages all share one length
+are first decoded whole by :func:`~deftrack_cli.io.kernels.decode_fixed_rows` (one compiled pass
+checking every message's fixed bytes against the template of that length); a batch where any
+message differs is split by layout as above.  Types: PoseStamped, WrenchStamped, Vector3Stamped,
 TransformStamped, Odometry, Pose, Wrench, Float64 (fixed layouts), JointState and TFMessage
 (sequences).  Too many layouts or an unusual message falls back to a per-message loop or to
 rosbags' typestore, with the same result.
@@ -139,10 +142,13 @@ class Packed:
     def from_bytes(cls, raws: Sequence[bytes | memoryview]) -> Packed:
         n = len(raws)
         size = np.fromiter(map(len, raws), np.int64, n)
+        buf = np.frombuffer(b"".join(raws), np.uint8)
+        if n and int(size[0]) > 0 and bool((size == size[0]).all()):
+            return cls(buf, None, None, int(size[0]))  # one length: the compiled decoders take it whole
         start = np.zeros(n, np.int64)
         if n:
             np.cumsum(size[:-1], out=start[1:])
-        return cls(np.frombuffer(b"".join(raws), np.uint8), start, size)
+        return cls(buf, start, size)
 
     @classmethod
     def gather(cls, source: U8Array, start: IntArray, size: IntArray) -> Packed:
@@ -150,13 +156,17 @@ class Packed:
         n = len(start)
         if n == 0:
             return cls(np.zeros(0, np.uint8), np.zeros(0, np.int64), np.zeros(0, np.int64))
+        from deftrack_cli.io.kernels import gather_bytes
+
+        start, size = np.asarray(start, np.int64), np.asarray(size, np.int64)
+        if int(start.min()) < 0 or int((start + size).max()) > len(source) or int(size.min()) < 0:
+            raise ValueError("Packed.gather: a message lies outside the source buffer")
+        buf = gather_bytes(np.ascontiguousarray(source), start, size)
         width = int(size[0])
         if width > 0 and bool((size == width).all()):
-            return cls(gather_rows(source, start, width).reshape(-1), None, None, width)
+            return cls(buf, None, None, width)
         ends = np.cumsum(size)
-        begins = ends - size
-        index = np.repeat(start - begins, size) + np.arange(int(ends[-1]), dtype=np.int64)
-        return cls(source[index], begins.astype(np.int64), size.astype(np.int64))
+        return cls(buf, ends - size, size)
 
     @classmethod
     def concat(cls, pieces: Sequence[Packed]) -> Packed:
@@ -173,7 +183,10 @@ class Packed:
         return len(self._start)
 
     def message(self, i: int) -> bytes:
-        a = int(self.start[i])
+        if self._start is None:
+            width = int(self.width or 0)
+            return self.buf[i * width:(i + 1) * width].tobytes()
+        a = int(self._start[i])
         return self.buf[a:a + int(self.size[i])].tobytes()
 
     def to_list(self) -> list[bytes]:
@@ -429,6 +442,60 @@ def _put(out: Any, rows: IntArray | None, offset: int, values: Any) -> None:
 # ------------------------------------------------------------------------------------ fixed layouts
 
 
+class _CompiledFixed:
+    """Decodes whole fixed-width batches with :func:`~deftrack_cli.io.kernels.decode_fixed_rows`.
+
+    One template per message length, parsed from the first batch of that length; a batch is taken
+    only when every message shares the template's fixed bytes (so the same layout, frame id
+    included), else :meth:`decode` returns False and the caller splits it by layout as before.
+    """
+
+    def __init__(self, msg_type: str, encoding: Encoding, stamp: IntArray, values: FloatArray) -> None:
+        self.msg_type, self.encoding, self.stamp, self.values = msg_type, encoding, stamp, values
+        self.values_u64 = values.reshape(-1).view(np.uint64)
+        self.has_header = LAYOUTS[msg_type].has_header
+        self.templates: dict[int, tuple[_Template, tuple[Any, Any, Any]] | None] = {}
+        self.last: _Template | None = None
+
+    def _template(self, piece: Packed, width: int) -> tuple[_Template, tuple[Any, Any, Any]] | None:
+        from deftrack_cli.io.kernels import fixed_words
+
+        if width not in self.templates:
+            entry = None
+            try:
+                tpl = _parse(piece.message(0), self.msg_type, self.encoding) \
+                    if self.encoding != "cdr" or piece.little_endian_cdr() else None
+            except struct.error:
+                tpl = None  # the layout-by-layout path reports it
+            if tpl is not None and width >= 8 and len(tpl.blocks) == 1 and len(tpl.stamps) == int(self.has_header):
+                entry = (tpl, fixed_words(np.frombuffer(tpl.message, np.uint8), tpl.fixed))
+            self.templates[width] = entry
+        return self.templates[width]
+
+    def decode(self, piece: Packed, offset: int) -> bool:
+        from deftrack_cli.io.kernels import decode_fixed_rows
+
+        width = piece.width
+        if width is None or not len(piece):
+            return width is not None
+        entry = self._template(piece, width)
+        if entry is None:
+            return False
+        tpl, (word_at, word_mask, word_value) = entry
+        stamp_at = tpl.stamps[0] if self.has_header else -1
+        at, k = tpl.blocks[0]
+        if len(piece.buf) != width * len(piece) or offset + len(piece) > len(self.stamp):
+            return False  # (the kernel does not check bounds)
+        bad = decode_fixed_rows(piece.buf, width, word_at, word_mask, word_value, stamp_at, self.encoding == "cdr",
+                                at, k, self.stamp, self.values_u64, offset)
+        self.last = tpl
+        return int(bad) == 0
+
+    def varies(self, frame: str) -> bool:
+        """The frame id of the last batch decoded differs from ``frame``."""
+        return self.has_header and self.last is not None and self.last.texts[0] != frame
+
+
 def decode_fixed(raws: Sequence[Any], msg_type: str, encoding: Encoding) -> FixedDecoded:
     """Decode N messages of a fixed-layout type into stamps and doubles.
 
@@ -445,18 +512,36 @@ def decode_fixed(raws: Sequence[Any], msg_type: str, encoding: Encoding) -> Fixe
     k = layout.n_doubles
     if n == 0:
         return FixedDecoded(np.zeros(0, np.int64), np.zeros((0, k)), "", "", False)
-    if encoding == "cdr" and not all(p.little_endian_cdr() for p in pieces):
-        return _decode_generic_fixed(_all_raws(pieces), msg_type, encoding)  # big-endian CDR: let rosbags do it
     first_piece = next(p for p in pieces if len(p))
-    first = _parse(first_piece.message(0), msg_type, encoding)
+    if encoding == "cdr" and not first_piece.little_endian_cdr():
+        return _decode_generic_fixed(_all_raws(pieces), msg_type, encoding)  # big-endian CDR: let rosbags do it
+    def all_little_endian() -> bool:  # checked only when a batch is not decoded whole (it reads every message)
+        return encoding != "cdr" or all(p.little_endian_cdr() for p in pieces)
+
+    try:
+        first = _parse(first_piece.message(0), msg_type, encoding)
+    except struct.error:
+        if not all_little_endian():
+            return _decode_generic_fixed(_all_raws(pieces), msg_type, encoding)
+        raise
     frame = first.texts[0] if layout.has_header else ""
     child = first.texts[1] if len(first.texts) > 1 else ""
     stamp = np.zeros(n, np.int64)
     values = np.empty((n, k))
     vary = False
     offset = 0
+    compiled = _CompiledFixed(msg_type, encoding, stamp, values)
+    checked = False
     try:
         for piece in pieces:
+            if compiled.decode(piece, offset):  # one layout throughout (the usual case)
+                vary = vary or compiled.varies(frame)
+                offset += len(piece)
+                continue
+            if not checked:
+                checked = True
+                if not all_little_endian():
+                    return _decode_generic_fixed(_all_raws(pieces), msg_type, encoding)  # big-endian CDR: rosbags
             for tpl, index, mat in _layouts(piece, msg_type, encoding):
                 if layout.has_header:
                     _put(stamp, index, offset, _stamp_ns(mat, tpl.stamps[0], encoding))

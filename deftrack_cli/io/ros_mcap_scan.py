@@ -1,16 +1,18 @@
 """Sequential scanner of MCAP files: schemas, channels, metadata and raw messages, chunk by chunk.
 
 Both the ``mcap`` package's record stream and rosbags' MCAP storage build several Python objects
-per message.  This scanner reads the records directly.  A chunk followed by its Message Index
-records (what every common writer emits) is taken apart with numpy: the index gives every
-message record's offset, the record headers are read as one ``(n, 31)`` byte matrix (checked:
-opcode, channel, lengths, no overlap, and the bytes between the messages hold no other message),
-and each channel's payloads are copied into one :class:`~deftrack_cli.io.ros_codec.Packed`
-batch.  Chunks without (or with an inconsistent) index are walked record by record.  The
-complete chunks of a truncated file are kept.  Record layout (MCAP spec): ``opcode u8, length
-u64, content``; a chunk's content is ``start u64, end u64, uncompressed size u64, crc u32,
-compression string, records u64-length bytes``; a message record is ``channel u16, sequence u32,
-log time u64, publish time u64, data``.
+per message.  This scanner reads the records directly.  Worker threads decompress the next chunks,
+check their CRC and take each apart in one compiled pass
+(:func:`~deftrack_cli.io.kernels.split_mcap_chunk`: the record walk, grouping by channel, and one
+copy of each kept channel's payloads into a :class:`~deftrack_cli.io.ros_codec.Packed` batch), all
+without the GIL.  The message indexes are not needed for that.  A chunk with schema / channel /
+metadata records inside is walked with :func:`~deftrack_cli.io.kernels.walk_mcap_records` and those
+records handled in Python in order; a chunk the compiled walk finds unusual (a cut record, a message
+shorter than its fixed fields, a log time past int64) is walked record by record in Python, which
+reports the problem.  The complete chunks of a truncated file are kept.  Record layout (MCAP spec):
+``opcode u8, length u64, content``; a chunk's content is ``start u64, end u64, uncompressed size
+u64, crc u32, compression string, records u64-length bytes``; a message record is ``channel u16,
+sequence u32, log time u64, publish time u64, data``.
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from deftrack_cli.io.ros_codec import Packed, by_index, column, gather_rows
+from deftrack_cli.io import kernels
+from deftrack_cli.io.ros_codec import Packed
 from deftrack_cli.model import IntArray
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -34,6 +37,7 @@ _RECORD = struct.Struct("<BQ")
 _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, length, channel id, sequence, log time, publish time
 _MESSAGE_FIXED = 2 + 4 + 8 + 8
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
+_IN_PYTHON = np.isin(np.arange(256), [OP_HEADER, OP_SCHEMA, OP_CHANNEL, OP_METADATA])  # opcodes walk() handles
 
 
 class Truncated(Exception):
@@ -87,7 +91,7 @@ def _decompress(kind: str, data: Any, size: int) -> Any:
     if kind == "zstd":
         import zstandard
 
-        return zstandard.ZstdDecompressor().decompress(bytes(data), max_output_size=size)
+        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)  # any buffer: no copy
     if kind == "lz4":
         import lz4.frame  # type: ignore[import-untyped]
 
@@ -95,10 +99,20 @@ def _decompress(kind: str, data: Any, size: int) -> Any:
     raise ValueError(f"unknown chunk compression {kind!r}")
 
 
-def _decompress_with_crc(kind: str, data: Any, size: int) -> tuple[Any, int]:
-    """:func:`_decompress` and the CRC-32 of the result (a worker thread's job: zlib releases the GIL)."""
-    inner = _decompress(kind, data, size)
-    return inner, zlib.crc32(inner)
+def _prepare(kind: str, data: Any, size: int, slots: tuple[Any, ...]) -> tuple[Any, int, tuple[Any, ...], Any]:
+    """A worker thread's job (zstd / lz4, zlib and the numba kernels release the GIL): the decompressed
+    records, their CRC-32, the channel slots used and :func:`~deftrack_cli.io.kernels.split_mcap_chunk` of
+    them (valid while the channels are those of ``slots``)."""
+    try:
+        inner = _decompress(kind, data, size)
+        crc = zlib.crc32(inner)
+        array = np.frombuffer(inner, np.uint8)
+        split = kernels.split_mcap_chunk(array, slots[1], slots[2], _IN_PYTHON)
+        del array  # (a view of the mmap when uncompressed)
+    finally:
+        if isinstance(data, memoryview):
+            data.release()  # the mmap cannot close while a view of it is alive
+    return (None if kind == "" else inner), crc, slots, split  # None: the caller reads the records again
 
 
 class _Walker:
@@ -110,9 +124,9 @@ class _Walker:
         self.profile = ""
         self.pending: Sink = {}  # messages outside chunks, committed in batches
         self.prefetch: _Prefetch | None = None
+        self._slot_cache: tuple[Any, ...] = (None,)
 
-    def walk(self, buf: Any, pos: int, end: int, top: bool, sink: Sink,
-             indexes: list[tuple[int, bytes]] | None = None) -> int:
+    def walk(self, buf: Any, pos: int, end: int, top: bool, sink: Sink) -> int:
         channels = self.channels
         while pos < end:
             if pos + 9 > end:
@@ -131,7 +145,7 @@ class _Walker:
                         raws.append(bytes(buf[start + _MESSAGE_FIXED:stop]))
             elif opcode == OP_CHUNK and top:
                 self.commit(self.pending)
-                self._chunk(buf, start, stop, indexes)
+                self._chunk(buf, start, stop)
             elif opcode == OP_SCHEMA:
                 (sid,) = _U16.unpack_from(buf, start)
                 name, p = _string(buf, start + 2)
@@ -146,6 +160,24 @@ class _Walker:
                 self.profile, _ = _string(buf, start)
             pos = stop
         return pos
+
+    def _slots(self) -> tuple[Any, ...]:
+        """Channel id -> group for :func:`~deftrack_cli.io.kernels.split_mcap_chunk`: (channel ids, (65537,)
+        int32 group per id (-1: no channel record), (K,) bool keep per group, the K channels); the same object
+        until the channels change (never changed in place: worker threads hold it)."""
+        key = tuple((cid, id(chan)) for cid, chan in self.channels.items())
+        if self._slot_cache[0] != key:
+            slot = np.full(kernels.NO_CHANNEL + 1, -1, np.int32)
+            chans = list(self.channels.values())
+            slot[list(self.channels)] = np.arange(len(chans), dtype=np.int32)
+            self._slot_cache = (key, slot, np.array([c.keep for c in chans], bool), chans)
+        return self._slot_cache
+
+    def _known(self) -> Any:
+        """(65537,) bool: which channel ids have a channel record (the last entry: not a message)."""
+        known = np.zeros(kernels.NO_CHANNEL + 1, bool)
+        known[list(self.channels)] = True
+        return known
 
     def commit(self, sink: Sink) -> None:
         for cid, (logs, raws) in sink.items():
@@ -166,21 +198,26 @@ class _Walker:
         chan.keep = bool(self.keep(chan))
         self.channels[cid] = chan
 
-    def _chunk(self, buf: Any, start: int, stop: int, indexes: list[tuple[int, bytes]] | None) -> None:
+    def _chunk(self, buf: Any, start: int, stop: int) -> None:
         (size,) = _U64.unpack_from(buf, start + 16)
         kind, p = _string(buf, start + 28)
         (rec_len,) = _U64.unpack_from(buf, p)
         if p + 8 + rec_len > stop:
             raise ValueError("a chunk is shorter than its records say")
         ready = self.prefetch.take(start) if self.prefetch is not None else None
+        split = None
         if ready is not None:
-            inner, actual = ready
+            inner, actual, slots, split = ready
+            if slots is not self._slots():
+                split = None  # a channel record came in between: split again
+            if inner is None:  # uncompressed: the worker read the records in place
+                inner = buf[p + 8:p + 8 + rec_len] if split is None or split[0] != kernels.WALK_OK else b""
         else:
             inner, actual = _decompress(kind, buf[p + 8:p + 8 + rec_len], size), None
         (crc,) = struct.unpack_from("<I", buf, start + 24)
         if crc and (zlib.crc32(inner) if actual is None else actual) != crc:  # 0 = the writer computed none
             raise ValueError("a chunk fails its CRC check")
-        if indexes and self._indexed(bytes(inner), indexes):
+        if self._walked(inner, split):
             return
         sink: Sink = {}
         try:
@@ -189,50 +226,56 @@ class _Walker:
             raise ValueError("a chunk's records are cut short") from None
         self.commit(sink)
 
-    def _indexed(self, inner: bytes, indexes: list[tuple[int, bytes]]) -> bool:
-        """Take the chunk's messages apart with its message indexes; False (nothing added) if they do not fit."""
+    def _walked(self, inner: Any, split: Any = None) -> bool:
+        """Take the chunk's records apart in one compiled walk; False (nothing added) if it meets anything
+        unusual (a cut record, a short message, a log time past int64), which the record walk then reports.
+
+        Messages count for the channels known when they come (as in the record walk): schema / channel /
+        metadata / header records inside the chunk are handled in Python, in order, between the messages.
+        """
         data = np.frombuffer(inner, np.uint8)
-        size = len(data)
-        parts = [np.frombuffer(raw, "<u8").reshape(-1, 2) for _cid, raw in indexes]
-        offsets = np.concatenate([p[:, 1] for p in parts])
-        if not len(offsets) or int(offsets.max()) + 31 > size:
+        _key, slot, keep, chans = self._slots()
+        status, groups, log_grouped, payload, sizes = \
+            kernels.split_mcap_chunk(data, slot, keep, _IN_PYTHON) if split is None else split
+        if status == kernels.WALK_OK:  # messages only (the usual chunk): already grouped by channel
+            for chan, (a, b, p, q, width) in zip(chans, groups.tolist(), strict=True):
+                if a == b:
+                    continue
+                chan.log_parts.append(log_grouped[a:b])
+                if chan.keep:
+                    if width > 0:
+                        chan.pieces.append(Packed(payload[p:q], None, None, width))
+                    else:
+                        size = sizes[a:b]
+                        chan.pieces.append(Packed(payload[p:q], np.cumsum(size) - size, size))
+            return True
+        if status != kernels.WALK_SPECIAL:
             return False
-        index_cid = np.concatenate([np.full(len(p), cid, np.int64) for (cid, _), p in zip(indexes, parts, strict=True)])
-        order = np.argsort(offsets, kind="stable")
-        off = offsets[order].astype(np.int64)
-        head = gather_rows(data, off, 31)  # opcode u8, length u64, channel u16, sequence u32, log time u64, publish u64
-        length = column(head, 1, "<u8")
-        cid = column(head, 9, "<u2").astype(np.int64)
-        if not bool((head[:, 0] == OP_MESSAGE).all()) or not bool((cid == index_cid[order]).all()) or \
-                not bool((length >= _MESSAGE_FIXED).all()) or int(length.max()) > size:
+        status, start, length, channel, log_ns, special = kernels.walk_mcap_records(data, _IN_PYTHON)
+        if status != kernels.WALK_OK:
             return False
-        ends = off + 9 + length.astype(np.int64)
-        if int(ends[-1]) > size or bool((off[1:] < ends[:-1]).any()):
-            return False
-        # Between the indexed messages: schema / channel records only (a message there = incomplete index).
-        gap_start = np.concatenate([[0], ends])
-        gap_end = np.concatenate([off, [size]])
-        for a, b in zip(gap_start[gap_end > gap_start].tolist(), gap_end[gap_end > gap_start].tolist(),
-                        strict=True):
-            sink: Sink = {}
-            try:
-                self.walk(inner, a, b, False, sink)
-            except (Truncated, ValueError, struct.error):
-                return False
-            if sink:
-                return False
-        log_u8 = column(head, 15, "<u8")
-        if int(log_u8.max()) >= 2**63:
-            return False  # corrupted log time: the record walk reports it
-        log_ns = log_u8.astype(np.int64)
-        for channel_id, sel in by_index(order, [(c, len(p)) for (c, _), p in zip(indexes, parts, strict=True)]):
-            chan = self.channels.get(channel_id)
-            if chan is None:
-                continue  # no channel record: ignored, as the record walk does
+        if not len(special):
+            accepted = self._known()[channel]
+        else:
+            accepted = np.zeros(len(channel), bool)
+            prev = 0
+            for at in [*special.tolist(), len(channel)]:
+                accepted[prev:at] = self._known()[channel[prev:at]]
+                if at < len(channel):
+                    rec = int(start[at])
+                    self.walk(inner, rec, rec + 9 + int(length[at]), False, {})
+                prev = at + 1
+        if not bool(accepted.all()):
+            channel, start, length, log_ns = channel[accepted], start[accepted], length[accepted], log_ns[accepted]
+        if not len(channel):
+            return True
+        for cid in np.flatnonzero(np.bincount(channel)).tolist():
+            chan = self.channels[cid]
+            sel = channel == cid
             chan.log_parts.append(log_ns[sel])
             if chan.keep:
-                chan.pieces.append(Packed.gather(data, off[sel] + 9 + _MESSAGE_FIXED,
-                                                 length[sel].astype(np.int64) - _MESSAGE_FIXED))
+                chan.pieces.append(Packed.gather(data, start[sel] + 9 + _MESSAGE_FIXED,
+                                                 length[sel] - _MESSAGE_FIXED))
         return True
 
 
@@ -243,10 +286,12 @@ class _Prefetch:
     decompression time; results are taken in file order and at most ``ahead`` are held.
     """
 
-    def __init__(self, buf: Any, size: int, ahead: int = 3) -> None:
+    def __init__(self, buf: Any, size: int, slots: Any, ahead: int = 3) -> None:
         from concurrent.futures import ThreadPoolExecutor
 
-        self.buf, self.ahead = buf, ahead
+        self.buf, self.ahead, self.slots = buf, ahead, slots
+        self.whole = memoryview(buf)
+        self.views: list[memoryview] = []
         self.starts = _chunk_starts(buf, len(MAGIC), size)
         self.position = {start: i for i, start in enumerate(self.starts)}
         self.futures: dict[int, Any] = {}
@@ -270,12 +315,17 @@ class _Prefetch:
         (size,) = _U64.unpack_from(buf, start + 16)
         kind, p = _string(buf, start + 28)
         (rec_len,) = _U64.unpack_from(buf, p)
-        if kind in ("zstd", "lz4"):
-            self.futures[start] = self.pool.submit(_decompress_with_crc, kind, bytes(buf[p + 8:p + 8 + rec_len]),
-                                                   size)
+        if kind in ("zstd", "lz4", ""):
+            view = self.whole[p + 8:p + 8 + rec_len]  # read by the worker: no copy in this thread
+            self.views.append(view)
+            self.futures[start] = self.pool.submit(_prepare, kind, view, size, self.slots())
 
     def close(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)
+        for view in self.views:
+            view.release()  # those of cancelled jobs (released ones: no-op)
+        self.views.clear()
+        self.whole.release()
 
 
 def _chunk_starts(buf: Any, pos: int, size: int) -> list[int]:
@@ -309,7 +359,7 @@ def scan_mcap(path: Path, keep: Any) -> Scan:
         if buf[:len(MAGIC)] != MAGIC:
             raise ValueError("not an MCAP file (bad magic)")
         size = len(buf)
-        walker.prefetch = _Prefetch(buf, size)
+        walker.prefetch = _Prefetch(buf, size, walker._slots)
         try:
             lost = _walk_top(walker, buf, size)
         finally:
@@ -339,20 +389,18 @@ def _walk_top(walker: _Walker, buf: Any, size: int) -> str:
     return ""
 
 
-def _message_indexes(buf: Any, pos: int, size: int) -> tuple[list[tuple[int, bytes]], int]:
-    """The Message Index records right after a chunk: (channel id, (log time u64, offset u64) pairs), and the
-    position after them."""
-    out = []
+def _after_message_indexes(buf: Any, pos: int, size: int) -> int:
+    """The position after the well-formed Message Index records right after a chunk (the compiled walk of
+    the chunk does not need them; a malformed one is left to the top-level walk)."""
     while pos + 9 <= size and buf[pos] == OP_MESSAGE_INDEX:
         (length,) = _U64.unpack_from(buf, pos + 1)
         if length < 6 or pos + 9 + length > size:
             break
-        cid, rec_len = struct.unpack_from("<HI", buf, pos + 9)
+        _cid, rec_len = struct.unpack_from("<HI", buf, pos + 9)
         if rec_len % 16 or 6 + rec_len > length:
-            return [], pos
-        out.append((cid, bytes(buf[pos + 15:pos + 15 + rec_len])))
+            break
         pos += 9 + length
-    return out, pos
+    return pos
 
 
 def _top_record(walker: _Walker, buf: Any, pos: int, size: int) -> int:
@@ -370,9 +418,9 @@ def _top_record(walker: _Walker, buf: Any, pos: int, size: int) -> int:
     walker.commit(walker.pending)
     marks = {cid: (len(c.log_parts), len(c.pieces)) for cid, c in walker.channels.items()}
     known = set(walker.channels)
-    indexes, after = _message_indexes(buf, stop, size)  # skipped afterwards: they only index this chunk
+    after = _after_message_indexes(buf, stop, size)  # skipped afterwards: they only index this chunk
     try:
-        walker.walk(buf, pos, stop, True, walker.pending, indexes)
+        walker.walk(buf, pos, stop, True, walker.pending)
     except BaseException:
         for cid in set(walker.channels) - known:
             del walker.channels[cid]

@@ -406,6 +406,11 @@ def _choose_time(topic: str, stamp_ns: IntArray, log_ns: IntArray, has_header: b
     and notes.
     """
     notes: list[str] = []
+    if has_header and len(stamp_ns) and clock.lo_ns is not None and clock.hi_ns is not None:
+        low, high = clock.lo_ns - HEADER_MARGIN_NS, clock.hi_ns + HEADER_MARGIN_NS
+        if low <= int(stamp_ns.min()) and int(stamp_ns.max()) <= high and (low > 0 or bool((stamp_ns != 0).all())):
+            # every stamp usable (the usual case): what the masks below give, without their (N,) temporaries
+            return np.asarray(stamp_ns, np.int64), np.ones(len(stamp_ns), bool), "header", notes
     log_ok = (log_ns != 0) | (not clock.wall)
     nonzero = stamp_ns != 0
     if clock.lo_ns is not None and clock.hi_ns is not None:

@@ -101,37 +101,142 @@ def _scan_mcap_storage(files: list[Path]) -> tuple[dict[str, TopicData], list[st
 
 
 def _query_sqlite_storage(files: list[Path], batch: int = 200_000) -> tuple[dict[str, TopicData], list[str]]:
-    """Fast path for sqlite3 storage: per topic, the messages in id (recording) order, in batches of rows
-    whose blobs are joined into one :class:`~deftrack_cli.io.ros_codec.Packed` buffer (topics deftrack does
-    not convert: their timestamps only)."""
+    """Fast path for sqlite3 storage: the messages in id (recording) order, read in batches in one pass over the
+    table (:func:`_sqlite_batches`, else per topic row by row); the blobs of the topics deftrack converts go into
+    :class:`~deftrack_cli.io.ros_codec.Packed` buffers, the other topics keep their timestamps only."""
     import contextlib
     import sqlite3
-
-    import numpy as np
-
-    from deftrack_cli.io.ros_codec import Packed
 
     by_topic: dict[str, TopicData] = {}
     notes = [f"split bag: {len(files)} storage files read as one run"] if len(files) > 1 else []
     for storage in files:
         with contextlib.closing(sqlite3.connect(f"file:{storage}?mode=ro", uri=True)) as db:
+            topics: dict[int, TopicData] = {}
             for tid, name, msg_type in db.execute("SELECT id, name, type FROM topics ORDER BY id").fetchall():
                 data = by_topic.get(name)
                 if data is None:
                     data = by_topic[name] = TopicData(name, normalise_type(msg_type), encoding="cdr")
-                if not data.supported:
-                    stamps = db.execute("SELECT timestamp FROM messages WHERE topic_id = ? ORDER BY id",
-                                        (tid,)).fetchall()
-                    data.log_ns = concat_log(data.log_ns, [np.array(stamps, np.int64).reshape(-1)])
-                    continue
-                cursor = db.execute("SELECT timestamp, data FROM messages WHERE topic_id = ? ORDER BY id", (tid,))
-                parts = []
-                while rows := cursor.fetchmany(batch):  # the Python sqlite3 rows (~2 us each) are the limit here
-                    log_ns, blobs = zip(*rows, strict=True)
-                    parts.append(np.array(log_ns, np.int64))
-                    data.pieces.append(Packed.from_bytes(blobs))
-                data.log_ns = concat_log(data.log_ns, parts)
+                topics[int(tid)] = data
+            parts = _sqlite_batches(db, topics, batch, storage)
+            if parts is None:
+                parts = _sqlite_rows(db, topics, batch)
+            for tid, (logs, pieces) in parts.items():
+                topics[tid].log_ns = concat_log(topics[tid].log_ns, logs)
+                topics[tid].pieces.extend(pieces)
     return by_topic, notes
+
+
+_Parts = dict[int, tuple[list[Any], list[Any]]]  # topic id -> log time batches, Packed batches
+
+
+def _sqlite_batches(db: Any, topics: dict[int, TopicData], batch: int, storage: Path | None = None) -> _Parts | None:
+    """All messages in id ranges of ``batch`` rows, each range ONE result row (``group_concat`` of the ids,
+    topic ids, timestamps and blob lengths as text, and of the blobs of the topics deftrack converts as one
+    blob): no Python object per message (3x faster than fetching rows).  With ``storage``, two threads with
+    a connection each read alternate ranges (sqlite and the payload copy release the GIL).  None when a
+    range does not check out (ids not ascending, blob bytes not adding up, e.g. a UTF-16 database or TEXT
+    payloads): the caller reads row by row instead."""
+    import contextlib
+    import sqlite3
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    lo, hi = db.execute("SELECT min(id), max(id) FROM messages").fetchone()
+    parts: _Parts = {tid: ([], []) for tid in topics}
+    if lo is None:
+        return parts
+    length, blob = "length(data)", "data"
+    if not all(t.supported for t in topics.values()):  # e.g. camera images: their blobs are not even copied
+        wanted = ",".join(str(int(tid)) for tid, t in topics.items() if t.supported) or "NULL"
+        length = f"CASE WHEN topic_id IN ({wanted}) THEN length(data) ELSE 0 END"  # (costs ~0.4 us a row)
+        blob = f"CASE WHEN topic_id IN ({wanted}) THEN data ELSE X'' END"
+    query = (f"SELECT count(*), group_concat(id), group_concat(topic_id), group_concat(timestamp), "
+             f"group_concat({length}), CAST(group_concat({blob}, '') AS BLOB) FROM "
+             f"(SELECT id, topic_id, timestamp, data FROM messages WHERE id >= ? AND id < ? ORDER BY id)")
+    ranges = [(a, min(a + batch, int(hi) + 1)) for a in range(int(lo), int(hi) + 1, batch)]
+    local = threading.local()
+    opened: list[Any] = []
+
+    def one(bounds: tuple[int, int]) -> list[tuple[int, Any, Any]] | None:
+        conn = getattr(local, "db", None)
+        if conn is None:
+            conn = local.db = db if storage is None else sqlite3.connect(f"file:{storage}?mode=ro", uri=True,
+                                                                          check_same_thread=False)
+            if conn is not db:
+                opened.append(conn)
+        return _sqlite_range(conn.execute(query, bounds).fetchone(), bounds, topics)
+
+    try:
+        if storage is None or len(ranges) < 2:
+            results = [one(r) for r in ranges]
+        else:
+            with ThreadPoolExecutor(max_workers=2) as pool:
+                results = list(pool.map(one, ranges))
+    finally:
+        for conn in opened:
+            with contextlib.suppress(Exception):
+                conn.close()
+    for result in results:
+        if result is None:
+            return None
+        for tid, stamps, piece in result:
+            parts[tid][0].append(stamps)
+            if piece is not None:
+                parts[tid][1].append(piece)
+    return parts
+
+
+def _sqlite_range(row: Any, bounds: tuple[int, int], topics: dict[int, TopicData]) -> list[tuple[int, Any, Any]] | None:
+    """One range's result row -> (topic id, timestamps, Packed or None) per topic, or None if it does not check
+    out."""
+    import numpy as np
+
+    from deftrack_cli.io.ros_codec import Packed
+
+    count, ids_txt, tids_txt, stamps_txt, sizes_txt, blob = row
+    if not count:
+        return []
+    if not isinstance(blob, bytes):
+        return None
+    ids, tids, stamps, sizes = (np.fromstring(txt or "", dtype=np.int64, sep=",")  # text mode: C parsing
+                                for txt in (ids_txt, tids_txt, stamps_txt, sizes_txt))
+    if not all(len(a) == count for a in (ids, tids, stamps, sizes)) or (count > 1 and (np.diff(ids) <= 0).any()) \
+            or int(ids[0]) < bounds[0] or int(ids[-1]) >= bounds[1] or int(sizes.min()) < 0 \
+            or int(sizes.sum()) != len(blob):
+        return None
+    data = np.frombuffer(blob, np.uint8)
+    begins = np.cumsum(sizes) - sizes
+    out = []
+    for tid in np.unique(tids).tolist():
+        topic = topics.get(tid)
+        if topic is None:
+            continue  # a message of no topic: ignored, as the per-topic queries do
+        sel = tids == tid
+        out.append((tid, stamps[sel], Packed.gather(data, begins[sel], sizes[sel]) if topic.supported else None))
+    return out
+
+
+def _sqlite_rows(db: Any, topics: dict[int, TopicData], batch: int) -> _Parts:
+    """Per topic, its rows in id order (the Python sqlite3 rows, ~2 us each, are the limit here)."""
+    import numpy as np
+
+    from deftrack_cli.io.ros_codec import Packed
+
+    parts: _Parts = {}
+    for tid, data in topics.items():
+        logs: list[Any] = []
+        pieces: list[Any] = []
+        parts[tid] = (logs, pieces)
+        if not data.supported:
+            stamps = db.execute("SELECT timestamp FROM messages WHERE topic_id = ? ORDER BY id", (tid,)).fetchall()
+            logs.append(np.array(stamps, np.int64).reshape(-1))
+            continue
+        cursor = db.execute("SELECT timestamp, data FROM messages WHERE topic_id = ? ORDER BY id", (tid,))
+        while rows := cursor.fetchmany(batch):
+            log_ns, blobs = zip(*rows, strict=True)
+            logs.append(np.array(log_ns, np.int64))
+            pieces.append(Packed.from_bytes(blobs))
+    return parts
 
 
 def _merge(by_topic: dict[str, TopicData], topics: dict[str, TopicData]) -> None:

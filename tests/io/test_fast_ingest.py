@@ -238,26 +238,27 @@ def test_fast_path_equals_rosbags_deserialize(logs: dict[str, Path], fmt: str, t
 
 @pytest.mark.parametrize("fmt", ["mcap-zstd", "ros1bag", "ros2bag"])
 def test_column_wise_path_is_taken(logs: dict[str, Path], fmt: str, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Indexed chunks are taken apart with numpy and only the irregular JointState topic is deserialised."""
+    """Chunks are taken apart whole by one compiled walk and only the irregular JointState topic is
+    deserialised."""
     from deftrack_cli.io import ros_bag1_scan, ros_mcap_scan
 
     results: list[bool] = []
     deserialized: list[str] = []
     scan = ros_bag1_scan if fmt == "ros1bag" else ros_mcap_scan
     if scan is ros_bag1_scan:
-        original = ros_bag1_scan._indexed
+        original = ros_bag1_scan._split
 
         def spy(*args: Any) -> bool:
             results.append(original(*args))
             return results[-1]
-        monkeypatch.setattr(ros_bag1_scan, "_indexed", spy)
+        monkeypatch.setattr(ros_bag1_scan, "_split", spy)
     else:
-        original_m = ros_mcap_scan._Walker._indexed
+        original_m = ros_mcap_scan._Walker._walked
 
         def spy_m(self: Any, *args: Any) -> bool:
             results.append(original_m(self, *args))
             return results[-1]
-        monkeypatch.setattr(ros_mcap_scan._Walker, "_indexed", spy_m)
+        monkeypatch.setattr(ros_mcap_scan._Walker, "_walked", spy_m)
     real = ros_codec.deserialize_all
 
     def record(raws: Any, msg_type: str, encoding: Any) -> list[Any]:
@@ -265,7 +266,8 @@ def test_column_wise_path_is_taken(logs: dict[str, Path], fmt: str, monkeypatch:
         return real(raws, msg_type, encoding)
     monkeypatch.setattr(ros_codec, "deserialize_all", record)
     read_run(logs[fmt], ReadOptions(tool_frame="tool"))
-    assert len(results) >= 2 and all(results)  # several chunks, all through their index
+    # several chunks, all but those carrying connection / channel records through the compiled walk
+    assert len(results) >= 2 and sum(results) >= len(results) - 2 and results[-1]
     assert deserialized == ["sensor_msgs/msg/JointState"]  # /other_joints changes its joint names
 
 
