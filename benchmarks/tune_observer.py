@@ -60,6 +60,8 @@ class Outcome:
     settling_truth: float
     rest_error_m: float  # located minus true rest position along the normal's largest axis
     signed: str  # every segment's signed steady-state error, "truth:error%"
+    floor: float  # the largest force-noise floor of a segment's mean (see _noise_floor)
+    worst_sigma: float  # the largest |error| / floor of a segment
 
 
 def _ranges(text: str) -> list[int]:
@@ -115,6 +117,29 @@ def _true_rest_segments(run: Any, result: Any, overrides: dict[str, Any]) -> lis
     return [asdict(seg) for seg in segs]
 
 
+def _noise_floor(run: Any, axis: int, start_s: float, end_s: float) -> float:
+    """Relative std of the best estimate of a constant K_e from the force samples of the last 60 %
+    of [start_s, end_s], with the deformation and the rest position known exactly (least squares of
+    f = K Δx: σ_K / K = σ_f / (K sqrt(Σ Δx²)) = σ_f / sqrt(Σ f²)).  No filter does better on that
+    stretch; the steady-state error of a segment is its mean estimate there, so errors of 1-2 times
+    this floor are noise, not bias.
+    """
+    from deftrack_cli.metrics import truth_at
+    from deftrack_cli.model import Role
+
+    wrench = run.wrench
+    t_s = (wrench.t_ns - run.start_ns) * 1e-9
+    tail = (t_s >= start_s + 0.4 * (end_s - start_s)) & (t_s < end_s)
+    sigma_f = float(run.metadata["deftrack.force_noise_n"])
+    rest = float(run.metadata["deftrack.truth.rest_position_m"].split(",")[axis])
+    pose_t_s = (run.pose.t_ns - run.start_ns) * 1e-9
+    depth = np.abs(np.interp(t_s[tail], pose_t_s, run.pose.position_m[:, axis]) - rest)
+    truth = run.require(Role.TRUTH_STIFFNESS)
+    stiffness = truth_at(wrench.t_ns[tail], truth.t_ns, truth.values)[:, axis]
+    energy = float(np.sum((stiffness * depth) ** 2))
+    return sigma_f / math.sqrt(energy) if energy > 0 else math.inf
+
+
 def _evaluate(run: Any, overrides: dict[str, Any], true_rest: bool = False) -> Outcome:
     from deftrack_cli.analysis import estimate_run
     from deftrack_cli.config import load_config
@@ -138,7 +163,10 @@ def _evaluate(run: Any, overrides: dict[str, Any], true_rest: bool = False) -> O
         if value >= settle:
             settle, settle_truth = value, seg["truth"]
     signed = " ".join(f"{seg['truth']:.0f}:{(seg['mean_estimate'] / seg['truth'] - 1) * 100:+.2f}" for seg in segs)
-    return Outcome(sse, sse_truth, settle, settle_truth, rest_error, signed)
+    floors = [_noise_floor(run, axis, seg["start_s"], seg["end_s"]) for seg in segs]
+    sigmas = [seg["steady_state_error"] / f for seg, f in zip(segs, floors, strict=True)]
+    return Outcome(sse, sse_truth, settle, settle_truth, rest_error, signed, max(floors, default=math.nan),
+                   max(sigmas, default=math.nan))
 
 
 def _fmt_settle(value: float) -> str:
@@ -176,11 +204,12 @@ def main() -> None:
         if detail:
             print(f"\n#{number} {label}")
             print(f"  {'case':<14} {'worst SSE %':>11} {'at N/m':>7} {'worst settle s':>14} {'at N/m':>7} "
-                  f"{'rest err um':>11}  ok   signed errors %")
+                  f"{'rest err um':>11} {'floor %':>7} {'err/fl':>6}  ok   signed errors %")
             for name, o in outcomes.items():
                 ok = o.sse < SSE_TARGET and o.settling_s < SETTLING_TARGET_S
                 print(f"  {name:<14} {o.sse * 100:11.2f} {o.sse_truth:7.0f} {_fmt_settle(o.settling_s):>14} "
-                      f"{o.settling_truth:7.0f} {o.rest_error_m * 1e6:+11.1f}  {'yes' if ok else 'NO ':<4} {o.signed}")
+                      f"{o.settling_truth:7.0f} {o.rest_error_m * 1e6:+11.1f} {o.floor * 100:7.2f} "
+                      f"{o.worst_sigma:6.1f}  {'yes' if ok else 'NO ':<4} {o.signed}")
         worst_sse = max(o.sse for o in outcomes.values())
         worst_settle = max(o.settling_s for o in outcomes.values())
         fails = sum(not (o.sse < SSE_TARGET and o.settling_s < SETTLING_TARGET_S) for o in outcomes.values())
