@@ -215,3 +215,40 @@ def test_whole_contact_refinement_adds_the_onset_profile() -> None:
                                   k)
     assert abs(pulled.rest_position_m[2] - target) < 1e-6
     assert abs(without.rest_position_m[2] - target) > 1e-4
+
+
+def test_contact_levels_equal_the_numpy_form() -> None:
+    from deftrack_cli.contact import _contact_levels
+
+    rng = np.random.default_rng(31)
+    for _ in range(100):
+        n = int(rng.integers(1, 300))
+        wrench = rng.standard_normal((n, 6)) * rng.choice([0.1, 1.0, 10.0])
+        wrench[rng.random((n, 6)) < 0.02] = np.nan
+        force, bias = wrench[:, :3], rng.standard_normal(3) * 0.1
+        on, off = 1.0, 0.5
+        magnitude = np.linalg.norm(force - bias, axis=1)
+        level, cumulative = np.empty(n, dtype=np.int8), np.empty(n + 1)
+        _contact_levels(force, bias, on, off, level, cumulative)
+        np.testing.assert_array_equal(level, np.where(magnitude > on, 2, np.where(magnitude < off, 0, 1)))
+        assert cumulative.tobytes() == np.concatenate([[0.0], np.cumsum(magnitude)]).tobytes()
+
+
+def test_has_orientation_is_the_peak_to_peak_test() -> None:
+    from deftrack_cli.model import Run, Stream
+    from deftrack_cli.segment import has_orientation
+
+    def run_with(quaternions: np.ndarray) -> Run:
+        n = len(quaternions)
+        values = np.column_stack([np.zeros((n, 3)), quaternions])
+        pose = Stream("/pose", "x", Role.POSE, np.arange(n, dtype=np.int64), values,
+                      ("x", "y", "z", "qx", "qy", "qz", "qw"), ("m", "m", "m", "", "", "", ""))
+        return Run("log", "mcap", (pose,))
+
+    identity = np.tile([0.0, 0.0, 0.0, 1.0], (50, 1))
+    assert not has_orientation(run_with(identity))
+    turned = identity.copy()
+    turned[30] = [0.0, 0.0, np.sin(0.01), np.cos(0.01)]
+    assert has_orientation(run_with(turned))
+    turned[10, 0] = np.nan  # np.ptp propagates NaN, and NaN > 0 is False
+    assert not has_orientation(run_with(turned))

@@ -72,3 +72,204 @@ def test_truth_at_holds_the_last_value() -> None:
     values = np.array([[1.0], [2.0], [3.0]])
     out = truth_at(np.array([5, 10, 15, 20, 35], dtype=np.int64), truth_t, values)[:, 0]
     np.testing.assert_array_equal(out, [np.nan, 1.0, 1.0, 2.0, 3.0])
+
+
+# ---------------------------------------------------------------------------------------------
+# The compiled single passes against the numpy forms they replaced: the same numbers bit for bit
+# (np.array_equal plus the sign of zeros, via the bytes), NaN and inf included.
+
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
+def _stamps(rng: np.random.Generator, n: int) -> np.ndarray:
+    t = 1_700_000_000_000_000_000 + np.cumsum(rng.integers(1, 30_000_000, n)).astype(np.int64)
+    if n > 6:
+        t[n // 3:n // 3 + 3] = t[n // 3]  # repeated stamps
+        t[n // 3 + 3:] += 1
+    return t
+
+
+def _old_moving_average(t: np.ndarray, values: np.ndarray, window_s: float) -> np.ndarray:
+    half = int(window_s * 0.5e9)
+    lo, hi = np.searchsorted(t, t - half, side="left"), np.searchsorted(t, t + half, side="right")
+    csum = np.concatenate([[0.0], np.cumsum(values)])
+    return (csum[hi] - csum[lo]) / np.maximum(hi - lo, 1)
+
+
+def _old_linear_speed(t: np.ndarray, p: np.ndarray, window_s: float) -> np.ndarray:
+    half = int(window_s * 0.5e9)
+    lo = np.clip(np.searchsorted(t, t - half, side="left"), 0, len(t) - 1)
+    hi = np.clip(np.searchsorted(t, t + half, side="right") - 1, 0, len(t) - 1)
+    span_s = np.maximum((t[hi] - t[lo]).astype(np.float64) * 1e-9, 1e-9)
+    squared = np.zeros(len(t))
+    for a in range(p.shape[1]):
+        smooth = _old_moving_average(t, p[:, a], window_s / 2)
+        step = smooth[hi] - smooth[lo]
+        squared += step * step
+    return np.sqrt(squared) / span_s
+
+
+def test_moving_average_and_speed_equal_the_numpy_forms_bit_for_bit() -> None:
+    rng = np.random.default_rng(11)
+    for k in range(200):
+        n = int(rng.integers(2, 300))
+        t = _stamps(rng, n)
+        pose = rng.standard_normal((n, 7)) * 1e-3 + 0.4
+        if k % 5 == 0:
+            pose[0, 0] = -0.0  # np.cumsum keeps the sign of a leading -0.0
+            pose[:, 1] = 0.0
+        if k % 7 == 0:
+            pose[n // 2, 2] = np.nan
+        position = pose[:, :3]  # a column view, as a stream's position is
+        for window_s in (0.05, 0.01, 0.3):
+            assert _same_bits(moving_average(t, position[:, 0], window_s), _old_moving_average(t, position[:, 0],
+                                                                                              window_s))
+            assert _same_bits(linear_speed_m_s(t, position, window_s), _old_linear_speed(t, position, window_s))
+
+
+def test_small_helpers_equal_numpy() -> None:
+    from deftrack_cli.timeline import (
+        all_finite,
+        column_ptp,
+        first_finite_row,
+        held_column,
+        interp_at,
+        is_sorted,
+        last_finite,
+        search_sorted_float,
+        sorted_range,
+    )
+
+    rng = np.random.default_rng(12)
+    for k in range(300):
+        n = int(rng.integers(1, 40))
+        block = rng.standard_normal((n, 7))
+        if k % 3 == 0:
+            block[rng.integers(0, n), rng.integers(0, 7)] = rng.choice([np.nan, np.inf, -np.inf])
+        if k % 4 == 0:
+            block[:, 3:] = [0.0, 0.0, 0.0, 1.0]
+        view = block[:, 3:]
+        assert all_finite(view) == bool(np.isfinite(view).all())
+        np.testing.assert_array_equal(column_ptp(view), np.ptp(view, axis=0))
+        finite_rows = np.flatnonzero(np.isfinite(block[:, :3]).any(axis=1))
+        assert first_finite_row(block[:, :3]) == (finite_rows[0] if len(finite_rows) else -1)
+        finite = np.flatnonzero(np.isfinite(block[:, 0]))
+        assert last_finite(block[:, 0]) == (finite[-1] if len(finite) else -1)
+        t = _stamps(rng, n)
+        assert is_sorted(t) and (n < 2 or not is_sorted(t[::-1]) or np.all(t == t[0]))
+        for _ in range(5):
+            x = float(t[rng.integers(0, n)] + rng.integers(-40_000_000, 40_000_000))
+            assert interp_at(x, t, block[:, 0]) == np.interp(x, t.astype(np.float64), block[:, 0]) or \
+                np.isnan(np.interp(x, t.astype(np.float64), block[:, 0]))
+            lo, hi = int(x), int(x) + int(rng.integers(0, 60_000_000))
+            np.testing.assert_array_equal(np.arange(n)[sorted_range(t, lo, hi)],
+                                          np.flatnonzero((t >= lo) & (t < hi)))
+            np.testing.assert_array_equal(np.arange(n)[sorted_range(t, lo, hi, inclusive=True)],
+                                          np.flatnonzero((t >= lo) & (t <= hi)))
+        edges, keys = np.sort(rng.random(n)), np.sort(rng.random(12) * 1.2 - 0.1)
+        for side in ("left", "right"):
+            np.testing.assert_array_equal(search_sorted_float(edges, keys, side), np.searchsorted(edges, keys, side))
+            keys[3] = np.nan  # NaN keys take numpy's search
+            np.testing.assert_array_equal(search_sorted_float(edges, keys, side), np.searchsorted(edges, keys, side))
+            keys = np.sort(rng.random(12))
+        rows = rng.integers(-1, n, 30)
+        np.testing.assert_array_equal(held_column(rows, block, 2),
+                                      np.where(rows >= 0, block[np.clip(rows, 0, None), 2], np.nan))
+
+
+def test_phase_kernels_equal_the_numpy_forms() -> None:
+    from deftrack_cli.phases import _first_steady
+    from deftrack_cli.timeline import off_band, pick_strongest_axis
+
+    def old_first_steady(t, active, start, stop, window_ns):  # type: ignore[no-untyped-def]
+        quiet = ~np.asarray(active[start:stop], dtype=bool)
+        if not quiet.any():
+            return None
+        ts = t[start:stop]
+        change = np.diff(np.concatenate([[0], quiet.astype(np.int8), [0]]))
+        run_start, run_stop = np.flatnonzero(change == 1), np.flatnonzero(change == -1)
+        run_end_t = np.where(run_stop < len(ts), ts[np.minimum(run_stop, len(ts) - 1)], ts[-1])
+        ok = np.flatnonzero(run_end_t - ts[run_start] >= window_ns)
+        return int(start + run_start[ok[0]]) if len(ok) else None
+
+    rng = np.random.default_rng(13)
+    for k in range(300):
+        n = int(rng.integers(1, 120))
+        t = _stamps(rng, n)
+        active = rng.random(n) < rng.random()
+        start, stop = sorted(int(v) for v in rng.integers(0, n + 1, 2))
+        for window_ns in (0, 20_000_000, 200_000_000):
+            assert _first_steady(t, active, start, stop, window_ns) == old_first_steady(t, active, start, stop,
+                                                                                      window_ns)
+        deformation = rng.random(n) * 4e-3
+        deformation[rng.random(n) < 0.2] = np.nan
+        if k % 6 == 0:
+            deformation[0] = -0.0
+        half = int(0.05 * 0.5e9)
+        lo, hi = np.searchsorted(t, t - half, side="left"), np.searchsorted(t, t + half, side="right")
+        finite = np.isfinite(deformation)
+        zeroed = np.concatenate([[0.0], np.cumsum(np.where(finite, deformation, 0.0))])
+        count = np.concatenate([[0.0], np.cumsum(finite.astype(np.float64))])
+        smooth = (zeroed[hi] - zeroed[lo]) / np.maximum(hi - lo, 1)
+        smooth /= np.maximum((count[hi] - count[lo]) / np.maximum(hi - lo, 1), 1e-12)
+        smooth[~finite] = np.nan
+        np.testing.assert_array_equal(off_band(t, deformation, half, 2e-3, 0.1 * 2e-3),
+                                      ~(np.abs(smooth - 2e-3) <= 0.1 * 2e-3))
+        columns = rng.standard_normal((n, 9))
+        columns[rng.random((n, 9)) < 0.25] = np.nan
+        columns[rng.random((n, 9)) < 0.1] = np.inf
+        k_cols, f_cols, x_cols = ([columns[:, 3 * g + a] for a in range(3)] for g in range(3))
+        best, want_k, want_x = np.full(n, -np.inf), np.full(n, np.nan), np.full(n, np.nan)
+        for a in range(3):
+            force = np.abs(f_cols[a])
+            better = np.isfinite(k_cols[a]) & np.isfinite(force) & (force > best)
+            best[better], want_k[better], want_x[better] = force[better], k_cols[a][better], x_cols[a][better]
+        got_x, got_k = pick_strongest_axis(tuple(k_cols), tuple(f_cols), tuple(x_cols))
+        assert _same_bits(got_x, want_x) and _same_bits(got_k, want_k)
+
+
+def test_metric_kernels_equal_the_numpy_forms() -> None:
+    from deftrack_cli.metrics import lag_s, nis_statistics, tracking_error
+    from deftrack_cli.timeline import finite_pair_rows, relative_errors
+
+    rng = np.random.default_rng(14)
+    for k in range(200):
+        n = int(rng.integers(1, 200))
+        estimate, truth = rng.random(n) * 3000, rng.choice([0.0, 1000.0, 2500.0, -5.0], n)
+        estimate[rng.random(n) < 0.2] = np.nan
+        truth[rng.random(n) < 0.1] = np.nan
+        excluded = [tuple(sorted(int(v) for v in rng.integers(0, n + 1, 2))) for _ in range(int(rng.integers(0, 4)))]
+        keep = np.isfinite(estimate) & np.isfinite(truth) & (truth > 0)
+        for lo, hi in excluded:
+            keep[lo:hi] = False
+        assert _same_bits(relative_errors(estimate, truth, excluded),
+                          np.abs(estimate[keep] - truth[keep]) / truth[keep])
+        rows = finite_pair_rows(estimate, truth)
+        both = np.isfinite(estimate) & np.isfinite(truth)
+        np.testing.assert_array_equal(np.arange(n)[rows], np.flatnonzero(both))
+        desired = np.full(n, 2e-3)
+        ok = np.isfinite(estimate)
+        err = desired[ok] - estimate[ok] * 1e-6
+        want = ({"rms_m": float(np.sqrt(np.mean(err**2))), "final_m": float(abs(np.mean(err[int(0.6 * len(err)):])))}
+                if ok.any() else None)
+        got = tracking_error(estimate * 1e-6, np.broadcast_to(2e-3, n))
+        assert got == want if want is not None else np.isnan(got["rms_m"])
+        nis = rng.chisquare(1, n)
+        if k % 2:
+            nis[rng.random(n) < 0.1] = np.nan
+        finite_nis = nis[np.isfinite(nis)]
+        inside = (finite_nis >= 0.000982) & (finite_nis <= 5.0239)
+        if len(finite_nis):
+            assert nis_statistics(nis) == {"count": float(len(finite_nis)), "mean": float(np.mean(finite_nis)),
+                                           "fraction_in_95": float(np.mean(inside))}
+    # lag_s on the views of one finite stretch and on a gathered mask give the same lag
+    t_s = np.arange(4000) * 1e-3
+    truth = np.where(t_s < 2.0, 1000.0, 3000.0)
+    estimate = np.full(4000, np.nan)
+    estimate[500:] = np.where(t_s[500:] < 2.3, 1000.0, 3000.0)
+    gapped = estimate.copy()
+    gapped[1000] = np.nan
+    assert lag_s(t_s, estimate, truth) == pytest.approx(0.3, abs=0.01)
+    assert lag_s(t_s, gapped, truth) == pytest.approx(0.3, abs=0.01)
