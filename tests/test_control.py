@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -60,7 +62,8 @@ def test_replay_matches_stepping_the_law() -> None:
     assert len(replay.tick_t_ns) == 14
 
 
-def _numpy_replay(t_ns, k, f, normal, config, x0_start, start_ns=None):  # type: ignore[no-untyped-def]
+def _numpy_replay(t_ns: Any, k: Any, f: Any, normal: Any, config: ControlConfig, x0_start: Any,
+                  start_ns: int | None = None) -> tuple[Any, ...]:
     """The vectorised numpy replay that the compiled one replaced (the reference, bit for bit)."""
     n = len(t_ns)
     f_d, upd, ref = (np.full((n, 3), np.nan) for _ in range(3))
