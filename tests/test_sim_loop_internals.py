@@ -62,8 +62,8 @@ def test_sync_adds_the_noise_to_the_recorded_rows_and_holds_the_ft_sample() -> N
     wrench_noise = np.arange(36, dtype=np.float64).reshape(6, 6)
     rec.set_sensors(position_noise, wrench_noise, 2)
     for i in range(6):
-        rec.position_rows.append((float(i), 0.0, 0.0))
-        rec.wrench_rows.append((0.0, 0.0, float(i), 0.0, 0.0, 0.0))
+        rec.position_flat.extend((float(i), 0.0, 0.0))
+        rec.wrench_flat.extend((0.0, 0.0, float(i), 0.0, 0.0, 0.0))
     rec.sync(4)
     rec.sync(6)
     np.testing.assert_array_equal(rec.pose[:, 0], np.arange(6) + position_noise[:, 0])

@@ -397,7 +397,7 @@ class Tracker:
 class Recorder:
     """Preallocated 1 kHz arrays of everything the run writes.
 
-    The loop appends each step's raw values to Python lists (``position_rows`` … ``phase_rows``:
+    The loop appends each step's raw values to Python lists (``position_flat`` … ``phase_rows``:
     cheap at 1 kHz, no noise added); :meth:`sync` moves the measured pose and wrench, noise added,
     into the arrays the controller reads (at every control step), :meth:`finish` the rest.
     """
@@ -416,9 +416,11 @@ class Recorder:
         self.phase = np.zeros(n_steps)
         self.estimate_k = np.full((n_steps, 3), np.nan)
         self.n = 0
-        self.position_rows: list[tuple[float, ...]] = []  # (3,) true TCP position per step [m]
+        # the measured rows read at every control tick as flat lists of floats (3 and 6 per step):
+        # a slice of floats converts to an array several times faster than one of tuples
+        self.position_flat: list[float] = []  # true TCP position, x, y, z per step [m]
         self.quaternion_rows: list[tuple[float, ...]] = []  # (4,) TCP orientation per step
-        self.wrench_rows: list[tuple[float, ...]] = []  # (6,) true wrench of the step's F/T sample [N, N·m]
+        self.wrench_flat: list[float] = []  # true wrench of the step's F/T sample, 6 per step [N, N·m]
         self.cmd_position_rows: list[tuple[float, ...]] = []
         self.cmd_quaternion_rows: list[tuple[float, ...]] = []
         self.phase_rows: list[int] = []
@@ -439,13 +441,15 @@ class Recorder:
         a = self._synced
         if n <= a:
             return
-        np.add(_rows(self.position_rows, a, n, 3), self._position_noise[a:n], out=self.pose[a:n, :3])
+        np.add(np.array(self.position_flat[3 * a:3 * n]).reshape(n - a, 3), self._position_noise[a:n],
+               out=self.pose[a:n, :3])
+        wrench = np.array(self.wrench_flat[6 * a:6 * n]).reshape(n - a, 6)
         if self._wrench_stride == 1:
-            np.add(_rows(self.wrench_rows, a, n, 6), self._wrench_noise[a:n], out=self.wrench[a:n])
+            np.add(wrench, self._wrench_noise[a:n], out=self.wrench[a:n])
         else:
             sample = np.arange(a, n)
             sample -= sample % self._wrench_stride  # between F/T samples the sensor holds the last one
-            np.add(_rows(self.wrench_rows, a, n, 6), self._wrench_noise[sample], out=self.wrench[a:n])
+            np.add(wrench, self._wrench_noise[sample], out=self.wrench[a:n])
         self._synced = n
 
     def finish(self, n: int) -> None:
@@ -520,8 +524,8 @@ def simulate(params: SimParams) -> Run:
     wall0, cpu0 = time.perf_counter(), time.process_time()
     is_assembly = params.scenario == "assembly"
     # the step's values go to plain lists (Recorder.sync / finish turn them into the arrays)
-    add_position, add_quaternion = rec.position_rows.append, rec.quaternion_rows.append
-    add_wrench, add_phase = rec.wrench_rows.append, rec.phase_rows.append
+    add_position, add_quaternion = rec.position_flat.extend, rec.quaternion_rows.append
+    add_wrench, add_phase = rec.wrench_flat.extend, rec.phase_rows.append
     add_cmd_position, add_cmd_quaternion = rec.cmd_position_rows.append, rec.cmd_quaternion_rows.append
     no_torque = (0.0,) * len(world.joints)
     wrench: tuple[float, ...] = (0.0,) * 6
