@@ -43,6 +43,24 @@ class SinkSession:
         self.lines: list[str] = []
         self._worker: threading.Thread | None = None
         self._worker_error: BaseException | None = None
+        self._preparing: threading.Thread | None = None
+        if recording is not None:
+            # importing rerun and making its stream (~1.3 s of CPU) happen now, beside the caller's
+            # reading of the log (which leaves the other core mostly idle), not during the analysis
+            self._preparing = threading.Thread(target=self._prepare, name="deftrack-rerun-import", daemon=True)
+            self._preparing.start()
+
+    def _prepare(self) -> None:
+        recording = self.recording
+        with contextlib.suppress(Exception):  # the first real use makes the stream again and reports the problem
+            if recording is not None:
+                _ = recording.stream
+
+    def _prepared(self) -> None:
+        """Wait for :meth:`_prepare` (before the recording is used or discarded)."""
+        if self._preparing is not None:
+            self._preparing.join()
+            self._preparing = None
 
     def show_streams(self, run: Run) -> None:
         """Start logging what ``run`` itself carries, in a thread, and return at once.
@@ -53,6 +71,7 @@ class SinkSession:
         """
         if self.recording is None or self._worker is not None:
             return
+        self._prepared()
         from deftrack_cli.viz.rerun_view import log_streams
 
         recording = self.recording
@@ -83,6 +102,7 @@ class SinkSession:
             phases = tuple(estimate.segments.segmentation.intervals)
             rest, normal = estimate.geometry.rest_position_m, estimate.geometry.normal
         self._wait()
+        self._prepared()
         if self.recording is not None:
             from deftrack_cli.viz.rerun_view import close_recording, log_run
 
@@ -103,6 +123,7 @@ class SinkSession:
     def discard(self) -> None:
         with contextlib.suppress(BaseException):  # the command failed already; that error is the one to report
             self._wait()
+        self._prepared()
         if self.recording is not None:
             from deftrack_cli.viz.rerun_view import close_recording
 
