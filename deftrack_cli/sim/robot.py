@@ -170,7 +170,7 @@ class SimWorld:
         # J as 6 rows of n plain floats and the joint torque bias, refreshed every model_period_steps
         # (the torque of each step is a few dozen float operations: numpy would cost more than it saves)
         self._jacobian: tuple[tuple[float, ...], ...] = ((0.0,) * n,) * 6
-        # rows of d_ns·N (the null-space projector times its damping), plain floats like Jᵀ
+        # rows of d_ns·N (the null-space projector times its damping), plain floats like J
         self._null_damping_rows: list[tuple[float, ...]] = [tuple(r) for r in
                                                             (gains.nullspace_damping_nms_per_rad * np.eye(n)).tolist()]
         self._bias: list[float] = [0.0] * n
@@ -303,10 +303,11 @@ class SimWorld:
             self._null_damping_rows = [tuple(r) for r in (self.gains.nullspace_damping_nms_per_rad * null).tolist()]
         # g(q) + C(q, q̇)·q̇, and the null-space damping −d_ns·N·q̇, held until the next refresh (plain
         # floats: on 7-vectors numpy's per-call overhead costs more than the arithmetic)
-        gc = pb.calculateInverseDynamics(self.robot, q, dq, self._zeros, physicsClientId=cid)
-        d0, d1, d2, d3, d4, d5, d6 = dq
+        gravity_coriolis = pb.calculateInverseDynamics(self.robot, q, dq, self._zeros, physicsClientId=cid)
+        d0, d1, d2, d3, d4, d5, d6 = dq  # the iiwa's 7 joints
         self._bias = [g - (n0 * d0 + n1 * d1 + n2 * d2 + n3 * d3 + n4 * d4 + n5 * d5 + n6 * d6)
-                      for g, (n0, n1, n2, n3, n4, n5, n6) in zip(gc, self._null_damping_rows, strict=True)]
+                      for g, (n0, n1, n2, n3, n4, n5, n6) in zip(gravity_coriolis, self._null_damping_rows,
+                                                                   strict=True)]
 
     def step(self, x0_position_m: tuple[float, ...], x0_quaternion_xyzw: tuple[float, ...],
              tool_force_n: tuple[float, float, float] | None = None,
