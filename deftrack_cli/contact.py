@@ -348,6 +348,7 @@ def _contact_levels(force: Any, bias: Any, on: float, off: float, level: Any,
 def warm_up_contact() -> None:
     """Load :func:`_contact_levels` from numba's cache (analysis.warm_up), on a view like a wrench stream's."""
     wrench = np.zeros((4, 6))
+    wrench.setflags(write=False)  # as a Stream's values
     _contact_levels(wrench[:, :3], np.zeros(3), 1.0, 0.5, np.empty(4, dtype=np.int8), np.empty(5))
 
 

@@ -612,12 +612,16 @@ def finite_pair_rows(a: FloatArray, b: FloatArray) -> Any:
 
 
 def warm_up_kernels() -> None:
-    """Call every kernel above once on a few samples laid out as a log's streams are (column views of
-    (N, 7) pose and (N, 6) wrench values, contiguous (N, 3) estimates), so that numba loads their
-    cached machine code now (a background thread while the log is read) instead of at first use."""
+    """Call every kernel above once on a few samples laid out as a log's streams are (read-only stamps,
+    read-only column views of (N, 7) pose and (N, 6) wrench values, writable contiguous (N, 3)
+    estimates), so that numba loads the machine code of exactly those signatures from its cache now
+    (a background thread while the log is read) instead of at first use."""
     t = np.arange(0, 40_000_000, 1_000_000, dtype=np.int64)
     pose = np.linspace(0.0, 1.0, len(t) * 7).reshape(-1, 7)
     wrench = np.linspace(0.0, 1.0, len(t) * 6).reshape(-1, 6)
+    truth = np.linspace(0.0, 1.0, len(t) * 3).reshape(-1, 3)
+    for frozen in (t, pose, wrench, truth):  # a Stream's arrays are read-only (a numba type of their own)
+        frozen.setflags(write=False)
     estimate = np.linspace(0.0, 1.0, len(t) * 3).reshape(-1, 3)
     search_sorted(t, t, "left", 0)
     search_sorted_float(t.astype(np.float64), t.astype(np.float64), "right")
@@ -639,6 +643,6 @@ def warm_up_kernels() -> None:
     last_finite(estimate[:, 0])
     constant_runs(t.astype(np.float64), contiguous, 0.2, 1e-6)
     relative_errors(estimate[:, 0], contiguous, [(0, 2)])
-    held_column(np.arange(len(t)) - 1, estimate, 0)
+    held_column(np.arange(len(t)) - 1, truth, 0)
     finite_differences(estimate[:, 0], np.broadcast_to(0.002, len(t)))
     finite_pair_rows(estimate[:, 0], contiguous)
