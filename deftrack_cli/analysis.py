@@ -30,7 +30,14 @@ from deftrack_cli.contact import (
 from deftrack_cli.control import ControlConfig, replay_control
 from deftrack_cli.errors import DataError
 from deftrack_cli.io import trim_heap
-from deftrack_cli.metrics import lag_s, nis_statistics, segment_metrics, summary_of, tracking_error
+from deftrack_cli.metrics import (
+    constant_segments,
+    lag_s,
+    nis_statistics,
+    segment_metrics,
+    summary_of,
+    tracking_error,
+)
 from deftrack_cli.model import PHASE_LABELS, FloatArray, IntArray, Role, Run
 from deftrack_cli.observer import ObserverConfig, ObserverResult, run_observer
 from deftrack_cli.phases import label_codes
@@ -153,6 +160,7 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
                 wait(pending, return_when=FIRST_COMPLETED)
                 if located.done():
                     normal_force = normal_force_of(run, located.result())
+                    truth.prepare(located.result().axes, time_s)  # the metrics' truth columns and segments
             finally:
                 geometries, result = observing.result()
         return _after_observer(run, config, pose_t, position, origin, time_s, contacts, geometries, result, motion,
@@ -361,10 +369,30 @@ class _TruthOnPose:
                 same = [r for t, r in self._rows if len(t) == len(stream) and np.array_equal(t, stream.t_ns)]
                 self._rows.append((stream.t_ns, same[0] if same else search_sorted(stream.t_ns, pose_t, "right") - 1))
 
+        self._columns: dict[tuple[int, int], FloatArray] = {}
+        self._segments: dict[int, list[tuple[int, int]]] = {}
+
     def column(self, stream: Any, axis: int) -> FloatArray:
         """(N,) truth of ``stream`` (its column ``axis``) at the pose stamps, NaN before its first sample."""
-        rows = next(r for t, r in self._rows if t is stream.t_ns or np.array_equal(t, stream.t_ns))
-        return held_column(rows, stream.values, axis)  # metrics.truth_at for one column
+        key = (id(stream), axis)
+        if key not in self._columns:
+            rows = next(r for t, r in self._rows if t is stream.t_ns or np.array_equal(t, stream.t_ns))
+            self._columns[key] = held_column(rows, stream.values, axis)  # metrics.truth_at for one column
+        return self._columns[key]
+
+    def segments(self, axis: int, t_s: FloatArray) -> list[tuple[int, int]]:
+        """metrics.constant_segments of the true stiffness along ``axis``."""
+        if axis not in self._segments:
+            self._segments[axis] = constant_segments(t_s, self.column(self.stiffness, axis))
+        return self._segments[axis]
+
+    def prepare(self, axes: Sequence[int], t_s: FloatArray) -> None:
+        """Compute the columns and segments of ``axes`` now (while the filter runs: they need only the log)."""
+        for axis in axes:
+            if self.stiffness is not None and len(self.stiffness):
+                self.segments(axis, t_s)
+            if self.damping is not None and len(self.damping):
+                self.column(self.damping, axis)
 
 
 def _commanded_rms(run: Run, pose_t: IntArray, geometries: Sequence[ContactGeometry],
@@ -429,7 +457,7 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
         }
         if truth_k is not None and len(truth_k):
             tk = truth.column(truth_k, a)
-            segs = segment_metrics(t_s, k, tk)
+            segs = segment_metrics(t_s, k, tk, segments=truth.segments(a, t_s))
             entry = summary_of(segs)
             entry["lag_s"] = lag_s(t_s, k, tk)
             # for truth that never stays constant (operator, sine): error over the whole contact, after

@@ -43,7 +43,7 @@ def constant_segments(t_s: FloatArray, truth: FloatArray, min_duration_s: float 
 
 
 def segment_metrics(t_s: FloatArray, estimate: FloatArray, truth: FloatArray, *, band: float = 0.05,
-                    steady_fraction: float = 0.6) -> list[Segment]:
+                    steady_fraction: float = 0.6, segments: list[tuple[int, int]] | None = None) -> list[Segment]:
     """Per constant-truth segment: steady-state error, settling time and overshoot after its step.
 
     Parameters
@@ -51,10 +51,11 @@ def segment_metrics(t_s: FloatArray, estimate: FloatArray, truth: FloatArray, *,
     t_s : (N,) s; estimate, truth : (N,) same unit (NaN estimates are ignored)
     band : settling band, relative (±5 %)
     steady_fraction : the last fraction of each segment used for the steady-state error
+    segments : ``constant_segments(t_s, truth)`` when computed beforehand (it needs only the truth)
     """
     out: list[Segment] = []
     prev_truth: float | None = None
-    for i0, i1 in constant_segments(t_s, truth):
+    for i0, i1 in (constant_segments(t_s, truth) if segments is None else segments):
         k = float(truth[i0])
         est = estimate[i0:i1]
         ts = t_s[i0:i1]
