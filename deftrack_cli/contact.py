@@ -22,7 +22,7 @@ from numba import njit
 from deftrack_cli.config import known_fields
 from deftrack_cli.errors import ConfigError, DataError
 from deftrack_cli.model import FloatArray, IntArray
-from deftrack_cli.timeline import interp_at, search_sorted_float, sorted_range
+from deftrack_cli.timeline import interp_at, sorted_range, window_sums
 
 AXIS_NAMES = ("x", "y", "z")
 _MAD_TO_SIGMA = 1.4826
@@ -603,11 +603,11 @@ def _window_means(pose_t_ns: IntArray, x_m: FloatArray, ft_ns: IntArray, f_n: Fl
     span = _covering(pose_t_ns, float(ft_ns[0]), float(ft_ns[-1]) + window_s * 1e9)
     pt = pose_t_ns[span].astype(np.float64)
     y = np.interp(ft_ns.astype(np.float64), pt, x_m[span])
-    which = search_sorted_float(edges, t_s, "right") - 1
-    counts = np.bincount(which)
+    # per window: counts and sums of the force and position in sample order (np.bincount's), one pass
+    counts, f_sum, y_sum = window_sums(edges, t_s, f_n, y)
     full = np.flatnonzero(counts >= 3)
-    f_mean = np.bincount(which, f_n)[full] / counts[full]
-    y_mean = np.bincount(which, y)[full] / counts[full]
+    f_mean = f_sum[full] / counts[full]
+    y_mean = y_sum[full] / counts[full]
     ends = np.stack([edges[full], edges[full] + window_s]) * 1e9 + float(ft_ns[0])
     idx = np.clip(np.searchsorted(pt, ends) + span.start, 2, len(pose_t_ns) - 3)
     pos_end = np.mean([x_m[idx + k] for k in range(-2, 3)], axis=0)

@@ -611,6 +611,36 @@ def finite_pair_rows(a: FloatArray, b: FloatArray) -> Any:
     return np.isfinite(a) & np.isfinite(b)
 
 
+
+@njit(cache=True, nogil=True)
+def _window_sums(edges: Any, t: Any, f: Any, y: Any, counts: Any, f_sum: Any, y_sum: Any) -> None:  # pragma: no cover
+    j = 0
+    n = edges.shape[0]
+    for i in range(t.shape[0]):
+        while j < n and edges[j] <= t[i]:
+            j += 1
+        b = j - 1  # np.searchsorted(edges, t, "right") - 1
+        counts[b] += 1
+        f_sum[b] += f[i]
+        y_sum[b] += y[i]
+
+
+def window_sums(edges: FloatArray, t: FloatArray, f: FloatArray, y: FloatArray) -> tuple[IntArray, FloatArray,
+                                                                                        FloatArray]:
+    """Per window ``[edges[b], edges[b + 1])`` (sorted float64 edges, ``edges[0] <= t[0]``, sorted ``t``):
+    the sample count and the sums of ``f`` and ``y`` (M,) in sample order, i.e. ``np.bincount(which)``,
+    ``np.bincount(which, f)``, ``np.bincount(which, y)`` with ``which = searchsorted(edges, t, "right") - 1``
+    (length ``len(edges)``; windows past the last sample are empty) in one pass."""
+    e = np.ascontiguousarray(edges, dtype=np.float64)
+    times = np.ascontiguousarray(t, dtype=np.float64)
+    if len(times) and (not _sorted_keys(times) or not _sorted_keys(e) or not len(e) or e[0] > times[0]):
+        raise ValueError("window_sums needs sorted stamps and edges that start at or before the first stamp")
+    counts = np.zeros(len(e), dtype=np.int64)
+    f_sum = np.zeros(len(e))
+    y_sum = np.zeros(len(e))
+    _window_sums(e, times, np.asarray(f, dtype=np.float64), np.asarray(y, dtype=np.float64), counts, f_sum, y_sum)
+    return counts, f_sum, y_sum
+
 def warm_up_kernels() -> None:
     """Call every kernel above once on a few samples laid out as a log's streams are (read-only stamps,
     read-only column views of (N, 7) pose and (N, 6) wrench values, writable contiguous (N, 3)
@@ -646,3 +676,4 @@ def warm_up_kernels() -> None:
     held_column(np.arange(len(t)) - 1, truth, 0)
     finite_differences(estimate[:, 0], np.broadcast_to(0.002, len(t)))
     finite_pair_rows(estimate[:, 0], contiguous)
+    window_sums(np.zeros(2), contiguous, contiguous, contiguous)

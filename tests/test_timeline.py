@@ -273,3 +273,24 @@ def test_metric_kernels_equal_the_numpy_forms() -> None:
     gapped[1000] = np.nan
     assert lag_s(t_s, estimate, truth) == pytest.approx(0.3, abs=0.01)
     assert lag_s(t_s, gapped, truth) == pytest.approx(0.3, abs=0.01)
+
+
+def test_window_sums_equal_bincount() -> None:
+    from deftrack_cli.timeline import window_sums
+
+    rng = np.random.default_rng(15)
+    for _ in range(200):
+        n = int(rng.integers(1, 300))
+        t = np.sort(rng.random(n)) * rng.choice([0.1, 1.0, 5.0])
+        t -= t[0]
+        edges = np.arange(0.0, t[-1] + 1e-12, float(rng.choice([0.01, 0.05, 0.3])))
+        f, y = rng.standard_normal(n), rng.standard_normal(n) * 1e-3
+        which = np.searchsorted(edges, t, side="right") - 1
+        counts, f_sum, y_sum = window_sums(edges, t, f, y)
+        m = int(which.max()) + 1
+        np.testing.assert_array_equal(counts[:m], np.bincount(which))
+        assert f_sum[:m].tobytes() == np.bincount(which, f).tobytes()
+        assert y_sum[:m].tobytes() == np.bincount(which, y).tobytes()
+        assert not counts[m:].any()
+    with pytest.raises(ValueError):
+        window_sums(np.array([0.5, 1.0]), np.array([0.0, 0.7]), np.zeros(2), np.zeros(2))
