@@ -54,12 +54,23 @@ RESTART_BREAKDOWN = 2
 _SERIES_LIMIT = 0.1
 _SERIES_TERMS = 14
 # series coefficients of φ/dt, ∫φ/dt², ∫φ²/dt³ (see the reference): 1/(m+1)!, 1/(m+2)!, (2^(m+2) - 2)/(m+3)!
-_PHI_C0 = np.array([1.0 / math.factorial(m + 1) for m in range(_SERIES_TERMS)])
-_PHI_C1 = np.array([1.0 / math.factorial(m + 2) for m in range(_SERIES_TERMS)])
-_PHI_C2 = np.array([(2.0 ** (m + 2) - 2.0) / math.factorial(m + 3) for m in range(_SERIES_TERMS)])
+# (tuples of floats: compile-time constants of the kernel)
+_PHI_C0 = tuple(1.0 / math.factorial(m + 1) for m in range(_SERIES_TERMS))
+_PHI_C1 = tuple(1.0 / math.factorial(m + 2) for m in range(_SERIES_TERMS))
+_PHI_C2 = tuple((2.0 ** (m + 2) - 2.0) / math.factorial(m + 3) for m in range(_SERIES_TERMS))
 # index of P[i, j] (i <= j) in the upper-triangle tuple
 _UPPER = tuple((i, j) for i in range(N) for j in range(i, N))
 _ZERO_MEANS = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@njit(cache=True, inline="always")
+def _series14(c: Any, x: float, x2: float, x4: float, x8: float) -> float:  # pragma: no cover - compiled
+    """Σ_{m<14} c[m] x^m by Estrin's scheme (``c`` a tuple of 14 floats; x2, x4, x8 the powers of x)."""
+    r0 = (c[0] + c[1] * x) + (c[2] + c[3] * x) * x2
+    r1 = (c[4] + c[5] * x) + (c[6] + c[7] * x) * x2
+    r2 = (c[8] + c[9] * x) + (c[10] + c[11] * x) * x2
+    r3 = c[12] + c[13] * x
+    return (r0 + r1 * x4) + (r2 + r3 * x4) * x8
 
 
 @njit(cache=True, inline="always")
@@ -67,15 +78,13 @@ def phi_integrals(a0: float, dt: float) -> tuple[float, float, float]:  # pragma
     """φ(dt), ∫φ, ∫φ² for φ(t) = (e^{a0 t} - 1)/a0 (see the reference)."""
     x = a0 * dt
     if abs(x) < _SERIES_LIMIT:
-        # Horner on precomputed coefficients: no divisions in the hot loop
-        s0 = 0.0
-        s1 = 0.0
-        s2 = 0.0
-        for m in range(_SERIES_TERMS - 1, -1, -1):
-            s0 = s0 * x + _PHI_C0[m]
-            s1 = s1 * x + _PHI_C1[m]
-            s2 = s2 * x + _PHI_C2[m]
-        return s0 * dt, s1 * dt * dt, s2 * dt * dt * dt
+        # Estrin's scheme on precomputed coefficients: no divisions, and a dependency chain of four
+        # multiply-adds instead of Horner's fourteen (the predict step waited on it)
+        x2 = x * x
+        x4 = x2 * x2
+        x8 = x4 * x4
+        return (_series14(_PHI_C0, x, x2, x4, x8) * dt, _series14(_PHI_C1, x, x2, x4, x8) * dt * dt,
+                _series14(_PHI_C2, x, x2, x4, x8) * dt * dt * dt)
     e1 = math.expm1(x)
     e2 = math.expm1(2.0 * x)
     return (e1 / x) * dt, (e1 - x) / (x * x) * dt * dt, (0.5 * e2 - 2.0 * e1 + x) / (x * x * x) * dt * dt * dt
@@ -276,13 +285,15 @@ def _healthy(s: Any, p: Any) -> bool:  # pragma: no cover - compiled
     PSD by a tolerant LDLᵀ factorisation written out on scalars: a pivot below -1e-9 of its
     diagonal entry fails; a zero pivot (b fixed) must have a zero column below it.
     """
-    for i in range(N):
-        if not math.isfinite(s[i]):
-            return False
-    for i in range(15):
-        if not math.isfinite(p[i]):
-            return False
+    dx, k, d, f, b = s
     p00, p01, p02, p03, p04, p11, p12, p13, p14, p22, p23, p24, p33, p34, p44 = p
+    # written out: a loop over a tuple indexes it at run time, through a copy on the stack
+    if not (math.isfinite(dx) and math.isfinite(k) and math.isfinite(d) and math.isfinite(f)
+            and math.isfinite(b) and math.isfinite(p00) and math.isfinite(p01) and math.isfinite(p02)
+            and math.isfinite(p03) and math.isfinite(p04) and math.isfinite(p11) and math.isfinite(p12)
+            and math.isfinite(p13) and math.isfinite(p14) and math.isfinite(p22) and math.isfinite(p23)
+            and math.isfinite(p24) and math.isfinite(p33) and math.isfinite(p34) and math.isfinite(p44)):
+        return False
     if not (p00 > 0.0 and p11 > 0.0 and p22 > 0.0 and p33 > 0.0 and p44 >= 0.0):
         return False
     acc = p00
