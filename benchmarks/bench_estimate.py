@@ -59,7 +59,8 @@ def stages(log: str) -> None:
     print(f"read {log}: {time.perf_counter() - start:.2f} s, {sum(len(s) for s in run.streams):,} samples")
     warm.join()
     for name in STAGES["analysis"]:
-        wrap(analysis, name)
+        if hasattr(analysis, name):  # (older trees have fewer stages)
+            wrap(analysis, name)
     analysis.detect_contacts = contact.detect_contacts
     wrap(analysis, "detect_contacts")
     print(f"load {' '.join(f'{v:.2f}' for v in os.getloadavg())} (1, 5, 15 min), {os.cpu_count()} cores")
