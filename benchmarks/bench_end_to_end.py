@@ -5,7 +5,8 @@ ROS 1 bag, ROS 2 bag (mcap storage) and ROS 2 bag (sqlite3 storage).  For each f
 
 * ``deftrack_cli.estimate.estimate_log`` (the library function behind ``deftrack estimate``, no
   output files): total wall time, the split read (``read_run``) / analysis (everything after),
-  and peak memory (VmHWM of that process);
+  the CPU time of all threads (total and read: less dependent on a shared machine's load), and
+  peak memory (VmHWM of that process);
 * plain rosbags ``AnyReader`` + ``deserialize`` of every message of the same file (the baseline
   that only reads), and the ingest ratio against deftrack's read.
 
@@ -39,16 +40,18 @@ def child(path: str) -> None:
     real_read = io.read_run
 
     def timed_read(*args: object, **kwargs: object) -> object:
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         run = real_read(*args, **kwargs)  # type: ignore[arg-type]
         seen["read_s"] = time.perf_counter() - start
+        seen["read_cpu_s"] = time.process_time() - cpu  # all threads: less dependent on the machine's load
         seen["messages"] = float(sum(len(s) for s in run.streams))
         return run
 
     io.read_run = timed_read  # type: ignore[assignment]
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     estimate_log(path, progress=False, warn=lambda _msg: None)
     seen["total_s"] = time.perf_counter() - start
+    seen["total_cpu_s"] = time.process_time() - cpu
     seen["peak_mb"] = peak_rss_mb()
     print(json.dumps(seen))
 
@@ -83,13 +86,13 @@ def main() -> None:
         read_rate = est["messages"] / est["read_s"]
         line = (f"{args.size} {fmt:15s} estimate {est['total_s']:6.2f} s (read {est['read_s']:.2f} s = "
                 f"{read_rate:,.0f} msg/s, analysis {est['total_s'] - est['read_s']:.2f} s), "
-                f"peak {est['peak_mb']:,.0f} MB")
+                f"cpu {est['total_cpu_s']:.2f} s (read {est['read_cpu_s']:.2f} s), peak {est['peak_mb']:,.0f} MB")
         if not args.no_rosbags:
             base = measure("rosbags", path)
             rate = base["messages"] / base["wall_s"]
             line += (f" | rosbags AnyReader+deserialize {rate:,.0f} msg/s ({base['wall_s']:.1f} s, "
                      f"peak {base['peak_mb']:,.0f} MB) | ingest ratio {read_rate / rate:.1f}x")
-        print(line, flush=True)
+        print(f"{line} | load {os.getloadavg()[0]:.2f}", flush=True)
     print(f"load after: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} (1, 5, 15 min)")
 
 

@@ -1,8 +1,8 @@
 """MCAP reader: ROS 2 CDR channels, ROS 1 channels and JSON channels (jsonschema or no schema).
 
-The file is walked by :mod:`deftrack_cli.io.ros_mcap_scan`, which takes indexed chunks apart with
-numpy (no object per message; ``benchmarks/bench_ingest.py`` measures it against rosbags'
-``AnyReader`` + ``deserialize``).  It keeps the complete chunks of a truncated file and a note
+The file is walked by :mod:`deftrack_cli.io.ros_mcap_scan`, which takes chunks apart in compiled
+passes in worker threads (no object per message; ``benchmarks/bench_ingest.py`` measures it
+against rosbags' ``AnyReader`` + ``deserialize``).  It keeps the complete chunks of a truncated file and a note
 says how much was lost.  Files the scanner cannot walk are read with the ``mcap`` package's
 record stream, whose error message then names the problem.
 

@@ -1,8 +1,9 @@
 """ROS 2 bag folder reader (metadata.yaml; sqlite3 or mcap storage; split bags read as one run).
 
 Uncompressed mcap storage is walked by deftrack's MCAP scanner (fastest, and it keeps the
-complete chunks of a cut storage file); uncompressed sqlite3 storage is queried directly in
-batches of rows; compressed bags and anything these cannot read go through rosbags' reader.
+complete chunks of a cut storage file); uncompressed sqlite3 storage is queried directly, one
+``group_concat`` result row per batch of messages, over two connections; compressed bags and
+anything these cannot read go through rosbags' reader.
 """
 
 from __future__ import annotations
@@ -153,6 +154,8 @@ def _sqlite_batches(db: Any, topics: dict[int, TopicData], batch: int, storage: 
     query = (f"SELECT count(*), group_concat(id), group_concat(topic_id), group_concat(timestamp), "
              f"group_concat({length}), CAST(group_concat({blob}, '') AS BLOB) FROM "
              f"(SELECT id, topic_id, timestamp, data FROM messages WHERE id >= ? AND id < ? ORDER BY id)")
+    if (int(hi) - int(lo)) // batch > 100_000:
+        return None  # ids far apart (not a recorder's 1..N): the row by row path
     ranges = [(a, min(a + batch, int(hi) + 1)) for a in range(int(lo), int(hi) + 1, batch)]
     local = threading.local()
     opened: list[Any] = []
