@@ -226,9 +226,10 @@ def _streams_runner(pose_t_ns: IntArray, wrench_t_ns: IntArray,
         return None if (t_ns[1:] >= t_ns[:-1]).all() else np.argsort(t_ns, kind="stable")
 
     order_p, order_w = order(pose_t_ns), order(wrench_t_ns)
-    # contiguous stamps (a thinned stream is a strided view): one compiled specialisation for every call
-    pose_t = np.ascontiguousarray(pose_t_ns if order_p is None else pose_t_ns[order_p])
-    wrench_t = np.ascontiguousarray(wrench_t_ns if order_w is None else wrench_t_ns[order_w])
+    # contiguous stamps (a thinned stream is a strided view) and read-only inputs (a Stream's arrays
+    # are; numba types writable ones apart): one compiled specialisation for every call
+    pose_t = _readonly(np.ascontiguousarray(pose_t_ns if order_p is None else pose_t_ns[order_p]))
+    wrench_t = _readonly(np.ascontiguousarray(wrench_t_ns if order_w is None else wrench_t_ns[order_w]))
     rows = np.zeros(0, np.int64) if order_p is None else order_p.astype(np.int64)
     spans = [(np.iinfo(np.int64).min, None)] if windows is None else list(windows)
     starts = np.array([w[0] for w in spans], dtype=np.int64)
@@ -237,8 +238,8 @@ def _streams_runner(pose_t_ns: IntArray, wrench_t_ns: IntArray,
 
     def runner(axis: int, position_m: FloatArray, force_n: FloatArray, geometry: ContactGeometry,
                params: FloatArray, columns: list[FloatArray]) -> tuple[FloatArray, FloatArray, list[Restart]]:
-        position = position_m[:, axis] if order_p is None else position_m[order_p, axis]
-        force = force_n[:, axis] if order_w is None else force_n[order_w, axis]
+        position = _readonly(position_m[:, axis] if order_p is None else position_m[order_p, axis])
+        force = _readonly(force_n[:, axis] if order_w is None else force_n[order_w, axis])
         nis_pose, nis_wrench = np.empty(len(pose_t)), np.empty(len(wrench_t))
         codes_pose, codes_wrench = np.empty(len(pose_t), np.int8), np.empty(len(wrench_t), np.int8)
         run(pose_t, position, float(geometry.rest_position_m[axis]), float(geometry.axis_signs[axis]), wrench_t,
@@ -252,17 +253,24 @@ def _streams_runner(pose_t_ns: IntArray, wrench_t_ns: IntArray,
     return runner
 
 
+def _readonly(values: Any) -> Any:
+    """A read-only view of ``values`` (no copy)."""
+    view = values.view()
+    view.flags.writeable = False
+    return view
+
+
 def warm_up_kernel() -> None:
     """Load the offline kernel from numba's cache (~1-2 s in a fresh process) on a tiny input of the
     array layouts :func:`run_observer` passes; ``estimate`` calls it in a thread while the log is read."""
     from deftrack_cli.observer import kernel
 
-    stamps = np.arange(2, dtype=np.int64)
+    stamps = _readonly(np.arange(2, dtype=np.int64))
     samples = np.zeros((2, 3))
     columns = [np.full((2, 3), np.nan)[:, 0] for _ in range(7)]
     no_window = np.zeros(0, dtype=np.int64)
     run: Any = kernel.run_axis_streams
-    run(stamps, samples[:, 0], 0.0, 1.0, stamps, samples[:, 1], 0.0, 1.0, no_window, no_window,
+    run(stamps, _readonly(samples[:, 0]), 0.0, 1.0, stamps, _readonly(samples[:, 1]), 0.0, 1.0, no_window, no_window,
         ObserverConfig().params(0), np.zeros(0, np.int64), *columns, np.empty(2), np.empty(2), np.empty(2, np.int8),
         np.empty(2, np.int8))
 

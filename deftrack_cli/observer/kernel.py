@@ -70,7 +70,8 @@ def _series14(c: Any, x: float, x2: float, x4: float, x8: float) -> float:  # pr
     r1 = (c[4] + c[5] * x) + (c[6] + c[7] * x) * x2
     r2 = (c[8] + c[9] * x) + (c[10] + c[11] * x) * x2
     r3 = c[12] + c[13] * x
-    return (r0 + r1 * x4) + (r2 + r3 * x4) * x8
+    total: float = (r0 + r1 * x4) + (r2 + r3 * x4) * x8
+    return total
 
 
 @njit(cache=True, inline="always")
