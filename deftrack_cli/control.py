@@ -1,4 +1,4 @@
-"""Deformation-tracking control law, eqs. (1)-(2) of the paper (its replay over a log compiled, in timeline.py).
+"""Deformation-tracking control law, eqs. (1)-(2) of the paper: step by step (the simulator) and replayed over a log.
 
 Per estimated axis, in the deformation convention (positive into the environment)::
 
@@ -17,11 +17,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from deftrack_cli.config import vector3
 from deftrack_cli.errors import ConfigError
 from deftrack_cli.model import FloatArray, IntArray
-from deftrack_cli.timeline import first_finite_row, replay_law
+from deftrack_cli.timeline import first_finite_row
 
 METADATA_ROBOT_STIFFNESS = "deftrack.robot_stiffness_n_per_m"
 METADATA_KP = "deftrack.kp"
@@ -190,3 +191,72 @@ def replay_control(t_ns: IntArray, stiffness_n_per_m: FloatArray, force_n: Float
     rows = replay_law(t_ns, stiffness_n_per_m, force_n, i0, first, period_ns, desired, gain, signs, x0_start,
                       f_d, upd, ref)
     return ControlReplay(f_d, upd, ref, np.asarray(t_ns[rows], dtype=np.int64))
+
+
+@njit(cache=True, nogil=True)
+def _replay_ticks(t: Any, i0: int, first: int, period: int, rows: Any, last_tick: Any) -> int:  # pragma: no cover
+    """Control ticks: the first sample of each period bin after ``first``; returns their count."""
+    count = 0
+    prev = 0
+    for j in range(i0, t.shape[0]):
+        b = (t[j] - first) // period
+        if j == i0 or b != prev:
+            rows[count] = j
+            count += 1
+            prev = b
+        last_tick[j - i0] = count - 1
+    return count
+
+
+@njit(cache=True, nogil=True)
+def _replay_law(stiffness: Any, force: Any, rows: Any, n_ticks: int, last_tick: Any, i0: int, every: bool,
+                desired: Any, gain: Any, signs: Any, x0_start: Any, f_d: Any, upd: Any,
+                ref: Any) -> None:  # pragma: no cover - compiled
+    """Eqs. (1)-(2) at the ticks, held to the samples (:func:`replay_control`; the same operations as
+    :func:`force_setpoint` and :func:`reference_update`, tested against stepping :class:`ControlLaw`)."""
+    nan = np.nan
+    fd_t = np.empty(n_ticks)
+    up_t = np.empty(n_ticks)
+    x0_t = np.empty(n_ticks)
+    for a in range(stiffness.shape[1]):
+        cum = 0.0
+        for m in range(n_ticks):
+            r = rows[m]
+            k = stiffness[r, a]
+            f = force[r, a]
+            valid = (k - k == 0.0) and (f - f == 0.0)
+            if valid:
+                fd = k * desired[a]  # eq. (1)
+                dx = gain[a] * (fd - f)  # eq. (2)
+                fd_t[m] = fd
+                up_t[m] = dx * signs[a]
+            else:
+                fd_t[m] = nan
+                up_t[m] = 0.0
+            cum += up_t[m]
+            x0_t[m] = x0_start[a] + cum
+        for j in range(i0, stiffness.shape[0]):
+            h = j - i0 if every else last_tick[j - i0]
+            k = stiffness[j, a]
+            if k - k == 0.0:
+                f_d[j, a] = fd_t[h]
+                upd[j, a] = up_t[h]
+            else:
+                f_d[j, a] = nan
+                upd[j, a] = nan
+            ref[j, a] = x0_t[h]
+
+
+def replay_law(t_ns: IntArray, stiffness_n_per_m: FloatArray, force_n: FloatArray, i0: int, first_ns: int,
+               period_ns: int, desired_m: FloatArray, gain: FloatArray, signs: FloatArray, x0_start_m: FloatArray,
+               f_d: FloatArray, upd: FloatArray, ref: FloatArray) -> IntArray:
+    """The compiled body of :func:`replay_control`: fills ``f_d``, ``upd``, ``ref``
+    (N, 3) from row ``i0`` on and returns the tick rows."""
+    t = np.ascontiguousarray(t_ns, dtype=np.int64)
+    rows = np.empty(max(len(t) - i0, 0), dtype=np.int64)
+    last_tick = np.empty(max(len(t) - i0, 0), dtype=np.int64)
+    n_ticks = _replay_ticks(t, i0, first_ns, period_ns, rows, last_tick)
+    every = n_ticks == len(t) - i0  # a tick at every sample (control period <= sample period)
+    _replay_law(np.asarray(stiffness_n_per_m, dtype=np.float64), np.asarray(force_n, dtype=np.float64), rows,
+                n_ticks, last_tick, i0, every, desired_m, gain, signs, x0_start_m, f_d, upd, ref)
+    return rows[:n_ticks]

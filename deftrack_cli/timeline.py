@@ -279,74 +279,6 @@ def first_finite_row(values: Any) -> int:  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _replay_ticks(t: Any, i0: int, first: int, period: int, rows: Any, last_tick: Any) -> int:  # pragma: no cover
-    """Control ticks: the first sample of each period bin after ``first``; returns their count."""
-    count = 0
-    prev = 0
-    for j in range(i0, t.shape[0]):
-        b = (t[j] - first) // period
-        if j == i0 or b != prev:
-            rows[count] = j
-            count += 1
-            prev = b
-        last_tick[j - i0] = count - 1
-    return count
-
-
-@njit(cache=True, nogil=True)
-def _replay_law(stiffness: Any, force: Any, rows: Any, n_ticks: int, last_tick: Any, i0: int, every: bool,
-                desired: Any, gain: Any, signs: Any, x0_start: Any, f_d: Any, upd: Any,
-                ref: Any) -> None:  # pragma: no cover - compiled
-    """Eqs. (1)-(2) at the ticks, held to the samples (control.replay_control; same operations)."""
-    nan = np.nan
-    fd_t = np.empty(n_ticks)
-    up_t = np.empty(n_ticks)
-    x0_t = np.empty(n_ticks)
-    for a in range(stiffness.shape[1]):
-        cum = 0.0
-        for m in range(n_ticks):
-            r = rows[m]
-            k = stiffness[r, a]
-            f = force[r, a]
-            valid = (k - k == 0.0) and (f - f == 0.0)
-            if valid:
-                fd = k * desired[a]  # eq. (1)
-                dx = gain[a] * (fd - f)  # eq. (2)
-                fd_t[m] = fd
-                up_t[m] = dx * signs[a]
-            else:
-                fd_t[m] = nan
-                up_t[m] = 0.0
-            cum += up_t[m]
-            x0_t[m] = x0_start[a] + cum
-        for j in range(i0, stiffness.shape[0]):
-            h = j - i0 if every else last_tick[j - i0]
-            k = stiffness[j, a]
-            if k - k == 0.0:
-                f_d[j, a] = fd_t[h]
-                upd[j, a] = up_t[h]
-            else:
-                f_d[j, a] = nan
-                upd[j, a] = nan
-            ref[j, a] = x0_t[h]
-
-
-def replay_law(t_ns: IntArray, stiffness_n_per_m: FloatArray, force_n: FloatArray, i0: int, first_ns: int,
-               period_ns: int, desired_m: FloatArray, gain: FloatArray, signs: FloatArray, x0_start_m: FloatArray,
-               f_d: FloatArray, upd: FloatArray, ref: FloatArray) -> IntArray:
-    """The compiled body of :func:`deftrack_cli.control.replay_control`: fills ``f_d``, ``upd``, ``ref``
-    (N, 3) from row ``i0`` on and returns the tick rows."""
-    t = np.ascontiguousarray(t_ns, dtype=np.int64)
-    rows = np.empty(max(len(t) - i0, 0), dtype=np.int64)
-    last_tick = np.empty(max(len(t) - i0, 0), dtype=np.int64)
-    n_ticks = _replay_ticks(t, i0, first_ns, period_ns, rows, last_tick)
-    every = n_ticks == len(t) - i0  # a tick at every sample (control period <= sample period)
-    _replay_law(np.asarray(stiffness_n_per_m, dtype=np.float64), np.asarray(force_n, dtype=np.float64), rows,
-                n_ticks, last_tick, i0, every, desired_m, gain, signs, x0_start_m, f_d, upd, ref)
-    return rows[:n_ticks]
-
-
-@njit(cache=True, nogil=True)
 def _pick_axis(k_x: Any, k_y: Any, k_z: Any, f_x: Any, f_y: Any, f_z: Any, x_x: Any, x_y: Any, x_z: Any,
                picked_k: Any, picked_x: Any) -> None:  # pragma: no cover - compiled
     for i in range(picked_k.shape[0]):
@@ -662,6 +594,8 @@ def warm_up_kernels() -> None:
     moving_sums_mean(pose[:, 0], *window_bounds(t, 2_000_000))
     linear_speed(t, pose[:, :3], 1_000_000, 2_000_000)
     first_finite_row(estimate)
+    from deftrack_cli.control import replay_law  # control imports this module
+
     f_d, upd, ref = np.empty((len(t), 3)), np.empty((len(t), 3)), np.empty((len(t), 3))
     replay_law(t, estimate, estimate, 0, int(t[0]), 3_000_000, np.ones(3), np.ones(3), np.ones(3), np.zeros(3),
                f_d, upd, ref)
