@@ -58,8 +58,6 @@ _SERIES_TERMS = 14
 _PHI_C0 = tuple(1.0 / math.factorial(m + 1) for m in range(_SERIES_TERMS))
 _PHI_C1 = tuple(1.0 / math.factorial(m + 2) for m in range(_SERIES_TERMS))
 _PHI_C2 = tuple((2.0 ** (m + 2) - 2.0) / math.factorial(m + 3) for m in range(_SERIES_TERMS))
-# index of P[i, j] (i <= j) in the upper-triangle tuple
-_UPPER = tuple((i, j) for i in range(N) for j in range(i, N))
 _ZERO_MEANS = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
