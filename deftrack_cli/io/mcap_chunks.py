@@ -2,8 +2,12 @@
 
 ``Writer.add_message`` costs ~12 µs of Python per message (a record object, a dozen
 ``struct.pack`` calls, bookkeeping), seconds for the ~370 000 messages of a one-minute simulation.
-Here the 31-byte message record headers of a whole chunk come from one numpy structured array,
-a chunk's records are one ``bytes.join``, and its message indexes are numpy ``tobytes``.  Every
+Here the messages of every channel lie in one byte buffer (a :class:`~deftrack_cli.io.ros_codec.Packed`
+batch, as the encoders give them; lists of bytes are packed first), a chunk's message records are
+written into one array by the compiled :func:`~deftrack_cli.io.kernels.mcap_message_records`, and
+its message indexes are numpy ``tobytes``.  A chunk is compressed (and its CRC taken) on a second
+thread while the next one is assembled: zstandard and zlib release the GIL, and the chunks are
+still written in order, so the file does not change.  Every
 other record (header, schemas, channels, metadata, chunk indexes, statistics, summary offsets,
 footer) is written by the mcap library's own record classes, with the Writer's layout and
 choices: schemas and channels inside the first chunk, a chunk closed as soon as its records
@@ -16,12 +20,16 @@ from __future__ import annotations
 
 import struct
 import zlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import IO, Any
 
 import numpy as np
 import numpy.typing as npt
+
+from deftrack_cli.io.ros_codec import Packed
 
 IntArray = npt.NDArray[np.int64]
 
@@ -40,7 +48,8 @@ class ChannelMessages:
 
     topic, message_encoding : the channel; schema_name, schema_encoding, schema_data : its schema
     (channels naming the same schema share one record); log_time_ns : (N,) int64 log time = publish
-    time [ns]; data : N serialised messages (the sequence number written is the index in ``data``).
+    time [ns]; data : N serialised messages, a list or one :class:`Packed` batch (the sequence number
+    written is the index in ``data``).
     """
 
     topic: str
@@ -49,7 +58,7 @@ class ChannelMessages:
     schema_encoding: str
     schema_data: bytes
     log_time_ns: IntArray
-    data: Sequence[bytes]
+    data: Sequence[bytes] | Packed
     metadata: Mapping[str, str] = field(default_factory=dict)
 
 
@@ -128,12 +137,11 @@ def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64) if len(channels) else counts
     order = starts[which] + index
     del which, index
-    lengths = np.concatenate([np.fromiter(map(len, ch.data), dtype=np.int64, count=len(ch.data))
-                              for ch in channels]) if channels else np.zeros(0, np.int64)
+    messages = _packed([ch.data for ch in channels])
+    lengths = messages.size
     times = np.concatenate([np.asarray(ch.log_time_ns, dtype=np.int64) for ch in channels]) if channels \
         else np.zeros(0, np.int64)
     end_offset = np.cumsum(lengths[order] + _MESSAGE_HEADER.itemsize)  # as if all were in one chunk
-    all_data = [d for ch in channels for d in ch.data]
 
     # Chunk boundaries: the Writer closes a chunk right after the message that takes it past
     # chunk_size (the first chunk starts with the schema and channel records).
@@ -160,30 +168,32 @@ def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
             metadata_indexes.append(MetadataIndex(offset=position, length=len(data), name=name))
             emit(data)
 
-    for number, (lo, hi, base) in enumerate(bounds):
-        if number == len(bounds) - 1 and not closed_last:
-            write_metadata()  # Writer.add_metadata does not close the open chunk
+    def assemble(lo: int, hi: int, base: int, with_prefix: bool) -> tuple[Any, IntArray, IntArray, IntArray]:
+        """A chunk's uncompressed records (schemas and channels first in the first chunk), the 0-based
+        channel, log time and record offset in the chunk of each of its messages."""
+        from deftrack_cli.io.kernels import mcap_message_records
+
         rows = order[lo:hi]
         channel = np.searchsorted(starts, rows, side="right") - 1  # 0-based channel of each message
-        chunk_times = times[rows]
-        header = np.empty(hi - lo, dtype=_MESSAGE_HEADER)
-        header["op"] = _OP_MESSAGE
-        header["length"] = lengths[rows] + _MESSAGE_OVERHEAD
-        header["channel"] = channel + 1
-        header["sequence"] = rows - starts[channel]
-        header["log_time"] = chunk_times
-        header["publish_time"] = chunk_times
-        head = header.tobytes()
-        size = _MESSAGE_HEADER.itemsize
-        parts: list[bytes] = [b""] * (2 * (hi - lo))
-        parts[0::2] = [head[k:k + size] for k in range(0, len(head), size)]
-        parts[1::2] = [all_data[g] for g in rows.tolist()]
-        records = (prefix if number == 0 else b"") + b"".join(parts)
-        offsets = base + np.concatenate([[0], end_offset[lo:hi - 1] - (end_offset[lo - 1] if lo else 0)])
-        compressed = zstandard.compress(records)
+        before = int(end_offset[lo - 1]) if lo else 0
+        records = np.empty(base + int(end_offset[hi - 1]) - before, np.uint8)
+        if with_prefix:
+            records[:base] = np.frombuffer(prefix, np.uint8)
+        end = mcap_message_records(records, base, rows, channel, starts, times, messages.buf, messages.start,
+                                   lengths)
+        if end != len(records):
+            raise ValueError("write_chunked: chunk records of an unexpected size")  # (a bug)
+        offsets = base + np.concatenate([[0], end_offset[lo:hi - 1] - before])
+        return records, channel, times[rows], offsets
+
+    def finish(number: int, size: int, channel: IntArray, chunk_times: IntArray, offsets: IntArray,
+               packed: Future[tuple[int, bytes]]) -> None:
+        """Write one chunk (the metadata before the open last one) and its message indexes."""
+        if number == len(bounds) - 1 and not closed_last:
+            write_metadata()  # Writer.add_metadata does not close the open chunk
+        crc, compressed = packed.result()
         chunk = Chunk(compression="zstd", data=compressed, message_start_time=int(chunk_times.min()),
-                      message_end_time=int(chunk_times.max()), uncompressed_crc=zlib.crc32(records),
-                      uncompressed_size=len(records))
+                      message_end_time=int(chunk_times.max()), uncompressed_crc=crc, uncompressed_size=size)
         chunk.write(builder)
         chunk_bytes = builder.end()
         chunk_start = position
@@ -210,7 +220,26 @@ def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
             message_start_time=chunk.message_start_time, message_end_time=chunk.message_end_time,
             chunk_start_offset=chunk_start, chunk_length=len(chunk_bytes), message_index_offsets=index_offsets,
             message_index_length=len(index_bytes), compression="zstd", compressed_size=len(compressed),
-            uncompressed_size=len(records)))
+            uncompressed_size=size))
+
+    compressor = zstandard.ZstdCompressor(level=3)  # what zstandard.compress (the Writer's call) uses
+
+    def pack(records: Any) -> tuple[int, bytes]:
+        return zlib.crc32(records), compressor.compress(records)
+
+    # Chunk k is compressed on the worker thread while chunk k + 1 is assembled here (one compressor,
+    # used by one thread at a time); the chunks are written in order.
+    with _worker(len(bounds) > 1) as submit:
+        pending: tuple[int, int, IntArray, IntArray, IntArray, Future[tuple[int, bytes]]] | None = None
+        for number, (lo, hi, base) in enumerate(bounds):
+            records, channel, chunk_times, offsets = assemble(lo, hi, base, number == 0)
+            packed = submit(pack, records)
+            if pending is not None:
+                finish(*pending)
+            pending = (number, len(records), channel, chunk_times, offsets, packed)
+            del records
+        if pending is not None:
+            finish(*pending)
     if not bounds or closed_last:
         write_metadata()
 
@@ -246,3 +275,34 @@ def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
     Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc).write(builder)
     emit(builder.end())
     emit(MAGIC)
+
+
+def _packed(data: Sequence[Sequence[bytes] | Packed]) -> Packed:
+    """The messages of all channels in one batch (channel after channel)."""
+    pieces = [d if isinstance(d, Packed) else Packed.from_bytes(list(d)) for d in data]
+    if not pieces:
+        return Packed(np.zeros(0, np.uint8), np.zeros(0, np.int64), np.zeros(0, np.int64))
+    whole = pieces[0] if len(pieces) == 1 else Packed.concat(pieces)
+    # writable arrays throughout: numba compiles read-only arguments apart (one specialisation cached)
+    buf = whole.buf if whole.buf.flags.writeable else whole.buf.copy()
+    return Packed(buf, np.array(whole.start, np.int64), np.array(whole.size, np.int64))
+
+
+_Pack = Callable[[Any], tuple[int, bytes]]
+
+
+@contextmanager
+def _worker(threaded: bool) -> Iterator[Callable[[_Pack, Any], Future[tuple[int, bytes]]]]:
+    """``with _worker(threaded) as submit``: ``submit(func, arg)`` gives a Future of ``func(arg)``, run on
+    one worker thread when ``threaded``, else at once."""
+    if threaded:
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-zstd") as pool:
+            yield pool.submit
+        return
+
+    def now(func: _Pack, arg: Any) -> Future[tuple[int, bytes]]:
+        done: Future[tuple[int, bytes]] = Future()
+        done.set_result(func(arg))
+        return done
+
+    yield now

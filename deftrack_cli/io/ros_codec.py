@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import functools
 import struct
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -191,7 +191,20 @@ class Packed:
 
     def to_list(self) -> list[bytes]:
         flat = self.buf.tobytes()
+        if self._start is None:
+            width = int(self.width or 0)
+            return [flat[a:a + width] for a in range(0, len(self) * width, width)]
         return [flat[a:a + s] for a, s in zip(self.start.tolist(), self.size.tolist(), strict=True)]
+
+    def __getitem__(self, i: int) -> bytes:
+        """Message ``i`` (negative counts from the end); a batch can stand where a list of messages did."""
+        n = len(self)
+        if not -n <= i < n:
+            raise IndexError(f"message {i} of a batch of {n}")
+        return self.message(i % n)
+
+    def __iter__(self) -> Iterator[bytes]:
+        return iter(self.to_list())
 
     def take(self, order: IntArray) -> Packed:
         return Packed(self.buf, self.start[order], self.size[order])
@@ -228,8 +241,10 @@ def by_index(order: IntArray, groups: Sequence[tuple[int, int]]) -> list[tuple[i
     return [(cid, np.sort(np.concatenate(parts))) for cid, parts in found.items()]
 
 
-def as_pieces(raws: Sequence[Any]) -> list[Packed]:
-    """A list of Packed batches, or raw messages (bytes) -> one batch."""
+def as_pieces(raws: Sequence[Any] | Packed) -> list[Packed]:
+    """A list of Packed batches, one batch, or raw messages (bytes) -> a list of batches."""
+    if isinstance(raws, Packed):
+        return [raws]
     if raws and isinstance(raws[0], Packed):
         return list(raws)
     return [Packed.from_bytes(raws)]
@@ -590,15 +605,24 @@ def deserialize_all(raws: Sequence[bytes | memoryview], msg_type: str, encoding:
 
 def encode_fixed(msg_type: str, encoding: Encoding, t_ns: IntArray, values: FloatArray,
                  frame_id: str = "") -> list[bytes]:
-    """Serialise N fixed-layout messages (header stamp = ``t_ns``) without per-message objects.
+    """:func:`encode_fixed_packed` as one bytes object per message."""
+    return encode_fixed_packed(msg_type, encoding, t_ns, values, frame_id).to_list()
 
-    Only types with no strings after the header (PoseStamped, WrenchStamped, Vector3Stamped,
-    Pose, Wrench, Float64) are supported here.
+
+def encode_fixed_packed(msg_type: str, encoding: Encoding, t_ns: IntArray, values: FloatArray,
+                        frame_id: str = "") -> Packed:
+    """Serialise N fixed-layout messages (header stamp = ``t_ns``, ROS 1 seq = index) into one batch.
+
+    t_ns : (N,) int64 [ns]; values : (N, n_doubles) float64.  Only types with no strings after the
+    header (PoseStamped, WrenchStamped, Vector3Stamped, Pose, Wrench, Float64) are supported here.
+    Returns N messages of one width back to back (no per-message objects).
     """
     layout = LAYOUTS[msg_type]
     if layout.n_strings:
         raise ValueError(f"encode_fixed does not support {msg_type}")
-    n, k = len(t_ns), layout.n_doubles
+    k = layout.n_doubles
+    if np.shape(values) != (len(t_ns), k):
+        raise ValueError(f"encode_fixed: values of shape {np.shape(values)} for {len(t_ns)} {msg_type}")
     head = b""
     if encoding == "cdr":
         head = b"\x00\x01\x00\x00"
@@ -614,26 +638,95 @@ def encode_fixed(msg_type: str, encoding: Encoding, t_ns: IntArray, values: Floa
             prefix_len = 12  # seq + stamp
     else:
         string, prefix_len = b"", 0
-    width = len(head) + prefix_len + len(string) + 8 * k
-    mat = np.zeros((n, width), dtype=np.uint8)
-    if head:
-        mat[:, :4] = np.frombuffer(head, np.uint8)
-    pos = len(head)
-    if layout.has_header:
-        t = np.asarray(t_ns, dtype=np.int64)
-        sec = np.floor_divide(t, 1_000_000_000)
-        nsec = (t - sec * 1_000_000_000).astype("<u4")
-        if encoding == "ros1":
-            mat[:, 0:4] = np.arange(n, dtype="<u4").view(np.uint8).reshape(n, 4)  # seq
-            pos = 4
-        mat[:, pos:pos + 4] = sec.astype("<i4" if encoding == "cdr" else "<u4").view(np.uint8).reshape(n, 4)
-        mat[:, pos + 4:pos + 8] = nsec.view(np.uint8).reshape(n, 4)
-        pos += 8
-        mat[:, pos:pos + len(string)] = np.frombuffer(string, np.uint8)
-        pos += len(string)
-    mat[:, pos:pos + 8 * k] = np.ascontiguousarray(values, dtype="<f8").view(np.uint8).reshape(n, 8 * k)
-    flat = mat.tobytes()
-    return [flat[i * width:(i + 1) * width] for i in range(n)]
+    template = head + bytes(prefix_len) + string + bytes(8 * k)
+    stamp_at = len(head) + (4 if encoding == "ros1" else 0) if layout.has_header else -1
+    return _from_template(template, t_ns, stamp_at, encoding, [(len(template) - 8 * k, values)])
+
+
+def _from_template(template: bytes, t_ns: IntArray, stamp_at: int, encoding: Encoding,
+                   blocks: Sequence[tuple[int, FloatArray]]) -> Packed:
+    """N copies of one message with their own header stamp ``t_ns`` (N,) at byte ``stamp_at`` (-1: none; in
+    ROS 1 the seq = index in the 4 bytes before) and doubles: ``blocks`` (byte offset, (N, k) float64)."""
+    from deftrack_cli.io.kernels import fill_from_template
+
+    n, width = len(t_ns), len(template)
+    blocks = [(at, arr) for at, arr in blocks if np.shape(arr)[1]]
+    # new writable arrays throughout: numba compiles read-only arguments apart (one specialisation cached)
+    values = np.hstack([np.asarray(arr, np.float64) for _at, arr in blocks]) if blocks else np.zeros((n, 0))
+    if values.shape[0] != n or any(at < 0 or at + 8 * arr.shape[1] > width for at, arr in blocks) \
+            or stamp_at + 8 > width or (encoding == "ros1" and 0 <= stamp_at < 4):
+        raise ValueError("a message block lies outside the template")
+    out = np.empty(n * width, np.uint8)
+    bits = np.ascontiguousarray(values).view(np.uint64)  # bit copies (NaN payloads kept)
+    fill_from_template(out, np.frombuffer(template, np.uint8).copy(), np.array(t_ns, dtype=np.int64),
+                       stamp_at, stamp_at - 4 if encoding == "ros1" and stamp_at >= 0 else -1, bits,
+                       np.array([at for at, _arr in blocks], np.int64),
+                       np.array([arr.shape[1] for _at, arr in blocks], np.int64))
+    return Packed(out, None, None, width)
+
+
+def encode_joint_states(names: Sequence[str], frame_id: str, t_ns: IntArray, arrays: dict[str, FloatArray],
+                        encoding: Encoding) -> Packed:
+    """Serialise N JointState messages with the same joint names into one batch.
+
+    t_ns : (N,) int64 header stamps [ns] (ROS 1 seq = index); arrays : "position" / "velocity" /
+    "effort" -> (N, J) float64 with J = len(names), the fields left out are empty.  Every message
+    then has one layout: the first is serialised by rosbags and parsed (:func:`_parse`) for where
+    its stamp and doubles lie; the others are copies of it with their own stamp, seq and doubles.
+    The bytes are rosbags' for every message (tests/io/test_write_fast.py compares them).
+    """
+    n, j = len(t_ns), len(names)
+    fields = [fld for fld in _JOINT_FIELDS if fld in arrays]
+    if any(np.shape(arrays[fld]) != (n, j) for fld in fields):
+        raise ValueError("encode_joint_states: every array must be (N, len(names))")
+    if n == 0:
+        return Packed(np.zeros(0, np.uint8), np.zeros(0, np.int64), np.zeros(0, np.int64))
+    store = typestore(encoding)
+    time_t = store.types["builtin_interfaces/msg/Time"]
+    header_t = store.types["std_msgs/msg/Header"]
+    t0 = int(t_ns[0])
+    stamp = time_t(sec=t0 // 1_000_000_000, nanosec=t0 % 1_000_000_000)
+    header = header_t(seq=0, stamp=stamp, frame_id=frame_id) if encoding == "ros1" else \
+        header_t(stamp=stamp, frame_id=frame_id)
+    empty = np.zeros(0, np.float64)
+    first = store.types[JOINT_STATE](header=header, name=list(names),
+                                     **{fld: np.array(arrays[fld][0], np.float64) if fld in arrays else empty
+                                        for fld in _JOINT_FIELDS})
+    message = serialize(first, JOINT_STATE, encoding)
+    tpl = _parse(message, JOINT_STATE, encoding)
+    blocks = [(at, k) for at, k in tpl.blocks if k]
+    if j == 0:
+        fields = []  # empty arrays: nothing to write
+    if tpl.texts != (frame_id, *names) or len(tpl.stamps) != 1 or [k for _at, k in blocks] != [j] * len(fields):
+        raise ValueError("encode_joint_states: rosbags' JointState layout is not the one parsed")  # (a bug)
+    return _from_template(message, t_ns, tpl.stamps[0], encoding,
+                          [(at, arrays[fld]) for fld, (at, _k) in zip(fields, blocks, strict=True)])
+
+
+def encode_strings_packed(texts: Sequence[str], codes: IntArray, encoding: Encoding) -> Packed:
+    """std_msgs/String messages of ``texts[codes[i]]`` for every i, in one batch.
+
+    texts : the distinct strings (labels); codes : (N,) int64 indices into them.  Each distinct
+    message is encoded once (a table), the batch is made from the table with numpy.
+    """
+    table = [encode_string(text, encoding) for text in texts]
+    codes = np.asarray(codes, np.int64)
+    if len(codes) and (int(codes.min()) < 0 or int(codes.max()) >= len(texts)):
+        raise ValueError("encode_strings_packed: a code outside the table")
+    lengths = {len(m) for m in table}
+    if len(lengths) == 1:
+        width = lengths.pop()
+        rows = np.frombuffer(b"".join(table), np.uint8).reshape(len(table), width)
+        return Packed(rows[codes].reshape(-1), None, None, width)
+    return Packed.from_bytes([table[c] for c in codes.tolist()])
+
+
+def encode_string(text: str, encoding: Encoding) -> bytes:
+    """One std_msgs/String message: CDR (encapsulation, length counting the NUL, bytes, NUL) or ROS 1."""
+    data = text.encode("utf-8")
+    if encoding == "cdr":
+        return b"\x00\x01\x00\x00" + struct.pack("<I", len(data) + 1) + data + b"\x00"
+    return struct.pack("<I", len(data)) + data
 
 
 def serialize(obj: Any, msg_type: str, encoding: Encoding) -> bytes:

@@ -786,12 +786,20 @@ def parse_metadata_json(source: str, texts: Sequence[str]) -> tuple[dict[str, st
 
 @dataclass(frozen=True)
 class OutTopic:
-    """One topic to write: name, ROS 2 type name, log times (N,) and serialised messages."""
+    """One topic to write: name, ROS 2 type name, log times (N,) and serialised messages.
+
+    ``raws``: N messages, as a list or as one :class:`~deftrack_cli.io.ros_codec.Packed` batch (what
+    :func:`encode_run` gives: no bytes object per message; indexing it gives message i).
+    """
 
     topic: str
     msg_type: str
     t_ns: IntArray
-    raws: list[bytes]
+    raws: Sequence[bytes] | ros_codec.Packed
+
+    def messages(self) -> list[bytes]:
+        """The messages as a list of bytes (for writers that take them one at a time)."""
+        return self.raws.to_list() if isinstance(self.raws, ros_codec.Packed) else list(self.raws)
 
 
 _ROLE_TYPES = {
@@ -884,38 +892,38 @@ def encode_run(run: Run, encoding: ros_codec.Encoding) -> list[OutTopic]:
         frame = stream.frame_id
         if not frame and stream.role in (Role.POSE, Role.CMD_POSE, Role.WRENCH):
             frame = run.base_frame
+        raws: Sequence[bytes] | ros_codec.Packed
         if msg_type in (POSE_STAMPED, WRENCH_STAMPED, VECTOR3_STAMPED, FLOAT64):
-            raws = ros_codec.encode_fixed(msg_type, encoding, stream.t_ns, stream.values, frame)
+            raws = ros_codec.encode_fixed_packed(msg_type, encoding, stream.t_ns, stream.values, frame)
         elif msg_type == STRING:
-            raws = _encode_strings([stream.label_at(i) for i in range(len(stream))], encoding)
+            raws = encode_labels(stream, encoding)
         else:
-            raws = _encode_joint_states(stream, frame, encoding)
+            raws = encode_joint_states(stream, frame, encoding)
         out.append(OutTopic(topic, msg_type, stream.t_ns, raws))
     return out
 
 
 def encode_strings(texts: Sequence[str], encoding: ros_codec.Encoding) -> list[bytes]:
-    return _encode_strings(texts, encoding)
+    """std_msgs/String messages one by one (also the reference :func:`encode_labels` is tested against)."""
+    return [ros_codec.encode_string(text, encoding) for text in texts]
 
 
-def _encode_strings(texts: Sequence[str], encoding: ros_codec.Encoding) -> list[bytes]:
-    import struct
+def encode_labels(stream: Stream, encoding: ros_codec.Encoding) -> Sequence[bytes] | ros_codec.Packed:
+    """String messages of a label stream (``values[:, 0]`` indexes ``labels``): each label encoded once.
 
-    out = []
-    for text in texts:
-        data = text.encode("utf-8")
-        if encoding == "cdr":
-            out.append(b"\x00\x01\x00\x00" + struct.pack("<I", len(data) + 1) + data + b"\x00")
-        else:
-            out.append(struct.pack("<I", len(data)) + data)
-    return out
+    The messages of ``stream.label_at(i)`` for every i; codes that are not indices of a label
+    (NaN, out of range, negative: ``label_at`` raises or wraps) take that per-message path.
+    """
+    n = len(stream)
+    codes_f = stream.values[:, 0] if stream.values.ndim == 2 and stream.values.shape[1] else np.zeros(0)
+    codes = codes_f.astype(np.int64) if len(codes_f) == n and bool(np.isfinite(codes_f).all()) else None
+    if codes is None or not stream.labels or (n and (int(codes.min()) < 0 or int(codes.max()) >= len(stream.labels))):
+        return encode_strings([stream.label_at(i) for i in range(n)], encoding)
+    return ros_codec.encode_strings_packed(stream.labels, codes, encoding)
 
 
-def _encode_joint_states(stream: Stream, frame: str, encoding: ros_codec.Encoding) -> list[bytes]:
-    store = ros_codec.typestore(encoding)
-    joint_state = store.types[JOINT_STATE]
-    header_t = store.types["std_msgs/msg/Header"]
-    time_t = store.types["builtin_interfaces/msg/Time"]
+def _joint_layout(stream: Stream) -> tuple[list[str], dict[str, list[int]]]:
+    """Joint names in column order and, per field present for every joint, its column of each joint."""
     joints: list[str] = []
     fields: dict[str, list[int]] = {"position": [], "velocity": [], "effort": []}
     for i, col in enumerate(stream.columns):
@@ -924,7 +932,25 @@ def _encode_joint_states(stream: Stream, frame: str, encoding: ros_codec.Encodin
             joints.append(joint)
         if fld in fields:
             fields[fld].append(i)
-    usable = {fld: idx for fld, idx in fields.items() if len(idx) == len(joints)}
+    return joints, {fld: idx for fld, idx in fields.items() if len(idx) == len(joints)}
+
+
+def encode_joint_states(stream: Stream, frame: str, encoding: ros_codec.Encoding) -> ros_codec.Packed:
+    """JointState messages of a joint stream (columns ``joint/field``) in one batch, without rosbags
+    objects per message (:func:`deftrack_cli.io.ros_codec.encode_joint_states`); the bytes of
+    :func:`encode_joint_states_reference`."""
+    joints, usable = _joint_layout(stream)
+    arrays = {fld: stream.values[:, idx] for fld, idx in usable.items()}
+    return ros_codec.encode_joint_states(joints, frame, stream.t_ns, arrays, encoding)
+
+
+def encode_joint_states_reference(stream: Stream, frame: str, encoding: ros_codec.Encoding) -> list[bytes]:
+    """One rosbags JointState object serialised per message (the slow path; tests and benchmarks)."""
+    store = ros_codec.typestore(encoding)
+    joint_state = store.types[JOINT_STATE]
+    header_t = store.types["std_msgs/msg/Header"]
+    time_t = store.types["builtin_interfaces/msg/Time"]
+    joints, usable = _joint_layout(stream)
     empty = np.zeros(0, np.float64)
     out = []
     for i in range(len(stream)):

@@ -23,7 +23,9 @@ def write_rosbag2(run: Run, path: Path) -> None:
         writer.open()
         try:
             conns = [writer.add_connection(t.topic, t.msg_type, typestore=store) for t in topics]
+            raws = [t.messages() for t in topics]  # bytes per message: the writer takes them one at a time
+            times = [t.t_ns.tolist() for t in topics]
             for which, index in merged_order(topics):
-                writer.write(conns[which], int(topics[which].t_ns[index]), topics[which].raws[index])
+                writer.write(conns[which], times[which][index], raws[which][index])
         finally:
             writer.close()
