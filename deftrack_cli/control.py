@@ -12,6 +12,7 @@ in the base frame: ``Δx⁰_base,a = s_a Δx⁰_a`` with ``s_a`` the sign of the
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -114,6 +115,11 @@ class ControlLaw:
         self._period_ns = round(config.period_s * 1e9)
         self.force_setpoint_n = np.full(3, np.nan)
         self.last_update_m = np.zeros(3)
+        # K_p K⁻¹ and x_d per axis as plain floats: on 3-vectors numpy's per-call overhead is most of
+        # a control tick (the simulator calls this at 100 Hz); the same IEEE operations as eqs. (1)-(2)
+        gain = np.asarray(config.kp, dtype=np.float64) / np.asarray(config.robot_stiffness_n_per_m, dtype=np.float64)
+        self._gain = tuple(float(v) for v in np.broadcast_to(gain, (3,)))
+        self._desired = tuple(float(v) for v in np.broadcast_to(config.desired_deformation_m, (3,)))
 
     def step(self, t_ns: int, stiffness_n_per_m: FloatArray, force_n: FloatArray,
              normal: FloatArray) -> FloatArray | None:
@@ -132,16 +138,16 @@ class ControlLaw:
             return None
         while self._next_ns <= t_ns:
             self._next_ns += self._period_ns
-        stiffness = np.asarray(stiffness_n_per_m, dtype=np.float64)
-        valid = np.isfinite(stiffness) & np.isfinite(force_n)
-        f_d = np.where(valid, force_setpoint(np.where(valid, stiffness, 0.0), self.config.desired_deformation_m),
-                       np.nan)
-        dx = reference_update(np.where(valid, f_d, 0.0), np.where(valid, force_n, 0.0), self.config.kp,
-                              self.config.robot_stiffness_n_per_m)
-        signs = np.where(np.asarray(normal) < 0, -1.0, 1.0)
-        update: FloatArray = np.where(valid, dx * signs, 0.0)
-        self.force_setpoint_n = f_d
-        self.last_update_m = update
+        setpoint, update_m = [math.nan] * 3, [0.0] * 3
+        for a, (k_a, f_a, n_a) in enumerate(zip(np.asarray(stiffness_n_per_m, dtype=np.float64).tolist(),
+                                               np.asarray(force_n, dtype=np.float64).tolist(),
+                                               np.asarray(normal, dtype=np.float64).tolist(), strict=True)):
+            if math.isfinite(k_a) and math.isfinite(f_a):
+                setpoint[a] = f_d = k_a * self._desired[a]  # eq. (1)
+                dx = self._gain[a] * (f_d - f_a)  # eq. (2)
+                update_m[a] = -dx if n_a < 0 else dx
+        self.force_setpoint_n = np.array(setpoint)
+        self.last_update_m = update = np.array(update_m)
         return update
 
 

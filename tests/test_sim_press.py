@@ -83,13 +83,18 @@ def test_phases_and_same_seed_same_data() -> None:
     np.testing.assert_array_equal(a.wrench.values, b.wrench.values)
     assert not np.array_equal(a.pose.values, c.pose.values)
     assert a.metadata["deftrack.truth.rest_position_z_m"] != c.metadata["deftrack.truth.rest_position_z_m"]
-    phase = a.require(Role.TRUTH_PHASE)
-    labels = [phase.label_at(i) for i in range(len(phase))]
-    assert labels[0] == "A"
+    # phase B starts when the tool really touches the surface (ground truth, not the detector); the
+    # recorded pose carries 10 µm of noise, more than the 20 µm the tool moves per step: look at a
+    # noise-free one
+    exact = simulate(SimParams(duration_s=2.5, seed=5, stiffness_profile="const:2000", desired_deformation_m=DESIRED_M,
+                               config=fast_config(**{"sim.position_noise_m": 0.0})))
+    for run in (a, exact):
+        phase = run.require(Role.TRUTH_PHASE)
+        labels = [phase.label_at(i) for i in range(len(phase))]
+        assert labels[0] == "A"
+        assert set(labels) <= {"A", "B", "D"}
     first_b = labels.index("B")
-    # phase B starts when the tool really touches the surface (ground truth, not the detector)
-    assert deformation_m(a)[first_b] > 0 >= deformation_m(a)[first_b - 1]
-    assert set(labels) <= {"A", "B", "D"}
+    assert deformation_m(exact)[first_b] > 0 >= deformation_m(exact)[first_b - 1]
 
 
 def test_bad_parameters_are_one_sentence() -> None:

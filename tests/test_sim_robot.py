@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from deftrack_cli.sim.loop import SimConfig
 from deftrack_cli.sim.robot import ImpedanceGains, SimWorld, orientation_error
 from deftrack_cli.sim.scenarios import kelvin_voigt_force_n
 
@@ -13,7 +14,7 @@ from deftrack_cli.sim.scenarios import kelvin_voigt_force_n
 def test_static_contact_force_is_the_series_spring_value(k_env: float) -> None:
     k_robot = 1000.0
     gains = ImpedanceGains(np.full(3, k_robot), np.full(3, 100.0), np.full(3, 60.0), np.full(3, 0.25), 0.5)
-    world = SimWorld(gains, model_period_steps=4)
+    world = SimWorld(gains, model_period_steps=SimConfig().model_period_steps)
     try:
         start = world.state.position_m
         surface_z = start[2] - 0.001
@@ -37,7 +38,7 @@ def test_static_contact_force_is_the_series_spring_value(k_env: float) -> None:
 
 def test_free_space_holds_the_reference_without_chatter() -> None:
     gains = ImpedanceGains(np.full(3, 1000.0), np.full(3, 100.0), np.full(3, 60.0), np.full(3, 0.25), 0.5)
-    world = SimWorld(gains, model_period_steps=4)
+    world = SimWorld(gains, model_period_steps=SimConfig().model_period_steps)
     try:
         start, q0 = world.state.position_m, world.state.quaternion_xyzw
         target = (start[0] + 0.01, start[1] - 0.005, start[2] - 0.01)
@@ -57,3 +58,24 @@ def test_kelvin_voigt_is_unilateral() -> None:
     assert kelvin_voigt_force_n(0.002, 0.0, 1000.0, 10.0) == pytest.approx(2.0)
     assert kelvin_voigt_force_n(0.002, 0.1, 1000.0, 10.0) == pytest.approx(3.0)
     assert kelvin_voigt_force_n(0.001, -1.0, 1000.0, 10.0) == 0.0  # never pulls
+
+
+def test_a_joint_at_its_limit_stops_the_run_with_one_sentence() -> None:
+    from dataclasses import replace
+
+    from deftrack_cli.errors import SimError
+
+    gains = ImpedanceGains(np.full(3, 1000.0), np.full(3, 100.0), np.full(3, 60.0), np.full(3, 0.25), 0.5)
+    world = SimWorld(gains)
+    try:
+        # the iiwa's limits, read from its URDF (pybullet's solver does not get them: check() does)
+        assert len(world.joint_limits_rad) == len(world.joints) == 7
+        assert world.joint_limits_rad[1] == pytest.approx((-2.0944, 2.0944), abs=1e-4)
+        world.check(0.5)  # the home pose is well inside
+        q = list(world.state.q_rad)
+        q[3] = -2.2
+        world.state = replace(world.state, q_rad=tuple(q))
+        with pytest.raises(SimError, match=r"joint lbr_iiwa_joint_4 reached its limit .* at t = 1\.250 s"):
+            world.check(1.25)
+    finally:
+        world.close()

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from deftrack_cli.config import vector3
-from deftrack_cli.errors import ConfigError, SimError
+from deftrack_cli.errors import ConfigError
 from deftrack_cli.model import (
     PHASE_LABELS,
     POSE_COLUMNS,
@@ -54,7 +54,7 @@ class SimConfig:
     rot_stiffness_nm_per_rad: tuple[float, float, float] = (60.0, 60.0, 60.0)
     rot_damping_nms_per_rad: tuple[float, float, float] = (0.25, 0.25, 0.25)
     nullspace_damping_nms_per_rad: float = 0.5
-    model_period_steps: int = 4
+    model_period_steps: int = 10
     kp: tuple[float, float, float] = (0.05, 0.05, 0.05)
     force_noise_n: float = 0.15
     force_bias_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -531,6 +531,7 @@ def simulate(params: SimParams) -> Run:
     wrench: tuple[float, ...] = (0.0,) * 6
     measured_z = 0.0
     phase = scenario.phase
+    environment_force: Any = getattr(scenario, "environment_force", None)  # press: the simulated body's force
     # The loop makes tuples by the million and keeps most (the recorded rows): the cyclic garbage
     # collector would walk all of them again and again (~6 % of the loop); it makes no cycles.
     gc_was_enabled = gc.isenabled()
@@ -550,7 +551,7 @@ def simulate(params: SimParams) -> Run:
                     wrench = (*f_true, *tq_true)
                     measured_z = f_true[2] + force_noise_z[i]
             else:
-                fz = scenario.environment_force(state, truth_k[2], truth_d[2])
+                fz = environment_force(state, truth_k[2], truth_d[2])
                 if sample:
                     wrench = (0.0, 0.0, fz, 0.0, 0.0, 0.0)
             add_wrench(wrench)
@@ -576,9 +577,7 @@ def simulate(params: SimParams) -> Run:
             state = world.step(cmd.x0_position_m, cmd.x0_quaternion_xyzw, cmd.tool_force_n, cmd.substrate_force_n,
                                read_joints=(i + 1) % js_stride == 0)
             if i % 1000 == 999:
-                if not all(math.isfinite(v) for v in state.position_m) or abs(state.position_m[2]) > 5.0:
-                    raise SimError(f"the simulation became unstable at t = {t_i:.3f} s; lower the robot or "
-                                   "environment stiffness or the damping")
+                world.check(t_i)
                 wall = time.perf_counter() - wall0
                 progress.update(t_i, f"{t_i / max(wall, 1e-9):5.1f}x real time")
         rec.finish(n_steps)

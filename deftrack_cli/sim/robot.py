@@ -11,6 +11,13 @@ damping is set to zero, so that the only dissipation is the one the controller c
 
 pybullet pitfalls handled here: calculateJacobian / calculateInverseDynamics get plain Python lists
 (numpy arrays crash the process) covering every movable joint.
+
+Speed (issue 4): pybullet's own calls are most of a 1 kHz step, so the world keeps them few.  The
+iiwa's joint limits are not given to pybullet's constraint solver (their rows cost ~2.5 µs of a
+~13 µs step whether a joint is near its limit or not); :meth:`SimWorld.check` stops the run with
+an error instead if a joint ever reaches one.  The simulated environment's force on the tool is
+added to the commanded joint torques as J_vᵀ·f (what applyExternalForce at the TCP does), and J,
+g + C·q̇ are refreshed every ``model_period_steps``.
 """
 
 from __future__ import annotations
@@ -167,13 +174,12 @@ class SimWorld:
                                      physicsClientId=cid)
         self._kp = [float(v) for v in (*gains.stiffness_n_per_m, *gains.rot_stiffness_nm_per_rad)]
         self._kd = [float(v) for v in (*gains.damping_ns_per_m, *gains.rot_damping_nms_per_rad)]
-        # J as 6 rows of n plain floats and the joint torque bias, refreshed every model_period_steps
+        # per joint its column of J (6 plain floats) and its torque bias, refreshed every model_period_steps
         # (the torque of each step is a few dozen float operations: numpy would cost more than it saves)
-        self._jacobian: tuple[tuple[float, ...], ...] = ((0.0,) * n,) * 6
+        self._columns: tuple[tuple[float, ...], ...] = tuple((0.0,) * 7 for _ in range(n))
         # rows of d_ns·N (the null-space projector times its damping), plain floats like J
         self._null_damping_rows: list[tuple[float, ...]] = [tuple(r) for r in
                                                             (gains.nullspace_damping_nms_per_rad * np.eye(n)).tolist()]
-        self._bias: list[float] = [0.0] * n
         self._eye, self._eps6 = np.eye(n), 1e-9 * np.eye(6)
         self._steps = 0
         # Only the tool collides (with the substrate); the arm's meshes would only cost time.
@@ -195,6 +201,11 @@ class SimWorld:
         # Only the tool collides (with the substrate): the arm's collision meshes, which its collision
         # filter left out anyway, would only cost time in every step (the inertia is the URDF's).
         text = re.sub(r"<collision>.*?</collision>", "", text, flags=re.DOTALL)
+        # The joint limits, kept here and checked by check(); pybullet gets lower > upper, which
+        # makes it create no limit constraint (their solver rows would cost every step).
+        limit = re.compile(r'lower="([^"]+)" upper="([^"]+)"')
+        self.joint_limits_rad = [(float(lo), float(hi)) for lo, hi in limit.findall(text)]
+        text = limit.sub('lower="1" upper="-1"', text)
         half = peg.length_m / 2.0
         box = f'<cylinder radius="{peg.radius_m!r}" length="{peg.length_m!r}"/>'
         link = f"""
@@ -296,7 +307,6 @@ class SimWorld:
         pb, cid = self.pb, self.client
         lin, ang = pb.calculateJacobian(self.robot, self.ee_link, [0.0, 0.0, 0.0], q, dq, self._zeros,
                                         physicsClientId=cid)
-        self._jacobian = (*lin, *ang)  # J_v (3 rows) and J_w (3 rows), one column per joint
         if self._steps % (10 * self.model_period_steps) == 0:  # the projector varies slowly with q
             jac = np.array((lin, ang)).reshape(6, -1)
             null = self._eye - jac.T @ np.linalg.solve(jac @ jac.T + self._eps6, jac)
@@ -305,9 +315,10 @@ class SimWorld:
         # floats: on 7-vectors numpy's per-call overhead costs more than the arithmetic)
         gravity_coriolis = pb.calculateInverseDynamics(self.robot, q, dq, self._zeros, physicsClientId=cid)
         d0, d1, d2, d3, d4, d5, d6 = dq  # the iiwa's 7 joints
-        self._bias = [g - (n0 * d0 + n1 * d1 + n2 * d2 + n3 * d3 + n4 * d4 + n5 * d5 + n6 * d6)
-                      for g, (n0, n1, n2, n3, n4, n5, n6) in zip(gravity_coriolis, self._null_damping_rows,
-                                                                   strict=True)]
+        bias = [g - (n0 * d0 + n1 * d1 + n2 * d2 + n3 * d3 + n4 * d4 + n5 * d5 + n6 * d6)
+                for g, (n0, n1, n2, n3, n4, n5, n6) in zip(gravity_coriolis, self._null_damping_rows, strict=True)]
+        # per joint: its column of J (J_v then J_w, 6 floats) and its torque bias, what step() sums
+        self._columns = tuple(zip(*lin, *ang, bias, strict=True))
 
     def step(self, x0_position_m: tuple[float, ...], x0_quaternion_xyzw: tuple[float, ...],
              tool_force_n: tuple[float, float, float] | None = None,
@@ -318,16 +329,17 @@ class SimWorld:
         ----------
         x0_position_m : (3,) reference position x⁰ [m]
         x0_quaternion_xyzw : (4,) reference orientation
-        tool_force_n : (3,) force the simulated environment applies at the TCP [N], base frame
+        tool_force_n : (3,) force the simulated environment applies at the TCP [N], base frame; it
+            acts through the joints as J_vᵀ·f, added to the commanded torques
         substrate_force_n : (3,) spring-damper force on the substrate's prismatic joints [N]
-        read_joints : refresh the joint states of the returned state (they are read anyway when the
-            next step refreshes the model; otherwise the previous ones are kept, which saves time)
+        read_joints : refresh the joint states of the returned state and give it the commanded
+            torques (otherwise the previous joint states are kept, which saves time)
 
         Plain floats throughout: at 1 kHz the Python around pybullet costs as much as its physics.
         """
-        pb, cid, st, robot = self.pb, self.client, self.state, self.robot
-        period = self.model_period_steps
-        if self._steps % period == 0:
+        pb, cid, st = self.pb, self.client, self.state
+        steps = self._steps
+        if steps % self.model_period_steps == 0:
             self._refresh_model(list(st.q_rad), list(st.dq_rad_s))
         p, v, w = st.position_m, st.velocity_m_s, st.angular_velocity_rad_s
         rx, ry, rz = orientation_error(st.quaternion_xyzw, x0_quaternion_xyzw)
@@ -338,25 +350,47 @@ class SimWorld:
         f1 = -kp1 * (p[1] - x0_position_m[1]) - kd1 * v[1]
         f2 = -kp2 * (p[2] - x0_position_m[2]) - kd2 * v[2]
         m0, m1, m2 = -kp3 * rx - kd3 * w[0], -kp4 * ry - kd4 * w[1], -kp5 * rz - kd5 * w[2]
-        tau = [b + (j0 * f0 + j1 * f1 + j2 * f2 + j3 * m0 + j4 * m1 + j5 * m2)
-               for j0, j1, j2, j3, j4, j5, b in zip(*self._jacobian, self._bias, strict=True)]
-        pb.setJointMotorControlArray(robot, self.joints, pb.TORQUE_CONTROL, forces=tau, physicsClientId=cid)
+        e0 = e1 = e2 = 0.0
         if tool_force_n is not None:
-            pb.applyExternalForce(robot, self.ee_link, tool_force_n, p, pb.WORLD_FRAME, physicsClientId=cid)
+            e0, e1, e2 = tool_force_n
+        g0, g1, g2 = f0 + e0, f1 + e1, f2 + e2  # the environment's force joins the controller's
+        tau = [b + (j0 * g0 + j1 * g1 + j2 * g2 + j3 * m0 + j4 * m1 + j5 * m2)
+               for j0, j1, j2, j3, j4, j5, b in self._columns]
+        pb.setJointMotorControlArray(self.robot, self.joints, pb.TORQUE_CONTROL, forces=tau, physicsClientId=cid)
         if substrate_force_n is not None and self.substrate_id is not None:
             pb.setJointMotorControlArray(self.substrate_id, [0, 1, 2], pb.TORQUE_CONTROL,
                                          forces=list(substrate_force_n), physicsClientId=cid)
         pb.stepSimulation(physicsClientId=cid)
-        self._steps += 1
+        self._steps = steps = steps + 1
         # what read() does, inline
-        ls = pb.getLinkState(robot, self.ee_link, 1, 1, physicsClientId=cid)
-        if read_joints or self._steps % period == 0:
-            js = pb.getJointStates(robot, self.joints, physicsClientId=cid)
+        ls = pb.getLinkState(self.robot, self.ee_link, 1, 1, physicsClientId=cid)
+        if read_joints or steps % self.model_period_steps == 0:
+            js = pb.getJointStates(self.robot, self.joints, physicsClientId=cid)
             q, dq = tuple([s[0] for s in js]), tuple([s[1] for s in js])
         else:
             q, dq = st.q_rad, st.dq_rad_s
-        self.state = state = RobotState(q, dq, ls[4], ls[5], ls[6], ls[7], tau)
+        commanded: Sequence[float] = ()
+        if read_joints:  # what the controller commanded: without the environment's share
+            commanded = [t - (j0 * e0 + j1 * e1 + j2 * e2) for t, (j0, j1, j2, *_) in zip(tau, self._columns,
+                                                                                           strict=True)]
+        self.state = state = RobotState(q, dq, ls[4], ls[5], ls[6], ls[7], commanded)
         return state
+
+    def check(self, t_s: float) -> None:
+        """Stop with a clear error when the simulation diverged or a joint reached its limit.
+
+        Raises
+        ------
+        SimError
+        """
+        st = self.state
+        if not all(math.isfinite(v) for v in st.position_m) or abs(st.position_m[2]) > 5.0:
+            raise SimError(f"the simulation became unstable at t = {t_s:.3f} s; lower the robot or "
+                           "environment stiffness or the damping")
+        for name, qj, (lower, upper) in zip(self.joint_names, st.q_rad, self.joint_limits_rad, strict=False):
+            if not lower <= qj <= upper:
+                raise SimError(f"joint {name} reached its limit ({qj:.3f} rad, range {lower:.3f} to {upper:.3f}) "
+                               f"at t = {t_s:.3f} s; the scenario asks for a pose the iiwa cannot reach")
 
     def substrate_state(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """Displacement [m] and velocity [m/s] of the substrate from its rest position, per axis."""

@@ -64,6 +64,10 @@ class PressScenario:
         self.phase = PHASE_A
         self._settled_since_s: float | None = None
         self.phase_began_s: float | None = None
+        self._approach_step_m = cfg.approach_speed_m_s * cfg.dt_s
+        # one Command, updated in place: the loop reads it before the next step (a new object per
+        # step would cost more than the rest of this method)
+        self._command = Command((self.x0[0], self.x0[1], self.x0[2]), self.q0)
 
     def environment_force(self, state: RobotState, k_n_per_m: float, d_ns_per_m: float) -> float:
         """Force of the environment on the tool along +z [N] (eq. (6), unilateral)."""
@@ -72,16 +76,21 @@ class PressScenario:
 
     def step(self, t_s: float, i: int, state: RobotState, force_z_n: float) -> Command:
         """Next reference; ``force_z_n`` is the environment's force at this step (applied at the TCP)."""
-        tr = self.tracker
-        dt = self.cfg.dt_s
+        tr, x0, cmd = self.tracker, self.x0, self._command
+        moved = False
         if tr.mode == "approach":
-            self.x0[2] -= self.cfg.approach_speed_m_s * dt
+            x0[2] -= self._approach_step_m
+            moved = True
         update = None if i % tr.period_steps else tr.control(i)  # a call per control period, not per step
         if update is not None:
             # plain floats: a numpy scalar here would make every torque of every later step numpy arithmetic
-            self.x0[0] += float(update[0])
-            self.x0[1] += float(update[1])
-            self.x0[2] += float(update[2])
+            x0[0] += float(update[0])
+            x0[1] += float(update[1])
+            x0[2] += float(update[2])
+            moved = True
+        if moved:
+            cmd.x0_position_m = (x0[0], x0[1], x0[2])
+        cmd.tool_force_n = (0.0, 0.0, force_z_n) if force_z_n else None
         depth = self.surface_z_m - state.position_m[2]
         if self.phase == PHASE_A and depth > 0.0:
             self.phase = PHASE_B
@@ -94,7 +103,7 @@ class PressScenario:
                     self.phase_began_s = self._settled_since_s  # D starts where the tracking settled
             else:
                 self._settled_since_s = None
-        return Command((self.x0[0], self.x0[1], self.x0[2]), self.q0, (0.0, 0.0, force_z_n) if force_z_n else None)
+        return cmd
 
 
 class AssemblyScenario:
