@@ -1,0 +1,232 @@
+"""The fast encoders of the writers against the per-message ones they replaced, byte for byte.
+
+JointState from a template against rosbags' serialiser, String from a table of the labels against
+one message at a time, the fixed layouts against rosbags, batches (Packed) against lists of bytes
+in the MCAP chunk writer, and whole MCAP / ROS 1 bag / ROS 2 bag files written both ways.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from deftrack_cli.io import ros_codec, ros_messages
+from deftrack_cli.io.mcap_chunks import ChannelMessages, write_chunked
+from deftrack_cli.io.mcap_writer import write_mcap
+from deftrack_cli.io.ros_codec import Packed, typestore
+from deftrack_cli.io.ros_messages import (
+    JOINT_STATE,
+    encode_joint_states,
+    encode_joint_states_reference,
+    encode_labels,
+    encode_run,
+    encode_strings,
+)
+from deftrack_cli.io.rosbag1_writer import write_rosbag1
+from deftrack_cli.io.rosbag2_writer import write_rosbag2
+from deftrack_cli.model import Role, Run, Stream
+
+ENCODINGS = ["cdr", "ros1"]
+NO_SURROGATES: tuple[Literal["Cs"]] = ("Cs",)
+texts = st.text(alphabet=st.characters(codec="utf-8", exclude_categories=NO_SURROGATES), max_size=6)
+stamps = st.integers(min_value=0, max_value=2**31 * 10**9 - 1)
+FIELDS = ("position", "velocity", "effort")
+
+
+def joint_stream(names: list[str], fields: list[list[str]], t_ns: list[int], values: np.ndarray[Any, Any],
+                 order: list[int], frame: str = "") -> Stream:
+    columns = [f"{name}/{fld}" for name, flds in zip(names, fields, strict=True) for fld in flds]
+    columns = [columns[i] for i in order]
+    units = ("",) * len(columns)
+    return Stream("/robot/joint_states", JOINT_STATE, Role.JOINT_STATES, np.array(t_ns, np.int64),
+                  values.reshape(len(t_ns), len(columns)), tuple(columns), units, frame_id=frame)
+
+
+@st.composite
+def joint_streams(draw: st.DrawFn) -> tuple[Stream, str]:
+    names = draw(st.lists(texts, max_size=3, unique=True))
+    # per joint a subset of the fields: a field missing for one joint is left out of every message
+    fields = [draw(st.lists(st.sampled_from(FIELDS), unique=True, max_size=3)) for _ in names]
+    n_cols = sum(len(f) for f in fields)
+    t_ns = draw(st.lists(stamps, max_size=5))
+    floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
+    values = np.array(draw(st.lists(floats, min_size=len(t_ns) * n_cols, max_size=len(t_ns) * n_cols)),
+                      np.float64)
+    order = draw(st.permutations(list(range(n_cols))))
+    return joint_stream(names, fields, t_ns, values, order), draw(texts)
+
+
+@pytest.mark.parametrize("encoding", ENCODINGS)
+@settings(max_examples=60, deadline=None)
+@given(case=joint_streams())
+def test_joint_states_from_a_template_are_rosbags_messages(encoding: str, case: tuple[Stream, str]) -> None:
+    stream, frame = case
+    fast = encode_joint_states(stream, frame, encoding)  # type: ignore[arg-type]
+    assert list(fast) == encode_joint_states_reference(stream, frame, encoding)  # type: ignore[arg-type]
+    assert len(fast) == len(stream)
+
+
+@pytest.mark.parametrize("encoding", ENCODINGS)
+def test_joint_states_of_the_simulator_layout_are_rosbags_messages(encoding: str) -> None:
+    """Seven joints, all three fields, NaN payloads and the ROS 1 seq of many messages."""
+    rng = np.random.default_rng(0)
+    n, names = 300, [f"panda_joint{k}" for k in range(1, 8)]
+    values = rng.normal(size=(n, 21))
+    values[5, 3] = np.frombuffer(np.uint64(0x7FF8_0000_DEAD_BEEF).tobytes(), np.float64)[0]  # a NaN payload
+    t_ns = (1_700_000_000 * 10**9 + np.arange(n) * 10_000_000).tolist()
+    stream = joint_stream(names, [list(FIELDS)] * 7, t_ns, values, list(range(21)))
+    fast = encode_joint_states(stream, "world", encoding)  # type: ignore[arg-type]
+    assert fast.width is not None
+    assert fast.to_list() == encode_joint_states_reference(stream, "world", encoding)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("encoding", ENCODINGS)
+@settings(max_examples=60, deadline=None)
+@given(labels=st.lists(texts, min_size=1, max_size=4, unique=True), data=st.data())
+def test_strings_from_a_table_are_the_messages_one_by_one(encoding: str, labels: list[str],
+                                                          data: st.DataObject) -> None:
+    codes = data.draw(st.lists(st.integers(0, len(labels) - 1), max_size=20))
+    stream = Stream("/deftrack/truth/phase", "std_msgs/msg/String", Role.TRUTH_PHASE,
+                    np.arange(len(codes), dtype=np.int64), np.array(codes, float).reshape(-1, 1), ("label",), ("",),
+                    labels=tuple(labels))
+    fast = encode_labels(stream, encoding)  # type: ignore[arg-type]
+    assert isinstance(fast, Packed)
+    assert list(fast) == encode_strings([stream.label_at(i) for i in range(len(stream))], encoding)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("encoding", ENCODINGS)
+@pytest.mark.parametrize("code", [-1.0, -4.0, 1.5, 2.0, np.nan])
+def test_strings_with_codes_outside_the_labels_behave_as_label_at(encoding: str, code: float) -> None:
+    """Negative codes wrap, others raise, as ``label_at`` does (the per-message path is kept for them)."""
+    stream = Stream("/operator/event", "std_msgs/msg/String", Role.OTHER, np.arange(3, dtype=np.int64),
+                    np.array([[0.0], [code], [1.0]]), ("label",), ("",), labels=("start", "stop"))
+    try:
+        expected = encode_strings([stream.label_at(i) for i in range(3)], encoding)  # type: ignore[arg-type]
+    except (IndexError, ValueError) as err:
+        with pytest.raises(type(err)):
+            encode_labels(stream, encoding)  # type: ignore[arg-type]
+        return
+    assert list(encode_labels(stream, encoding)) == expected  # type: ignore[arg-type]
+
+
+def _rosbags_fixed(msg_type: str, encoding: str, t_ns: Any, values: Any, frame_id: str = "") -> list[bytes]:
+    """Fixed-layout messages built as rosbags objects and serialised one by one (the reference)."""
+    store = typestore(encoding)  # type: ignore[arg-type]
+    types = store.types
+    out = []
+    for i, (t, row) in enumerate(zip(np.asarray(t_ns).tolist(), np.asarray(values).tolist(), strict=True)):
+        stamp = types["builtin_interfaces/msg/Time"](sec=t // 10**9, nanosec=t % 10**9)
+        header = types["std_msgs/msg/Header"](seq=i, stamp=stamp, frame_id=frame_id) if encoding == "ros1" else \
+            types["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
+        vec, point = types["geometry_msgs/msg/Vector3"], types["geometry_msgs/msg/Point"]
+        msg: Any
+        if len(row) == 7:
+            msg = types["geometry_msgs/msg/Pose"](position=point(*row[:3]),
+                                                  orientation=types["geometry_msgs/msg/Quaternion"](*row[3:7]))
+        elif len(row) == 6:
+            msg = types["geometry_msgs/msg/Wrench"](force=vec(*row[:3]), torque=vec(*row[3:6]))
+        elif len(row) == 3:
+            msg = vec(*row)
+        else:
+            msg = types[msg_type](data=row[0])
+        if msg_type.endswith("Stamped"):
+            field = {"geometry_msgs/msg/PoseStamped": "pose", "geometry_msgs/msg/WrenchStamped": "wrench",
+                     "geometry_msgs/msg/Vector3Stamped": "vector"}[msg_type]
+            msg = types[msg_type](header=header, **{field: msg})
+        out.append(ros_codec.serialize(msg, msg_type, encoding))  # type: ignore[arg-type]
+    return out
+
+
+@pytest.mark.parametrize("encoding", ENCODINGS)
+@pytest.mark.parametrize("msg_type", ["geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/WrenchStamped",
+                                      "geometry_msgs/msg/Vector3Stamped", "geometry_msgs/msg/Pose",
+                                      "geometry_msgs/msg/Wrench", "std_msgs/msg/Float64"])
+@settings(max_examples=20, deadline=None)
+@given(t_ns=st.lists(stamps, max_size=6), frame=texts, data=st.data())
+def test_fixed_layouts_are_rosbags_messages(encoding: str, msg_type: str, t_ns: list[int], frame: str,
+                                            data: st.DataObject) -> None:
+    k = ros_codec.LAYOUTS[msg_type].n_doubles
+    values = np.array(data.draw(st.lists(st.floats(width=64), min_size=k * len(t_ns), max_size=k * len(t_ns))),
+                      np.float64).reshape(len(t_ns), k)
+    t = np.array(t_ns, np.int64)
+    packed = ros_codec.encode_fixed_packed(msg_type, encoding, t, values, frame)  # type: ignore[arg-type]
+    assert list(packed) == _rosbags_fixed(msg_type, encoding, t, values, frame)
+    assert ros_codec.encode_fixed(msg_type, encoding, t, values, frame) == list(packed)  # type: ignore[arg-type]
+
+
+def test_packed_batches_index_like_lists() -> None:
+    raws = [b"ab", b"", b"cde"]
+    for packed in (Packed.from_bytes(raws), Packed.from_bytes([b"xy", b"zw"])):
+        as_list = packed.to_list()
+        assert list(packed) == as_list == [packed[i] for i in range(len(packed))]
+        assert packed[-1] == as_list[-1]
+        with pytest.raises(IndexError):
+            packed[len(packed)]
+        with pytest.raises(IndexError):
+            packed[-len(packed) - 1]
+        assert ros_codec.as_pieces(packed) == [packed]
+    assert Packed.from_bytes(raws).to_list() == raws
+
+
+def _sim_like_run(n: int = 3000) -> Run:
+    from test_ros_roundtrip import full_run
+
+    return full_run(n)
+
+
+@pytest.mark.parametrize("chunk_size", [300, 20_000, 1 << 30])
+def test_chunk_writer_takes_batches_and_lists_alike(chunk_size: int) -> None:
+    """Packed batches and lists of bytes give the same file, in one chunk (no worker thread) or many."""
+    from test_mcap_chunks import reference_mcap
+
+    run = _sim_like_run(400)
+    topics = encode_run(run, "cdr")
+    assert all(isinstance(t.raws, Packed) for t in topics)
+    store = typestore("cdr")
+
+    def chunked(as_lists: bool) -> bytes:
+        channels = [ChannelMessages(t.topic, "cdr", t.msg_type, "ros2msg",
+                                    store.generate_msgdef(t.msg_type, ros_version=2)[0].encode("utf-8"), t.t_ns,
+                                    t.messages() if as_lists else t.raws) for t in topics]
+        handle = io.BytesIO()
+        write_chunked(handle, channels, [("deftrack", {"a": "b"})], profile="ros2", library="deftrack",
+                      chunk_size=chunk_size)
+        return handle.getvalue()
+
+    data = chunked(False)
+    assert data == chunked(True) == reference_mcap(topics, {"a": "b"}, chunk_size)
+
+
+def _files(path: Path) -> dict[str, bytes]:
+    if path.is_dir():
+        return {p.name: p.read_bytes() for p in sorted(path.iterdir())}
+    return {path.name: path.read_bytes()}
+
+
+def _write_all(run: Run, folder: Path) -> dict[str, dict[str, bytes]]:
+    folder.mkdir()
+    write_mcap(run, folder / "run.mcap")
+    write_rosbag1(run, folder / "run.bag")
+    write_rosbag2(run, folder / "run_ros2")
+    return {name: _files(folder / name) for name in ("run.mcap", "run.bag", "run_ros2")}
+
+
+def test_written_files_are_those_of_the_per_message_encoders(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    run = _sim_like_run(1500)
+    fast = _write_all(run, tmp_path / "fast")
+    with monkeypatch.context() as patch:
+        patch.setattr(ros_messages, "encode_joint_states", encode_joint_states_reference)
+        patch.setattr(ros_messages, "encode_labels", lambda stream, encoding: encode_strings(
+            [stream.label_at(i) for i in range(len(stream))], encoding))
+        patch.setattr(ros_codec, "encode_fixed_packed", _rosbags_fixed)
+        assert all(isinstance(t.raws, list) for t in encode_run(run, "cdr"))
+        slow = _write_all(run, tmp_path / "slow")
+    assert fast.keys() == slow.keys()
+    for name in fast:
+        assert fast[name] == slow[name], name
