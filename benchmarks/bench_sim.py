@@ -4,7 +4,8 @@ Usage: python benchmarks/bench_sim.py [DURATION_S] [--ft500]   (default 60)
 
 1. The whole command as a user runs it (`deftrack simulate --scenario press --duration D`, a fresh
    process: interpreter, imports, numba cache load, pybullet, the loop, MCAP writing): its wall
-   time and CPU time, each as a real-time factor (simulated seconds per second).
+   time and CPU time, each as a real-time factor (simulated seconds per second); then the same
+   command for 0.01 s, the fixed cost any run pays, and the factor of the rest.
 2. The same in this process, split: imports, set-up (pybullet world, controller warm-up: numba's
    cache), the 1 kHz loop (wall and CPU, from the run's own note) and the MCAP writing.
 3. With --ft500: the loop with a 500 Hz F/T sensor (half the observer's force updates).
@@ -46,6 +47,11 @@ def main() -> None:
         wall, cpu = _whole_command(duration_s, Path(tmp) / "cli.mcap")
         print(f"  whole command : {wall:6.2f} s wall = {duration_s / wall:5.1f}x real time; "
               f"{cpu:6.2f} s CPU = {duration_s / cpu:5.1f}x")
+        # what any run pays whatever its length: interpreter, imports, numba's cache, the pybullet world
+        fixed_wall, fixed_cpu = _whole_command(0.01, Path(tmp) / "short.mcap")
+        print(f"  of which fixed: {fixed_wall:6.2f} s wall, {fixed_cpu:6.2f} s CPU (the same command for 0.01 s); "
+              f"the rest {duration_s / max(wall - fixed_wall, 1e-9):5.1f}x wall, "
+              f"{duration_s / max(cpu - fixed_cpu, 1e-9):5.1f}x CPU")
 
         clock = [(time.perf_counter(), time.process_time())]
 
@@ -74,7 +80,8 @@ def main() -> None:
     total = tuple(a + b + c for a, b, c in zip(imports, sim, write, strict=True))
     print(f"    {'sum':13s}: {total[0]:6.2f} / {total[1]:6.2f}  = {duration_s / total[0]:.1f}x wall, "
           f"{duration_s / total[1]:.1f}x CPU")
-    print(f"  loop alone    : {duration_s / loop_wall:5.1f}x real time wall, {duration_s / loop_cpu:5.1f}x CPU")
+    print(f"  loop alone    : {duration_s / loop_wall:5.1f}x real time wall, {duration_s / loop_cpu:5.1f}x CPU"
+          "  (the factor the command's progress bar and note report)")
     if "--ft500" in sys.argv:
         run = simulate(SimParams(scenario="press", duration_s=duration_s, seed=0, progress=False,
                                  config=load_config(overrides={"sim.wrench_rate_hz": 500.0})))

@@ -591,7 +591,7 @@ def simulate(params: SimParams) -> Run:
         progress.close()
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     # the CPU time too: on a shared machine the wall time says more about the others' load
-    notes = [f"simulated by deftrack ({params.scenario}), {params.duration_s:g} s in {wall:.1f} s "
+    notes = [f"simulated by deftrack ({params.scenario}), {params.duration_s:g} s in {wall:.2f} s "
              f"({params.duration_s / max(wall, 1e-9):.1f}x real time, {cpu:.1f} s CPU)",
              "wrench: the force the environment applies to the tool (F/T sensor, ROS convention), base frame",
              "/deftrack/sim/online_stiffness: the simulated controller's own estimate K̂_e at the control rate "
