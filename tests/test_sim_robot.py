@@ -79,3 +79,24 @@ def test_a_joint_at_its_limit_stops_the_run_with_one_sentence() -> None:
             world.check(1.25)
     finally:
         world.close()
+
+
+def test_the_environment_force_through_the_joints_is_what_pybullet_applies_at_the_tcp() -> None:
+    """J_vᵀ·f added to the torques (what step() does) moves the robot as applyExternalForce at the TCP."""
+    gains = ImpedanceGains(np.full(3, 1000.0), np.full(3, 100.0), np.full(3, 60.0), np.full(3, 0.25), 0.5)
+    folded, applied = SimWorld(gains, model_period_steps=1), SimWorld(gains, model_period_steps=1)
+    try:
+        x0, q0 = folded.state.position_m, folded.state.quaternion_xyzw
+        force = (2.0, -1.0, 6.0)
+        for _ in range(400):
+            folded.step(x0, q0, force)
+            pb = applied.pb
+            pb.applyExternalForce(applied.robot, applied.ee_link, force, applied.state.position_m, pb.WORLD_FRAME,
+                                  physicsClientId=applied.client)
+            applied.step(x0, q0)
+        moved = np.subtract(folded.state.position_m, x0)
+        assert np.linalg.norm(moved) > 2e-3  # the force really pushed the tool (about f / K)
+        np.testing.assert_allclose(folded.state.position_m, applied.state.position_m, rtol=0, atol=1e-7)
+    finally:
+        folded.close()
+        applied.close()
