@@ -369,45 +369,45 @@ def _put_le(out: Any, at: Any, value: Any, size: int) -> None:  # pragma: no cov
 
 
 @njit(cache=True, nogil=True)
-def mcap_message_records(out: Any, at: int, rows: Any, channel: Any, starts: Any, log_ns: Any, payload: Any,
-                         begin: Any, size: Any) -> int:  # pragma: no cover - compiled
-    """The MCAP message records of one chunk, back to back in ``out`` from byte ``at``; returns the end.
+def mcap_message_records(out: Any, record_at: Any, rows: Any, first_row: int, channel_id: int, log_ns: Any,
+                         payload: Any, begin: Any, size: Any) -> None:  # pragma: no cover - compiled
+    """MCAP message records of one channel written into a chunk's records ``out``.
 
-    rows : (m,) int64 messages in file order, indices into the concatenated channels' (N,) ``log_ns``,
-    ``begin`` and ``size`` (payload bytes ``payload[begin:begin + size]``); channel : (m,) int64 0-based
-    channel of each row, ``starts`` (C,) its first row, so sequence = row - starts[channel].  A record:
-    opcode 0x05, u64 length (22 + size), u16 channel id (channel + 1), u32 sequence, u64 log time, u64
-    publish time (= log time), the payload; little-endian.  The caller sizes ``out``.
+    record_at : (m,) int64 where each record starts in ``out``; rows : (m,) int64 the messages, as
+    indices into the (N,) ``log_ns`` of all channels concatenated, whose channel starts at
+    ``first_row`` (sequence = row - first_row, the message's index in its channel); payload, begin,
+    size : the channel's messages, ``payload[begin[k]:begin[k] + size[k]]`` for sequence k.  A record:
+    opcode 0x05, u64 length (22 + size), u16 channel id, u32 sequence, u64 log time, u64 publish time
+    (= log time), the payload; little-endian.  The caller sizes ``out`` and places the records.
     """
-    pos = np.uint64(at)
     for i in range(rows.shape[0]):
         r = rows[i]
-        c = channel[i]
-        s = np.uint64(size[r])
+        k = r - first_row
+        s = np.uint64(size[k])
+        pos = np.uint64(record_at[i])
         out[pos] = np.uint8(0x05)
         _put_le(out, pos + np.uint64(1), s + np.uint64(22), 8)
-        _put_le(out, pos + np.uint64(9), c + 1, 2)
-        _put_le(out, pos + np.uint64(11), r - starts[c], 4)
+        _put_le(out, pos + np.uint64(9), channel_id, 2)
+        _put_le(out, pos + np.uint64(11), k, 4)
         _put_le(out, pos + np.uint64(15), log_ns[r], 8)
         _put_le(out, pos + np.uint64(23), log_ns[r], 8)
         pos += np.uint64(31)
-        b = np.uint64(begin[r])
+        b = np.uint64(begin[k])
         for j in range(s):
             out[pos + j] = payload[b + j]
-        pos += s
-    return int(pos)
 
 
 @njit(cache=True, nogil=True)
-def fill_from_template(out: Any, template: Any, t_ns: Any, stamp_at: int, seq_at: int, values_u64: Any,
+def fill_from_template(out: Any, template: Any, t_ns: Any, stamp_at: int, seq_at: int, bits: Any,
                        block_at: Any, block_len: Any) -> None:  # pragma: no cover - compiled
     """N messages of one layout, each a copy of ``template`` (W,) uint8 with its own stamp, seq and doubles.
 
     out : (N * W,) uint8; t_ns : (N,) int64 header stamps [ns], written at byte ``stamp_at`` as u32
     sec (floor of t / 1e9, low 32 bits: int32 in CDR, uint32 in ROS 1) and u32 nanosec (skipped when
     ``stamp_at < 0``); the ROS 1 seq (= message index) as u32 at ``seq_at`` (skipped when < 0);
-    values_u64 : (N, K) float64 bits, split in order into runs of ``block_len`` (B,) doubles written
-    at ``block_at`` (B,).  Little-endian; the caller checks the shapes.
+    bits : (N, K) float64 bits, split in order into runs of ``block_len`` (B,) doubles written at
+    ``block_at`` (B,).  Little-endian; the caller checks the shapes.  (The message loop is written out
+    here and in :func:`mcap_templated_records`: as a shared inlined helper it ran 3x slower.)
     """
     width = np.uint64(template.shape[0])
     for i in range(t_ns.shape[0]):
@@ -425,5 +425,40 @@ def fill_from_template(out: Any, template: Any, t_ns: Any, stamp_at: int, seq_at
         for b in range(block_at.shape[0]):
             at = row + np.uint64(block_at[b])
             for k in range(block_len[b]):
-                _put_le(out, at + np.uint64(8 * k), values_u64[i, col], 8)
+                _put_le(out, at + np.uint64(8 * k), bits[i, col], 8)
+                col += 1
+
+
+@njit(cache=True, nogil=True)
+def mcap_templated_records(out: Any, record_at: Any, rows: Any, first_row: int, channel_id: int, log_ns: Any,
+                           template: Any, t_ns: Any, stamp_at: int, seq_at: int, bits: Any, block_at: Any,
+                           block_len: Any) -> None:  # pragma: no cover - compiled
+    """:func:`mcap_message_records` for a channel whose messages are a templated batch (the arguments
+    of :func:`fill_from_template`): each message is rendered straight into its record."""
+    width = np.uint64(template.shape[0])
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        k = r - first_row
+        pos = np.uint64(record_at[i])
+        out[pos] = np.uint8(0x05)
+        _put_le(out, pos + np.uint64(1), width + np.uint64(22), 8)
+        _put_le(out, pos + np.uint64(9), channel_id, 2)
+        _put_le(out, pos + np.uint64(11), k, 4)
+        _put_le(out, pos + np.uint64(15), log_ns[r], 8)
+        _put_le(out, pos + np.uint64(23), log_ns[r], 8)
+        row = pos + np.uint64(31)
+        for j in range(width):
+            out[row + j] = template[j]
+        if seq_at >= 0:
+            _put_le(out, row + np.uint64(seq_at), k, 4)
+        if stamp_at >= 0:
+            t = t_ns[k]
+            sec = t // 1_000_000_000
+            _put_le(out, row + np.uint64(stamp_at), sec & 0xFFFFFFFF, 4)
+            _put_le(out, row + np.uint64(stamp_at + 4), t - sec * 1_000_000_000, 4)
+        col = 0
+        for b in range(block_at.shape[0]):
+            at = row + np.uint64(block_at[b])
+            for q in range(block_len[b]):
+                _put_le(out, at + np.uint64(8 * q), bits[k, col], 8)
                 col += 1

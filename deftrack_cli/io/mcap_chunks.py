@@ -2,12 +2,14 @@
 
 ``Writer.add_message`` costs ~12 µs of Python per message (a record object, a dozen
 ``struct.pack`` calls, bookkeeping), seconds for the ~370 000 messages of a one-minute simulation.
-Here the messages of every channel lie in one byte buffer (a :class:`~deftrack_cli.io.ros_codec.Packed`
-batch, as the encoders give them; lists of bytes are packed first), a chunk's message records are
-written into one array by the compiled :func:`~deftrack_cli.io.kernels.mcap_message_records`, and
-its message indexes are numpy ``tobytes``.  A chunk is compressed (and its CRC taken) on a second
-thread while the next one is assembled: zstandard and zlib release the GIL, and the chunks are
-still written in order, so the file does not change.  Every
+Here the messages of a channel come as one batch, as the encoders give them (lists of bytes are
+packed first): either in one byte buffer (:class:`~deftrack_cli.io.ros_codec.Packed`), whose
+messages the compiled :func:`~deftrack_cli.io.kernels.mcap_message_records` copies into a chunk's
+records, or described by a template (:class:`~deftrack_cli.io.ros_codec.Templated`: stamps and
+doubles of messages of one layout), which :func:`~deftrack_cli.io.kernels.mcap_templated_records`
+renders straight into the records; a chunk's message indexes are numpy ``tobytes``.  A chunk is
+compressed (and its CRC taken) on a second thread while the next one is assembled: zstandard and
+zlib release the GIL, and the chunks are still written in order, so the file does not change.  Every
 other record (header, schemas, channels, metadata, chunk indexes, statistics, summary offsets,
 footer) is written by the mcap library's own record classes, with the Writer's layout and
 choices: schemas and channels inside the first chunk, a chunk closed as soon as its records
@@ -29,7 +31,7 @@ from typing import IO, Any
 import numpy as np
 import numpy.typing as npt
 
-from deftrack_cli.io.ros_codec import Packed
+from deftrack_cli.io.ros_codec import Batch, Packed, Templated
 
 IntArray = npt.NDArray[np.int64]
 
@@ -48,8 +50,8 @@ class ChannelMessages:
 
     topic, message_encoding : the channel; schema_name, schema_encoding, schema_data : its schema
     (channels naming the same schema share one record); log_time_ns : (N,) int64 log time = publish
-    time [ns]; data : N serialised messages, a list or one :class:`Packed` batch (the sequence number
-    written is the index in ``data``).
+    time [ns]; data : N serialised messages, a list or one :class:`Packed` / :class:`Templated` batch
+    (the sequence number written is the index in ``data``).
     """
 
     topic: str
@@ -58,7 +60,7 @@ class ChannelMessages:
     schema_encoding: str
     schema_data: bytes
     log_time_ns: IntArray
-    data: Sequence[bytes] | Packed
+    data: Sequence[bytes] | Batch
     metadata: Mapping[str, str] = field(default_factory=dict)
 
 
@@ -131,16 +133,18 @@ def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
     # Per message in file order only its place in the concatenated channels (``order``) and the
     # chunk bytes up to its end are kept (a 1-hour log has tens of millions of messages); channel,
     # sequence, time and size are looked up a chunk at a time.
-    which, index = merged_indices([ch.log_time_ns for ch in channels])
-    n = len(which)
     counts = np.array([len(ch.data) for ch in channels], dtype=np.int64)
+    if any(len(ch.log_time_ns) != count for ch, count in zip(channels, counts.tolist(), strict=True)):
+        raise ValueError("write_chunked: a channel has not one log time per message")
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64) if len(channels) else counts
-    order = starts[which] + index
-    del which, index
-    messages = _packed([ch.data for ch in channels])
-    lengths = messages.size
     times = np.concatenate([np.asarray(ch.log_time_ns, dtype=np.int64) for ch in channels]) if channels \
         else np.zeros(0, np.int64)
+    # the order of merged_indices, as places in the concatenated channels (starts[channel] + index)
+    order = np.argsort(times, kind="stable")
+    n = len(order)
+    batches = [_batch(ch.data) for ch in channels]
+    lengths = np.concatenate([np.full(len(b), b.width, np.int64) if isinstance(b, Templated) else b.size
+                              for b in batches]) if batches else np.zeros(0, np.int64)
     end_offset = np.cumsum(lengths[order] + _MESSAGE_HEADER.itemsize)  # as if all were in one chunk
 
     # Chunk boundaries: the Writer closes a chunk right after the message that takes it past
@@ -168,49 +172,71 @@ def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
             metadata_indexes.append(MetadataIndex(offset=position, length=len(data), name=name))
             emit(data)
 
-    def assemble(lo: int, hi: int, base: int, with_prefix: bool) -> tuple[Any, IntArray, IntArray, IntArray]:
-        """A chunk's uncompressed records (schemas and channels first in the first chunk), the 0-based
-        channel, log time and record offset in the chunk of each of its messages."""
-        from deftrack_cli.io.kernels import mcap_message_records
+    # Two record buffers used in turn: one being compressed while the next chunk is written into the
+    # other (fresh ~1 MB arrays cost their page faults every chunk).
+    buffers = [np.empty(0, np.uint8), np.empty(0, np.uint8)]
+
+    def assemble(number: int, lo: int, hi: int, base: int) -> tuple[Any, _ChunkIndex]:
+        """A chunk's uncompressed records (schemas and channels first in the first chunk) and what its
+        message indexes need."""
+        from deftrack_cli.io.kernels import mcap_message_records, mcap_templated_records
 
         rows = order[lo:hi]
         channel = np.searchsorted(starts, rows, side="right") - 1  # 0-based channel of each message
         before = int(end_offset[lo - 1]) if lo else 0
-        records = np.empty(base + int(end_offset[hi - 1]) - before, np.uint8)
+        size = base + int(end_offset[hi - 1]) - before
+        if len(buffers[number % 2]) < size:
+            buffers[number % 2] = np.empty(max(size, 2 * chunk_size if chunk_size < 1 << 26 else 0), np.uint8)
+        records = buffers[number % 2][:size]
+        with_prefix = number == 0
         if with_prefix:
             records[:base] = np.frombuffer(prefix, np.uint8)
-        end = mcap_message_records(records, base, rows, channel, starts, times, messages.buf, messages.start,
-                                   lengths)
-        if end != len(records):
-            raise ValueError("write_chunked: chunk records of an unexpected size")  # (a bug)
-        offsets = base + np.concatenate([[0], end_offset[lo:hi - 1] - before])
-        return records, channel, times[rows], offsets
+        offsets = base + np.concatenate([[0], end_offset[lo:hi - 1] - before]).astype(np.int64)
+        # the messages grouped by channel with one stable sort (radix on uint16 ids), file order within
+        # each: the records are written a channel at a time, and each group is a message index
+        by_channel = np.argsort(channel.astype(np.uint16), kind="stable")
+        grouped = channel[by_channel]
+        group_start = np.flatnonzero(np.diff(grouped)) + 1
+        group_lo = np.concatenate([[0], group_start]).astype(np.int64)
+        group_hi = np.concatenate([group_start, [len(grouped)]]).astype(np.int64)
+        grouped_rows, grouped_offsets = rows[by_channel], offsets[by_channel]
+        for g_lo, g_hi in zip(group_lo.tolist(), group_hi.tolist(), strict=True):
+            c = int(grouped[g_lo])
+            batch = batches[c]
+            at, mine = grouped_offsets[g_lo:g_hi], grouped_rows[g_lo:g_hi]
+            if isinstance(batch, Templated):
+                mcap_templated_records(records, at, mine, int(starts[c]), c + 1, times, batch.template, batch.t_ns,
+                                       batch.stamp_at, batch.seq_at, batch.bits, batch.block_at, batch.block_len)
+            else:
+                mcap_message_records(records, at, mine, int(starts[c]), c + 1, times, batch.buf, batch.start,
+                                     batch.size)
+        entries = np.empty(len(grouped), dtype=_INDEX_ENTRY)
+        entries["log_time"] = times[grouped_rows]
+        entries["offset"] = grouped_offsets
+        first_seen = np.argsort(by_channel[group_lo])  # groups in the order of their first message
+        chunk_times = times[rows]
+        return records, _ChunkIndex(grouped[group_lo][first_seen], group_lo[first_seen], group_hi[first_seen],
+                                    entries.tobytes(), int(chunk_times.min()), int(chunk_times.max()))
 
-    def finish(number: int, size: int, channel: IntArray, chunk_times: IntArray, offsets: IntArray,
-               packed: Future[tuple[int, bytes]]) -> None:
+    def finish(number: int, size: int, index: _ChunkIndex, packed: Future[tuple[int, bytes]]) -> None:
         """Write one chunk (the metadata before the open last one) and its message indexes."""
         if number == len(bounds) - 1 and not closed_last:
             write_metadata()  # Writer.add_metadata does not close the open chunk
         crc, compressed = packed.result()
-        chunk = Chunk(compression="zstd", data=compressed, message_start_time=int(chunk_times.min()),
-                      message_end_time=int(chunk_times.max()), uncompressed_crc=crc, uncompressed_size=size)
+        chunk = Chunk(compression="zstd", data=compressed, message_start_time=index.start_ns,
+                      message_end_time=index.end_ns, uncompressed_crc=crc, uncompressed_size=size)
         chunk.write(builder)
         chunk_bytes = builder.end()
         chunk_start = position
         emit(chunk_bytes)
         # one message index per channel, in the order the channels first appear in the chunk
-        present, first_seen = np.unique(channel, return_index=True)
         index_offsets: dict[int, int] = {}
         index_parts: list[bytes] = []
         index_position = position
-        for c in present[np.argsort(first_seen)].tolist():
+        for c, lo, hi in zip(index.channels.tolist(), index.lo.tolist(), index.hi.tolist(), strict=True):
             if c not in seen_channels:
                 seen_channels[c] = None
-            mine = channel == c
-            entries = np.empty(int(mine.sum()), dtype=_INDEX_ENTRY)
-            entries["log_time"] = chunk_times[mine]
-            entries["offset"] = offsets[mine]
-            body = struct.pack("<HI", c + 1, entries.nbytes) + entries.tobytes()
+            body = struct.pack("<HI", c + 1, 16 * (hi - lo)) + index.entries[16 * lo:16 * hi]
             index_offsets[c + 1] = index_position
             index_parts.append(struct.pack("<BQ", _OP_MESSAGE_INDEX, len(body)) + body)
             index_position += len(index_parts[-1])
@@ -228,15 +254,16 @@ def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
         return zlib.crc32(records), compressor.compress(records)
 
     # Chunk k is compressed on the worker thread while chunk k + 1 is assembled here (one compressor,
-    # used by one thread at a time); the chunks are written in order.
+    # used by one thread at a time); the chunks are written in order, and finish(k) waits for chunk k,
+    # so chunk k + 2 may reuse its records buffer.
     with _worker(len(bounds) > 1) as submit:
-        pending: tuple[int, int, IntArray, IntArray, IntArray, Future[tuple[int, bytes]]] | None = None
+        pending: tuple[int, int, _ChunkIndex, Future[tuple[int, bytes]]] | None = None
         for number, (lo, hi, base) in enumerate(bounds):
-            records, channel, chunk_times, offsets = assemble(lo, hi, base, number == 0)
+            records, chunk_index = assemble(number, lo, hi, base)
             packed = submit(pack, records)
             if pending is not None:
                 finish(*pending)
-            pending = (number, len(records), channel, chunk_times, offsets, packed)
+            pending = (number, len(records), chunk_index, packed)
             del records
         if pending is not None:
             finish(*pending)
@@ -277,15 +304,35 @@ def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
     emit(MAGIC)
 
 
-def _packed(data: Sequence[Sequence[bytes] | Packed]) -> Packed:
-    """The messages of all channels in one batch (channel after channel)."""
-    pieces = [d if isinstance(d, Packed) else Packed.from_bytes(list(d)) for d in data]
-    if not pieces:
-        return Packed(np.zeros(0, np.uint8), np.zeros(0, np.int64), np.zeros(0, np.int64))
-    whole = pieces[0] if len(pieces) == 1 else Packed.concat(pieces)
-    # writable arrays throughout: numba compiles read-only arguments apart (one specialisation cached)
-    buf = whole.buf if whole.buf.flags.writeable else whole.buf.copy()
-    return Packed(buf, np.array(whole.start, np.int64), np.array(whole.size, np.int64))
+def _batch(data: Sequence[bytes] | Batch) -> Batch:
+    """A channel's messages as one batch: templated as is, else packed with start and size arrays
+    (read-only views throughout, as :class:`Templated` has them: numba compiles read-only arguments
+    apart, one specialisation is cached)."""
+    if isinstance(data, Templated):
+        return data
+    batch = data if isinstance(data, Packed) else Packed.from_bytes(list(data))
+    return Packed(_read_only(batch.buf), _read_only(np.asarray(batch.start, np.int64)),
+                  _read_only(np.asarray(batch.size, np.int64)))
+
+
+def _read_only(arr: Any) -> Any:
+    view = np.ascontiguousarray(arr).view()
+    view.setflags(write=False)
+    return view
+
+
+@dataclass(frozen=True)
+class _ChunkIndex:
+    """What a chunk's message indexes need: per channel present (in the order of its first message in
+    the chunk) its 0-based id and its range in ``entries`` (log time, record offset pairs, grouped by
+    channel); the chunk's first and last log time [ns]."""
+
+    channels: IntArray
+    lo: IntArray
+    hi: IntArray
+    entries: bytes
+    start_ns: int
+    end_ns: int
 
 
 _Pack = Callable[[Any], tuple[int, bytes]]

@@ -605,17 +605,17 @@ def deserialize_all(raws: Sequence[bytes | memoryview], msg_type: str, encoding:
 
 def encode_fixed(msg_type: str, encoding: Encoding, t_ns: IntArray, values: FloatArray,
                  frame_id: str = "") -> list[bytes]:
-    """:func:`encode_fixed_packed` as one bytes object per message."""
-    return encode_fixed_packed(msg_type, encoding, t_ns, values, frame_id).to_list()
+    """:func:`encode_fixed_batch` as one bytes object per message."""
+    return encode_fixed_batch(msg_type, encoding, t_ns, values, frame_id).to_list()
 
 
-def encode_fixed_packed(msg_type: str, encoding: Encoding, t_ns: IntArray, values: FloatArray,
-                        frame_id: str = "") -> Packed:
-    """Serialise N fixed-layout messages (header stamp = ``t_ns``, ROS 1 seq = index) into one batch.
+def encode_fixed_batch(msg_type: str, encoding: Encoding, t_ns: IntArray, values: FloatArray,
+                       frame_id: str = "") -> Templated:
+    """Serialise N fixed-layout messages (header stamp = ``t_ns``, ROS 1 seq = index) as one batch.
 
     t_ns : (N,) int64 [ns]; values : (N, n_doubles) float64.  Only types with no strings after the
     header (PoseStamped, WrenchStamped, Vector3Stamped, Pose, Wrench, Float64) are supported here.
-    Returns N messages of one width back to back (no per-message objects).
+    Returns the N messages of one width as a :class:`Templated` batch (no per-message objects).
     """
     layout = LAYOUTS[msg_type]
     if layout.n_strings:
@@ -640,33 +640,82 @@ def encode_fixed_packed(msg_type: str, encoding: Encoding, t_ns: IntArray, value
         string, prefix_len = b"", 0
     template = head + bytes(prefix_len) + string + bytes(8 * k)
     stamp_at = len(head) + (4 if encoding == "ros1" else 0) if layout.has_header else -1
-    return _from_template(template, t_ns, stamp_at, encoding, [(len(template) - 8 * k, values)])
+    return Templated(template, t_ns, stamp_at, encoding, [(len(template) - 8 * k, values)])
 
 
-def _from_template(template: bytes, t_ns: IntArray, stamp_at: int, encoding: Encoding,
-                   blocks: Sequence[tuple[int, FloatArray]]) -> Packed:
-    """N copies of one message with their own header stamp ``t_ns`` (N,) at byte ``stamp_at`` (-1: none; in
-    ROS 1 the seq = index in the 4 bytes before) and doubles: ``blocks`` (byte offset, (N, k) float64)."""
-    from deftrack_cli.io.kernels import fill_from_template
+def _read_only(arr: Any, dtype: Any) -> Any:
+    """A read-only C-contiguous view of ``arr`` as ``dtype`` (a copy only when the layout needs one): the
+    compiled kernels always get read-only inputs, so numba compiles and caches one specialisation."""
+    out = np.ascontiguousarray(arr, dtype=dtype).view()
+    out.setflags(write=False)
+    return out
 
-    n, width = len(t_ns), len(template)
-    blocks = [(at, arr) for at, arr in blocks if np.shape(arr)[1]]
-    # new writable arrays throughout: numba compiles read-only arguments apart (one specialisation cached)
-    values = np.hstack([np.asarray(arr, np.float64) for _at, arr in blocks]) if blocks else np.zeros((n, 0))
-    if values.shape[0] != n or any(at < 0 or at + 8 * arr.shape[1] > width for at, arr in blocks) \
-            or stamp_at + 8 > width or (encoding == "ros1" and 0 <= stamp_at < 4):
-        raise ValueError("a message block lies outside the template")
-    out = np.empty(n * width, np.uint8)
-    bits = np.ascontiguousarray(values).view(np.uint64)  # bit copies (NaN payloads kept)
-    fill_from_template(out, np.frombuffer(template, np.uint8).copy(), np.array(t_ns, dtype=np.int64),
-                       stamp_at, stamp_at - 4 if encoding == "ros1" and stamp_at >= 0 else -1, bits,
-                       np.array([at for at, _arr in blocks], np.int64),
-                       np.array([arr.shape[1] for _at, arr in blocks], np.int64))
-    return Packed(out, None, None, width)
+
+class Templated:
+    """N messages of one layout, described rather than written out: copies of ``template`` (W bytes)
+    with, per message i, its header stamp ``t_ns[i]`` (u32 sec, u32 nanosec at ``stamp_at``; -1: no
+    header), in ROS 1 the seq = i (u32 at ``stamp_at - 4``) and doubles: ``bits`` (N, K) float64 bits,
+    split in order into runs of ``block_len`` (B,) written at ``block_at`` (B,).
+
+    The MCAP chunk writer renders the messages straight into its chunk records
+    (:func:`~deftrack_cli.io.kernels.mcap_templated_records`); :meth:`packed` writes them out once
+    (:func:`~deftrack_cli.io.kernels.fill_from_template`) for indexing and the other writers.
+    """
+
+    __slots__ = ("_packed", "bits", "block_at", "block_len", "seq_at", "stamp_at", "t_ns", "template")
+
+    def __init__(self, template: bytes, t_ns: IntArray, stamp_at: int, encoding: Encoding,
+                 blocks: Sequence[tuple[int, FloatArray]]) -> None:
+        n, width = len(t_ns), len(template)
+        blocks = [(at, arr) for at, arr in blocks if np.shape(arr)[1]]
+        if any(np.shape(arr)[0] != n for _at, arr in blocks) \
+                or any(at < 0 or at + 8 * np.shape(arr)[1] > width for at, arr in blocks) \
+                or stamp_at + 8 > width or (encoding == "ros1" and 0 <= stamp_at < 4):
+            raise ValueError("a message block lies outside the template")
+        values = blocks[0][1] if len(blocks) == 1 else \
+            np.hstack([np.asarray(arr, np.float64) for _at, arr in blocks]) if blocks else np.zeros((n, 0))
+        self.template = _read_only(np.frombuffer(template, np.uint8), np.uint8)
+        self.t_ns = _read_only(t_ns, np.int64)
+        self.stamp_at = stamp_at
+        self.seq_at = stamp_at - 4 if encoding == "ros1" and stamp_at >= 0 else -1
+        self.bits = _read_only(values, np.float64).view(np.uint64)  # bit copies (NaN payloads kept)
+        self.block_at = _read_only(np.array([at for at, _arr in blocks], np.int64), np.int64)
+        self.block_len = _read_only(np.array([np.shape(arr)[1] for _at, arr in blocks], np.int64), np.int64)
+        self._packed: Packed | None = None
+
+    @property
+    def width(self) -> int:
+        return len(self.template)
+
+    def __len__(self) -> int:
+        return len(self.t_ns)
+
+    def packed(self) -> Packed:
+        """The messages written out back to back (once; kept)."""
+        if self._packed is None:
+            from deftrack_cli.io.kernels import fill_from_template
+
+            out = np.empty(len(self) * self.width, np.uint8)
+            fill_from_template(out, self.template, self.t_ns, self.stamp_at, self.seq_at, self.bits, self.block_at,
+                               self.block_len)
+            self._packed = Packed(out, None, None, self.width)
+        return self._packed
+
+    def to_list(self) -> list[bytes]:
+        return self.packed().to_list()
+
+    def __getitem__(self, i: int) -> bytes:
+        return self.packed()[i]
+
+    def __iter__(self) -> Iterator[bytes]:
+        return iter(self.to_list())
+
+
+Batch = Packed | Templated  # N encoded messages in one object (index it for message i)
 
 
 def encode_joint_states(names: Sequence[str], frame_id: str, t_ns: IntArray, arrays: dict[str, FloatArray],
-                        encoding: Encoding) -> Packed:
+                        encoding: Encoding) -> Batch:
     """Serialise N JointState messages with the same joint names into one batch.
 
     t_ns : (N,) int64 header stamps [ns] (ROS 1 seq = index); arrays : "position" / "velocity" /
@@ -699,8 +748,8 @@ def encode_joint_states(names: Sequence[str], frame_id: str, t_ns: IntArray, arr
         fields = []  # empty arrays: nothing to write
     if tpl.texts != (frame_id, *names) or len(tpl.stamps) != 1 or [k for _at, k in blocks] != [j] * len(fields):
         raise ValueError("encode_joint_states: rosbags' JointState layout is not the one parsed")  # (a bug)
-    return _from_template(message, t_ns, tpl.stamps[0], encoding,
-                          [(at, arrays[fld]) for fld, (at, _k) in zip(fields, blocks, strict=True)])
+    return Templated(message, t_ns, tpl.stamps[0], encoding,
+                     [(at, arrays[fld]) for fld, (at, _k) in zip(fields, blocks, strict=True)])
 
 
 def encode_strings_packed(texts: Sequence[str], codes: IntArray, encoding: Encoding) -> Packed:

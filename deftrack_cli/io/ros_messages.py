@@ -788,18 +788,21 @@ def parse_metadata_json(source: str, texts: Sequence[str]) -> tuple[dict[str, st
 class OutTopic:
     """One topic to write: name, ROS 2 type name, log times (N,) and serialised messages.
 
-    ``raws``: N messages, as a list or as one :class:`~deftrack_cli.io.ros_codec.Packed` batch (what
-    :func:`encode_run` gives: no bytes object per message; indexing it gives message i).
+    ``raws``: N messages, as a list or as one batch (:class:`~deftrack_cli.io.ros_codec.Packed` or
+    :class:`~deftrack_cli.io.ros_codec.Templated`, what :func:`encode_run` gives: no bytes object per
+    message; indexing it gives message i).
     """
 
     topic: str
     msg_type: str
     t_ns: IntArray
-    raws: Sequence[bytes] | ros_codec.Packed
+    raws: Sequence[bytes] | ros_codec.Batch
 
     def messages(self) -> list[bytes]:
         """The messages as a list of bytes (for writers that take them one at a time)."""
-        return self.raws.to_list() if isinstance(self.raws, ros_codec.Packed) else list(self.raws)
+        if isinstance(self.raws, ros_codec.Packed | ros_codec.Templated):
+            return self.raws.to_list()
+        return list(self.raws)
 
 
 _ROLE_TYPES = {
@@ -892,9 +895,9 @@ def encode_run(run: Run, encoding: ros_codec.Encoding) -> list[OutTopic]:
         frame = stream.frame_id
         if not frame and stream.role in (Role.POSE, Role.CMD_POSE, Role.WRENCH):
             frame = run.base_frame
-        raws: Sequence[bytes] | ros_codec.Packed
+        raws: Sequence[bytes] | ros_codec.Batch
         if msg_type in (POSE_STAMPED, WRENCH_STAMPED, VECTOR3_STAMPED, FLOAT64):
-            raws = ros_codec.encode_fixed_packed(msg_type, encoding, stream.t_ns, stream.values, frame)
+            raws = ros_codec.encode_fixed_batch(msg_type, encoding, stream.t_ns, stream.values, frame)
         elif msg_type == STRING:
             raws = encode_labels(stream, encoding)
         else:
@@ -935,7 +938,7 @@ def _joint_layout(stream: Stream) -> tuple[list[str], dict[str, list[int]]]:
     return joints, {fld: idx for fld, idx in fields.items() if len(idx) == len(joints)}
 
 
-def encode_joint_states(stream: Stream, frame: str, encoding: ros_codec.Encoding) -> ros_codec.Packed:
+def encode_joint_states(stream: Stream, frame: str, encoding: ros_codec.Encoding) -> ros_codec.Batch:
     """JointState messages of a joint stream (columns ``joint/field``) in one batch, without rosbags
     objects per message (:func:`deftrack_cli.io.ros_codec.encode_joint_states`); the bytes of
     :func:`encode_joint_states_reference`."""

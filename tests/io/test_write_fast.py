@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from deftrack_cli.io import ros_codec, ros_messages
 from deftrack_cli.io.mcap_chunks import ChannelMessages, write_chunked
 from deftrack_cli.io.mcap_writer import write_mcap
-from deftrack_cli.io.ros_codec import Packed, typestore
+from deftrack_cli.io.ros_codec import Packed, Templated, typestore
 from deftrack_cli.io.ros_messages import (
     JOINT_STATE,
     encode_joint_states,
@@ -155,7 +155,7 @@ def test_fixed_layouts_are_rosbags_messages(encoding: str, msg_type: str, t_ns: 
     values = np.array(data.draw(st.lists(st.floats(width=64), min_size=k * len(t_ns), max_size=k * len(t_ns))),
                       np.float64).reshape(len(t_ns), k)
     t = np.array(t_ns, np.int64)
-    packed = ros_codec.encode_fixed_packed(msg_type, encoding, t, values, frame)  # type: ignore[arg-type]
+    packed = ros_codec.encode_fixed_batch(msg_type, encoding, t, values, frame)  # type: ignore[arg-type]
     assert list(packed) == _rosbags_fixed(msg_type, encoding, t, values, frame)
     assert ros_codec.encode_fixed(msg_type, encoding, t, values, frame) == list(packed)  # type: ignore[arg-type]
 
@@ -187,7 +187,7 @@ def test_chunk_writer_takes_batches_and_lists_alike(chunk_size: int) -> None:
 
     run = _sim_like_run(400)
     topics = encode_run(run, "cdr")
-    assert all(isinstance(t.raws, Packed) for t in topics)
+    assert {type(t.raws) for t in topics} == {Packed, Templated}  # strings packed, the others templated
     store = typestore("cdr")
 
     def chunked(as_lists: bool) -> bytes:
@@ -224,7 +224,7 @@ def test_written_files_are_those_of_the_per_message_encoders(tmp_path: Path, mon
         patch.setattr(ros_messages, "encode_joint_states", encode_joint_states_reference)
         patch.setattr(ros_messages, "encode_labels", lambda stream, encoding: encode_strings(
             [stream.label_at(i) for i in range(len(stream))], encoding))
-        patch.setattr(ros_codec, "encode_fixed_packed", _rosbags_fixed)
+        patch.setattr(ros_codec, "encode_fixed_batch", _rosbags_fixed)
         assert all(isinstance(t.raws, list) for t in encode_run(run, "cdr"))
         slow = _write_all(run, tmp_path / "slow")
     assert fast.keys() == slow.keys()
