@@ -1,6 +1,6 @@
 """CPU time of writing a simulated 60 s press run to MCAP, ROS 1 bag and ROS 2 bag (issue 4).
 
-Usage: python benchmarks/bench_write.py [DURATION_S] [--cache FILE] [--no-reference]
+Usage: python benchmarks/bench_write.py [DURATION_S] [--cache FILE] [--no-reference] [--previous COMMIT]
 
 The run is simulated once (``simulate(SimParams(scenario="press", ...))``, ~4 s for 60 s); with
 ``--cache FILE`` it is pickled there and loaded on the next call.  Then, in this process:
@@ -12,6 +12,12 @@ The run is simulated once (``simulate(SimParams(scenario="press", ...))``, ~4 s 
 3. Unless ``--no-reference``: the same MCAP file written by ``mcap.writer.Writer`` message by
    message, and the messages encoded by the per-message reference encoders (rosbags' serialiser
    for JointState, one String at a time), as ratios against the fast paths measured here.
+
+4. With ``--previous COMMIT`` (e.g. the commit before the fast writers): the tree of that commit's
+   ``deftrack_cli`` (``git archive``) and this tree each write the same run in a fresh process
+   (numba initialised first, as the simulator has it when it writes): the first MCAP write (numba
+   cache loading included), the best of three more, one ROS 1 and one ROS 2 bag write, and the
+   ratios previous / now with the load average.
 
 Target (issue 4): <= 0.25 s CPU for the MCAP write of a 60 s press.  The load average is printed
 before and after: the machine is shared, CPU times vary less than wall times.
@@ -71,19 +77,81 @@ def _simulate(duration_s: float, cache: Path | None) -> Any:
 
     run = simulate(SimParams(scenario="press", duration_s=duration_s, seed=0, progress=False, config=load_config()))
     if cache is not None:
-        part = cache.with_name(cache.name + ".part")
-        with part.open("wb") as f:
-            pickle.dump(run, f)
-        part.replace(cache)
+        _save(run, cache)
     return run
+
+
+def _save(run: Any, cache: Path) -> None:
+    part = cache.with_name(cache.name + ".part")
+    with part.open("wb") as f:
+        pickle.dump(run, f)
+    part.replace(cache)
+
+
+def _child(cache: Path) -> None:
+    """Fresh-process measurement (``--child``): one line of numbers for :func:`_compare`."""
+    from numba import njit
+
+    njit(lambda x: x + 1)(1)  # numba initialised, as in the simulator before it writes
+    import deftrack_cli
+    from deftrack_cli.io import write_run
+
+    run = _simulate(0.0, cache)
+    with TemporaryDirectory() as tmp:
+        first = _timed(lambda: write_run(run, Path(tmp) / "first.mcap"), 1)
+        counter = [0]
+
+        def write(fmt: str) -> Path:
+            counter[0] += 1
+            return write_run(run, Path(tmp) / f"{counter[0]}.{fmt}", fmt)
+
+        warm = _timed(lambda: write("mcap"))
+        ros1 = _timed(lambda: write("ros1bag"), 1)
+        ros2 = _timed(lambda: write("ros2bag"), 1)
+        print("CHILD", Path(deftrack_cli.__file__).parent, *(f"{x:.4f}" for x in first[:3] + warm[:3]),
+              f"{ros1[0]:.4f}", f"{ros2[0]:.4f}", _digest(first[3]), _digest(ros1[3]), _digest(ros2[3]))
+
+
+def _compare(commit: str, cache: Path) -> None:
+    import subprocess
+    import tarfile
+
+    root = Path(__file__).resolve().parents[1]
+    script = Path(__file__).resolve()
+    lines = {}
+    with TemporaryDirectory() as old:
+        archive = subprocess.run(["git", "-C", str(root), "archive", commit, "deftrack_cli"], check=True,
+                                 capture_output=True).stdout
+        with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+            tar.extractall(old, filter="data")
+        for name, path in (("previous", old), ("now", "")):
+            env = dict(os.environ, PYTHONPATH=path) if path else dict(os.environ)
+            for _ in range(2):  # the first run writes the bytecode and numba caches of a fresh tree
+                out = subprocess.run([sys.executable, str(script), "--child", "--cache", str(cache)], check=True,
+                                     capture_output=True, text=True, env=env, cwd=old).stdout
+            lines[name] = next(line.split()[1:] for line in out.splitlines() if line.startswith("CHILD"))
+    print(f"  fresh processes, {commit} vs this tree ({_load()}):")
+    labels = ["first MCAP write CPU", "  this thread", "  wall", "MCAP write CPU (best of 3)", "  this thread",
+              "  wall", "ROS 1 bag write CPU", "ROS 2 bag write CPU"]
+    for k, label in enumerate(labels):
+        before, now = float(lines["previous"][k + 1]), float(lines["now"][k + 1])
+        print(f"    {label:28s}: previous {before:6.3f} s, now {now:6.3f} s -> {before / now:4.1f}x")
+    same = ["identical" if lines["previous"][9 + k] == lines["now"][9 + k] else "DIFFERENT" for k in range(3)]
+    print(f"    files (MCAP, ROS 1, ROS 2): {', '.join(same)}; trees {lines['previous'][0]} and {lines['now'][0]}")
 
 
 def main() -> None:
     argv = sys.argv[1:]
     cache = Path(argv[argv.index("--cache") + 1]) if "--cache" in argv else None
-    args = [a for i, a in enumerate(argv) if not a.startswith("--") and (i == 0 or argv[i - 1] != "--cache")]
+    previous = argv[argv.index("--previous") + 1] if "--previous" in argv else None
+    args = [a for i, a in enumerate(argv)
+            if not a.startswith("--") and (i == 0 or argv[i - 1] not in ("--cache", "--previous"))]
     duration_s = float(args[0]) if args else 60.0
     reference = "--no-reference" not in argv
+    if "--child" in argv:
+        assert cache is not None
+        _child(cache)
+        return
 
     from deftrack_cli.io import write_run
     from deftrack_cli.io.mcap_chunks import ChannelMessages, write_chunked
@@ -127,9 +195,13 @@ def main() -> None:
         print(f"  stages: encode_run cdr {enc_cdr[0]:.3f} s, ros1 {enc_ros1[0]:.3f} s; "
               f"write_chunked {chunks[0]:.3f} s CPU ({chunks[1]:.3f} s this thread, {chunks[2]:.3f} s wall)")
         print(f"  target: MCAP write <= 0.25 s CPU -> {mcap_cpu:.3f} s ({'met' if mcap_cpu <= 0.25 else 'NOT met'})")
-        if not reference:
-            return
-        _references(run, topics, schemas, chunks, enc_cdr[0], mcap_cpu)
+        if reference:
+            _references(run, topics, schemas, chunks, enc_cdr[0], mcap_cpu)
+        if previous is not None:
+            if cache is None:
+                cache = Path(tmp) / "run.pkl"
+                _save(run, cache)
+            _compare(previous, cache)
     print(f"  {_load()}")
 
 

@@ -241,10 +241,12 @@ def by_index(order: IntArray, groups: Sequence[tuple[int, int]]) -> list[tuple[i
     return [(cid, np.sort(np.concatenate(parts))) for cid, parts in found.items()]
 
 
-def as_pieces(raws: Sequence[Any] | Packed) -> list[Packed]:
+def as_pieces(raws: Sequence[Any] | Batch) -> list[Packed]:
     """A list of Packed batches, one batch, or raw messages (bytes) -> a list of batches."""
     if isinstance(raws, Packed):
         return [raws]
+    if isinstance(raws, Templated):
+        return [raws.packed()]
     if raws and isinstance(raws[0], Packed):
         return list(raws)
     return [Packed.from_bytes(raws)]

@@ -174,6 +174,24 @@ def test_packed_batches_index_like_lists() -> None:
     assert Packed.from_bytes(raws).to_list() == raws
 
 
+@pytest.mark.parametrize("encoding", ENCODINGS)
+def test_templated_batches_index_like_lists_and_decode(encoding: str) -> None:
+    t = np.array([0, 1_500_000_001, 2**31 * 10**9 - 1], np.int64)
+    values = np.arange(21, dtype=float).reshape(3, 7)
+    batch = ros_codec.encode_fixed_batch("geometry_msgs/msg/PoseStamped", encoding, t, values, "base")  # type: ignore[arg-type]
+    assert isinstance(batch, Templated) and len(batch) == 3
+    as_list = batch.to_list()
+    assert list(batch) == as_list == [batch[i] for i in range(3)] and batch[-1] == as_list[2]
+    assert {len(m) for m in as_list} == {batch.width}
+    with pytest.raises(IndexError):
+        batch[3]
+    decoded = ros_codec.decode_fixed(batch, "geometry_msgs/msg/PoseStamped", encoding)  # type: ignore[arg-type]
+    np.testing.assert_array_equal(decoded.stamp_ns, t)
+    np.testing.assert_array_equal(decoded.values, values)
+    with pytest.raises(ValueError, match="values of shape"):
+        ros_codec.encode_fixed_batch("geometry_msgs/msg/PoseStamped", encoding, t, values[:, :6])  # type: ignore[arg-type]
+
+
 def _sim_like_run(n: int = 3000) -> Run:
     from test_ros_roundtrip import full_run
 
