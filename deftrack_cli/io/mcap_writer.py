@@ -4,9 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from deftrack_cli.io import ros_codec
 from deftrack_cli.io.ros_collect import writing_errors
-from deftrack_cli.io.ros_messages import METADATA_RECORD, encode_run, output_metadata
+from deftrack_cli.io.ros_messages import METADATA_RECORD, encode_run, output_metadata, ros2_schema
 from deftrack_cli.model import Run
 
 CHUNK_SIZE = 1024 * 1024  # 1 MiB chunks: a cut file loses at most the chunk being written
@@ -22,13 +21,11 @@ def write_mcap(run: Run, path: Path) -> None:
     from deftrack_cli.io.mcap_chunks import ChannelMessages, write_chunked
 
     topics = encode_run(run, "cdr")
-    store = ros_codec.typestore("cdr")
     schemas: dict[str, bytes] = {}
     channels = []
     for t in topics:
         if t.msg_type not in schemas:
-            msgdef, _digest = store.generate_msgdef(t.msg_type, ros_version=2)
-            schemas[t.msg_type] = msgdef.encode("utf-8")
+            schemas[t.msg_type] = ros2_schema(t.msg_type)
         channels.append(ChannelMessages(topic=t.topic, message_encoding="cdr", schema_name=t.msg_type,
                                         schema_encoding="ros2msg", schema_data=schemas[t.msg_type],
                                         log_time_ns=t.t_ns, data=t.raws))

@@ -351,6 +351,39 @@ class _Cursor:
                          tuple(self.counts))
 
 
+class _Builder:
+    """Writes one message field by field (the inverse of :class:`_Cursor`), with CDR alignment."""
+
+    def __init__(self, encoding: Encoding) -> None:
+        self.cdr = encoding == "cdr"
+        self.data = bytearray(b"\x00\x01\x00\x00" if self.cdr else b"")  # little-endian CDR encapsulation
+        self.base = len(self.data)
+
+    def _align(self, size: int) -> None:
+        if self.cdr:
+            self.data += bytes(-(len(self.data) - self.base) % size)
+
+    def u32(self, value: int) -> None:
+        self._align(4)
+        self.data += struct.pack("<I", value)
+
+    def string(self, text: str) -> None:
+        raw = text.encode("utf-8")
+        self.u32(len(raw) + 1 if self.cdr else len(raw))  # CDR counts the NUL
+        self.data += raw + (b"\x00" if self.cdr else b"")
+
+    def header(self, frame_id: str) -> None:
+        """Header with seq (ROS 1) and stamp 0."""
+        for _ in range(2 if self.cdr else 3):
+            self.u32(0)
+        self.string(frame_id)
+
+    def doubles(self, k: int) -> None:
+        if k:
+            self._align(8)
+            self.data += bytes(8 * k)
+
+
 def _parse(data: bytes, msg_type: str, encoding: Encoding) -> _Template:
     """Template of one message.
 
@@ -722,9 +755,10 @@ def encode_joint_states(names: Sequence[str], frame_id: str, t_ns: IntArray, arr
 
     t_ns : (N,) int64 header stamps [ns] (ROS 1 seq = index); arrays : "position" / "velocity" /
     "effort" -> (N, J) float64 with J = len(names), the fields left out are empty.  Every message
-    then has one layout: the first is serialised by rosbags and parsed (:func:`_parse`) for where
-    its stamp and doubles lie; the others are copies of it with their own stamp, seq and doubles.
-    The bytes are rosbags' for every message (tests/io/test_write_fast.py compares them).
+    then has one layout: a template with zero stamp and doubles is built (:class:`_Builder`) and
+    parsed (:func:`_parse`) for where its stamp and doubles lie; the messages are copies of it with
+    their own stamp, seq and doubles (:class:`Templated`).  The bytes are rosbags' for every message
+    (tests/io/test_write_fast.py compares them); rosbags' typestore is not loaded (~0.2 s).
     """
     n, j = len(t_ns), len(names)
     fields = [fld for fld in _JOINT_FIELDS if fld in arrays]
@@ -732,24 +766,21 @@ def encode_joint_states(names: Sequence[str], frame_id: str, t_ns: IntArray, arr
         raise ValueError("encode_joint_states: every array must be (N, len(names))")
     if n == 0:
         return Packed(np.zeros(0, np.uint8), np.zeros(0, np.int64), np.zeros(0, np.int64))
-    store = typestore(encoding)
-    time_t = store.types["builtin_interfaces/msg/Time"]
-    header_t = store.types["std_msgs/msg/Header"]
-    t0 = int(t_ns[0])
-    stamp = time_t(sec=t0 // 1_000_000_000, nanosec=t0 % 1_000_000_000)
-    header = header_t(seq=0, stamp=stamp, frame_id=frame_id) if encoding == "ros1" else \
-        header_t(stamp=stamp, frame_id=frame_id)
-    empty = np.zeros(0, np.float64)
-    first = store.types[JOINT_STATE](header=header, name=list(names),
-                                     **{fld: np.array(arrays[fld][0], np.float64) if fld in arrays else empty
-                                        for fld in _JOINT_FIELDS})
-    message = serialize(first, JOINT_STATE, encoding)
+    out = _Builder(encoding)
+    out.header(frame_id)
+    out.u32(j)
+    for name in names:
+        out.string(name)
+    for fld in _JOINT_FIELDS:
+        out.u32(j if fld in arrays else 0)
+        out.doubles(j if fld in arrays else 0)
+    message = bytes(out.data)
     tpl = _parse(message, JOINT_STATE, encoding)
     blocks = [(at, k) for at, k in tpl.blocks if k]
     if j == 0:
         fields = []  # empty arrays: nothing to write
     if tpl.texts != (frame_id, *names) or len(tpl.stamps) != 1 or [k for _at, k in blocks] != [j] * len(fields):
-        raise ValueError("encode_joint_states: rosbags' JointState layout is not the one parsed")  # (a bug)
+        raise ValueError("encode_joint_states: the JointState template is not the layout parsed")  # (a bug)
     return Templated(message, t_ns, tpl.stamps[0], encoding,
                      [(at, arrays[fld]) for fld, (at, _k) in zip(fields, blocks, strict=True)])
 

@@ -817,6 +817,42 @@ _ROLE_TYPES = {
 _TOPIC_NAME = re.compile(r"^/?[A-Za-z][A-Za-z0-9_/]*$")
 
 
+# The ros2msg schemas of the types encode_run writes, as rosbags' ``generate_msgdef(type, ros_version=2)``
+# gives them (tests/io/test_write_fast.py compares): the MCAP writer then needs no typestore, whose
+# loading costs ~0.2 s of CPU per process.  Each is the type's definition, then every type it uses.
+_MSG_BODIES = {
+    "std_msgs/Header": "builtin_interfaces/Time stamp\nstring frame_id\n",
+    "builtin_interfaces/Time": "int32 sec\nuint32 nanosec\n",
+    "geometry_msgs/Pose": "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n",
+    "geometry_msgs/Point": "float64 x\nfloat64 y\nfloat64 z\n",
+    "geometry_msgs/Quaternion": "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n",
+    "geometry_msgs/Wrench": "geometry_msgs/Vector3 force\ngeometry_msgs/Vector3 torque\n",
+    "geometry_msgs/Vector3": "float64 x\nfloat64 y\nfloat64 z\n",
+}
+_HEADER_DEPS = ("std_msgs/Header", "builtin_interfaces/Time")
+_SCHEMAS: dict[str, tuple[str, tuple[str, ...]]] = {
+    POSE_STAMPED: ("std_msgs/Header header\ngeometry_msgs/Pose pose\n",
+                   (*_HEADER_DEPS, "geometry_msgs/Pose", "geometry_msgs/Point", "geometry_msgs/Quaternion")),
+    WRENCH_STAMPED: ("std_msgs/Header header\ngeometry_msgs/Wrench wrench\n",
+                     (*_HEADER_DEPS, "geometry_msgs/Wrench", "geometry_msgs/Vector3")),
+    VECTOR3_STAMPED: ("std_msgs/Header header\ngeometry_msgs/Vector3 vector\n",
+                      (*_HEADER_DEPS, "geometry_msgs/Vector3")),
+    JOINT_STATE: ("std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\nfloat64[] effort\n",
+                  _HEADER_DEPS),
+    STRING: ("string data\n", ()),
+    FLOAT64: ("float64 data\n", ()),
+}
+
+
+def ros2_schema(msg_type: str) -> bytes:
+    """The ros2msg schema text of ``msg_type`` (UTF-8), as MCAP files of ROS 2 messages carry it."""
+    if msg_type not in _SCHEMAS:
+        msgdef: str = ros_codec.typestore("cdr").generate_msgdef(msg_type, ros_version=2)[0]
+        return msgdef.encode("utf-8")
+    body, uses = _SCHEMAS[msg_type]
+    return (body + "".join(f"{'=' * 80}\nMSG: {name}\n{_MSG_BODIES[name]}" for name in uses)).encode("utf-8")
+
+
 def output_type(stream: Stream) -> str | None:
     """Message type a stream is written as, or None when it is skipped."""
     if stream.role in _ROLE_TYPES:

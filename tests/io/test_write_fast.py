@@ -248,3 +248,17 @@ def test_written_files_are_those_of_the_per_message_encoders(tmp_path: Path, mon
     assert fast.keys() == slow.keys()
     for name in fast:
         assert fast[name] == slow[name], name
+
+
+@pytest.mark.parametrize("msg_type", ["geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/WrenchStamped",
+                                      "geometry_msgs/msg/Vector3Stamped", "sensor_msgs/msg/JointState",
+                                      "std_msgs/msg/String", "std_msgs/msg/Float64", "nav_msgs/msg/Odometry"])
+def test_schemas_are_those_rosbags_generates(msg_type: str) -> None:
+    expected = typestore("cdr").generate_msgdef(msg_type, ros_version=2)[0].encode("utf-8")
+    assert ros_messages.ros2_schema(msg_type) == expected
+
+
+def test_written_types_have_stored_schemas() -> None:
+    """Every type encode_run writes has its schema stored (the MCAP writer loads no typestore)."""
+    run = _sim_like_run(20)
+    assert {t.msg_type for t in encode_run(run, "cdr")} <= set(ros_messages._SCHEMAS)
