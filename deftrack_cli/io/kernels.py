@@ -462,3 +462,38 @@ def mcap_templated_records(out: Any, record_at: Any, rows: Any, first_row: int, 
             for q in range(block_len[b]):
                 _put_le(out, at + np.uint64(8 * q), bits[k, col], 8)
                 col += 1
+
+
+@njit(cache=True, nogil=True)
+def bag1_message_records(out: Any, record_at: Any, rows: Any, first_row: int, conn_id: int, log_ns: Any,
+                         payload: Any, begin: Any, size: Any) -> None:  # pragma: no cover - compiled
+    """ROS 1 bag (v2.0) message data records of one connection written into a chunk's data ``out``.
+
+    Arguments as :func:`mcap_message_records`.  A record: u32 header length 38; the header fields
+    ``op=\\x02``, ``conn=<u32>``, ``time=<u32 sec><u32 nsec>`` each after its u32 length (4, 9, 13),
+    in that order, as rosbags writes them; u32 data length; the message.  Little-endian.
+    """
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        k = r - first_row
+        s = np.uint64(size[k])
+        pos = np.uint64(record_at[i])
+        t = log_ns[r]
+        _put_le(out, pos, 38, 4)
+        _put_le(out, pos + np.uint64(4), 4, 4)
+        for j, c in enumerate((0x6F, 0x70, 0x3D, 0x02)):  # op=\x02
+            out[pos + np.uint64(8 + j)] = np.uint8(c)
+        _put_le(out, pos + np.uint64(12), 9, 4)
+        for j, c in enumerate((0x63, 0x6F, 0x6E, 0x6E, 0x3D)):  # conn=
+            out[pos + np.uint64(16 + j)] = np.uint8(c)
+        _put_le(out, pos + np.uint64(21), conn_id, 4)
+        _put_le(out, pos + np.uint64(25), 13, 4)
+        for j, c in enumerate((0x74, 0x69, 0x6D, 0x65, 0x3D)):  # time=
+            out[pos + np.uint64(29 + j)] = np.uint8(c)
+        _put_le(out, pos + np.uint64(34), t // 1_000_000_000, 4)
+        _put_le(out, pos + np.uint64(38), t % 1_000_000_000, 4)
+        _put_le(out, pos + np.uint64(42), s, 4)
+        pos += np.uint64(46)
+        b = np.uint64(begin[k])
+        for j in range(s):
+            out[pos + j] = payload[b + j]

@@ -262,3 +262,69 @@ def test_written_types_have_stored_schemas() -> None:
     """Every type encode_run writes has its schema stored (the MCAP writer loads no typestore)."""
     run = _sim_like_run(20)
     assert {t.msg_type for t in encode_run(run, "cdr")} <= set(ros_messages._SCHEMAS)
+
+
+def _rosbags_bag1(path: Path, topics: list[ros_messages.OutTopic], chunk_threshold: int) -> bytes:
+    """The ROS 1 bag rosbags' Writer writes for the same topics, message by message (what write_rosbag1 did)."""
+    from rosbags.rosbag1 import Writer
+
+    store = typestore("ros1")
+    writer = Writer(path)
+    writer.chunk_threshold = chunk_threshold
+    writer.open()
+    conns = [writer.add_connection(t.topic, t.msg_type, typestore=store) for t in topics]
+    raws = [t.messages() for t in topics]
+    for which, index in ros_messages.merged_order(topics):
+        writer.write(conns[which], int(topics[which].t_ns[index]), raws[which][index])
+    writer.close()
+    return path.read_bytes()
+
+
+def _fast_bag1(topics: list[ros_messages.OutTopic], chunk_threshold: int) -> bytes:
+    from deftrack_cli.io.rosbag1_writer import write_bag1_chunked
+
+    store = typestore("ros1")
+    handle = io.BytesIO()
+    write_bag1_chunked(handle, topics, [store.generate_msgdef(t.msg_type) for t in topics], chunk_threshold)
+    return handle.getvalue()
+
+
+@pytest.mark.parametrize("n", [3, 300, 6000])
+def test_rosbag1_file_is_the_one_rosbags_writes(tmp_path: Path, n: int) -> None:
+    run = _sim_like_run(n)
+    write_rosbag1(run, tmp_path / "fast.bag")
+    topics = encode_run(run, "ros1")
+    meta = ros_messages.output_metadata(run)
+    text = __import__("json").dumps(meta, sort_keys=True)
+    topics.append(ros_messages.OutTopic(ros_messages.METADATA_TOPIC, ros_messages.STRING,
+                                        np.array([run.start_ns], np.int64), encode_strings([text], "ros1")))
+    assert (tmp_path / "fast.bag").read_bytes() == _rosbags_bag1(tmp_path / "ref.bag", topics, 1 << 20)
+
+
+@pytest.mark.parametrize("chunk_threshold", [1, 700, 50_000])
+def test_rosbag1_of_every_written_type_and_chunking_is_rosbags(tmp_path: Path, chunk_threshold: int) -> None:
+    topics = encode_run(_sim_like_run(300), "ros1")
+    assert _fast_bag1(topics, chunk_threshold) == _rosbags_bag1(tmp_path / "ref.bag", topics, chunk_threshold)
+
+
+def test_rosbag1_without_messages_or_topics_is_rosbags(tmp_path: Path) -> None:
+    topics = [ros_messages.OutTopic(t.topic, t.msg_type, t.t_ns[:0], []) for t in encode_run(_sim_like_run(5), "ros1")]
+    assert _fast_bag1(topics, 1 << 20) == _rosbags_bag1(tmp_path / "empty.bag", topics, 1 << 20)
+    assert _fast_bag1([], 1 << 20) == _rosbags_bag1(tmp_path / "none.bag", [], 1 << 20)
+
+
+@settings(max_examples=30, deadline=None)
+@given(sizes=st.lists(st.lists(st.integers(0, 300), max_size=25), min_size=1, max_size=4),
+       chunk_threshold=st.integers(1, 3000), seed=st.integers(0, 1000))
+def test_rosbag1_of_any_sizes_times_and_chunking_is_rosbags(tmp_path_factory: pytest.TempPathFactory,
+                                                            sizes: list[list[int]], chunk_threshold: int,
+                                                            seed: int) -> None:
+    """Messages of any length, interleaved times with ties, chunks closed at any message."""
+    rng = np.random.default_rng(seed)
+    topics = []
+    for c, lengths in enumerate(sizes):
+        t = np.sort(rng.integers(0, 50, len(lengths))).astype(np.int64) * 1000 + 10**18
+        topics.append(ros_messages.OutTopic(f"/t{c}", "std_msgs/msg/String" if c % 2 else
+                                            "geometry_msgs/msg/Vector3Stamped", t, [rng.bytes(n) for n in lengths]))
+    path = tmp_path_factory.mktemp("bag") / "ref.bag"
+    assert _fast_bag1(topics, chunk_threshold) == _rosbags_bag1(path, topics, chunk_threshold)
