@@ -370,12 +370,13 @@ def _put_le(out: Any, at: Any, value: Any, size: int) -> None:  # pragma: no cov
 
 @njit(cache=True, nogil=True)
 def mcap_message_records(out: Any, record_at: Any, rows: Any, first_row: int, channel_id: int, log_ns: Any,
-                         payload: Any, begin: Any, size: Any) -> None:  # pragma: no cover - compiled
+                         payload: Any, begin: Any, size: Any, numbered: bool) -> None:  # pragma: no cover - compiled
     """MCAP message records of one channel written into a chunk's records ``out``.
 
     record_at : (m,) int64 where each record starts in ``out``; rows : (m,) int64 the messages, as
     indices into the (N,) ``log_ns`` of all channels concatenated, whose channel starts at
-    ``first_row`` (sequence = row - first_row, the message's index in its channel); payload, begin,
+    ``first_row`` (sequence = row - first_row, the message's index in its channel, when ``numbered``, else
+    0 as rosbags' ROS 2 bag writer has it); payload, begin,
     size : the channel's messages, ``payload[begin[k]:begin[k] + size[k]]`` for sequence k.  A record:
     opcode 0x05, u64 length (22 + size), u16 channel id, u32 sequence, u64 log time, u64 publish time
     (= log time), the payload; little-endian.  The caller sizes ``out`` and places the records.
@@ -388,7 +389,7 @@ def mcap_message_records(out: Any, record_at: Any, rows: Any, first_row: int, ch
         out[pos] = np.uint8(0x05)
         _put_le(out, pos + np.uint64(1), s + np.uint64(22), 8)
         _put_le(out, pos + np.uint64(9), channel_id, 2)
-        _put_le(out, pos + np.uint64(11), k, 4)
+        _put_le(out, pos + np.uint64(11), k if numbered else 0, 4)
         _put_le(out, pos + np.uint64(15), log_ns[r], 8)
         _put_le(out, pos + np.uint64(23), log_ns[r], 8)
         pos += np.uint64(31)
@@ -432,7 +433,7 @@ def fill_from_template(out: Any, template: Any, t_ns: Any, stamp_at: int, seq_at
 @njit(cache=True, nogil=True)
 def mcap_templated_records(out: Any, record_at: Any, rows: Any, first_row: int, channel_id: int, log_ns: Any,
                            template: Any, t_ns: Any, stamp_at: int, seq_at: int, bits: Any, block_at: Any,
-                           block_len: Any) -> None:  # pragma: no cover - compiled
+                           block_len: Any, numbered: bool) -> None:  # pragma: no cover - compiled
     """:func:`mcap_message_records` for a channel whose messages are a templated batch (the arguments
     of :func:`fill_from_template`): each message is rendered straight into its record."""
     width = np.uint64(template.shape[0])
@@ -443,7 +444,7 @@ def mcap_templated_records(out: Any, record_at: Any, rows: Any, first_row: int, 
         out[pos] = np.uint8(0x05)
         _put_le(out, pos + np.uint64(1), width + np.uint64(22), 8)
         _put_le(out, pos + np.uint64(9), channel_id, 2)
-        _put_le(out, pos + np.uint64(11), k, 4)
+        _put_le(out, pos + np.uint64(11), k if numbered else 0, 4)
         _put_le(out, pos + np.uint64(15), log_ns[r], 8)
         _put_le(out, pos + np.uint64(23), log_ns[r], 8)
         row = pos + np.uint64(31)

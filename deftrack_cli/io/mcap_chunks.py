@@ -130,35 +130,9 @@ def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
         channel_records[-1].write(builder)
     prefix = builder.end()
 
-    # Per message in file order only its place in the concatenated channels (``order``) and the
-    # chunk bytes up to its end are kept (a 1-hour log has tens of millions of messages); channel,
-    # sequence, time and size are looked up a chunk at a time.
-    counts = np.array([len(ch.data) for ch in channels], dtype=np.int64)
-    if any(len(ch.log_time_ns) != count for ch, count in zip(channels, counts.tolist(), strict=True)):
-        raise ValueError("write_chunked: a channel has not one log time per message")
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64) if len(channels) else counts
-    times = np.concatenate([np.asarray(ch.log_time_ns, dtype=np.int64) for ch in channels]) if channels \
-        else np.zeros(0, np.int64)
-    # the order of merged_indices, as places in the concatenated channels (starts[channel] + index)
-    order = np.argsort(times, kind="stable")
-    n = len(order)
-    batches = [_batch(ch.data) for ch in channels]
-    lengths = np.concatenate([np.full(len(b), b.width, np.int64) if isinstance(b, Templated) else b.size
-                              for b in batches]) if batches else np.zeros(0, np.int64)
-    end_offset = np.cumsum(lengths[order] + _MESSAGE_HEADER.itemsize)  # as if all were in one chunk
-
-    # Chunk boundaries: the Writer closes a chunk right after the message that takes it past
-    # chunk_size (the first chunk starts with the schema and channel records).
-    bounds: list[tuple[int, int, int]] = []  # (first message, end, bytes before the first message)
-    first, base = 0, len(prefix)
-    while first < n:
-        consumed = int(end_offset[first - 1]) if first else 0
-        # smallest last message with base + (end_offset[last] - consumed) > chunk_size
-        last = max(first, int(np.searchsorted(end_offset, chunk_size - base + consumed, side="right")))
-        bounds.append((first, min(last + 1, n), base))
-        first, base = min(last + 1, n), 0
-    closed_last = bool(bounds) and (bounds[-1][2] + int(end_offset[bounds[-1][1] - 1])
-                                    - (int(end_offset[bounds[-1][0] - 1]) if bounds[-1][0] else 0) > chunk_size)
+    plan = MessageChunks([ch.data for ch in channels], [ch.log_time_ns for ch in channels], len(prefix), chunk_size)
+    counts, times, n, bounds, closed_last = plan.counts, plan.times, plan.n, plan.bounds, plan.closed_last
+    channel_ids = list(range(1, len(channels) + 1))
 
     chunk_indexes: list[ChunkIndex] = []
     seen_channels: dict[int, None] = {}
@@ -171,52 +145,6 @@ def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
             data = builder.end()
             metadata_indexes.append(MetadataIndex(offset=position, length=len(data), name=name))
             emit(data)
-
-    # Two record buffers used in turn: one being compressed while the next chunk is written into the
-    # other (fresh ~1 MB arrays cost their page faults every chunk).
-    buffers = [np.empty(0, np.uint8), np.empty(0, np.uint8)]
-
-    def assemble(number: int, lo: int, hi: int, base: int) -> tuple[Any, _ChunkIndex]:
-        """A chunk's uncompressed records (schemas and channels first in the first chunk) and what its
-        message indexes need."""
-        from deftrack_cli.io.kernels import mcap_message_records, mcap_templated_records
-
-        rows = order[lo:hi]
-        channel = np.searchsorted(starts, rows, side="right") - 1  # 0-based channel of each message
-        before = int(end_offset[lo - 1]) if lo else 0
-        size = base + int(end_offset[hi - 1]) - before
-        if len(buffers[number % 2]) < size:
-            buffers[number % 2] = np.empty(max(size, 2 * chunk_size if chunk_size < 1 << 26 else 0), np.uint8)
-        records = buffers[number % 2][:size]
-        with_prefix = number == 0
-        if with_prefix:
-            records[:base] = np.frombuffer(prefix, np.uint8)
-        offsets = base + np.concatenate([[0], end_offset[lo:hi - 1] - before]).astype(np.int64)
-        # the messages grouped by channel with one stable sort (radix on uint16 ids), file order within
-        # each: the records are written a channel at a time, and each group is a message index
-        by_channel = np.argsort(channel.astype(np.uint16), kind="stable")
-        grouped = channel[by_channel]
-        group_start = np.flatnonzero(np.diff(grouped)) + 1
-        group_lo = np.concatenate([[0], group_start]).astype(np.int64)
-        group_hi = np.concatenate([group_start, [len(grouped)]]).astype(np.int64)
-        grouped_rows, grouped_offsets = rows[by_channel], offsets[by_channel]
-        for g_lo, g_hi in zip(group_lo.tolist(), group_hi.tolist(), strict=True):
-            c = int(grouped[g_lo])
-            batch = batches[c]
-            at, mine = grouped_offsets[g_lo:g_hi], grouped_rows[g_lo:g_hi]
-            if isinstance(batch, Templated):
-                mcap_templated_records(records, at, mine, int(starts[c]), c + 1, times, batch.template, batch.t_ns,
-                                       batch.stamp_at, batch.seq_at, batch.bits, batch.block_at, batch.block_len)
-            else:
-                mcap_message_records(records, at, mine, int(starts[c]), c + 1, times, batch.buf, batch.start,
-                                     batch.size)
-        entries = np.empty(len(grouped), dtype=_INDEX_ENTRY)
-        entries["log_time"] = times[grouped_rows]
-        entries["offset"] = grouped_offsets
-        first_seen = np.argsort(by_channel[group_lo])  # groups in the order of their first message
-        chunk_times = times[rows]
-        return records, _ChunkIndex(grouped[group_lo][first_seen], group_lo[first_seen], group_hi[first_seen],
-                                    entries.tobytes(), int(chunk_times.min()), int(chunk_times.max()))
 
     def finish(number: int, size: int, index: _ChunkIndex, packed: Future[tuple[int, bytes]]) -> None:
         """Write one chunk (the metadata before the open last one) and its message indexes."""
@@ -258,8 +186,8 @@ def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
     # so chunk k + 2 may reuse its records buffer.
     with _worker(len(bounds) > 1) as submit:
         pending: tuple[int, int, _ChunkIndex, Future[tuple[int, bytes]]] | None = None
-        for number, (lo, hi, base) in enumerate(bounds):
-            records, chunk_index = assemble(number, lo, hi, base)
+        for number in range(len(bounds)):
+            records, chunk_index = plan.assemble(number, prefix, channel_ids, numbered=True)
             packed = submit(pack, records)
             if pending is not None:
                 finish(*pending)
@@ -302,6 +230,99 @@ def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
     Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc).write(builder)
     emit(builder.end())
     emit(MAGIC)
+
+
+class MessageChunks:
+    """The messages of several channels in log-time order (ties in channel order), cut into chunks as the
+    Writer closes them, and each chunk's message records.
+
+    Per message in file order only its place in the concatenated channels (``order``) and the chunk
+    bytes up to its end are kept (a 1-hour log has tens of millions of messages); channel, sequence,
+    time and size are looked up a chunk at a time.  ``data`` : per channel its messages (a list or a
+    batch); ``log_time_ns`` : per channel (N_c,) int64; ``prefix_len`` : bytes before the first message
+    in the first chunk (schema and channel records); a chunk is closed right after the message that
+    takes its records past ``chunk_size``.  ``bounds``: per chunk (first message, end, bytes before the
+    first message); ``closed_last``: the last chunk was closed by its last message (none is left open).
+    """
+
+    def __init__(self, data: Sequence[Sequence[bytes] | Batch], log_time_ns: Sequence[IntArray], prefix_len: int,
+                 chunk_size: int) -> None:
+        self.counts = np.array([len(d) for d in data], dtype=np.int64)
+        if any(len(t) != count for t, count in zip(log_time_ns, self.counts.tolist(), strict=True)):
+            raise ValueError("MessageChunks: a channel has not one log time per message")
+        self.starts = np.concatenate([[0], np.cumsum(self.counts)[:-1]]).astype(np.int64) if len(data) \
+            else self.counts
+        self.times = np.concatenate([np.asarray(t, dtype=np.int64) for t in log_time_ns]) if len(data) \
+            else np.zeros(0, np.int64)
+        # the order of merged_indices, as places in the concatenated channels (starts[channel] + index)
+        self.order = np.argsort(self.times, kind="stable")
+        self.n = n = len(self.order)
+        self.batches = [_batch(d) for d in data]
+        lengths = np.concatenate([np.full(len(b), b.width, np.int64) if isinstance(b, Templated) else b.size
+                                  for b in self.batches]) if self.batches else np.zeros(0, np.int64)
+        self.end_offset = end_offset = np.cumsum(lengths[self.order] + _MESSAGE_HEADER.itemsize)  # all in one chunk
+        self.chunk_size = chunk_size
+        self.bounds: list[tuple[int, int, int]] = []
+        first, base = 0, prefix_len
+        while first < n:
+            consumed = int(end_offset[first - 1]) if first else 0
+            # smallest last message with base + (end_offset[last] - consumed) > chunk_size
+            last = max(first, int(np.searchsorted(end_offset, chunk_size - base + consumed, side="right")))
+            self.bounds.append((first, min(last + 1, n), base))
+            first, base = min(last + 1, n), 0
+        last_lo, last_hi, last_base = self.bounds[-1] if self.bounds else (0, 0, 0)
+        self.closed_last = bool(self.bounds) and (
+            last_base + int(end_offset[last_hi - 1]) - (int(end_offset[last_lo - 1]) if last_lo else 0) > chunk_size)
+        # Two record buffers used in turn: one being compressed while the next chunk is written into the
+        # other (fresh ~1 MB arrays cost their page faults every chunk).
+        self._buffers = [np.empty(0, np.uint8), np.empty(0, np.uint8)]
+
+    def assemble(self, number: int, prefix: bytes, channel_ids: Sequence[int], *,
+                 numbered: bool) -> tuple[Any, _ChunkIndex]:
+        """Chunk ``number``'s uncompressed records (``prefix`` first in the first chunk; a view of a buffer
+        reused by chunk ``number + 2``) and what its message indexes need.  ``channel_ids``: the id written
+        for each channel; ``numbered``: sequence = index in the channel (mcap's Writer), else 0 (rosbags)."""
+        from deftrack_cli.io.kernels import mcap_message_records, mcap_templated_records
+
+        lo, hi, base = self.bounds[number]
+        order, starts, times, end_offset = self.order, self.starts, self.times, self.end_offset
+        rows = order[lo:hi]
+        channel = np.searchsorted(starts, rows, side="right") - 1  # 0-based channel of each message
+        before = int(end_offset[lo - 1]) if lo else 0
+        size = base + int(end_offset[hi - 1]) - before
+        if len(self._buffers[number % 2]) < size:
+            self._buffers[number % 2] = np.empty(max(size, 2 * self.chunk_size if self.chunk_size < 1 << 26 else 0),
+                                                 np.uint8)
+        records = self._buffers[number % 2][:size]
+        if number == 0:
+            records[:base] = np.frombuffer(prefix, np.uint8)
+        offsets = base + np.concatenate([[0], end_offset[lo:hi - 1] - before]).astype(np.int64)
+        # the messages grouped by channel with one stable sort (radix on uint16 ids), file order within
+        # each: the records are written a channel at a time, and each group is a message index
+        by_channel = np.argsort(channel.astype(np.uint16), kind="stable")
+        grouped = channel[by_channel]
+        group_start = np.flatnonzero(np.diff(grouped)) + 1
+        group_lo = np.concatenate([[0], group_start]).astype(np.int64)
+        group_hi = np.concatenate([group_start, [len(grouped)]]).astype(np.int64)
+        grouped_rows, grouped_offsets = rows[by_channel], offsets[by_channel]
+        for g_lo, g_hi in zip(group_lo.tolist(), group_hi.tolist(), strict=True):
+            c = int(grouped[g_lo])
+            batch = self.batches[c]
+            at, mine = grouped_offsets[g_lo:g_hi], grouped_rows[g_lo:g_hi]
+            if isinstance(batch, Templated):
+                mcap_templated_records(records, at, mine, int(starts[c]), channel_ids[c], times, batch.template,
+                                       batch.t_ns, batch.stamp_at, batch.seq_at, batch.bits, batch.block_at,
+                                       batch.block_len, numbered)
+            else:
+                mcap_message_records(records, at, mine, int(starts[c]), channel_ids[c], times, batch.buf, batch.start,
+                                     batch.size, numbered)
+        entries = np.empty(len(grouped), dtype=_INDEX_ENTRY)
+        entries["log_time"] = times[grouped_rows]
+        entries["offset"] = grouped_offsets
+        first_seen = np.argsort(by_channel[group_lo])  # groups in the order of their first message
+        chunk_times = times[rows]
+        return records, _ChunkIndex(grouped[group_lo][first_seen], group_lo[first_seen], group_hi[first_seen],
+                                    entries.tobytes(), int(chunk_times.min()), int(chunk_times.max()))
 
 
 def _batch(data: Sequence[bytes] | Batch) -> Batch:
