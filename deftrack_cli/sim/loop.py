@@ -513,7 +513,12 @@ def simulate(params: SimParams) -> Run:
     force_noise = rng.normal(0.0, cfg.force_noise_n, (n_steps, 3)) + np.array(cfg.force_bias_n)
     torque_noise = rng.normal(0.0, cfg.torque_noise_nm, (n_steps, 3))
     pos_noise = rng.normal(0.0, cfg.position_noise_m, (n_steps, 3))
-    truth_k_list, truth_d_list = truth_k_all.tolist(), truth_d_all.tolist()
+    is_assembly = params.scenario == "assembly"
+    # the truth as plain floats for the loop: press needs z only (rows of three as lists cost ~1 µs a
+    # step to make, a tenth of a second per simulated minute)
+    truth_k_rows = truth_k_all.tolist() if is_assembly else []
+    truth_d_rows = truth_d_all.tolist() if is_assembly else []
+    truth_kz, truth_dz = truth_k_all[:, 2].tolist(), truth_d_all[:, 2].tolist()
     t_list = t_s.tolist()
     js_stride = max(1, round(1.0 / (cfg.joint_states_rate_hz * cfg.dt_s)))
     wrench_stride = max(1, round(1.0 / (cfg.wrench_rate_hz * cfg.dt_s)))
@@ -522,7 +527,6 @@ def simulate(params: SimParams) -> Run:
     period = tracker.period_steps
     progress = Progress(f"simulate {params.scenario}", params.duration_s, enabled=params.progress)
     wall0, cpu0 = time.perf_counter(), time.process_time()
-    is_assembly = params.scenario == "assembly"
     # the step's values go to plain lists (Recorder.sync / finish turn them into the arrays)
     add_position, add_quaternion = rec.position_flat.extend, rec.quaternion_rows.append
     add_wrench, add_phase = rec.wrench_flat.extend, rec.phase_rows.append
@@ -539,19 +543,20 @@ def simulate(params: SimParams) -> Run:
     try:
         state = world.state
         for i in range(n_steps):
-            truth_k, truth_d, t_i = truth_k_list[i], truth_d_list[i], t_list[i]
+            t_i = t_list[i]
             # What the sensors report about the current state (recorded, and all the controller sees).
             add_position(state.position_m)
             add_quaternion(state.quaternion_xyzw)
             sample = i % wrench_stride == 0  # between F/T samples the sensor holds the last one
             if is_assembly:
+                truth_k, truth_d = truth_k_rows[i], truth_d_rows[i]
                 disp, vel = world.substrate_state()
                 if sample:
                     f_true, tq_true = world.contact_wrench()
                     wrench = (*f_true, *tq_true)
                     measured_z = f_true[2] + force_noise_z[i]
             else:
-                fz = environment_force(state, truth_k[2], truth_d[2])
+                fz = environment_force(state, truth_kz[i], truth_dz[i])
                 if sample:
                     wrench = (0.0, 0.0, fz, 0.0, 0.0, 0.0)
             add_wrench(wrench)
