@@ -328,3 +328,39 @@ def test_rosbag1_of_any_sizes_times_and_chunking_is_rosbags(tmp_path_factory: py
                                             "geometry_msgs/msg/Vector3Stamped", t, [rng.bytes(n) for n in lengths]))
     path = tmp_path_factory.mktemp("bag") / "ref.bag"
     assert _fast_bag1(topics, chunk_threshold) == _rosbags_bag1(path, topics, chunk_threshold)
+
+
+def _empty_run() -> Run:
+    from dataclasses import replace
+
+    run = _sim_like_run(5)
+    return replace(run, streams=tuple(replace(s, t_ns=s.t_ns[:0], values=s.values[:0]) for s in run.streams))
+
+
+@pytest.mark.parametrize("n", [3, 300, 6000, 0])
+def test_rosbag2_chunks_are_the_bag_of_per_message_writes(tmp_path: Path, n: int) -> None:
+    """The messages written a chunk at a time into rosbags' MCAP storage: the bag its Writer.write gives."""
+    run = _sim_like_run(n) if n else _empty_run()
+    (tmp_path / "fast").mkdir()
+    (tmp_path / "slow").mkdir()
+    write_rosbag2(run, tmp_path / "fast" / "bag")
+    write_rosbag2(run, tmp_path / "slow" / "bag", per_message=True)
+    fast, slow = _files(tmp_path / "fast" / "bag"), _files(tmp_path / "slow" / "bag")
+    assert list(fast) == list(slow) == ["bag.mcap", "metadata.yaml"]
+    for name in fast:
+        assert fast[name] == slow[name], name
+
+
+def test_rosbag2_takes_the_per_message_path_for_another_storage(tmp_path: Path) -> None:
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from deftrack_cli.io import rosbag2_writer
+
+    writer = Writer(tmp_path / "bag", version=9, storage_plugin=StoragePlugin.SQLITE3)
+    writer.open()
+    try:
+        topics = encode_run(_sim_like_run(3), "cdr")
+        conns = [writer.add_connection(t.topic, t.msg_type, typestore=typestore("cdr")) for t in topics]
+        assert not rosbag2_writer._write_chunks(writer, conns, topics)
+    finally:
+        writer.close()
