@@ -19,8 +19,11 @@ The run is simulated once (``simulate(SimParams(scenario="press", ...))``, ~4 s 
    cache loading included), the best of three more, one ROS 1 and one ROS 2 bag write, and the
    ratios previous / now with the load average.
 
-Target (issue 4): <= 0.25 s CPU for the MCAP write of a 60 s press.  The load average is printed
-before and after: the machine is shared, CPU times vary less than wall times.
+Before the fast writers (commit c096b3f): MCAP ~0.8 s CPU, ROS 1 and ROS 2 bags ~3.3 s each (rosbags'
+writers, one call per message).  Target (issue 4): <= 0.25 s CPU for the MCAP write of a 60 s press.
+The load average is printed before and after: the machine is shared, CPU times vary less than wall
+times.  The session environment sets PYTHONDONTWRITEBYTECODE, so a fresh process compiles every
+module it imports (part of the first write's time, in both trees).
 """
 
 from __future__ import annotations

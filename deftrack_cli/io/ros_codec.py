@@ -16,6 +16,11 @@ TransformStamped, Odometry, Pose, Wrench, Float64 (fixed layouts), JointState an
 (sequences).  Too many layouts or an unusual message falls back to a per-message loop or to
 rosbags' typestore, with the same result.
 
+Encoding works the other way round: a message layout is built once (:class:`_Builder`, or by hand
+for the fixed layouts) and parsed by the same :func:`_parse`; N messages are then a
+:class:`Templated` batch of that template with N stamps and rows of doubles, which the writers
+render with compiled loops (:mod:`deftrack_cli.io.kernels`), straight into MCAP chunk records.
+
 CDR: 4-byte encapsulation header, then little-endian data aligned relative to the byte after
 it; strings are uint32 length (counting the NUL) + bytes + NUL.  ROS 1: little-endian, no
 alignment, strings are uint32 length + bytes, the header starts with a uint32 ``seq``.
@@ -119,6 +124,7 @@ class Packed:
 
     buf : (B,) uint8 ; start, size : (N,) int64.  A batch of N messages of one length L stored
     back to back keeps only ``width = L`` (no per-message arrays: 16 bytes a message saved).
+    ``batch[i]`` is message i as bytes, so a batch stands where a list of messages did.
     """
 
     __slots__ = ("_size", "_start", "buf", "width")

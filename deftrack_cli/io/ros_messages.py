@@ -8,7 +8,11 @@ time, and applies the shared clean-up of :mod:`deftrack_cli.io.cleanup`.  Every 
 in ``Run.notes``.
 
 Writing is the inverse: :func:`encode_run` turns each stream of a run into the message type of
-its role (PoseStamped, WrenchStamped, JointState, Vector3Stamped, String, Float64).
+its role (PoseStamped, WrenchStamped, JointState, Vector3Stamped, String, Float64), one batch per
+topic and no object per message: the fixed layouts and JointState as
+:class:`~deftrack_cli.io.ros_codec.Templated` (one message layout, its stamps and doubles), Strings
+from a table of the labels (:class:`~deftrack_cli.io.ros_codec.Packed`).  The bytes are those of
+rosbags' serialiser (:func:`encode_joint_states_reference`, tests/io/test_write_fast.py).
 
 Run metadata travels as: an MCAP metadata record named ``deftrack``; ROS 2 bag ``custom_data``;
 in ROS 1 bags a ``/deftrack/metadata`` std_msgs/String topic holding one JSON object
