@@ -360,12 +360,13 @@ class SimWorld:
         if substrate_force_n is not None and self.substrate_id is not None:
             pb.setJointMotorControlArray(self.substrate_id, [0, 1, 2], pb.TORQUE_CONTROL,
                                          forces=list(substrate_force_n), physicsClientId=cid)
-        pb.stepSimulation(physicsClientId=cid)
+        # (the client id passed by position: pybullet's keyword parsing costs ~0.5 µs a call)
+        pb.stepSimulation(cid)
         self._steps = steps = steps + 1
         # what read() does, inline
-        ls = pb.getLinkState(self.robot, self.ee_link, 1, 1, physicsClientId=cid)
+        ls = pb.getLinkState(self.robot, self.ee_link, 1, 1, cid)
         if read_joints or steps % self.model_period_steps == 0:
-            js = pb.getJointStates(self.robot, self.joints, physicsClientId=cid)
+            js = pb.getJointStates(self.robot, self.joints, cid)
             q, dq = tuple([s[0] for s in js]), tuple([s[1] for s in js])
         else:
             q, dq = st.q_rad, st.dq_rad_s
