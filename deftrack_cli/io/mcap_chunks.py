@@ -26,12 +26,12 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import IO, Any
+from typing import IO, Any, Literal
 
 import numpy as np
 import numpy.typing as npt
 
-from deftrack_cli.io.ros_codec import Batch, Packed, Templated
+from deftrack_cli.io.ros_codec import Batch, Packed, Templated, as_batch
 
 IntArray = npt.NDArray[np.int64]
 
@@ -42,6 +42,7 @@ _MESSAGE_HEADER = np.dtype([("op", "u1"), ("length", "<u8"), ("channel", "<u2"),
                             ("log_time", "<u8"), ("publish_time", "<u8")])
 _MESSAGE_OVERHEAD = _MESSAGE_HEADER.itemsize - 9  # record content besides the data (22 bytes)
 _INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
+_BAG1_RECORD_OVERHEAD = 46  # ROS 1 message data record: u32 header length, 38 header bytes, u32 data length
 
 
 @dataclass(frozen=True)
@@ -146,7 +147,7 @@ def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
             metadata_indexes.append(MetadataIndex(offset=position, length=len(data), name=name))
             emit(data)
 
-    def finish(number: int, size: int, index: _ChunkIndex, packed: Future[tuple[int, bytes]]) -> None:
+    def finish(number: int, size: int, index: MessageIndexes, packed: Future[tuple[int, bytes]]) -> None:
         """Write one chunk (the metadata before the open last one) and its message indexes."""
         if number == len(bounds) - 1 and not closed_last:
             write_metadata()  # Writer.add_metadata does not close the open chunk
@@ -161,10 +162,11 @@ def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
         index_offsets: dict[int, int] = {}
         index_parts: list[bytes] = []
         index_position = position
+        entries = index.mcap_entries()
         for c, lo, hi in zip(index.channels.tolist(), index.lo.tolist(), index.hi.tolist(), strict=True):
             if c not in seen_channels:
                 seen_channels[c] = None
-            body = struct.pack("<HI", c + 1, 16 * (hi - lo)) + index.entries[16 * lo:16 * hi]
+            body = struct.pack("<HI", c + 1, 16 * (hi - lo)) + entries[16 * lo:16 * hi]
             index_offsets[c + 1] = index_position
             index_parts.append(struct.pack("<BQ", _OP_MESSAGE_INDEX, len(body)) + body)
             index_position += len(index_parts[-1])
@@ -185,7 +187,7 @@ def write_chunked(handle: IO[bytes], channels: Sequence[ChannelMessages],
     # used by one thread at a time); the chunks are written in order, and finish(k) waits for chunk k,
     # so chunk k + 2 may reuse its records buffer.
     with _worker(len(bounds) > 1) as submit:
-        pending: tuple[int, int, _ChunkIndex, Future[tuple[int, bytes]]] | None = None
+        pending: tuple[int, int, MessageIndexes, Future[tuple[int, bytes]]] | None = None
         for number in range(len(bounds)):
             records, chunk_index = plan.assemble(number, prefix, channel_ids, numbered=True)
             packed = submit(pack, records)
@@ -246,7 +248,7 @@ class MessageChunks:
     """
 
     def __init__(self, data: Sequence[Sequence[bytes] | Batch], log_time_ns: Sequence[IntArray], prefix_len: int,
-                 chunk_size: int) -> None:
+                 chunk_size: int, *, layout: Literal["mcap", "ros1"] = "mcap") -> None:
         self.counts = np.array([len(d) for d in data], dtype=np.int64)
         if any(len(t) != count for t, count in zip(log_time_ns, self.counts.tolist(), strict=True)):
             raise ValueError("MessageChunks: a channel has not one log time per message")
@@ -257,10 +259,12 @@ class MessageChunks:
         # the order of merged_indices, as places in the concatenated channels (starts[channel] + index)
         self.order = np.argsort(self.times, kind="stable")
         self.n = n = len(self.order)
-        self.batches = [_batch(d) for d in data]
+        self.layout = layout
+        self.batches = [as_batch(d, templated=layout == "mcap") for d in data]  # (no templated ROS 1 records)
         lengths = np.concatenate([np.full(len(b), b.width, np.int64) if isinstance(b, Templated) else b.size
                                   for b in self.batches]) if self.batches else np.zeros(0, np.int64)
-        self.end_offset = end_offset = np.cumsum(lengths[self.order] + _MESSAGE_HEADER.itemsize)  # all in one chunk
+        overhead = _MESSAGE_HEADER.itemsize if layout == "mcap" else _BAG1_RECORD_OVERHEAD
+        self.end_offset = end_offset = np.cumsum(lengths[self.order] + overhead)  # as if all were in one chunk
         self.chunk_size = chunk_size
         self.bounds: list[tuple[int, int, int]] = []
         first, base = 0, prefix_len
@@ -278,11 +282,11 @@ class MessageChunks:
         self._buffers = [np.empty(0, np.uint8), np.empty(0, np.uint8)]
 
     def assemble(self, number: int, prefix: bytes, channel_ids: Sequence[int], *,
-                 numbered: bool) -> tuple[Any, _ChunkIndex]:
+                 numbered: bool = True) -> tuple[Any, MessageIndexes]:
         """Chunk ``number``'s uncompressed records (``prefix`` first in the first chunk; a view of a buffer
         reused by chunk ``number + 2``) and what its message indexes need.  ``channel_ids``: the id written
         for each channel; ``numbered``: sequence = index in the channel (mcap's Writer), else 0 (rosbags)."""
-        from deftrack_cli.io.kernels import mcap_message_records, mcap_templated_records
+        from deftrack_cli.io.kernels import bag1_message_records, mcap_message_records, mcap_templated_records
 
         lo, hi, base = self.bounds[number]
         order, starts, times, end_offset = self.order, self.starts, self.times, self.end_offset
@@ -309,51 +313,45 @@ class MessageChunks:
             c = int(grouped[g_lo])
             batch = self.batches[c]
             at, mine = grouped_offsets[g_lo:g_hi], grouped_rows[g_lo:g_hi]
-            if isinstance(batch, Templated):
+            if self.layout == "ros1":
+                assert isinstance(batch, Packed)
+                bag1_message_records(records, at, mine, int(starts[c]), channel_ids[c], times, batch.buf, batch.start,
+                                     batch.size)
+            elif isinstance(batch, Templated):
                 mcap_templated_records(records, at, mine, int(starts[c]), channel_ids[c], times, batch.template,
                                        batch.t_ns, batch.stamp_at, batch.seq_at, batch.bits, batch.block_at,
                                        batch.block_len, numbered)
             else:
                 mcap_message_records(records, at, mine, int(starts[c]), channel_ids[c], times, batch.buf, batch.start,
                                      batch.size, numbered)
-        entries = np.empty(len(grouped), dtype=_INDEX_ENTRY)
-        entries["log_time"] = times[grouped_rows]
-        entries["offset"] = grouped_offsets
         first_seen = np.argsort(by_channel[group_lo])  # groups in the order of their first message
         chunk_times = times[rows]
-        return records, _ChunkIndex(grouped[group_lo][first_seen], group_lo[first_seen], group_hi[first_seen],
-                                    entries.tobytes(), int(chunk_times.min()), int(chunk_times.max()))
-
-
-def _batch(data: Sequence[bytes] | Batch) -> Batch:
-    """A channel's messages as one batch: templated as is, else packed with start and size arrays
-    (read-only views throughout, as :class:`Templated` has them: numba compiles read-only arguments
-    apart, one specialisation is cached)."""
-    if isinstance(data, Templated):
-        return data
-    batch = data if isinstance(data, Packed) else Packed.from_bytes(list(data))
-    return Packed(_read_only(batch.buf), _read_only(np.asarray(batch.start, np.int64)),
-                  _read_only(np.asarray(batch.size, np.int64)))
-
-
-def _read_only(arr: Any) -> Any:
-    view = np.ascontiguousarray(arr).view()
-    view.setflags(write=False)
-    return view
+        return records, MessageIndexes(grouped[group_lo][first_seen], group_lo[first_seen], group_hi[first_seen],
+                                       times[grouped_rows], grouped_offsets, int(chunk_times.min()),
+                                       int(chunk_times.max()))
 
 
 @dataclass(frozen=True)
-class _ChunkIndex:
+class MessageIndexes:
     """What a chunk's message indexes need: per channel present (in the order of its first message in
-    the chunk) its 0-based id and its range in ``entries`` (log time, record offset pairs, grouped by
-    channel); the chunk's first and last log time [ns]."""
+    the chunk) its 0-based number and its range ``lo:hi`` in ``log_ns`` / ``offsets`` (M,) int64 (the
+    chunk's messages grouped by channel, file order within each: log time, record offset in the chunk);
+    the chunk's first and last log time [ns]."""
 
     channels: IntArray
     lo: IntArray
     hi: IntArray
-    entries: bytes
+    log_ns: IntArray
+    offsets: IntArray
     start_ns: int
     end_ns: int
+
+    def mcap_entries(self) -> bytes:
+        """The (u64 log time, u64 offset) pairs of MCAP message indexes, grouped as ``log_ns``."""
+        entries = np.empty(len(self.log_ns), dtype=_INDEX_ENTRY)
+        entries["log_time"] = self.log_ns
+        entries["offset"] = self.offsets
+        return entries.tobytes()
 
 
 _Pack = Callable[[Any], tuple[int, bytes]]

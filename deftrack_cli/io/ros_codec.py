@@ -684,12 +684,23 @@ def encode_fixed_batch(msg_type: str, encoding: Encoding, t_ns: IntArray, values
     return Templated(template, t_ns, stamp_at, encoding, [(len(template) - 8 * k, values)])
 
 
-def _read_only(arr: Any, dtype: Any) -> Any:
-    """A read-only C-contiguous view of ``arr`` as ``dtype`` (a copy only when the layout needs one): the
-    compiled kernels always get read-only inputs, so numba compiles and caches one specialisation."""
+def read_only(arr: Any, dtype: Any = None) -> Any:
+    """A read-only C-contiguous view of ``arr`` (as ``dtype``; a copy only when the layout needs one): the
+    compiled writers always get read-only inputs, so numba compiles and caches one specialisation."""
     out = np.ascontiguousarray(arr, dtype=dtype).view()
     out.setflags(write=False)
     return out
+
+
+def as_batch(raws: Sequence[bytes] | Batch, *, templated: bool = True) -> Batch:
+    """Messages as one batch for the compiled writers: a :class:`Templated` one as is (``templated``) or
+    written out, else packed with start and size arrays; read-only arrays throughout (:func:`read_only`)."""
+    if isinstance(raws, Templated):
+        if templated:
+            return raws
+        raws = raws.packed()
+    batch = raws if isinstance(raws, Packed) else Packed.from_bytes(list(raws))
+    return Packed(read_only(batch.buf), read_only(batch.start, np.int64), read_only(batch.size, np.int64))
 
 
 class Templated:
@@ -715,13 +726,13 @@ class Templated:
             raise ValueError("a message block lies outside the template")
         values = blocks[0][1] if len(blocks) == 1 else \
             np.hstack([np.asarray(arr, np.float64) for _at, arr in blocks]) if blocks else np.zeros((n, 0))
-        self.template = _read_only(np.frombuffer(template, np.uint8), np.uint8)
-        self.t_ns = _read_only(t_ns, np.int64)
+        self.template = read_only(np.frombuffer(template, np.uint8), np.uint8)
+        self.t_ns = read_only(t_ns, np.int64)
         self.stamp_at = stamp_at
         self.seq_at = stamp_at - 4 if encoding == "ros1" and stamp_at >= 0 else -1
-        self.bits = _read_only(values, np.float64).view(np.uint64)  # bit copies (NaN payloads kept)
-        self.block_at = _read_only(np.array([at for at, _arr in blocks], np.int64), np.int64)
-        self.block_len = _read_only(np.array([np.shape(arr)[1] for _at, arr in blocks], np.int64), np.int64)
+        self.bits = read_only(values, np.float64).view(np.uint64)  # bit copies (NaN payloads kept)
+        self.block_at = read_only(np.array([at for at, _arr in blocks], np.int64), np.int64)
+        self.block_len = read_only(np.array([np.shape(arr)[1] for _at, arr in blocks], np.int64), np.int64)
         self._packed: Packed | None = None
 
     @property

@@ -3,9 +3,11 @@
 The file is the one rosbags' ``rosbag1.Writer`` writes for ``open()``, ``add_connection`` per topic
 (typestore definitions), ``write`` of every message in log-time order (ties in topic order) and
 ``close()``, built a chunk at a time: ``Writer.write`` costs ~8 µs of Python per message (seconds
-for a one-minute simulation).  The message data records of a chunk are written into one array by
-the compiled :func:`~deftrack_cli.io.kernels.bag1_message_records` and its index records are numpy
-``tobytes``; the other records (bag header, connections, chunk headers, chunk infos) are rosbags'
+for a one-minute simulation).  The chunks are planned as the MCAP ones
+(:class:`~deftrack_cli.io.mcap_chunks.MessageChunks`, ROS 1 layout): a chunk's message data
+records are written into one array by the compiled
+:func:`~deftrack_cli.io.kernels.bag1_message_records` and its index records are numpy ``tobytes``;
+the other records (bag header, connections, chunk headers, chunk infos) are rosbags'
 own ``Header`` records, in the Writer's layout: the connection records open the first chunk and
 are repeated at the index, a chunk is closed as soon as its data exceeds 1 MiB, the bag header is
 padded to 4096 bytes and rewritten at the end (tests/io/test_write_fast.py compares the files).
@@ -17,7 +19,7 @@ import json
 import struct
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO
 
 import numpy as np
 
@@ -33,8 +35,10 @@ from deftrack_cli.io.ros_messages import (
 )
 from deftrack_cli.model import Run
 
+if TYPE_CHECKING:
+    from deftrack_cli.io.mcap_chunks import MessageIndexes
+
 CHUNK_THRESHOLD = 1 << 20  # rosbags' Writer.chunk_threshold
-_RECORD_OVERHEAD = 46  # u32 header length, the 38 header bytes (op, conn, time), u32 data length
 _OP_MSGDATA, _OP_BAGHEADER, _OP_IDXDATA, _OP_CHUNK, _OP_CHUNK_INFO, _OP_CONNECTION = 2, 3, 4, 5, 6, 7
 _MAGIC = b"#ROSBAG V2.0\n"
 
@@ -59,7 +63,7 @@ def write_bag1_chunked(handle: BinaryIO, topics: Sequence[OutTopic], definitions
     from rosbags.rosbag1.writer import Header
     from rosbags.typesys.msg import denormalize_msgtype
 
-    from deftrack_cli.io.kernels import bag1_message_records
+    from deftrack_cli.io.mcap_chunks import MessageChunks
 
     def bag_header(index_pos: int, conn_count: int, chunk_count: int) -> bytes:
         header = Header()
@@ -79,95 +83,56 @@ def write_bag1_chunked(handle: BinaryIO, topics: Sequence[OutTopic], definitions
         second.set_string("message_definition", msgdef)
         return _record(first, _OP_CONNECTION) + _record(second, None)
 
-    handle.write(_MAGIC + bag_header(0, 0, 0))
-    connections = b"".join(connection(cid, t, *d) for cid, (t, d) in enumerate(zip(topics, definitions, strict=True)))
-
-    counts = np.array([len(t.raws) for t in topics], np.int64)
-    if any(len(t.t_ns) != count for t, count in zip(topics, counts.tolist(), strict=True)):
-        raise ValueError("write_bag1_chunked: a topic has not one log time per message")
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64) if topics else counts
-    times = np.concatenate([np.asarray(t.t_ns, np.int64) for t in topics]) if topics else np.zeros(0, np.int64)
-    order = np.argsort(times, kind="stable")  # log-time order, ties in topic order
-    batches = [_packed(t.raws) for t in topics]
-    lengths = np.concatenate([b.size for b in batches]) if batches else np.zeros(0, np.int64)
-    end_offset = np.cumsum(lengths[order] + _RECORD_OVERHEAD)  # as if all were in one chunk
-    n = len(order)
-
-    # Chunks as the Writer closes them: right after the message that takes the data past the threshold
-    # (the first chunk opens with the connection records, and is written even without messages).
-    bounds: list[tuple[int, int, int]] = []
-    first, base = 0, len(connections)
-    while first < n:
-        consumed = int(end_offset[first - 1]) if first else 0
-        last = max(first, int(np.searchsorted(end_offset, chunk_threshold - base + consumed, side="right")))
-        bounds.append((first, min(last + 1, n), base))
-        first, base = min(last + 1, n), 0
-    if not bounds and connections:
-        bounds.append((0, 0, len(connections)))
-
-    position = len(_MAGIC) + 4096
-    chunk_infos: list[bytes] = []
-    for number, (lo, hi, base) in enumerate(bounds):
-        rows = order[lo:hi]
-        topic_of = np.searchsorted(starts, rows, side="right") - 1
-        before = int(end_offset[lo - 1]) if lo else 0
-        data = np.empty(base + (int(end_offset[hi - 1]) - before if hi > lo else 0), np.uint8)
-        if number == 0:
-            data[:base] = np.frombuffer(connections, np.uint8)
-        offsets = base + np.concatenate([[0], end_offset[lo:hi - 1] - before]).astype(np.int64) if hi > lo \
-            else np.zeros(0, np.int64)
-        by_topic = np.argsort(topic_of.astype(np.uint16), kind="stable")  # grouped, file order within each
-        grouped = topic_of[by_topic]
-        group_start = np.flatnonzero(np.diff(grouped)) + 1
-        group_lo = np.concatenate([[0], group_start]).astype(np.int64) if hi > lo else np.zeros(0, np.int64)
-        group_hi = np.concatenate([group_start, [len(grouped)]]).astype(np.int64) if hi > lo else group_lo
-        grouped_rows, grouped_offsets = rows[by_topic], offsets[by_topic]
-        for g_lo, g_hi in zip(group_lo.tolist(), group_hi.tolist(), strict=True):
-            c = int(grouped[g_lo])
-            bag1_message_records(data, grouped_offsets[g_lo:g_hi], grouped_rows[g_lo:g_hi], int(starts[c]), c, times,
-                                 batches[c].buf, batches[c].start, batches[c].size)
-
+    def write_chunk(data: memoryview, index: MessageIndexes | None, chunk_pos: int) -> bytes:
+        """Write a chunk record and its index records; returns its chunk info record."""
         chunk = Header()
         chunk.set_string("compression", "none")
         chunk.set_uint32("size", len(data))
-        chunk_pos = position
-        head = _record_header(chunk, _OP_CHUNK) + struct.pack("<I", len(data))
-        handle.write(head)
-        handle.write(data.data)  # (a memoryview: no copy)
-        position += len(head) + len(data)
-        # index records per connection, in the order of their first message in the chunk
-        entries = np.empty(len(grouped), dtype=[("sec", "<u4"), ("nsec", "<u4"), ("offset", "<u4")])
-        chunk_times = times[grouped_rows]
-        entries["sec"] = chunk_times // 1_000_000_000
-        entries["nsec"] = chunk_times % 1_000_000_000
-        entries["offset"] = grouped_offsets
-        entry_bytes = entries.tobytes()
+        handle.write(_record_header(chunk, _OP_CHUNK) + struct.pack("<I", len(data)))
+        handle.write(data)
         info_counts: list[bytes] = []
-        for g in np.argsort(by_topic[group_lo], kind="stable").tolist():
-            c, g_lo, g_hi = int(grouped[group_lo[g]]), int(group_lo[g]), int(group_hi[g])
-            index = Header()
-            index.set_uint32("ver", 1)
-            index.set_uint32("conn", c)
-            index.set_uint32("count", g_hi - g_lo)
-            record = _record_header(index, _OP_IDXDATA) + struct.pack("<I", 12 * (g_hi - g_lo)) \
-                + entry_bytes[12 * g_lo:12 * g_hi]
-            handle.write(record)
-            position += len(record)
-            info_counts.append(struct.pack("<II", c, g_hi - g_lo))
+        if index is not None:  # index records per connection, in the order of their first message in the chunk
+            entries = np.empty(len(index.log_ns), dtype=[("sec", "<u4"), ("nsec", "<u4"), ("offset", "<u4")])
+            entries["sec"] = index.log_ns // 1_000_000_000
+            entries["nsec"] = index.log_ns % 1_000_000_000
+            entries["offset"] = index.offsets
+            entry_bytes = entries.tobytes()
+            for c, lo, hi in zip(index.channels.tolist(), index.lo.tolist(), index.hi.tolist(), strict=True):
+                header = Header()
+                header.set_uint32("ver", 1)
+                header.set_uint32("conn", c)
+                header.set_uint32("count", hi - lo)
+                handle.write(_record_header(header, _OP_IDXDATA) + struct.pack("<I", 12 * (hi - lo))
+                             + entry_bytes[12 * lo:12 * hi])
+                info_counts.append(struct.pack("<II", c, hi - lo))
         info = Header()
         info.set_uint32("ver", 1)
         info.set_uint64("chunk_pos", chunk_pos)
-        info.set_time("start_time", int(chunk_times.min()) if len(chunk_times) else 0)
-        info.set_time("end_time", int(chunk_times.max()) if len(chunk_times) else 0)
+        info.set_time("start_time", index.start_ns if index is not None else 0)
+        info.set_time("end_time", index.end_ns if index is not None else 0)
         info.set_uint32("count", len(info_counts))
-        chunk_infos.append(_record_header(info, _OP_CHUNK_INFO) + struct.pack("<I", 8 * len(info_counts))
-                           + b"".join(info_counts))
+        return _record_header(info, _OP_CHUNK_INFO) + struct.pack("<I", 8 * len(info_counts)) + b"".join(info_counts)
 
+    handle.write(_MAGIC + bag_header(0, 0, 0))
+    connections = b"".join(connection(cid, t, *d) for cid, (t, d) in enumerate(zip(topics, definitions, strict=True)))
+
+    plan = MessageChunks([t.raws for t in topics], [t.t_ns for t in topics], len(connections), chunk_threshold,
+                         layout="ros1")
+    conn_ids = list(range(len(topics)))
+    position = len(_MAGIC) + 4096
+    chunk_infos: list[bytes] = []
+    if not plan.bounds and connections:  # the Writer's first chunk holds the connections even without messages
+        chunk_infos.append(write_chunk(memoryview(connections), None, position))
+        position = handle.tell()
+    for number in range(len(plan.bounds)):
+        data, index = plan.assemble(number, connections, conn_ids)
+        chunk_infos.append(write_chunk(data.data, index, position))
+        position = handle.tell()
     index_pos = position
     handle.write(connections)
     handle.write(b"".join(chunk_infos))
     handle.seek(len(_MAGIC))
-    handle.write(bag_header(index_pos, len(topics), len(bounds)))
+    handle.write(bag_header(index_pos, len(topics), len(chunk_infos)))
 
 
 def _record_header(header: Any, opcode: int | None) -> bytes:
@@ -186,21 +151,3 @@ def _record(header: Any, opcode: int | None, pad_to: int = 0) -> bytes:
         return head
     pad = pad_to - 4 - len(head)
     return head + struct.pack("<I", pad) + b" " * pad
-
-
-def _packed(raws: Sequence[bytes] | ros_codec.Batch) -> ros_codec.Packed:
-    """A topic's messages as one packed batch with start and size arrays (read-only, one numba specialisation)."""
-    if isinstance(raws, ros_codec.Templated):
-        batch = raws.packed()
-    elif isinstance(raws, ros_codec.Packed):
-        batch = raws
-    else:
-        batch = ros_codec.Packed.from_bytes(list(raws))
-    arrays: list[Any] = [batch.buf, np.asarray(batch.start, np.int64), np.asarray(batch.size, np.int64)]
-    views: list[Any] = []
-    for arr in arrays:
-        view = np.ascontiguousarray(arr).view()
-        view.setflags(write=False)
-        views.append(view)
-    return ros_codec.Packed(views[0], views[1], views[2])
-

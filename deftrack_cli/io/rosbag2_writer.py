@@ -86,10 +86,11 @@ def _write_chunks(writer: Any, conns: Sequence[Any], topics: Sequence[OutTopic])
         position += len(head) + size
         chunk_end = position
         offsets = []
+        entries = index.mcap_entries()
         for c, lo, hi in zip(index.channels.tolist(), index.lo.tolist(), index.hi.tolist(), strict=True):
             offsets.append(struct.pack("<HQ", ids[c], position))
             record = struct.pack("<BQHI", _OP_MESSAGE_INDEX, 2 + 4 + 16 * (hi - lo), ids[c], 16 * (hi - lo)) \
-                + index.entries[16 * lo:16 * hi]
+                + entries[16 * lo:16 * hi]
             bio.write(record)
             position += len(record)
         chunk_index = BytesIO()  # the chunk index record's content, written by close()
