@@ -1,8 +1,11 @@
-"""The fast encoders of the writers against the per-message ones they replaced, byte for byte.
+"""The fast writers against the per-message paths they replaced, byte for byte.
 
 JointState from a template against rosbags' serialiser, String from a table of the labels against
-one message at a time, the fixed layouts against rosbags, batches (Packed) against lists of bytes
-in the MCAP chunk writer, and whole MCAP / ROS 1 bag / ROS 2 bag files written both ways.
+one message at a time, the fixed layouts against rosbags objects, batches (Packed, Templated)
+against lists of bytes in the MCAP chunk writer, the stored schemas against rosbags'
+generate_msgdef, whole MCAP / ROS 1 bag / ROS 2 bag files written with the fast and the
+per-message encoders, the ROS 1 bag against rosbags' Writer (any sizes, times and chunking) and the
+ROS 2 bag's chunked messages against rosbags' Writer.write one message at a time.
 """
 
 from __future__ import annotations
