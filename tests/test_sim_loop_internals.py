@@ -62,13 +62,14 @@ def test_sync_adds_the_noise_to_the_recorded_rows_and_holds_the_ft_sample() -> N
     wrench_noise = np.arange(36, dtype=np.float64).reshape(6, 6)
     rec.set_sensors(position_noise, wrench_noise, 2)
     for i in range(6):
-        rec.position_flat.extend((float(i), 0.0, 0.0))
-        rec.wrench_flat.extend((0.0, 0.0, float(i), 0.0, 0.0, 0.0))
+        rec.position_cells[3 * i] = float(i)
+        if i % 2 == 0:  # the loop writes the F/T samples only
+            rec.wrench_cells[6 * i + 2] = float(i)
     rec.sync(4)
     rec.sync(6)
     np.testing.assert_array_equal(rec.pose[:, 0], np.arange(6) + position_noise[:, 0])
     held = np.array([0, 0, 2, 2, 4, 4])  # between F/T samples the sensor's noise is the held sample's
-    np.testing.assert_array_equal(rec.wrench[:, 2], np.arange(6) + wrench_noise[held, 2])
+    np.testing.assert_array_equal(rec.wrench[:, 2], held + wrench_noise[held, 2])
     assert rec.pose_valid.all() and rec.wrench_valid.tolist() == [True, False] * 3
 
 

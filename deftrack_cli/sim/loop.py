@@ -17,6 +17,7 @@ from __future__ import annotations
 import gc
 import math
 import time
+from array import array
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -397,9 +398,11 @@ class Tracker:
 class Recorder:
     """Preallocated 1 kHz arrays of everything the run writes.
 
-    The loop appends each step's raw values to Python lists (``position_flat`` … ``phase_rows``:
-    cheap at 1 kHz, no noise added); :meth:`sync` moves the measured pose and wrench, noise added,
-    into the arrays the controller reads (at every control step), :meth:`finish` the rest.
+    The loop writes each step's raw position and F/T sample into ``raw_position`` / ``raw_wrench``
+    (through ``position_cells`` / ``wrench_cells``) and appends the rest to Python lists
+    (``quaternion_rows`` … ``phase_rows``): cheap at 1 kHz, no noise added; :meth:`sync` moves the
+    measured pose and wrench, noise added, into the arrays the controller reads (at every control
+    step), :meth:`finish` the rest.
     """
 
     def __init__(self, n_steps: int, n_joints: int, dt_s: float) -> None:
@@ -418,9 +421,14 @@ class Recorder:
         self.n = 0
         # the measured rows read at every control tick as flat lists of floats (3 and 6 per step):
         # a slice of floats converts to an array several times faster than one of tuples
-        self.position_flat: list[float] = []  # true TCP position, x, y, z per step [m]
+        # true TCP position x, y, z and the wrench of the step's F/T sample per step [m, N, N·m], written
+        # by the loop element by element through flat memoryviews (cheaper than any per-step numpy call;
+        # sync then adds the noise with one numpy call per control period)
+        self.raw_position = np.zeros((n_steps, 3))
+        self.raw_wrench = np.zeros((n_steps, 6))
+        self.position_cells = self.raw_position.reshape(-1).data
+        self.wrench_cells = self.raw_wrench.reshape(-1).data
         self.quaternion_rows: list[tuple[float, ...]] = []  # (4,) TCP orientation per step
-        self.wrench_flat: list[float] = []  # true wrench of the step's F/T sample, 6 per step [N, N·m]
         self.cmd_position_rows: list[tuple[float, ...]] = []
         self.cmd_quaternion_rows: list[tuple[float, ...]] = []
         self.phase_rows: list[int] = []
@@ -441,15 +449,14 @@ class Recorder:
         a = self._synced
         if n <= a:
             return
-        np.add(np.array(self.position_flat[3 * a:3 * n]).reshape(n - a, 3), self._position_noise[a:n],
+        np.add(self.raw_position[a:n], self._position_noise[a:n],
                out=self.pose[a:n, :3])
-        wrench = np.array(self.wrench_flat[6 * a:6 * n]).reshape(n - a, 6)
         if self._wrench_stride == 1:
-            np.add(wrench, self._wrench_noise[a:n], out=self.wrench[a:n])
+            np.add(self.raw_wrench[a:n], self._wrench_noise[a:n], out=self.wrench[a:n])
         else:
             sample = np.arange(a, n)
             sample -= sample % self._wrench_stride  # between F/T samples the sensor holds the last one
-            np.add(wrench, self._wrench_noise[sample], out=self.wrench[a:n])
+            np.add(self.raw_wrench[sample], self._wrench_noise[sample], out=self.wrench[a:n])
         self._synced = n
 
     def finish(self, n: int) -> None:
@@ -528,11 +535,10 @@ def simulate(params: SimParams) -> Run:
     progress = Progress(f"simulate {params.scenario}", params.duration_s, enabled=params.progress)
     wall0, cpu0 = time.perf_counter(), time.process_time()
     # the step's values go to plain lists (Recorder.sync / finish turn them into the arrays)
-    add_position, add_quaternion = rec.position_flat.extend, rec.quaternion_rows.append
-    add_wrench, add_phase = rec.wrench_flat.extend, rec.phase_rows.append
+    position_cells, wrench_cells = rec.position_cells, rec.wrench_cells
+    add_quaternion, add_phase = rec.quaternion_rows.append, rec.phase_rows.append
     add_cmd_position, add_cmd_quaternion = rec.cmd_position_rows.append, rec.cmd_quaternion_rows.append
     no_torque = (0.0,) * len(world.joints)
-    wrench: tuple[float, ...] = (0.0,) * 6
     measured_z = 0.0
     phase = scenario.phase
     environment_force: Any = getattr(scenario, "environment_force", None)  # press: the simulated body's force
@@ -545,7 +551,10 @@ def simulate(params: SimParams) -> Run:
         for i in range(n_steps):
             t_i = t_list[i]
             # What the sensors report about the current state (recorded, and all the controller sees).
-            add_position(state.position_m)
+            p = state.position_m
+            position_cells[3 * i] = p[0]
+            position_cells[3 * i + 1] = p[1]
+            position_cells[3 * i + 2] = p[2]
             add_quaternion(state.quaternion_xyzw)
             sample = i % wrench_stride == 0  # between F/T samples the sensor holds the last one
             if is_assembly:
@@ -553,13 +562,12 @@ def simulate(params: SimParams) -> Run:
                 disp, vel = world.substrate_state()
                 if sample:
                     f_true, tq_true = world.contact_wrench()
-                    wrench = (*f_true, *tq_true)
+                    wrench_cells[6 * i:6 * i + 6] = array("d", (*f_true, *tq_true))
                     measured_z = f_true[2] + force_noise_z[i]
             else:
                 fz = environment_force(state, truth_kz[i], truth_dz[i])
-                if sample:
-                    wrench = (0.0, 0.0, fz, 0.0, 0.0, 0.0)
-            add_wrench(wrench)
+                if sample:  # (0, 0, fz, 0, 0, 0): the other five stay zero
+                    wrench_cells[6 * i + 2] = fz
             if i % period == 0:  # the controller's turn: measured samples into the arrays, then the observer
                 rec.sync(i + 1)
                 tracker.feed(i)
