@@ -51,4 +51,12 @@ _register()
 
 
 def main() -> None:
-    app()
+    try:
+        app()
+    finally:
+        # The process ends here: move everything to the collector's permanent generation, so that the
+        # interpreter's last collections at exit skip the millions of objects numba and a run leave
+        # (~0.15 s of every command; outputs are closed and atexit handlers still run).
+        import gc
+
+        gc.freeze()
