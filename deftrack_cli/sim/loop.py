@@ -772,7 +772,7 @@ def simulate_to_file(params: SimParams, out: str | Path, fmt: str | None = None,
 def summarize(run: Run, out: Path | None = None) -> str:
     """A few lines about a simulated run: where it went, phases reached, final estimate vs truth."""
     phase = run.require(Role.TRUTH_PHASE)
-    reached = sorted({phase.label_at(i) for i in range(len(phase))})
+    reached = sorted({phase.labels[int(code)] for code in np.unique(phase.values[:, 0])})
     truth = run.require(Role.TRUTH_STIFFNESS)
     lines = []
     if out is not None:
