@@ -4,7 +4,7 @@
 
 * ``press.mcap``    — `press` (section III), stiffness steps 1500 -> 3000 -> 1000 N/m, 1 kHz, ROS 2 MCAP.
 * ``assembly.bag``  — `assembly` (section IV, phases A-D), per-axis operator-like stiffness, ROS 1 bag;
-                      decimated to 200 Hz (pose, wrench, command) to stay under 2 MB.
+                      decimated to 200 Hz (pose, wrench, command, true phase) to stay under 2 MB.
 * ``press.csv``     — a short `press` with a sinusoidal stiffness, the project's wide CSV, 500 Hz.
 
 Each file carries the ground truth (/deftrack/truth/*) and the run parameters in its metadata.
@@ -40,7 +40,7 @@ def main() -> None:
     print(write_run(press, HERE / "press.mcap", force=True))
 
     assembly = simulate(SimParams(scenario="assembly", duration_s=13.0, seed=2, config=small, progress=False))
-    assembly = decimate(assembly, {Role.POSE: 5, Role.WRENCH: 5, Role.CMD_POSE: 5})
+    assembly = decimate(assembly, {Role.POSE: 5, Role.WRENCH: 5, Role.CMD_POSE: 5, Role.TRUTH_PHASE: 5})
     print(write_run(assembly, HERE / "assembly.bag", force=True))
 
     near = load_config(overrides={"sim.truth_rate_hz": 100.0, "sim.joint_states_rate_hz": 50.0,
