@@ -4,6 +4,7 @@ row conversion, plain floats in the reference, the all-true pose mask given to t
 from __future__ import annotations
 
 import gc
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -93,3 +94,23 @@ def test_the_reference_stays_in_plain_floats() -> None:
         monkey.undo()
     assert any(s.topic == "/deftrack/sim/online_stiffness" and len(s) for s in run.streams)  # tracking ran
     assert seen and all(type(v) is float for row in seen for v in row)
+
+
+def test_the_cyclic_collector_is_back_on_after_a_run_and_after_an_error(tmp_path: Path) -> None:
+    from deftrack_cli.errors import ConfigError
+    from deftrack_cli.sim.loop import simulate_to_file
+
+    assert gc.isenabled()
+    simulate_to_file(SimParams(scenario="press", duration_s=0.3, seed=1, progress=False, config=fast_config()),
+                     tmp_path / "a.mcap")
+    assert gc.isenabled()
+    with pytest.raises(ConfigError):
+        simulate_to_file(SimParams(scenario="press", duration_s=0.3, stiffness_profile="bogus:1", progress=False,
+                                   config=fast_config()), tmp_path / "b.mcap")
+    assert gc.isenabled()
+    gc.disable()  # and left off when it was off
+    try:
+        simulate(SimParams(scenario="press", duration_s=0.2, seed=1, progress=False, config=fast_config()))
+        assert not gc.isenabled()
+    finally:
+        gc.enable()

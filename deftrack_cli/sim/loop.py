@@ -18,7 +18,8 @@ import gc
 import math
 import time
 from array import array
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -544,62 +545,59 @@ def simulate(params: SimParams) -> Run:
     environment_force: Any = getattr(scenario, "environment_force", None)  # press: the simulated body's force
     # The loop makes tuples by the million and keeps most (the recorded rows): the cyclic garbage
     # collector would walk all of them again and again (~6 % of the loop); it makes no cycles.
-    gc_was_enabled = gc.isenabled()
-    gc.disable()
     try:
-        state = world.state
-        for i in range(n_steps):
-            t_i = t_list[i]
-            # What the sensors report about the current state (recorded, and all the controller sees).
-            p = state.position_m
-            position_cells[3 * i] = p[0]
-            position_cells[3 * i + 1] = p[1]
-            position_cells[3 * i + 2] = p[2]
-            add_quaternion(state.quaternion_xyzw)
-            sample = i % wrench_stride == 0  # between F/T samples the sensor holds the last one
-            if is_assembly:
-                truth_k, truth_d = truth_k_rows[i], truth_d_rows[i]
-                disp, vel = world.substrate_state()
-                if sample:
-                    f_true, tq_true = world.contact_wrench()
-                    wrench_cells[6 * i:6 * i + 6] = array("d", (*f_true, *tq_true))
-                    measured_z = f_true[2] + force_noise_z[i]
-            else:
-                fz = environment_force(state, truth_kz[i], truth_dz[i])
-                if sample:  # (0, 0, fz, 0, 0, 0): the other five stay zero
-                    wrench_cells[6 * i + 2] = fz
-            if i % period == 0:  # the controller's turn: measured samples into the arrays, then the observer
-                rec.sync(i + 1)
-                tracker.feed(i)
-            if is_assembly:
-                cmd = scenario.step(t_i, i, state, world.in_contact(), measured_z)
-                cmd.substrate_force_n = scenario.substrate_force(disp, vel, truth_k, truth_d)
-            else:
-                cmd = scenario.step(t_i, i, state, fz)
-            add_cmd_position(cmd.x0_position_m)
-            add_cmd_quaternion(cmd.x0_quaternion_xyzw)
-            if scenario.phase != phase:
-                began_s = getattr(scenario, "phase_began_s", None)
-                if began_s is not None and i > 0:  # relabel back to the true start
-                    start = max(0, round(began_s / cfg.dt_s))
-                    rec.phase_rows[start:i] = [scenario.phase] * len(rec.phase_rows[start:i])
-                phase = scenario.phase
-            add_phase(phase)
-            if i % js_stride == 0:
-                rec.joints[i] = (*state.q_rad, *state.dq_rad_s, *(state.tau_nm or no_torque))
-            state = world.step(cmd.x0_position_m, cmd.x0_quaternion_xyzw, cmd.tool_force_n, cmd.substrate_force_n,
-                               read_joints=(i + 1) % js_stride == 0)
-            if i % 1000 == 999:
-                world.check(t_i)
-                wall = time.perf_counter() - wall0
-                progress.update(t_i, f"{t_i / max(wall, 1e-9):5.1f}x real time")
-        rec.finish(n_steps)
-        tracker.feed(n_steps - 1)  # the observer sees every sample (its final state)
-        rec.truth_k[:] = truth_k_all
-        rec.truth_d[:] = truth_d_all
+        with _without_cyclic_gc():
+            state = world.state
+            for i in range(n_steps):
+                t_i = t_list[i]
+                # What the sensors report about the current state (recorded, and all the controller sees).
+                p = state.position_m
+                position_cells[3 * i] = p[0]
+                position_cells[3 * i + 1] = p[1]
+                position_cells[3 * i + 2] = p[2]
+                add_quaternion(state.quaternion_xyzw)
+                sample = i % wrench_stride == 0  # between F/T samples the sensor holds the last one
+                if is_assembly:
+                    truth_k, truth_d = truth_k_rows[i], truth_d_rows[i]
+                    disp, vel = world.substrate_state()
+                    if sample:
+                        f_true, tq_true = world.contact_wrench()
+                        wrench_cells[6 * i:6 * i + 6] = array("d", (*f_true, *tq_true))
+                        measured_z = f_true[2] + force_noise_z[i]
+                else:
+                    fz = environment_force(state, truth_kz[i], truth_dz[i])
+                    if sample:  # (0, 0, fz, 0, 0, 0): the other five stay zero
+                        wrench_cells[6 * i + 2] = fz
+                if i % period == 0:  # the controller's turn: measured samples into the arrays, then the observer
+                    rec.sync(i + 1)
+                    tracker.feed(i)
+                if is_assembly:
+                    cmd = scenario.step(t_i, i, state, world.in_contact(), measured_z)
+                    cmd.substrate_force_n = scenario.substrate_force(disp, vel, truth_k, truth_d)
+                else:
+                    cmd = scenario.step(t_i, i, state, fz)
+                add_cmd_position(cmd.x0_position_m)
+                add_cmd_quaternion(cmd.x0_quaternion_xyzw)
+                if scenario.phase != phase:
+                    began_s = getattr(scenario, "phase_began_s", None)
+                    if began_s is not None and i > 0:  # relabel back to the true start
+                        start = max(0, round(began_s / cfg.dt_s))
+                        rec.phase_rows[start:i] = [scenario.phase] * len(rec.phase_rows[start:i])
+                    phase = scenario.phase
+                add_phase(phase)
+                if i % js_stride == 0:
+                    rec.joints[i] = (*state.q_rad, *state.dq_rad_s, *(state.tau_nm or no_torque))
+                state = world.step(cmd.x0_position_m, cmd.x0_quaternion_xyzw, cmd.tool_force_n, cmd.substrate_force_n,
+                                   read_joints=(i + 1) % js_stride == 0)
+                if i % 1000 == 999:
+                    world.check(t_i)
+                    wall = time.perf_counter() - wall0
+                    progress.update(t_i, f"{t_i / max(wall, 1e-9):5.1f}x real time")
+            rec.finish(n_steps)
+            tracker.feed(n_steps - 1)  # the observer sees every sample (its final state)
+            rec.truth_k[:] = truth_k_all
+            rec.truth_d[:] = truth_d_all
     finally:
-        if gc_was_enabled:
-            gc.enable()
         world.close()
         progress.close()
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
@@ -750,8 +748,10 @@ def simulate_to_file(params: SimParams, out: str | Path, fmt: str | None = None,
         params = replace(params, config=load_config(config_path))
     from deftrack_cli.viz.view import sink_session
 
-    with sink_session(sinks, force=force, warn=warn) as session:  # an unreachable viewer fails before the run
-        run = simulate(params)
+    # Without the cyclic collector for the whole command: the imports, numba's cache and the run make
+    # millions of objects and no garbage cycles to speak of (~0.1-0.2 s of collections otherwise)
+    with _without_cyclic_gc(), sink_session(sinks, force=force, warn=warn) as session:
+        run = simulate(params)  # (an unreachable viewer has failed in sink_session, before the run)
         write_run(run, out, fmt, force=force)
         text = summarize(run, out)
         if session is not None:
@@ -767,6 +767,18 @@ def simulate_to_file(params: SimParams, out: str | Path, fmt: str | None = None,
             session.send(run, estimate)
             text += "\n" + "\n".join(session.lines)
     return text
+
+
+@contextmanager
+def _without_cyclic_gc() -> Iterator[None]:
+    """Disable the cyclic garbage collector inside, as it was before afterwards."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
 
 def summarize(run: Run, out: Path | None = None) -> str:
