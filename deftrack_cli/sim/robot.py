@@ -388,7 +388,7 @@ class SimWorld:
         if not all(math.isfinite(v) for v in st.position_m) or abs(st.position_m[2]) > 5.0:
             raise SimError(f"the simulation became unstable at t = {t_s:.3f} s; lower the robot or "
                            "environment stiffness or the damping")
-        for name, qj, (lower, upper) in zip(self.joint_names, st.q_rad, self.joint_limits_rad, strict=False):
+        for name, qj, (lower, upper) in zip(self.joint_names, st.q_rad, self.joint_limits_rad, strict=True):
             if not lower <= qj <= upper:
                 raise SimError(f"joint {name} reached its limit ({qj:.3f} rad, range {lower:.3f} to {upper:.3f}) "
                                f"at t = {t_s:.3f} s; the scenario asks for a pose the iiwa cannot reach")
