@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numba import njit
@@ -24,6 +24,8 @@ from deftrack_cli.config import vector3
 from deftrack_cli.errors import ConfigError
 from deftrack_cli.model import FloatArray, IntArray
 from deftrack_cli.timeline import first_finite_row
+
+Value = TypeVar("Value", float, FloatArray)  # eqs. (1)-(2) on arrays, or on one axis as plain floats
 
 METADATA_ROBOT_STIFFNESS = "deftrack.robot_stiffness_n_per_m"
 METADATA_KP = "deftrack.kp"
@@ -88,18 +90,15 @@ class ControlConfig:
         return {"kp": [1.0] * 3, "robot_stiffness_n_per_m": [1000.0] * 3, "desired_deformation_m": [0.002] * 3}[key]
 
 
-def force_setpoint(stiffness_n_per_m: FloatArray, desired_deformation_m: FloatArray) -> FloatArray:
-    """Eq. (1): f_d = K̂_e x_d, element-wise; shapes (..., 3) -> (..., 3) [N]."""
-    out: FloatArray = np.asarray(stiffness_n_per_m) * np.asarray(desired_deformation_m)
-    return out
+def force_setpoint(stiffness_n_per_m: Value, desired_deformation_m: Value) -> Value:
+    """Eq. (1): f_d = K̂_e x_d, element-wise: (..., 3) arrays -> (..., 3) [N], or plain floats (one axis)."""
+    return stiffness_n_per_m * desired_deformation_m  # type: ignore[return-value]
 
 
-def reference_update(force_setpoint_n: FloatArray, force_n: FloatArray, kp: FloatArray,
-                     robot_stiffness_n_per_m: FloatArray) -> FloatArray:
-    """Eq. (2): Δx⁰ = K_p K⁻¹ (f_d - f_e), element-wise (diagonal gains); (..., 3) [m]."""
-    out: FloatArray = np.asarray(kp) / np.asarray(robot_stiffness_n_per_m) * (
-        np.asarray(force_setpoint_n) - np.asarray(force_n))
-    return out
+def reference_update(force_setpoint_n: Value, force_n: Value, kp: Value, robot_stiffness_n_per_m: Value) -> Value:
+    """Eq. (2): Δx⁰ = K_p K⁻¹ (f_d - f_e), element-wise (diagonal gains): (..., 3) arrays [m], or plain
+    floats (one axis)."""
+    return kp / robot_stiffness_n_per_m * (force_setpoint_n - force_n)  # type: ignore[return-value]
 
 
 class ControlLaw:
@@ -115,11 +114,10 @@ class ControlLaw:
         self._period_ns = round(config.period_s * 1e9)
         self.force_setpoint_n = np.full(3, np.nan)
         self.last_update_m = np.zeros(3)
-        # K_p K⁻¹ and x_d per axis as plain floats: on 3-vectors numpy's per-call overhead is most of
-        # a control tick (the simulator calls this at 100 Hz); the same IEEE operations as eqs. (1)-(2)
-        gain = np.asarray(config.kp, dtype=np.float64) / np.asarray(config.robot_stiffness_n_per_m, dtype=np.float64)
-        self._gain = tuple(float(v) for v in np.broadcast_to(gain, (3,)))
-        self._desired = tuple(float(v) for v in np.broadcast_to(config.desired_deformation_m, (3,)))
+        # the gains and x_d per axis as plain floats: the law runs one axis at a time on floats (on
+        # 3-vectors numpy's per-call overhead is most of a tick; the simulator calls this at 100 Hz)
+        self._axis_gains = [tuple(float(v) for v in np.broadcast_to(np.asarray(g, dtype=np.float64), (3,)))
+                            for g in (config.desired_deformation_m, config.kp, config.robot_stiffness_n_per_m)]
 
     def step(self, t_ns: int, stiffness_n_per_m: FloatArray, force_n: FloatArray,
              normal: FloatArray) -> FloatArray | None:
@@ -139,12 +137,11 @@ class ControlLaw:
         while self._next_ns <= t_ns:
             self._next_ns += self._period_ns
         setpoint, update_m = [math.nan] * 3, [0.0] * 3
-        for a, (k_a, f_a, n_a) in enumerate(zip(np.asarray(stiffness_n_per_m, dtype=np.float64).tolist(),
-                                               np.asarray(force_n, dtype=np.float64).tolist(),
-                                               np.asarray(normal, dtype=np.float64).tolist(), strict=True)):
+        measured = (np.asarray(v, dtype=np.float64).tolist() for v in (stiffness_n_per_m, force_n, normal))
+        for a, (k_a, f_a, n_a, xd_a, kp_a, kr_a) in enumerate(zip(*measured, *self._axis_gains, strict=True)):
             if math.isfinite(k_a) and math.isfinite(f_a):
-                setpoint[a] = f_d = k_a * self._desired[a]  # eq. (1)
-                dx = self._gain[a] * (f_d - f_a)  # eq. (2)
+                setpoint[a] = f_d = force_setpoint(k_a, xd_a)
+                dx = reference_update(f_d, f_a, kp_a, kr_a)
                 update_m[a] = -dx if n_a < 0 else dx
         self.force_setpoint_n = np.array(setpoint)
         self.last_update_m = update = np.array(update_m)

@@ -535,7 +535,8 @@ def simulate(params: SimParams) -> Run:
     period = tracker.period_steps
     progress = Progress(f"simulate {params.scenario}", params.duration_s, enabled=params.progress)
     wall0, cpu0 = time.perf_counter(), time.process_time()
-    # the step's values go to plain lists (Recorder.sync / finish turn them into the arrays)
+    # the step's values: position and F/T sample into the recorder's arrays, the rest to plain lists
+    # (Recorder.sync / finish turn them into the arrays)
     position_cells, wrench_cells = rec.position_cells, rec.wrench_cells
     add_quaternion, add_phase = rec.quaternion_rows.append, rec.phase_rows.append
     add_cmd_position, add_cmd_quaternion = rec.cmd_position_rows.append, rec.cmd_quaternion_rows.append
