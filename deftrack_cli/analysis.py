@@ -41,6 +41,7 @@ from deftrack_cli.metrics import (
 from deftrack_cli.model import PHASE_LABELS, FloatArray, IntArray, Role, Run
 from deftrack_cli.observer import ObserverConfig, ObserverResult, run_observer
 from deftrack_cli.phases import label_codes
+from deftrack_cli.rest_position import FREE_SPACE_S
 from deftrack_cli.segment import SegmentResult, motion_of, normal_force_of, segment_parts, summary_of_segments
 from deftrack_cli.timeline import (
     all_finite,
@@ -115,7 +116,7 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     tell("contact")
     contact_cfg = ContactConfig.from_config(section(config, "contact"))
     with _naming(run.source):
-        contacts = detect_contacts(wrench_t, force, contact_cfg, origin_ns=origin)
+        contacts = detect_contacts(wrench_t, force, contact_cfg, origin_ns=origin, motion=(pose_t, position))
     if not contacts:
         floor = contact_cfg.threshold_n or max(contact_cfg.min_threshold_n, contact_cfg.threshold_factor * float(
             np.linalg.norm(np.std(force[: max(2, len(force) // 10)], axis=0))))
@@ -230,6 +231,7 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
 
 
 _FIRST_PASS_RATE_HZ = 200.0
+_FULL_RATE_FIRST_PASS_S = 120.0  # contacts longer than this get a thinned first pass
 
 
 def warm_up() -> None:
@@ -294,30 +296,35 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
     saturated: list[tuple[int, int]] = []
     saturated_samples = nonfinite = 0
     geometries: list[ContactGeometry] = []
+    previous_end: int | None = None
     for contact, (start, end) in zip(contacts, windows, strict=True):
         # the stamps are sorted: each window is a slice (views, not masks and copies of an hour of samples)
         p_sel = sorted_range(pose_t, start, end)
         w_sel = sorted_range(wrench_t, start, end)
         # the locator looks back at the approach motion, so it gets the stretch before the onset too
-        lookback = int(contact_cfg.approach_window_s * 2e9)
+        lookback = max(int(contact_cfg.approach_window_s * 2e9), int((FREE_SPACE_S + 0.1) * 1e9))
         p_ctx = sorted_range(pose_t, start - lookback, end)
         geometry = locate_environment(pose_t[p_ctx], position[p_ctx], wrench_t, force, contact, contact_cfg,
-                                      normal=normal)
+                                      normal=normal, free_from_ns=previous_end)
+        previous_end = end
         if p_sel.stop - p_sel.start < 2 or w_sel.stop - w_sel.start < 2:
             geometries.append(geometry)
             if len(geometries) == 1 and on_first_geometry is not None:
                 on_first_geometry(geometry)
             continue
         pt, pp, wt, wf = pose_t[p_sel], position[p_sel], wrench_t[w_sel], force[w_sel]
-        # a first pass gives K̂_e(t); the rest position is then refined over the steady stretches of the
-        # contact and the filter run again (see contact.refine_rest_position).  The first pass only has
-        # to say where K̂_e is steady, so it runs on the streams thinned to about 200 Hz (5× less work
-        # on 1 kHz logs); the pass that is reported always uses every sample.
+        # a first pass gives K̂_e(t); the rest position is then fitted over the steady stretches of the
+        # contact jointly with their stiffness and the filter run again (contact.refine_rest_position).
+        # The first pass only has to say where K̂_e is steady: a long contact's runs on the streams
+        # thinned to about 200 Hz; a short one's at the full rate, where a step shows at once.
+        long_contact = (wt[-1] - wt[0]) * 1e-9 > _FULL_RATE_FIRST_PASS_S
         for _ in range(contact_cfg.refine_passes):
-            ps, ws = _thinning(pt, _FIRST_PASS_RATE_HZ), _thinning(wt, _FIRST_PASS_RATE_HZ)
+            ps = _thinning(pt, _FIRST_PASS_RATE_HZ) if long_contact else slice(None)
+            ws = _thinning(wt, _FIRST_PASS_RATE_HZ) if long_contact else slice(None)
             first = run_observer(pt[ps], pp[ps], wt[ws], wf[ws], geometry, obs_cfg, windows=[(start, end)],
                                  backend=backend)
-            geometry = refine_rest_position(geometry, pt, pp, wt, wf, pt[ps], first.stiffness_n_per_m)
+            geometry = refine_rest_position(geometry, pose_t[p_ctx], position[p_ctx], wrench_t, force, pt[ps],
+                                            first.stiffness_n_per_m, end)
         geometries.append(geometry)
         if len(geometries) == 1 and on_first_geometry is not None:
             on_first_geometry(geometry)

@@ -58,6 +58,8 @@ def _coerce(value: Any, like: Any, key: str) -> Any:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"configuration key {key} must be a number, got {value!r}")
         return float(value) if isinstance(like, float) else value
+    if like == "auto" and isinstance(value, bool):
+        return value  # a setting whose default is "auto" is a choice of true, false or "auto"
     if isinstance(like, str) and not isinstance(value, str):
         raise ConfigError(f"configuration key {key} must be a string, got {value!r}")
     if isinstance(like, list) and not isinstance(value, list):

@@ -19,10 +19,12 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from deftrack_cli.checks import Check
 from deftrack_cli.config import known_fields
 from deftrack_cli.errors import ConfigError, DataError
 from deftrack_cli.model import FloatArray, IntArray
-from deftrack_cli.timeline import interp_at, sorted_range, window_sums
+from deftrack_cli.rest_position import FREE_SPACE_S, ONSET_S, fit_rest_position, steady_pieces
+from deftrack_cli.timeline import interp_at, sorted_range
 
 AXIS_NAMES = ("x", "y", "z")
 _MAD_TO_SIGMA = 1.4826
@@ -51,15 +53,18 @@ class ContactConfig:
         only the components that differ from zero by more than 3 standard errors (a tared sensor's
         bias estimate is noise: at 1 N of contact force, 0.01 N of it is 1 % of K̂_e).
     fit_window_s : float
-        Stretch of contact after onset used to refine the rest position [s].
+        Stretch of contact after onset whose mean force gives the contact normal [s].
     approach_window_s : float
         Motion before onset used to tell the approach direction [s].
     axes : str
         ``"auto"`` (axes where |normal| >= axis_fraction) or letters such as ``"z"``, ``"xyz"``.
     axis_fraction : float
         Minimum |normal component| of an automatically estimated axis.
-    static_contact_n : float
-        A constant force at the start of the log larger than this [N] is a contact, not a bias.
+    free_space_until_s : float
+        The tool is in free space from the start of the log until this time [s] (0: found from the
+        force); its median force is the bias.
+    force_bias_n : list of 3 floats
+        The sensor's bias [N], given instead of estimated (empty: estimated).
     refine_passes : int
         Passes of the whole-contact rest-position refinement in ``estimate`` (0 = onset fit only).
     """
@@ -75,8 +80,9 @@ class ContactConfig:
     approach_window_s: float = 0.2
     axes: str = "auto"
     axis_fraction: float = 0.5
-    static_contact_n: float = 2.0
-    refine_passes: int = 1
+    free_space_until_s: float = 0.0
+    force_bias_n: Sequence[float] = ()
+    refine_passes: int = 2
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any]) -> ContactConfig:
@@ -85,6 +91,9 @@ class ContactConfig:
             raise ConfigError("[contact] threshold_n and debounce_s must be >= 0 and release_ratio in (0, 1]")
         if config.axes != "auto" and (not config.axes or set(config.axes) - set("xyz")):
             raise ConfigError(f"[contact] axes must be 'auto' or letters among x, y, z, got {config.axes!r}")
+        if config.free_space_until_s < 0:
+            raise ConfigError("[contact] free_space_until_s must be >= 0 (0: found from the force)")
+        _given_bias(config)
         if config.subtract_bias not in (True, False, "auto"):
             raise ConfigError(f"[contact] subtract_bias must be true, false or \"auto\", got {config.subtract_bias!r}")
         return config
@@ -130,8 +139,11 @@ class ContactGeometry:
     fitted_stiffness_n_per_m : (3,) stiffness of the rest-position fit (NaN where not fitted)
     notes : what was assumed or refined, in words
     fitted_damping_ns_per_m : (3,) damping of the onset / whole-contact fits (NaN where not fitted)
-    onset_profiles : per axis, (rest positions [m] (G,) ascending, residual sum of squares [N²] (G,)) of the
-        onset fit (:func:`onset_fit`), which the whole-contact refinement adds to its own residual
+    rest_position_std_m : (3,) standard error of the rest position [m] (NaN where not located)
+    steady_pieces : per axis, the (start_ns, end_ns) stretches over which the stiffness was steady
+        (found by :func:`refine_rest_position`)
+    checks : self-check findings of the location (codes and sentences)
+    free_from_ns : where the free space before this contact starts (the previous contact's end; None: the log's start)
     """
 
     rest_position_m: FloatArray
@@ -144,7 +156,10 @@ class ContactGeometry:
     fitted_stiffness_n_per_m: FloatArray = field(default_factory=lambda: np.full(3, np.nan))
     notes: tuple[str, ...] = ()
     fitted_damping_ns_per_m: FloatArray = field(default_factory=lambda: np.full(3, np.nan))
-    onset_profiles: Mapping[int, tuple[FloatArray, FloatArray]] = field(default_factory=dict)
+    rest_position_std_m: FloatArray = field(default_factory=lambda: np.full(3, np.nan))
+    steady_pieces: Mapping[int, tuple[tuple[int, int], ...]] = field(default_factory=dict)
+    checks: tuple[Check, ...] = ()
+    free_from_ns: int | None = None
 
     def deformation_m(self, position_m: FloatArray) -> FloatArray:
         """(N, 3) deformation along each axis, positive into the environment, from (N, 3) positions."""
@@ -157,65 +172,198 @@ class ContactGeometry:
         return out
 
 
-def noise_floor(t_ns: IntArray, force_n: FloatArray, config: ContactConfig) -> NoiseFloor:
-    """Bias and noise floor of the force over the first ``noise_window_s`` of the log.
+def noise_floor(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, *,
+                motion: tuple[IntArray, FloatArray] | None = None, origin_ns: int | None = None) -> NoiseFloor:
+    """Force bias, noise floor and "starts in contact" from the log's free-space stretch.
 
     Parameters
     ----------
-    t_ns : (N,) int64
-    force_n : (N, 3) N
+    t_ns : (N,) int64 wrench stamps, sorted
+    force_n : (N, 3) logged force [N]
+    config : ContactConfig (``free_space_until_s`` and ``force_bias_n`` override the automatic choices)
+    motion : (pose stamps (P,) int64, positions (P, 3) m) — the evidence that a force follows the
+        motion; without it only the force is looked at
+    origin_ns : time origin of ``free_space_until_s`` and of the note's times (default: first stamp)
 
-    The noise floor is the RMS magnitude of the noise vector, from per-component median absolute
-    deviations of sample-to-sample differences (÷√2): robust to a contact starting inside the window
-    and to slow force changes (a log that starts in contact, a palpation sinusoid).  When the force
-    magnitude in the window is above the resulting threshold the log is taken to start in contact:
-    no bias is removed.
+    The free-space stretch runs from the start of the log to where |f - f̄| first rises above the
+    contact threshold (less a margin), at least ``noise_window_s`` long unless the force rises
+    earlier.  Its bias is the median force and its noise floor the RMS magnitude of the noise vector
+    from per-component median absolute deviations of the *values* about that median: a low-pass
+    filter (every F/T sensor has one, a wrench interpolated to the pose stamps is another) shrinks
+    sample-to-sample differences, not the spread of the values.
+
+    A constant force while the tool is still or moves freely is sensor bias (a tool's weight, an
+    untared sensor), whatever its size.  The log starts in contact only when the force in that
+    stretch follows the motion: a linear fit of the force on the position explains variation larger
+    than the contact threshold and ``threshold_factor`` times its residual (a palpation, a hand
+    pressing).  Then no bias is removed.
     """
     force_n = np.asarray(force_n, dtype=np.float64)
     if len(t_ns) == 0:
         raise DataError("the wrench stream is empty")
-    first = sorted_range(t_ns, None, int(t_ns[0]) + int(config.noise_window_s * 1e9), inclusive=True)
-    window = np.ascontiguousarray(force_n[first])  # the layout of the mask-gathered copy it replaces (same sums)
-    median = np.median(window, axis=0)
-    if len(window) >= 3:
-        steps = np.diff(window, axis=0)
-        sigma = _MAD_TO_SIGMA * np.median(np.abs(steps - np.median(steps, axis=0)), axis=0) / np.sqrt(2.0)
-        # a quantised sensor repeats its value most of the time (MAD of the steps 0): use the RMS step
-        quantised = sigma <= 0
-        sigma[quantised] = np.sqrt(np.mean(steps[:, quantised] ** 2, axis=0) / 2.0)
-        spread = float(np.sqrt(np.sum((_MAD_TO_SIGMA * np.median(np.abs(window - median), axis=0)) ** 2)))
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    origin = int(t_ns[0] if origin_ns is None else origin_ns)
+    given_bias = _given_bias(config)
+    if config.free_space_until_s > 0:
+        stretch = sorted_range(t_ns, None, origin + int(config.free_space_until_s * 1e9), inclusive=True)
+        how = f"before {config.free_space_until_s:g} s (--free-space-until)"
+        if stretch.stop - stretch.start < 3:
+            raise DataError(f"--free-space-until {config.free_space_until_s:g} s leaves fewer than 3 wrench samples "
+                            "before it")
     else:
-        sigma = np.zeros(3)
-        spread = 0.0
+        stretch, how = _free_space_stretch(t_ns, force_n, config, origin, given_bias)
+    window = np.ascontiguousarray(force_n[stretch])
+    median = np.median(window, axis=0) if given_bias is None else np.asarray(given_bias)
+    sigma, diff_sigma = _value_sigma(window, median)
     floor = float(np.sqrt(np.sum(sigma**2)))
-    magnitude = float(np.linalg.norm(median))
     on = config.threshold_n or max(config.min_threshold_n, config.threshold_factor * floor)
-    # A constant offset in free space is sensor bias (or the weight of the tool); the log starts in
-    # contact only when that force also varies well beyond the noise (a palpation, a hand pressing)
-    # or is too large to be a bias.
-    starts_in_contact = magnitude > on and (spread > config.threshold_factor * max(floor, 1e-3)
-                                            or magnitude > config.static_contact_n)
+    follows = ""
+    if config.free_space_until_s <= 0 and given_bias is None and motion is not None:
+        # the evidence is looked for at the start of the stretch: a long still start or a whole log
+        # without a rise would blend palpations at many places into one poor fit
+        look = sorted_range(t_ns, None, int(t_ns[stretch.start]) + int(config.noise_window_s * 1e9), inclusive=True)
+        look = slice(stretch.start, min(stretch.stop, look.stop))
+        follows = _force_follows_motion(t_ns[look], force_n[look], motion, config.min_threshold_n,
+                                        config.threshold_factor)
+    starts_in_contact = bool(follows)
+    span_s = (int(t_ns[stretch.stop - 1]) - int(t_ns[stretch.start])) * 1e-9
     bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    note = ""
-    if starts_in_contact or not config.subtract_bias:
-        note = "no force bias removed (" + ("the log starts in contact" if starts_in_contact
-                                            else "subtract_bias = false") + ")"
+    if starts_in_contact:
+        # no free space to learn the noise from: the residual of the force-on-motion fit is the noise
+        floor = float(np.sqrt(np.sum(diff_sigma**2)))
+        note = f"no force bias removed (the log starts in contact: {follows})"
+    elif given_bias is not None:
+        bias = (float(median[0]), float(median[1]), float(median[2]))
+        note = "force bias " + ", ".join(f"{a} {b:+.3f} N" for a, b in zip("xyz", bias, strict=True)) + \
+            " removed (--force-bias)"
+    elif not config.subtract_bias:
+        note = "no force bias removed (subtract_bias = false)"
     else:
+        # standard error of a median of n samples, 1.2533 sigma / sqrt(n_eff): a low-pass filtered
+        # sensor has fewer independent samples, n_eff = n (1 - rho) / (1 + rho), and its lag-1
+        # correlation rho shows as sample-to-sample differences smaller than the spread
+        rho = np.clip(1.0 - (diff_sigma / np.maximum(sigma, 1e-12)) ** 2, 0.0, 0.99)
+        n_eff = np.maximum(len(window) * (1.0 - rho) / (1.0 + rho), 1.0)
+        std_err = 1.2533 * sigma / np.sqrt(n_eff)
         keep = np.ones(3, dtype=np.bool_)
-        # standard error of a median of n samples: 1.2533 sigma / sqrt(n)
-        std_err = 1.2533 * sigma / np.sqrt(max(len(window), 1))
         if config.subtract_bias == "auto":
             keep = np.abs(median) > 3.0 * std_err
         bias = (float(median[0]) if keep[0] else 0.0, float(median[1]) if keep[1] else 0.0,
                 float(median[2]) if keep[2] else 0.0)
         parts = ", ".join(f"{axis} {m:+.3f} ± {e:.3f} N" + ("" if k else " (not significant, kept 0)")
                           for axis, m, e, k in zip("xyz", median, std_err, keep, strict=True))
-        note = f"free-space force bias over the first {config.noise_window_s:g} s: {parts}"
-    return NoiseFloor(bias, max(floor, 1e-6), bool(starts_in_contact), note)
+        removed = "removed" if any(keep) else "nothing removed"
+        note = (f"free-space force bias over {span_s:.2f} s {how} ({len(window)} samples, the force constant while "
+                f"the tool moved freely or stood still: sensor offset or tool weight, {removed}): {parts}")
+    return NoiseFloor(bias, max(floor, 1e-6), starts_in_contact, note)
+
+
+def _given_bias(config: ContactConfig) -> tuple[float, float, float] | None:
+    if not config.force_bias_n:
+        return None
+    values = [float(v) for v in config.force_bias_n]
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise ConfigError(f"--force-bias must be three numbers FX,FY,FZ in N, got {config.force_bias_n!r}")
+    return values[0], values[1], values[2]
+
+
+def _value_sigma(window: FloatArray, centre: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Per-component noise sigma [N] (3,) from the values' median absolute deviation about ``centre``,
+    and the same from sample-to-sample differences (÷√2), which a low-pass filter shrinks.
+
+    A quantised sensor repeats its value most of the time (MAD 0): the RMS deviation / step is used."""
+    if len(window) < 3:
+        return np.zeros(3), np.zeros(3)
+    dev = window - centre
+    sigma = _MAD_TO_SIGMA * np.median(np.abs(dev - np.median(dev, axis=0)), axis=0)
+    flat = sigma <= 0
+    sigma[flat] = np.sqrt(np.mean((dev[:, flat] - np.mean(dev[:, flat], axis=0)) ** 2, axis=0))
+    steps = np.diff(window, axis=0)
+    diff_sigma = _MAD_TO_SIGMA * np.median(np.abs(steps - np.median(steps, axis=0)), axis=0) / np.sqrt(2.0)
+    flat = diff_sigma <= 0
+    diff_sigma[flat] = np.sqrt(np.mean(steps[:, flat] ** 2, axis=0) / 2.0)
+    return sigma, diff_sigma
+
+
+_DEPARTURE_MARGIN_S = 0.1  # the free-space stretch ends this long before the force first rises
+
+
+def _free_space_stretch(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, origin: int,
+                        given_bias: tuple[float, float, float] | None) -> tuple[slice, str]:
+    """Rows of the free-space stretch at the start of the log, and how it was chosen (for the note).
+
+    A first look at the first ``noise_window_s`` gives a centre and a threshold; the stretch then
+    runs until |f - centre| first stays above that threshold for ``debounce_s`` (less a margin), so
+    that a contact starting inside the window is left out and a long still start all counts."""
+    first = sorted_range(t_ns, None, int(t_ns[0]) + int(config.noise_window_s * 1e9), inclusive=True)
+    window = force_n[first]
+    centre = np.median(window, axis=0) if given_bias is None else np.asarray(given_bias)
+    sigma, _ = _value_sigma(window, centre)
+    on = config.threshold_n or max(config.min_threshold_n,
+                                   config.threshold_factor * float(np.sqrt(np.sum(sigma**2))))
+    above = np.linalg.norm(force_n - centre, axis=1) > on
+    departure = _first_sustained(t_ns, above, int(config.debounce_s * 1e9))
+    if departure < 0:
+        return slice(0, len(t_ns)), "(the force never rises above the noise)"
+    end_ns = int(t_ns[departure]) - int(_DEPARTURE_MARGIN_S * 1e9)
+    stretch = sorted_range(t_ns, None, end_ns, inclusive=True)
+    if stretch.stop < max(10, first.stop // 5):
+        # the force rises at once: the start of the log, whatever it is, is all there is
+        return first, f"(the force rises {(int(t_ns[departure]) - origin) * 1e-9:.2f} s into the log)"
+    return stretch, f"(until {_DEPARTURE_MARGIN_S:g} s before the force first rises at " \
+                    f"{(int(t_ns[departure]) - origin) * 1e-9:.2f} s)"
+
+
+def _first_sustained(t_ns: IntArray, above: Any, hold_ns: int) -> int:
+    """Index of the first sample from which ``above`` holds for at least ``hold_ns`` (-1: never)."""
+    padded = np.concatenate([[False], np.asarray(above, dtype=np.bool_), [False]]).astype(np.int8)
+    edges = np.flatnonzero(np.diff(padded))
+    for s, e in zip(edges[0::2], edges[1::2], strict=True):
+        if int(t_ns[e - 1]) - int(t_ns[s]) >= hold_ns:
+            return int(s)
+    return -1
+
+
+def _force_follows_motion(t_ns: IntArray, force_n: FloatArray, motion: tuple[IntArray, FloatArray],
+                          min_swing_n: float, factor: float) -> str:
+    """Evidence (a sentence) that the force in a stretch varies with the tool's position, else "".
+
+    Least squares of each force component on [1, x, y, z] at the force stamps; the force follows the
+    motion when the fitted force's RMS variation is more than ``factor`` times the RMS of the residual
+    (the noise) and it swings (peak to peak along its main direction) by more than ``min_swing_n`` and
+    ``factor`` times the residual.  Neither a force still while the tool moves (an offset in free
+    space) nor a tool standing still passes."""
+    pose_t, position = motion
+    if len(t_ns) < 10 or len(pose_t) < 2:
+        return ""
+    inside = (t_ns >= pose_t[0]) & (t_ns <= pose_t[-1])
+    if inside.sum() < 10:
+        return ""
+    t_f = t_ns[inside].astype(np.float64)
+    pos = np.column_stack([np.interp(t_f, pose_t.astype(np.float64), position[:, a]) for a in range(3)])
+    pos -= pos.mean(axis=0)
+    if float(np.max(np.ptp(pos, axis=0))) <= 0:
+        return ""
+    f = force_n[inside]
+    design = np.column_stack([np.ones(len(pos)), pos])
+    coef, *_ = np.linalg.lstsq(design, f, rcond=None)
+    fitted = design @ coef
+    explained = fitted - fitted.mean(axis=0)
+    residual = f - fitted
+    explained_rms = float(np.sqrt(np.mean(np.sum(explained**2, axis=1))))
+    residual_rms = float(np.sqrt(np.mean(np.sum(residual**2, axis=1))))
+    # the fitted force along its main direction of variation
+    direction = np.linalg.svd(explained, full_matrices=False)[2][0]
+    swing = float(np.ptp(explained @ direction))
+    if explained_rms > factor * max(residual_rms, 1e-9) and swing > max(min_swing_n, factor * residual_rms):
+        return (f"over the first {(t_ns[-1] - t_ns[0]) * 1e-9:.2f} s the force varies with the tool position, "
+                f"{swing:.2f} N peak to peak, {explained_rms / max(residual_rms, 1e-9):.1f}× its residual")
+    return ""
 
 
 def detect_contacts(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, *,
-                    threshold_n: float | None = None, origin_ns: int | None = None) -> tuple[ContactInterval, ...]:
+                    threshold_n: float | None = None, origin_ns: int | None = None,
+                    motion: tuple[IntArray, FloatArray] | None = None) -> tuple[ContactInterval, ...]:
     """All sustained contacts, with hysteresis and debounce.
 
     Parameters
@@ -224,7 +372,9 @@ def detect_contacts(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, 
     force_n : (N, 3) logged force [N] (either sign convention)
     config : ContactConfig
     threshold_n : contact threshold [N] overriding the configured / automatic one
-    origin_ns : time origin of the evidence strings (default: first stamp)
+    origin_ns : time origin of the evidence strings and of ``free_space_until_s`` (default: first stamp)
+    motion : (pose stamps, (P, 3) positions [m]): lets :func:`noise_floor` tell a log that starts in
+        contact (the force follows the motion) from a sensor offset
 
     Returns
     -------
@@ -239,7 +389,7 @@ def detect_contacts(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, 
     if len(t_ns) == 0:
         return ()
     origin = int(t_ns[0] if origin_ns is None else origin_ns)
-    floor = noise_floor(t_ns, force_n, config)
+    floor = noise_floor(t_ns, force_n, config, motion=motion, origin_ns=origin)
     explicit = threshold_n if threshold_n is not None else (config.threshold_n or None)
     if explicit is not None:
         on = float(explicit)
@@ -373,7 +523,7 @@ def parse_normal(text: str) -> FloatArray:
 
 def locate_environment(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntArray, force_n: FloatArray,
                        interval: ContactInterval, config: ContactConfig, *,
-                       normal: FloatArray | None = None) -> ContactGeometry:
+                       normal: FloatArray | None = None, free_from_ns: int | None = None) -> ContactGeometry:
     """Contact normal, estimated axes and refined rest position at the start of ``interval``.
 
     Parameters
@@ -382,12 +532,15 @@ def locate_environment(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns:
     wrench_t_ns, force_n : (M,) int64, (M, 3) N — logged force (either sign convention)
     interval : the contact to locate
     normal : (3,) override of the normal direction (into the environment)
+    free_from_ns : the end of the previous contact (the free space before this one starts there)
 
-    The normal is the direction of the mean contact force, its sign taken from the approach
-    motion (the tool moves into the environment).  The rest position along each estimated axis
-    is refined by least squares on the integrated Kelvin-Voigt relation (6),
-    ``∫f dt = K ∫(x - x_eq) dt + D (x - x_0)``, over ``fit_window_s`` after onset: integrating
-    avoids differentiating a noisy position while keeping the damping force of the approach.
+    The normal is the direction of the mean contact force over ``fit_window_s`` after the onset,
+    its sign taken from the approach motion (the tool moves into the environment).  The rest
+    position along each estimated axis is where the force of eq. (6) starts: the free space before
+    the onset, the kink and the first ramp fitted together
+    (:func:`deftrack_cli.rest_position.fit_rest_position` without steady stretches), between the
+    tool's position in free space and at the threshold crossing.  :func:`refine_rest_position`
+    then uses the whole contact.
     """
     notes: list[str] = [interval.bias_note] if interval.bias_note else []
     pose_t_ns = np.asarray(pose_t_ns, dtype=np.int64)
@@ -443,327 +596,110 @@ def locate_environment(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns:
     rest = p_on.copy()
     fitted = np.full(3, np.nan)
     fitted_damping = np.full(3, np.nan)
-    profiles: dict[int, tuple[FloatArray, FloatArray]] = {}
-    ft = wrench_t_ns[in_fit]
-    # the onset fit reads the force from _ONSET_BEFORE_S before to _ONSET_AFTER_S after the onset only
-    around = sorted_range(wrench_t_ns, start - int(_ONSET_BEFORE_S * 1e9), start + int(_ONSET_AFTER_S * 1e9),
-                          inclusive=True)
+    rest_std = np.full(3, np.nan)
+    checks: list[Check] = []
+    bounds = _rest_bounds(position_at, start)
+    # the onset fit reads the force around the onset only: a slice of the sorted stamps
+    near = sorted_range(wrench_t_ns, start - int(FREE_SPACE_S * 1e9), start + int((ONSET_S + 0.1) * 1e9),
+                        inclusive=True)
     for a in axes:
-        result = _fit_rest(pose_t_ns, position_m[:, a], ft, force[:, a], signs[a], force_sign, p_on[a])
-        hinge = onset_fit(pose_t_ns, position_m[:, a], wrench_t_ns[around],
-                          force_sign * signs[a] * (force_n[around, a] - bias[a]), signs[a],
-                          start, p_on[a] if result is None else result[0])
-        if hinge is not None:
-            rest[a], fitted[a], fitted_damping[a] = hinge.rest_m, hinge.stiffness_n_per_m, hinge.damping_ns_per_m
-            profiles[a] = (hinge.rest_grid_m, hinge.rss_n2)
-            notes.append(f"axis {AXIS_NAMES[a]}: rest position {(rest[a] - p_on[a]) * 1e3:+.3f} mm from the onset "
-                         f"position, where the force of eq. (6) starts (fit K = {fitted[a]:.0f} N/m, "
-                         f"D = {fitted_damping[a]:.1f} N·s/m)")
+        f_env = force_sign * signs[a] * (force_n[near, a] - bias[a])
+        fit = fit_rest_position(pose_t_ns, position_m[:, a], wrench_t_ns[near], f_env, signs[a], start,
+                                interval.end_ns, float(p_on[a]), bounds_m=(float(bounds[0][a]), float(bounds[1][a])),
+                                free_from_ns=free_from_ns)
+        if fit is None or fit.on_edge:
+            why = "too little free space or motion around the onset" if fit is None else \
+                "the best fit is on the edge of the search range"
+            notes.append(f"axis {AXIS_NAMES[a]}: the rest position could not be located where the force starts "
+                         f"({why}); the position at the threshold crossing is used")
+            checks.append(Check("rest-position-unlocated", f"the environment's rest position along {AXIS_NAMES[a]} "
+                                f"could not be located ({why}); the stiffness is not identifiable", AXIS_NAMES[a]))
             continue
-        if result is None:
-            notes.append(f"axis {AXIS_NAMES[a]}: rest position could not be fitted (too little motion in the "
-                         f"first {config.fit_window_s:g} s of contact); the position at onset is used")
-            continue
-        rest[a], fitted[a] = result
-        notes.append(f"axis {AXIS_NAMES[a]}: rest position refined by {(rest[a] - p_on[a]) * 1e3:+.3f} mm from "
-                     f"the onset position (fit K = {fitted[a]:.0f} N/m)")
+        rest[a], fitted[a], fitted_damping[a], rest_std[a] = fit.rest_m, fit.stiffness_n_per_m[0], \
+            fit.damping_ns_per_m, fit.rest_std_m
+        notes.append(f"axis {AXIS_NAMES[a]}: rest position {(rest[a] - p_on[a]) * 1e3:+.3f} ± {fit.rest_std_m * 1e3:.3f} "
+                     f"mm from the onset position, where the force of eq. (6) starts (K {fit.onset_model}, "
+                     f"K = {fitted[a]:.0f} N/m at the onset, D = {fitted_damping[a]:.1f} N·s/m)")
     return ContactGeometry(rest, n, axes, signs, force_sign, bias, start, fitted, tuple(notes), fitted_damping,
-                           profiles)
+                           rest_std, (), tuple(checks), free_from_ns)
 
 
-def _savgol2(y: FloatArray, window: int, dt_s: float) -> tuple[FloatArray, FloatArray]:
-    """Savitzky-Golay (quadratic, odd ``window``) value and first derivative of uniformly sampled ``y``.
-
-    The closed-form coefficients of a centred quadratic least-squares fit (Savitzky & Golay 1964),
-    applied by convolution; the ``window // 2`` samples at each end are NaN.  Written out rather
-    than taken from scipy.signal, whose import alone costs 1-3 s of every ``estimate``.
-    """
-    m = window // 2
-    i = np.arange(-m, m + 1, dtype=np.float64)
-    smooth = (3.0 * (3 * m * m + 3 * m - 1) - 15.0 * i * i) / ((2 * m + 1) * (4 * m * m + 4 * m - 3))
-    slope = 3.0 * i / (m * (m + 1) * (2 * m + 1) * dt_s)
-    value = np.convolve(y, smooth[::-1], mode="same")
-    rate = np.convolve(y, slope[::-1], mode="same")
-    value[:m] = value[len(y) - m:] = np.nan
-    rate[:m] = rate[len(y) - m:] = np.nan
-    return value, rate
-
-
-@dataclass(frozen=True, eq=False)
-class OnsetFit:
-    """Result of :func:`onset_fit` along one axis: x_eq [m], K [N/m], D [N·s/m], and the residual sum of
-    squares ``rss_n2`` [N²] (G,) at each trial rest position ``rest_grid_m`` [m] (G,, ascending)."""
-
-    rest_m: float
-    stiffness_n_per_m: float
-    damping_ns_per_m: float
-    rest_grid_m: FloatArray
-    rss_n2: FloatArray
-
-
-_ONSET_BEFORE_S = 0.15   # free-space stretch before the threshold crossing used by the onset fit
-_ONSET_AFTER_S = 0.6     # contact stretch after it
-_ONSET_SPAN_M = 1e-3     # rest positions tried: ± this around the first guess ...
-_ONSET_STEP_M = 2e-6     # ... on this grid
-_ONSET_SMOOTH_S = 0.021  # Savitzky-Golay window of the position and velocity
-
-
-def onset_fit(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArray, f_env_n: FloatArray, sign: float,
-              onset_ns: int, guess_m: float) -> OnsetFit | None:
-    """Rest position where the environment force of eq. (6) starts, from the approach through it.
-
-    Fits ``f = c + [y > y_eq] (K (y - y_eq) + D ẏ)`` (eq. 6 switched on at the surface; ``c``: a
-    residual force bias) to the force samples from ``_ONSET_BEFORE_S`` before to ``_ONSET_AFTER_S``
-    after the threshold crossing, with ``y`` the position along the axis (positive into the
-    environment) and ``ẏ`` its velocity, both from a Savitzky-Golay fit to the pose samples.  The
-    free-space samples pin the force at zero and the damping term makes it jump at the surface, so
-    the kink is located far better than by the threshold crossing (which lags by f_threshold/K_e
-    plus the damping force of the approach).  For each trial ``y_eq`` on a grid the rest is linear
-    least squares.
-
-    Parameters
-    ----------
-    pose_t_ns : (N,) int64; x_m : (N,) measured position along the axis [m]
-    wrench_t_ns : (M,) int64; f_env_n : (M,) force on the environment along the axis [N]
-    sign : +1/-1, deformation = sign (x - x_eq)
-    onset_ns : threshold crossing; guess_m : first estimate of x_eq [m]
-
-    Returns the fit, or None when the data cannot locate the kink (no free-space stretch before the
-    onset, no approach motion, too few samples, the best rest position on the edge of the grid).
-    """
-    before, after = int(_ONSET_BEFORE_S * 1e9), int(_ONSET_AFTER_S * 1e9)
-    p_sel = sorted_range(pose_t_ns, onset_ns - before - 50_000_000, onset_ns + after + 50_000_000, inclusive=True)
-    w_sel = sorted_range(wrench_t_ns, onset_ns - before, onset_ns + after, inclusive=True)
-    if p_sel.stop - p_sel.start < 40 or w_sel.stop - w_sel.start < 30 or pose_t_ns[p_sel][0] > onset_ns - before // 2:
-        return None
-    tp = (pose_t_ns[p_sel] - onset_ns).astype(np.float64) * 1e-9
-    dt = float(np.median(np.diff(tp)))
-    if not dt > 0:
-        return None
-    window = max(5, round(_ONSET_SMOOTH_S / dt) | 1)
-    if window >= len(tp):
-        return None
-    y_pose = sign * (x_m[p_sel] - guess_m)
-    tw = (wrench_t_ns[w_sel] - onset_ns).astype(np.float64) * 1e-9
-    y_smooth, v_smooth = _savgol2(y_pose, window, dt)
-    y = np.interp(tw, tp, y_smooth)
-    v = np.interp(tw, tp, v_smooth)
-    f = f_env_n[w_sel]
-    if not (np.isfinite(y).all() and np.isfinite(v).all() and np.isfinite(f).all()):
-        return None
-    grid = np.arange(-_ONSET_SPAN_M, _ONSET_SPAN_M + 0.5 * _ONSET_STEP_M, _ONSET_STEP_M)
-    # the samples in contact for a trial y_eq are those with y > y_eq: a suffix of the samples sorted
-    # by y, so every sum of the normal equations comes from suffix sums (no (grid, samples) arrays)
-    order = np.argsort(y, kind="stable")
-    ys, vs, fs = y[order], v[order], f[order]
-
-    def suffix(x: FloatArray) -> FloatArray:
-        out: FloatArray = np.concatenate([np.cumsum(x[::-1])[::-1], [0.0]])
-        return out
-
-    first_on = np.searchsorted(ys, grid, side="right")       # index of the first sample with y > y_eq
-    n_on = (len(ys) - first_on).astype(np.float64)
-    s_y, s_yy, s_v, s_yv, s_vv = (suffix(ys)[first_on], suffix(ys * ys)[first_on], suffix(vs)[first_on],
-                                  suffix(ys * vs)[first_on], suffix(vs * vs)[first_on])
-    s_yf, s_vf = suffix(ys * fs)[first_on], suffix(vs * fs)[first_on]
-    su = s_y - grid * n_on                                      # Σ u, u = (y - y_eq) in contact, else 0
-    suu = s_yy - 2.0 * grid * s_y + grid * grid * n_on
-    sw, suw, sww = s_v, s_yv - grid * s_v, s_vv                 # w = ẏ in contact, else 0
-    n = float(len(f))
-    normal = np.stack([np.stack([np.full_like(su, n), su, sw], -1), np.stack([su, suu, suw], -1),
-                       np.stack([sw, suw, sww], -1)], -2)   # (G, 3, 3)
-    rhs = np.stack([np.full_like(su, f.sum()), s_yf - grid * suffix(fs)[first_on], s_vf], -1)
-    ridge = 1e-12 * np.trace(normal, axis1=1, axis2=2)[:, None, None] * np.eye(3)
-    coef = np.linalg.solve(normal + ridge, rhs[..., None])[..., 0]
-    rss = float(f @ f) - np.einsum("gi,gi->g", coef, rhs)
-    best = int(np.argmin(rss))
-    if best in (0, len(grid) - 1) or not coef[best, 1] > 0 or not np.isfinite(rss[best]):
-        return None
-    # free space before the kink and contact after it must both be in the data
-    if not (n_on[best] > 0 and len(ys) - n_on[best] >= 10):
-        return None
-    positions, rss = guess_m + sign * grid, np.maximum(rss, 0.0)
-    if sign < 0:  # ascending positions, as np.interp wants them
-        positions, rss = positions[::-1], rss[::-1]
-    return OnsetFit(guess_m + sign * float(grid[best]), float(coef[best, 1]), float(coef[best, 2]), positions, rss)
-
-
-def _window_means(pose_t_ns: IntArray, x_m: FloatArray, ft_ns: IntArray, f_n: FloatArray,
-                  window_s: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Means over consecutive windows of the force and position, and the window's velocity.
-
-    Returns window centre times [ns, float], mean force [N], mean position [m] and velocity
-    (from window end points, each averaged over ±2 pose samples) [m/s]; windows with fewer than
-    3 force samples are dropped.
-    """
-    t_s = (ft_ns - ft_ns[0]).astype(np.float64) * 1e-9
-    edges = np.arange(0.0, t_s[-1] + 1e-12, window_s)
-    # only the pose samples around the force stamps and window ends are read (by np.interp and the
-    # search below): converting those, not the whole pose stream, gives the same numbers
-    span = _covering(pose_t_ns, float(ft_ns[0]), float(ft_ns[-1]) + window_s * 1e9)
-    pt = pose_t_ns[span].astype(np.float64)
-    y = np.interp(ft_ns.astype(np.float64), pt, x_m[span])
-    # per window: counts and sums of the force and position in sample order (np.bincount's), one pass
-    counts, f_sum, y_sum = window_sums(edges, t_s, f_n, y)
-    full = np.flatnonzero(counts >= 3)
-    f_mean = f_sum[full] / counts[full]
-    y_mean = y_sum[full] / counts[full]
-    ends = np.stack([edges[full], edges[full] + window_s]) * 1e9 + float(ft_ns[0])
-    idx = np.clip(np.searchsorted(pt, ends) + span.start, 2, len(pose_t_ns) - 3)
-    pos_end = np.mean([x_m[idx + k] for k in range(-2, 3)], axis=0)
-    vel = (pos_end[1] - pos_end[0]) / window_s
-    centre = (edges[full] + 0.5 * window_s) * 1e9 + float(ft_ns[0])
-    return centre, f_mean, y_mean, vel
-
-
-def _covering(t_ns: IntArray, first: float, last: float) -> slice:
-    """Rows of sorted ``t_ns`` whose float64 values np.interp / np.searchsorted read for keys in
-    ``[first, last]`` (float64 ns): a margin of samples on each side, or the stream's end."""
-    lo = int(np.searchsorted(t_ns, math.floor(first), side="left")) - 3
-    hi = int(np.searchsorted(t_ns, math.ceil(last), side="right")) + 3
-    return slice(max(lo, 0), min(hi, len(t_ns)))
-
-
-def _fit_rest(pose_t_ns: IntArray, x_m: FloatArray, ft_ns: IntArray, f_axis_n: FloatArray, sign: float,
-              force_sign: float, x_on: float, window_s: float = 0.05) -> tuple[float, float] | None:
-    """Least-squares rest position along one axis; returns (x_eq [m], K [N/m]) or None.
-
-    Fits window means of (6), ``f̄ = K (ȳ - y_eq) + D (y_end - y_start)/T``, over consecutive
-    windows of ``window_s``: averaging inside a window keeps the regressors' noise small and the
-    velocity comes from the window's end points (no differentiation of single noisy samples).
-    """
-    if len(ft_ns) < 20:
-        return None
-    window_s = max(window_s, 4e-9 * float(np.median(np.diff(ft_ns))))  # at least ~4 force samples a window
-    _, f_mean, x_mean, vel = _window_means(pose_t_ns, x_m, ft_ns, sign * force_sign * f_axis_n, window_s)
-    if len(f_mean) < 6:
-        return None
-    y_mean = sign * (x_mean - x_on)
-    design = np.column_stack([y_mean, np.ones_like(y_mean), sign * vel])
-    scale = np.abs(design).max(axis=0)
-    scale[scale == 0] = 1.0
-    coef, _, rank, sv = np.linalg.lstsq(design / scale, f_mean, rcond=None)
-    if rank < 3 or sv[-1] / sv[0] < 1e-6:
-        return None
-    coef = coef / scale
-    k = float(coef[0])
-    if not np.isfinite(k) or k <= 0 or float(np.ptp(y_mean)) < 1e-5:
-        return None
-    y_eq = -float(coef[1]) / k
-    return x_on + sign * y_eq, k
+def _rest_bounds(position_at: Any, onset_ns: int) -> tuple[FloatArray, FloatArray]:
+    """Where the surface can be: between the tool's position ``FREE_SPACE_S`` before the onset (free
+    space) and at the onset (the force already above threshold), per axis, lower / upper [m]."""
+    free, on = position_at(onset_ns - int(FREE_SPACE_S * 1e9)), position_at(onset_ns)
+    return np.minimum(free, on), np.maximum(free, on)
 
 
 def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, position_m: FloatArray,
                          wrench_t_ns: IntArray, force_n: FloatArray, stiffness_t_ns: IntArray,
-                         stiffness_n_per_m: FloatArray, *, window_s: float = 0.05, chunk_s: float = 1.0,
-                         max_change: float = 0.05, search_m: float = 1e-3) -> ContactGeometry:
-    """Refine the rest position over the whole contact, given a first stiffness estimate.
+                         stiffness_n_per_m: FloatArray, end_ns: int | None, *,
+                         consistency_sigmas: float = 5.0) -> ContactGeometry:
+    """The rest position as one parameter of the whole contact, given a first-pass K̂_e(t).
 
-    The contact is cut into chunks of ``chunk_s`` in which the first-pass K̂_e varies by less
-    than ``max_change`` (steps and ramps are left out).  Each chunk has its own stiffness, all share
-    the rest position and the damping: ``f̄ = K_c (ȳ - y_eq) + D v`` on window means (eq. 6); a
-    damping that changes during the contact biases it (per-chunk damping was tried: too noisy).
-    For a trial ``y_eq`` the chunk stiffnesses and D follow by linear least squares; the onset fit's
-    residual profile (``geometry.onset_profiles``, :func:`onset_fit`) is added, both in per-sample
-    units, and ``y_eq`` is the minimiser of the sum on a 5 µm then a 0.25 µm grid within
-    ±``search_m`` of the current value (the profile has local minima).  Stiff chunks carry the most
-    information (the force noise is worth σ_f/K_e of position).  The onset fit's damping, seen at the
-    approach speed, is kept; this fit's D only fills in where the onset fit gave none.
+    The steady stretches of K̂_e (:func:`deftrack_cli.rest_position.steady_pieces`) each get one
+    stiffness; with the onset they locate x_e,eq jointly
+    (:func:`deftrack_cli.rest_position.fit_rest_position`).  The result is accepted only when it is
+    within ``consistency_sigmas`` combined standard errors of the onset fit's (a stretch that is not
+    a spring cannot carry the surface away): otherwise the onset fit is kept, with a warning, and
+    the axis is marked not identifiable.
 
     Parameters
     ----------
-    geometry : the located environment (onset fit)
+    geometry : the located environment (:func:`locate_environment`)
     pose_t_ns, position_m : (N,), (N, 3); wrench_t_ns, force_n : (M,), (M, 3) — logged streams
     stiffness_t_ns, stiffness_n_per_m : (L,), (L, 3) first-pass estimates (NaN outside contact)
+    end_ns : the contact's end (None: end of data)
     """
     rest = geometry.rest_position_m.copy()
+    rest_std = geometry.rest_position_std_m.copy()
     damping = geometry.fitted_damping_ns_per_m.copy()
     notes = list(geometry.notes)
-    env_scale = geometry.force_sign * geometry.axis_signs  # ContactGeometry.environment_force_n, per axis
+    checks = list(geometry.checks)
+    pieces: dict[int, tuple[tuple[int, int], ...]] = dict(geometry.steady_pieces)
+    onset = geometry.onset_ns
+    bounds = _rest_bounds(lambda t: np.array([interp_at(float(t), pose_t_ns, position_m[:, a]) for a in range(3)]),
+                          onset)
+    name = AXIS_NAMES
+    span = sorted_range(wrench_t_ns, onset - int(FREE_SPACE_S * 1e9), end_ns, inclusive=True)
     for a in geometry.axes:
-        k_hat = stiffness_n_per_m[:, a]
-        valid = np.flatnonzero(np.isfinite(k_hat))
-        if len(valid) < 10:
+        if not np.isfinite(rest_std[a]):
+            continue  # the onset could not be located: nothing to refine from
+        steady = tuple(steady_pieces(stiffness_t_ns, stiffness_n_per_m[:, a], onset, end_ns))
+        pieces[a] = steady
+        if not steady:
+            notes.append(f"axis {name[a]}: the stiffness never stays constant during the contact; the rest position "
+                         "is the onset fit's (K(t) modelled there)")
             continue
-        # the stamps are sorted: the contact is a slice of the wrench stream
-        sel = sorted_range(wrench_t_ns, int(stiffness_t_ns[valid[0]]), int(stiffness_t_ns[valid[-1]]), inclusive=True)
-        if sel.stop - sel.start < 50:
+        f_env = geometry.force_sign * geometry.axis_signs[a] * (force_n[span, a] - geometry.bias_n[a])
+        fit = fit_rest_position(pose_t_ns, position_m[:, a], wrench_t_ns[span], f_env, float(geometry.axis_signs[a]),
+                                onset, end_ns, float(rest[a]), steady,
+                                bounds_m=(float(bounds[0][a]), float(bounds[1][a])), free_from_ns=geometry.free_from_ns)
+        if fit is None or fit.on_edge:
+            notes.append(f"axis {name[a]}: the whole-contact rest-position fit failed; kept the onset fit")
             continue
-        gap_ns = float(np.median(np.diff(wrench_t_ns[sel])))  # once: a partition of an hour of steps
-        win_s = max(window_s, 4e-9 * gap_ns)
-        env_force = (force_n[sel, a] - geometry.bias_n[a]) * env_scale[a]
-        centre, f_mean, x_mean, vel = _window_means(pose_t_ns, position_m[:, a], wrench_t_ns[sel], env_force, win_s)
-        del env_force
-        if len(centre) < 12:
-            notes.append(f"axis {AXIS_NAMES[a]}: too little contact data to refine the rest position further")
-            continue
-        k_at = np.interp(centre, stiffness_t_ns[valid].astype(np.float64), k_hat[valid])
-        chunk = ((centre - centre[0]) * 1e-9 // chunk_s).astype(np.int64)
-        n_chunks = int(chunk.max()) + 1
-        k_min = np.full(n_chunks, np.inf)
-        k_max = np.zeros(n_chunks)
-        np.minimum.at(k_min, chunk, k_at)
-        np.maximum.at(k_max, chunk, k_at)
-        counts = np.bincount(chunk, minlength=n_chunks)
-        good = (counts >= 4) & (k_max - k_min <= max_change * k_max)
-        keep = good[chunk]
-        if keep.sum() < 12 or good.sum() < 2:
-            notes.append(f"axis {AXIS_NAMES[a]}: too few steady stretches to refine the rest position further")
-            continue
-        c_idx = np.unique(chunk[keep], return_inverse=True)[1]
-        f_k, v_k = f_mean[keep], geometry.axis_signs[a] * vel[keep]
-        y_k = geometry.axis_signs[a] * (x_mean[keep] - rest[a])
-
-        # per-chunk sums, once: each trial y_eq below then costs O(chunks), not O(windows) (an hour
-        # at 1 kHz has ~70 k windows and the search tries ~440 values)
-        sums: dict[str, FloatArray] = {name: np.bincount(c_idx, w).astype(np.float64) for name, w in (
-            ("n", None), ("y", y_k), ("f", f_k), ("v", v_k), ("yy", y_k * y_k), ("yf", y_k * f_k),
-            ("yv", y_k * v_k), ("ff", f_k * f_k), ("fv", f_k * v_k), ("vv", v_k * v_k))}
-
-        def fit(y_eq: float, s: dict[str, FloatArray] = sums) -> tuple[float, float]:
-            # stiffness per chunk, damping shared: project the chunk regressors out (Frisch-Waugh), with
-            # u = y - y_eq the chunk sums of u², u f, u v and of the residual products follow from s
-            uu_sum = s["yy"] - 2.0 * y_eq * s["y"] + y_eq * y_eq * s["n"]
-            uf = s["yf"] - y_eq * s["f"]
-            uv = s["yv"] - y_eq * s["v"]
-            uu = np.where(uu_sum > 0, uu_sum, 1e-30)
-            beta, gamma = uf / uu, uv / uu  # per-chunk slopes of f and v on u
-            ff = float(np.sum(s["ff"] - 2.0 * beta * uf + beta * beta * uu_sum))
-            fv = float(np.sum(s["fv"] - gamma * uf - beta * uv + beta * gamma * uu_sum))
-            vv = float(np.sum(s["vv"] - 2.0 * gamma * uv + gamma * gamma * uu_sum))
-            damping = fv / vv if vv > 0 else 0.0
-            return ff - 2.0 * damping * fv + damping * damping * vv, damping
-
-        per_window = win_s / (1e-9 * gap_ns)  # force samples a window
-        profile = geometry.onset_profiles.get(a)
-
-        def objective(y_eq: float, a: int = a, per_window: float = per_window,
-                      profile: tuple[FloatArray, FloatArray] | None = profile) -> float:
-            # both residuals in per-sample units: window means carry 1/per_window of a sample's variance
-            total = per_window * fit(y_eq)[0]
-            if profile is not None:
-                total += float(np.interp(rest[a] + geometry.axis_signs[a] * y_eq, profile[0], profile[1]))
-            return total
-
-        # the onset profile has local minima: the best point of a 5 um grid, then of a 0.25 um one around it
-        coarse = np.arange(-search_m, search_m + 1e-9, 5e-6)
-        start = float(coarse[int(np.argmin([objective(float(y)) for y in coarse]))])
-        fine = np.clip(start + np.arange(-5e-6, 5e-6 + 1e-12, 2.5e-7), -search_m, search_m)
-        y_eq = float(fine[int(np.argmin([objective(float(y)) for y in fine]))])
-        if abs(y_eq) >= 0.999 * search_m:
-            notes.append(f"axis {AXIS_NAMES[a]}: the whole-contact rest-position fit did not converge; kept the "
+        shift = fit.rest_m - rest[a]
+        allowed = consistency_sigmas * float(np.hypot(rest_std[a], fit.rest_std_m))
+        if abs(shift) > allowed:
+            notes.append(f"axis {name[a]}: the whole contact puts the rest position {shift * 1e6:+.0f} um from the onset "
+                         f"fit, more than {consistency_sigmas:g} standard errors ({allowed * 1e6:.0f} um); kept the "
                          "onset fit")
+            checks.append(Check("rest-position-inconsistent", f"along {name[a]} the contact does not behave like one "
+                                f"spring at one rest position (the whole contact and its onset disagree by "
+                                f"{shift * 1e6:+.0f} um, > {consistency_sigmas:g} σ); the stiffness is not identifiable",
+                                name[a]))
             continue
-        rest[a] = rest[a] + geometry.axis_signs[a] * y_eq
-        damping_fit = fit(y_eq)[1]
-        # the onset fit sees the approach speed (a damping force ~10x that of the small motions in
-        # contact): its D is kept when there is one
-        if damping_fit > 0 and not np.isfinite(damping[a]):
-            damping[a] = damping_fit
-        shift_um = y_eq * 1e6 * geometry.axis_signs[a]
-        notes.append(f"axis {AXIS_NAMES[a]}: rest position refined by a further {shift_um:+.1f} um over "
-                     f"{int(good.sum())} steady stretches of the contact (D = {damping[a]:.1f} N·s/m)")
-    return replace(geometry, rest_position_m=rest, fitted_damping_ns_per_m=damping, notes=tuple(notes))
+        rest[a], rest_std[a] = fit.rest_m, fit.rest_std_m
+        if fit.damping_ns_per_m > 0:
+            damping[a] = fit.damping_ns_per_m
+        notes.append(f"axis {name[a]}: rest position {shift * 1e6:+.1f} um from the onset fit, ± {fit.rest_std_m * 1e6:.1f} "
+                     f"um, fitted jointly with {len(steady)} steady stretch{'es' if len(steady) != 1 else ''} of the "
+                     f"contact (K = {', '.join(f'{k:.0f}' for k in fit.stiffness_n_per_m)} N/m, "
+                     f"D = {fit.damping_ns_per_m:.1f} N·s/m)")
+    return replace(geometry, rest_position_m=rest, rest_position_std_m=rest_std, fitted_damping_ns_per_m=damping,
+                   notes=tuple(notes), checks=tuple(checks), steady_pieces=pieces)
+
+
 
 
 def interval_windows(intervals: Sequence[ContactInterval]) -> list[tuple[int, int | None]]:

@@ -109,7 +109,8 @@ def segment_parts(run: Run, config: Config, *, contacts: Sequence[ContactInterva
     wrench_t, force = _finite_force(run)
     if contacts is None:
         contact_cfg = ContactConfig.from_config(section(config, "contact"))
-        contacts = detect_contacts(wrench_t, force, contact_cfg, origin_ns=run.start_ns)
+        contacts = detect_contacts(wrench_t, force, contact_cfg, origin_ns=run.start_ns,
+                                   motion=(pose.t_ns, pose.position_m))
     oriented = has_orientation(run)
     cmd = run.get(Role.CMD_POSE)
     t_ns, position, quat = pose.t_ns, pose.position_m, pose.quaternion_xyzw

@@ -94,33 +94,92 @@ def test_normal_override_and_parse() -> None:
 
 
 def test_onset_fit_locates_the_kink_far_better_than_the_crossing() -> None:
-    """eq. (6) switched on at the surface, fitted through the approach: tens of um, not 0.5 mm."""
-    from deftrack_cli.contact import onset_fit
+    """eq. (6) switched on at the surface, fitted through the approach: microns, not 0.5 mm."""
+    from deftrack_cli.rest_position import fit_rest_position
 
     errors = []
     for seed in range(6):
         run = generate(SyntheticSpec(duration_s=2.0, seed=seed, damping_knots=((0.0, 5.0 + 9.0 * seed),)))
         p, w = run.pose, run.wrench
         (c,) = detect_contacts(w.t_ns, w.force_n, ContactConfig())
-        fit = onset_fit(p.t_ns, p.position_m[:, 2], w.t_ns, w.force_n[:, 2], -1.0, c.start_ns,
-                        float(np.interp(c.start_ns, p.t_ns, p.position_m[:, 2])))
-        assert fit is not None
+        on = float(np.interp(c.start_ns, p.t_ns, p.position_m[:, 2]))
+        fit = fit_rest_position(p.t_ns, p.position_m[:, 2], w.t_ns, w.force_n[:, 2], -1.0, c.start_ns, None, on)
+        assert fit is not None and not fit.on_edge
         errors.append(abs(fit.rest_m - _truth_rest(run)[2]))
-        assert 900.0 < fit.stiffness_n_per_m < 1100.0  # K_e = 1000 N/m
+        assert 900.0 < fit.stiffness_n_per_m[0] < 1100.0  # K_e = 1000 N/m
         assert abs(fit.damping_ns_per_m - (5.0 + 9.0 * seed)) < 6.0
-        assert fit.rss_n2.shape == fit.rest_grid_m.shape and fit.rss_n2.min() >= 0
+        assert 0 < fit.rest_std_m < 1e-4
     assert max(errors) < 6e-5 and np.median(errors) < 3e-5
+    assert abs(on - _truth_rest(run)[2]) > 2e-4  # the crossing itself is far off
 
 
-def test_onset_fit_needs_free_space_before_the_contact() -> None:
-    from deftrack_cli.contact import onset_fit
+def test_onset_fit_models_a_stiffness_that_changes_during_the_onset() -> None:
+    """A stiffness ramping 40 %/s through the onset: K(t) linear or quadratic in time keeps the rest position."""
+    from deftrack_cli.rest_position import fit_rest_position
+
+    run = generate(SyntheticSpec(duration_s=2.5, seed=4, stiffness_knots=((0.0, 800.0), (2.5, 1600.0))))
+    p, w = run.pose, run.wrench
+    (c,) = detect_contacts(w.t_ns, w.force_n, ContactConfig())
+    on = float(np.interp(c.start_ns, p.t_ns, p.position_m[:, 2]))
+    varying = fit_rest_position(p.t_ns, p.position_m[:, 2], w.t_ns, w.force_n[:, 2], -1.0, c.start_ns, None, on)
+    constant = fit_rest_position(p.t_ns, p.position_m[:, 2], w.t_ns, w.force_n[:, 2], -1.0, c.start_ns, None, on,
+                                 onset_degree=0)
+    assert varying is not None and constant is not None
+    assert varying.onset_model != "constant"
+    truth = _truth_rest(run)[2]
+    assert abs(varying.rest_m - truth) < abs(constant.rest_m - truth)
+    assert abs(varying.rest_m - truth) < 4e-5
+
+
+def test_rest_position_without_free_space_comes_from_the_ramp_or_not_at_all() -> None:
+    """A log that starts inside the contact: no kink to see; the search edge says so instead of a number."""
+    from deftrack_cli.rest_position import fit_rest_position
 
     run = generate(SyntheticSpec(duration_s=2.0, seed=0))
     p, w = run.pose, run.wrench
     (c,) = detect_contacts(w.t_ns, w.force_n, ContactConfig())
-    inside = p.t_ns >= c.start_ns - 10_000_000  # the log starts just before the crossing
-    assert onset_fit(p.t_ns[inside], p.position_m[inside, 2], w.t_ns, w.force_n[:, 2], -1.0, c.start_ns,
-                     0.3) is None
+    inside = p.t_ns >= c.start_ns + 50_000_000
+    w_in = w.t_ns >= c.start_ns + 50_000_000
+    fit = fit_rest_position(p.t_ns[inside], p.position_m[inside, 2], w.t_ns[w_in], w.force_n[w_in, 2], -1.0,
+                            c.start_ns + 50_000_000, None, float(p.position_m[inside, 2][0]))
+    assert fit is None or fit.on_edge or abs(fit.rest_m - _truth_rest(run)[2]) < 3 * fit.rest_std_m + 2e-5
+
+
+def test_steady_pieces_split_at_a_step_and_skip_a_sine() -> None:
+    from deftrack_cli.rest_position import steady_pieces
+
+    t = np.arange(0, 10_000_000_000, 1_000_000, dtype=np.int64)
+    t_s = t * 1e-9
+    step = np.where(t_s < 5.0, 1500.0, 3000.0) * (1 + 0.002 * np.sin(40 * t_s))
+    pieces = steady_pieces(t, np.column_stack([step])[:, 0], 0, None)
+    assert len(pieces) == 2
+    assert pieces[0][1] < 4.9e9 and pieces[1][0] > 5.1e9  # data near the step left out
+    assert pieces[0][0] >= 0.2e9  # and the filter's start-up
+    sine = 2000.0 + 500.0 * np.sin(2 * np.pi * 0.5 * t_s)
+    assert steady_pieces(t, sine, 0, None) == []
+
+
+def test_whole_contact_fit_uses_the_holds_and_ramps() -> None:
+    """Two steady stretches (a step between): the joint fit beats the onset fit and reports its spread."""
+    from deftrack_cli.contact import refine_rest_position
+
+    errors_onset, errors_joint = [], []
+    for seed in range(4):
+        run = generate(SyntheticSpec(duration_s=9.0, seed=seed))
+        p, w = run.pose, run.wrench
+        (c,) = detect_contacts(w.t_ns, w.force_n, ContactConfig())
+        g = locate_environment(p.t_ns, p.position_m, w.t_ns, w.force_n, c, ContactConfig())
+        k = np.full((len(p.t_ns), 3), np.nan)
+        inside = p.t_ns >= c.start_ns
+        truth = run.require(Role.TRUTH_STIFFNESS)
+        k[inside, 2] = np.interp(p.t_ns[inside], truth.t_ns, truth.values[:, 2])
+        refined = refine_rest_position(g, p.t_ns, p.position_m, w.t_ns, w.force_n, p.t_ns, k, None)
+        assert len(refined.steady_pieces[2]) >= 2
+        assert np.isfinite(refined.rest_position_std_m[2]) and refined.rest_position_std_m[2] < 2e-5
+        assert not refined.checks
+        errors_onset.append(abs(g.rest_position_m[2] - _truth_rest(run)[2]))
+        errors_joint.append(abs(refined.rest_position_m[2] - _truth_rest(run)[2]))
+    assert np.mean(errors_joint) < np.mean(errors_onset) and max(errors_joint) < 2e-5
 
 
 def test_force_bias_removed_only_when_significant() -> None:
@@ -168,10 +227,10 @@ def test_light_contact_near_the_release_threshold_is_not_split() -> None:
 def test_savitzky_golay_matches_scipy(window: int) -> None:
     from scipy.signal import savgol_filter
 
-    from deftrack_cli.contact import _savgol2
+    from deftrack_cli.rest_position import savgol2
 
     y = np.cumsum(np.random.default_rng(window).normal(size=400))
-    value, rate = _savgol2(y, window, 1e-3)
+    value, rate = savgol2(y, window, 1e-3)
     m = window // 2
     np.testing.assert_allclose(value[m:-m], savgol_filter(y, window, 2)[m:-m], rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(rate[m:-m], savgol_filter(y, window, 2, deriv=1, delta=1e-3)[m:-m], rtol=1e-9,
@@ -180,41 +239,17 @@ def test_savitzky_golay_matches_scipy(window: int) -> None:
 
 
 def test_onset_fit_at_a_high_force_rate() -> None:
-    """A 5 kHz F/T sensor: the same fit from suffix sums, no (grid x samples) arrays."""
-    from deftrack_cli.contact import onset_fit
+    """A 5 kHz F/T sensor: the same fit."""
+    from deftrack_cli.rest_position import fit_rest_position
 
     run = generate(SyntheticSpec(duration_s=2.0, seed=1, wrench_rate_hz=5000.0))
     p, w = run.pose, run.wrench
     (c,) = detect_contacts(w.t_ns, w.force_n, ContactConfig())
-    fit = onset_fit(p.t_ns, p.position_m[:, 2], w.t_ns, w.force_n[:, 2], -1.0, c.start_ns,
-                    float(np.interp(c.start_ns, p.t_ns, p.position_m[:, 2])))
+    fit = fit_rest_position(p.t_ns, p.position_m[:, 2], w.t_ns, w.force_n[:, 2], -1.0, c.start_ns, None,
+                            float(np.interp(c.start_ns, p.t_ns, p.position_m[:, 2])))
     assert fit is not None
     assert abs(fit.rest_m - _truth_rest(run)[2]) < 4e-5
-    assert 900.0 < fit.stiffness_n_per_m < 1100.0
-
-
-def test_whole_contact_refinement_adds_the_onset_profile() -> None:
-    """The refinement minimises its residual plus the onset fit's: a sharp onset profile pulls it there."""
-    from dataclasses import replace
-
-    from deftrack_cli.contact import refine_rest_position
-
-    run = generate(SyntheticSpec(duration_s=9.0, seed=0))
-    p, w = run.pose, run.wrench
-    (c,) = detect_contacts(w.t_ns, w.force_n, ContactConfig())
-    g = locate_environment(p.t_ns, p.position_m, w.t_ns, w.force_n, c, ContactConfig())
-    grid, _ = g.onset_profiles[2]
-    assert np.all(np.diff(grid) > 0)  # ascending, as np.interp needs
-    k = np.full((len(p.t_ns), 3), np.nan)
-    k[p.t_ns >= c.start_ns, 2] = np.interp(p.t_ns[p.t_ns >= c.start_ns], run.require(Role.TRUTH_STIFFNESS).t_ns,
-                                           run.require(Role.TRUTH_STIFFNESS).values[:, 2])
-    without = refine_rest_position(replace(g, onset_profiles={}), p.t_ns, p.position_m, w.t_ns, w.force_n, p.t_ns, k)
-    target = float(without.rest_position_m[2]) + 1.5e-4  # a profile 150 um away, far sharper than the data
-    sharp = {2: (grid, 1e6 * (grid - target) ** 2 / 1e-12)}
-    pulled = refine_rest_position(replace(g, onset_profiles=sharp), p.t_ns, p.position_m, w.t_ns, w.force_n, p.t_ns,
-                                  k)
-    assert abs(pulled.rest_position_m[2] - target) < 1e-6
-    assert abs(without.rest_position_m[2] - target) > 1e-4
+    assert 900.0 < fit.stiffness_n_per_m[0] < 1100.0
 
 
 def test_contact_levels_equal_the_numpy_form() -> None:

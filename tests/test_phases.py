@@ -112,8 +112,12 @@ def test_contact_lost_and_regained_starts_a_new_a() -> None:
 
 
 def test_run_starting_in_contact_has_no_a() -> None:
+    """A tool standing still under a constant force: a static press and a sensor offset look the same, so
+    the force is taken as bias unless the user says the sensor is tared (--force-bias 0,0,0)."""
     data = _construct(6, rotate=False, start_in_contact=True)
-    seg = _segment(data)
+    assert _segment(data).phases_found() == "A"
+    contacts = detect_contacts(data["t_ns"], data["force"], ContactConfig(force_bias_n=(0.0, 0.0, 0.0)))
+    seg = segment_phases(data["t_ns"], data["position"], None, contacts, PhaseConfig(), origin_ns=int(data["t_ns"][0]))
     assert seg.intervals[0].phase in ("B", "D")
     assert "A" not in seg.phases_found()
 
