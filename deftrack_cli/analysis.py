@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from deftrack_cli.checks import ChecksConfig
 from deftrack_cli.config import Config, section
 from deftrack_cli.contact import (
     AXIS_NAMES,
@@ -29,6 +30,7 @@ from deftrack_cli.contact import (
 )
 from deftrack_cli.control import ControlConfig, replay_control
 from deftrack_cli.errors import DataError
+from deftrack_cli.headline import SETTLING_ALLOWANCE_S, axis_headline, contact_findings
 from deftrack_cli.io import trim_heap
 from deftrack_cli.metrics import (
     constant_segments,
@@ -194,8 +196,8 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
                         f"{(breakdowns[0].t_ns - origin) * 1e-9:.3f} s) and was restarted each time")
     tell("control")
     ctrl_cfg = ControlConfig.resolve(section(config, "control"), run.metadata, deformation_m)
-    summarising = pool.submit(_summary, run, contacts, geometries, result, ctrl_cfg, time_s, pose_t, origin, truth,
-                              obs_cfg, warnings)
+    summarising = pool.submit(_summary, run, config, contacts, geometries, result, ctrl_cfg, time_s, pose_t, position,
+                              origin, truth, obs_cfg, warnings)
     cmd = run.get(Role.CMD_POSE)
     onset = contacts[0].start_ns
     if cmd is not None and len(cmd):
@@ -357,7 +359,6 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
     return geometries, merged
 
 
-_SETTLING_ALLOWANCE_S = 0.5  # the paper's estimation delay (section III)
 
 
 class _TruthOnPose:
@@ -416,9 +417,9 @@ def _commanded_rms(run: Run, pose_t: IntArray, geometries: Sequence[ContactGeome
     return float(np.sqrt(np.mean(diff[ok] ** 2))) if ok.any() else None
 
 
-def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequence[ContactGeometry],
-             result: ObserverResult, ctrl: ControlConfig, t_s: FloatArray, pose_t: IntArray, origin: int,
-             truth: _TruthOnPose, obs_cfg: ObserverConfig, warnings: list[str]) -> dict[str, Any]:
+def _summary(run: Run, config: Config, contacts: tuple[ContactInterval, ...], geometries: Sequence[ContactGeometry],
+             result: ObserverResult, ctrl: ControlConfig, t_s: FloatArray, pose_t: IntArray, position: FloatArray,
+             origin: int, truth: _TruthOnPose, obs_cfg: ObserverConfig, warnings: list[str]) -> dict[str, Any]:
     """The JSON-ready summary; ``control.reference_start`` and ``control.replayed_vs_commanded_rms_m``
     are filled in by the caller (they need the control-law replay, computed meanwhile)."""
     geometry = geometries[0]
@@ -426,31 +427,21 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
     axes: dict[str, Any] = {}
     truth_k, truth_d = truth.stiffness, truth.damping
     metrics: dict[str, Any] = {}
+    checks_cfg = ChecksConfig.from_config(section(config, "checks"))
+    checks, per_contact_by_axis = contact_findings(contacts, geometries, result, pose_t, position, origin, obs_cfg,
+                                                   checks_cfg)
+    warnings.extend(f"{c.message} [{c.code}]" for c in checks)
     for a in estimated:
         name = AXIS_NAMES[a]
         k = result.stiffness_n_per_m[:, a]
         last = last_finite(k)  # the last finite row (-1: none)
-        per_contact = []
-        for c in contacts:
-            rows = sorted_range(pose_t, c.start_ns, c.end_ns)  # sorted stamps: the contact is a slice
-            idx = rows.start + np.flatnonzero(np.isfinite(k[rows]))
-            tail = idx[int(0.4 * len(idx)):]
-            per_contact.append({
-                "start_s": (c.start_ns - origin) * 1e-9,
-                "end_s": None if c.end_ns is None else (c.end_ns - origin) * 1e-9,
-                "mean_stiffness_n_per_m": float(np.mean(k[tail])) if len(tail) else None,
-                "mean_damping_ns_per_m": float(np.mean(result.damping_ns_per_m[tail, a])) if len(tail) else None,
-            })
+        per_contact = per_contact_by_axis[a]
         final_k = float(k[last]) if last >= 0 else None
-        final_std = float(result.stiffness_std_n_per_m[last, a]) if last >= 0 else None
-        # a filter that never left its prior or sits on the positivity bound has not observed K_e
-        identifiable = (final_k is not None and final_std is not None
-                        and final_k > 1.5 * obs_cfg.min_stiffness_n_per_m and final_std < final_k)
-        if final_k is not None and not identifiable:
-            warnings.append(f"axis {name}: the stiffness is not identifiable from this log (K̂ = {final_k:.3g} N/m, "
-                            f"±{final_std:.3g}); too little deformation or force along {name}")
+        headline = axis_headline(per_contact)
+        identifiable = headline["contacts_reported"] > 0
         axes[name] = {
             "identifiable": identifiable,
+            **headline,
             "final_stiffness_n_per_m": final_k,
             "final_stiffness_std_n_per_m": float(result.stiffness_std_n_per_m[last, a]) if last >= 0 else None,
             "final_damping_ns_per_m": float(result.damping_ns_per_m[last, a]) if last >= 0 else None,
@@ -470,7 +461,7 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
             # for truth that never stays constant (operator, sine): error over the whole contact, after
             # a settling allowance at each (re)start of the filter
             # |K̂ - K| / K where both are known (K > 0), outside those allowances, in one pass
-            allowances = [sorted_range(pose_t, c.start_ns, c.start_ns + int(_SETTLING_ALLOWANCE_S * 1e9))
+            allowances = [sorted_range(pose_t, c.start_ns, c.start_ns + int(SETTLING_ALLOWANCE_S * 1e9))
                           for c in contacts]
             relative = relative_errors(k, tk, [(r.start, r.stop) for r in allowances])
             entry["mean_relative_error"] = float(np.mean(relative)) if len(relative) else None
@@ -493,10 +484,13 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
                       "threshold_n": c.threshold_n, "evidence": c.evidence} for c in contacts],
         "contact_onset_s": (contacts[0].start_ns - origin) * 1e-9,
         "surface_position_m": [float(v) for v in geometry.rest_position_m],
+        "rest_position_std_m": [float(v) if np.isfinite(v) else None for v in geometry.rest_position_std_m],
         "normal": [float(v) for v in geometry.normal],
         "estimated_axes": [AXIS_NAMES[a] for a in estimated],
         "contact_geometries": [{"onset_s": (g.onset_ns - origin) * 1e-9,
                                 "surface_position_m": [float(v) for v in g.rest_position_m],
+                                "rest_position_std_m": [float(v) if np.isfinite(v) else None
+                                                        for v in g.rest_position_std_m],
                                 "normal": [float(v) for v in g.normal],
                                 "estimated_axes": [AXIS_NAMES[a] for a in g.axes]} for g in geometries],
         "force_sign_convention": "force on the environment" if geometry.force_sign > 0 else "force on the tool",
@@ -514,6 +508,7 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
                     "sources": dict(ctrl.sources), "reference_start": x0_source,
                     "replayed_vs_commanded_rms_m": cmd_rms},
         "truth_metrics": metrics or None,
+        "checks": [c.as_dict() for c in checks],
         "warnings": list(warnings),
         "notes": list(run.notes),
     }

@@ -23,7 +23,7 @@ from deftrack_cli.checks import Check
 from deftrack_cli.config import known_fields
 from deftrack_cli.errors import ConfigError, DataError
 from deftrack_cli.model import FloatArray, IntArray
-from deftrack_cli.rest_position import FREE_SPACE_S, ONSET_S, fit_rest_position, steady_pieces
+from deftrack_cli.rest_position import FREE_SPACE_S, ONSET_S, RestFit, fit_rest_position, steady_pieces
 from deftrack_cli.timeline import interp_at, sorted_range
 
 AXIS_NAMES = ("x", "y", "z")
@@ -144,6 +144,7 @@ class ContactGeometry:
         (found by :func:`refine_rest_position`)
     checks : self-check findings of the location (codes and sentences)
     free_from_ns : where the free space before this contact starts (the previous contact's end; None: the log's start)
+    rest_fits : per axis, the whole-contact fit (:class:`deftrack_cli.rest_position.RestFit`, K per steady stretch)
     """
 
     rest_position_m: FloatArray
@@ -160,6 +161,7 @@ class ContactGeometry:
     steady_pieces: Mapping[int, tuple[tuple[int, int], ...]] = field(default_factory=dict)
     checks: tuple[Check, ...] = ()
     free_from_ns: int | None = None
+    rest_fits: Mapping[int, RestFit] = field(default_factory=dict)
 
     def deformation_m(self, position_m: FloatArray) -> FloatArray:
         """(N, 3) deformation along each axis, positive into the environment, from (N, 3) positions."""
@@ -216,7 +218,6 @@ def noise_floor(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, *,
     median = np.median(window, axis=0) if given_bias is None else np.asarray(given_bias)
     sigma, diff_sigma = _value_sigma(window, median)
     floor = float(np.sqrt(np.sum(sigma**2)))
-    on = config.threshold_n or max(config.min_threshold_n, config.threshold_factor * floor)
     follows = ""
     if config.free_space_until_s <= 0 and given_bias is None and motion is not None:
         # the evidence is looked for at the start of the stretch: a long still start or a whole log
@@ -617,11 +618,12 @@ def locate_environment(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns:
             continue
         rest[a], fitted[a], fitted_damping[a], rest_std[a] = fit.rest_m, fit.stiffness_n_per_m[0], \
             fit.damping_ns_per_m, fit.rest_std_m
-        notes.append(f"axis {AXIS_NAMES[a]}: rest position {(rest[a] - p_on[a]) * 1e3:+.3f} ± {fit.rest_std_m * 1e3:.3f} "
-                     f"mm from the onset position, where the force of eq. (6) starts (K {fit.onset_model}, "
+        notes.append(f"axis {AXIS_NAMES[a]}: rest position {(rest[a] - p_on[a]) * 1e3:+.3f} ± "
+                     f"{fit.rest_std_m * 1e3:.3f} mm from the onset position, where the force of eq. (6) starts "
+                     f"(K {fit.onset_model}, "
                      f"K = {fitted[a]:.0f} N/m at the onset, D = {fitted_damping[a]:.1f} N·s/m)")
     return ContactGeometry(rest, n, axes, signs, force_sign, bias, start, fitted, tuple(notes), fitted_damping,
-                           rest_std, (), tuple(checks), free_from_ns)
+                           rest_std, {}, tuple(checks), free_from_ns)
 
 
 def _rest_bounds(position_at: Any, onset_ns: int) -> tuple[FloatArray, FloatArray]:
@@ -657,6 +659,7 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
     notes = list(geometry.notes)
     checks = list(geometry.checks)
     pieces: dict[int, tuple[tuple[int, int], ...]] = dict(geometry.steady_pieces)
+    fits: dict[int, RestFit] = dict(geometry.rest_fits)
     onset = geometry.onset_ns
     bounds = _rest_bounds(lambda t: np.array([interp_at(float(t), pose_t_ns, position_m[:, a]) for a in range(3)]),
                           onset)
@@ -681,23 +684,26 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
         shift = fit.rest_m - rest[a]
         allowed = consistency_sigmas * float(np.hypot(rest_std[a], fit.rest_std_m))
         if abs(shift) > allowed:
-            notes.append(f"axis {name[a]}: the whole contact puts the rest position {shift * 1e6:+.0f} um from the onset "
-                         f"fit, more than {consistency_sigmas:g} standard errors ({allowed * 1e6:.0f} um); kept the "
+            notes.append(f"axis {name[a]}: the whole contact puts the rest position {shift * 1e6:+.0f} um from the "
+                         f"onset fit, more than {consistency_sigmas:g} standard errors ({allowed * 1e6:.0f} um); "
+                         "kept the "
                          "onset fit")
-            checks.append(Check("rest-position-inconsistent", f"along {name[a]} the contact does not behave like one "
-                                f"spring at one rest position (the whole contact and its onset disagree by "
-                                f"{shift * 1e6:+.0f} um, > {consistency_sigmas:g} σ); the stiffness is not identifiable",
-                                name[a]))
+            checks.append(Check("rest-position-inconsistent", f"along {name[a]} the contact does not behave like "
+                                "one spring at one rest position (the whole contact and its onset disagree by "
+                                f"{shift * 1e6:+.0f} um, > {consistency_sigmas:g} σ); the stiffness is not "
+                                "identifiable", name[a]))
             continue
         rest[a], rest_std[a] = fit.rest_m, fit.rest_std_m
+        fits[a] = fit
         if fit.damping_ns_per_m > 0:
             damping[a] = fit.damping_ns_per_m
-        notes.append(f"axis {name[a]}: rest position {shift * 1e6:+.1f} um from the onset fit, ± {fit.rest_std_m * 1e6:.1f} "
-                     f"um, fitted jointly with {len(steady)} steady stretch{'es' if len(steady) != 1 else ''} of the "
+        notes.append(f"axis {name[a]}: rest position {shift * 1e6:+.1f} um from the onset fit, ± "
+                     f"{fit.rest_std_m * 1e6:.1f} um, fitted jointly with {len(steady)} steady "
+                     f"stretch{'es' if len(steady) != 1 else ''} of the "
                      f"contact (K = {', '.join(f'{k:.0f}' for k in fit.stiffness_n_per_m)} N/m, "
                      f"D = {fit.damping_ns_per_m:.1f} N·s/m)")
     return replace(geometry, rest_position_m=rest, rest_position_std_m=rest_std, fitted_damping_ns_per_m=damping,
-                   notes=tuple(notes), checks=tuple(checks), steady_pieces=pieces)
+                   notes=tuple(notes), checks=tuple(checks), steady_pieces=pieces, rest_fits=fits)
 
 
 

@@ -145,10 +145,7 @@ def _samples(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArray, f_env_
     if free_from_ns is not None:
         lo = max(lo, free_from_ns)
     last = end_ns if end_ns is not None else int(wrench_t_ns[-1]) if len(wrench_t_ns) else onset_ns
-    if pieces:
-        last = min(last, max(p[1] for p in pieces))
-    else:
-        last = min(last, onset_ns + int(ONSET_S * 1e9))
+    last = min(last, max(p[1] for p in pieces) if pieces else onset_ns + int(ONSET_S * 1e9))
     margin = int(0.05e9)
     p_sel = sorted_range(pose_t_ns, lo - margin, last + margin, inclusive=True)
     w_sel = sorted_range(wrench_t_ns, lo, last, inclusive=True)
@@ -211,8 +208,9 @@ def fit_rest_position(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArra
 
     Returns None when the data cannot locate the rest position (too few samples, no positive
     stiffness).  ``on_edge`` says the best trial was on the boundary.  Without free space before the
-    onset (a log that starts in contact) only the ramps locate it.  The standard errors are those of the least-squares problem with y_eq as one more parameter
-    (Gauss-Newton), inflated for the residuals' lag-1 autocorrelation.
+    onset (a log that starts in contact) only the ramps locate it.  The standard errors are those of
+    the least-squares problem with y_eq as one more parameter (Gauss-Newton), inflated for the
+    residuals' lag-1 autocorrelation.
     """
     data = _samples(pose_t_ns, x_m, wrench_t_ns, f_env_n, sign, onset_ns, end_ns, guess_m, pieces, free_from_ns)
     if data is None:
@@ -322,7 +320,8 @@ class _Layout:
         d, b = self.data, self.bulk
         w, y, v, f = self.weights[b], d.y_m[b], d.v_m_s[b], d.f_n[b]
         piece = d.piece[b]
-        return {name: np.bincount(piece, weights=w * values, minlength=self.n_pieces) for name, values in (
+        return {name: np.bincount(piece, weights=w * values, minlength=self.n_pieces).astype(np.float64)
+                for name, values in (
             ("n", np.ones_like(y)), ("y", y), ("yy", y * y), ("v", v), ("vv", v * v), ("vy", v * y), ("f", f),
             ("vf", v * f), ("yf", y * f), ("ff", f * f))}
 

@@ -44,6 +44,21 @@ EXPECTED = {
     ("pr2_2010_bag/joints_2010-08-17-19-51-09.bag", "info"): (0, "r_arm_controller/state"),
     ("pr2_2010_bag/joints_2010-08-17-19-51-09.bag", "estimate"): (1, "no measured pose stream found"),
     ("pr2_2010_bag/joints_2010-08-17-19-51-09.bag", "segment"): (1, "--pose-topic"),
+    ("iiwa_forearm/forearm_r2.bag", "info"): (0, "/tool_link_ee_pose"),
+    ("iiwa_forearm/forearm_r2.bag", "estimate"): (0, "sensor offset removed"),
+    ("iiwa_forearm/forearm_r2.bag", "segment"): (0, "phases found"),
+    ("iiwa_forearm/wrist_1.bag", "info"): (0, "/cartesian_wrench_tool"),
+    ("iiwa_forearm/wrist_1.bag", "estimate"): (0, "sensor offset removed"),
+    ("iiwa_forearm/wrist_1.bag", "segment"): (0, "phases found"),
+    ("abb_push/Test_st_1.bag", "info"): (0, "/forcetorque"),
+    ("abb_push/Test_st_1.bag", "estimate"): (0, "[sliding]"),  # pushing a block: nothing identifiable
+    ("abb_push/Test_st_1.bag", "segment"): (0, "phases found"),
+    ("franka_state/calib_0108.bag", "info"): (0, "franka_msgs/msg/FrankaState"),
+    ("franka_state/calib_0108.bag", "estimate"): (1, "--pose-topic"),
+    ("franka_state/calib_0108.bag", "segment"): (1, "--pose-topic"),
+    ("ur5_netft/max_force_Fz.txt", "info"): (1, "cannot tell the delimiter"),
+    ("ur5_netft/max_force_Fz.txt", "estimate"): (1, "cannot tell the delimiter"),
+    ("ur5_netft/max_force_Fz.txt", "segment"): (1, "cannot tell the delimiter"),
 }
 
 
