@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -55,3 +56,48 @@ def deformation_m(run: Run) -> FloatArray:
     """True deformation of the press surface along the normal, (N,) m, at the pose stamps."""
     rest = float(run.metadata["deftrack.truth.rest_position_z_m"])
     return rest - run.pose.values[:, 2]
+
+
+def wrench_interpolated_to_pose(run: Run, wrench_delay_s: float = 0.0) -> Run:
+    """``run`` as a table export writes it: the wrench linearly interpolated to the pose stamps.
+
+    ``wrench_delay_s``: the F/T sensor stamps its samples this much after the pose clock's (a sensor
+    has its own clock and latency; the simulator samples both on its 1 ms steps), shifted before the
+    interpolation.  A bag exported to one row per pose sample does this to a slower F/T stream; the
+    interpolation averages neighbouring samples, so the force's sample-to-sample differences shrink
+    (a low-pass filter, as every F/T sensor has) much more than its noise about the mean; with a
+    delay that is not a whole number of pose periods every row is such an average.  Beyond the
+    wrench's first / last sample the value is held.
+    """
+    from dataclasses import replace
+
+    pose, wrench = run.pose, run.wrench
+    t = pose.t_ns.astype(np.float64)
+    tw = wrench.t_ns.astype(np.float64) + wrench_delay_s * 1e9
+    values = np.column_stack([np.interp(t, tw, wrench.values[:, c]) for c in range(wrench.values.shape[1])])
+    interpolated = replace(wrench, t_ns=pose.t_ns, values=values)
+    streams = [interpolated if s is wrench else s for s in run.streams]
+    delay = f", its stamps {wrench_delay_s * 1e3:g} ms after the pose clock's" if wrench_delay_s else ""
+    return run.with_streams(streams, [f"wrench {wrench.topic}: linearly interpolated to the pose stamps{delay} "
+                                      "(tests/sim_helpers.wrench_interpolated_to_pose)"])
+
+
+def interpolated_wrench_press_csv(path: Path, seed: int, *, duration_s: float = 10.0,
+                                  stiffness_profile: str = "const:2000", wrench_rate_hz: float = 500.0,
+                                  wrench_delay_s: float = 0.37e-3, config: dict[str, Any] | None = None) -> Path:
+    """Simulate a 1 kHz press whose F/T sensor samples at ``wrench_rate_hz`` (stamped ``wrench_delay_s``
+    after the pose clock) and write it as a CSV with the wrench interpolated to the pose stamps
+    (issue 14: contact detection on filtered force; see :func:`wrench_interpolated_to_pose`).
+
+    ``config``: the configuration to simulate with (default: the built-in one); its
+    ``[sim] wrench_rate_hz`` is set to ``wrench_rate_hz``.  Returns ``path``.
+    """
+    from deftrack_cli.io import write_run
+    from deftrack_cli.sim.loop import SimParams, simulate
+
+    config = dict(config) if config is not None else load_config()
+    config["sim"] = {**config.get("sim", {}), "wrench_rate_hz": wrench_rate_hz}
+    run = simulate(SimParams(scenario="press", duration_s=duration_s, seed=seed,
+                             stiffness_profile=stiffness_profile, config=config, progress=False))
+    write_run(wrench_interpolated_to_pose(run, wrench_delay_s), path, "csv")
+    return path
