@@ -33,17 +33,27 @@ def test_assembly_reaches_phase_d_with_the_peg_in_the_hole() -> None:
 
     assert abs(tool_axis_z(run.pose.values[0, 3:])) < 0.995  # it started tilted (the edge touches first)
     assert abs(tool_axis_z(run.pose.values[-1, 3:])) > 0.9995  # and ended upright in the hole
+    # the truth says where the contact is not a spring: z from where the rim enters the hole in phase B
+    # (the tool sinks while the substrate springs back), never at the first touch
+    truth_k = run.require(Role.TRUTH_STIFFNESS)
+    truth_phase = np.array(labels)[np.searchsorted(phase.t_ns, truth_k.t_ns).clip(0, len(phase) - 1)]
+    z_in_b = truth_k.values[truth_phase == "B", 2]
+    assert np.isfinite(z_in_b[: len(z_in_b) // 4]).all() and np.isnan(z_in_b).mean() > 0.1
+    assert any("NaN where the contact is not a spring" in note for note in run.notes)
     # phase D estimates every axis while the stiffness varies (operator profiles)
     t_ns, est, truth = online_estimate(run)
     d_start = run.pose.t_ns[labels.index("D")]
     late = t_ns > max(d_start, t_ns[-1] - 2_000_000_000)
     assert late.any()
+    # the truth is NaN where the peg slides along an axis it loads (on seed 0, y in the last 45 ms);
+    # compared where it is a spring, which is nearly all of the hold
+    assert np.isfinite(truth[late]).mean(axis=0).min() > 0.9
     rel = np.abs(est[late] / truth[late] - 1.0)
     # x and z within a few %; y feels ~15 % stiffer than its spring (the peg pressed into the hole's
     # wall by x and z rubs along y: friction adds to the spring), and that figure moves by a point
     # or two with rounding-level changes of the contact (14.0 % and 15.3 % measured on seed 0)
-    assert np.all(np.median(rel, axis=0) < (0.10, 0.20, 0.10)), np.median(rel, axis=0)
-    assert np.ptp(truth[late], axis=0).min() > 50  # the truth really varied on every axis
+    assert np.all(np.nanmedian(rel, axis=0) < (0.10, 0.20, 0.10)), np.nanmedian(rel, axis=0)
+    assert (np.nanmax(truth[late], axis=0) - np.nanmin(truth[late], axis=0)).min() > 50  # it varied on every axis
     # and the substrate is held at the desired deformation: |f| / K_e (eq. (6) at rest) per axis
     k_true = run.require(Role.TRUTH_STIFFNESS)
     last_s = run.wrench.t_ns > run.wrench.t_ns[-1] - 1_000_000_000
@@ -51,5 +61,5 @@ def test_assembly_reaches_phase_d_with_the_peg_in_the_hole() -> None:
     deformation = np.abs(run.wrench.force_n[last_s]) / k_at
     desired = np.array([float(v) for v in run.metadata["deftrack.hold_deformation_m"].split(",")])
     # within 20 % (y: 30 %, the friction along y is in its force too: 1.21 mm for 1 mm on seed 0)
-    ratio = deformation.mean(axis=0) / desired
+    ratio = np.nanmean(deformation, axis=0) / desired
     assert np.all(np.abs(ratio - 1.0) < (0.2, 0.3, 0.2)), ratio

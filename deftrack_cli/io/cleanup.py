@@ -27,6 +27,7 @@ def clean_samples(
     options: ReadOptions,
     *,
     max_abs: float | None = None,
+    keep_nan: bool = False,
 ) -> tuple[IntArray, FloatArray, list[str]]:
     """Sort (stable), drop duplicated stamps and non-finite rows; refuse large backward jumps.
 
@@ -40,6 +41,9 @@ def clean_samples(
         Rows with a value beyond this magnitude are dropped as corrupted (pass
         :data:`NON_PHYSICAL` for measured pose and wrench streams; not for free-form columns,
         which may hold epoch stamps or counters).
+    keep_nan : bool
+        Keep rows holding NaN (only infinities are dropped): for the simulator's truth, where NaN
+        is a value ("not observable here"), not a corrupted sample.
 
     Returns
     -------
@@ -77,11 +81,14 @@ def clean_samples(
         if dropped:
             t_ns, values = t_ns[keep], values[keep]
             notes.append(f"{topic}: {dropped} samples with a duplicated stamp dropped (first kept)")
-    finite = np.isfinite(values).all(axis=1) if values.size else np.ones(len(t_ns), dtype=bool)
+    if values.size:
+        finite = ~np.isinf(values).any(axis=1) if keep_nan else np.isfinite(values).all(axis=1)
+    else:
+        finite = np.ones(len(t_ns), dtype=bool)
     if not finite.all():
         bad = int((~finite).sum())
         t_ns, values = t_ns[finite], values[finite]
-        notes.append(f"{topic}: {bad} samples with NaN/inf values dropped")
+        notes.append(f"{topic}: {bad} samples with {'inf' if keep_nan else 'NaN/inf'} values dropped")
     if max_abs is not None and values.size:
         huge = (np.abs(values) > max_abs).any(axis=1)
         if huge.any():

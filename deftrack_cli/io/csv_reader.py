@@ -616,6 +616,39 @@ def _guess_time_factor(column: str, values: FloatArray, layout: _Layout, rate_hz
     return factor, False
 
 
+_TRUTH_ROLES = (Role.TRUTH_STIFFNESS, Role.TRUTH_DAMPING)
+
+
+def _truth_rows(path: Path, layout: _Layout, columns: Sequence[str], values: FloatArray) -> Any:
+    """Rows holding a truth sample: any cell filled, or all three written as ``nan``.
+
+    The simulator's truth is NaN where it is not observable, and the writer writes a recorded NaN
+    as ``nan`` (an empty cell is no sample); pandas parses both as NaN, so when the file holds the
+    text at all the truth columns are read again as text to tell them apart.
+    """
+    rows = _rows(values)
+    if rows.all() or not _contains(path, b"nan"):
+        return rows
+    import pandas as pd
+
+    text = pd.read_csv(path, sep=layout.delimiter, header=None, names=layout.names, skiprows=layout.skiprows,
+                       usecols=list(columns), dtype=str, na_filter=False, encoding="utf-8-sig",
+                       skipinitialspace=True, index_col=False)
+    written = (text.apply(lambda c: c.str.strip().str.lower()) == "nan").all(axis=1).to_numpy()
+    return rows | written
+
+
+def _contains(path: Path, needle: bytes, block: int = 1 << 24) -> bool:
+    """Whether the file's bytes contain ``needle`` (read in blocks: files of an hour are GBs)."""
+    tail = b""
+    with path.open("rb") as handle:
+        while chunk := handle.read(block):
+            if needle in tail + chunk:
+                return True
+            tail = chunk[-(len(needle) - 1):]
+    return False
+
+
 def _rows(values: FloatArray) -> Any:
     """Rows where a stream has a sample: any of its cells is filled (the writer leaves others empty)."""
     return ~np.isnan(values).all(axis=1) if values.shape[1] else np.zeros(len(values), dtype=bool)
@@ -653,7 +686,7 @@ class _Builder:
             return None
         measured = role in (Role.POSE, Role.CMD_POSE, Role.WRENCH)
         t, v, notes = clean_samples(str(self.path), topic, self.t_ns[keep], values[keep], self.options,
-                                    max_abs=NON_PHYSICAL if measured else None)
+                                    max_abs=NON_PHYSICAL if measured else None, keep_nan=role in _TRUTH_ROLES)
         self.notes.extend(notes)
         return Stream(topic, "csv", role, t, v, tuple(columns), tuple(units), frame_id=self.frames.get(key, ""),
                       labels=labels, time_source=self.time_source)
@@ -740,7 +773,8 @@ def read_csv(path: Path, options: ReadOptions) -> Run:
         cols = plan.truth.get(kind, {})
         if set(cols) == set(VECTOR_COLUMNS):
             values = np.column_stack([_numeric(path, table, cols[a], layout) for a in VECTOR_COLUMNS])
-            if (s := build.stream(f"truth_{kind}", role, values, VECTOR_COLUMNS, (unit,) * 3)) is not None:
+            rows = _truth_rows(path, layout, [cols[a] for a in VECTOR_COLUMNS], values)
+            if (s := build.stream(f"truth_{kind}", role, values, VECTOR_COLUMNS, (unit,) * 3, rows=rows)) is not None:
                 streams.append(s)
     if plan.phase:
         streams.extend(_phase(build, plan.phase))

@@ -708,7 +708,9 @@ def _stream_from_decoded(source: str, t: TopicData, dec: Decoded, log_ns: IntArr
             if truth_role is role and same_topic(t.topic, truth_topic):
                 units = (unit, unit, unit)
     if len(stamps):
-        stamps, values, clean_notes = clean_samples(source, t.topic, stamps, values, options)
+        # the simulator's truth is NaN where it is not observable: a value, not a corrupted sample
+        stamps, values, clean_notes = clean_samples(source, t.topic, stamps, values, options,
+                                                    keep_nan=role in (Role.TRUTH_STIFFNESS, Role.TRUTH_DAMPING))
         notes.extend(clean_notes)
     # Measured/commanded poses must have an orientation; other pose topics are normalised when they can be.
     if dec.columns == POSE_COLUMNS and len(values) and (

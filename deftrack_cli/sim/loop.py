@@ -433,6 +433,8 @@ class Recorder:
         self.cmd_position_rows: list[tuple[float, ...]] = []
         self.cmd_quaternion_rows: list[tuple[float, ...]] = []
         self.phase_rows: list[int] = []
+        # assembly: the substrate's displacement from its rest position per step [m] (the truth's labels)
+        self.substrate_rows: list[tuple[float, ...]] = []
         self._synced = 0
         self._position_noise = np.zeros((n_steps, 3))
         self._wrench_noise = np.zeros((n_steps, 6))
@@ -539,6 +541,7 @@ def simulate(params: SimParams) -> Run:
     # (Recorder.sync / finish turn them into the arrays)
     position_cells, wrench_cells = rec.position_cells, rec.wrench_cells
     add_quaternion, add_phase = rec.quaternion_rows.append, rec.phase_rows.append
+    add_substrate = rec.substrate_rows.append
     add_cmd_position, add_cmd_quaternion = rec.cmd_position_rows.append, rec.cmd_quaternion_rows.append
     no_torque = (0.0,) * len(world.joints)
     measured_z = 0.0
@@ -561,6 +564,7 @@ def simulate(params: SimParams) -> Run:
                 if is_assembly:
                     truth_k, truth_d = truth_k_rows[i], truth_d_rows[i]
                     disp, vel = world.substrate_state()
+                    add_substrate(disp)
                     if sample:
                         f_true, tq_true = world.contact_wrench()
                         wrench_cells[6 * i:6 * i + 6] = array("d", (*f_true, *tq_true))
@@ -598,6 +602,7 @@ def simulate(params: SimParams) -> Run:
             tracker.feed(n_steps - 1)  # the observer sees every sample (its final state)
             rec.truth_k[:] = truth_k_all
             rec.truth_d[:] = truth_d_all
+            truth_notes = _label_unobservable(rec, n_steps) if is_assembly else []
     finally:
         world.close()
         progress.close()
@@ -608,9 +613,29 @@ def simulate(params: SimParams) -> Run:
              "wrench: the force the environment applies to the tool (F/T sensor, ROS convention), base frame",
              "/deftrack/sim/online_stiffness: the simulated controller's own estimate K̂_e at the control rate "
              "(0 on axes it does not estimate); /deftrack/truth/*: the simulator's ground truth",
-             *tracker.notes]
+             *truth_notes, *tracker.notes]
     metadata = _metadata(params, cfg, tracker, k_text, d_text, desired, scenario)
     return _make_run(rec, world.joint_names, cfg, metadata, notes)
+
+
+def _label_unobservable(rec: Recorder, n: int) -> list[str]:
+    """Assembly: the true stiffness and damping NaN where the contact is not the substrate's spring.
+
+    Where the tool slides over the substrate or sinks into its hole along an axis it loads
+    (:func:`deftrack_cli.sim.scenarios.spring_observable`), the force is not K_e times the tool's
+    displacement, so no estimator can observe K_e there; a truth of K_e would score an estimate that
+    follows the contact's force / displacement as wrong.  Returns the note saying how much was labelled.
+    """
+    from deftrack_cli.sim.scenarios import spring_observable
+
+    substrate = np.asarray(rec.substrate_rows[:n], dtype=np.float64).reshape(-1, 3)
+    observable = spring_observable(rec.raw_position[:n], substrate, rec.truth_k[:n] * substrate)
+    rec.truth_k[:n][~observable] = np.nan
+    rec.truth_d[:n][~observable] = np.nan
+    shares = ", ".join(f"{axis} {100 * float(np.mean(~observable[:, a])):.0f} %" for a, axis in enumerate("xyz"))
+    return [f"/deftrack/truth/stiffness and damping: NaN where the contact is not a spring along that axis (the "
+            f"tool sliding over the substrate or sinking into the hole while loading it: F/Δx is not K_e); "
+            f"{shares} of the run"]
 
 
 def _setup_press(config: Mapping[str, Any], cfg: SimConfig, rng: np.random.Generator, gains: Any,
@@ -796,7 +821,9 @@ def summarize(run: Run, out: Path | None = None) -> str:
     if online is not None and len(online):
         k_true = truth.values[np.searchsorted(truth.t_ns, online.t_ns[-1]).clip(0, len(truth) - 1)]
         est = online.values[-1]
-        parts = [f"{a} {est[j]:.0f} N/m (truth {k_true[j]:.0f})" for j, a in enumerate("xyz") if est[j] > 0]
+        parts = [f"{a} {est[j]:.0f} N/m (truth {k_true[j]:.0f})" if np.isfinite(k_true[j])
+                 else f"{a} {est[j]:.0f} N/m (truth n/a: not a spring contact now)"
+                 for j, a in enumerate("xyz") if est[j] > 0]
         lines.append("final online stiffness estimate: " + ", ".join(parts))
     for note in run.notes[:1]:
         lines.append(note)

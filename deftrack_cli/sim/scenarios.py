@@ -15,12 +15,16 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
+
+from deftrack_cli.model import FloatArray
 
 if TYPE_CHECKING:
     from deftrack_cli.sim.loop import SimConfig, Tracker
     from deftrack_cli.sim.robot import RobotState
 
 PHASE_A, PHASE_B, PHASE_C, PHASE_D = 0, 1, 2, 3
+BoolArray = npt.NDArray[np.bool_]
 
 
 def kelvin_voigt_force_n(depth_m: float, depth_rate_m_s: float, k_n_per_m: float, d_ns_per_m: float) -> float:
@@ -28,6 +32,46 @@ def kelvin_voigt_force_n(depth_m: float, depth_rate_m_s: float, k_n_per_m: float
     if depth_m <= 0.0:
         return 0.0
     return max(0.0, k_n_per_m * depth_m + d_ns_per_m * depth_rate_m_s)
+
+
+def spring_observable(tool_position_m: FloatArray, substrate_displacement_m: FloatArray,
+                      spring_force_n: FloatArray, *, load_n: float = 0.3, slip_fraction: float = 0.05,
+                      slip_floor_m: float = 1e-5) -> BoolArray:
+    """Where the substrate's stiffness is what the tool's contact shows, per step and axis.
+
+    Parameters
+    ----------
+    tool_position_m : (N, 3) true TCP position [m], base frame
+    substrate_displacement_m : (N, 3) substrate displacement s from its rest position [m]
+    spring_force_n : (N, 3) the substrate springs' force K_e s [N] (eq. (6) without damping)
+    load_n : an axis is loaded from where |K_e s| rises above this until it falls below half of it
+    slip_fraction, slip_floor_m : the largest slip that still counts as a spring's deflection
+
+    Returns
+    -------
+    (N, 3) bool: False where the axis is loaded and the tool has moved relative to the substrate along
+    it, since the load began, by more than ``slip_fraction`` of its displacement from the contact
+    point's rest (plus ``slip_floor_m``).  There the force is not K_e times the tool's displacement
+    (eq. (6) along the tool's motion): the tool slides over the substrate or sinks into its hole (the
+    peg's rim inside the hole, issue 14), and F / Δx = K_e s / (s + slip) says nothing about K_e.
+    An unloaded axis is True (its K_e is the truth of the next touch).
+    """
+    p = np.asarray(tool_position_m, dtype=np.float64)
+    s = np.asarray(substrate_displacement_m, dtype=np.float64)
+    load = np.abs(np.asarray(spring_force_n, dtype=np.float64))
+    n = len(p)
+    index = np.arange(n)[:, None]
+    # loaded with hysteresis: the state of the last crossing (above load_n: on, below load_n / 2: off)
+    event = np.where(load >= load_n, 1, np.where(load < 0.5 * load_n, 0, -1))
+    last = np.maximum.accumulate(np.where(event >= 0, index, -1), axis=0)
+    loaded = np.take_along_axis(event, np.clip(last, 0, None), axis=0) == 1
+    loaded &= last >= 0
+    began = loaded & ~np.vstack([np.zeros((1, 3), dtype=bool), loaded[:-1]])
+    anchor = np.maximum.accumulate(np.where(began, index, 0), axis=0)
+    relative = p - s  # where the tool is relative to the substrate (constant while it deflects the spring)
+    slip = relative - np.take_along_axis(relative, anchor, axis=0)
+    observable: BoolArray = ~loaded | (np.abs(slip) <= slip_fraction * np.abs(s + slip) + slip_floor_m)
+    return observable
 
 
 @dataclass
