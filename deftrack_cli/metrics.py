@@ -89,7 +89,13 @@ def lag_s(t_s: FloatArray, estimate: FloatArray, truth: FloatArray, max_lag_s: f
     """Delay of ``estimate`` behind ``truth``: the shift maximising their cross-correlation [s].
 
     Both are resampled on a uniform ``grid_hz`` grid (NaN stretches dropped), mean-removed, and
-    correlated by FFT; the resolution is 1/grid_hz.
+    correlated by FFT; the resolution is 1/grid_hz.  The shifts searched are 0 to ``max_lag_s``,
+    and below half the truth's period when it repeats (a sine, an operator's rhythm): a lag is only
+    defined modulo that period, and a shift of a whole period correlates as well as none while it
+    leaves the start of the estimate (the filter settling after onset) out of the overlap, so it
+    would win.  The period is the lag of the first peak of the truth's autocorrelation after its
+    first zero crossing, where that peak is above 0.3 (:func:`repeat_period_samples`).  NaN when
+    the best shift is the last one searched: the lag is not inside the range.
     """
     ok = finite_pair_rows(estimate, truth)  # a slice in the usual case: views, not three gathered copies
     t, e, g = t_s[ok], estimate[ok], truth[ok]
@@ -107,15 +113,41 @@ def lag_s(t_s: FloatArray, estimate: FloatArray, truth: FloatArray, max_lag_s: f
         return 0.0
     n = len(grid)
     size = 1 << int(np.ceil(np.log2(2 * n)))
-    corr = np.fft.irfft(np.fft.rfft(e_u, size) * np.conj(np.fft.rfft(g_u, size)), size)
+    g_f = np.fft.rfft(g_u, size)
+    corr = np.fft.irfft(np.fft.rfft(e_u, size) * np.conj(g_f), size)
     max_shift = min(int(max_lag_s / dt), n - 1)
+    period = repeat_period_samples(np.fft.irfft(g_f * np.conj(g_f), size)[:n])
+    if period is not None:
+        max_shift = min(max_shift, (period - 1) // 2)
     shifts = np.arange(max_shift + 1)
     # normalise by the energies of the overlapping parts (correlation coefficient per shift)
     e_tail = np.cumsum((e_u**2)[::-1])[::-1]  # Σ_{i>=s} e²
     g_head = np.cumsum(g_u**2)  # Σ_{i<=j} g²
     denom = np.sqrt(e_tail[shifts] * g_head[n - 1 - shifts])
     scores = np.where(denom > 0, corr[: max_shift + 1] / np.where(denom > 0, denom, 1.0), -np.inf)
-    return float(np.argmax(scores) * dt)
+    best = int(np.argmax(scores))
+    # still rising at the end of the range: the lag is not inside it (or the truth never repeats and
+    # the longest shift only wins by leaving the filter's start out of the overlap)
+    return float("nan") if best == max_shift > 0 else float(best * dt)
+
+
+def repeat_period_samples(autocorrelation: FloatArray, min_peak: float = 0.3) -> int | None:
+    """The period [samples] of a signal from its autocorrelation (N,) (lag 0 first), or None.
+
+    The lag of the highest autocorrelation after its first zero crossing, when that is above
+    ``min_peak`` × the value at lag 0 (a step or a ramp never comes back: None).  The biased
+    estimate (sums over the overlap) is what the FFT gives; it shrinks long lags, so a signal
+    must repeat within its record to count.
+    """
+    acf = np.asarray(autocorrelation, dtype=np.float64)
+    if len(acf) < 3 or not acf[0] > 0:
+        return None
+    crossed = np.flatnonzero(acf <= 0)
+    if not len(crossed):
+        return None
+    first = int(crossed[0])
+    peak = first + int(np.argmax(acf[first:]))
+    return peak if acf[peak] > min_peak * acf[0] else None
 
 
 def _correlation(a: FloatArray, b: FloatArray) -> float:

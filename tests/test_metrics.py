@@ -2,7 +2,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from deftrack_cli.metrics import constant_segments, lag_s, nis_statistics, segment_metrics, tracking_error
+from deftrack_cli.metrics import (
+    constant_segments,
+    lag_s,
+    nis_statistics,
+    repeat_period_samples,
+    segment_metrics,
+    tracking_error,
+)
 
 
 def test_segments_settling_and_overshoot() -> None:
@@ -30,6 +37,37 @@ def test_lag_by_cross_correlation() -> None:
     truth = 1000 + 500 * np.sin(2 * np.pi * 0.3 * t)
     est = 1000 + 500 * np.sin(2 * np.pi * 0.3 * (t - 0.25))
     assert abs(lag_s(t, est, truth) - 0.25) < 0.005
+
+
+def test_lag_on_a_periodic_truth_is_not_a_whole_period() -> None:
+    """A 0.5 Hz sine repeats every 2 s (the default max_lag_s): a shift of one period correlates as
+    well as none and leaves the filter's settling start out of the overlap, so it used to win (2.0 s)."""
+    t = np.arange(0, 10, 0.001)
+    truth = 2000 + 500 * np.sin(2 * np.pi * 0.5 * t)
+    est = 2000 + 500 * np.sin(2 * np.pi * 0.5 * (t - 0.1))
+    start = t < 1.5
+    est[start] = 2000 + 1500 * np.exp(-t[start] / 0.3)  # the filter settles from its prior after onset
+    assert abs(lag_s(t, est, truth) - 0.1) < 0.05
+    # without the start the lag is exact, with noise too
+    rng = np.random.default_rng(3)
+    clean = 2000 + 500 * np.sin(2 * np.pi * 0.5 * (t - 0.1)) + rng.normal(0, 50, len(t))
+    assert abs(lag_s(t, clean, truth) - 0.1) < 0.01
+
+
+def test_repeat_period_from_the_autocorrelation() -> None:
+    n = 2000  # 10 s at 200 Hz
+    x = np.sin(2 * np.pi * 0.5 * np.arange(n) / 200.0)
+    acf = np.correlate(x, x, "full")[n - 1:]
+    assert abs(repeat_period_samples(acf) - 400) <= 1  # 2 s
+    step = np.where(np.arange(n) < n // 2, -1.0, 1.0)
+    assert repeat_period_samples(np.correlate(step, step, "full")[n - 1:]) is None
+
+
+def test_lag_beyond_the_searched_range_is_nan() -> None:
+    t = np.arange(0, 20, 0.001)
+    truth = np.where(t < 5, 1500.0, 3000.0)
+    assert np.isnan(lag_s(t, np.where(t < 8, 1500.0, 3000.0), truth))  # 3 s behind, 2 s searched
+    assert abs(lag_s(t, np.where(t < 8, 1500.0, 3000.0), truth, max_lag_s=4.0) - 3.0) < 0.01
 
 
 def test_nis_and_tracking() -> None:
