@@ -44,7 +44,8 @@ class RestFit:
     accounted for); stiffness_n_per_m / stiffness_std_n_per_m : K per steady stretch (pieces order),
     preceded by the onset stretch's own K at the onset when it has one [N/m]; damping_ns_per_m : the
     shared D_e [N·s/m]; onset_model : how K was modelled at the onset; samples : force samples used;
-    on_edge : the best trial rest position is on the edge of the search range (not located).
+    on_edge : the best trial rest position is on the edge of the ±``SEARCH_M`` search range (not located);
+        a best fit on a physical bound (the tool's position at the onset, or in free space) is accepted.
     """
 
     rest_m: float
@@ -207,7 +208,8 @@ def fit_rest_position(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArra
     free_from_ns : the free-space stretch starts no earlier than this (the end of a previous contact)
 
     Returns None when the data cannot locate the rest position (too few samples, no positive
-    stiffness).  ``on_edge`` says the best trial was on the boundary.  Without free space before the
+    stiffness).  ``on_edge`` says the best trial was on the edge of the ±``SEARCH_M`` range, i.e. the
+    data put the surface further away than any plausible error of the guess.  Without free space before the
     onset (a log that starts in contact) only the ramps locate it.  The standard errors are those of
     the least-squares problem with y_eq as one more parameter (Gauss-Newton), inflated for the
     residuals' lag-1 autocorrelation.
@@ -215,20 +217,21 @@ def fit_rest_position(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArra
     data = _samples(pose_t_ns, x_m, wrench_t_ns, f_env_n, sign, onset_ns, end_ns, guess_m, pieces, free_from_ns)
     if data is None:
         return None
-    if bounds_m is None:
-        y_lo, y_hi = -SEARCH_M, SEARCH_M
-    else:
+    y_lo, y_hi = -SEARCH_M, SEARCH_M
+    if bounds_m is not None:
         a, b = sign * (bounds_m[0] - guess_m), sign * (bounds_m[1] - guess_m)
         y_lo, y_hi = max(min(a, b), -SEARCH_M), min(max(a, b), SEARCH_M)
     if not y_hi > y_lo:
         return None
+    # only the edges of the search range mean "not found"; a physical bound may hold the answer
+    open_lo, open_hi = y_lo <= -SEARCH_M, y_hi >= SEARCH_M
     own_onset = bool((data.piece == -1).any())
     degrees = [onset_degree] if (onset_degree is not None and own_onset) else ([0, 1, 2] if own_onset else [0])
     best: tuple[float, _Solution, int] | None = None
     n = len(data.f_n)
     for degree in degrees:
         layout = _Layout(data, len(pieces), degree if own_onset else -1, y_hi)
-        solution = _profile(layout, y_lo, y_hi)
+        solution = _profile(layout, y_lo, y_hi, open_lo, open_hi)
         if solution is None:
             continue
         bic = n * np.log(max(solution.rss, 1e-300) / n) + solution.n_params * np.log(n)
@@ -359,7 +362,7 @@ def _solve(normal: FloatArray, rhs: FloatArray, ff: float) -> tuple[FloatArray, 
     return coef, rss
 
 
-def _profile(layout: _Layout, y_lo: float, y_hi: float) -> _Solution | None:
+def _profile(layout: _Layout, y_lo: float, y_hi: float, open_lo: bool, open_hi: bool) -> _Solution | None:
     """Grid search of y_eq for one model of K(t), then Huber weights from its residuals and again."""
     coarse = np.arange(y_lo, y_hi + 0.5 * COARSE_STEP_M, COARSE_STEP_M)
     if len(coarse) < 3:
@@ -391,7 +394,7 @@ def _profile(layout: _Layout, y_lo: float, y_hi: float) -> _Solution | None:
     k_at = np.concatenate([stiffness[:1] if onset_terms else [], stiffness[onset_terms:]])
     if not len(k_at) or not (k_at > 0).all():
         return None
-    on_edge = y_best <= y_lo + COARSE_STEP_M or y_best >= y_hi - COARSE_STEP_M
+    on_edge = (open_lo and y_best <= y_lo + COARSE_STEP_M) or (open_hi and y_best >= y_hi - COARSE_STEP_M)
     cov, residual_rms = _covariance(layout, y_best, coef_best)
     y_std = float(np.sqrt(max(cov[-1, -1], 0.0)))
     k_var = np.diag(cov)[1:-1]
