@@ -495,6 +495,7 @@ def _summary(run: Run, config: Config, contacts: tuple[ContactInterval, ...], ge
                                 "estimated_axes": [AXIS_NAMES[a] for a in g.axes]} for g in geometries],
         "force_sign_convention": "force on the environment" if geometry.force_sign > 0 else "force on the tool",
         "force_bias_removed_n": [float(v) for v in geometry.bias_n],
+        "force_bias_source": contacts[0].bias_source,
         "geometry_notes": list(geometry.notes),
         "axes": axes,
         "observer": {"position_variance_m2": obs_cfg.position_variance_m2,

@@ -23,7 +23,7 @@ from deftrack_cli.checks import Check
 from deftrack_cli.config import known_fields
 from deftrack_cli.errors import ConfigError, DataError
 from deftrack_cli.model import FloatArray, IntArray
-from deftrack_cli.rest_position import FREE_SPACE_S, ONSET_S, RestFit, fit_rest_position, steady_pieces
+from deftrack_cli.rest_position import FREE_SPACE_S, ONSET_S, RestFit, fit_rest_position, savgol2, steady_pieces
 from deftrack_cli.timeline import interp_at, sorted_range
 
 AXIS_NAMES = ("x", "y", "z")
@@ -107,6 +107,7 @@ class NoiseFloor:
     noise_floor_n: float
     starts_in_contact: bool
     bias_note: str = ""
+    bias_source: str = ""  # where the removed bias came from, in a few words
 
 
 @dataclass(frozen=True)
@@ -121,6 +122,7 @@ class ContactInterval:
     noise_floor_n: float = 0.0
     bias_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
     bias_note: str = ""
+    bias_source: str = ""
 
 
 @dataclass(frozen=True, eq=False)
@@ -256,7 +258,9 @@ def noise_floor(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, *,
         removed = "removed" if any(keep) else "nothing removed"
         note = (f"free-space force bias over {span_s:.2f} s {how} ({len(window)} samples, the force constant while "
                 f"the tool moved freely or stood still: sensor offset or tool weight, {removed}): {parts}")
-    return NoiseFloor(bias, max(floor, 1e-6), starts_in_contact, note)
+    source = ("--force-bias" if given_bias is not None else
+              f"the median force over {span_s:.2f} s {how}, where the tool moved freely or stood still")
+    return NoiseFloor(bias, max(floor, 1e-6), starts_in_contact, note, source)
 
 
 def _given_bias(config: ContactConfig) -> tuple[float, float, float] | None:
@@ -327,26 +331,43 @@ def _first_sustained(t_ns: IntArray, above: Any, hold_ns: int) -> int:
 
 def _force_follows_motion(t_ns: IntArray, force_n: FloatArray, motion: tuple[IntArray, FloatArray],
                           min_swing_n: float, factor: float) -> str:
-    """Evidence (a sentence) that the force in a stretch varies with the tool's position, else "".
+    """Evidence (a sentence) that the force in a stretch varies with the tool's motion, else "".
 
-    Least squares of each force component on [1, x, y, z] at the force stamps; the force follows the
-    motion when the fitted force's RMS variation is more than ``factor`` times the RMS of the residual
-    (the noise) and it swings (peak to peak along its main direction) by more than ``min_swing_n`` and
-    ``factor`` times the residual.  Neither a force still while the tool moves (an offset in free
-    space) nor a tool standing still passes."""
+    Least squares of each force component on [1, x, y, z, ẋ, ẏ, ż] at the force stamps (eq. 6 with
+    any stiffness and damping, the rates from a 21 ms Savitzky-Golay fit); the force follows the
+    motion when the fitted force varies more than its residual (the noise: a spurious fit of noise,
+    even low-pass filtered noise, explains far less) and swings, peak to peak along its main
+    direction, by more than ``min_swing_n`` and ``factor`` times the residual.  Neither a force that
+    stays put while the tool moves (an offset in free space) nor a tool standing still passes."""
     pose_t, position = motion
-    if len(t_ns) < 10 or len(pose_t) < 2:
+    if len(t_ns) < 10 or len(pose_t) < 10:
         return ""
     inside = (t_ns >= pose_t[0]) & (t_ns <= pose_t[-1])
     if inside.sum() < 10:
         return ""
-    t_f = t_ns[inside].astype(np.float64)
-    pos = np.column_stack([np.interp(t_f, pose_t.astype(np.float64), position[:, a]) for a in range(3)])
-    pos -= pos.mean(axis=0)
-    if float(np.max(np.ptp(pos, axis=0))) <= 0:
+    near = sorted_range(pose_t, int(t_ns[0]) - int(0.05e9), int(t_ns[-1]) + int(0.05e9), inclusive=True)
+    tp = (pose_t[near] - t_ns[0]).astype(np.float64) * 1e-9
+    if len(tp) < 10:
         return ""
+    dt = float(np.median(np.diff(tp)))
+    t_f = (t_ns[inside] - t_ns[0]).astype(np.float64) * 1e-9
+    window = max(5, round(0.021 / dt) | 1) if dt > 0 else 5
+    columns = []
+    for a in range(3):
+        x = position[near, a]
+        columns.append(np.interp(t_f, tp, x))
+        if window < len(tp):
+            rate = savgol2(x, window, dt)[1]
+            ok = np.isfinite(rate)
+            columns.append(np.interp(t_f, tp[ok], rate[ok]) if ok.sum() > 1 else np.zeros(len(t_f)))
+    regressors = np.column_stack(columns)
+    regressors -= regressors.mean(axis=0)
+    scale = np.abs(regressors).max(axis=0)
+    if not (scale > 0).any():
+        return ""
+    regressors = regressors[:, scale > 0] / scale[scale > 0]
     f = force_n[inside]
-    design = np.column_stack([np.ones(len(pos)), pos])
+    design = np.column_stack([np.ones(len(f)), regressors])
     coef, *_ = np.linalg.lstsq(design, f, rcond=None)
     fitted = design @ coef
     explained = fitted - fitted.mean(axis=0)
@@ -356,8 +377,8 @@ def _force_follows_motion(t_ns: IntArray, force_n: FloatArray, motion: tuple[Int
     # the fitted force along its main direction of variation
     direction = np.linalg.svd(explained, full_matrices=False)[2][0]
     swing = float(np.ptp(explained @ direction))
-    if explained_rms > factor * max(residual_rms, 1e-9) and swing > max(min_swing_n, factor * residual_rms):
-        return (f"over the first {(t_ns[-1] - t_ns[0]) * 1e-9:.2f} s the force varies with the tool position, "
+    if explained_rms > max(residual_rms, 1e-9) and swing > max(min_swing_n, factor * residual_rms):
+        return (f"over the first {(t_ns[-1] - t_ns[0]) * 1e-9:.2f} s the force varies with the tool's motion, "
                 f"{swing:.2f} N peak to peak, {explained_rms / max(residual_rms, 1e-9):.1f}× its residual")
     return ""
 
@@ -465,7 +486,8 @@ def detect_contacts(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, 
                                                   and seg_start[up] == 0) else ""
         evidence = (f"{lead}|f| rose above {on:.3g} N ({how}) at {(t_up - origin) * 1e-9:.3f} s and stayed "
                     f"{stay_ns * 1e-6:.0f} ms above {off:.3g} N{release_text}")
-        intervals.append(ContactInterval(t_up, end_ns, on, evidence, off, floor.noise_floor_n, bias, floor.bias_note))
+        intervals.append(ContactInterval(t_up, end_ns, on, evidence, off, floor.noise_floor_n, bias, floor.bias_note,
+                                         floor.bias_source))
         if end_ns is None or search < 0:
             break
         seg = search

@@ -22,12 +22,14 @@ def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_
                  preset: str | None = None, normal: str | None = None, deformation_m: float | None = None,
                  out: str | Path | None = None, summary_path: str | Path | None = None, force: bool = False,
                  progress: bool | None = None, warn: Callable[[str], None] | None = None,
-                 sinks: ResultSinks | None = None) -> tuple[EstimateResult, str]:
+                 sinks: ResultSinks | None = None,
+                 overrides: Mapping[str, Any] | None = None) -> tuple[EstimateResult, str]:
     """Run ``estimate`` on a file; returns the result and the text table for stdout.
 
     Outputs are checked before any work (bad extension, existing file without ``force``, unreachable
     viewer) and written atomically.  Warnings go to ``warn`` (stderr in the CLI).  ``sinks``: Rerun
-    recording / viewer and Fig. 8 plot of the result.
+    recording / viewer and Fig. 8 plot of the result.  ``overrides``: dotted configuration keys
+    (``{"contact.force_bias_n": [0, 0, 0]}``) applied over the file and preset.
     """
     from deftrack_cli.config import load_config
     from deftrack_cli.contact import parse_normal
@@ -42,7 +44,7 @@ def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_
             raise OutputError(f"{path}: unsupported output extension {path.suffix!r}; use {' or '.join(allowed)}")
         if path.exists() and not force:
             raise OutputError(f"{path}: already exists; pass --force to overwrite it")
-    config = load_config(config_path, preset)
+    config = load_config(config_path, preset, overrides)
     normal_vec = parse_normal(normal) if normal is not None else None
     stages = ["read", "contact", "observer", "control", "metrics", "phases", "write"]
     bar = Progress("estimate", len(stages), enabled=progress)
@@ -165,7 +167,7 @@ def format_summary(summary: Mapping[str, Any]) -> str:
     bias = summary.get("force_bias_removed_n") or [0.0, 0.0, 0.0]
     if any(bias):
         removed = ", ".join(f"{axis} {v:+.3f}" for axis, v in zip("xyz", bias, strict=True))
-        lines.append(f"sensor offset removed: {removed} N (the force while the tool moved freely or stood still)")
+        lines.append(f"sensor offset removed: {removed} N ({summary.get('force_bias_source') or 'free space'})")
     lines.append("")
     lines.append("stiffness: the median of K̂_e over each contact's steady part, ± its uncertainty (rest position "
                  "included)")

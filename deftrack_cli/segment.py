@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -291,10 +291,11 @@ def render_table(result: SegmentResult) -> str:
 def segment_log(log: str | Path, options: Any = None, *, config_path: str | Path | None = None,
                 preset: str | None = None, out: str | Path | None = None, force: bool = False,
                 with_estimate: bool = True, warn: Callable[[str], None] | None = None,
-                sinks: Any = None) -> tuple[SegmentResult, str]:
+                sinks: Any = None, overrides: Mapping[str, Any] | None = None) -> tuple[SegmentResult, str]:
     """Read a log, segment it (with the estimate for per-phase stiffness), write ``out``, return the table.
 
-    ``sinks`` (:class:`deftrack_cli.viz.view.ResultSinks`): Rerun recording / viewer and Fig. 8 plot.
+    ``sinks`` (:class:`deftrack_cli.viz.view.ResultSinks`): Rerun recording / viewer and Fig. 8 plot;
+    ``overrides``: dotted configuration keys applied over the file and preset.
     """
     from deftrack_cli.analysis import estimate_run
     from deftrack_cli.config import load_config
@@ -304,7 +305,7 @@ def segment_log(log: str | Path, options: Any = None, *, config_path: str | Path
 
     out_path = Path(out) if out is not None else None
     check_output(out_path, force)
-    config = load_config(config_path, preset)
+    config = load_config(config_path, preset, overrides)
     with sink_session(sinks, force=force, warn=warn) as session:
         run = read_run(log, options or ReadOptions())
         _ = run.pose, run.wrench  # a log with no pose or no force stops here with one sentence

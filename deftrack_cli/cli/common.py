@@ -104,6 +104,35 @@ RateHz = Annotated[float | None, typer.Option("--rate", help="Sample rate [Hz] o
 AllowClockJumps = Annotated[bool, typer.Option(
     "--allow-clock-jumps", help="Sort samples whose clock jumps backwards instead of refusing.")]
 
+# Options of the commands that find the contact (estimate, segment).
+FreeSpaceUntil = Annotated[float | None, typer.Option(
+    "--free-space-until", metavar="SECONDS",
+    help="The tool is in free space from the start of the log until this time [s]: its median force there is the "
+         "sensor's bias (default: found from the force).")]
+ForceBias = Annotated[str | None, typer.Option(
+    "--force-bias", metavar="FX,FY,FZ",
+    help="The sensor's bias [N], instead of estimating it; '0,0,0' for a tared sensor or a log that starts pressing.")]
+
+
+def contact_overrides(free_space_until: float | None, force_bias: str | None) -> dict[str, Any]:
+    """Configuration overrides (``contact.*``) of ``--free-space-until`` and ``--force-bias``; bad values exit 2."""
+    out: dict[str, Any] = {}
+    if free_space_until is not None:
+        if not free_space_until > 0:
+            raise typer.BadParameter("must be a positive time in s from the start of the log",
+                                     param_hint="--free-space-until")
+        out["contact.free_space_until_s"] = float(free_space_until)
+    if force_bias is not None:
+        try:
+            values = [float(v) for v in force_bias.split(",")]
+        except ValueError:
+            values = []
+        if len(values) != 3 or not all(abs(v) < float("inf") for v in values):
+            raise typer.BadParameter(f"expected three numbers FX,FY,FZ in N, got {force_bias!r}",
+                                     param_hint="--force-bias")
+        out["contact.force_bias_n"] = values
+    return out
+
 
 def read_options(pose_topic: str | None = None, wrench_topic: str | None = None, cmd_topic: str | None = None,
                  tool_frame: str | None = None, wrench_frame: str | None = None, columns: str | None = None,

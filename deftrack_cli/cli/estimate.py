@@ -7,7 +7,18 @@ from typing import Annotated, Any
 
 import typer
 
-from deftrack_cli.cli.common import ConfigFile, Force, LogArg, Preset, reads_logs, user_errors, warn
+from deftrack_cli.cli.common import (
+    ConfigFile,
+    Force,
+    ForceBias,
+    FreeSpaceUntil,
+    LogArg,
+    Preset,
+    contact_overrides,
+    reads_logs,
+    user_errors,
+    warn,
+)
 from deftrack_cli.cli.viz_options import Connect, Plot, Rrd, Viewer
 
 
@@ -28,6 +39,8 @@ def estimate(
     viewer: Viewer = False,
     connect: Connect = None,
     plot: Plot = None,
+    free_space_until: FreeSpaceUntil = None,
+    force_bias: ForceBias = None,
     options: Any = None,
 ) -> None:
     """Estimate the environment stiffness/damping (EKF, paper eqs. 6-15) and replay the control law (1)-(2)."""
@@ -36,5 +49,6 @@ def estimate(
 
     _, text = estimate_log(log, options, config_path=config, preset=preset, normal=normal,
                            deformation_m=deformation, out=out, summary_path=summary, force=force, warn=warn,
-                           sinks=ResultSinks(rrd, viewer, connect, plot))
+                           sinks=ResultSinks(rrd, viewer, connect, plot),
+                           overrides=contact_overrides(free_space_until, force_bias))
     typer.echo(text)

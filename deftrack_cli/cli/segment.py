@@ -7,7 +7,18 @@ from typing import Annotated, Any
 
 import typer
 
-from deftrack_cli.cli.common import ConfigFile, Force, LogArg, Preset, reads_logs, user_errors, warn
+from deftrack_cli.cli.common import (
+    ConfigFile,
+    Force,
+    ForceBias,
+    FreeSpaceUntil,
+    LogArg,
+    Preset,
+    contact_overrides,
+    reads_logs,
+    user_errors,
+    warn,
+)
 from deftrack_cli.cli.viz_options import Connect, Plot, Rrd, Viewer
 
 
@@ -23,6 +34,8 @@ def segment(
     viewer: Viewer = False,
     connect: Connect = None,
     plot: Plot = None,
+    free_space_until: FreeSpaceUntil = None,
+    force_bias: ForceBias = None,
     options: Any = None,
 ) -> None:
     """Split a run into the phases of the paper's section IV: A approach, B exploration, C insertion, D holding."""
@@ -30,5 +43,6 @@ def segment(
     from deftrack_cli.viz.view import ResultSinks
 
     _, text = segment_log(log, options, config_path=config, preset=preset, out=out, force=force, warn=warn,
-                          sinks=ResultSinks(rrd, viewer, connect, plot))
+                          sinks=ResultSinks(rrd, viewer, connect, plot),
+                          overrides=contact_overrides(free_space_until, force_bias))
     typer.echo(text)

@@ -1,0 +1,171 @@
+"""A stiffness users can trust (issue 14): sensor offsets, filtered force, self-checks, the headline.
+
+Each test builds a log that used to give a wrong number with no warning, and pins what deftrack says now.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from deftrack_cli.analysis import estimate_run
+from deftrack_cli.cli.app import app
+from deftrack_cli.config import load_config
+from deftrack_cli.contact import ContactConfig, detect_contacts, noise_floor
+from deftrack_cli.errors import ConfigError
+from deftrack_cli.estimate import format_summary
+from deftrack_cli.io import read_run, write_run
+from deftrack_cli.synthetic import SyntheticSpec, generate
+
+REAL_LOGS = Path(__file__).resolve().parents[1].parent / "shared" / "real_logs"
+runner = CliRunner()
+
+
+def _worst_steady_error(summary: dict) -> float:  # type: ignore[type-arg]
+    return max(seg["steady_state_error"] for seg in summary["truth_metrics"]["z"]["segments"])
+
+
+def test_a_large_sensor_offset_is_bias_not_contact() -> None:
+    """4.9 N of tool weight and bias in free space (as on the iiwa forearm logs): removed, said so, K right."""
+    bias = (0.8, -1.2, 4.7)
+    clean = estimate_run(generate(SyntheticSpec(seed=2)), load_config())
+    biased = estimate_run(generate(SyntheticSpec(seed=2, force_bias_n=bias)), load_config())
+    np.testing.assert_allclose(biased.summary["force_bias_removed_n"], bias, atol=0.03)
+    assert abs(biased.summary["contact_onset_s"] - clean.summary["contact_onset_s"]) < 0.02
+    assert _worst_steady_error(dict(biased.summary)) < 0.01
+    assert "sensor offset removed" in format_summary(biased.summary)
+    assert biased.summary["axes"]["z"]["identifiable"]
+
+
+def test_a_force_that_follows_the_motion_at_the_start_is_contact() -> None:
+    """A log that starts inside the environment: the force follows the motion, so no bias is removed."""
+    run = generate(SyntheticSpec(duration_s=4.0, seed=1, rest_offset_m=-0.001))
+    p, w = run.pose, run.wrench
+    floor = noise_floor(w.t_ns, w.force_n, ContactConfig(), motion=(p.t_ns, p.position_m))
+    assert floor.starts_in_contact and floor.bias_n == (0.0, 0.0, 0.0)
+    assert "follows" in floor.bias_note or "varies with the tool's motion" in floor.bias_note
+    (contact, *_) = detect_contacts(w.t_ns, w.force_n, ContactConfig(), motion=(p.t_ns, p.position_m))
+    assert contact.start_ns - int(w.t_ns[0]) < 50_000_000
+
+
+def test_a_still_tool_under_a_constant_force_is_an_offset_unless_told() -> None:
+    t = np.arange(2000, dtype=np.int64) * 1_000_000
+    rng = np.random.default_rng(0)
+    force = rng.normal(0.0, 0.1, (2000, 3)) + np.array([0.5, -0.3, 6.0])
+    position = np.tile([0.5, 0.0, 0.3], (2000, 1)) + rng.normal(0.0, 1e-5, (2000, 3))
+    floor = noise_floor(t, force, ContactConfig(), motion=(t, position))
+    assert not floor.starts_in_contact
+    np.testing.assert_allclose(floor.bias_n, (0.5, -0.3, 6.0), atol=0.02)
+    told = noise_floor(t, force, ContactConfig(force_bias_n=(0.0, 0.0, 0.0)), motion=(t, position))
+    assert told.bias_n == (0.0, 0.0, 0.0) and "--force-bias" in told.bias_note
+    window = noise_floor(t, force, ContactConfig(free_space_until_s=0.5), motion=(t, position))
+    assert "--free-space-until" in window.bias_note
+    with pytest.raises(ConfigError, match="force-bias"):
+        ContactConfig.from_config({"force_bias_n": [1.0, 2.0]})
+
+
+def test_noise_floor_comes_from_the_values_not_their_differences() -> None:
+    """A low-pass filtered force: sample-to-sample differences shrink, the values' spread does not."""
+    rng = np.random.default_rng(3)
+    t = np.arange(4000, dtype=np.int64) * 1_000_000
+    white = rng.normal(0.0, 0.15, (4000 + 20, 3))
+    filtered = np.stack([np.convolve(white[:, a], np.ones(20) / 20, mode="valid")[:4000] for a in range(3)], axis=1)
+    filtered *= 0.15 / filtered.std(axis=0)  # the same spread as the white noise
+    floor = noise_floor(t, filtered, ContactConfig())
+    expected = 0.15 * np.sqrt(3)
+    assert 0.8 * expected < floor.noise_floor_n < 1.2 * expected
+    assert detect_contacts(t, filtered, ContactConfig()) == ()
+
+
+def test_sliding_is_not_a_spring() -> None:
+    """The tool slides 100 mm along the surface while pressing 2 mm: a 'sliding' finding, no stiffness."""
+    run = generate(SyntheticSpec(seed=1))
+    pose = run.pose
+    t_s = (pose.t_ns - run.start_ns) * 1e-9
+    values = pose.values.copy()
+    values[:, 0] += np.clip((t_s - 1.0) / 7.0, 0.0, 1.0) * 0.1
+    slid = replace(run, streams=tuple(replace(s, values=values) if s is pose else s for s in run.streams))
+    summary = estimate_run(slid, load_config()).summary
+    assert "sliding" in [c["code"] for c in summary["checks"]]
+    assert not summary["axes"]["z"]["identifiable"] and summary["axes"]["z"]["stiffness_n_per_m"] is None
+    assert "n/a" in format_summary(summary)
+
+
+def test_wrong_normal_gives_implausible_deformation() -> None:
+    """A normal forced the wrong way: the tool is 'outside' what it presses on; warned, not reported."""
+    result = estimate_run(generate(SyntheticSpec(seed=0)), load_config(), normal=np.array([0.0, 0.0, 1.0]))
+    codes = {c["code"] for c in result.summary["checks"]}
+    assert codes & {"implausible-deformation", "rest-position-unlocated", "stiffness-at-bound"}
+    assert not result.summary["axes"]["z"]["identifiable"]
+
+
+def test_headline_is_the_steady_median_with_the_rest_position_in_its_spread() -> None:
+    summary = estimate_run(generate(SyntheticSpec(seed=0)), load_config()).summary
+    z = summary["axes"]["z"]
+    (contact,) = z["per_contact"]
+    assert contact["basis"] == "steady stretches" and len(contact["stretches"]) >= 3
+    truth = [seg["truth"] for seg in summary["truth_metrics"]["z"]["segments"]]
+    for stretch in contact["stretches"]:  # each steady stretch: the filter and least squares both near a truth level
+        nearest = min(truth, key=lambda k: abs(k - stretch["least_squares_n_per_m"]))
+        assert abs(stretch["filter_median_n_per_m"] - nearest) < 0.02 * nearest
+        assert abs(stretch["least_squares_n_per_m"] - nearest) < 0.02 * nearest
+    assert z["stiffness_n_per_m"] == contact["stiffness_n_per_m"]
+    assert contact["stiffness_std_from_rest_position_n_per_m"] > 0
+    assert contact["stiffness_std_n_per_m"] >= contact["stiffness_std_from_rest_position_n_per_m"]
+    assert summary["rest_position_std_m"][2] is not None and summary["rest_position_std_m"][2] < 3e-5
+    assert not summary["checks"]
+
+
+@pytest.mark.parametrize("seed", [1, 4])
+def test_interpolated_wrench_csv_press(tmp_path: Path, seed: int) -> None:
+    """A 500 Hz wrench interpolated to 1 kHz pose stamps in a CSV: no contact in free space, K within 1 %."""
+    from tests.sim_helpers import interpolated_wrench_press_csv
+
+    path = interpolated_wrench_press_csv(tmp_path / "press.csv", seed)
+    run = read_run(path)
+    surface = float(run.metadata["deftrack.truth.rest_position_z_m"])
+    touch_ns = int(run.pose.t_ns[np.argmax(run.pose.position_m[:, 2] < surface)])
+    result = estimate_run(run, load_config())
+    (contact,) = result.contacts
+    assert abs(contact.start_ns - touch_ns) < 50_000_000
+    assert _worst_steady_error(dict(result.summary)) < 0.01
+    assert result.summary["axes"]["z"]["identifiable"]
+
+
+def test_cli_contact_options_and_checks_in_the_summary(tmp_path: Path) -> None:
+    log = tmp_path / "press.mcap"
+    write_run(generate(SyntheticSpec(seed=3, duration_s=5.0)), log, "mcap")
+    bad = runner.invoke(app, ["estimate", str(log), "--force-bias", "0,0"])
+    assert bad.exit_code == 2 and "FX,FY,FZ" in bad.output
+    assert runner.invoke(app, ["estimate", str(log), "--free-space-until", "-1"]).exit_code == 2
+    config = tmp_path / "c.toml"
+    config.write_text("[contact]\nsubtract_bias = true\n", encoding="utf-8")
+    summary_path = tmp_path / "s.json"
+    ok = runner.invoke(app, ["estimate", str(log), "--config", str(config), "--free-space-until", "0.4",
+                             "--summary", str(summary_path)])
+    assert ok.exit_code == 0, ok.output
+    summary = json.loads(summary_path.read_text(encoding="utf-8"))
+    assert isinstance(summary["checks"], list)
+    assert summary["axes"]["z"]["per_contact"][0]["stiffness_n_per_m"] > 0
+    assert "--free-space-until" in summary["force_bias_source"]
+    segment = runner.invoke(app, ["segment", str(log), "--force-bias", "0,0,0"])
+    assert segment.exit_code == 0, segment.output
+
+
+needs_real_logs = pytest.mark.skipif(not REAL_LOGS.is_dir(), reason=f"{REAL_LOGS} is absent (real recordings are "
+                                     "not shipped)")
+
+
+@pytest.mark.real_logs
+@needs_real_logs
+def test_abb_push_is_sliding_and_nothing_is_identifiable() -> None:
+    result = estimate_run(read_run(REAL_LOGS / "abb_push" / "Test_st_1.bag"), load_config())
+    assert "sliding" in {c["code"] for c in result.summary["checks"]}
+    assert not any(axis["identifiable"] for axis in result.summary["axes"].values())
+    assert any("[sliding]" in w for w in result.warnings)
+
