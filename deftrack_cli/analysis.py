@@ -105,7 +105,7 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
         if stage is not None:
             stage(label)
 
-    warnings: list[str] = []
+    warnings: list[str] = list(run.read_warnings)  # what the reader doubts comes first
     pose, wrench = run.pose, run.wrench
     pose_t, position = _finite_rows(pose.t_ns, pose.position_m, f"{pose.topic}", warnings)
     wrench_t, force = _finite_rows(wrench.t_ns, wrench.force_n, f"{wrench.topic}", warnings)

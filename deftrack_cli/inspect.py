@@ -55,6 +55,8 @@ def describe_stream(stream: Stream) -> Description:
         out["largest_gap_s"] = float(dt_s.max())
     if stream.labels:
         out["labels"] = list(stream.labels)
+    if stream.fields:
+        out["fields"] = list(stream.fields)
     return out
 
 
@@ -134,6 +136,13 @@ def format_description(desc: Description) -> str:
         lines.append("  ".join(cells).rstrip())
     if not desc["streams"]:
         lines.append("(no streams)")
+    with_fields = [s for s in desc["streams"] if s.get("fields")]
+    if with_fields:
+        lines += ["", "numeric fields of the other topics (read them with --pose-topic / --wrench-topic TOPIC:FIELDS)"]
+        for s in with_fields:
+            shown = s["fields"][:24]
+            more = f", ... ({len(s['fields']) - len(shown)} more; --json lists all)" if len(s["fields"]) > 24 else ""
+            lines.append(f"  {s['topic']}: {', '.join(shown)}{more}")
     if desc["notes"]:
         lines += ["", "notes (what was assumed or repaired while reading)"]
         lines += [f"  - {note}" for note in desc["notes"]]

@@ -30,6 +30,7 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 PHASE_LABELS: tuple[str, ...] = ("A", "B", "C", "D")
+WARNING_PREFIX = "warning: "  # a note that every command also prints as a warning (a likely wrong reading)
 
 
 class Role(enum.StrEnum):
@@ -82,6 +83,9 @@ class Stream:
         For string-valued streams (phase), ``values[:, 0]`` indexes into ``labels``.
     time_source : str
         ``"header"`` (message header stamps), ``"log"`` (recording time) or ``"column"`` (CSV).
+    fields : tuple of str
+        For topics deftrack does not convert: the numeric fields of their message definition
+        (``x``, ``O_T_EE[16]``, ``poses[].position.x``), what ``--pose-topic TOPIC:FIELDS`` can name.
     """
 
     topic: str
@@ -94,6 +98,7 @@ class Stream:
     frame_id: str = ""
     labels: tuple[str, ...] = ()
     time_source: str = "header"
+    fields: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         t_ns = _frozen(self.t_ns, np.int64).reshape(-1)
@@ -238,6 +243,11 @@ class Run:
     @property
     def has_truth(self) -> bool:
         return self.get(Role.TRUTH_STIFFNESS) is not None
+
+    @property
+    def read_warnings(self) -> tuple[str, ...]:
+        """The notes that are warnings (what was read is likely wrong unless an option says otherwise)."""
+        return tuple(n.removeprefix(WARNING_PREFIX) for n in self.notes if n.startswith(WARNING_PREFIX))
 
     def with_streams(self, streams: Iterable[Stream], notes: Iterable[str] = ()) -> Run:
         return replace(self, streams=tuple(streams), notes=(*self.notes, *notes))

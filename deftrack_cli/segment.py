@@ -307,6 +307,9 @@ def segment_log(log: str | Path, options: Any = None, *, config_path: str | Path
     with sink_session(sinks, force=force, warn=warn) as session:
         run = read_run(log, options or ReadOptions())
         _ = run.pose, run.wrench  # a log with no pose or no force stops here with one sentence
+        for message in run.read_warnings:
+            if warn is not None:
+                warn(message)
         estimate = None
         if with_estimate:
             try:

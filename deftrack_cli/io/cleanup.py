@@ -126,6 +126,25 @@ def quaternion_to_matrix(quat_xyzw: FloatArray) -> FloatArray:
     return out
 
 
+def euler_to_quaternion(angles_rad: FloatArray) -> FloatArray:
+    """(N, 3) roll, pitch, yaw [rad], extrinsic x-y-z (ROS RPY) -> (N, 4) quaternions xyzw."""
+    from scipy.spatial.transform import Rotation
+
+    out: FloatArray = Rotation.from_euler("xyz", angles_rad).as_quat()
+    return out
+
+
+def matrix_to_quaternion(rotation: FloatArray) -> FloatArray:
+    """(N, 3, 3) rotation matrices -> (N, 4) unit quaternions xyzw (scipy's, w >= 0 not enforced).
+
+    Matrices that are not quite orthonormal (rounded log values) are taken to their nearest rotation.
+    """
+    from scipy.spatial.transform import Rotation
+
+    out: FloatArray = Rotation.from_matrix(rotation).as_quat()
+    return out
+
+
 def orientation_at(pose: Stream, t_ns: IntArray) -> FloatArray:
     """Measured orientation at arbitrary stamps by slerp, clamped at the ends; (M, 4) xyzw."""
     from scipy.spatial.transform import Rotation, Slerp

@@ -34,10 +34,15 @@ from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.io.cleanup import (
     NON_PHYSICAL,
     clean_samples,
+    euler_to_quaternion,
     express_wrench_in_base,
     normalise_quaternions,
     pose_stream,
 )
+from deftrack_cli.io.units import OVERRIDE_FAMILY as _OVERRIDE_FAMILY
+from deftrack_cli.io.units import SI_NAMES as _SI_NAMES
+from deftrack_cli.io.units import UNITS as _UNITS
+from deftrack_cli.io.units import unit_override
 from deftrack_cli.model import (
     PHASE_LABELS,
     POSE_COLUMNS,
@@ -59,17 +64,6 @@ POSE_KEYS = ("x", "y", "z", "qx", "qy", "qz", "qw", "roll", "pitch", "yaw")
 WRENCH_KEYS = WRENCH_COLUMNS
 COLUMN_KEYS = ("time", *POSE_KEYS, *WRENCH_KEYS, *(f"cmd_{k}" for k in POSE_KEYS))
 
-# unit token -> (quantity family, factor to SI)
-_UNITS: dict[str, tuple[str, float]] = {
-    "m": ("length", 1.0), "mm": ("length", 1e-3), "cm": ("length", 1e-2), "um": ("length", 1e-6),
-    "n": ("force", 1.0), "kn": ("force", 1e3), "mn": ("force", 1e-3),
-    "nm": ("torque", 1.0), "n_m": ("torque", 1.0), "nmm": ("torque", 1e-3), "n_mm": ("torque", 1e-3),
-    "rad": ("angle", 1.0), "radian": ("angle", 1.0), "radians": ("angle", 1.0),
-    "deg": ("angle", math.pi / 180), "degree": ("angle", math.pi / 180), "degrees": ("angle", math.pi / 180),
-    "s": ("time", 1.0), "sec": ("time", 1.0), "ms": ("time", 1e-3), "us": ("time", 1e-6), "ns": ("time", 1e-9),
-}
-_SI_NAMES = {"length": "m", "force": "N", "torque": "N·m", "angle": "rad", "time": "s"}
-_OVERRIDE_FAMILY = {"position": "length", "force": "force", "torque": "torque", "angle": "angle", "time": "time"}
 _QUANTITY_FAMILY = {"position": "length", "force": "force", "torque": "torque", "euler": "angle", "quat": ""}
 
 _POSITION_WORDS = {"pos", "position", "positions", "p", "pose", "translation", "trans", "xyz", "location", "loc"}
@@ -420,12 +414,9 @@ def _unit_factor(path: Path, column: str, quantity: str, options: ReadOptions, n
     family = _QUANTITY_FAMILY.get(quantity, "")
     if not family:
         return 1.0, ""
-    override = next((v for k, v in options.units.items() if _OVERRIDE_FAMILY.get(k) == family), None)
+    override = unit_override(options.units, family)
     if override is not None:
-        token = re.sub(r"[\s·*.]+", "", override).lower()
-        if token not in _UNITS or _UNITS[token][0] != family:
-            raise ConfigError(f"--units: {override!r} is not a unit of {family}")
-        return _UNITS[token][1], override
+        return override
     _, unit = _tokens(column)
     if unit in _UNITS and _UNITS[unit][0] == family:
         return _UNITS[unit][1], unit
@@ -621,14 +612,6 @@ def _rows(values: FloatArray) -> Any:
     return ~np.isnan(values).all(axis=1) if values.shape[1] else np.zeros(len(values), dtype=bool)
 
 
-def _euler_to_quat(angles_rad: FloatArray) -> FloatArray:
-    """(N, 3) roll, pitch, yaw [rad], extrinsic x-y-z (ROS RPY) -> (N, 4) quaternions xyzw."""
-    from scipy.spatial.transform import Rotation
-
-    out: FloatArray = Rotation.from_euler("xyz", angles_rad).as_quat()
-    return out
-
-
 class _Builder:
     def __init__(self, path: Path, table: Any, layout: _Layout, options: ReadOptions, t_ns: IntArray,
                  time_source: str, notes: list[str]) -> None:
@@ -683,7 +666,7 @@ class _Builder:
             angles = np.column_stack([self.column(fields[k], "euler")[0] for k in ("roll", "pitch", "yaw")])
             quat = np.full((len(angles), 4), np.nan)
             finite = np.isfinite(angles).all(axis=1)
-            quat[finite] = _euler_to_quat(angles[finite])
+            quat[finite] = euler_to_quaternion(angles[finite])
             used = ", ".join(fields[k] for k in ("roll", "pitch", "yaw"))
             self.notes.append(f"{what}: orientation from roll/pitch/yaw ({used}) "
                               "as extrinsic x-y-z angles (ROS RPY, R = Rz(yaw)·Ry(pitch)·Rx(roll); scipy "

@@ -17,7 +17,7 @@ from typing import Any
 from deftrack_cli.errors import LogError
 from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.io.ros_collect import concat_log, decoding, library_errors, time_ordered
-from deftrack_cli.io.ros_messages import METADATA_RECORD, SUPPORTED_TYPES, TopicData, build_run, normalise_type
+from deftrack_cli.io.ros_messages import METADATA_RECORD, TopicData, build_run, collects, new_topic, normalise_type
 from deftrack_cli.model import Run
 
 _ENCODINGS = {"cdr": "cdr", "ros1": "ros1", "json": "json"}
@@ -38,9 +38,9 @@ def read_mcap(path: Path, options: ReadOptions) -> Run:
     if size == 0:
         raise LogError(f"reading {path}: the file is empty")
     try:
-        topics, metadata, profile, lost = collect_scan(path)
+        topics, metadata, profile, lost = collect_scan(path, options)
     except Exception:  # the scanner cannot walk it: the mcap package's reader says what is wrong
-        topics, metadata, profile, lost = collect_sequential(path, size)
+        topics, metadata, profile, lost = collect_sequential(path, size, options)
     if lost:
         notes.append(lost)
     if profile:
@@ -49,12 +49,13 @@ def read_mcap(path: Path, options: ReadOptions) -> Run:
         return build_run(str(path), "mcap", time_ordered(list(topics.values())), options, metadata, notes)
 
 
-def collect_scan(path: Path) -> tuple[dict[str, TopicData], dict[str, str], str, str]:
+def collect_scan(path: Path, options: ReadOptions | None = None) -> tuple[dict[str, TopicData], dict[str, str], str,
+                                                                          str]:
     """Fast path: :mod:`deftrack_cli.io.ros_mcap_scan` (raw chunk records, one struct call per message)."""
     from deftrack_cli.io.ros_mcap_scan import scan_mcap
 
     def keep(chan: Any) -> bool:
-        return _ENCODINGS.get(chan.message_encoding, "") != "" and normalise_type(chan.schema_name) in SUPPORTED_TYPES
+        return _ENCODINGS.get(chan.message_encoding, "") != "" and collects(chan.topic, chan.schema_name, options)
 
     scan = scan_mcap(path, keep)
     by_topic: dict[str, TopicData] = {}
@@ -63,8 +64,11 @@ def collect_scan(path: Path) -> tuple[dict[str, TopicData], dict[str, str], str,
         name = normalise_type(chan.schema_name) if chan.schema_name else "(no schema)"
         data = by_topic.get(chan.topic)
         if data is None:
-            shown = name if encoding else f"{name} [{chan.message_encoding}]"
-            data = by_topic[chan.topic] = TopicData(chan.topic, shown, encoding=encoding or "other")
+            if encoding:
+                data = new_topic(chan.topic, name, encoding, options, chan.schema_data, chan.schema_encoding)
+            else:
+                data = TopicData(chan.topic, f"{name} [{chan.message_encoding}]", encoding="other")
+            by_topic[chan.topic] = data
         data.log_ns = concat_log(data.log_ns, chan.log_parts)
         data.pieces.extend(chan.pieces)
         chan.log_parts, chan.pieces = [], []  # TopicData holds them now (freed once decoded)
@@ -76,7 +80,8 @@ def collect_scan(path: Path) -> tuple[dict[str, TopicData], dict[str, str], str,
     return by_topic, metadata, scan.profile, scan.lost
 
 
-def collect_sequential(path: Path, size: int) -> tuple[dict[str, TopicData], dict[str, str], str, str]:
+def collect_sequential(path: Path, size: int, options: ReadOptions | None = None
+                       ) -> tuple[dict[str, TopicData], dict[str, str], str, str]:
     """Read records in file order; returns topics, metadata, profile and a note on what was lost ("" if none)."""
     from mcap.records import Channel, Header, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
@@ -100,7 +105,7 @@ def collect_sequential(path: Path, size: int) -> tuple[dict[str, TopicData], dic
                     if supported[record.channel_id]:
                         data.raws.append(record.data)
                 elif isinstance(record, Channel):
-                    _add_channel(record, schemas, channels, by_topic, supported)
+                    _add_channel(record, schemas, channels, by_topic, supported, options)
                 elif isinstance(record, Schema):
                     schemas[record.id] = record
                 elif isinstance(record, Metadata):
@@ -123,14 +128,17 @@ def _brief(err: Exception) -> str:
 
 
 def _add_channel(record: Any, schemas: dict[int, Any], channels: dict[int, TopicData],
-                 by_topic: dict[str, TopicData], supported: dict[int, bool]) -> None:
+                 by_topic: dict[str, TopicData], supported: dict[int, bool], options: ReadOptions | None) -> None:
     schema = schemas.get(record.schema_id)
     name = normalise_type(schema.name) if schema is not None and schema.name else "(no schema)"
     encoding = _ENCODINGS.get(record.message_encoding, "")
     data = by_topic.get(record.topic)
     if data is None:
-        data = TopicData(record.topic, name if encoding else f"{name} [{record.message_encoding}]",
-                         encoding=encoding or "other")
+        if encoding:
+            text = bytes(schema.data).decode("utf-8", errors="replace") if schema is not None else ""
+            data = new_topic(record.topic, name, encoding, options, text, schema.encoding if schema else "")
+        else:
+            data = TopicData(record.topic, f"{name} [{record.message_encoding}]", encoding="other")
         by_topic[record.topic] = data
     channels[record.id] = data
     supported[record.id] = data.supported and data.encoding in ("cdr", "ros1", "json")

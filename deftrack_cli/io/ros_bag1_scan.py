@@ -20,6 +20,7 @@ from __future__ import annotations
 import bz2
 import mmap
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -52,12 +53,15 @@ class Connection:
     msg_type: str  # ROS 1 spelling, e.g. geometry_msgs/PoseStamped
     log_parts: list[IntArray] = field(default_factory=list)  # (n,) int64 log times per batch
     pieces: list[Packed] = field(default_factory=list)  # raw messages per batch (wanted types only)
+    keep: bool = True  # collect the raw messages (set from ``wanted`` when the connection record comes)
+    msgdef: str = ""  # the embedded message definition
 
     @property
     def count(self) -> int:
         return sum(len(p) for p in self.log_parts)
 
 
+Wanted = set[str] | Callable[[str, str], bool] | None  # ROS 1 type names, or (topic, type) -> keep
 Sink = dict[int, tuple[list[int], list[bytes]]]  # connection id -> log times, raw messages (record walk)
 Parts = list[tuple[int, IntArray, Packed | None]]  # connection id, log times, messages (indexed chunks)
 
@@ -92,7 +96,7 @@ def _decompress(kind: bytes, data: Any) -> Any:
     raise ValueError(f"unknown chunk compression {kind.decode(errors='replace')!r}")
 
 
-def _records(buf: Any, start: int, end: int, conns: dict[int, Connection], wanted: set[str] | None,
+def _records(buf: Any, start: int, end: int, conns: dict[int, Connection], wanted: Wanted,
              in_chunk: bool, sink: Sink, parts: Parts, indexes: list[tuple[int, bytes]] | None = None) -> int:
     """Walk records in ``buf[start:end]``; returns the position after the last complete record."""
     pos = start
@@ -117,7 +121,7 @@ def _records(buf: Any, start: int, end: int, conns: dict[int, Connection], wante
                     sec, nsec = _TIME.unpack_from(buf, t + 9)
                     logs, raws = sink.setdefault(cid, ([], []))
                     logs.append(sec * 1_000_000_000 + nsec)
-                    if wanted is None or conn.msg_type in wanted:
+                    if conn.keep:
                         raws.append(bytes(buf[dstart:dstart + dlen]))
                     pos = dstart + dlen
                     continue
@@ -129,13 +133,16 @@ def _records(buf: Any, start: int, end: int, conns: dict[int, Connection], wante
             conn = conns[cid]
             logs, raws = sink.setdefault(cid, ([], []))
             logs.append(sec * 1_000_000_000 + nsec)
-            if wanted is None or conn.msg_type in wanted:
+            if conn.keep:
                 raws.append(bytes(buf[dstart:dstart + dlen]))
         elif op == OP_CONNECTION:
             (cid,) = _U32.unpack_from(fields[b"conn"])
             if cid not in conns:
                 info = _fields(buf[dstart:dstart + dlen])
-                conns[cid] = Connection(bytes(fields[b"topic"]).decode(), bytes(info[b"type"]).decode())
+                topic, msg_type = bytes(fields[b"topic"]).decode(), bytes(info[b"type"]).decode()
+                keep = wanted is None or (wanted(topic, msg_type) if callable(wanted) else msg_type in wanted)
+                msgdef = bytes(info.get(b"message_definition", b"")).decode("utf-8", errors="replace")
+                conns[cid] = Connection(topic, msg_type, keep=keep, msgdef=msgdef)
         elif op == OP_CHUNK and not in_chunk:
             inner = _decompress(bytes(fields[b"compression"]), buf[dstart:dstart + dlen])
             if not (_split(inner, conns, wanted, parts) or (indexes and _indexed(bytes(inner), indexes, conns, wanted,
@@ -148,12 +155,12 @@ def _records(buf: Any, start: int, end: int, conns: dict[int, Connection], wante
     return pos
 
 
-def _split(inner: Any, conns: dict[int, Connection], wanted: set[str] | None, parts: Parts) -> bool:
+def _split(inner: Any, conns: dict[int, Connection], wanted: Wanted, parts: Parts) -> bool:
     """Take a chunk of plain message records apart in one compiled pass (:func:`~deftrack_cli.io.kernels.
     split_bag1_chunk`); False (nothing added) for anything else: connection records, other header fields, a
     cut record, an unknown connection (the index or the record walk then reads it)."""
     ids = np.array(sorted(conns), np.int64)
-    keep = np.array([wanted is None or conns[c].msg_type in wanted for c in ids.tolist()], bool)
+    keep = np.array([conns[c].keep for c in ids.tolist()], bool)
     status, groups, log_ns, payload, sizes = kernels.split_bag1_chunk(np.frombuffer(inner, np.uint8), ids, keep)
     if status != kernels.WALK_OK:
         return False
@@ -191,7 +198,7 @@ def _message_layout(first: bytes) -> tuple[tuple[tuple[int, int], ...], int, int
     return tuple((a, b) for a, b in fixed if b > a), conn_at, time_at
 
 
-def _indexed(inner: bytes, indexes: list[tuple[int, bytes]], conns: dict[int, Connection], wanted: set[str] | None,
+def _indexed(inner: bytes, indexes: list[tuple[int, bytes]], conns: dict[int, Connection], wanted: Wanted,
              parts: Parts) -> bool:
     """Take a chunk's messages apart with its index data records; False (nothing added) if they do not fit."""
     data = np.frombuffer(inner, np.uint8)
@@ -231,7 +238,7 @@ def _indexed(inner: bytes, indexes: list[tuple[int, bytes]], conns: dict[int, Co
         return False  # the record walk raises KeyError for a message of an unknown connection
     log_ns = column(head, time_at, "<u4").astype(np.int64) * 1_000_000_000 + column(head, time_at + 4, "<u4")
     for conn_id, sel in by_index(order, [(c, len(e)) for (c, _), e in zip(indexes, entries, strict=True)]):
-        keep = wanted is None or conns[conn_id].msg_type in wanted
+        keep = conns[conn_id].keep
         parts.append((conn_id, log_ns[sel], Packed.gather(data, off[sel] + width, dlen[sel]) if keep else None))
     return True
 
@@ -264,13 +271,13 @@ def _index_records(buf: Any, pos: int, size: int) -> tuple[list[tuple[int, bytes
     return out, pos
 
 
-def scan_bag1(path: Path, wanted: set[str] | None = None) -> Scan:
+def scan_bag1(path: Path, wanted: Wanted = None) -> Scan:
     """Read every message of a ROS 1 bag in file order.
 
     Parameters
     ----------
-    wanted : set of ROS 1 type names or None
-        Keep the raw bytes only for these types (log times are kept for every message).
+    wanted : set of ROS 1 type names, callable (topic, ROS 1 type) -> bool, or None
+        Keep the raw bytes only for these types / topics (log times are kept for every message).
 
     Raises
     ------
@@ -302,7 +309,7 @@ def scan_bag1(path: Path, wanted: set[str] | None = None) -> Scan:
     return Scan(conns, lost)
 
 
-def _top_record(buf: Any, pos: int, size: int, conns: dict[int, Connection], wanted: set[str] | None) -> int:
+def _top_record(buf: Any, pos: int, size: int, conns: dict[int, Connection], wanted: Wanted) -> int:
     if pos + 4 > size:
         raise Truncated
     (hlen,) = _U32.unpack_from(buf, pos)
@@ -327,6 +334,6 @@ def _top_record(buf: Any, pos: int, size: int, conns: dict[int, Connection], wan
             conns[cid].pieces.append(piece)
     for cid, (logs, raws) in sink.items():
         conns[cid].log_parts.append(np.array(logs, np.int64))
-        if raws or wanted is None or conns[cid].msg_type in wanted:
+        if raws or conns[cid].keep:
             conns[cid].pieces.append(Packed.from_bytes(raws))
     return int(after)

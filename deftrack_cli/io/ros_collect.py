@@ -11,8 +11,9 @@ from typing import Any
 import numpy as np
 
 from deftrack_cli.errors import DeftrackError, LogError, OutputError
+from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.io.ros_codec import Packed
-from deftrack_cli.io.ros_messages import TopicData
+from deftrack_cli.io.ros_messages import TopicData, new_topic
 from deftrack_cli.model import IntArray
 
 
@@ -73,7 +74,7 @@ def concat_log(log_ns: Any, parts: Sequence[Any]) -> IntArray:
     return np.concatenate(arrays) if arrays else np.zeros(0, np.int64)
 
 
-def collect_messages(reader: Any, encoding: str) -> dict[str, TopicData]:
+def collect_messages(reader: Any, encoding: str, options: ReadOptions | None = None) -> dict[str, TopicData]:
     """Every message of an open rosbags reader, grouped by topic (log times always, raw bytes for the
     types deftrack converts) — the rosbags fallback shared by the ROS 1 and ROS 2 readers."""
     by_conn: dict[int, TopicData] = {}
@@ -81,7 +82,11 @@ def collect_messages(reader: Any, encoding: str) -> dict[str, TopicData]:
     for conn in reader.connections:
         data = by_topic.get(conn.topic)
         if data is None:
-            data = by_topic[conn.topic] = TopicData(conn.topic, conn.msgtype, encoding=encoding)
+            msgdef = getattr(conn, "msgdef", None)
+            text = str(getattr(msgdef, "data", "") or "")
+            kind = str(getattr(getattr(msgdef, "format", None), "name", "")).upper()
+            fmt = "ros2idl" if kind == "IDL" else ("ros1msg" if encoding == "ros1" else "ros2msg") if text else ""
+            data = by_topic[conn.topic] = new_topic(conn.topic, conn.msgtype, encoding, options, text, fmt)
         by_conn[conn.id] = data
     supported = {cid: d.supported for cid, d in by_conn.items()}
     for conn, t_ns, raw in reader.messages():

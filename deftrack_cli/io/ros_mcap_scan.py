@@ -51,6 +51,7 @@ class Channel:
     schema_encoding: str
     message_encoding: str
     keep: bool = False  # collect raw bytes (set by the caller's filter)
+    schema_data: str = ""  # the schema's text (message definition or JSON schema)
     log_parts: list[IntArray] = field(default_factory=list)  # (n,) int64 log times per batch
     pieces: list[Packed] = field(default_factory=list)  # raw messages per batch (when keep)
 
@@ -118,7 +119,7 @@ def _prepare(kind: str, data: Any, size: int, slots: tuple[Any, ...]) -> tuple[A
 class _Walker:
     def __init__(self, keep: Any) -> None:
         self.keep = keep  # callable(Channel) -> bool
-        self.schemas: dict[int, tuple[str, str]] = {}
+        self.schemas: dict[int, tuple[str, str, str]] = {}
         self.channels: dict[int, Channel] = {}
         self.metadata: list[tuple[str, dict[str, str]]] = []
         self.profile = ""
@@ -149,8 +150,9 @@ class _Walker:
             elif opcode == OP_SCHEMA:
                 (sid,) = _U16.unpack_from(buf, start)
                 name, p = _string(buf, start + 2)
-                encoding, _ = _string(buf, p)
-                self.schemas[sid] = (name, encoding)
+                encoding, p = _string(buf, p)
+                data, _ = _string(buf, p) if p + 4 <= stop else ("", p)
+                self.schemas[sid] = (name, encoding, data)
             elif opcode == OP_CHANNEL:
                 self._channel(buf, start)
             elif opcode == OP_METADATA:
@@ -193,8 +195,8 @@ class _Walker:
             return
         topic, p = _string(buf, start + 4)
         encoding, _ = _string(buf, p)
-        name, schema_encoding = self.schemas.get(sid, ("", ""))
-        chan = Channel(topic, name, schema_encoding, encoding)
+        name, schema_encoding, schema_data = self.schemas.get(sid, ("", "", ""))
+        chan = Channel(topic, name, schema_encoding, encoding, schema_data=schema_data)
         chan.keep = bool(self.keep(chan))
         self.channels[cid] = chan
 

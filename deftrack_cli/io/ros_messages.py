@@ -26,15 +26,25 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from deftrack_cli.errors import MissingStreamError, OutputError
-from deftrack_cli.io import ros_codec
+from deftrack_cli.errors import ConfigError, LogError, MissingStreamError, OutputError
+from deftrack_cli.io import ros_codec, tf_tree
 from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.io.cleanup import clean_samples, express_wrench_in_base, normalise_quaternions
+from deftrack_cli.io.ros_fields import Definition, FieldError, numeric_fields, parse_definition, read_binary, read_json
+from deftrack_cli.io.ros_select import (
+    POSE_ARRAY,
+    FieldSpec,
+    franka_specs,
+    is_franka_state,
+    parse_topic_option,
+    pose_values,
+    wrench_values,
+)
 from deftrack_cli.model import (
     PHASE_LABELS,
     POSE_COLUMNS,
@@ -53,6 +63,8 @@ POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 POSE = "geometry_msgs/msg/Pose"
 TRANSFORM_STAMPED = "geometry_msgs/msg/TransformStamped"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+TF1_MESSAGE = "tf/msg/tfMessage"  # ROS 1 before tf2: the same array of TransformStamped
+TF_TYPES = (TF_MESSAGE, TF1_MESSAGE)
 ODOMETRY = "nav_msgs/msg/Odometry"
 WRENCH_STAMPED = "geometry_msgs/msg/WrenchStamped"
 WRENCH = "geometry_msgs/msg/Wrench"
@@ -61,7 +73,7 @@ FLOAT64 = "std_msgs/msg/Float64"
 VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
 STRING = "std_msgs/msg/String"
 
-POSE_TYPES = (POSE_STAMPED, ODOMETRY, TRANSFORM_STAMPED, TF_MESSAGE, POSE)  # preference order
+POSE_TYPES = (POSE_STAMPED, ODOMETRY, TRANSFORM_STAMPED, TF_MESSAGE, TF1_MESSAGE, POSE)  # preference order
 WRENCH_TYPES = (WRENCH_STAMPED, WRENCH)
 SUPPORTED_TYPES = frozenset((*POSE_TYPES, *WRENCH_TYPES, JOINT_STATE, FLOAT64, VECTOR3_STAMPED, STRING))
 
@@ -125,7 +137,13 @@ class Decoded:
 
 @dataclass
 class TopicData:
-    """What a format reader collected for one topic: log times and raw or JSON-decoded messages."""
+    """What a format reader collected for one topic: log times and raw or JSON-decoded messages.
+
+    ``msgdef`` / ``msgdef_format``: the message definition the log embeds (``ros1msg``, ``ros2msg``,
+    ``ros2idl``, ``jsonschema``), used for the fields of types deftrack does not convert itself.
+    ``wanted``: collect the messages of this topic although deftrack does not convert its type (a
+    FrankaState, a topic named with ``--pose-topic TOPIC:FIELDS``); see :func:`new_topic`.
+    """
 
     topic: str
     msg_type: str
@@ -133,9 +151,18 @@ class TopicData:
     raws: list[Any] = field(default_factory=list)  # bytes (CDR / ROS 1) or dicts (JSON); empty if unsupported
     encoding: str = "cdr"  # "cdr", "ros1" or "json"
     pieces: list[ros_codec.Packed] = field(default_factory=list)  # raw messages cut from chunks (scanners)
+    msgdef: str = ""
+    msgdef_format: str = ""
+    wanted: bool = False
 
     @property
     def supported(self) -> bool:
+        """Its messages are collected: a type deftrack converts, or ``wanted``."""
+        return self.wanted or self.msg_type in SUPPORTED_TYPES
+
+    @property
+    def converted(self) -> bool:
+        """A type deftrack decodes by itself (no definition needed)."""
         return self.msg_type in SUPPORTED_TYPES
 
     @property
@@ -148,6 +175,32 @@ class TopicData:
         if self.encoding == "json":
             return [m for p in self.pieces for m in p.to_list()] + list(self.raws)
         return [p for p in self.pieces if len(p)] + ([ros_codec.Packed.from_bytes(self.raws)] if self.raws else [])
+
+
+def field_topics(options: ReadOptions | None) -> list[str]:
+    """Topics named with ``TOPIC:FIELDS`` in the topic options (their messages are collected whatever their type)."""
+    if options is None:
+        return []
+    names = (options.pose_topic, options.wrench_topic, options.cmd_topic)
+    return [n.partition(":")[0].strip() for n in names if n]
+
+
+def collects(topic: str, msg_type: str, options: ReadOptions | None) -> bool:
+    """Whether a reader keeps the messages of a topic (log times are kept for every topic).
+
+    ``msg_type`` in either spelling (``pkg/Type`` or ``pkg/msg/Type``).
+    """
+    msg_type = normalise_type(msg_type)
+    return msg_type in SUPPORTED_TYPES or is_franka_state(msg_type) or \
+        any(same_topic(topic, t) for t in field_topics(options))
+
+
+def new_topic(topic: str, msg_type: str, encoding: str, options: ReadOptions | None, msgdef: str = "",
+              msgdef_format: str = "") -> TopicData:
+    """A :class:`TopicData` whose ``wanted`` flag says whether its messages are collected."""
+    msg_type = normalise_type(msg_type)
+    return TopicData(topic, msg_type, encoding=encoding, msgdef=msgdef, msgdef_format=msgdef_format,
+                     wanted=collects(topic, msg_type, options))
 
 
 # ------------------------------------------------------------------------------------ decoding
@@ -341,7 +394,7 @@ def decode_topic(data: TopicData) -> Decoded | dict[str, Decoded]:
     Column-wise (:mod:`deftrack_cli.io.ros_codec`) when the layout allows, else one rosbags object
     per message; both give the same arrays.
     """
-    msg_type = data.msg_type
+    msg_type = TF_MESSAGE if data.msg_type in TF_TYPES else data.msg_type  # tf/tfMessage: the same layout
     dec: Decoded | None = None
     if data.encoding == "json":
         objs: Sequence[Any] = [json.loads(raw) for raw in data.messages()]
@@ -452,17 +505,9 @@ def _tool_rank(name: str) -> int | None:
     return None
 
 
-def _chain(child: str, parents: Mapping[str, str]) -> list[str]:
-    """Frames from child up to the root: [child, parent, ..., root]."""
-    out = [child]
-    while out[-1] in parents and parents[out[-1]] not in out:
-        out.append(parents[out[-1]])
-    return out
-
-
-def _choose_tool_frame(source: str, frames: Mapping[str, Decoded], static: set[str],
-                       options: ReadOptions) -> tuple[str, str]:
-    parents = {c: d.frame_id for c, d in frames.items()}
+def _choose_tool_frame(source: str, tree: tf_tree.Tree, options: ReadOptions) -> tuple[str | None, str]:
+    """The tool frame of the TF pose and why; None (with the reason) when no frame moves."""
+    frames = tree.links
     candidates = sorted(frames)
     listing = ", ".join(candidates)
     if options.tool_frame:
@@ -471,59 +516,21 @@ def _choose_tool_frame(source: str, frames: Mapping[str, Decoded], static: set[s
             raise MissingStreamError(f"{source}: --tool-frame {options.tool_frame!r} is not a child frame in the "
                                      f"TF tree (child frames: {listing}); pass one of those")
         return want, "--tool-frame"
-    if len(candidates) == 1:
-        return candidates[0], "it is the only child frame"
-    dynamic = [c for c in candidates if c not in static] or candidates
-    ranked = [(r, -len(_chain(c, parents)), c) for c in dynamic if (r := _tool_rank(c)) is not None]
+    moving = [c for c in candidates if tree.dynamic_links(c)]
+    if not moving:
+        return None, (f"no TF transform changes over the log (child frames: {listing}), so TF gives no tool pose; "
+                      "pass --tool-frame to take one anyway")
+    if len(moving) == 1 and len(candidates) == 1:
+        return moving[0], "it is the only child frame"
+    parents = tree.parents
+    ranked = [(r, -len(tree.chain(c)), c) for c in moving if (r := _tool_rank(c)) is not None]
     if ranked:
         best = min(ranked)[2]
         return best, f"its name looks like a tool frame (candidates: {listing}; pass --tool-frame to choose)"
     parent_set = set(parents.values())
-    leaves = [c for c in dynamic if c not in parent_set] or dynamic
-    best = max(leaves, key=lambda c: (len(_chain(c, parents)), len(frames[c].stamp_ns)))
+    leaves = [c for c in moving if c not in parent_set] or moving
+    best = max(leaves, key=lambda c: (len(tree.chain(c)), len(frames[c].t_ns)))
     return best, f"it is the deepest leaf of the TF tree (candidates: {listing}; pass --tool-frame to choose)"
-
-
-def _compose_chain(tool: str, frames: Mapping[str, Decoded], t_ns: IntArray,
-                   frame_t: Mapping[str, IntArray]) -> tuple[FloatArray, str, list[str]]:
-    """Pose of ``tool`` in the root of its chain at ``t_ns``: each parent link is sample-and-hold."""
-    parents = {c: d.frame_id for c, d in frames.items()}
-    chain = _chain(tool, parents)
-    values = frames[tool].values.copy()
-    for link in chain[1:]:
-        if link not in frames:
-            break
-        link_t, link_v = frame_t[link], frames[link].values
-        idx = np.clip(np.searchsorted(link_t, t_ns, side="right") - 1, 0, len(link_t) - 1)
-        values = _compose(link_v[idx], values)
-    root = chain[-1]
-    return values, root, chain
-
-
-def _compose(parent: FloatArray, child: FloatArray) -> FloatArray:
-    """Poses (N, 7) x y z qx qy qz qw: ``parent * child`` (child expressed in the parent's frame)."""
-    pn = np.sqrt(np.einsum("ij,ij->i", parent[:, 3:7], parent[:, 3:7]))
-    cn = np.sqrt(np.einsum("ij,ij->i", child[:, 3:7], child[:, 3:7]))
-    if len(pn) and (min(pn.min(), cn.min()) < 1e-12 or not np.isfinite(pn).all() or not np.isfinite(cn).all()):
-        from scipy.spatial.transform import Rotation  # says what is wrong with such quaternions
-
-        rot = Rotation.from_quat(parent[:, 3:7])
-        out: FloatArray = np.concatenate([rot.apply(child[:, 0:3]) + parent[:, 0:3],
-                                          (rot * Rotation.from_quat(child[:, 3:7])).as_quat()], axis=1)
-        return out
-    p = parent[:, 3:7] / pn[:, None]
-    c = child[:, 3:7] / cn[:, None]
-    u, w = p[:, 0:3], p[:, 3:4]
-    v = child[:, 0:3]
-    uv = np.cross(u, v)
-    position = v + 2.0 * (w * uv + np.cross(u, uv)) + parent[:, 0:3]  # unit-quaternion rotation of v
-    px, py, pz, pw = p.T
-    cx, cy, cz, cw = c.T
-    quat = np.stack([pw * cx + px * cw + py * cz - pz * cy,
-                     pw * cy - px * cz + py * cw + pz * cx,
-                     pw * cz + px * cy - py * cx + pz * cw,
-                     pw * cw - px * cx - py * cy - pz * cz], axis=1)
-    return np.concatenate([position, quat], axis=1)
 
 
 # ------------------------------------------------------------------------------------ build run
@@ -542,15 +549,28 @@ def _guess_role(topic: str, msg_type: str) -> Role:
     return Role.OTHER
 
 
-def _override(source: str, topics: Sequence[TopicData], name: str | None, flag: str,
-              types: Sequence[str]) -> str | None:
+def _override(source: str, topics: Sequence[TopicData], name: str | None, flag: str, types: Sequence[str],
+              spec: FieldSpec | None = None, role: Role = Role.OTHER) -> str | None:
+    """The topic a ``--pose-topic`` / ``--wrench-topic`` / ``--cmd-topic`` names (its type checked unless it
+    names fields).
+
+    Raises
+    ------
+    MissingStreamError
+        No such topic, or a type that needs fields named.
+    """
     if name is None:
         return None
     for t in topics:
         if same_topic(t.topic, name):
-            if t.msg_type not in types:
+            if spec is None and t.msg_type not in types and not (is_franka_state(t.msg_type)
+                                                                 and role in (Role.POSE, Role.WRENCH)):
+                if t.msg_type == POSE_ARRAY:
+                    raise MissingStreamError(f"{source}: {flag} {name} is a {t.msg_type}; pick one of its poses "
+                                             f"with {flag} {name}:INDEX (0 for the first)")
                 raise MissingStreamError(f"{source}: {flag} {name} is a {t.msg_type}, not one of "
-                                         f"{', '.join(types)}; pass a topic of one of those types")
+                                         f"{', '.join(types)}; pass a topic of one of those types, or name the "
+                                         f"fields to read: {flag} {name}:FIELDS{_fields_hint(t)}")
             return t.topic
     listing = ", ".join(f"{t.topic} ({t.msg_type})" for t in topics) or "none"
     raise MissingStreamError(f"{source}: {flag} {name} is not in the log (topics: {listing})")
@@ -581,14 +601,24 @@ def build_run(source: str, fmt: str, topics: Sequence[TopicData], options: ReadO
     all_notes = list(notes)
     meta = dict(metadata or {})
     clock = _clock(topics)
-    pose_override = _override(source, topics, options.pose_topic, "--pose-topic", POSE_TYPES)
-    wrench_override = _override(source, topics, options.wrench_topic, "--wrench-topic", WRENCH_TYPES)
-    cmd_override = _override(source, topics, options.cmd_topic, "--cmd-topic", POSE_TYPES)
+    pose_name, pose_spec = parse_topic_option(options.pose_topic, "--pose-topic", Role.POSE)
+    wrench_name, wrench_spec = parse_topic_option(options.wrench_topic, "--wrench-topic", Role.WRENCH)
+    cmd_name, cmd_spec = parse_topic_option(options.cmd_topic, "--cmd-topic", Role.CMD_POSE)
+    _refuse_csv_options(source, fmt, options, any(s is not None for s in (pose_spec, wrench_spec, cmd_spec)))
+    pose_override = _override(source, topics, pose_name, "--pose-topic", POSE_TYPES, pose_spec, Role.POSE)
+    wrench_override = _override(source, topics, wrench_name, "--wrench-topic", WRENCH_TYPES, wrench_spec,
+                                Role.WRENCH)
+    cmd_override = _override(source, topics, cmd_name, "--cmd-topic", POSE_TYPES, cmd_spec, Role.CMD_POSE)
+    specs = _field_specs(source, topics, {Role.POSE: (pose_override, pose_spec),
+                                          Role.WRENCH: (wrench_override, wrench_spec),
+                                          Role.CMD_POSE: (cmd_override, cmd_spec)}, all_notes)
 
     roles: dict[str, Role] = {}
     for t in topics:
-        role = _guess_role(t.topic, t.msg_type) if t.supported else Role.OTHER
-        if t.topic == pose_override:
+        role = _guess_role(t.topic, t.msg_type) if t.converted else Role.OTHER
+        if t.topic in specs:
+            role = Role.OTHER  # its streams come from the field specs
+        elif t.topic == pose_override:
             role = Role.POSE
         elif t.topic == cmd_override:
             role = Role.CMD_POSE
@@ -600,16 +630,19 @@ def build_run(source: str, fmt: str, topics: Sequence[TopicData], options: ReadO
         roles[t.topic] = role
 
     # TF: merge every TFMessage topic into one tree, take the tool frame's pose from it.
-    tf_topics = [t for t in topics if t.msg_type == TF_MESSAGE and t.has_messages]
+    tf_topics = [t for t in topics if t.msg_type in TF_TYPES and t.has_messages]
     tf_stream: tuple[str, Stream] | None = None
     tool_frame = ""
     tf_base = ""
-    pose_candidates = [t for t in topics if roles[t.topic] is Role.POSE]
-    tf_wanted = tf_topics and (not pose_candidates or all(t.msg_type == TF_MESSAGE for t in pose_candidates)
+    pose_candidates = [t.msg_type for t in topics if roles[t.topic] is Role.POSE]
+    pose_candidates += [t.msg_type for t in topics for spec in specs.get(t.topic, ()) if spec.role is Role.POSE]
+    tf_wanted = tf_topics and (not pose_candidates or all(m in TF_TYPES for m in pose_candidates)
                                or options.tool_frame or (pose_override and
                                                          any(t.topic == pose_override for t in tf_topics)))
+    tree, tree_notes = _tf_tree(source, tf_topics, clock) if tf_topics else (tf_tree.Tree(), [])
     if tf_wanted:
-        tf_stream, tool_frame, tf_base, tf_notes = _tf_pose(source, tf_topics, clock, options, pose_override)
+        all_notes.extend(tree_notes)
+        tf_stream, tool_frame, tf_base, tf_notes = _tf_pose(source, tree, tf_topics, options, pose_override)
         all_notes.extend(tf_notes)
     elif options.tool_frame and not tf_topics:
         all_notes.append(f"--tool-frame {options.tool_frame} ignored: the log has no TF (tf2_msgs/TFMessage) topic")
@@ -621,13 +654,22 @@ def build_run(source: str, fmt: str, topics: Sequence[TopicData], options: ReadO
         log_ns = np.asarray(t.log_ns, np.int64)
         if same_topic(t.topic, METADATA_TOPIC) and t.msg_type == STRING:
             continue  # consumed by the ROS 1 reader as metadata
-        if t.msg_type == TF_MESSAGE:
+        if t.topic in specs:
+            for spec in specs[t.topic]:
+                stream, s_notes = _field_stream(source, t, spec, log_ns, clock, options)
+                all_notes.extend(s_notes)
+                if spec.role is Role.POSE:
+                    children[t.topic] = spec.tool_frame
+                built.append(((1, 0, 0, t.topic), stream))
+            t.pieces, t.raws = [], []
+            continue
+        if t.msg_type in TF_TYPES:
             if tf_stream is not None and tf_stream[0] == t.topic:
                 built.append(((0, 0, 0, t.topic), tf_stream[1]))
             else:
                 built.append(((2, 0, 0, t.topic), _other_stream(t, log_ns, clock, all_notes)))
             continue
-        if not t.supported or not t.has_messages:
+        if not t.converted or not t.has_messages:
             built.append(((2, 0, 0, t.topic), _other_stream(t, log_ns, clock, all_notes)))
             continue
         dec = decode_topic(t)
@@ -649,18 +691,115 @@ def build_run(source: str, fmt: str, topics: Sequence[TopicData], options: ReadO
     stored_tool = meta.pop(FRAME_KEYS[1], "")
     pose = next((s for s in streams if s.role is Role.POSE), None)
     if pose is not None:
-        if pose.msg_type == TF_MESSAGE:
+        if pose.msg_type in TF_TYPES:
             base_frame, stored_tool = tf_base, tool_frame
         else:
             base_frame = pose.frame_id or base_frame
-            if pose.msg_type in (ODOMETRY, TRANSFORM_STAMPED):
+            if pose.msg_type in (ODOMETRY, TRANSFORM_STAMPED) or pose.topic in specs:
                 stored_tool = children.get(pose.topic, "") or stored_tool
     run = Run(source=source, format=fmt, streams=tuple(streams), base_frame=base_frame, tool_frame=stored_tool,
               metadata=meta, notes=tuple(all_notes))
     if pose is None:
-        run = run.with_notes("no measured pose stream (PoseStamped, Pose, TransformStamped, TF or Odometry) found; "
-                             "commands that need the pose will ask for --pose-topic")
+        run = run.with_notes("no measured pose stream (PoseStamped, Pose, TransformStamped, TF, Odometry or "
+                             "FrankaState) found; name one with --pose-topic TOPIC or TOPIC:FIELDS")
     return express_wrench_in_base(run, options)
+
+
+def _refuse_csv_options(source: str, fmt: str, options: ReadOptions, has_fields: bool) -> None:
+    """``--columns``, ``--rate`` and (without ``TOPIC:FIELDS``) ``--units`` mean nothing for a bag or MCAP.
+
+    Raises
+    ------
+    ConfigError
+    """
+    what = {"mcap": "an MCAP file", "ros1bag": "a ROS 1 bag", "ros2bag": "a ROS 2 bag"}.get(fmt, f"a {fmt} log")
+    if options.columns:
+        raise ConfigError(f"{source}: --columns maps the columns of a CSV file, but this is {what}; name its topics "
+                          "with --pose-topic / --wrench-topic (TOPIC, or TOPIC:FIELDS for fields of any message)")
+    if options.rate_hz is not None:
+        raise ConfigError(f"{source}: --rate is for CSV files without a time column, but this is {what}, whose "
+                          "messages carry their own timestamps; drop --rate")
+    if "time" in options.units:
+        raise ConfigError(f"{source}: --units time=... is for the time column of a CSV file, but this is {what}, "
+                          "whose timestamps are nanoseconds; drop it")
+    if options.units and not has_fields:
+        raise ConfigError(f"{source}: --units converts CSV columns and the fields named with --pose-topic / "
+                          f"--wrench-topic TOPIC:FIELDS, but none are named and the standard messages of {what} "
+                          "are in SI units; drop --units or name the fields")
+
+
+def _definition(source: str, t: TopicData) -> Definition:
+    """The parsed definition of a topic's type (embedded in the log, or rosbags' standard types).
+
+    Raises
+    ------
+    LogError
+        No usable definition.
+    """
+    try:
+        return parse_definition(t.msg_type, t.msgdef, t.msgdef_format, t.encoding)
+    except FieldError as err:
+        raise LogError(f"{source}: {t.topic} ({t.msg_type}): {err}") from err
+
+
+def _fields_hint(t: TopicData) -> str:
+    try:
+        names = numeric_fields(parse_definition(t.msg_type, t.msgdef, t.msgdef_format, t.encoding), limit=40)
+    except FieldError:
+        return ""
+    return f" (numeric fields: {', '.join(names)})" if names else ""
+
+
+def _field_specs(source: str, topics: Sequence[TopicData],
+                 wanted: Mapping[Role, tuple[str | None, FieldSpec | None]], notes: list[str]
+                 ) -> dict[str, list[FieldSpec]]:
+    """Topic -> the streams its fields make: ``TOPIC:FIELDS`` options, FrankaState (pose and wrench)."""
+    out: dict[str, list[FieldSpec]] = {}
+    for topic, spec in wanted.values():
+        if topic is not None and spec is not None:
+            out.setdefault(topic, []).append(replace(spec, topic=topic))
+    for t in topics:
+        if not is_franka_state(t.msg_type) or not t.has_messages:
+            continue
+        pose, wrench = franka_specs(t.topic, _definition(source, t))
+        taken = []
+        for role, spec in ((Role.POSE, pose), (Role.WRENCH, wrench)):
+            override, own = wanted[role]
+            if spec is not None and (override is None or (override == t.topic and own is None)):
+                out.setdefault(t.topic, []).append(spec)
+                taken.append(f"{role.value} from {spec.paths[0]}")
+        if taken:
+            notes.append(f"{t.topic}: franka_msgs FrankaState read as {' and '.join(taken)} (O_T_EE: the end effector "
+                         "frame EE in the robot base frame O, column-major 4×4; O_F_ext_hat_K: the estimated "
+                         "external wrench on the stiffness frame K, expressed in O); name other fields with "
+                         "--pose-topic / --wrench-topic TOPIC:FIELDS")
+    return out
+
+
+def _field_stream(source: str, t: TopicData, spec: FieldSpec, log_ns: IntArray, clock: _Clock,
+                  options: ReadOptions) -> tuple[Stream, list[str]]:
+    """The pose or wrench stream that ``spec`` makes of the fields of topic ``t``."""
+    defn = _definition(source, t)
+    notes: list[str] = []
+    units = {} if spec.origin == "FrankaState" else options.units
+    try:
+        if t.encoding == "json":
+            fv = read_json([json.loads(raw) for raw in t.messages()], spec.paths)
+        else:
+            fv = read_binary(t.messages(), defn, t.encoding, spec.paths)
+        if spec.role is Role.WRENCH:
+            values, cols, unit_names = wrench_values(spec, fv, units, notes), WRENCH_COLUMNS, WRENCH_UNITS
+        else:
+            values, cols, unit_names = pose_values(spec, fv, units, notes), POSE_COLUMNS, POSE_UNITS
+    except FieldError as err:
+        raise MissingStreamError(f"{source}: {spec.origin} {spec.text}: {err} in {t.topic} ({t.msg_type})"
+                                 f"{_fields_hint(t)}") from err
+    if fv.frame_ids_vary:
+        notes.append(f"{t.topic}: frame_id changes between messages; {fv.frame_id!r} (the first) is used")
+    dec = Decoded(fv.stamp_ns, values, cols, unit_names, fv.frame_id or spec.frame_id, spec.tool_frame,
+                  has_header=fv.has_stamp)
+    stream, s_notes = _stream_from_decoded(source, t, dec, log_ns, spec.role, clock, options)
+    return stream, notes + s_notes
 
 
 def _unique_roles(streams: list[Stream], notes: list[str]) -> list[Stream]:
@@ -679,13 +818,21 @@ def _unique_roles(streams: list[Stream], notes: list[str]) -> list[Stream]:
 
 
 def _other_stream(t: TopicData, log_ns: IntArray, clock: _Clock, notes: list[str]) -> Stream:
-    """A topic deftrack does not convert: real log times (sorted) for ``info``, no value columns."""
+    """A topic deftrack does not convert: real log times (sorted) for ``info``, no value columns, and the
+    numeric fields its definition names (what ``--pose-topic TOPIC:FIELDS`` can read)."""
     stamps = np.sort(log_ns)
     if clock.wall and len(stamps) and stamps[0] == 0:
         zero = int((stamps == 0).sum())
         stamps = stamps[stamps != 0]
         notes.append(f"{t.topic}: {zero} messages with log time 0 not counted (the recording's clock is wall time)")
-    return Stream(t.topic, t.msg_type, Role.OTHER, stamps, np.zeros((len(stamps), 0)), (), (), time_source="log")
+    fields: tuple[str, ...] = ()
+    if not t.converted and (t.msgdef or t.msgdef_format == "jsonschema"):
+        try:
+            fields = tuple(numeric_fields(parse_definition(t.msg_type, t.msgdef, t.msgdef_format, t.encoding)))
+        except FieldError:
+            fields = ()
+    return Stream(t.topic, t.msg_type, Role.OTHER, stamps, np.zeros((len(stamps), 0)), (), (), time_source="log",
+                  fields=fields)
 
 
 def _stream_from_decoded(source: str, t: TopicData, dec: Decoded, log_ns: IntArray, role: Role, clock: _Clock,
@@ -719,56 +866,84 @@ def _stream_from_decoded(source: str, t: TopicData, dec: Decoded, log_ns: IntArr
     return stream, notes
 
 
-def _tf_pose(source: str, tf_topics: Sequence[TopicData], clock: _Clock, options: ReadOptions,
-             pose_override: str | None) -> tuple[tuple[str, Stream] | None, str, str, list[str]]:
+def _tf_tree(source: str, tf_topics: Sequence[TopicData], clock: _Clock) -> tuple[tf_tree.Tree, list[str]]:
+    """Every TF topic merged into one tree (a child frame on /tf is taken from there, /tf_static fills the rest)."""
     notes: list[str] = []
-    frames: dict[str, Decoded] = {}
-    frame_t: dict[str, IntArray] = {}
-    frame_topic: dict[str, str] = {}
-    frame_source: dict[str, str] = {}
-    static: set[str] = set()
-    # Dynamic topics first: a child frame carried by /tf is taken from there, /tf_static fills the rest.
+    tree = tf_tree.Tree()
     for t in sorted(tf_topics, key=lambda t: "static" in t.topic):
         decoded = decode_topic(t)
         assert isinstance(decoded, dict)
         log_ns = np.asarray(t.log_ns, np.int64)
+        static_topic = "static" in t.topic
         for child, dec in decoded.items():
             if not child:
                 continue
             assert dec.rows is not None
-            stamps, keep, source, time_notes = _choose_time(f"{t.topic} {child}", dec.stamp_ns, log_ns[dec.rows],
-                                                          True, clock)
-            if "static" not in t.topic:
+            rows_log = log_ns[dec.rows]
+            stamps, keep, time_source, time_notes = _choose_time(f"{t.topic} {child}", dec.stamp_ns, rows_log,
+                                                                  True, clock)
+            if not static_topic:
                 notes.extend(time_notes)
-            if child in frames:
+            if child in tree.links:
                 continue  # first topic that carries the child wins
-            if "static" in t.topic:
-                static.add(child)
+            if static_topic:
                 keep = np.ones(len(stamps), bool)  # static transforms hold whatever their stamp
             order = np.argsort(stamps[keep], kind="stable")
-            frames[child] = Decoded(stamps[keep][order], dec.values[keep][order], POSE_COLUMNS, POSE_UNITS,
-                                    dec.frame_id, child)
-            frame_t[child] = stamps[keep][order]
-            frame_topic[child] = t.topic
-            frame_source[child] = source
-    if not frames:
+            values = dec.values[keep][order]
+            if not len(values):
+                continue
+            lead = rows_log[keep][order]
+            lead_s = float(np.max(stamps[keep][order] - lead)) * 1e-9 if len(lead) and bool((lead > 0).all()) else 0.0
+            tree.links[child] = tf_tree.Link(child, dec.frame_id, stamps[keep][order], values, t.topic,
+                                             static_topic or tf_tree.is_constant(values), static_topic, lead_s,
+                                             time_source)
+    return tree, notes
+
+
+def _tf_pose(source: str, tree: tf_tree.Tree, tf_topics: Sequence[TopicData], options: ReadOptions,
+             pose_override: str | None) -> tuple[tuple[str, Stream] | None, str, str, list[str]]:
+    """The tool frame's pose in the root of its TF chain, at the stamps of the chain's moving links."""
+    notes: list[str] = []
+    if not tree.links:
         return None, "", "", ["TF topics carry no transforms"]
-    tool, reason = _choose_tool_frame(source, frames, static, options)
-    topic = frame_topic[tool]
+    tool, reason = _choose_tool_frame(source, tree, options)
+    if tool is None:
+        return None, "", "", [reason]
+    chain = tree.chain(tool)
+    moving = tree.dynamic_links(tool)
+    # The pose's stamps: those of the moving link nearest the tool (the others are interpolated at them);
+    # static links hold at any time, so a future-dated static transform moves no stamp.
+    stamp_link = tree.links[moving[0] if moving else tool]
+    topic = stamp_link.topic
     if pose_override and not same_topic(pose_override, topic):
         topic = next(t.topic for t in tf_topics if same_topic(t.topic, pose_override))
-    dec = frames[tool]
-    t_ns = frame_t[tool]
-    values, root, chain = _compose_chain(tool, frames, t_ns, frame_t)
+    msg_type = next((t.msg_type for t in tf_topics if t.topic == topic), TF_MESSAGE)
+    t_ns = stamp_link.t_ns
+    values, held = tree.in_root(tool, t_ns)
     t_ns, values, clean_notes = clean_samples(source, topic, t_ns, values, options)
     notes.extend(clean_notes)
     values = _normalise_pose_rows(source, topic, values)
+    root = chain[-1]
     chain_txt = " -> ".join(reversed(chain))
+    statics = [c for c in chain[:-1] if tree.links[c].static]
+    how = f"stamps of {stamp_link.parent} -> {stamp_link.child}"
+    if len(moving) > 1:
+        how += ", the other moving links interpolated at them"
+    if statics:
+        how += f"; static links held at any time: {', '.join(statics)}"
     notes.append(f"{topic}: tool frame {tool!r} chosen because {reason}; pose expressed in {root!r} "
-                 f"through the TF chain {chain_txt} (parent links held at their latest sample)")
-    stream = Stream(topic, TF_MESSAGE, Role.POSE, t_ns, values, POSE_COLUMNS, POSE_UNITS, frame_id=root,
-                    time_source=frame_source[tool])
-    _ = dec
+                 f"through the TF chain {chain_txt} ({how})")
+    for c in statics:
+        link = tree.links[c]
+        if not link.from_static_topic and len(link.t_ns) > 1:
+            lead = f", stamped up to {link.lead_s:.3f} s after their log time" if link.lead_s > 0.01 else ""
+            notes.append(f"{link.topic}: {link.parent} -> {c} never changes over its {len(link.t_ns)} messages"
+                         f"{lead}; taken as a static transform (timeless)")
+    if held:
+        notes.append(f"{topic}: {held} TF lookups fell outside a moving link's samples and were held at its "
+                     "first / last sample")
+    stream = Stream(topic, msg_type, Role.POSE, t_ns, values, POSE_COLUMNS, POSE_UNITS, frame_id=root,
+                    time_source=stamp_link.time_source)
     return (topic, stream), tool, root, notes
 
 

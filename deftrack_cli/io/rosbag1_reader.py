@@ -19,10 +19,10 @@ from deftrack_cli.io.ros_collect import brief, collect_messages, concat_log, dec
 from deftrack_cli.io.ros_messages import (
     METADATA_TOPIC,
     STRING,
-    SUPPORTED_TYPES,
     TopicData,
     build_run,
-    normalise_type,
+    collects,
+    new_topic,
     parse_metadata_json,
     same_topic,
 )
@@ -41,15 +41,14 @@ def read_rosbag1(path: Path, options: ReadOptions) -> Run:
 
     path = Path(path)
     notes: list[str] = []
-    wanted = {t.replace("/msg/", "/") for t in SUPPORTED_TYPES}
     try:
-        scan = scan_bag1(path, wanted)
+        scan = scan_bag1(path, lambda topic, msg_type: collects(topic, msg_type, options))
         by_topic: dict[str, TopicData] = {}
         for conn in scan.connections.values():
-            msg_type = normalise_type(conn.msg_type)
             data = by_topic.get(conn.topic)
             if data is None:
-                data = by_topic[conn.topic] = TopicData(conn.topic, msg_type, encoding="ros1")
+                data = by_topic[conn.topic] = new_topic(conn.topic, conn.msg_type, "ros1", options, conn.msgdef,
+                                                        "ros1msg")
             data.log_ns = concat_log(data.log_ns, conn.log_parts)
             data.pieces.extend(conn.pieces)
             conn.log_parts, conn.pieces = [], []  # TopicData holds them now (freed once decoded)
@@ -61,7 +60,7 @@ def read_rosbag1(path: Path, options: ReadOptions) -> Run:
     except LogError:
         raise
     except Exception as err:
-        by_topic = _read_with_rosbags(path, err)
+        by_topic = _read_with_rosbags(path, err, options)
     metadata: dict[str, str] = {}
     for topic, data in by_topic.items():
         if same_topic(topic, METADATA_TOPIC) and data.msg_type == STRING:
@@ -72,7 +71,7 @@ def read_rosbag1(path: Path, options: ReadOptions) -> Run:
         return build_run(str(path), "ros1bag", time_ordered(list(by_topic.values())), options, metadata, notes)
 
 
-def _read_with_rosbags(path: Path, scan_error: Exception) -> dict[str, TopicData]:
+def _read_with_rosbags(path: Path, scan_error: Exception, options: ReadOptions) -> dict[str, TopicData]:
     from rosbags.rosbag1 import Reader
 
     try:
@@ -83,7 +82,7 @@ def _read_with_rosbags(path: Path, scan_error: Exception) -> dict[str, TopicData
                        f"recovered ({brief(scan_error)}; {brief(err)})") from err
     try:
         with library_errors(path, "reading messages"):
-            by_topic = collect_messages(reader, "ros1")
+            by_topic = collect_messages(reader, "ros1", options)
     finally:
         reader.close()
     return by_topic

@@ -14,7 +14,7 @@ from typing import Any
 from deftrack_cli.errors import LogError
 from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.io.ros_collect import brief, collect_messages, concat_log, decoding, library_errors, time_ordered
-from deftrack_cli.io.ros_messages import TopicData, build_run, normalise_type, unescape_custom_data
+from deftrack_cli.io.ros_messages import TopicData, build_run, new_topic, normalise_type, unescape_custom_data
 from deftrack_cli.model import Run
 
 
@@ -38,7 +38,7 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Run:
             continue
         files, custom = storage
         try:
-            topics, storage_notes = read_storage(files)
+            topics, storage_notes = read_storage(files, options)
         except Exception:
             continue  # rosbags' reader below reports what is wrong
         with decoding(path):
@@ -56,7 +56,7 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Run:
     notes: list[str] = []
     try:
         with library_errors(path, "reading messages (a storage file is truncated or corrupted)"):
-            by_topic = collect_messages(reader, "cdr")
+            by_topic = collect_messages(reader, "cdr", options)
             reader_meta = getattr(getattr(reader, "storage", None), "metadata", None)
             metadata = dict(getattr(reader_meta, "custom", None) or {})
             files = getattr(getattr(reader, "storage", None), "storages", None) or []
@@ -87,21 +87,23 @@ def _storage_files(path: Path, identifier: str = "mcap") -> tuple[list[Path], di
     return files, custom
 
 
-def _scan_mcap_storage(files: list[Path]) -> tuple[dict[str, TopicData], list[str]]:
+def _scan_mcap_storage(files: list[Path], options: ReadOptions | None = None
+                       ) -> tuple[dict[str, TopicData], list[str]]:
     """Fast path: walk each mcap storage file with deftrack's scanner (as the MCAP reader does)."""
     from deftrack_cli.io.mcap_reader import collect_scan
 
     by_topic: dict[str, TopicData] = {}
     notes = [f"split bag: {len(files)} storage files read as one run"] if len(files) > 1 else []
     for storage in files:
-        topics, _meta, _profile, lost = collect_scan(storage)
+        topics, _meta, _profile, lost = collect_scan(storage, options)
         if lost:
             notes.append(f"{storage.name}: {lost}")
         _merge(by_topic, topics)
     return by_topic, notes
 
 
-def _query_sqlite_storage(files: list[Path], batch: int = 200_000) -> tuple[dict[str, TopicData], list[str]]:
+def _query_sqlite_storage(files: list[Path], options: ReadOptions | None = None, batch: int = 200_000
+                          ) -> tuple[dict[str, TopicData], list[str]]:
     """Fast path for sqlite3 storage: the messages in id (recording) order, read in batches in one pass over the
     table (:func:`_sqlite_batches`, else per topic row by row); the blobs of the topics deftrack converts go into
     :class:`~deftrack_cli.io.ros_codec.Packed` buffers, the other topics keep their timestamps only."""
@@ -113,10 +115,12 @@ def _query_sqlite_storage(files: list[Path], batch: int = 200_000) -> tuple[dict
     for storage in files:
         with contextlib.closing(sqlite3.connect(f"file:{storage}?mode=ro", uri=True)) as db:
             topics: dict[int, TopicData] = {}
+            definitions = _sqlite_definitions(db)
             for tid, name, msg_type in db.execute("SELECT id, name, type FROM topics ORDER BY id").fetchall():
                 data = by_topic.get(name)
                 if data is None:
-                    data = by_topic[name] = TopicData(name, normalise_type(msg_type), encoding="cdr")
+                    text, fmt = definitions.get(str(msg_type), ("", ""))
+                    data = by_topic[name] = new_topic(name, msg_type, "cdr", options, text, fmt)
                 topics[int(tid)] = data
             parts = _sqlite_batches(db, topics, batch, storage)
             if parts is None:
@@ -125,6 +129,17 @@ def _query_sqlite_storage(files: list[Path], batch: int = 200_000) -> tuple[dict
                 topics[tid].log_ns = concat_log(topics[tid].log_ns, logs)
                 topics[tid].pieces.extend(pieces)
     return by_topic, notes
+
+
+def _sqlite_definitions(db: Any) -> dict[str, tuple[str, str]]:
+    """Message definitions of a storage file (rosbag2 Iron and later): type -> (text, ros2msg or ros2idl)."""
+    import sqlite3
+
+    try:
+        rows = db.execute("SELECT topic_type, encoding, encoded_message_definition FROM message_definitions").fetchall()
+    except sqlite3.Error:  # older bags have no such table
+        return {}
+    return {str(msg_type): (str(text or ""), str(encoding or "")) for msg_type, encoding, text in rows}
 
 
 _Parts = dict[int, tuple[list[Any], list[Any]]]  # topic id -> log time batches, Packed batches
@@ -264,7 +279,7 @@ def _recover_mcap_storage(path: Path, options: ReadOptions, err: Exception) -> R
     by_topic: dict[str, TopicData] = {}
     notes = [f"the ROS 2 bag could not be opened normally ({brief(err)}); its mcap storage was read sequentially"]
     for file in files:
-        topics, _meta, _profile, lost = collect_sequential(file, file.stat().st_size)
+        topics, _meta, _profile, lost = collect_sequential(file, file.stat().st_size, options)
         if lost:
             notes.append(f"{file.name}: {lost}")
         _merge(by_topic, topics)

@@ -9,6 +9,7 @@ import pytest
 
 from deftrack_cli.errors import MissingStreamError
 from deftrack_cli.io import read_run
+from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.model import Role
 
 # The team rule is parents[1].parent from a file in tests/; this file is one level deeper (tests/io/).
@@ -44,11 +45,15 @@ def test_json_mcap_loads_tf_pose_joint_states_and_metadata() -> None:
     joints = run.require(Role.JOINT_STATES)
     assert len(joints) == 4 and "fr3_joint1/position" in joints.columns
     assert joints.time_source == "header"
-    pose = run.pose
-    assert pose.topic == "/tf" and run.base_frame == "world"
+    # its /tf only ever holds two identity transforms (world -> base -> fr3_link0): no tool pose from TF
+    assert run.get(Role.POSE) is None
+    assert any("no TF transform changes over the log" in n and "--tool-frame" in n for n in run.notes)
+    pose = read_run(path, ReadOptions(tool_frame="fr3_link0")).pose  # asked for: the chain as it is
+    assert pose.topic == "/tf"
     assert np.all(pose.t_ns > 1_700_000_000 * 10**9)  # the messages with time 0 were not used as stamps
     assert run.metadata["recording_metadata.robot_type"] == "franka"
     assert any("log time 0" in n for n in run.notes)
-    assert any("tool frame" in n and "candidates:" in n for n in run.notes)
+    assert topics["/robot_state"].fields[:4] == ("joint_positions[]", "joint_velocities[]", "joint_efforts[]",
+                                                 "cartesian_position[]")
     assert run.get(Role.WRENCH) is None
     assert 0 < run.end_ns - run.start_ns < 5 * 10**9  # the messages at log time 0 do not stretch the 2 s recording
