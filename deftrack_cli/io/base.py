@@ -32,6 +32,12 @@ class ReadOptions:
         Sample rate for CSVs without a time column.
     allow_clock_jumps : bool
         Accept a clock that jumps backwards by more than the threshold.
+    invert_pose : bool
+        The pose topic gives the base in the tool frame: invert it (found by itself for
+        TransformStamped / Odometry poses whose child frame is the base).
+    urdf, tip_link : str or None
+        Take the pose from the joint states by forward kinematics of this URDF (a file, or
+        ``kuka_iiwa`` / ``franka_panda`` from pybullet_data) up to ``tip_link``.
     """
 
     pose_topic: str | None = None
@@ -44,6 +50,9 @@ class ReadOptions:
     rate_hz: float | None = None
     allow_clock_jumps: bool = False
     clock_jump_threshold_s: float = 0.1
+    invert_pose: bool = False
+    urdf: str | None = None
+    tip_link: str | None = None
 
 
 class Reader(Protocol):

@@ -11,7 +11,8 @@ import numpy as np
 
 from deftrack_cli.errors import DataError
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.model import POSE_COLUMNS, FloatArray, IntArray, Role, Run, Stream
+from deftrack_cli.io.tf_tree import Tree, looks_like_base
+from deftrack_cli.model import POSE_COLUMNS, WARNING_PREFIX, FloatArray, IntArray, Role, Run, Stream
 
 # No robot measurement in SI units comes near this (a position of 10^9 km, a force of 10^12 N): such a
 # value is a corrupted sample (a flipped exponent bit, a garbage float), dropped like a NaN.
@@ -158,39 +159,100 @@ def orientation_at(pose: Stream, t_ns: IntArray) -> FloatArray:
     return out
 
 
-def express_wrench_in_base(run: Run, options: ReadOptions) -> Run:
+def express_wrench_in_base(run: Run, options: ReadOptions, tree: Tree | None = None) -> Run:
     """Rotate a tool/sensor-frame wrench into the pose's base frame, once, and note what was done.
 
     The frame is decided by, in order: ``--wrench-frame``; the wrench message's ``frame_id``
-    compared with the pose's base and tool frames; otherwise base frame is assumed (and said).
+    compared with the pose's base and tool frames; a ``frame_id`` that is neither but that the TF
+    ``tree`` links to them (the rotation taken from TF at each wrench stamp); otherwise, a frame_id
+    that is neither is taken as a sensor frame on the tool (a warning names it), and a wrench with
+    no frame_id as expressed in the base frame (said in a note).
     """
     wrench, pose = run.get(Role.WRENCH), run.get(Role.POSE)
     if wrench is None or pose is None or len(wrench) == 0 or len(pose) == 0:
         return run
     frame = options.wrench_frame
     reason = "--wrench-frame"
+    fid = wrench.frame_id.strip("/")
+    base, tool = run.base_frame.strip("/"), run.tool_frame.strip("/")
     if frame is None:
-        fid = wrench.frame_id.strip("/")
-        if fid and run.base_frame and fid == run.base_frame.strip("/"):
+        if fid and base and fid == base:
             frame, reason = "base", f"its frame_id {wrench.frame_id!r} is the pose's base frame"
-        elif fid and run.tool_frame and fid == run.tool_frame.strip("/"):
+        elif fid and tool and fid == tool:
             frame, reason = "tool", f"its frame_id {wrench.frame_id!r} is the pose's tool frame"
-        elif fid and fid != run.base_frame.strip("/") and run.base_frame:
-            frame, reason = "tool", (f"its frame_id {wrench.frame_id!r} differs from the pose's base frame "
-                                     f"{run.base_frame!r} (sensor frame assumed attached to the tool)")
+        elif fid:
+            resolved = _wrench_through_tf(run, wrench, pose, fid, tree) if tree is not None and tree.has(fid) else None
+            if resolved is not None:
+                return resolved
+            if looks_like_base(fid):
+                return run.with_notes(
+                    f"{WARNING_PREFIX}wrench {wrench.topic}: its frame_id {wrench.frame_id!r} is not the pose's base "
+                    f"frame {run.base_frame or '(not given)'!r} but is named like a base or world frame; taken as "
+                    "the base frame (not rotated); pass --wrench-frame base or --wrench-frame tool to choose")
+            links = "" if tree is None or not tree.links else " and /tf does not link it to them"
+            return _rotate_wrench(run, wrench, pose, None, [
+                f"{WARNING_PREFIX}wrench {wrench.topic}: its frame_id {wrench.frame_id!r} is neither the pose's base "
+                f"frame {run.base_frame or '(not given)'!r} nor its tool frame {run.tool_frame or '(not given)'!r}"
+                f"{links}; taken as a sensor frame on the tool (rotated into the base frame with the measured "
+                "orientation); pass --wrench-frame base or --wrench-frame tool to choose"])
         else:
             frame, reason = "base", "the log does not say (use --wrench-frame tool if it is in the sensor frame)"
     if frame == "base":
         return run.with_notes(f"wrench {wrench.topic}: base frame, because {reason}")
-    rot = quaternion_to_matrix(orientation_at(pose, wrench.t_ns))
+    return _rotate_wrench(run, wrench, pose, None, [f"wrench {wrench.topic}: rotated from the tool frame into the "
+                                                    f"base frame with the measured orientation, because {reason}"])
+
+
+def _wrench_through_tf(run: Run, wrench: Stream, pose: Stream, fid: str, tree: Tree) -> Run | None:
+    """The wrench rotated from frame ``fid`` by TF: into the base frame, or into the tool frame and then by the
+    measured orientation; None when TF does not link ``fid`` to either."""
+    base, tool = run.base_frame.strip("/"), run.tool_frame.strip("/")
+    chain = " -> ".join(reversed(tree.chain(fid)))
+    if base and tree.has(base):
+        found = tree.lookup(base, fid, wrench.t_ns)
+        if found is not None:
+            return _rotate_wrench(run, wrench, pose, found[0], [
+                f"wrench {wrench.topic}: its frame_id {fid!r} rotated into the pose's base frame {base!r} through /tf "
+                f"({chain}) at each wrench stamp"], held=found[1])
+    if tool and tree.has(tool):
+        found = tree.lookup(tool, fid, wrench.t_ns)
+        if found is not None:
+            in_tool = _rotate_wrench(run, wrench, pose, found[0], [], held=found[1], frame_id=tool)
+            turned = in_tool.get(Role.WRENCH)
+            assert turned is not None
+            return _rotate_wrench(in_tool, turned, pose, None, [
+                f"wrench {wrench.topic}: its frame_id {fid!r} rotated into the pose's tool frame {tool!r} through /tf "
+                "at each wrench stamp, then into the base frame with the measured orientation"])
+    if not base:
+        root = tree.root(fid)
+        found = tree.lookup(root, fid, wrench.t_ns)
+        if found is not None:
+            return _rotate_wrench(run, wrench, pose, found[0], [
+                f"{WARNING_PREFIX}wrench {wrench.topic}: its frame_id {fid!r} rotated through /tf ({chain}) into the "
+                f"TF root {root!r}, because the pose {pose.topic} does not name its frame (taken as {root!r}); "
+                "pass --wrench-frame base or --wrench-frame tool to choose otherwise"], held=found[1], frame_id=root)
+    return None
+
+
+def _rotate_wrench(run: Run, wrench: Stream, pose: Stream, rotation: FloatArray | None, notes: list[str], *,
+                   held: int = 0, frame_id: str | None = None) -> Run:
+    """``run`` with its wrench rotated by the poses ``rotation`` (N, 7) at the wrench stamps, or by the measured
+    orientation when None."""
+    if rotation is None:
+        rot = quaternion_to_matrix(orientation_at(pose, wrench.t_ns))
+    else:
+        rot = quaternion_to_matrix(rotation[:, 3:7] / np.linalg.norm(rotation[:, 3:7], axis=1)[:, None])
     values = wrench.values.copy()
     values[:, 0:3] = np.einsum("nij,nj->ni", rot, wrench.values[:, 0:3])
     values[:, 3:6] = np.einsum("nij,nj->ni", rot, wrench.values[:, 3:6])
+    frame = frame_id if frame_id is not None else (run.base_frame or "base")
     rotated = Stream(wrench.topic, wrench.msg_type, Role.WRENCH, wrench.t_ns, values, wrench.columns,
-                     wrench.units, frame_id=run.base_frame or "base", time_source=wrench.time_source)
+                     wrench.units, frame_id=frame, time_source=wrench.time_source)
+    if held:
+        notes = [*notes, f"wrench {wrench.topic}: {held} TF lookups fell outside a moving link's samples and were "
+                         "held at its first / last sample"]
     streams = [rotated if s is wrench else s for s in run.streams]
-    return run.with_streams(streams, [f"wrench {wrench.topic}: rotated from the tool frame into the base frame "
-                                      f"with the measured orientation, because {reason}"])
+    return run.with_streams(streams, notes)
 
 
 def pose_stream(topic: str, msg_type: str, role: Role, t_ns: IntArray, position_m: FloatArray,

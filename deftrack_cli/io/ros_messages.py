@@ -50,6 +50,7 @@ from deftrack_cli.model import (
     POSE_COLUMNS,
     POSE_UNITS,
     VECTOR_COLUMNS,
+    WARNING_PREFIX,
     WRENCH_COLUMNS,
     WRENCH_UNITS,
     FloatArray,
@@ -702,7 +703,56 @@ def build_run(source: str, fmt: str, topics: Sequence[TopicData], options: ReadO
     if pose is None:
         run = run.with_notes("no measured pose stream (PoseStamped, Pose, TransformStamped, TF, Odometry or "
                              "FrankaState) found; name one with --pose-topic TOPIC or TOPIC:FIELDS")
-    return express_wrench_in_base(run, options)
+    elif pose.msg_type not in TF_TYPES:
+        run = _inverted_pose(run, pose, tree, options)
+    return offset_warning(express_wrench_in_base(run, options, tree if tree.links else None))
+
+
+def _inverted_pose(run: Run, pose: Stream, tree: tf_tree.Tree, options: ReadOptions) -> Run:
+    """Invert a pose published the wrong way round (the base in the tool frame), with a note saying why."""
+    parent, child = run.base_frame.strip("/"), run.tool_frame.strip("/")
+    reason = ""
+    if options.invert_pose:
+        reason = "--invert-pose"
+    elif parent and child and child in tree.chain(parent)[1:]:
+        reason = f"its child frame {child!r} is an ancestor of its frame {parent!r} in the TF tree"
+    elif parent and child and tf_tree.looks_like_base(child) and _tool_rank(parent) is not None:
+        reason = f"its child frame {child!r} is named like a robot base and its frame {parent!r} like a tool"
+    if not reason:
+        return run
+    values = pose.values.copy()
+    values[:, 0:7] = tf_tree.invert(pose.values[:, 0:7])
+    inverted = replace(pose, values=values, frame_id=child)
+    frames = f"{child!r} -> {parent!r}" if parent and child else "the other way round"
+    return replace(run, streams=tuple(inverted if s is pose else s for s in run.streams), base_frame=child,
+                   tool_frame=parent, notes=(*run.notes, f"pose {pose.topic}: inverted ({frames}: the tool in the "
+                                                        f"base frame), because {reason}"))
+
+
+def offset_warning(run: Run, samples: int = 5) -> Run:
+    """Warn when the pose and the wrench cover times offset by more than ``samples`` sample periods (a clock or
+    stamp offset between them: the filter would pair each pose with a wrench from another moment)."""
+    pose, wrench = run.get(Role.POSE), run.get(Role.WRENCH)
+    if pose is None or wrench is None or len(pose) < 2 or len(wrench) < 2:
+        return run
+    period_ns = max(float(np.median(np.diff(pose.t_ns))), float(np.median(np.diff(wrench.t_ns))))
+    tolerance_ns = max(samples * period_ns, 20e6)
+    start = float(pose.t_ns[0] - wrench.t_ns[0])
+    end = float(pose.t_ns[-1] - wrench.t_ns[-1])
+    if abs(start) <= tolerance_ns and abs(end) <= tolerance_ns:
+        return run
+
+    def said(delta_ns: float) -> str:
+        return f"{abs(delta_ns) * 1e-9:.3f} s {'after' if delta_ns > 0 else 'before'}"
+
+    if abs(start) > tolerance_ns and abs(end) > tolerance_ns and (start > 0) == (end > 0):
+        what = (f"the pose {pose.topic} starts {said(start)} and ends {said(end)} the wrench {wrench.topic}: their "
+                "stamps look offset (future-dated or another clock)")
+    else:
+        what = (f"the pose {pose.topic} starts {said(start)} and ends {said(end)} the wrench {wrench.topic}, more "
+                "than they should for one recording")
+    return run.with_notes(f"{WARNING_PREFIX}{what}; more than {samples} samples ({tolerance_ns * 1e-9:.3f} s); "
+                          "check the time sources in `deftrack info`")
 
 
 def _refuse_csv_options(source: str, fmt: str, options: ReadOptions, has_fields: bool) -> None:

@@ -13,12 +13,14 @@ Poses are rows ``x y z qx qy qz qw``; ``compose(a, b)`` is ``a * b`` (b expresse
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from deftrack_cli.model import FloatArray, IntArray
 
+_BASE_NAMES = re.compile(r"(^|[_/\-.])(world|map|odom|base|base_link|root|origin|link_?0)$", re.IGNORECASE)
 STATIC_TOLERANCE = 1e-9  # m and quaternion units: a /tf link that never changes more than this is static
 
 
@@ -35,6 +37,11 @@ class Link:
     from_static_topic: bool = False
     lead_s: float = 0.0  # largest stamp - log time of its messages (future-dated statics), s
     time_source: str = "header"
+
+
+def looks_like_base(frame: str) -> bool:
+    """A frame named like a robot's base or a world frame (``world``, ``base_link``, ``iiwa_link_0``, ...)."""
+    return bool(_BASE_NAMES.search(frame.strip("/")))
 
 
 def is_constant(values: FloatArray) -> bool:

@@ -45,6 +45,8 @@ def store_with(encoding: str, defs: dict[str, str]) -> Any:
 
     store = get_typestore(Stores.ROS1_NOETIC if encoding == "ros1" else Stores.ROS2_HUMBLE)
     types: dict[str, Any] = {}
+    if "tf2_msgs/msg/TFMessage" not in store.fielddefs:  # Noetic's store has no tf2_msgs
+        defs = {"tf2_msgs/msg/TFMessage": "geometry_msgs/TransformStamped[] transforms\n", **defs}
     for name, text in defs.items():
         types |= get_types_from_msg(text, name)
     store.register(types)

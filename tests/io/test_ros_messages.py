@@ -284,7 +284,9 @@ def test_tool_frame_wrench_is_rotated_into_base(tmp_path: Path, fmt: str) -> Non
     np.testing.assert_allclose(run.wrench.force_n, [[0, 1, 0]] * 4, atol=1e-12)
     np.testing.assert_allclose(run.wrench.torque_nm, [[-2, 0, 0]] * 4, atol=1e-12)
     assert run.wrench.frame_id == "base"
-    assert any("rotated from the tool frame" in n and "'ft_sensor'" in n for n in run.notes)
+    # a frame that is neither the pose's base nor its tool frame, with no TF to tell: a warning names it
+    assert any("its frame_id 'ft_sensor' is neither the pose's base frame 'base'" in w and "--wrench-frame" in w
+               for w in run.read_warnings)
     kept = read_run(path, ReadOptions(wrench_frame="base"))
     np.testing.assert_array_equal(kept.wrench.force_n, [[1, 0, 0]] * 4)
 
