@@ -90,8 +90,12 @@ Preset = Annotated[str | None, typer.Option("--preset", help="Configuration pres
 Force = Annotated[bool, typer.Option("--force", help="Overwrite existing output files.")]
 
 # Options shared by every command that reads a log.
-PoseTopic = Annotated[str | None, typer.Option("--pose-topic", help="Topic of the measured tool pose.")]
-WrenchTopic = Annotated[str | None, typer.Option("--wrench-topic", help="Topic of the measured wrench.")]
+PoseTopic = Annotated[str | None, typer.Option(
+    "--pose-topic", help="Topic of the measured tool pose, or TOPIC:FIELDS for fields of any message: a 4x4 "
+    "16-array (add :column-major or :row-major if its values do not tell), x,y,z,qx,qy,qz,qw, x,y,z,roll,pitch,yaw, "
+    "or an index into a PoseArray.")]
+WrenchTopic = Annotated[str | None, typer.Option(
+    "--wrench-topic", help="Topic of the measured wrench, or TOPIC:FIELDS (fx,fy,fz,tx,ty,tz or a 6-array).")]
 CmdTopic = Annotated[str | None, typer.Option("--cmd-topic", help="Topic of the commanded pose.")]
 ToolFrame = Annotated[str | None, typer.Option("--tool-frame", help="Child frame to use from /tf.")]
 WrenchFrameOpt = Annotated[str | None, typer.Option(
@@ -99,16 +103,24 @@ WrenchFrameOpt = Annotated[str | None, typer.Option(
 Columns = Annotated[str | None, typer.Option(
     "--columns", help="CSV column mapping, e.g. 'time=stamp,x=PosX,fz=Force_Z'.")]
 Units = Annotated[str | None, typer.Option(
-    "--units", help="CSV unit override, e.g. 'position=mm,force=N,time=ms'.")]
+    "--units", help="Units of CSV columns or of TOPIC:FIELDS, e.g. 'position=mm,angle=deg,force=N,time=ms'.")]
 RateHz = Annotated[float | None, typer.Option("--rate", help="Sample rate [Hz] of a CSV with no time column.")]
 AllowClockJumps = Annotated[bool, typer.Option(
     "--allow-clock-jumps", help="Sort samples whose clock jumps backwards instead of refusing.")]
+InvertPose = Annotated[bool, typer.Option(
+    "--invert-pose", help="The pose topic gives the base in the tool frame: invert it.")]
+Urdf = Annotated[str | None, typer.Option(
+    "--urdf", help="Pose from the joint states by forward kinematics of this URDF file, or kuka_iiwa / "
+    "franka_panda (pybullet_data's).")]
+TipLink = Annotated[str | None, typer.Option(
+    "--tip-link", help="URDF link whose pose --urdf gives (default: the log's tool link, else the chain's end).")]
 
 
 def read_options(pose_topic: str | None = None, wrench_topic: str | None = None, cmd_topic: str | None = None,
                  tool_frame: str | None = None, wrench_frame: str | None = None, columns: str | None = None,
                  units: str | None = None, rate_hz: float | None = None,
-                 allow_clock_jumps: bool = False) -> Any:
+                 allow_clock_jumps: bool = False, invert_pose: bool = False, urdf: str | None = None,
+                 tip_link: str | None = None) -> Any:
     """Build :class:`deftrack_cli.io.base.ReadOptions` from the shared options."""
     from deftrack_cli.io.base import ReadOptions
 
@@ -119,7 +131,8 @@ def read_options(pose_topic: str | None = None, wrench_topic: str | None = None,
     return ReadOptions(pose_topic=pose_topic, wrench_topic=wrench_topic, cmd_topic=cmd_topic,
                        tool_frame=tool_frame, wrench_frame=wrench_frame,  # type: ignore[arg-type]
                        columns=parse_mapping(columns, "--columns"), units=parse_mapping(units, "--units"),
-                       rate_hz=rate_hz, allow_clock_jumps=allow_clock_jumps)
+                       rate_hz=rate_hz, allow_clock_jumps=allow_clock_jumps, invert_pose=invert_pose, urdf=urdf,
+                       tip_link=tip_link)
 
 
 def stderr_is_tty() -> bool:
@@ -130,16 +143,18 @@ _READ_PARAMETERS: tuple[tuple[str, Any, Any], ...] = (
     ("pose_topic", PoseTopic, None), ("wrench_topic", WrenchTopic, None), ("cmd_topic", CmdTopic, None),
     ("tool_frame", ToolFrame, None), ("wrench_frame", WrenchFrameOpt, None), ("columns", Columns, None),
     ("units", Units, None), ("rate", RateHz, None), ("allow_clock_jumps", AllowClockJumps, False),
+    ("invert_pose", InvertPose, False), ("urdf", Urdf, None), ("tip_link", TipLink, None),
 )
 
 
 def reads_logs(func: F) -> F:
     """Give a command the options shared by every command that reads a log.
 
-    The command declares one parameter ``options`` instead of the nine shared ones and receives a
+    The command declares one parameter ``options`` instead of the shared ones and receives a
     :class:`deftrack_cli.io.base.ReadOptions`; its signature, as typer sees it, gets ``--pose-topic``,
     ``--wrench-topic``, ``--cmd-topic``, ``--tool-frame``, ``--wrench-frame``, ``--columns``,
-    ``--units``, ``--rate`` and ``--allow-clock-jumps``, declared once here.
+    ``--units``, ``--rate``, ``--allow-clock-jumps``, ``--invert-pose``, ``--urdf`` and ``--tip-link``, declared
+    once here.
     """
     signature = inspect.signature(func, eval_str=True)
     own = [p for name, p in signature.parameters.items() if name != "options"]
@@ -151,7 +166,8 @@ def reads_logs(func: F) -> F:
         values = {name: kwargs.pop(name, default) for name, _, default in _READ_PARAMETERS}
         kwargs["options"] = read_options(values["pose_topic"], values["wrench_topic"], values["cmd_topic"],
                                          values["tool_frame"], values["wrench_frame"], values["columns"],
-                                         values["units"], values["rate"], values["allow_clock_jumps"])
+                                         values["units"], values["rate"], values["allow_clock_jumps"],
+                                         values["invert_pose"], values["urdf"], values["tip_link"])
         return func(*args, **kwargs)
 
     parameters = [*own, *shared]

@@ -31,6 +31,9 @@ def simulate(
     force: Force = False,
     config: ConfigFile = None,
     gui: Annotated[bool, typer.Option("--gui", help="Show the pybullet window (needs a display).")] = False,
+    joint_state_rate: Annotated[float | None, typer.Option(
+        "--joint-state-rate", help="Rate [Hz] of /robot/joint_states, up to the physics rate (1000; default "
+        "from the sim config).")] = None,
     rrd: Rrd = None,
     viewer: Viewer = False,
     connect: Connect = None,
@@ -42,6 +45,7 @@ def simulate(
     from deftrack_cli.viz.view import ResultSinks
 
     params = SimParams(scenario=scenario, duration_s=duration, seed=seed, stiffness_profile=stiffness_profile,
-                       damping_profile=damping_profile, desired_deformation_m=deformation, gui=gui)
+                       damping_profile=damping_profile, desired_deformation_m=deformation, gui=gui,
+                       joint_state_rate_hz=joint_state_rate)
     typer.echo(simulate_to_file(params, out, fmt, force=force, config_path=config,
                                 sinks=ResultSinks(rrd, viewer, connect, plot), warn=warn))

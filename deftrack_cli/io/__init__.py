@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from deftrack_cli.errors import LogError, OutputError
+from deftrack_cli.errors import ConfigError, LogError, OutputError
 from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.model import Run
 
@@ -82,6 +82,8 @@ def read_run(path: str | Path, options: ReadOptions | None = None) -> Run:
         from deftrack_cli.io.rosbag2_reader import read_rosbag2 as reader
     else:
         from deftrack_cli.io.csv_reader import read_csv as reader
+    if options.tip_link is not None and options.urdf is None:
+        raise ConfigError("--tip-link names a link of the URDF given with --urdf; pass --urdf too")
     run = reader(path if fmt != "ros2bag" or path.is_dir() else path.parent, options)
     trim_heap()  # the readers' decode buffers are freed by now; give their pages back
     if not any(len(stream) for stream in run.streams):
@@ -89,10 +91,26 @@ def read_run(path: str | Path, options: ReadOptions | None = None) -> Run:
         if size <= 64:
             raise LogError(f"{path}: the {fmt} file ends after its {size}-byte header; no message was recorded")
         raise LogError(f"{path}: the log holds no messages on any topic; check that the recording ran")
+    if options.urdf is not None:
+        run = _pose_from_joints(run, options)
     if suffix_fmt is not None and suffix_fmt != fmt:
         run = run.with_notes(f"the file extension {path.suffix} says {suffix_fmt} but the content is {fmt}; "
                              f"read as {fmt}")
     return run
+
+
+def _pose_from_joints(run: Run, options: ReadOptions) -> Run:
+    """The pose by forward kinematics of ``--urdf`` from the joint states, then the wrench frame and offsets."""
+    from deftrack_cli.io.cleanup import express_wrench_in_base, offset_warning
+    from deftrack_cli.kinematics import pose_from_joint_states
+    from deftrack_cli.model import Role
+
+    assert options.urdf is not None
+    had_pose = run.get(Role.POSE) is not None
+    run = pose_from_joint_states(run, options.urdf, options.tip_link)
+    if not had_pose:  # the readers could not place the wrench without a pose
+        run = express_wrench_in_base(run, options)
+    return offset_warning(run)
 
 
 def trim_heap() -> None:

@@ -255,6 +255,32 @@ def _rotate_wrench(run: Run, wrench: Stream, pose: Stream, rotation: FloatArray 
     return run.with_streams(streams, notes)
 
 
+def offset_warning(run: Run, samples: int = 5) -> Run:
+    """Warn when the pose and the wrench cover times offset by more than ``samples`` sample periods (a clock or
+    stamp offset between them: the filter would pair each pose with a wrench from another moment)."""
+    pose, wrench = run.get(Role.POSE), run.get(Role.WRENCH)
+    if pose is None or wrench is None or len(pose) < 2 or len(wrench) < 2:
+        return run
+    period_ns = max(float(np.median(np.diff(pose.t_ns))), float(np.median(np.diff(wrench.t_ns))))
+    tolerance_ns = max(samples * period_ns, 20e6)
+    start = float(pose.t_ns[0] - wrench.t_ns[0])
+    end = float(pose.t_ns[-1] - wrench.t_ns[-1])
+    if abs(start) <= tolerance_ns and abs(end) <= tolerance_ns:
+        return run
+
+    def said(delta_ns: float) -> str:
+        return f"{abs(delta_ns) * 1e-9:.3f} s {'after' if delta_ns > 0 else 'before'}"
+
+    if abs(start) > tolerance_ns and abs(end) > tolerance_ns and (start > 0) == (end > 0):
+        what = (f"the pose {pose.topic} starts {said(start)} and ends {said(end)} the wrench {wrench.topic}: their "
+                "stamps look offset (future-dated or another clock)")
+    else:
+        what = (f"the pose {pose.topic} starts {said(start)} and ends {said(end)} the wrench {wrench.topic}, more "
+                "than they should for one recording")
+    return run.with_notes(f"{WARNING_PREFIX}{what}; more than {samples} samples ({tolerance_ns * 1e-9:.3f} s); "
+                          "check the time sources in `deftrack info`")
+
+
 def pose_stream(topic: str, msg_type: str, role: Role, t_ns: IntArray, position_m: FloatArray,
                 quat_xyzw: FloatArray, frame_id: str = "", time_source: str = "header") -> Stream:
     """Build a pose stream from (N, 3) positions [m] and (N, 4) quaternions xyzw."""

@@ -34,7 +34,7 @@ import numpy as np
 from deftrack_cli.errors import ConfigError, LogError, MissingStreamError, OutputError
 from deftrack_cli.io import ros_codec, tf_tree
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.cleanup import clean_samples, express_wrench_in_base, normalise_quaternions
+from deftrack_cli.io.cleanup import clean_samples, express_wrench_in_base, normalise_quaternions, offset_warning
 from deftrack_cli.io.ros_fields import Definition, FieldError, numeric_fields, parse_definition, read_binary, read_json
 from deftrack_cli.io.ros_select import (
     POSE_ARRAY,
@@ -50,7 +50,6 @@ from deftrack_cli.model import (
     POSE_COLUMNS,
     POSE_UNITS,
     VECTOR_COLUMNS,
-    WARNING_PREFIX,
     WRENCH_COLUMNS,
     WRENCH_UNITS,
     FloatArray,
@@ -727,32 +726,6 @@ def _inverted_pose(run: Run, pose: Stream, tree: tf_tree.Tree, options: ReadOpti
     return replace(run, streams=tuple(inverted if s is pose else s for s in run.streams), base_frame=child,
                    tool_frame=parent, notes=(*run.notes, f"pose {pose.topic}: inverted ({frames}: the tool in the "
                                                         f"base frame), because {reason}"))
-
-
-def offset_warning(run: Run, samples: int = 5) -> Run:
-    """Warn when the pose and the wrench cover times offset by more than ``samples`` sample periods (a clock or
-    stamp offset between them: the filter would pair each pose with a wrench from another moment)."""
-    pose, wrench = run.get(Role.POSE), run.get(Role.WRENCH)
-    if pose is None or wrench is None or len(pose) < 2 or len(wrench) < 2:
-        return run
-    period_ns = max(float(np.median(np.diff(pose.t_ns))), float(np.median(np.diff(wrench.t_ns))))
-    tolerance_ns = max(samples * period_ns, 20e6)
-    start = float(pose.t_ns[0] - wrench.t_ns[0])
-    end = float(pose.t_ns[-1] - wrench.t_ns[-1])
-    if abs(start) <= tolerance_ns and abs(end) <= tolerance_ns:
-        return run
-
-    def said(delta_ns: float) -> str:
-        return f"{abs(delta_ns) * 1e-9:.3f} s {'after' if delta_ns > 0 else 'before'}"
-
-    if abs(start) > tolerance_ns and abs(end) > tolerance_ns and (start > 0) == (end > 0):
-        what = (f"the pose {pose.topic} starts {said(start)} and ends {said(end)} the wrench {wrench.topic}: their "
-                "stamps look offset (future-dated or another clock)")
-    else:
-        what = (f"the pose {pose.topic} starts {said(start)} and ends {said(end)} the wrench {wrench.topic}, more "
-                "than they should for one recording")
-    return run.with_notes(f"{WARNING_PREFIX}{what}; more than {samples} samples ({tolerance_ns * 1e-9:.3f} s); "
-                          "check the time sources in `deftrack info`")
 
 
 def _refuse_csv_options(source: str, fmt: str, options: ReadOptions, has_fields: bool) -> None:

@@ -111,8 +111,10 @@ class SimConfig:
             raise ConfigError(f"[sim] dt_s must be between 0.0001 and 0.005 s, got {config.dt_s:g}")
         if min(config.robot_stiffness_n_per_m) <= 0 or config.robot_damping_ratio < 0:
             raise ConfigError("[sim] robot_stiffness_n_per_m must be positive and robot_damping_ratio >= 0")
-        if not 0 < config.wrench_rate_hz <= 1.0 / config.dt_s or not config.joint_states_rate_hz > 0:
-            raise ConfigError("[sim] wrench_rate_hz must be in (0, 1/dt_s] and joint_states_rate_hz positive")
+        if not 0 < config.wrench_rate_hz <= 1.0 / config.dt_s or \
+                not 0 < config.joint_states_rate_hz <= 1.0 / config.dt_s * (1 + 1e-9):
+            raise ConfigError("[sim] wrench_rate_hz and joint_states_rate_hz must be in (0, 1/dt_s] (the physics "
+                              f"rate, {1.0 / config.dt_s:g} Hz)")
         if config.force_noise_n < 0 or config.position_noise_m < 0:
             raise ConfigError("[sim] force_noise_n and position_noise_m must not be negative")
         return config
@@ -149,6 +151,7 @@ class SimParams:
     gui: bool = False
     progress: bool | None = None
     profile_dir: Path | None = None
+    joint_state_rate_hz: float | None = None  # None: [sim] joint_states_rate_hz
 
 
 class Tracker:
@@ -499,7 +502,15 @@ def simulate(params: SimParams) -> Run:
     if not 0 < params.duration_s <= 3600:
         raise ConfigError(f"--duration must be between 0 and 3600 s, got {params.duration_s:g}")
     config = dict(params.config) if params.config is not None else load_config()
-    cfg = SimConfig.from_config(section(config, "sim"))
+    sim_section = dict(section(config, "sim"))
+    if params.joint_state_rate_hz is not None:
+        sim_section["joint_states_rate_hz"] = params.joint_state_rate_hz
+    try:
+        cfg = SimConfig.from_config(sim_section)
+    except ConfigError as err:
+        if params.joint_state_rate_hz is None:
+            raise
+        raise ConfigError(f"--joint-state-rate {params.joint_state_rate_hz:g}: {err}") from err
     desired = cfg.desired_deformation_m if params.desired_deformation_m is None else params.desired_deformation_m
     if not 0 < desired < 0.05:
         raise ConfigError(f"--deformation must be between 0 and 0.05 m, got {desired:g}")
@@ -609,7 +620,7 @@ def simulate(params: SimParams) -> Run:
              "/deftrack/sim/online_stiffness: the simulated controller's own estimate K̂_e at the control rate "
              "(0 on axes it does not estimate); /deftrack/truth/*: the simulator's ground truth",
              *tracker.notes]
-    metadata = _metadata(params, cfg, tracker, k_text, d_text, desired, scenario)
+    metadata = _metadata(params, cfg, tracker, k_text, d_text, desired, scenario) | _tool_metadata(world)
     return _make_run(rec, world.joint_names, cfg, metadata, notes)
 
 
@@ -683,6 +694,19 @@ def _metadata(params: SimParams, cfg: SimConfig, tracker: Tracker, k_text: str, 
         meta["deftrack.truth.hole_center_m"] = ",".join(f"{v:.9g}" for v in scenario.hole)
         meta["deftrack.hold_deformation_m"] = join(cfg.hold_deformation_m)
     return meta
+
+
+def _tool_metadata(world: Any) -> dict[str, str]:
+    """The robot's URDF, the link its tool is fixed to and the TCP offset on it: what forward kinematics of the
+    logged joint states needs (``deftrack estimate --urdf kuka_iiwa``, :mod:`deftrack_cli.kinematics`)."""
+    from deftrack_cli.kinematics import META_TOOL_LINK, META_TOOL_RPY, META_TOOL_XYZ, META_URDF
+    from deftrack_cli.sim.robot import FLANGE_LINK, URDF_NAME
+
+    def join(values: Any) -> str:
+        return ",".join(f"{float(v)!r}" for v in values)
+
+    return {META_URDF: URDF_NAME, META_TOOL_LINK: FLANGE_LINK, META_TOOL_XYZ: join(world.tool_offset_xyz_m),
+            META_TOOL_RPY: join(world.tool_offset_rpy_rad)}
 
 
 def _make_run(rec: Recorder, joint_names: list[str], cfg: SimConfig, metadata: dict[str, str],
