@@ -57,3 +57,54 @@ def test_json_mcap_loads_tf_pose_joint_states_and_metadata() -> None:
                                                  "cartesian_position[]")
     assert run.get(Role.WRENCH) is None
     assert 0 < run.end_ns - run.start_ns < 5 * 10**9  # the messages at log time 0 do not stretch the 2 s recording
+
+
+def test_franka_state_is_pose_and_wrench() -> None:
+    from typer.testing import CliRunner
+
+    from deftrack_cli.cli.app import app
+
+    bag = REAL / "franka_state" / "calib_0108.bag"
+    result = CliRunner().invoke(app, ["info", str(bag), "--json"])
+    assert result.exit_code == 0, result.output
+    import json
+
+    desc = json.loads(result.stdout)
+    topic = "/franka_state_controller/franka_states"
+    assert desc["roles"]["pose"] == desc["roles"]["wrench"] == topic
+    assert (desc["base_frame"], desc["tool_frame"]) == ("O", "EE")
+    assert [s["role"] for s in desc["streams"] if s["topic"] == topic] == ["pose", "wrench"]
+    run = read_run(bag)
+    assert len(run.pose) == len(run.wrench) == 32
+    np.testing.assert_allclose(run.pose.position_m[0], [0.43783, 0.00017, 0.94066], atol=1e-5)  # O_T_EE[12:15]
+    camera = next(s for s in run.streams if s.topic == "/camera/color/camera_info")
+    assert "K[9]" in camera.fields
+
+
+def test_abb_push_custom_cartesian_log_and_tf_frames() -> None:
+    bag = REAL / "abb_push" / "Test_st_1.bag"
+    run = read_run(bag, ReadOptions(pose_topic="/robot2_CartesianLog:x,y,z,qx,qy,qz,q0", units={"position": "mm"}))
+    pose = run.pose
+    assert pose.topic == "/robot2_CartesianLog" and len(pose) == 476
+    np.testing.assert_allclose(pose.position_m[0], [0.360, -0.300, 0.217])
+    # the ATI sensor's frame link_ft resolved through /tf into its root (the pose names no frame: a warning)
+    assert any("its frame_id 'link_ft' rotated through /tf" in w and "TF root 'map'" in w for w in run.read_warnings)
+    # through /tf to the probe: the future-dated static links do not move the pose's stamps
+    tf = read_run(bag, ReadOptions(pose_topic="/tf", tool_frame="link_probe"))
+    assert abs(int(tf.pose.t_ns[0]) - int(tf.wrench.t_ns[0])) < 50_000_000
+    assert not any("stamps look offset" in w for w in tf.read_warnings)
+    assert any("link_ft -> link_probe never changes" in n and "0.500 s after their log time" in n for n in tf.notes)
+    assert any("rotated into the pose's base frame 'map' through /tf" in n for n in tf.notes)
+
+
+def test_iiwa_forearm_inverted_transform() -> None:
+    run = read_run(REAL / "iiwa_forearm" / "forearm_r2.bag")
+    assert (run.base_frame, run.tool_frame) == ("iiwa_link_0", "tool_link_ee")
+    assert any("inverted ('iiwa_link_0' -> 'tool_link_ee'" in n for n in run.notes)
+    from deftrack_cli.io.tf_tree import compose
+
+    raw = read_run(REAL / "iiwa_forearm" / "forearm_r2.bag", ReadOptions(pose_topic="/tool_link_ee_pose:transform"))
+    assert not any("inverted" in n for n in raw.notes)  # fields as they are
+    identity = compose(raw.pose.values, run.pose.values)
+    np.testing.assert_allclose(identity, np.tile([0, 0, 0, 0, 0, 0, 1.0], (len(identity), 1)), atol=1e-9)
+    assert any("rotated from the tool frame into the base frame" in n for n in run.notes)
