@@ -470,15 +470,17 @@ def read_binary(pieces: Sequence[ros_codec.Packed], defn: Definition, encoding: 
             raise FieldError(f"{', '.join(paths)} has {len(chosen)} values in some messages and "
                              f"{values.shape[1]} in others; name fixed-length fields or index them")
         frames.add(walked.texts.get(frame_path, ""))
-        block = np.empty((len(mat), len(chosen)))
-        for j, (_name, at, dtype) in enumerate(chosen):
-            block[:, j] = ros_codec.column(mat, at, dtype)
-        values[offset + rows] = block
+        whole = len(rows) == 0 or (int(rows[-1]) - int(rows[0]) == len(rows) - 1)  # rows in order, no gaps
+        target: Any = slice(offset + int(rows[0]), offset + int(rows[0]) + len(rows)) if whole and len(rows) \
+            else offset + rows
+        mat = np.ascontiguousarray(mat)
+        for j, k, at, dtype in _runs(chosen):  # an array's entries read as one (n, k) view
+            values[target, j:j + k] = ros_codec.column(mat, at, dtype, k)
         if stamp_path is not None and stamp_path in walked.stamps:
             at = walked.stamps[stamp_path]
             sec = ros_codec.column(mat, at, _order(walked) + ("i4" if encoding == "cdr" else "u4"))
             nsec = ros_codec.column(mat, at + 4, _order(walked) + "u4")
-            stamps[offset + rows] = sec.astype(np.int64) * 1_000_000_000 + nsec.astype(np.int64)
+            stamps[target] = sec.astype(np.int64) * 1_000_000_000 + nsec.astype(np.int64)
 
     for piece in pieces:
         n = len(piece)
@@ -494,6 +496,9 @@ def read_binary(pieces: Sequence[ros_codec.Packed], defn: Definition, encoding: 
                 walks += 1
                 ok = ros_codec.equal_ranges(mat, walked.message, walked.fixed) if walks <= _MAX_WALKS else \
                     np.eye(1, len(index), 0, dtype=bool)[0]
+                if bool(ok.all()):  # the usual case: one layout, no copy of the messages
+                    store(walked, index, mat)
+                    break
                 store(walked, index[ok], mat[ok])
                 index, mat = index[~ok], mat[~ok]
         offset += n
@@ -503,6 +508,19 @@ def read_binary(pieces: Sequence[ros_codec.Packed], defn: Definition, encoding: 
         raise FieldError(f"no numeric field {', '.join(paths)!r} in the messages (a sequence shorter than the index, "
                          "or no numbers under it)")
     return FieldValues(stamps, values, names, frame, stamp_path is not None, len(frames) > 1)
+
+
+def _runs(chosen: Sequence[tuple[str, int, str]]) -> list[tuple[int, int, int, str]]:
+    """Consecutive leaves of one dtype stored back to back, as (first column, count, byte offset, dtype)."""
+    out: list[tuple[int, int, int, str]] = []
+    for j, (_name, at, dtype) in enumerate(chosen):
+        if out:
+            first, k, start, kind = out[-1]
+            if kind == dtype and at == start + k * np.dtype(dtype).itemsize:
+                out[-1] = (first, k + 1, start, kind)
+                continue
+        out.append((j, 1, at, dtype))
+    return out
 
 
 def _order(walked: _Walked) -> str:
