@@ -698,7 +698,7 @@ def build_run(source: str, fmt: str, topics: Sequence[TopicData], options: ReadO
             if pose.msg_type in (ODOMETRY, TRANSFORM_STAMPED) or pose.topic in specs:
                 stored_tool = children.get(pose.topic, "") or stored_tool
     run = Run(source=source, format=fmt, streams=tuple(streams), base_frame=base_frame, tool_frame=stored_tool,
-              metadata=meta, notes=tuple(all_notes))
+              metadata=meta, notes=tuple(dict.fromkeys(all_notes)))  # (a topic giving two streams: one note)
     if pose is None:
         run = run.with_notes("no measured pose stream (PoseStamped, Pose, TransformStamped, TF, Odometry or "
                              "FrankaState) found; name one with --pose-topic TOPIC or TOPIC:FIELDS")
@@ -862,6 +862,13 @@ def _stream_from_decoded(source: str, t: TopicData, dec: Decoded, log_ns: IntArr
                          options: ReadOptions) -> tuple[Stream, list[str]]:
     rows_log = log_ns if dec.rows is None else log_ns[dec.rows]
     stamps, keep, time_source, notes = _choose_time(t.topic, dec.stamp_ns, rows_log, dec.has_header, clock)
+    if time_source == "header" and role in (Role.POSE, Role.WRENCH) and len(stamps) == len(rows_log) and len(stamps):
+        step = max(1, len(stamps) // 10_000)  # a sample of the messages tells the lead
+        lead_s = float(np.median((stamps[::step] - rows_log[::step]).astype(np.float64))) * 1e-9
+        if abs(lead_s) > 0.1 and bool((rows_log[::step] > 0).all()):
+            where = "ahead of" if lead_s > 0 else "behind"
+            notes.append(f"{t.topic}: its header stamps are {abs(lead_s):.3f} s {where} its log time (median; the "
+                         "sender's clock differs from the recorder's); header stamps used")
     if not bool(keep.all()):  # usually all rows have a time: no copy
         values = dec.values[keep]
         stamps = stamps[keep]
