@@ -282,8 +282,12 @@ def pose_from_joint_states(run: Run, urdf: str, tip_link: str | None = None) -> 
     pose = Stream(joints_stream.topic, joints_stream.msg_type, Role.POSE, joints_stream.t_ns[finite], values,
                   POSE_COLUMNS, POSE_UNITS, frame_id=base, time_source=joints_stream.time_source)
     root_note = "" if base == robot.root else f" (its root {robot.root!r} taken as the log's base frame {base!r})"
-    notes.append(f"pose from joint states {joints_stream.topic}: forward kinematics of {robot.source} from "
-                 f"{robot.root!r} to the tip link {tip!r} ({why}) over {', '.join(movable)}{root_note}")
+    shown = f"{urdf} (pybullet_data's {BUNDLED[urdf]})" if urdf in BUNDLED and not Path(urdf).is_file() else \
+        robot.source
+    over = ", ".join(movable) if len(movable) <= 3 else f"{movable[0]} ... {movable[-1]}"
+    notes.append(f"pose from joint states {joints_stream.topic}: forward kinematics of {shown} from "
+                 f"{robot.root!r} to the tip link {tip!r} ({why}) over its {len(movable)} joints ({over})"
+                 f"{root_note}")
     streams = []
     for s in run.streams:
         if s.role is Role.POSE:

@@ -699,10 +699,10 @@ def build_run(source: str, fmt: str, topics: Sequence[TopicData], options: ReadO
                 stored_tool = children.get(pose.topic, "") or stored_tool
     run = Run(source=source, format=fmt, streams=tuple(streams), base_frame=base_frame, tool_frame=stored_tool,
               metadata=meta, notes=tuple(dict.fromkeys(all_notes)))  # (a topic giving two streams: one note)
-    if pose is None:
+    if pose is None and options.urdf is None:
         run = run.with_notes("no measured pose stream (PoseStamped, Pose, TransformStamped, TF, Odometry or "
                              "FrankaState) found; name one with --pose-topic TOPIC or TOPIC:FIELDS")
-    elif pose.msg_type not in TF_TYPES:
+    elif pose is not None and pose.msg_type not in TF_TYPES:
         run = _inverted_pose(run, pose, tree, options)
     return offset_warning(express_wrench_in_base(run, options, tree if tree.links else None))
 
