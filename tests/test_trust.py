@@ -169,3 +169,27 @@ def test_abb_push_is_sliding_and_nothing_is_identifiable() -> None:
     assert not any(axis["identifiable"] for axis in result.summary["axes"].values())
     assert any("[sliding]" in w for w in result.warnings)
 
+
+
+@pytest.mark.real_logs
+@needs_real_logs
+@pytest.mark.parametrize(("name", "rise_s"), [("forearm_r2.bag", 3.3), ("wrist_1.bag", 2.6)])
+def test_iiwa_forearm_offset_onset_and_stiffness(name: str, rise_s: float) -> None:
+    """4.9 N of tool weight and bias in free space: removed; contact where the force rises; the contact's
+    stiffness within 0.6-1.4x the secant |Δf|/|Δx| from the force rise to the deepest press."""
+    run = read_run(REAL_LOGS / "iiwa_forearm" / name)
+    result = estimate_run(run, load_config())
+    summary = result.summary
+    assert np.linalg.norm(summary["force_bias_removed_n"]) > 4.0
+    assert "sensor offset removed" in format_summary(summary)
+    (first, *_) = result.contacts
+    assert abs((first.start_ns - run.start_ns) * 1e-9 - rise_s) < 0.3
+    pose, wrench = run.pose, run.wrench
+    onset = np.array([np.interp(first.start_ns, pose.t_ns, pose.position_m[:, a]) for a in range(3)])
+    travel = np.linalg.norm(pose.position_m - onset, axis=1)
+    deepest = int(np.argmax(np.where(pose.t_ns >= first.start_ns, travel, 0.0)))
+    force = np.array([np.interp(pose.t_ns[deepest], wrench.t_ns, wrench.force_n[:, a]) for a in range(3)])
+    secant = np.linalg.norm(force - np.asarray(summary["force_bias_removed_n"])) / travel[deepest]
+    axis = summary["axes"]["z"]
+    assert axis["identifiable"]
+    assert 0.6 * secant < axis["per_contact"][0]["stiffness_n_per_m"] < 1.4 * secant
