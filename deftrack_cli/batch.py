@@ -580,13 +580,16 @@ def _short_path(path: str) -> str:
     return path if rel.startswith("..") else rel
 
 
-def _final_stiffness(row: Mapping[str, Any]) -> str:
+def _stiffness(row: Mapping[str, Any]) -> str:
+    """The headline stiffness of each estimated axis (median over the steady part), n/a where not identifiable."""
     parts = []
     for axis in "xyz":
-        value = row.get(f"summary.axes.{axis}.final_stiffness_n_per_m")
-        if isinstance(value, float) and math.isfinite(value):
-            parts.append(f"{axis}={value:.1f}")
-    return " ".join(parts) or "-"
+        if row.get(f"summary.axes.{axis}.identifiable") is None:
+            continue  # not estimated in this run
+        value = row.get(f"summary.axes.{axis}.stiffness_n_per_m")
+        shown = f"{value:.1f}" if isinstance(value, float) and math.isfinite(value) else "n/a"
+        parts.append(f"{axis}={shown}")
+    return " ".join(parts) or "none"
 
 
 def _count(n: int, noun: str) -> str:
@@ -594,10 +597,10 @@ def _count(n: int, noun: str) -> str:
 
 
 def format_report(result: BatchResult) -> str:
-    """Aligned table (log, parameters, status, final stiffness or the error), then totals."""
+    """Aligned table (log, parameters, status, phases, stiffness or the error), then totals."""
     table = result.table
     params = [c for c in table.columns if str(c).startswith("param.")]
-    head = ["log", *(str(p).removeprefix("param.") for p in params), "status", "phases", "final K [N/m] / error"]
+    head = ["log", *(str(p).removeprefix("param.") for p in params), "status", "phases", "K [N/m] / error"]
     lines = [head]
     records: list[dict[str, Any]] = [{str(k): v for k, v in r.items()} for r in table.to_dict("records")]
     for row in records[:SHOWN_ROWS]:
@@ -605,7 +608,7 @@ def format_report(result: BatchResult) -> str:
         phases = row.get("segment.phases_found")
         lines.append([_short_path(str(row["path"])), *(str(row[p]) for p in params), str(row["status"]),
                       str(phases) if ok and isinstance(phases, str) else "-",
-                      _final_stiffness(row) if ok else str(row["error"])])
+                      _stiffness(row) if ok else str(row["error"])])
     widths = [max(len(r[i]) for r in lines) for i in range(len(head) - 1)]
     text = ["  ".join([*(c.ljust(w) for c, w in zip(r[:-1], widths, strict=True)), r[-1]]).rstrip()
             for r in lines]

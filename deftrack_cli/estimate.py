@@ -215,7 +215,7 @@ def format_summary(summary: Mapping[str, Any]) -> str:
             lines.append(f"  {iv['phase']}  {iv['start_s']:8.3f}-{iv['end_s']:8.3f} s  mean force "
                          f"{_num(iv['mean_normal_force_n'], '6.2f')} N  deformation "
                          f"{_num(None if iv['mean_deformation_m'] is None else iv['mean_deformation_m'] * 1e3, '6.3f')}"
-                         f" mm  stiffness {_num(iv['mean_stiffness_n_per_m'], '7.0f')} N/m")
+                         f" mm  median stiffness {_num(iv.get('median_stiffness_n_per_m'), '7.0f')} N/m")
         if len(phases["intervals"]) > 12:
             lines.append(f"  ... and {len(phases['intervals']) - 12} more intervals")
     ctrl = summary["control"]

@@ -637,7 +637,7 @@ def compare_with_truth(predicted: StrArray, truth: StrArray, t_ns: IntArray) -> 
 
 
 STAT_COLUMNS = ("mean_normal_force_n", "peak_normal_force_n", "mean_deformation_m", "mean_stiffness_n_per_m",
-                "angular_travel_rad")
+                "median_stiffness_n_per_m", "angular_travel_rad")
 
 
 def phase_statistics(intervals: Sequence[PhaseInterval], t_ns: IntArray, normal_force_n: FloatArray,
@@ -671,6 +671,11 @@ def phase_statistics(intervals: Sequence[PhaseInterval], t_ns: IntArray, normal_
         chosen = chosen[np.isfinite(chosen)]
         return float(np.mean(chosen)) if len(chosen) else float("nan")
 
+    def median(values: FloatArray, mask: BoolArray) -> float:
+        chosen = values[mask]
+        chosen = chosen[np.isfinite(chosen)]
+        return float(np.median(chosen)) if len(chosen) else float("nan")
+
     out = []
     for mask in labels_at:
         force = normal_force_n[mask]
@@ -680,6 +685,8 @@ def phase_statistics(intervals: Sequence[PhaseInterval], t_ns: IntArray, normal_
             "peak_normal_force_n": float(np.max(force)) if len(force) else float("nan"),
             "mean_deformation_m": mean(deformation_m, mask),
             "mean_stiffness_n_per_m": mean(stiffness_n_per_m, mask),
+            # the headline of a phase: a median is not dragged by the filter's (re)start or a step
+            "median_stiffness_n_per_m": median(stiffness_n_per_m, mask),
             "angular_travel_rad": float(np.sum(step_angle[mask])) if quat_xyzw is not None else float("nan"),
         })
     return out

@@ -263,13 +263,13 @@ def render_table(result: SegmentResult) -> str:
     def fmt(value: float, scale: float = 1.0, digits: int = 2) -> str:
         return "-" if not math.isfinite(value) else f"{value * scale:.{digits}f}"
 
-    head = ("phase", "start [s]", "end [s]", "dur [s]", "F mean [N]", "F peak [N]", "defo [mm]", "K [N/m]",
+    head = ("phase", "start [s]", "end [s]", "dur [s]", "F mean [N]", "F peak [N]", "defo [mm]", "K median [N/m]",
             "rot [deg]")
     lines = [head]
     for r in result.rows:
         lines.append((r["phase"], fmt(r["start_s"], digits=3), fmt(r["end_s"], digits=3),
                       fmt(r["duration_s"], digits=3), fmt(r["mean_normal_force_n"]), fmt(r["peak_normal_force_n"]),
-                      fmt(r["mean_deformation_m"], 1e3, 3), fmt(r["mean_stiffness_n_per_m"], digits=0),
+                      fmt(r["mean_deformation_m"], 1e3, 3), fmt(r["median_stiffness_n_per_m"], digits=0),
                       fmt(r["angular_travel_rad"], 180 / math.pi, 1)))
     widths = [max(len(row[i]) for row in lines) for i in range(len(head))]
     text = ["  ".join(cell.rjust(w) for cell, w in zip(row, widths, strict=True)) for row in lines]

@@ -326,3 +326,12 @@ def test_cli_missing_path_and_usage(tmp_path: Path) -> None:
     assert result.exit_code == 1 and result.output.strip() == f"error: {tmp_path / 'nope'}: no such file or folder"
     assert runner.invoke(app, ["batch", str(tmp_path)]).exit_code == 2  # --out is required
     assert runner.invoke(app, ["batch", str(tmp_path), "--out", "r.parquet", "--jobs", "0"]).exit_code == 2
+
+
+def test_report_shows_n_a_for_an_axis_that_is_not_identifiable() -> None:
+    from deftrack_cli.batch import _stiffness
+
+    row = {"summary.axes.z.identifiable": False, "summary.axes.z.stiffness_n_per_m": None,
+           "summary.axes.x.identifiable": True, "summary.axes.x.stiffness_n_per_m": 1234.5,
+           "summary.axes.z.final_stiffness_n_per_m": 3.0}
+    assert _stiffness(row) == "x=1234.5 z=n/a"
