@@ -206,7 +206,9 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
     else:
         x0 = np.array([interp_at(float(onset), pose_t, position[:, a]) for a in range(3)])
         x0_source = "measured pose at contact onset"
-    replay = replay_control(pose_t, result.stiffness_n_per_m, result.force_n, geometry.axis_signs, ctrl_cfg, x0,
+    # the law is replayed with the filter's causal estimate: the K̂_e a controller running it had
+    causal = result.stiffness_n_per_m if result.stiffness_causal_n_per_m is None else result.stiffness_causal_n_per_m
+    replay = replay_control(pose_t, causal, result.force_n, geometry.axis_signs, ctrl_cfg, x0,
                             start_ns=onset)
     tell("metrics")
     cmd_rms = _commanded_rms(run, pose_t, geometries, replay.ref_pose_m)
@@ -289,7 +291,7 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
     """
     n = len(pose_t)
     fields = ("stiffness_n_per_m", "stiffness_std_n_per_m", "damping_ns_per_m", "damping_std_ns_per_m",
-              "deformation_m", "force_n", "rest_offset_m")
+              "deformation_m", "force_n", "rest_offset_m", "stiffness_causal_n_per_m")
     single = len(contacts) == 1  # the usual long log: one contact, no stitching copy (half the peak memory)
     out = {} if single else {name: np.full((n, 3), np.nan) for name in fields}
     nis_p: dict[int, list[FloatArray]] = {}
@@ -324,7 +326,7 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
             ps = _thinning(pt, _FIRST_PASS_RATE_HZ) if long_contact else slice(None)
             ws = _thinning(wt, _FIRST_PASS_RATE_HZ) if long_contact else slice(None)
             first = run_observer(pt[ps], pp[ps], wt[ws], wf[ws], geometry, obs_cfg, windows=[(start, end)],
-                                 backend=backend)
+                                 backend=backend, smooth=False)
             geometry = refine_rest_position(geometry, pose_t[p_ctx], position[p_ctx], wrench_t, force, pt[ps],
                                             first.stiffness_n_per_m, end)
         geometries.append(geometry)
@@ -339,7 +341,8 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
             return geometries, result
         result = run_observer(pt, pp, wt, wf, geometry, obs_cfg, windows=[(start, end)], backend=backend)
         for name in fields:
-            out[name][p_sel] = getattr(result, name)
+            value = getattr(result, name)
+            out[name][p_sel] = result.stiffness_n_per_m if value is None else value  # unsmoothed: causal = K̂
         for axis, values in result.nis_position.items():
             nis_p.setdefault(axis, []).append(values)
         for axis, values in result.nis_force.items():
@@ -355,7 +358,7 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
                             out["damping_std_ns_per_m"], out["deformation_m"], out["force_n"], out["rest_offset_m"],
                             {a: np.concatenate(v) for a, v in nis_p.items()},
                             {a: np.concatenate(v) for a, v in nis_f.items()}, tuple(restarts), tuple(saturated),
-                            saturated_samples, nonfinite)
+                            saturated_samples, nonfinite, out["stiffness_causal_n_per_m"])
     return geometries, merged
 
 

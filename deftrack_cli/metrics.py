@@ -42,8 +42,12 @@ def constant_segments(t_s: FloatArray, truth: FloatArray, min_duration_s: float 
     return constant_runs(t_s, truth, min_duration_s, rel_tol)
 
 
+STEP_GUARD_S = 0.02  # the last stretch of a segment before the next step belongs to that step
+
+
 def segment_metrics(t_s: FloatArray, estimate: FloatArray, truth: FloatArray, *, band: float = 0.05,
-                    steady_fraction: float = 0.6, segments: list[tuple[int, int]] | None = None) -> list[Segment]:
+                    steady_fraction: float = 0.6, segments: list[tuple[int, int]] | None = None,
+                    step_guard_s: float = STEP_GUARD_S) -> list[Segment]:
     """Per constant-truth segment: steady-state error, settling time and overshoot after its step.
 
     Parameters
@@ -52,11 +56,17 @@ def segment_metrics(t_s: FloatArray, estimate: FloatArray, truth: FloatArray, *,
     band : settling band, relative (±5 %)
     steady_fraction : the last fraction of each segment used for the steady-state error
     segments : ``constant_segments(t_s, truth)`` when computed beforehand (it needs only the truth)
+    step_guard_s : a segment that ends in a step is judged without its last ``step_guard_s``: an
+        estimate smoothed forwards and backwards (``[observer] smoothing``) meets that step from both
+        sides, so its last milliseconds are the next step's transient, as the first are this one's
     """
     out: list[Segment] = []
     prev_truth: float | None = None
     for i0, i1 in (constant_segments(t_s, truth) if segments is None else segments):
         k = float(truth[i0])
+        if i1 < len(truth) and np.isfinite(truth[i1]) and truth[i1] != k and i1 - i0 > 2:
+            guard_end = int(np.searchsorted(t_s[i0:i1], t_s[i1 - 1] - step_guard_s, side="right"))
+            i1 = i0 + max(guard_end, 2)
         est = estimate[i0:i1]
         ts = t_s[i0:i1]
         if k == 0 or not np.isfinite(est).any():

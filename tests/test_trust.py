@@ -193,3 +193,36 @@ def test_iiwa_forearm_offset_onset_and_stiffness(name: str, rise_s: float) -> No
     axis = summary["axes"]["z"]
     assert axis["identifiable"]
     assert 0.6 * secant < axis["per_contact"][0]["stiffness_n_per_m"] < 1.4 * secant
+
+
+def test_smoothing_removes_the_lag_on_a_varying_stiffness() -> None:
+    """[observer] smoothing: forward and backward passes averaged; a stiffness ramping up and down is
+    followed far closer than by the causal filter, which still drives the control-law replay."""
+    knots = ((0.0, 1500.0), (2.0, 1500.0), (4.0, 3000.0), (6.0, 1200.0), (8.0, 2500.0), (9.0, 2500.0))
+    run = generate(SyntheticSpec(seed=5, stiffness_knots=knots))
+    causal = estimate_run(run, load_config())
+    smooth = estimate_run(run, load_config(overrides={"observer.smoothing": True}))
+    assert smooth.observer.stiffness_causal_n_per_m is not None
+    np.testing.assert_allclose(smooth.observer.stiffness_causal_n_per_m[:, 2], causal.observer.stiffness_n_per_m[:, 2],
+                               equal_nan=True)
+    error_causal = causal.summary["truth_metrics"]["z"]["mean_relative_error"]
+    error_smooth = smooth.summary["truth_metrics"]["z"]["mean_relative_error"]
+    assert error_smooth < 0.6 * error_causal
+    # the replay uses the causal estimate: the same set-points either way
+    np.testing.assert_allclose(smooth.table["force_setpoint_z_n"], causal.table["force_setpoint_z_n"], equal_nan=True)
+
+
+@pytest.mark.parametrize("n", [2, 3, 50])
+def test_smoothing_on_tiny_inputs_stays_finite(n: int) -> None:
+    from deftrack_cli.contact import ContactGeometry
+    from deftrack_cli.observer import ObserverConfig, run_observer
+
+    t = 1_700_000_000_000_000_000 + np.arange(n, dtype=np.int64) * 1_000_000
+    position = np.zeros((n, 3))
+    position[:, 2] = -np.linspace(0.0, 1e-3, n)
+    force = np.zeros((n, 3))
+    force[:, 2] = np.linspace(0.0, 1.0, n)
+    geometry = ContactGeometry(np.zeros(3), np.array([0.0, 0.0, -1.0]), (2,), np.array([1.0, 1.0, -1.0]))
+    plain = run_observer(t, position, t, force, geometry, ObserverConfig()).stiffness_n_per_m[:, 2]
+    k = run_observer(t, position, t, force, geometry, ObserverConfig(smoothing=True)).stiffness_n_per_m[:, 2]
+    assert (np.isfinite(k) == np.isfinite(plain)).all() and (k[np.isfinite(k)] > 0).all()

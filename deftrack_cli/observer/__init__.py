@@ -50,6 +50,9 @@ class ObserverConfig:
     step_nis_ratio : step detection (0 = off, the paper's filter): when the mean NIS over
         ``step_short_s`` exceeds this × its mean over ``step_long_s``, the stiffness variance is
         raised to at least (``step_stiffness_fraction`` K̂_e)², at most once per ``step_hold_s``
+    smoothing : offline, also run the filter backwards in time and report the variance-weighted mean
+        of both passes as the stiffness (two-filter smoothing: no lag; the forward, causal estimate is
+        kept as ``ObserverResult.stiffness_causal_n_per_m`` for the control-law replay)
     """
 
     position_variance_m2: float = 4e-10
@@ -71,6 +74,7 @@ class ObserverConfig:
     step_long_s: float = 1.0
     step_stiffness_fraction: float = 0.3
     step_hold_s: float = 0.1
+    smoothing: bool = False
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any]) -> ObserverConfig:
@@ -161,6 +165,8 @@ class ObserverResult:
     saturated_intervals: tuple[tuple[int, int], ...] = ()  # (first_ns, last_ns) of force plateaus skipped
     saturated_samples: int = 0  # wrench samples left out because the sensor was clipping
     nonfinite_samples: int = 0  # pose/wrench samples with NaN/inf treated as missing measurements
+    # the forward pass's K̂_e (what a controller running the filter had) when ``stiffness_n_per_m`` is smoothed
+    stiffness_causal_n_per_m: FloatArray | None = None
 
 
 def merge_events(pose_t_ns: IntArray, wrench_t_ns: IntArray) -> tuple[IntArray, Any, IntArray, IntArray]:
@@ -308,7 +314,7 @@ def _merged_runner(pose_t_ns: IntArray, wrench_t_ns: IntArray,
 def run_observer(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntArray, force_n: FloatArray,
                  geometry: ContactGeometry, config: ObserverConfig, *,
                  windows: Sequence[tuple[int, int | None]] | None = None,
-                 backend: str = "numba", skip_saturated: bool = True) -> ObserverResult:
+                 backend: str = "numba", skip_saturated: bool = True, smooth: bool | None = None) -> ObserverResult:
     """Run the EKF over a whole log.
 
     Parameters
@@ -322,6 +328,7 @@ def run_observer(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntAr
     skip_saturated : leave out wrench samples on a saturation plateau
         (:func:`deftrack_cli.contact.saturation_mask`) and the pose samples during them (the filter
         holds its estimate there); they are counted in the result
+    smooth : run the backward pass too (two-filter smoothing); None: ``config.smoothing``
 
     NaN/inf samples are missing measurements (the filter only predicts over them); a numerical
     breakdown restarts the filter (``Restart.reason == "breakdown"``), so estimates stay finite.
@@ -346,13 +353,37 @@ def run_observer(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntAr
             position_m[(pose_t_ns >= first) & (pose_t_ns <= last)] = np.nan
     if backend not in ("numba", "numpy"):
         raise ValueError(f"unknown backend {backend!r}")
+    axes = list(geometry.axes)
+    params = {a: config.params_for(geometry, a) for a in axes}
+    out, done = _filter_pass(pose_t_ns, position_m, wrench_t_ns, force_n, geometry, params, windows, backend)
+    nis_p = {axis: d[0] for axis, d in zip(axes, done, strict=True)}
+    nis_f = {axis: d[1] for axis, d in zip(axes, done, strict=True)}
+    restarts = [r for d in done for r in d[2]]
+    restarts.sort(key=lambda r: (r.t_ns, r.axis))
+    causal = None
+    if (config.smoothing if smooth is None else smooth) and axes and len(pose_t_ns) > 1:
+        causal = out["k"].copy()
+        _smooth_backwards(out, pose_t_ns, position_m, wrench_t_ns, force_n, geometry, params, windows, backend)
+    return ObserverResult(pose_t_ns, out["k"], out["ks"], out["d"], out["ds"], out["x"], out["f"], out["b"], nis_p,
+                          nis_f, tuple(restarts), saturated_intervals, int(saturated.sum()), nonfinite, causal)
+
+
+_D0, _MIN_D = 7, 11  # positions of the initial damping and its lower bound in the kernel's parameter vector
+
+
+def _filter_pass(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntArray, force_n: FloatArray,
+                 geometry: ContactGeometry, params: dict[int, FloatArray],
+                 windows: Sequence[tuple[int, int | None]] | None,
+                 backend: str) -> tuple[dict[str, FloatArray], list[tuple[FloatArray, FloatArray, list[Restart]]]]:
+    """One run of the filter over the streams: (N, 3) columns x, k, d, f, b and the standard deviations
+    ks, ds, and per estimated axis (NIS of pose updates, NIS of wrench updates, restarts)."""
     n = len(pose_t_ns)
     out = {name: np.full((n, 3), np.nan) for name in ("k", "ks", "d", "ds", "x", "f", "b")}
     runner = (_streams_runner if backend == "numba" else _merged_runner)(pose_t_ns, wrench_t_ns, windows)
 
     def one_axis(axis: int) -> tuple[FloatArray, FloatArray, list[Restart]]:
         columns = [out[name][:, axis] for name in ("x", "k", "d", "f", "b", "ks", "ds")]
-        done = runner(axis, position_m, force_n, geometry, config.params_for(geometry, axis), columns)
+        done = runner(axis, position_m, force_n, geometry, params[axis], columns)
         np.sqrt(columns[5], out=columns[5])  # variances -> standard deviations, in place
         np.sqrt(columns[6], out=columns[6])
         return done
@@ -366,12 +397,101 @@ def run_observer(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntAr
             done = list(pool.map(one_axis, axes))
     else:
         done = [one_axis(axis) for axis in axes]
-    nis_p = {axis: d[0] for axis, d in zip(axes, done, strict=True)}
-    nis_f = {axis: d[1] for axis, d in zip(axes, done, strict=True)}
-    restarts = [r for d in done for r in d[2]]
-    restarts.sort(key=lambda r: (r.t_ns, r.axis))
-    return ObserverResult(pose_t_ns, out["k"], out["ks"], out["d"], out["ds"], out["x"], out["f"], out["b"], nis_p,
-                          nis_f, tuple(restarts), saturated_intervals, int(saturated.sum()), nonfinite)
+    return out, done
+
+
+def _smooth_backwards(out: dict[str, FloatArray], pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntArray,
+                      force_n: FloatArray, geometry: ContactGeometry, params: dict[int, FloatArray],
+                      windows: Sequence[tuple[int, int | None]] | None, backend: str) -> None:
+    """Replace ``out``'s stiffness by the two-filter smoothed one, in place.
+
+    The same filter runs on the time-reversed streams: reversing time turns eq. (6)'s damping force
+    D_e ẋ_e into -D_e ẋ_e, so the backward pass holds -D_e (no lower bound on D there) and is
+    otherwise the same model.  At each pose sample the forward and backward K̂_e are averaged with
+    weights inverse to their variances: the lag of each pass cancels, and after a detected step the
+    pass that has just inflated its variance gives way to the other.
+    """
+    end = int(max(pose_t_ns[-1], wrench_t_ns[-1] if len(wrench_t_ns) else pose_t_ns[-1])) + 1
+    mirror = int(pose_t_ns[0]) + end  # t -> mirror - t keeps the stamps positive and in the same span
+    spans = [(None, None)] if windows is None else list(windows)
+    # [s, e) forwards is (mirror - e, mirror - s] backwards: in half-open integer ranges,
+    # [mirror - e + 1, mirror - s + 1)
+    reversed_windows: list[tuple[int, int | None]] = [
+        (mirror - (end if e is None else int(e)) + 1, None if s is None else mirror - int(s) + 1) for s, e in spans]
+    if windows is None:
+        reversed_windows = [(mirror - end + 1, None)]
+    back_params = {}
+    for a, p in params.items():
+        q = p.copy()
+        q[_D0] = -p[_D0]
+        q[_MIN_D] = -np.inf
+        back_params[a] = q
+    back, _ = _filter_pass(mirror - pose_t_ns[::-1], position_m[::-1], mirror - wrench_t_ns[::-1], force_n[::-1],
+                           geometry, back_params, reversed_windows[::-1], backend)
+    deformation = geometry.deformation_m(position_m)
+    force_at_pose = geometry.environment_force_n(np.column_stack(
+        [np.interp(pose_t_ns.astype(np.float64), wrench_t_ns.astype(np.float64), force_n[:, a]) if len(wrench_t_ns)
+         else np.full(len(pose_t_ns), np.nan) for a in range(3)]))
+    for a in geometry.axes:
+        kf, sf = out["k"][:, a], out["ks"][:, a]
+        kb, sb = back["k"][::-1, a], back["ks"][::-1, a]
+        vf, vb = sf * sf, sb * sb
+        both = np.isfinite(kf) & np.isfinite(kb) & (vf > 0) & (vb > 0)
+        weight = np.where(both, vb / np.where(both, vf + vb, 1.0), 1.0)
+        # right after a step each pass lags until its step detector fires, its variance not yet raised:
+        # the pass whose K̂ explains the local force better weighs more (the squared misfit of eq. 6 over
+        # 10 ms); in steady stretches and on a smooth change both explain it alike and are averaged
+        # the misfit beyond the force noise: a pass that explains the force to within its noise is not lagging
+        floor = _force_variance(params[a])
+        misfit_f = np.maximum(_local_misfit(pose_t_ns, deformation[:, a], force_at_pose[:, a], kf, out["d"][:, a])
+                              - floor, 0.1 * floor)
+        misfit_b = np.maximum(_local_misfit(pose_t_ns, deformation[:, a], force_at_pose[:, a], kb, out["d"][:, a])
+                              - floor, 0.1 * floor)
+        ok = both & np.isfinite(misfit_f) & np.isfinite(misfit_b)
+        inv_f = np.where(ok, 1.0 / np.where(ok, vf * misfit_f * misfit_f, 1.0), 0.0)
+        inv_b = np.where(ok, 1.0 / np.where(ok, vb * misfit_b * misfit_b, 1.0), 0.0)
+        weight = np.where(ok, inv_f / np.where(ok, inv_f + inv_b, 1.0), weight)
+        weight = _moving_mean(pose_t_ns, weight)  # no single-sample flips between the passes
+        out["k"][:, a] = np.where(both, weight * kf + (1.0 - weight) * kb, kf)
+        out["ks"][:, a] = np.where(both, np.sqrt(weight * weight * vf + (1.0 - weight) ** 2 * vb), sf)
+
+
+_MISFIT_S = 0.01  # the local force misfit of a pass is averaged over this long
+_FORCE_VARIANCE = 1  # position of W_f, the force measurement variance, in the kernel's parameter vector
+
+
+def _moving_mean(t_ns: IntArray, values: FloatArray) -> FloatArray:
+    """(N,) mean of ``values`` over ``_MISFIT_S`` around each sample."""
+    dt = float(np.median(np.diff(t_ns))) * 1e-9 if len(t_ns) > 1 else 1.0
+    width = max(1, round(_MISFIT_S / max(dt, 1e-9)) | 1)
+    if width >= len(values):
+        return values
+    out: FloatArray = np.convolve(values, np.ones(width) / width, mode="same")
+    out[: width // 2] = values[: width // 2]
+    out[len(values) - width // 2:] = values[len(values) - width // 2:]
+    return out
+
+
+def _force_variance(params: FloatArray) -> float:
+    return float(params[_FORCE_VARIANCE])
+
+
+def _local_misfit(t_ns: IntArray, deformation_m: FloatArray, force_n: FloatArray, stiffness_n_per_m: FloatArray,
+                  damping_ns_per_m: FloatArray) -> FloatArray:
+    """(N,) mean squared force residual of eq. (6), f - K̂ δ - D δ̇, over ``_MISFIT_S`` around each pose sample [N²]."""
+    t_s = (t_ns - t_ns[0]).astype(np.float64) * 1e-9
+    dt = float(np.median(np.diff(t_s))) if len(t_s) > 1 else 1.0
+    width = min(max(3, round(_MISFIT_S / max(dt, 1e-9)) | 1), max(1, len(t_s)) | 1)
+    if width > len(t_s):
+        width = 1
+    kernel = np.ones(width) / width
+    rate = np.gradient(deformation_m, t_s) if len(t_s) > 1 else np.zeros(len(t_s))
+    rate = np.convolve(np.nan_to_num(rate), kernel, mode="same")
+    residual = force_n - stiffness_n_per_m * deformation_m - np.nan_to_num(damping_ns_per_m) * rate
+    squared = np.where(np.isfinite(residual), residual * residual, 0.0)
+    counts = np.convolve(np.isfinite(residual).astype(np.float64), kernel, mode="same")
+    out: FloatArray = np.convolve(squared, kernel, mode="same") / np.maximum(counts, 1e-12)
+    return out
 
 
 class OnlineObserver:
