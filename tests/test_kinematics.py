@@ -126,7 +126,7 @@ def press(tmp_path_factory: pytest.TempPathFactory) -> tuple[Run, Path]:
 def _stiffness(run: Run) -> tuple[float, float]:
     summary = estimate_run(run, fast_config()).summary
     axis = summary["axes"]["z"]
-    return float(axis["final_stiffness_n_per_m"]), float(axis["per_contact"][0]["mean_stiffness_n_per_m"])
+    return float(axis["final_stiffness_n_per_m"]), float(axis["per_contact"][0]["stiffness_n_per_m"])
 
 
 def test_simulate_records_tool_and_joint_state_rate(press: tuple[Run, Path]) -> None:
