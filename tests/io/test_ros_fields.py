@@ -365,3 +365,30 @@ def test_info_lists_fields_and_franka_roles(tmp_path: Path) -> None:
     text = CliRunner().invoke(app, ["info", str(path)]).stdout
     assert "/cart: timeStamp, x, y, z, q0, qx, qy, qz" in text
     assert "frames     base: O   tool: EE" in text
+
+
+def test_franka_ros2_robot_state_with_stamped_messages(tmp_path: Path) -> None:
+    """franka_ros2's FrankaRobotState carries the pose and wrench as PoseStamped / WrenchStamped."""
+    store = store_with("cdr", {"franka_msgs/msg/FrankaRobotState": "std_msgs/Header header\n"
+                               "geometry_msgs/PoseStamped o_t_ee\ngeometry_msgs/WrenchStamped o_f_ext_hat_k\n"})
+
+    def state(st: Any, t_ns: int, i: int) -> Any:
+        t = st.types
+        vec = t["geometry_msgs/msg/Vector3"]
+        return t["franka_msgs/msg/FrankaRobotState"](
+            header=header(st, t_ns, "fr3_link0"),
+            o_t_ee=t["geometry_msgs/msg/PoseStamped"](header=header(st, t_ns, "fr3_link0"),
+                                                     pose=pose_msg(st, (0.3, 0.0, 0.5 - 0.001 * i), (1, 0, 0, 0))),
+            o_f_ext_hat_k=t["geometry_msgs/msg/WrenchStamped"](header=header(st, t_ns, "fr3_link0"),
+                                                              wrench=t["geometry_msgs/msg/Wrench"](
+                                                                  force=vec(x=0.0, y=0.0, z=float(i)),
+                                                                  torque=vec(x=0.0, y=0.0, z=0.0))))
+
+    run = read_run(write_bag(tmp_path / "fr3.mcap", "mcap", store,
+                             [("/franka_robot_state_broadcaster/robot_state", "franka_msgs/msg/FrankaRobotState", 4,
+                               state)]))
+    np.testing.assert_allclose(run.pose.position_m[:, 2], 0.5 - 0.001 * np.arange(4))
+    np.testing.assert_allclose(run.pose.quaternion_xyzw[0], [1, 0, 0, 0])
+    np.testing.assert_array_equal(run.wrench.force_n[:, 2], np.arange(4.0))
+    assert run.base_frame == "fr3_link0"
+    assert any("read as pose from o_t_ee.pose and wrench from o_f_ext_hat_k.wrench" in n for n in run.notes)
