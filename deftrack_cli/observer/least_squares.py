@@ -25,15 +25,16 @@ import numpy as np
 
 from deftrack_cli.model import FloatArray, IntArray
 
-__all__ = ["KelvinVoigtFit", "WindowMeans", "fit_kelvin_voigt", "window_means"]
+__all__ = ["KelvinVoigtFit", "WindowMeans", "fit_kelvin_voigt", "sandwich_covariance", "window_means"]
 
 DEFAULT_WINDOW_S = 0.02   # window of the means; at least MIN_WINDOW_SAMPLES samples whatever the rate
 MIN_WINDOW_SAMPLES = 5
 MIN_WINDOWS = 8           # fewer windows than this: no fit (NaN)
 # the regressor-noise correction is applied while it removes at most this fraction of a regressor's
-# spread; beyond, the regressor is mostly noise and the plain fit (with its large error) is reported
+# spread; else the windows are made up to 2³ times longer (the rate's noise falls as T⁻³), and
+# beyond that the regressor is mostly noise and the plain fit (with its large error) is reported
 _MAX_NOISE_FRACTION = 0.5
-_MAX_DOUBLINGS = 3     # ... else the windows are made up to 2³ times longer (the rate's noise falls as T⁻³)
+_MAX_DOUBLINGS = 3
 
 
 @dataclass(frozen=True)
@@ -164,6 +165,26 @@ def _nan_fit(samples: int, windows: int, window_s: float) -> KelvinVoigtFit:
     return KelvinVoigtFit(nan, nan, nan, nan, nan, nan, nan, nan, samples, windows, window_s, False)
 
 
+def sandwich_covariance(score: FloatArray, residual: FloatArray, normal_matrix: FloatArray) -> FloatArray:
+    """Newey-West (HAC) covariance ``A⁻¹ S A⁻¹ · B / (B - p)`` of least-squares coefficients.
+
+    score : (B, p) each observation's term of the estimating equations (``x_b e_b`` for linear least
+        squares, ``J_b e_b`` with the Jacobian row for nonlinear), in time order
+    residual : (B,) the residuals (their lag-1 correlation sets the bandwidth, :func:`_hac_bandwidth`)
+    normal_matrix : (p, p) A, the (Gauss-Newton) normal matrix ``XᵀX`` / ``JᵀJ``
+    """
+    windows, columns = score.shape
+    meat = score.T @ score
+    bandwidth = _hac_bandwidth(residual)
+    for lag in range(1, bandwidth + 1):
+        weight = 1.0 - lag / (bandwidth + 1.0)
+        cross = score[lag:].T @ score[:-lag]
+        meat += weight * (cross + cross.T)
+    bread = np.linalg.inv(normal_matrix)
+    covariance: FloatArray = bread @ meat @ bread * windows / max(windows - columns, 1)
+    return covariance
+
+
 def _hac_bandwidth(residual: FloatArray) -> int:
     """Newey-West lag truncation for the window residuals: Andrews' (1991) AR(1) plug-in for the
     Bartlett kernel, ``1.1447 (α B)^(1/3)`` with ``α = 4ρ² / ((1 - ρ)² (1 + ρ)²)``, at least 2 lags."""
@@ -218,7 +239,7 @@ def _corrected_system(means: WindowMeans, offset: bool) -> _System | None:
 
 
 def fit_kelvin_voigt(t_ns: IntArray, deformation_m: FloatArray, force_n: FloatArray, *, offset: bool = True,
-                     window_s: float = DEFAULT_WINDOW_S) -> KelvinVoigtFit:
+                     window_s: float = DEFAULT_WINDOW_S, adapt_window: bool = True) -> KelvinVoigtFit:
     """Fit eq. (6), ``f = K δ + D δ̇ (+ c)``, over one stretch of samples by least squares on window means.
 
     Parameters
@@ -230,6 +251,8 @@ def fit_kelvin_voigt(t_ns: IntArray, deformation_m: FloatArray, force_n: FloatAr
     offset : fit a constant ``c`` [N] too, which makes K independent of an error in the rest
         position (and of a force bias); without it K also explains the mean force
     window_s : length of the windows the samples are averaged over [s] (see :func:`window_means`)
+    adapt_window : lengthen the windows while the deformation noise dominates the rate (below);
+        False keeps ``window_s`` (to compare residuals with another fit on the same windows)
 
     Returns
     -------
@@ -246,7 +269,7 @@ def fit_kelvin_voigt(t_ns: IntArray, deformation_m: FloatArray, force_n: FloatAr
     least = max(MIN_WINDOWS, columns + 3)
     system: _System | None = None
     length = float(window_s)
-    for _ in range(_MAX_DOUBLINGS + 1):
+    for _ in range(_MAX_DOUBLINGS + 1 if adapt_window else 1):
         means = window_means(t_ns, deformation_m, force_n, window_s=length)
         trial = _corrected_system(means, offset) if len(means.force_n) >= least else None
         if trial is None:  # too few windows, or singular: longer windows do not help
@@ -264,14 +287,7 @@ def fit_kelvin_voigt(t_ns: IntArray, deformation_m: FloatArray, force_n: FloatAr
     residual = target - x @ coef
     # influence of each window on the estimating equations Σ_b (x_b e_b + Ω_b β) = 0
     score = x * residual[:, None] + (noise * coef if corrected else 0.0)
-    meat = score.T @ score
-    bandwidth = _hac_bandwidth(residual)
-    for lag in range(1, bandwidth + 1):
-        weight = 1.0 - lag / (bandwidth + 1.0)
-        cross = score[lag:].T @ score[:-lag]
-        meat += weight * (cross + cross.T)
-    bread = np.linalg.inv(matrix)
-    covariance = bread @ meat @ bread * windows / (windows - columns)
+    covariance = sandwich_covariance(score, residual, matrix)
     std = np.sqrt(np.maximum(np.diag(covariance), 0.0)) / scale
     coef = coef / scale
     sel = means.sample_window >= 0
