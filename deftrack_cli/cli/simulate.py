@@ -27,6 +27,11 @@ def simulate(
         "--damping-profile", help="D_e(t) in N·s/m, same grammar.")] = None,
     deformation: Annotated[float | None, typer.Option(
         "--deformation", help="Desired deformation x_e^d in m (default from the sim config).")] = None,
+    contact_model: Annotated[str | None, typer.Option(
+        "--contact-model", help="kelvin-voigt (eq. 6) or hunt-crossley (f = k δ^n + λ δ^n δ̇; the stiffness "
+        "profile then gives k in N/m^n, the damping profile λ); press only (default from the sim config).")] = None,
+    hc_exponent: Annotated[float | None, typer.Option(
+        "--hc-exponent", help="Hunt-Crossley exponent n, 0.5-3 (default from the sim config: 1.5).")] = None,
     fmt: Annotated[str | None, typer.Option("--format", help="mcap, ros1bag, ros2bag or csv.")] = None,
     force: Force = False,
     config: ConfigFile = None,
@@ -42,6 +47,7 @@ def simulate(
     from deftrack_cli.viz.view import ResultSinks
 
     params = SimParams(scenario=scenario, duration_s=duration, seed=seed, stiffness_profile=stiffness_profile,
-                       damping_profile=damping_profile, desired_deformation_m=deformation, gui=gui)
+                       damping_profile=damping_profile, desired_deformation_m=deformation, gui=gui,
+                       contact_model=contact_model, hc_exponent=hc_exponent)
     typer.echo(simulate_to_file(params, out, fmt, force=force, config_path=config,
                                 sinks=ResultSinks(rrd, viewer, connect, plot), warn=warn))

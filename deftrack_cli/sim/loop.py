@@ -20,7 +20,7 @@ import time
 from array import array
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -72,6 +72,8 @@ class SimConfig:
     rest_position_jitter_m: float = 0.005
     press_stiffness_profile: str = "step:1500,3000@3,1000@6"
     press_damping_profile: str = "const:20"
+    contact_model: str = "kelvin-voigt"
+    hc_exponent: float = 1.5
     assembly_stiffness_profile: str = "x=operator:1,3000;y=operator:2,3000;z=operator:3,2000"
     assembly_damping_profile: str = "const:30"
     hole_uncertainty_m: float = 0.003
@@ -115,6 +117,7 @@ class SimConfig:
             raise ConfigError("[sim] wrench_rate_hz must be in (0, 1/dt_s] and joint_states_rate_hz positive")
         if config.force_noise_n < 0 or config.position_noise_m < 0:
             raise ConfigError("[sim] force_noise_n and position_noise_m must not be negative")
+        check_contact_model(config.contact_model, config.hc_exponent, "[sim] contact_model", "[sim] hc_exponent")
         return config
 
     @property
@@ -123,6 +126,16 @@ class SimConfig:
         m, z = self.robot_effective_mass_kg, self.robot_damping_ratio
         k = self.robot_stiffness_n_per_m
         return (2 * z * math.sqrt(k[0] * m), 2 * z * math.sqrt(k[1] * m), 2 * z * math.sqrt(k[2] * m))
+
+
+def check_contact_model(model: str, exponent: float, model_name: str, exponent_name: str) -> None:
+    """A ConfigError unless ``model`` is one of CONTACT_MODELS and ``exponent`` a usable Hunt-Crossley n."""
+    from deftrack_cli.sim.scenarios import CONTACT_MODELS
+
+    if model not in CONTACT_MODELS:
+        raise ConfigError(f"{model_name} must be {' or '.join(CONTACT_MODELS)}, got {model!r}")
+    if not (math.isfinite(exponent) and 0.5 <= exponent <= 3.0):
+        raise ConfigError(f"{exponent_name} must be between 0.5 and 3, got {exponent:g}")
 
 
 @dataclass(frozen=True)
@@ -134,6 +147,8 @@ class SimParams:
     seed : random seed (rest position, noise, operator profiles use their own seeds)
     stiffness_profile, damping_profile : profile strings (None: the scenario's default from [sim])
     desired_deformation_m : x_e^d [m] (None: [sim] desired_deformation_m)
+    contact_model : "kelvin-voigt" or "hunt-crossley" (None: [sim] contact_model); press only
+    hc_exponent : Hunt-Crossley n (None: [sim] hc_exponent)
     config : effective configuration (None: the built-in defaults)
     gui : show the pybullet window
     progress : show a progress bar (None: when stderr is a terminal)
@@ -145,6 +160,8 @@ class SimParams:
     stiffness_profile: str | None = None
     damping_profile: str | None = None
     desired_deformation_m: float | None = None
+    contact_model: str | None = None
+    hc_exponent: float | None = None
     config: Mapping[str, Any] | None = None
     gui: bool = False
     progress: bool | None = None
@@ -503,6 +520,12 @@ def simulate(params: SimParams) -> Run:
     desired = cfg.desired_deformation_m if params.desired_deformation_m is None else params.desired_deformation_m
     if not 0 < desired < 0.05:
         raise ConfigError(f"--deformation must be between 0 and 0.05 m, got {desired:g}")
+    contact_model = params.contact_model or cfg.contact_model
+    hc_exponent = cfg.hc_exponent if params.hc_exponent is None else params.hc_exponent
+    check_contact_model(contact_model, hc_exponent, "--contact-model", "--hc-exponent")
+    if contact_model != "kelvin-voigt" and params.scenario != "press":
+        raise ConfigError(f"the {contact_model} contact model is simulated in the press scenario only")
+    cfg = replace(cfg, contact_model=contact_model, hc_exponent=hc_exponent)
     k_text = params.stiffness_profile or getattr(cfg, f"{params.scenario}_stiffness_profile")
     d_text = params.damping_profile or getattr(cfg, f"{params.scenario}_damping_profile")
     stiffness = parse_profile(k_text, "stiffness", base_dir=params.profile_dir)
@@ -608,6 +631,9 @@ def simulate(params: SimParams) -> Run:
              "wrench: the force the environment applies to the tool (F/T sensor, ROS convention), base frame",
              "/deftrack/sim/online_stiffness: the simulated controller's own estimate K̂_e at the control rate "
              "(0 on axes it does not estimate); /deftrack/truth/*: the simulator's ground truth",
+             *([f"contact: Hunt-Crossley, f = k δ^n + λ δ^n δ̇ with n = {cfg.hc_exponent:g}; the truth streams hold k "
+                f"[N/m^{cfg.hc_exponent:g}] and λ [N·s/m^{cfg.hc_exponent + 1:g}]"]
+               if cfg.contact_model == "hunt-crossley" else []),
              *tracker.notes]
     metadata = _metadata(params, cfg, tracker, k_text, d_text, desired, scenario)
     return _make_run(rec, world.joint_names, cfg, metadata, notes)
@@ -622,7 +648,8 @@ def _setup_press(config: Mapping[str, Any], cfg: SimConfig, rng: np.random.Gener
     rec = Recorder(n_steps, len(world.joints), cfg.dt_s)
     tracker = Tracker(config, cfg, rec, PressScenario.normal_into_env, desired)
     s = world.state
-    scenario = PressScenario(cfg, rng, s.position_m, s.quaternion_xyzw, tracker)
+    scenario = PressScenario(cfg, rng, s.position_m, s.quaternion_xyzw, tracker, contact_model=cfg.contact_model,
+                             hc_exponent=cfg.hc_exponent)
     return world, scenario, tracker, rec
 
 
@@ -677,6 +704,11 @@ def _metadata(params: SimParams, cfg: SimConfig, tracker: Tracker, k_text: str, 
         "deftrack.duration_s": f"{params.duration_s:g}",
         "deftrack.simulator": "pybullet kuka_iiwa/model.urdf, torque control, 1 kHz",
     }
+    meta["deftrack.contact_model"] = cfg.contact_model
+    if cfg.contact_model == "hunt-crossley":
+        meta["deftrack.truth.hc_exponent"] = f"{cfg.hc_exponent:g}"
+        meta["deftrack.truth.hc_units"] = (f"/deftrack/truth/stiffness: k in N/m^{cfg.hc_exponent:g}; "
+                                           f"/deftrack/truth/damping: lambda in N*s/m^{cfg.hc_exponent + 1:g}")
     if hasattr(scenario, "surface_z_m"):
         meta["deftrack.truth.rest_position_z_m"] = f"{scenario.surface_z_m:.9g}"
     if hasattr(scenario, "hole"):

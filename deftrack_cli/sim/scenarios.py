@@ -30,6 +30,18 @@ def kelvin_voigt_force_n(depth_m: float, depth_rate_m_s: float, k_n_per_m: float
     return max(0.0, k_n_per_m * depth_m + d_ns_per_m * depth_rate_m_s)
 
 
+def hunt_crossley_force_n(depth_m: float, depth_rate_m_s: float, k: float, damping: float, exponent: float) -> float:
+    """Hunt-Crossley contact, ``k δⁿ + λ δⁿ δ̇`` (k [N/mⁿ], λ [N·s/mⁿ⁺¹]) while in contact (δ > 0), never
+    pulling [N]: the stiffness of a soft body that rises with depth (Hunt & Crossley 1975)."""
+    if depth_m <= 0.0:
+        return 0.0
+    power = depth_m ** exponent
+    return max(0.0, power * (k + damping * depth_rate_m_s))
+
+
+CONTACT_MODELS = ("kelvin-voigt", "hunt-crossley")
+
+
 @dataclass
 class Command:
     """What a scenario asks for at one step."""
@@ -44,8 +56,10 @@ class PressScenario:
     """Section III (Figs. 4-6): approach along −z, detect contact, estimate and track the deformation.
 
     The environment is a Kelvin-Voigt half-space (eq. (6)) below ``surface_z_m`` (randomised by the
-    seed, unknown to the controller); its force is applied by the simulator at the TCP, unilateral
-    (it pushes, never pulls).  Only the z column of the profiles acts (1-DoF experiment).
+    seed, unknown to the controller), or with ``contact_model="hunt-crossley"`` a Hunt-Crossley one
+    (the stiffness profile gives k [N/mⁿ], the damping profile λ [N·s/mⁿ⁺¹], ``hc_exponent`` n); its
+    force is applied by the simulator at the TCP, unilateral (it pushes, never pulls).  Only the z
+    column of the profiles acts (1-DoF experiment).
 
     True phase: A until the tool really touches the surface, B while the law is still seeking the
     desired deformation, D once the deformation has stayed within 10 % of it for 0.1 s.
@@ -54,9 +68,12 @@ class PressScenario:
     normal_into_env = np.array([0.0, 0.0, -1.0])
 
     def __init__(self, cfg: SimConfig, rng: np.random.Generator, start_position_m: tuple[float, float, float],
-                 start_quaternion_xyzw: tuple[float, float, float, float], tracker: Tracker) -> None:
+                 start_quaternion_xyzw: tuple[float, float, float, float], tracker: Tracker, *,
+                 contact_model: str = "kelvin-voigt", hc_exponent: float = 1.5) -> None:
         self.cfg = cfg
         self.tracker = tracker
+        self.hunt_crossley = contact_model == "hunt-crossley"
+        self.hc_exponent = hc_exponent
         jitter = cfg.rest_position_jitter_m
         self.surface_z_m = start_position_m[2] - cfg.approach_clearance_m + float(rng.uniform(-jitter, jitter))
         self.x0 = list(start_position_m)
@@ -70,7 +87,10 @@ class PressScenario:
         self._command = Command((self.x0[0], self.x0[1], self.x0[2]), self.q0)
 
     def environment_force(self, state: RobotState, k_n_per_m: float, d_ns_per_m: float) -> float:
-        """Force of the environment on the tool along +z [N] (eq. (6), unilateral)."""
+        """Force of the environment on the tool along +z [N] (eq. (6) or Hunt-Crossley, unilateral)."""
+        if self.hunt_crossley:
+            return hunt_crossley_force_n(self.surface_z_m - state.position_m[2], -state.velocity_m_s[2], k_n_per_m,
+                                         d_ns_per_m, self.hc_exponent)
         return kelvin_voigt_force_n(self.surface_z_m - state.position_m[2], -state.velocity_m_s[2], k_n_per_m,
                                     d_ns_per_m)
 
