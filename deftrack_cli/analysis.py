@@ -30,6 +30,7 @@ from deftrack_cli.contact import (
 from deftrack_cli.control import ControlConfig, replay_control
 from deftrack_cli.errors import DataError
 from deftrack_cli.io import trim_heap
+from deftrack_cli.methods import SecondOpinions, compute_second_opinions
 from deftrack_cli.metrics import (
     constant_segments,
     lag_s,
@@ -73,6 +74,7 @@ class EstimateResult:
     geometry: ContactGeometry
     observer: ObserverResult
     segments: SegmentResult
+    opinions: SecondOpinions | None = None  # the other estimators (--method / --compare)
 
 
 def _finite_rows(t_ns: IntArray, values: FloatArray, what: str, warnings: list[str]) -> tuple[IntArray, FloatArray]:
@@ -84,7 +86,8 @@ def _finite_rows(t_ns: IntArray, values: FloatArray, what: str, warnings: list[s
 
 
 def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, deformation_m: float | None = None,
-                 backend: str = "numba", stage: Callable[[str], None] | None = None) -> EstimateResult:
+                 backend: str = "numba", stage: Callable[[str], None] | None = None, method: str = "ekf",
+                 compare: bool = False) -> EstimateResult:
     """Contact, rest position, EKF, control-law replay and (with truth) metrics for ``run``.
 
     Parameters
@@ -95,6 +98,8 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     deformation_m : desired deformation overriding the configuration / log metadata [m]
     backend : observer backend, ``numba`` or ``numpy``
     stage : called with a short label before each stage (progress reporting)
+    method : the estimator reported (:data:`deftrack_cli.methods.METHODS`); the EKF always runs
+    compare : run every method beside the EKF (summary ``methods``, extra table columns)
 
     Raises
     ------
@@ -163,8 +168,12 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
                     truth.prepare(located.result().axes, time_s)  # the metrics' truth columns and segments
             finally:
                 geometries, result = observing.result()
+        opinions = compute_second_opinions(run, config, method, compare, pose_t, position, wrench_t, force, contacts,
+                                           windows, geometries, result, warnings)
+        if opinions is not None and method != "ekf":
+            result = opinions.as_observer(method, result)
         return _after_observer(run, config, pose_t, position, origin, time_s, contacts, geometries, result, motion,
-                               truth, normal_force, obs_cfg, deformation_m, warnings, tell, pool)
+                               truth, normal_force, obs_cfg, deformation_m, warnings, tell, pool, opinions)
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 
@@ -173,7 +182,8 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
                     contacts: tuple[ContactInterval, ...], geometries: list[ContactGeometry], result: ObserverResult,
                     motion: Any, truth: _TruthOnPose, normal_force: FloatArray | None, obs_cfg: ObserverConfig,
                     deformation_m: float | None,
-                    warnings: list[str], tell: Callable[[str], None], pool: ThreadPoolExecutor) -> EstimateResult:
+                    warnings: list[str], tell: Callable[[str], None], pool: ThreadPoolExecutor,
+                    opinions: SecondOpinions | None = None) -> EstimateResult:
     """Control-law replay, table, phases and summary once the filter has run (estimate_run's second half).
 
     The summary's metrics need only the filter's result: they are computed on the other core (numpy
@@ -221,12 +231,16 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
                                                  dtype=pd.CategoricalDtype([*PHASE_LABELS, ""]))
     trim_heap()
     # built once, from the finished columns, without copying them (an hour at 1 kHz is ~0.7 GB of columns)
-    table = pd.DataFrame(columns, columns=list(TABLE_COLUMNS), copy=False)
+    extra = opinions.columns() if opinions is not None else {}
+    table = pd.DataFrame(columns | extra, columns=[*TABLE_COLUMNS, *extra], copy=False)
     summary = summarising.result()
+    if opinions is not None:
+        opinions.add_to(summary)
     summary["control"]["reference_start"] = x0_source
     summary["control"]["replayed_vs_commanded_rms_m"] = cmd_rms
     summary["phases"] = summary_of_segments(segments)
-    return EstimateResult(table, MappingProxyType(summary), tuple(warnings), contacts, geometry, result, segments)
+    return EstimateResult(table, MappingProxyType(summary), tuple(warnings), contacts, geometry, result, segments,
+                          opinions)
 
 
 _FIRST_PASS_RATE_HZ = 200.0

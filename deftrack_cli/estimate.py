@@ -22,12 +22,14 @@ def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_
                  preset: str | None = None, normal: str | None = None, deformation_m: float | None = None,
                  out: str | Path | None = None, summary_path: str | Path | None = None, force: bool = False,
                  progress: bool | None = None, warn: Callable[[str], None] | None = None,
-                 sinks: ResultSinks | None = None) -> tuple[EstimateResult, str]:
+                 sinks: ResultSinks | None = None, method: str = "ekf",
+                 compare: bool = False) -> tuple[EstimateResult, str]:
     """Run ``estimate`` on a file; returns the result and the text table for stdout.
 
     Outputs are checked before any work (bad extension, existing file without ``force``, unreachable
     viewer) and written atomically.  Warnings go to ``warn`` (stderr in the CLI).  ``sinks``: Rerun
-    recording / viewer and Fig. 8 plot of the result.
+    recording / viewer and Fig. 8 plot of the result.  ``method``: the estimator reported (``ekf``,
+    ``rls``, ``window-ls``, ``hunt-crossley``); ``compare``: all of them side by side.
     """
     from deftrack_cli.config import load_config
     from deftrack_cli.contact import parse_normal
@@ -43,6 +45,9 @@ def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_
         if path.exists() and not force:
             raise OutputError(f"{path}: already exists; pass --force to overwrite it")
     config = load_config(config_path, preset)
+    from deftrack_cli.methods import parse_methods
+
+    parse_methods(method, compare)  # a bad name fails before the log is read
     normal_vec = parse_normal(normal) if normal is not None else None
     stages = ["read", "contact", "observer", "control", "metrics", "phases", "write"]
     bar = Progress("estimate", len(stages), enabled=progress)
@@ -56,7 +61,8 @@ def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_
             # numba's cache loads (~1-2 s) on the other core while the log is read
             threading.Thread(target=warm_up, name="deftrack-warm-up", daemon=True).start()
             run = read_run(log, options or ReadOptions())
-            result = estimate_run(run, config, normal=normal_vec, deformation_m=deformation_m, stage=stage)
+            result = estimate_run(run, config, normal=normal_vec, deformation_m=deformation_m, stage=stage,
+                                  method=method, compare=compare)
             bar.update(stages.index("write"), "writing")
             if out is not None:
                 write_table(result, Path(out), force=force)
@@ -192,6 +198,9 @@ def format_summary(summary: Mapping[str, Any]) -> str:
                          f" mm  stiffness {_num(iv['mean_stiffness_n_per_m'], '7.0f')} N/m")
         if len(phases["intervals"]) > 12:
             lines.append(f"  ... and {len(phases['intervals']) - 12} more intervals")
+    from deftrack_cli.methods import format_methods
+
+    lines.extend(format_methods(summary))
     ctrl = summary["control"]
     lines.append("")
     lines.append(f"control law: period {ctrl['period_s'] * 1e3:.0f} ms, K = {ctrl['robot_stiffness_n_per_m']} N/m "

@@ -1,0 +1,431 @@
+"""Second opinions: independent estimators beside the EKF, on the same contact geometry (no I/O).
+
+``estimate --method rls|window-ls|hunt-crossley`` reports one of them instead of the EKF and
+``--compare`` runs them all; :func:`second_opinions` computes them for every contact and estimated
+axis, with the contact's rest position, normal, sign conventions and force bias as located for the
+filter, so that the methods differ in the estimator only:
+
+* ``rls``: recursive least squares of eq. (6) with exponential forgetting
+  (:func:`deftrack_cli.observer.recursive.rls_kelvin_voigt`);
+* ``window-ls``: least squares of eq. (6) over a sliding window
+  (:func:`deftrack_cli.observer.recursive.window_kelvin_voigt`);
+* ``hunt-crossley``: k, n, λ of ``f = k δⁿ + λ δⁿ δ̇`` by nonlinear least squares over each
+  contact (:func:`deftrack_cli.observer.hunt_crossley.fit_hunt_crossley`), reported as the
+  Kelvin-Voigt-equivalent stiffness ``dF/dδ`` at each sample's depth.
+
+All work on the wrench stamps with δ interpolated from the pose and δ̇ the local slope of the
+pose (:func:`deftrack_cli.observer.recursive.local_rate`); their series are interpolated back to
+the pose stamps for the table.  Per contact, each method's stiffness is the mean over the last
+60 % of the contact (as the EKF's ``per_contact``); a disagreement of more than
+``disagreement_sigma`` combined standard errors between a method and the EKF is a warning.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from deftrack_cli.config import known_fields
+from deftrack_cli.contact import AXIS_NAMES, ContactGeometry, ContactInterval
+from deftrack_cli.errors import ConfigError
+from deftrack_cli.model import FloatArray, IntArray, Role, Run
+from deftrack_cli.observer import ObserverResult
+from deftrack_cli.observer.hunt_crossley import HuntCrossleyFit
+from deftrack_cli.observer.least_squares import KelvinVoigtFit
+from deftrack_cli.timeline import sorted_range
+
+METHODS = ("ekf", "rls", "window-ls", "hunt-crossley")
+COLUMN_PREFIXES = {"rls": "rls", "window-ls": "window_ls", "hunt-crossley": "hc"}
+_TAIL = 0.4  # per-contact values: the mean over the contact after this fraction (the EKF's rule)
+
+
+@dataclass(frozen=True)
+class MethodsConfig:
+    """Section ``[methods]``: the estimators beside the EKF (SI units).
+
+    rls_memory_s : RLS forgetting time constant [s]: a sample Δt old weighs exp(-Δt / memory)
+    rls_forgetting : fixed forgetting factor per sample instead (0 < λ <= 1); 0 uses the memory
+    window_s : length of the sliding least-squares window [s]
+    rate_half_window_s : δ̇ is the slope of a parabola fitted to the pose within ± this [s]
+    fit_window_s : window of the means the Hunt-Crossley and Kelvin-Voigt fits average over [s]
+    disagreement_sigma : warn when a method and the EKF differ by more than this many combined
+        standard errors
+    """
+
+    rls_memory_s: float = 0.5
+    rls_forgetting: float = 0.0
+    window_s: float = 0.5
+    rate_half_window_s: float = 0.02
+    fit_window_s: float = 0.02
+    disagreement_sigma: float = 3.0
+
+    @classmethod
+    def from_config(cls, section: Mapping[str, Any]) -> MethodsConfig:
+        try:
+            config = cls(**{k: float(v) for k, v in known_fields(cls, section).items()})
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"[methods]: {err}") from None
+        positive = ("rls_memory_s", "window_s", "rate_half_window_s", "fit_window_s", "disagreement_sigma")
+        for name in positive:
+            if not getattr(config, name) > 0:
+                raise ConfigError(f"[methods] {name} must be positive, got {getattr(config, name):g}")
+        if not 0 <= config.rls_forgetting <= 1:
+            raise ConfigError(f"[methods] rls_forgetting must be between 0 and 1, got {config.rls_forgetting:g}")
+        return config
+
+
+def parse_methods(method: str, compare: bool) -> tuple[str, ...]:
+    """The methods to run besides the EKF: all with ``compare``, else ``method`` (none for ``ekf``)."""
+    if method not in METHODS:
+        raise ConfigError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if compare:
+        return METHODS[1:]
+    return () if method == "ekf" else (method,)
+
+
+@dataclass(frozen=True, eq=False)
+class MethodSeries:
+    """One method's estimates at the pose stamps, (N,) per estimated axis (NaN outside contact).
+
+    ``exponent``: the Hunt-Crossley n per axis (constant over a contact), empty for the others.
+    """
+
+    stiffness_n_per_m: Mapping[int, FloatArray]
+    stiffness_std_n_per_m: Mapping[int, FloatArray]
+    damping_ns_per_m: Mapping[int, FloatArray]
+    exponent: Mapping[int, FloatArray] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class SecondOpinions:
+    """What :func:`second_opinions` computed: series per method, the summary's ``methods`` and
+    ``models`` entries, and the disagreement warnings."""
+
+    methods: tuple[str, ...]
+    series: Mapping[str, MethodSeries]
+    summary: Mapping[str, Any]
+    models: tuple[Mapping[str, Any], ...]
+    warnings: tuple[str, ...]
+    reported: str = "ekf"
+
+    def columns(self) -> dict[str, FloatArray]:
+        """The extra ``--out`` columns: ``{prefix}_stiffness_{axis}_n_per_m``, ``..._stiffness_std_...``,
+        ``..._damping_{axis}_ns_per_m`` (and ``hc_exponent_{axis}``) per method and estimated axis."""
+        out: dict[str, FloatArray] = {}
+        for method in self.methods:
+            s, prefix = self.series[method], COLUMN_PREFIXES[method]
+            for a in sorted(s.stiffness_n_per_m):
+                name = AXIS_NAMES[a]
+                out[f"{prefix}_stiffness_{name}_n_per_m"] = s.stiffness_n_per_m[a]
+                out[f"{prefix}_stiffness_std_{name}_n_per_m"] = s.stiffness_std_n_per_m[a]
+                out[f"{prefix}_damping_{name}_ns_per_m"] = s.damping_ns_per_m[a]
+                if a in s.exponent:
+                    out[f"{prefix}_exponent_{name}"] = s.exponent[a]
+        return out
+
+    def add_to(self, summary: dict[str, Any]) -> None:
+        """Put ``method`` (the one reported), ``methods`` and ``models`` into an estimate summary."""
+        summary["method"] = self.reported
+        summary["methods"] = dict(self.summary)
+        summary["models"] = [dict(m) for m in self.models]
+
+    def as_observer(self, method: str, ekf: ObserverResult) -> ObserverResult:
+        """The EKF's result with its stiffness, damping and their errors replaced by ``method``'s
+        (what ``--method`` reports); the EKF's NIS and restarts are dropped (they are the filter's)."""
+        s = self.series[method]
+        stiffness, stiffness_std, damping, damping_std = (np.full_like(ekf.stiffness_n_per_m, np.nan)
+                                                          for _ in range(4))
+        for a in s.stiffness_n_per_m:
+            stiffness[:, a] = s.stiffness_n_per_m[a]
+            stiffness_std[:, a] = s.stiffness_std_n_per_m[a]
+            damping[:, a] = s.damping_ns_per_m[a]
+        return replace(ekf, stiffness_n_per_m=stiffness, stiffness_std_n_per_m=stiffness_std, damping_ns_per_m=damping,
+                       damping_std_ns_per_m=damping_std, nis_position={}, nis_force={}, restarts=())
+
+
+@dataclass
+class _AxisData:
+    """One contact's samples along one axis at the wrench stamps (M,)."""
+
+    t_ns: IntArray
+    deformation_m: FloatArray
+    rate_m_s: FloatArray
+    force_n: FloatArray
+
+
+def _axis_data(pose_t: IntArray, position: FloatArray, wrench_t: IntArray, force: FloatArray, start: int,
+               end: int | None, geometry: ContactGeometry, axis: int, half_window_s: float) -> _AxisData:
+    from deftrack_cli.observer.recursive import local_rate
+
+    margin = int(2 * half_window_s * 1e9)
+    p_ctx = sorted_range(pose_t, start - margin, None if end is None else end + margin)
+    w_rows = sorted_range(wrench_t, start, end)
+    pt = pose_t[p_ctx]
+    sign = float(geometry.axis_signs[axis])
+    depth = sign * (position[p_ctx, axis] - geometry.rest_position_m[axis])
+    rate = local_rate(pt, depth, half_window_s)
+    wt = wrench_t[w_rows]
+    ptf, wtf = pt.astype(np.float64), wt.astype(np.float64)
+    env_force = (force[w_rows, axis] - geometry.bias_n[axis]) * (geometry.force_sign * sign)
+    if len(pt) < 2:
+        nothing = np.full(len(wt), np.nan)
+        return _AxisData(wt, nothing, nothing, env_force)
+    return _AxisData(wt, np.interp(wtf, ptf, depth), np.interp(wtf, ptf, rate), env_force)
+
+
+def _to_pose(pose_t: IntArray, rows: slice, t_ns: IntArray, values: FloatArray, out: FloatArray) -> None:
+    if len(t_ns) and rows.stop > rows.start:
+        out[rows] = np.interp(pose_t[rows].astype(np.float64), t_ns.astype(np.float64), values)
+
+
+def _tail_mean(values: FloatArray, rows: slice) -> tuple[float, int]:
+    """Mean of the finite values in ``rows`` after the first 40 % of them; and the index of the tail start."""
+    idx = rows.start + np.flatnonzero(np.isfinite(values[rows]))
+    tail = idx[int(_TAIL * len(idx)):]
+    return (float(np.mean(values[tail])) if len(tail) else math.nan), (int(tail[0]) if len(tail) else -1)
+
+
+def _finite(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def compute_second_opinions(run: Run, config: Mapping[str, Any], method: str, compare: bool, pose_t: IntArray,
+                            position: FloatArray, wrench_t: IntArray, force: FloatArray,
+                            contacts: Sequence[ContactInterval], windows: Sequence[tuple[int, int | None]],
+                            geometries: Sequence[ContactGeometry], ekf: ObserverResult,
+                            warnings: list[str]) -> SecondOpinions | None:
+    """What ``estimate_run`` calls: None for the EKF alone, else :func:`second_opinions` of the
+    requested methods (``[methods]`` section of ``config``); its warnings are appended to ``warnings``."""
+    from deftrack_cli.config import section
+
+    methods = parse_methods(method, compare)
+    if not methods:
+        return None
+    opinions = second_opinions(run, pose_t, position, wrench_t, force, contacts, windows, geometries, ekf,
+                               MethodsConfig.from_config(section(config, "methods")), methods)
+    warnings.extend(opinions.warnings)
+    return replace(opinions, reported=method)
+
+
+def second_opinions(run: Run, pose_t: IntArray, position: FloatArray, wrench_t: IntArray, force: FloatArray,
+                    contacts: Sequence[ContactInterval], windows: Sequence[tuple[int, int | None]],
+                    geometries: Sequence[ContactGeometry], ekf: ObserverResult, config: MethodsConfig,
+                    methods: Sequence[str]) -> SecondOpinions:
+    """Run ``methods`` (names of :data:`METHODS` but ``ekf``) on every contact and estimated axis.
+
+    Parameters
+    ----------
+    run : the log (its metadata and truth streams give the true k, n, λ of a simulated
+        Hunt-Crossley contact)
+    pose_t, position : (N,) int64, (N, 3) m — the finite pose samples the EKF used
+    wrench_t, force : (M,) int64, (M, 3) N — the finite wrench samples
+    contacts, windows : the contacts and their estimation windows (start_ns, end_ns or None)
+    geometries : the located environment of each contact (rest position, signs, bias)
+    ekf : the filter's result at the pose stamps (for the comparison)
+    """
+    from deftrack_cli.observer.hunt_crossley import equivalent_stiffness, fit_hunt_crossley
+    from deftrack_cli.observer.least_squares import fit_kelvin_voigt
+    from deftrack_cli.observer.recursive import rls_kelvin_voigt, window_kelvin_voigt
+
+    origin = run.start_ns
+    axes = sorted(set().union(*(g.axes for g in geometries))) if geometries else []
+    n = len(pose_t)
+    series = {m: {q: {a: np.full(n, np.nan) for a in axes} for q in ("k", "std", "d", "n")} for m in methods}
+    entries: dict[str, dict[str, list[dict[str, Any]]]] = {m: {AXIS_NAMES[a]: [] for a in axes}
+                                                         for m in ("ekf", *methods)}
+    models: list[dict[str, Any]] = []
+    hc_truth = _hunt_crossley_truth(run)
+    for index, (contact, (start, end), geometry) in enumerate(zip(contacts, windows, geometries, strict=True)):
+        rows = sorted_range(pose_t, start, end)
+        base = {"contact": index, "start_s": (contact.start_ns - origin) * 1e-9,
+                "end_s": None if contact.end_ns is None else (contact.end_ns - origin) * 1e-9}
+        for a in axes:
+            name = AXIS_NAMES[a]
+            k_ekf, first = _tail_mean(ekf.stiffness_n_per_m[:, a], rows)
+            tail = slice(first, rows.stop) if first >= 0 else slice(0, 0)
+            entries["ekf"][name].append({**base, "stiffness_n_per_m": _finite(k_ekf),
+                                         "stiffness_std_n_per_m": _finite(_mean(ekf.stiffness_std_n_per_m[tail, a])),
+                                         "damping_ns_per_m": _finite(_mean(ekf.damping_ns_per_m[tail, a]))})
+            if a not in geometry.axes:
+                for m in methods:
+                    entries[m][name].append({**base, "stiffness_n_per_m": None, "stiffness_std_n_per_m": None,
+                                             "damping_ns_per_m": None})
+                continue
+            data = _axis_data(pose_t, position, wrench_t, force, start, end, geometry, a, config.rate_half_window_s)
+            for m in methods:
+                out = series[m]
+                entry: dict[str, Any] = dict(base)
+                if m in ("rls", "window-ls"):
+                    if m == "rls":
+                        k0, d0 = geometry.fitted_stiffness_n_per_m[a], geometry.fitted_damping_ns_per_m[a]
+                        fit = rls_kelvin_voigt(data.t_ns, data.deformation_m, data.rate_m_s, data.force_n,
+                                               memory_s=config.rls_memory_s, forgetting=config.rls_forgetting,
+                                               initial_stiffness_n_per_m=float(k0) if math.isfinite(k0) else 0.0,
+                                               initial_damping_ns_per_m=float(d0) if math.isfinite(d0) else 0.0)
+                    else:
+                        fit = window_kelvin_voigt(data.t_ns, data.deformation_m, data.rate_m_s, data.force_n,
+                                                  window_s=config.window_s)
+                    for q, values in (("k", fit.stiffness_n_per_m), ("std", fit.stiffness_std_n_per_m),
+                                      ("d", fit.damping_ns_per_m)):
+                        _to_pose(pose_t, rows, data.t_ns, values, out[q][a])
+                else:
+                    hc = fit_hunt_crossley(data.t_ns, data.deformation_m, data.force_n, window_s=config.fit_window_s)
+                    # the depth below the fitted surface at the pose samples
+                    depth = geometry.axis_signs[a] * (position[rows, a] - geometry.rest_position_m[a]) - hc.rest_shift_m
+                    out["k"][a][rows] = equivalent_stiffness(depth, hc.k, hc.exponent)
+                    # the slope's standard error at the working point, scaled with the slope itself
+                    ratio = hc.equivalent_stiffness_std_n_per_m / hc.equivalent_stiffness_n_per_m \
+                        if hc.equivalent_stiffness_n_per_m else math.nan
+                    out["std"][a][rows] = out["k"][a][rows] * ratio
+                    with np.errstate(invalid="ignore"):
+                        out["d"][a][rows] = np.where(depth > 0, hc.damping * np.maximum(depth, 0.0) ** hc.exponent,
+                                                     np.nan)
+                    out["n"][a][rows] = hc.exponent
+                    # eq. (6) on the same windows, for the residuals (the offset is its rest shift)
+                    kv = fit_kelvin_voigt(data.t_ns, data.deformation_m, data.force_n, window_s=config.fit_window_s,
+                                          adapt_window=False)
+                    entry.update(_hc_entry(hc, kv, hc_truth, run, contact, a))
+                    models.append({**base, "axis": name, **_model_comparison(hc, kv)})
+                k_m, first_m = _tail_mean(out["k"][a], rows)
+                tail_m = slice(first_m, rows.stop) if first_m >= 0 else slice(0, 0)
+                entry["stiffness_n_per_m"] = _finite(k_m)
+                if m == "hunt-crossley":
+                    entry["stiffness_std_n_per_m"] = _finite(entry["equivalent_stiffness_std_n_per_m"] or math.nan)
+                else:
+                    entry["stiffness_std_n_per_m"] = _finite(_median(out["std"][a][tail_m]))
+                entry["damping_ns_per_m"] = _finite(_mean(out["d"][a][tail_m]))
+                entries[m][name].append(entry)
+    warnings = _disagreements(entries, methods, config.disagreement_sigma)
+    if hc_truth is not None and methods:
+        warnings.append("the simulated contact is Hunt-Crossley: the log's true stiffness is k in N/m^"
+                        f"{hc_truth:g}, so truth_metrics compare unlike quantities; see methods.hunt-crossley "
+                        "(its truth entries)")
+    series_out = {m: MethodSeries(series[m]["k"], series[m]["std"], series[m]["d"],
+                                  series[m]["n"] if m == "hunt-crossley" else {}) for m in methods}
+    summary = {m: {name: {"per_contact": per} for name, per in entries[m].items()} for m in ("ekf", *methods)}
+    return SecondOpinions(tuple(methods), series_out, summary, tuple(models), tuple(warnings))
+
+
+def _mean(values: FloatArray) -> float:
+    ok = values[np.isfinite(values)]
+    return float(np.mean(ok)) if len(ok) else math.nan
+
+
+def _median(values: FloatArray) -> float:
+    ok = values[np.isfinite(values)]
+    return float(np.median(ok)) if len(ok) else math.nan
+
+
+def _hunt_crossley_truth(run: Run) -> float | None:
+    """The true exponent of a simulated Hunt-Crossley contact (log metadata), else None."""
+    if run.metadata.get("deftrack.contact_model") != "hunt-crossley":
+        return None
+    try:
+        return float(run.metadata["deftrack.truth.hc_exponent"])
+    except (KeyError, ValueError):
+        return None
+
+
+def _truth_over(run: Run, role: Role, contact: ContactInterval, axis: int) -> float | None:
+    stream = run.get(role)
+    if stream is None or not len(stream):
+        return None
+    rows = sorted_range(stream.t_ns, contact.start_ns, contact.end_ns)
+    values = stream.values[rows, axis]
+    return float(np.median(values)) if len(values) else None
+
+
+def _hc_entry(hc: HuntCrossleyFit, kv: KelvinVoigtFit, truth_exponent: float | None, run: Run, contact: ContactInterval,
+              axis: int) -> dict[str, Any]:
+    entry: dict[str, Any] = {
+        "k": _finite(hc.k), "k_std": _finite(hc.k_std), "exponent": _finite(hc.exponent),
+        "exponent_std": _finite(hc.exponent_std), "lambda": _finite(hc.damping), "lambda_std": _finite(hc.damping_std),
+        "rest_shift_m": _finite(hc.rest_shift_m), "rest_shift_std_m": _finite(hc.rest_shift_std_m),
+        "working_deformation_m": _finite(hc.working_deformation_m),
+        "equivalent_stiffness_n_per_m": _finite(hc.equivalent_stiffness_n_per_m),
+        "equivalent_stiffness_std_n_per_m": _finite(hc.equivalent_stiffness_std_n_per_m),
+        "equivalent_damping_ns_per_m": _finite(hc.equivalent_damping_ns_per_m),
+        "residual_rms_n": _finite(hc.residual_rms_n), "kelvin_voigt_residual_rms_n": _finite(kv.window_residual_rms_n),
+        "converged": hc.converged, "units": {"k": f"N/m^{hc.exponent:.3g}", "lambda": f"N·s/m^{hc.exponent + 1:.3g}"},
+    }
+    if truth_exponent is not None:
+        k_true = _truth_over(run, Role.TRUTH_STIFFNESS, contact, axis)
+        lam_true = _truth_over(run, Role.TRUTH_DAMPING, contact, axis)
+        depth = hc.working_deformation_m
+        entry["truth"] = {"k": k_true, "exponent": truth_exponent, "lambda": lam_true,
+                          "equivalent_stiffness_n_per_m": None if k_true is None or not depth > 0 else
+                          truth_exponent * k_true * depth ** (truth_exponent - 1.0)}
+    return entry
+
+
+def _model_comparison(hc: HuntCrossleyFit, kv: KelvinVoigtFit) -> dict[str, Any]:
+    """Which contact model fits the window means better: residuals and BIC (B ln(RSS/B) + p ln B)."""
+    windows = hc.windows
+
+    def bic(rms: float, params: int) -> float:
+        return windows * math.log(max(rms, 1e-300) ** 2) + params * math.log(max(windows, 1))
+
+    out: dict[str, Any] = {"windows": windows, "kelvin_voigt_residual_rms_n": _finite(kv.window_residual_rms_n),
+                           "hunt_crossley_residual_rms_n": _finite(hc.residual_rms_n), "better_model": None}
+    if math.isfinite(kv.window_residual_rms_n) and math.isfinite(hc.residual_rms_n) and windows > 0:
+        # parameters: K, D, c against k, n, λ (and the rest shift when it was fitted)
+        kv_bic, hc_bic = bic(kv.window_residual_rms_n, 3), bic(hc.residual_rms_n, 4 if hc.rest_shift_std_m > 0 else 3)
+        out["bic_difference"] = kv_bic - hc_bic   # > 0: Hunt-Crossley better
+        out["better_model"] = "hunt-crossley" if hc_bic < kv_bic else "kelvin-voigt"
+    return out
+
+
+def _disagreements(entries: Mapping[str, Mapping[str, list[dict[str, Any]]]], methods: Sequence[str],
+                   sigma: float) -> list[str]:
+    out: list[str] = []
+    for m in methods:
+        for name, per in entries[m].items():
+            for mine, ekf in zip(per, entries["ekf"][name], strict=True):
+                values = (mine.get("stiffness_n_per_m"), mine.get("stiffness_std_n_per_m"),
+                          ekf.get("stiffness_n_per_m"), ekf.get("stiffness_std_n_per_m"))
+                if any(v is None for v in values):
+                    continue
+                k_m, u_m, k_e, u_e = (float(v) for v in values if v is not None)
+                combined = math.hypot(u_m, u_e)
+                if abs(k_m - k_e) > sigma * combined:
+                    out.append(f"axis {name}, contact at {mine['start_s']:.3f} s: {m} gives {k_m:.4g} ± {u_m:.2g} "
+                               f"N/m, the EKF {k_e:.4g} ± {u_e:.2g} N/m ({abs(k_m - k_e) / max(combined, 1e-300):.1f} "
+                               f"combined standard errors apart, more than {sigma:g})")
+    return out
+
+
+def _num(value: Any, fmt: str) -> str:
+    return "-" if value is None or (isinstance(value, float) and not math.isfinite(value)) else format(value, fmt)
+
+
+def format_methods(summary: Mapping[str, Any]) -> list[str]:
+    """Lines of the short summary for the ``methods`` and ``models`` entries (none when absent)."""
+    methods = summary.get("methods")
+    if not methods:
+        return []
+    lines = ["", f"methods (same contact geometry; reported: {summary.get('method', 'ekf')}):",
+             f"  {'method':<14}{'axis':<5}{'contact s':>10}{'stiffness N/m':>15}{'± std':>10}{'damping N·s/m':>15}"]
+    for method, axes in methods.items():
+        for name, axis in axes.items():
+            for entry in axis["per_contact"][:4]:
+                line = (f"  {method:<14}{name:<5}{_num(entry['start_s'], '.3f'):>10}"
+                        f"{_num(entry['stiffness_n_per_m'], '.1f'):>15}"
+                        f"{_num(entry['stiffness_std_n_per_m'], '.1f'):>10}"
+                        f"{_num(entry['damping_ns_per_m'], '.2f'):>15}")
+                if method == "hunt-crossley" and entry.get("exponent") is not None:
+                    line += (f"   k {_num(entry['k'], '.4g')} ± {_num(entry['k_std'], '.2g')} "
+                             f"{entry['units']['k']}, n {_num(entry['exponent'], '.3f')} ± "
+                             f"{_num(entry['exponent_std'], '.3f')}, λ {_num(entry['lambda'], '.3g')} ± "
+                             f"{_num(entry['lambda_std'], '.2g')} (dF/dδ at δ = "
+                             f"{_num(entry['working_deformation_m'] * 1e3, '.2f')} mm)")
+                lines.append(line)
+    for model in summary.get("models") or []:
+        lines.append(f"  contact model, axis {model['axis']} at {model['start_s']:.3f} s: residual Kelvin-Voigt "
+                     f"{_num(model['kelvin_voigt_residual_rms_n'], '.4f')} N, Hunt-Crossley "
+                     f"{_num(model['hunt_crossley_residual_rms_n'], '.4f')} N (window means): "
+                     f"{model['better_model'] or 'undecided'} fits better")
+    return lines
