@@ -27,6 +27,12 @@ FIGURE_SIZE_IN = (9.0, 10.0)
 DPI = 150
 
 _LINESTYLE: dict[str, Any] = {"actual": "-", "target": ":", "truth": "--"}
+# the other estimators (series of kind "method"), one dash pattern each
+_METHOD_LINESTYLE: dict[str, Any] = {"rls": "-.", "window-ls": (0, (1, 1.5)), "hunt-crossley": (0, (6, 2))}
+
+
+def _linestyle(series: Series) -> Any:
+    return _METHOD_LINESTYLE.get(series.name, "-.") if series.kind == "method" else _LINESTYLE[series.kind]
 
 
 def check_plot_path(path: str | Path, *, force: bool = False) -> Path:
@@ -73,7 +79,7 @@ def _draw_series(ax: Any, series: Series, start_ns: int, shown: Sequence[bool] =
         if series.kind == "truth":
             ax.plot(t_s, column, linestyle="--", color="0.15", linewidth=1.0, label=label)
         else:
-            ax.plot(t_s, column, linestyle=_LINESTYLE[series.kind], color=color,
+            ax.plot(t_s, column, linestyle=_linestyle(series), color=color,
                     linewidth=1.4 if series.kind == "actual" else 1.2, label=label)
 
 
@@ -144,7 +150,7 @@ def _legend(ax: Any, mine: Sequence[Series]) -> None:
         elif s.kind == "truth":
             handles.append(Line2D([], [], color="0.15", linestyle="--", linewidth=1.0, label="truth"))
         else:
-            handles.append(Line2D([], [], color="0.3", linestyle=_LINESTYLE[s.kind], linewidth=1.2, label=s.name))
+            handles.append(Line2D([], [], color="0.3", linestyle=_linestyle(s), linewidth=1.2, label=s.name))
     ax.legend(handles=handles, fontsize=7, ncols=len(handles), loc="upper right", framealpha=0.75,
               handlelength=1.8, columnspacing=1.0)
 

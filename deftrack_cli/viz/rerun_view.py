@@ -455,6 +455,8 @@ def _series_style(series: Series) -> tuple[list[RGB], float]:
         return [lighten(c, 0.75) for c in colors], 1.0
     if series.kind == "truth":
         return [darken(c) for c in colors], 2.0
+    if series.kind == "method":  # another estimator beside the EKF: thinner, darker (named in the legend)
+        return [darken(c, 0.3) for c in colors], 1.0
     return colors, 1.5
 
 

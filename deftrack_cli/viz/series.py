@@ -16,7 +16,10 @@ from deftrack_cli.model import FloatArray, IntArray, Role, Run
 from deftrack_cli.viz import AXIS_NAMES
 
 Panel = Literal["position", "deformation", "force", "stiffness", "damping"]
-Kind = Literal["actual", "target", "band", "truth"]
+Kind = Literal["actual", "target", "band", "truth", "method"]
+
+# the other estimators of ``estimate --method / --compare`` (deftrack_cli.methods): name -> column prefix
+METHOD_COLUMNS: dict[str, str] = {"rls": "rls", "window-ls": "window_ls", "hunt-crossley": "hc"}
 
 # Panel -> (title, unit); the first four are the four panels of Fig. 8.
 PANELS: dict[str, tuple[str, str]] = {
@@ -39,14 +42,16 @@ class Series:
         Key of :data:`PANELS`.
     name : str
         ``measured``, ``commanded``, ``reference``, ``desired``, ``obtained``, ``estimate``,
-        ``plus_2sigma``, ``minus_2sigma`` or ``truth``.
+        ``plus_2sigma``, ``minus_2sigma`` or ``truth``; for ``method`` series the estimator
+        (``rls``, ``window-ls``, ``hunt-crossley``).
     t_ns : (N,) int64
         Stamps, ns since the epoch (the run's clock).
     values : (N, 3) float64
         x, y, z in the panel's unit; NaN where not estimated.
     kind : str
         ``actual`` (solid), ``target`` (commanded / desired: dotted or light), ``band``
-        (±2σ) or ``truth`` (ground truth of simulated runs).
+        (±2σ), ``truth`` (ground truth of simulated runs) or ``method`` (another estimator's
+        estimate beside the EKF's).
     """
 
     panel: str
@@ -76,6 +81,18 @@ def _table_block(table: Any, pattern: str, stride: int = 1) -> FloatArray | None
     return out
 
 
+def _partial_block(table: Any, pattern: str, stride: int = 1) -> FloatArray | None:
+    """As :func:`_table_block` for columns present for some axes only (NaN for the others)."""
+    names = [pattern.format(a) for a in AXIS_NAMES]
+    if table is None or not any(n in table.columns for n in names):
+        return None
+    block = np.full((-(-len(table) // stride), 3), np.nan)
+    for i, n in enumerate(names):
+        if n in table.columns:
+            block[:, i] = np.asarray(table[n], dtype=np.float64)[::stride]
+    return block if np.isfinite(block).any() else None
+
+
 def _columns(values: FloatArray, index: list[int]) -> FloatArray:
     """C-contiguous copy of some columns of ``values`` (a slice when they are consecutive)."""
     if index == list(range(index[0], index[0] + len(index))):
@@ -102,7 +119,7 @@ def desired_deformation_m(table: Any, stride: int = 1) -> FloatArray | None:
     return out if np.isfinite(out).any() else None
 
 
-_KIND_ORDER: dict[str, int] = {"band": 0, "target": 1, "truth": 2, "actual": 3}
+_KIND_ORDER: dict[str, int] = {"band": 0, "target": 1, "truth": 2, "method": 3, "actual": 4}
 
 
 def _stride(n: int, max_rows: int | None) -> int:
@@ -126,7 +143,8 @@ def stream_series(run: Run, *, max_rows: int | None = None) -> list[Series]:
     ----------
     run : Run
         CMD_POSE (position/commanded), POSE (position/measured), WRENCH (wrench/force, the raw
-        logged force in the base frame), TRUTH_STIFFNESS and TRUTH_DAMPING (``*/truth``).
+        logged force in the base frame), TRUTH_STIFFNESS and TRUTH_DAMPING (``*/truth``; not for a
+        simulated Hunt-Crossley contact, whose truth is k and λ, metadata ``deftrack.contact_model``).
     max_rows : int or None
         Keep every k-th sample of a stream longer than this; None keeps every sample.
 
@@ -141,6 +159,9 @@ def stream_series(run: Run, *, max_rows: int | None = None) -> list[Series]:
         (Role.WRENCH, "wrench", "force", ("fx", "fy", "fz"), "actual"),
         (Role.TRUTH_STIFFNESS, "stiffness", "truth", AXIS_NAMES, "truth"),
         (Role.TRUTH_DAMPING, "damping", "truth", AXIS_NAMES, "truth")]
+    if run.metadata.get("deftrack.contact_model") == "hunt-crossley":
+        # a simulated Hunt-Crossley body: its truth is k [N/mⁿ] and λ, not a stiffness in N/m to draw beside K̂
+        wanted = [w for w in wanted if w[0] not in (Role.TRUTH_STIFFNESS, Role.TRUTH_DAMPING)]
     out = [_from_stream(run, role, panel, name, columns, kind, max_rows) for role, panel, name, columns, kind in wanted]
     return [s for s in out if s is not None]
 
@@ -198,6 +219,11 @@ def table_series(table: Any | None, *, max_rows: int | None = None, reference: b
     if stiffness is not None:
         out.append(Series("stiffness", "estimate", table_t, stiffness, "actual"))
     add("damping", "estimate", "damping_{}_ns_per_m", "actual")
+    for method, prefix in METHOD_COLUMNS.items():
+        for panel, pattern in (("stiffness", "_stiffness_{}_n_per_m"), ("damping", "_damping_{}_ns_per_m")):
+            block = _partial_block(table, prefix + pattern, k)
+            if block is not None:
+                out.append(Series(panel, method, table_t, block, "method"))
     return out
 
 
