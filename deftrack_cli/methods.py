@@ -239,6 +239,7 @@ def second_opinions(run: Run, pose_t: IntArray, position: FloatArray, wrench_t: 
                                                          for m in ("ekf", *methods)}
     models: list[dict[str, Any]] = []
     hc_truth = _hunt_crossley_truth(run)
+    geometry_warnings: list[str] = []
     for index, (contact, (start, end), geometry) in enumerate(zip(contacts, windows, geometries, strict=True)):
         rows = sorted_range(pose_t, start, end)
         base = {"contact": index, "start_s": (contact.start_ns - origin) * 1e-9,
@@ -256,6 +257,10 @@ def second_opinions(run: Run, pose_t: IntArray, position: FloatArray, wrench_t: 
                                              "damping_ns_per_m": None})
                 continue
             data = _axis_data(pose_t, position, wrench_t, force, start, end, geometry, a, config.rate_half_window_s)
+            if len(data.deformation_m) and float(np.nanmedian(data.deformation_m)) < 0:
+                geometry_warnings.append(f"axis {name}, contact at {base['start_s']:.3f} s: the deformation is "
+                                         "negative over most of the contact, so every estimate here is meaningless; "
+                                         "the located normal or rest position is wrong (try --normal)")
             for m in methods:
                 out = series[m]
                 entry: dict[str, Any] = dict(base)
@@ -274,17 +279,18 @@ def second_opinions(run: Run, pose_t: IntArray, position: FloatArray, wrench_t: 
                         _to_pose(pose_t, rows, data.t_ns, values, out[q][a])
                 else:
                     hc = fit_hunt_crossley(data.t_ns, data.deformation_m, data.force_n, window_s=config.fit_window_s)
-                    # the depth below the fitted surface at the pose samples
-                    depth = geometry.axis_signs[a] * (position[rows, a] - geometry.rest_position_m[a]) - hc.rest_shift_m
-                    out["k"][a][rows] = equivalent_stiffness(depth, hc.k, hc.exponent)
-                    # the slope's standard error at the working point, scaled with the slope itself
-                    ratio = hc.equivalent_stiffness_std_n_per_m / hc.equivalent_stiffness_n_per_m \
-                        if hc.equivalent_stiffness_n_per_m else math.nan
-                    out["std"][a][rows] = out["k"][a][rows] * ratio
-                    with np.errstate(invalid="ignore"):
-                        out["d"][a][rows] = np.where(depth > 0, hc.damping * np.maximum(depth, 0.0) ** hc.exponent,
-                                                     np.nan)
-                    out["n"][a][rows] = hc.exponent
+                    if hc.converged and math.isfinite(hc.equivalent_stiffness_n_per_m):
+                        # the depth below the fitted surface at the pose samples
+                        depth = (geometry.axis_signs[a] * (position[rows, a] - geometry.rest_position_m[a])
+                                 - hc.rest_shift_m)
+                        out["k"][a][rows] = equivalent_stiffness(depth, hc.k, hc.exponent)
+                        # the slope's standard error at the working point, scaled with the slope itself
+                        ratio = hc.equivalent_stiffness_std_n_per_m / hc.equivalent_stiffness_n_per_m
+                        out["std"][a][rows] = out["k"][a][rows] * ratio
+                        with np.errstate(invalid="ignore"):
+                            out["d"][a][rows] = np.where(depth > 0, hc.damping * np.maximum(depth, 0.0) ** hc.exponent,
+                                                         np.nan)
+                        out["n"][a][rows] = hc.exponent
                     # eq. (6) on the same windows, for the residuals (the offset is its rest shift)
                     kv = fit_kelvin_voigt(data.t_ns, data.deformation_m, data.force_n, window_s=config.fit_window_s,
                                           adapt_window=False)
@@ -299,7 +305,7 @@ def second_opinions(run: Run, pose_t: IntArray, position: FloatArray, wrench_t: 
                     entry["stiffness_std_n_per_m"] = _finite(_median(out["std"][a][tail_m]))
                 entry["damping_ns_per_m"] = _finite(_mean(out["d"][a][tail_m]))
                 entries[m][name].append(entry)
-    warnings = _disagreements(entries, methods, config.disagreement_sigma)
+    warnings = geometry_warnings + _disagreements(entries, methods, config.disagreement_sigma)
     if hc_truth is not None and methods:
         warnings.append("the simulated contact is Hunt-Crossley: the log's true stiffness is k in N/m^"
                         f"{hc_truth:g}, so truth_metrics compare unlike quantities; see methods.hunt-crossley "
@@ -427,5 +433,5 @@ def format_methods(summary: Mapping[str, Any]) -> list[str]:
         lines.append(f"  contact model, axis {model['axis']} at {model['start_s']:.3f} s: residual Kelvin-Voigt "
                      f"{_num(model['kelvin_voigt_residual_rms_n'], '.4f')} N, Hunt-Crossley "
                      f"{_num(model['hunt_crossley_residual_rms_n'], '.4f')} N (window means): "
-                     f"{model['better_model'] or 'undecided'} fits better")
+                     + (f"{model['better_model']} fits better" if model["better_model"] else "no comparison"))
     return lines

@@ -153,3 +153,12 @@ def test_simulate_rejects_bad_contact_models(tmp_path: Path) -> None:
                               "--contact-model", "hunt-crossley"])
     assert out.exit_code == 1 and "press scenario only" in out.output
     assert not list(tmp_path.iterdir())
+
+
+def test_a_wrong_normal_is_called_out(kv_press: tuple[Run, EstimateResult]) -> None:
+    run, _ = kv_press
+    result = estimate_run(run, load_config(), normal=np.array([0.0, 0.0, 1.0]), compare=True)
+    assert any("the deformation is negative over most of the contact" in w for w in result.warnings)
+    hc = _per_contact(result, "hunt-crossley")
+    assert hc["exponent"] is None and hc["stiffness_n_per_m"] is None
+    assert result.summary["models"][0]["better_model"] is None

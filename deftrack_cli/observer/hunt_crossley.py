@@ -125,6 +125,8 @@ def fit_hunt_crossley(t_ns: IntArray, deformation_m: FloatArray, force_n: FloatA
     params = 4 if fit_rest_shift else 3
     if windows < max(MIN_WINDOWS, params + 3):
         return _nan(used, windows)
+    if not float(np.median(y)) > 0:  # mostly outside the body: no power law to fit (a wrong rest position / normal)
+        return _nan(used, windows)
     # a first guess from the loaded windows: log f = log k + n log δ
     loaded = (y > 0) & (f > 0.05 * max(float(np.max(f)), 1e-12))
     if np.count_nonzero(loaded) < 4 or float(np.ptp(y[loaded])) <= 0:
