@@ -31,6 +31,7 @@ _EXPONENT_BOUNDS = (0.3, 4.0)
 _MAX_SHIFT_M = 2e-3        # the rest-position shift stays within ± this
 _WORKING_TAIL = 0.6        # the working point: median depth over this last fraction of the stretch
 SHIFT_SIGNIFICANCE = 3.0   # a fitted rest-position shift is kept beyond this many standard errors
+MAX_WINDOWS = 20_000       # longer stretches get longer windows (the optimiser's cost grows with them)
 
 
 @dataclass(frozen=True)
@@ -105,7 +106,7 @@ def fit_hunt_crossley(t_ns: IntArray, deformation_m: FloatArray, force_n: FloatA
         (else the fit is repeated with e = 0: n and e trade off against each other, and a shift the
         data do not call for would only widen the exponent's error, ±0.06 instead of ±0.004 on a
         simulated Kelvin-Voigt press)
-    window_s : window of the means [s]
+    window_s : window of the means [s]; at least the stretch's length / ``MAX_WINDOWS``
 
     The fit starts from a straight line through log f against log δ, and is bounded to
     0.3 <= n <= 4, |e| <= 2 mm.  The exponent is identifiable only when the depth varies within
@@ -119,6 +120,8 @@ def fit_hunt_crossley(t_ns: IntArray, deformation_m: FloatArray, force_n: FloatA
         return fit_hunt_crossley(t_ns, deformation_m, force_n, fit_rest_shift=False, window_s=window_s)
     from scipy.optimize import least_squares
 
+    if len(t_ns) > 1:
+        window_s = max(window_s, float(t_ns[-1] - t_ns[0]) * 1e-9 / MAX_WINDOWS)
     means = window_means(t_ns, deformation_m, force_n, window_s=window_s)
     used, windows = int(np.count_nonzero(means.sample_window >= 0)), len(means.force_n)
     y, rate, f = means.deformation_m, means.rate_m_per_s, means.force_n
