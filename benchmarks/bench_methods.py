@@ -63,10 +63,10 @@ def accuracy(seeds: int, duration_s: float) -> None:
         result = estimate_run(run, config, compare=True)
         hc = result.summary["methods"]["hunt-crossley"]["z"]["per_contact"][0]
         ekf = result.summary["methods"]["ekf"]["z"]["per_contact"][0]
-        slope = hc["truth"]["equivalent_stiffness_n_per_m"]
+        slope, k_ekf = hc["truth"]["equivalent_stiffness_n_per_m"], ekf["stiffness_n_per_m"]
         print(f"  seed {seed}: n {hc['exponent']:.3f} ± {hc['exponent_std']:.3f}, k {hc['k']:.4g} "
               f"({100 * (hc['k'] / 200000 - 1):+.1f} %), dF/dδ {hc['equivalent_stiffness_n_per_m']:.0f} N/m "
-              f"(truth {slope:.0f}); EKF {ekf['stiffness_n_per_m']:.0f} N/m ({100 * (ekf['stiffness_n_per_m'] / slope - 1):+.1f} %)")
+              f"(truth {slope:.0f}); EKF {k_ekf:.0f} N/m ({100 * (k_ekf / slope - 1):+.1f} %)")
 
 
 def cost(samples: int) -> None:
