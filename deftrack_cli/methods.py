@@ -227,7 +227,7 @@ def second_opinions(run: Run, pose_t: IntArray, position: FloatArray, wrench_t: 
     geometries : the located environment of each contact (rest position, signs, bias)
     ekf : the filter's result at the pose stamps (for the comparison)
     """
-    from deftrack_cli.observer.hunt_crossley import equivalent_stiffness, fit_hunt_crossley
+    from deftrack_cli.observer.hunt_crossley import fit_hunt_crossley
     from deftrack_cli.observer.least_squares import fit_kelvin_voigt
     from deftrack_cli.observer.recursive import rls_kelvin_voigt, window_kelvin_voigt
 
@@ -261,6 +261,7 @@ def second_opinions(run: Run, pose_t: IntArray, position: FloatArray, wrench_t: 
                 geometry_warnings.append(f"axis {name}, contact at {base['start_s']:.3f} s: the deformation is "
                                          "negative over most of the contact, so every estimate here is meaningless; "
                                          "the located normal or rest position is wrong (try --normal)")
+            window_fit = None  # the sliding-window fit: a method, and what the steady stretches are cut by
             for m in methods:
                 out = series[m]
                 entry: dict[str, Any] = dict(base)
@@ -272,30 +273,35 @@ def second_opinions(run: Run, pose_t: IntArray, position: FloatArray, wrench_t: 
                                                initial_stiffness_n_per_m=float(k0) if math.isfinite(k0) else 0.0,
                                                initial_damping_ns_per_m=float(d0) if math.isfinite(d0) else 0.0)
                     else:
-                        fit = window_kelvin_voigt(data.t_ns, data.deformation_m, data.rate_m_s, data.force_n,
-                                                  window_s=config.window_s)
+                        fit = window_fit = window_kelvin_voigt(data.t_ns, data.deformation_m, data.rate_m_s,
+                                                               data.force_n, window_s=config.window_s)
                     for q, values in (("k", fit.stiffness_n_per_m), ("std", fit.stiffness_std_n_per_m),
                                       ("d", fit.damping_ns_per_m)):
                         _to_pose(pose_t, rows, data.t_ns, values, out[q][a])
                 else:
-                    hc = fit_hunt_crossley(data.t_ns, data.deformation_m, data.force_n, window_s=config.fit_window_s)
-                    if hc.converged and math.isfinite(hc.equivalent_stiffness_n_per_m):
-                        # the depth below the fitted surface at the pose samples
-                        depth = (geometry.axis_signs[a] * (position[rows, a] - geometry.rest_position_m[a])
-                                 - hc.rest_shift_m)
-                        out["k"][a][rows] = equivalent_stiffness(depth, hc.k, hc.exponent)
-                        # the slope's standard error at the working point, scaled with the slope itself
-                        ratio = hc.equivalent_stiffness_std_n_per_m / hc.equivalent_stiffness_n_per_m
-                        out["std"][a][rows] = out["k"][a][rows] * ratio
-                        with np.errstate(invalid="ignore"):
-                            out["d"][a][rows] = np.where(depth > 0, hc.damping * np.maximum(depth, 0.0) ** hc.exponent,
-                                                         np.nan)
-                        out["n"][a][rows] = hc.exponent
-                    # eq. (6) on the same windows, for the residuals (the offset is its rest shift)
-                    kv = fit_kelvin_voigt(data.t_ns, data.deformation_m, data.force_n, window_s=config.fit_window_s,
-                                          adapt_window=False)
-                    entry.update(_hc_entry(hc, kv, hc_truth, run, contact, a))
-                    models.append({**base, "axis": name, **_model_comparison(hc, kv)})
+                    if window_fit is None:
+                        window_fit = window_kelvin_voigt(data.t_ns, data.deformation_m, data.rate_m_s, data.force_n,
+                                                         window_s=config.window_s)
+                    stretch_entries = []
+                    for stretch in steady_stretches(data.t_ns, data.deformation_m, window_fit.stiffness_n_per_m,
+                                                    window_fit.stiffness_std_n_per_m, config.window_s):
+                        t_st, y_st, f_st = data.t_ns[stretch], data.deformation_m[stretch], data.force_n[stretch]
+                        hc = fit_hunt_crossley(t_st, y_st, f_st, window_s=config.fit_window_s)
+                        # eq. (6) on the same windows, for the residuals (the offset is its rest shift)
+                        kv = fit_kelvin_voigt(t_st, y_st, f_st, window_s=config.fit_window_s, adapt_window=False)
+                        span = {"start_s": (int(t_st[0]) - origin) * 1e-9, "end_s": (int(t_st[-1]) - origin) * 1e-9}
+                        stretch_entries.append({**span, **_hc_entry(hc, kv, hc_truth, run, contact, a)})
+                        models.append({**base, "axis": name, "stretch": span, **_model_comparison(hc, kv)})
+                        if hc.converged and math.isfinite(hc.equivalent_stiffness_n_per_m):
+                            _hunt_crossley_series(out, a, sorted_range(pose_t, int(t_st[0]), int(t_st[-1]),
+                                                                       inclusive=True), position, geometry, hc)
+                    # the contact's values: the last stretch's fit (the one its tail lies in), and every stretch
+                    last = stretch_entries[-1] if stretch_entries else _hc_entry(
+                        fit_hunt_crossley(data.t_ns[:0], data.deformation_m[:0], data.force_n[:0]),
+                        fit_kelvin_voigt(data.t_ns[:0], data.deformation_m[:0], data.force_n[:0]), hc_truth, run,
+                        contact, a)
+                    entry.update({k: v for k, v in last.items() if k not in ("start_s", "end_s")})
+                    entry["stretches"] = stretch_entries
                 k_m, first_m = _tail_mean(out["k"][a], rows)
                 tail_m = slice(first_m, rows.stop) if first_m >= 0 else slice(0, 0)
                 entry["stiffness_n_per_m"] = _finite(k_m)
@@ -314,6 +320,83 @@ def second_opinions(run: Run, pose_t: IntArray, position: FloatArray, wrench_t: 
                                   series[m]["n"] if m == "hunt-crossley" else {}) for m in methods}
     summary = {m: {name: {"per_contact": per} for name, per in entries[m].items()} for m in ("ekf", *methods)}
     return SecondOpinions(tuple(methods), series_out, summary, tuple(models), tuple(warnings))
+
+
+def _hunt_crossley_series(out: dict[str, dict[int, FloatArray]], axis: int, rows: slice, position: FloatArray,
+                          geometry: ContactGeometry, hc: HuntCrossleyFit) -> None:
+    """The fit's dF/dδ, its error and λ δⁿ at the depth of each pose sample of ``rows`` (and n)."""
+    from deftrack_cli.observer.hunt_crossley import equivalent_stiffness
+
+    # the depth below the fitted surface
+    depth = geometry.axis_signs[axis] * (position[rows, axis] - geometry.rest_position_m[axis]) - hc.rest_shift_m
+    out["k"][axis][rows] = equivalent_stiffness(depth, hc.k, hc.exponent)
+    # the slope's standard error at the working point, scaled with the slope itself
+    out["std"][axis][rows] = out["k"][axis][rows] * (hc.equivalent_stiffness_std_n_per_m
+                                                     / hc.equivalent_stiffness_n_per_m)
+    with np.errstate(invalid="ignore"):
+        out["d"][axis][rows] = np.where(depth > 0, hc.damping * np.maximum(depth, 0.0) ** hc.exponent, np.nan)
+    out["n"][axis][rows] = hc.exponent
+
+
+def steady_stretches(t_ns: IntArray, depth_m: FloatArray, stiffness_n_per_m: FloatArray,
+                     stiffness_std_n_per_m: FloatArray, window_s: float, *, significance: float = 5.0,
+                     min_length_s: float = 1.0, step_fraction: float = 0.25, max_slope: float = 1.0,
+                     release_fraction: float = 0.15) -> list[slice]:
+    """Stretches of one contact over which the environment is taken as constant (for the per-stretch fits).
+
+    Parameters
+    ----------
+    t_ns : (M,) sorted stamps [ns]; depth_m : (M,) deformation [m]
+    stiffness_n_per_m, stiffness_std_n_per_m : (M,) the sliding-window Kelvin-Voigt stiffness over
+        ``window_s`` [s] (trailing) and its standard error [N/m]
+    significance : a change must also exceed this many combined standard errors (noise in the
+        approach, where the window sees little depth, is no change of the environment)
+    min_length_s : shorter stretches are dropped
+    step_fraction, max_slope : a change of the environment: over one window the window stiffness
+        changes by more than a factor ``1 + step_fraction``, and against the depth's change or by more
+        than ``max_slope`` times its relative change (a stiffening Hunt-Crossley body has
+        ``d ln K / d ln δ = n - 1 >= 0``, up to 1 for n = 2; after a step of the environment the
+        controller moves the other way: softer, deeper); the window before such a change and the
+        change itself belong to no stretch; nothing counts in the contact's first window
+    release_fraction : unloading: after the last sample deeper than (1 - this) × the deepest one, the
+        rest of the contact (the release, another branch of a hysteretic body) is left out
+    """
+    n = len(t_ns)
+    if n < 2:
+        return []
+    depth = np.asarray(depth_m, dtype=np.float64)
+    finite = np.isfinite(depth)
+    if not finite.any() or not float(np.max(depth[finite])) > 0:  # never in the body
+        return []
+    deep = np.flatnonzero(finite & (depth >= (1.0 - release_fraction) * float(np.max(depth[finite]))))
+    end = int(deep[-1]) + 1  # the release at the end of the contact is left out
+    window_ns = int(window_s * 1e9)
+    then = np.searchsorted(t_ns, t_ns - window_ns, side="left")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        log_k = np.log(np.where(stiffness_n_per_m > 0, stiffness_n_per_m, np.nan))
+        log_d = np.log(np.where(depth > 0, depth, np.nan))
+        k_change, d_change = log_k - log_k[then], log_d - log_d[then]
+        std = np.hypot(stiffness_std_n_per_m, stiffness_std_n_per_m[then])
+        changed = ((np.abs(k_change) > math.log1p(step_fraction))
+                   & (np.abs(stiffness_n_per_m - stiffness_n_per_m[then]) > significance * std)
+                   & ((k_change * d_change < 0) | (np.abs(k_change) > max_slope * np.abs(d_change))))
+    changed[: int(np.searchsorted(t_ns, t_ns[0] + window_ns))] = False  # the first window is not full yet
+    changed[end:] = False
+    flagged = np.flatnonzero(changed)
+    cuts: list[tuple[int, int]] = []   # [first, last) sample ranges left out
+    if len(flagged):
+        breaks = np.flatnonzero(np.diff(flagged) > 1)
+        for a, b in zip(np.concatenate([[0], breaks + 1]), np.concatenate([breaks, [len(flagged) - 1]]), strict=True):
+            first, last = int(flagged[a]), int(flagged[b]) + 1
+            cuts.append((int(np.searchsorted(t_ns, t_ns[first] - window_ns)), last))
+    out: list[slice] = []
+    begin = 0
+    for first, last in [*cuts, (end, end)]:
+        stop = min(first, end)
+        if stop > begin and (t_ns[stop - 1] - t_ns[begin]) * 1e-9 >= min_length_s:
+            out.append(slice(begin, stop))
+        begin = max(begin, last)
+    return out
 
 
 def _mean(values: FloatArray) -> float:
@@ -430,7 +513,9 @@ def format_methods(summary: Mapping[str, Any]) -> list[str]:
                              f"{_num(entry['working_deformation_m'] * 1e3, '.2f')} mm)")
                 lines.append(line)
     for model in summary.get("models") or []:
-        lines.append(f"  contact model, axis {model['axis']} at {model['start_s']:.3f} s: residual Kelvin-Voigt "
+        span = model.get("stretch") or {"start_s": model["start_s"], "end_s": None}
+        lines.append(f"  contact model, axis {model['axis']}, {span['start_s']:.3f}-{_num(span['end_s'], '.3f')} s: "
+                     "residual Kelvin-Voigt "
                      f"{_num(model['kelvin_voigt_residual_rms_n'], '.4f')} N, Hunt-Crossley "
                      f"{_num(model['hunt_crossley_residual_rms_n'], '.4f')} N (window means): "
                      + (f"{model['better_model']} fits better" if model["better_model"] else "no comparison"))

@@ -127,3 +127,33 @@ def test_equivalent_stiffness() -> None:
     out = equivalent_stiffness(np.array([-1e-3, 0.0, 1e-3, 4e-3]), 2e5, 1.5)
     assert np.isnan(out[:2]).all()
     np.testing.assert_allclose(out[2:], 1.5 * 2e5 * np.sqrt([1e-3, 4e-3]))
+
+
+def _stretches(stiffness: np.ndarray, depth: np.ndarray, exponent: float = 1.0) -> list[tuple[float, float]]:
+    from deftrack_cli.methods import steady_stretches
+
+    rng = np.random.default_rng(7)
+    t_s = np.arange(len(depth)) / 1000.0
+    t_ns = (t_s * 1e9).astype(np.int64)
+    force = stiffness * np.maximum(depth, 0.0) ** exponent + rng.normal(0.0, 0.15, len(t_s))
+    measured = depth + rng.normal(0.0, 1e-5, len(t_s))
+    rate = local_rate(t_ns, measured, 0.02)
+    fit = window_kelvin_voigt(t_ns, measured, rate, force, window_s=0.5)
+    return [(t_s[s.start], t_s[s.stop - 1]) for s in
+            steady_stretches(t_ns, measured, fit.stiffness_n_per_m, fit.stiffness_std_n_per_m, 0.5)]
+
+
+def test_steady_stretches_cut_steps_and_the_release_but_not_stiffening() -> None:
+    t_s = np.arange(10000) / 1000.0
+    approach = 0.003 * (1.0 - np.exp(-t_s / 0.3))
+    # a Kelvin-Voigt body that softens at 5 s: the controller lets the tool sink 1 mm deeper
+    softer = np.where(t_s < 5.0, 3000.0, 1000.0)
+    sink = approach + 0.001 * (1.0 - np.exp(-np.maximum(t_s - 5.0, 0.0) / 0.2))
+    cut = _stretches(softer, sink)
+    assert len(cut) == 2 and cut[0][0] == 0.0 and 4.3 < cut[0][1] < 5.0 and 5.0 < cut[1][0] < 6.0
+    # a stiffening (Hunt-Crossley) body on the way in is one stretch
+    assert len(_stretches(np.full(len(t_s), 2e5), approach, 1.5)) == 1
+    # the release at the end is left out
+    release = np.where(t_s < 8.0, approach, approach * np.maximum(0.0, 1.0 - (t_s - 8.0)))
+    (only,) = _stretches(np.full(len(t_s), 2000.0), release)
+    assert 8.0 < only[1] < 8.2

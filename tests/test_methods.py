@@ -161,4 +161,4 @@ def test_a_wrong_normal_is_called_out(kv_press: tuple[Run, EstimateResult]) -> N
     assert any("the deformation is negative over most of the contact" in w for w in result.warnings)
     hc = _per_contact(result, "hunt-crossley")
     assert hc["exponent"] is None and hc["stiffness_n_per_m"] is None
-    assert result.summary["models"][0]["better_model"] is None
+    assert all(m["better_model"] is None for m in result.summary["models"])
