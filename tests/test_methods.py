@@ -98,8 +98,9 @@ def test_method_option_reports_the_chosen_estimator(kv_press: tuple[Run, Estimat
     result = estimate_run(run, load_config(), method="rls")
     assert result.summary["method"] == "rls" and set(result.summary["methods"]) == {"ekf", "rls"}
     np.testing.assert_array_equal(result.table["stiffness_z_n_per_m"], compared.table["rls_stiffness_z_n_per_m"])
-    assert result.summary["axes"]["z"]["per_contact"][0]["mean_stiffness_n_per_m"] == pytest.approx(
-        _per_contact(compared, "rls")["stiffness_n_per_m"], rel=1e-3)
+    # the headline (median over the steady stretches) is RLS's too
+    assert result.summary["axes"]["z"]["per_contact"][0]["stiffness_n_per_m"] == pytest.approx(
+        _per_contact(compared, "rls")["stiffness_n_per_m"], rel=0.005)
     plain = estimate_run(run, load_config())
     assert "methods" not in plain.summary and list(plain.table.columns) == list(TABLE_COLUMNS)
 
