@@ -238,7 +238,7 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
     table = pd.DataFrame(columns | extra, columns=[*TABLE_COLUMNS, *extra], copy=False)
     summary = summarising.result()
     if opinions is not None:
-        opinions.add_to(summary)
+        opinions.add_to(summary, warnings)
     summary["control"]["reference_start"] = x0_source
     summary["control"]["replayed_vs_commanded_rms_m"] = cmd_rms
     summary["phases"] = summary_of_segments(segments)

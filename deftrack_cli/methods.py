@@ -111,6 +111,7 @@ class SecondOpinions:
     models: tuple[Mapping[str, Any], ...]
     warnings: tuple[str, ...]
     reported: str = "ekf"
+    disagreement_sigma: float = 3.0
 
     def columns(self) -> dict[str, FloatArray]:
         """The extra ``--out`` columns: ``{prefix}_stiffness_{axis}_n_per_m``, ``..._stiffness_std_...``,
@@ -127,10 +128,27 @@ class SecondOpinions:
                     out[f"{prefix}_exponent_{name}"] = s.exponent[a]
         return out
 
-    def add_to(self, summary: dict[str, Any]) -> None:
-        """Put ``method`` (the one reported), ``methods`` and ``models`` into an estimate summary."""
+    def add_to(self, summary: dict[str, Any], warnings: list[str]) -> None:
+        """Put ``method`` (the one reported), ``methods`` and ``models`` into an estimate summary, and the
+        disagreements with the EKF into its warnings (and ``warnings``).
+
+        With the EKF reported, its entry is the summary's headline per contact (the median over the
+        steady stretches and its uncertainty; none where a check found it not identifiable), else the
+        filter's mean over the contact's last 60 %."""
+        methods = {m: {name: {"per_contact": [dict(e) for e in axis["per_contact"]]} for name, axis in axes.items()}
+                   for m, axes in self.summary.items()}
+        if self.reported == "ekf":
+            for name, axis in methods["ekf"].items():
+                headline = summary.get("axes", {}).get(name, {}).get("per_contact", [])
+                for mine, theirs in zip(axis["per_contact"], headline, strict=False):
+                    for key in ("stiffness_n_per_m", "stiffness_std_n_per_m", "damping_ns_per_m"):
+                        mine[key] = theirs.get(key)
+        found = _disagreements({m: {name: axis["per_contact"] for name, axis in axes.items()}
+                                for m, axes in methods.items()}, self.methods, self.disagreement_sigma)
+        warnings.extend(found)
+        summary.setdefault("warnings", []).extend(found)
         summary["method"] = self.reported
-        summary["methods"] = dict(self.summary)
+        summary["methods"] = methods
         summary["models"] = [dict(m) for m in self.models]
 
     def as_observer(self, method: str, ekf: ObserverResult) -> ObserverResult:
@@ -239,7 +257,6 @@ def second_opinions(run: Run, pose_t: IntArray, position: FloatArray, wrench_t: 
                                                          for m in ("ekf", *methods)}
     models: list[dict[str, Any]] = []
     hc_truth = _hunt_crossley_truth(run)
-    geometry_warnings: list[str] = []
     for index, (contact, (start, end), geometry) in enumerate(zip(contacts, windows, geometries, strict=True)):
         rows = sorted_range(pose_t, start, end)
         base = {"contact": index, "start_s": (contact.start_ns - origin) * 1e-9,
@@ -257,10 +274,6 @@ def second_opinions(run: Run, pose_t: IntArray, position: FloatArray, wrench_t: 
                                              "damping_ns_per_m": None})
                 continue
             data = _axis_data(pose_t, position, wrench_t, force, start, end, geometry, a, config.rate_half_window_s)
-            if len(data.deformation_m) and float(np.nanmedian(data.deformation_m)) < 0:
-                geometry_warnings.append(f"axis {name}, contact at {base['start_s']:.3f} s: the deformation is "
-                                         "negative over most of the contact, so every estimate here is meaningless; "
-                                         "the located normal or rest position is wrong (try --normal)")
             window_fit = None  # the sliding-window fit: a method, and what the steady stretches are cut by
             for m in methods:
                 out = series[m]
@@ -311,7 +324,7 @@ def second_opinions(run: Run, pose_t: IntArray, position: FloatArray, wrench_t: 
                     entry["stiffness_std_n_per_m"] = _finite(_median(out["std"][a][tail_m]))
                 entry["damping_ns_per_m"] = _finite(_mean(out["d"][a][tail_m]))
                 entries[m][name].append(entry)
-    warnings = geometry_warnings + _disagreements(entries, methods, config.disagreement_sigma)
+    warnings: list[str] = []
     if hc_truth is not None and methods:
         warnings.append("the simulated contact is Hunt-Crossley: the log's true stiffness is k in N/m^"
                         f"{hc_truth:g}, so truth_metrics compare unlike quantities; see methods.hunt-crossley "
@@ -319,7 +332,8 @@ def second_opinions(run: Run, pose_t: IntArray, position: FloatArray, wrench_t: 
     series_out = {m: MethodSeries(series[m]["k"], series[m]["std"], series[m]["d"],
                                   series[m]["n"] if m == "hunt-crossley" else {}) for m in methods}
     summary = {m: {name: {"per_contact": per} for name, per in entries[m].items()} for m in ("ekf", *methods)}
-    return SecondOpinions(tuple(methods), series_out, summary, tuple(models), tuple(warnings))
+    return SecondOpinions(tuple(methods), series_out, summary, tuple(models), tuple(warnings),
+                          disagreement_sigma=config.disagreement_sigma)
 
 
 def _hunt_crossley_series(out: dict[str, dict[int, FloatArray]], axis: int, rows: slice, position: FloatArray,

@@ -74,8 +74,10 @@ def test_hunt_crossley_press_recovers_k_and_n_and_kv_stiffness_rises(hc_press: t
         medians = [np.nanmedian(k[(depth >= lo) & (depth < lo + 5e-4)]) for lo in (0.001, 0.0015, 0.002, 0.0025)]
         assert np.all(np.diff(medians) > 0), (column, medians)
         assert medians[-1] > 1.3 * medians[0], (column, medians)
-    # the EKF and the Hunt-Crossley slope disagree, and the user is told; the truth metrics are flagged
-    assert any("hunt-crossley gives" in w and "combined standard errors" in w for w in result.warnings)
+    # the user is told that the EKF's Kelvin-Voigt stiffness is not this body's: either its headline is not
+    # identifiable (the contact is no spring at one rest position) or it disagrees with the Hunt-Crossley slope
+    assert any("[rest-position-inconsistent]" in w or ("hunt-crossley gives" in w and "combined standard errors" in w)
+               for w in result.warnings)
     assert any("truth_metrics compare unlike quantities" in w for w in result.warnings)
 
 
@@ -159,7 +161,8 @@ def test_simulate_rejects_bad_contact_models(tmp_path: Path) -> None:
 def test_a_wrong_normal_is_called_out(kv_press: tuple[Run, EstimateResult]) -> None:
     run, _ = kv_press
     result = estimate_run(run, load_config(), normal=np.array([0.0, 0.0, 1.0]), compare=True)
-    assert any("the deformation is negative over most of the contact" in w for w in result.warnings)
+    assert any("[implausible-deformation]" in w for w in result.warnings)   # the headline's check says why
+    assert not any("combined standard errors" in w for w in result.warnings)  # no EKF stiffness to disagree with
     hc = _per_contact(result, "hunt-crossley")
     assert hc["exponent"] is None and hc["stiffness_n_per_m"] is None
     assert all(m["better_model"] is None for m in result.summary["models"])
