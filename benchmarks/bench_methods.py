@@ -62,8 +62,10 @@ def accuracy(seeds: int, duration_s: float) -> None:
                                  contact_model="hunt-crossley", hc_exponent=1.5, config=config))
         result = estimate_run(run, config, compare=True)
         hc = result.summary["methods"]["hunt-crossley"]["z"]["per_contact"][0]
-        ekf = result.summary["methods"]["ekf"]["z"]["per_contact"][0]
-        slope, k_ekf = hc["truth"]["equivalent_stiffness_n_per_m"], ekf["stiffness_n_per_m"]
+        # the filter's K̂ over the last 40 % of the log (its headline is "not identifiable" on such a body)
+        k_series = result.table["stiffness_z_n_per_m"].to_numpy()
+        slope = hc["truth"]["equivalent_stiffness_n_per_m"]
+        k_ekf = float(np.nanmean(k_series[int(0.6 * len(k_series)):]))
         print(f"  seed {seed}: n {hc['exponent']:.3f} ± {hc['exponent_std']:.3f}, k {hc['k']:.4g} "
               f"({100 * (hc['k'] / 200000 - 1):+.1f} %), dF/dδ {hc['equivalent_stiffness_n_per_m']:.0f} N/m "
               f"(truth {slope:.0f}); EKF {k_ekf:.0f} N/m ({100 * (k_ekf / slope - 1):+.1f} %)")
