@@ -56,7 +56,7 @@ FATAL = frozenset({"sliding", "force-does-not-follow-deformation", "implausible-
 
 
 def sliding(position_m: FloatArray, normal: FloatArray, deformation_m: FloatArray, *, ratio: float = 20.0,
-            min_travel_m: float = 0.03) -> Check | None:
+            min_travel_m: float = 0.03, max_deformation_m: float = 0.05) -> Check | None:
     """The tool travels along the surface far more than it presses into it (sliding, pushing, wiping).
 
     Parameters
@@ -66,7 +66,8 @@ def sliding(position_m: FloatArray, normal: FloatArray, deformation_m: FloatArra
 
     A spring at one rest position needs the tool to stay over it: more than ``min_travel_m`` of
     travel across the normal and more than ``ratio`` times the largest range of the deformation
-    (2-98 % quantiles) is a finding.
+    (2-98 % quantiles) is a finding; so is travel along the normal, into the force, of more than
+    ``max_deformation_m`` (pushing an object along).
     """
     ok = np.isfinite(position_m).all(axis=1)
     if ok.sum() < 10:
@@ -78,6 +79,10 @@ def sliding(position_m: FloatArray, normal: FloatArray, deformation_m: FloatArra
     ranges = [float(np.ptp(np.quantile(col[np.isfinite(col)], [0.02, 0.98]))) for col in depth.T
               if np.isfinite(col).sum() > 10]
     depth_range = max(ranges, default=0.0)
+    along = float(np.ptp(np.quantile(rel @ normal, [0.02, 0.98])))
+    if along > max_deformation_m and along > travel:
+        return Check("sliding", f"the tool moved {along * 1e3:.0f} mm along the force while in contact (pushing "
+                     "something along rather than deforming it): not a spring at one place, no stiffness is reported")
     if travel >= min_travel_m and travel >= ratio * max(depth_range, 1e-3):
         return Check("sliding", f"the tool moved {travel * 1e3:.0f} mm along the surface while pressing "
                      f"{depth_range * 1e3:.1f} mm into it (sliding, pushing or wiping): not a spring at one place, "
@@ -86,12 +91,17 @@ def sliding(position_m: FloatArray, normal: FloatArray, deformation_m: FloatArra
 
 
 def force_follows_deformation(deformation_m: FloatArray, force_n: FloatArray, axis: str, *,
-                              min_range_m: float = 1e-3, min_correlation: float = 0.5) -> Check | None:
+                              min_range_m: float = 1e-3, min_correlation: float = 0.5,
+                              creep_fraction: float = 0.5, max_creep_m: float = 0.02) -> Check | None:
     """The force does not rise and fall with the deformation although the deformation varies.
 
-    deformation_m, force_n : (n,) along one axis over a contact [m], [N].  Only tested when the
-    deformation spans more than ``min_range_m`` (2-98 % quantiles); a spring's force then follows it
-    (correlation >= ``min_correlation``), pushing a block or a sensor in the wrong frame does not.
+    deformation_m, force_n : (n,) along one axis over a stretch where the stiffness is steady [m], [N].
+    Only tested when the deformation spans more than ``min_range_m`` (2-98 % quantiles); a spring's
+    force then follows it (correlation >= ``min_correlation``).  A force that falls as the tool goes
+    deeper (the tool sinking into a hole, a wrong frame), or that stays put while the tool travels more
+    than ``creep_fraction`` of its mean depth or ``max_creep_m`` (pushing a block along), is no spring:
+    ``force-does-not-follow-deformation``.  A smaller drift at nearly constant force is creep (soft
+    tissue, foam relaxing): ``creep``, a warning that the stiffness depends on the time scale.
     """
     ok = np.isfinite(deformation_m) & np.isfinite(force_n)
     if ok.sum() < 20:
@@ -101,11 +111,16 @@ def force_follows_deformation(deformation_m: FloatArray, force_n: FloatArray, ax
     if high - low < min_range_m or np.std(f) <= 0:
         return None
     r = float(np.corrcoef(d, f)[0, 1])
-    if not r >= min_correlation:
+    if r >= min_correlation:
+        return None
+    depth = float(np.mean(d))
+    if r < -min_correlation or depth <= 0 or high - low > creep_fraction * depth or high - low > max_creep_m:
         return Check("force-does-not-follow-deformation", f"along {axis} the deformation varies by "
                      f"{(high - low) * 1e3:.1f} mm but the force does not follow it (correlation {r:+.2f}): not a "
                      "spring, no stiffness is reported", axis)
-    return None
+    return Check("creep", f"along {axis} the tool sinks {(high - low) * 1e3:.1f} mm further at nearly constant force "
+                 f"(correlation {r:+.2f}; creep of a viscoelastic material): the stiffness of eq. (6) depends on how "
+                 "long the press lasted", axis)
 
 
 def implausible_deformation(deformation_m: FloatArray, axis: str, *, max_m: float,

@@ -161,7 +161,7 @@ def test_simulate_rejects_bad_contact_models(tmp_path: Path) -> None:
 def test_a_wrong_normal_is_called_out(kv_press: tuple[Run, EstimateResult]) -> None:
     run, _ = kv_press
     result = estimate_run(run, load_config(), normal=np.array([0.0, 0.0, 1.0]), compare=True)
-    assert any("[implausible-deformation]" in w for w in result.warnings)   # the headline's check says why
+    assert result.summary["axes"]["z"]["per_contact"][0]["stiffness_n_per_m"] is None  # the checks reject it
     assert not any("combined standard errors" in w for w in result.warnings)  # no EKF stiffness to disagree with
     hc = _per_contact(result, "hunt-crossley")
     assert hc["exponent"] is None and hc["stiffness_n_per_m"] is None

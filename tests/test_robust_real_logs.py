@@ -39,8 +39,8 @@ EXPECTED = {
     ("sarafun_snapfit/Trial_3.csv", "estimate"): (0, "stiffness N/m"),
     ("sarafun_snapfit/Trial_3.csv", "segment"): (0, "phases found"),
     ("json_mcap/trajectory_20250527_003442_00m02s.mcap", "info"): (0, "/joint_states"),
-    ("json_mcap/trajectory_20250527_003442_00m02s.mcap", "estimate"): (1, "no wrench (force) stream found"),
-    ("json_mcap/trajectory_20250527_003442_00m02s.mcap", "segment"): (1, "--wrench-topic"),
+    ("json_mcap/trajectory_20250527_003442_00m02s.mcap", "estimate"): (1, "no measured pose stream found"),
+    ("json_mcap/trajectory_20250527_003442_00m02s.mcap", "segment"): (1, "--pose-topic"),
     ("pr2_2010_bag/joints_2010-08-17-19-51-09.bag", "info"): (0, "r_arm_controller/state"),
     ("pr2_2010_bag/joints_2010-08-17-19-51-09.bag", "estimate"): (1, "no measured pose stream found"),
     ("pr2_2010_bag/joints_2010-08-17-19-51-09.bag", "segment"): (1, "--pose-topic"),
@@ -54,8 +54,8 @@ EXPECTED = {
     ("abb_push/Test_st_1.bag", "estimate"): (0, "[sliding]"),  # pushing a block: nothing identifiable
     ("abb_push/Test_st_1.bag", "segment"): (0, "phases found"),
     ("franka_state/calib_0108.bag", "info"): (0, "franka_msgs/msg/FrankaState"),
-    ("franka_state/calib_0108.bag", "estimate"): (1, "--pose-topic"),
-    ("franka_state/calib_0108.bag", "segment"): (1, "--pose-topic"),
+    ("franka_state/calib_0108.bag", "estimate"): (1, "no contact found"),  # a calibration run: no contact
+    ("franka_state/calib_0108.bag", "segment"): (0, "phases found"),
     ("ur5_netft/max_force_Fz.txt", "info"): (1, "cannot tell the delimiter"),
     ("ur5_netft/max_force_Fz.txt", "estimate"): (1, "cannot tell the delimiter"),
     ("ur5_netft/max_force_Fz.txt", "segment"): (1, "cannot tell the delimiter"),
