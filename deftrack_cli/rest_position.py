@@ -302,8 +302,9 @@ class _Layout:
         x = self.design(y_eq)
         we = w[self.explicit]
         fe = d.f_n[self.explicit]
-        normal = np.einsum("gni,gnj,n->gij", x, x, we)
-        rhs = np.einsum("gni,n->gi", x, we * fe)
+        xw = x * np.sqrt(we)[None, :, None]
+        normal = np.matmul(xw.transpose(0, 2, 1), xw)  # batched X'WX through BLAS
+        rhs = np.matmul(x.transpose(0, 2, 1), we * fe)
         ff = float(np.sum(we * fe * fe))
         if self.bulk.any():
             s = self._sums()
