@@ -168,7 +168,9 @@ def test_online_observer_matches_offline() -> None:
     run, g, windows = _setup(1.5, seed=4)
     p, w = run.pose, run.wrench
     cfg = ObserverConfig()
-    offline = run_observer(p.t_ns, p.position_m, w.t_ns, w.force_n, g, cfg, windows=[(windows[0][0], None)])
+    # the online filter is causal: compared with the offline forward pass (no backward smoothing)
+    offline = run_observer(p.t_ns, p.position_m, w.t_ns, w.force_n, g, cfg, windows=[(windows[0][0], None)],
+                           smooth=False)
     online = OnlineObserver(cfg, g, windows[0][0])
     events = sorted([(int(t), 0, i) for i, t in enumerate(p.t_ns)] + [(int(t), 1, i) for i, t in enumerate(w.t_ns)])
     k_online = np.full(len(p.t_ns), np.nan)

@@ -200,7 +200,7 @@ def test_smoothing_removes_the_lag_on_a_varying_stiffness() -> None:
     followed far closer than by the causal filter, which still drives the control-law replay."""
     knots = ((0.0, 1500.0), (2.0, 1500.0), (4.0, 3000.0), (6.0, 1200.0), (8.0, 2500.0), (9.0, 2500.0))
     run = generate(SyntheticSpec(seed=5, stiffness_knots=knots))
-    causal = estimate_run(run, load_config())
+    causal = estimate_run(run, load_config(overrides={"observer.smoothing": False}))
     smooth = estimate_run(run, load_config(overrides={"observer.smoothing": True}))
     assert smooth.observer.stiffness_causal_n_per_m is not None
     np.testing.assert_allclose(smooth.observer.stiffness_causal_n_per_m[:, 2], causal.observer.stiffness_n_per_m[:, 2],

@@ -74,7 +74,7 @@ class ObserverConfig:
     step_long_s: float = 1.0
     step_stiffness_fraction: float = 0.3
     step_hold_s: float = 0.1
-    smoothing: bool = False
+    smoothing: bool = True
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any]) -> ObserverConfig:
@@ -428,6 +428,9 @@ def _smooth_backwards(out: dict[str, FloatArray], pose_t_ns: IntArray, position_
         back_params[a] = q
     back, _ = _filter_pass(mirror - pose_t_ns[::-1], position_m[::-1], mirror - wrench_t_ns[::-1], force_n[::-1],
                            geometry, back_params, reversed_windows[::-1], backend)
+    # each pass starts where its contact window starts in its own time: the forward one at the onset,
+    # the backward one at the contact's end; a pass in its first _START_UP_S has not converged yet
+    trust_f, trust_b = _start_up_trust(pose_t_ns, spans, end)
     deformation = geometry.deformation_m(position_m)
     force_at_pose = geometry.environment_force_n(np.column_stack(
         [np.interp(pose_t_ns.astype(np.float64), wrench_t_ns.astype(np.float64), force_n[:, a]) if len(wrench_t_ns)
@@ -441,23 +444,40 @@ def _smooth_backwards(out: dict[str, FloatArray], pose_t_ns: IntArray, position_
         # right after a step each pass lags until its step detector fires, its variance not yet raised:
         # the pass whose K̂ explains the local force better weighs more (the squared misfit of eq. 6 over
         # 10 ms); in steady stretches and on a smooth change both explain it alike and are averaged
-        # the misfit beyond the force noise: a pass that explains the force to within its noise is not lagging
-        floor = _force_variance(params[a])
-        misfit_f = np.maximum(_local_misfit(pose_t_ns, deformation[:, a], force_at_pose[:, a], kf, out["d"][:, a])
-                              - floor, 0.1 * floor)
-        misfit_b = np.maximum(_local_misfit(pose_t_ns, deformation[:, a], force_at_pose[:, a], kb, out["d"][:, a])
-                              - floor, 0.1 * floor)
+        floor = 0.01 * _force_variance(params[a])  # keeps a noiseless log's misfits apart from zero
+        misfit_f = _local_misfit(pose_t_ns, deformation[:, a], force_at_pose[:, a], kf, out["d"][:, a]) + floor
+        misfit_b = _local_misfit(pose_t_ns, deformation[:, a], force_at_pose[:, a], kb, out["d"][:, a]) + floor
         ok = both & np.isfinite(misfit_f) & np.isfinite(misfit_b)
-        inv_f = np.where(ok, 1.0 / np.where(ok, vf * misfit_f * misfit_f, 1.0), 0.0)
-        inv_b = np.where(ok, 1.0 / np.where(ok, vb * misfit_b * misfit_b, 1.0), 0.0)
+        inv_f = np.where(ok, trust_f / np.where(ok, vf * misfit_f * misfit_f, 1.0), 0.0)
+        inv_b = np.where(ok, trust_b / np.where(ok, vb * misfit_b * misfit_b, 1.0), 0.0)
         weight = np.where(ok, inv_f / np.where(ok, inv_f + inv_b, 1.0), weight)
         weight = _moving_mean(pose_t_ns, weight)  # no single-sample flips between the passes
         out["k"][:, a] = np.where(both, weight * kf + (1.0 - weight) * kb, kf)
         out["ks"][:, a] = np.where(both, np.sqrt(weight * weight * vf + (1.0 - weight) ** 2 * vb), sf)
 
 
-_MISFIT_S = 0.01  # the local force misfit of a pass is averaged over this long
+_MISFIT_S = 0.03  # the local force misfit of a pass is averaged over this long
 _FORCE_VARIANCE = 1  # position of W_f, the force measurement variance, in the kernel's parameter vector
+
+
+_START_UP_S = 0.5  # a pass is trusted fully this long after its (re)start (the paper's estimation delay)
+
+
+def _start_up_trust(t_ns: IntArray, spans: Sequence[tuple[int | None, int | None]],
+                    end_ns: int) -> tuple[FloatArray, FloatArray]:
+    """(N,) weights in [0.01, 1] of the forward and the backward pass: how long each has been running
+    at each pose sample, relative to ``_START_UP_S`` (squared: a young pass gives way quickly)."""
+    age_f = np.full(len(t_ns), np.inf)
+    age_b = np.full(len(t_ns), np.inf)
+    for s, e in spans:
+        lo = int(t_ns[0]) if s is None else int(s)
+        hi = end_ns if e is None else int(e)
+        inside = (t_ns >= lo) & (t_ns < hi)
+        age_f[inside] = (t_ns[inside] - lo) * 1e-9
+        age_b[inside] = (hi - t_ns[inside]) * 1e-9
+    trust_f = np.clip(age_f / _START_UP_S, 0.1, 1.0) ** 2
+    trust_b = np.clip(age_b / _START_UP_S, 0.1, 1.0) ** 2
+    return trust_f, trust_b
 
 
 def _moving_mean(t_ns: IntArray, values: FloatArray) -> FloatArray:
