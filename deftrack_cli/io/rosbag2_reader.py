@@ -4,10 +4,17 @@ Uncompressed mcap storage is walked by deftrack's MCAP scanner (fastest, and it 
 complete chunks of a cut storage file); uncompressed sqlite3 storage is queried directly, one
 ``group_concat`` result row per batch of messages, over two connections; compressed bags and
 anything these cannot read go through rosbags' reader.
+
+Nothing is ever created beside a recording: sqlite3 storage is opened ``immutable`` (no ``-shm`` /
+``-wal`` files, no locks, works on a read-only mount).  A database whose write-ahead log or rollback
+journal was left beside it (a recorder that was killed) is read from a private copy in the temporary
+directory with that log applied, and a note says so.
 """
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -26,11 +33,18 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Run:
     LogError
         No metadata.yaml, unreadable metadata, missing or truncated storage files.
     """
-    from rosbags.rosbag2 import Reader
-
     path = Path(path)
     if not (path / "metadata.yaml").is_file():
         raise LogError(f"reading {path}: a directory without metadata.yaml is not a ROS 2 bag; pass the bag folder")
+    with readable_bag(path) as (bag, notes):
+        run = _read_folder(bag, options)
+    return run.with_notes(*notes) if notes else run
+
+
+def _read_folder(path: Path, options: ReadOptions) -> Run:
+    """:func:`read_rosbag2` of a folder whose sqlite3 storage has no pending log beside it."""
+    from rosbags.rosbag2 import Reader
+
     # our own column-wise readers per storage plugin; rosbags' reader is the fallback
     for plugin, read_storage in (("mcap", _scan_mcap_storage), ("sqlite3", _query_sqlite_storage)):
         storage = _storage_files(path, plugin)
@@ -69,6 +83,72 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Run:
                          {str(k): unescape_custom_data(str(v)) for k, v in metadata.items()}, notes)
 
 
+def sqlite_uri(storage: Path) -> str:
+    """URI opening an sqlite3 file read-only and ``immutable``: sqlite creates no ``-shm`` / ``-wal`` file beside
+    it and takes no lock (a WAL-mode database opened ``mode=ro`` would get both, and fails on a read-only mount).
+    Only valid when no write-ahead log or journal is pending (:func:`readable_bag` sees to that)."""
+    from urllib.request import pathname2url
+
+    return f"file:{pathname2url(str(Path(storage).absolute()))}?immutable=1"
+
+
+_SIDECARS = ("-wal", "-journal")  # sqlite's write-ahead log and rollback journal, beside the database
+
+
+@contextlib.contextmanager
+def readable_bag(path: Path) -> Iterator[tuple[Path, list[str]]]:
+    """The bag folder to read and the notes on it: ``path`` itself, or, when an sqlite3 file in it has a
+    non-empty write-ahead log or rollback journal beside it (the recorder was killed before sqlite merged it),
+    a temporary folder where that database is a private copy with the log applied and everything else a
+    symbolic link to the original.  The input folder is never written to."""
+    import tempfile
+
+    pending = [db for db in sorted(path.iterdir()) if db.is_file() and _pending_log(db) is not None]
+    if not pending:
+        yield path, []
+        return
+    notes = []
+    with tempfile.TemporaryDirectory(prefix="deftrack-bag-") as tmp:
+        staged = Path(tmp)
+        for entry in path.iterdir():
+            if entry not in pending and not entry.name.endswith(("-shm", *_SIDECARS)):
+                (staged / entry.name).symlink_to(entry.absolute())
+        for db in pending:
+            log = _pending_log(db)
+            assert log is not None
+            notes.append(_apply_log(db, log, staged / db.name))
+        yield staged, notes
+
+
+def _pending_log(db: Path) -> Path | None:
+    """The non-empty ``-wal`` / ``-journal`` file beside an sqlite3 database, if any."""
+    for suffix in _SIDECARS:
+        log = db.with_name(db.name + suffix)
+        if log.is_file() and log.stat().st_size > 0:
+            return log
+    return None
+
+
+def _apply_log(db: Path, log: Path, copy: Path) -> str:
+    """Copy ``db`` and its ``log`` to ``copy`` (another folder), let sqlite apply the log there; returns the note."""
+    import shutil
+    import sqlite3
+
+    shutil.copyfile(db, copy)
+    shutil.copyfile(log, copy.with_name(copy.name + log.name[len(db.name):]))
+    try:
+        with contextlib.closing(sqlite3.connect(copy)) as conn:
+            # a rollback journal is rolled back on first read; DELETE mode merges a write-ahead log and drops it
+            conn.execute("PRAGMA journal_mode=DELETE").fetchone()
+    except sqlite3.Error as err:
+        raise LogError(f"reading {db}: its {log.name} ({log.stat().st_size} bytes, left by a recorder that did not "
+                       f"close the database) cannot be applied: {brief(err)}") from err
+    what = "write-ahead log" if log.name.endswith("-wal") else "rollback journal"
+    return (f"{db.name}: its {what} {log.name} ({log.stat().st_size} bytes) was still pending (the recorder did not "
+            "close the database); it was applied to a private copy in the temporary directory, the files beside the "
+            "input were left untouched")
+
+
 def _storage_files(path: Path, identifier: str = "mcap") -> tuple[list[Path], dict[str, str]] | None:
     """Storage files and custom_data of an uncompressed bag with that storage (mcap, sqlite3), else None."""
     from ruamel.yaml import YAML
@@ -105,13 +185,12 @@ def _query_sqlite_storage(files: list[Path], batch: int = 200_000) -> tuple[dict
     """Fast path for sqlite3 storage: the messages in id (recording) order, read in batches in one pass over the
     table (:func:`_sqlite_batches`, else per topic row by row); the blobs of the topics deftrack converts go into
     :class:`~deftrack_cli.io.ros_codec.Packed` buffers, the other topics keep their timestamps only."""
-    import contextlib
     import sqlite3
 
     by_topic: dict[str, TopicData] = {}
     notes = [f"split bag: {len(files)} storage files read as one run"] if len(files) > 1 else []
     for storage in files:
-        with contextlib.closing(sqlite3.connect(f"file:{storage}?mode=ro", uri=True)) as db:
+        with contextlib.closing(sqlite3.connect(sqlite_uri(storage), uri=True)) as db:
             topics: dict[int, TopicData] = {}
             for tid, name, msg_type in db.execute("SELECT id, name, type FROM topics ORDER BY id").fetchall():
                 data = by_topic.get(name)
@@ -137,7 +216,6 @@ def _sqlite_batches(db: Any, topics: dict[int, TopicData], batch: int, storage: 
     a connection each read alternate ranges (sqlite and the payload copy release the GIL).  None when a
     range does not check out (ids not ascending, blob bytes not adding up, e.g. a UTF-16 database or TEXT
     payloads): the caller reads row by row instead."""
-    import contextlib
     import sqlite3
     import threading
     from concurrent.futures import ThreadPoolExecutor
@@ -163,7 +241,7 @@ def _sqlite_batches(db: Any, topics: dict[int, TopicData], batch: int, storage: 
     def one(bounds: tuple[int, int]) -> list[tuple[int, Any, Any]] | None:
         conn = getattr(local, "db", None)
         if conn is None:
-            conn = local.db = db if storage is None else sqlite3.connect(f"file:{storage}?mode=ro", uri=True,
+            conn = local.db = db if storage is None else sqlite3.connect(sqlite_uri(storage), uri=True,
                                                                           check_same_thread=False)
             if conn is not db:
                 opened.append(conn)
