@@ -32,25 +32,34 @@ def read_mcap(path: Path, options: ReadOptions) -> Run:
         Empty, not MCAP, or so damaged that no message can be read.
     """
     path = Path(path)
-    notes: list[str] = []
     with library_errors(path, "opening the MCAP file"):
         size = path.stat().st_size
     if size == 0:
         raise LogError(f"reading {path}: the file is empty")
     try:
-        topics, metadata, profile, lost = collect_scan(path)
+        topics, metadata, profile, notes = collect_scan(path)
+    except LogError:
+        raise
     except Exception:  # the scanner cannot walk it: the mcap package's reader says what is wrong
-        topics, metadata, profile, lost = collect_sequential(path, size)
-    if lost:
-        notes.append(lost)
+        topics, metadata, profile, notes = collect_sequential(path, size)
     if profile:
         notes.append(f"MCAP profile {profile!r}")
     with decoding(path):
         return build_run(str(path), "mcap", time_ordered(list(topics.values())), options, metadata, notes)
 
 
-def collect_scan(path: Path) -> tuple[dict[str, TopicData], dict[str, str], str, str]:
-    """Fast path: :mod:`deftrack_cli.io.ros_mcap_scan` (raw chunk records, one struct call per message)."""
+def collect_scan(path: Path) -> tuple[dict[str, TopicData], dict[str, str], str, list[str]]:
+    """Fast path: :mod:`deftrack_cli.io.ros_mcap_scan` (raw chunk records, one struct call per message); returns
+    topics, metadata, profile and the notes on what was lost.
+
+    Raises
+    ------
+    LogError
+        Every chunk had to be skipped (the notes say why): nothing can be read, and no other reader may read
+        them (the mcap package's stream reader would read an unknown compression as uncompressed).
+    ValueError, struct.error, OSError
+        The scanner cannot walk the file (the caller tries :func:`collect_sequential`).
+    """
     from deftrack_cli.io.ros_mcap_scan import scan_mcap
 
     def keep(chan: Any) -> bool:
@@ -71,51 +80,98 @@ def collect_scan(path: Path) -> tuple[dict[str, TopicData], dict[str, str], str,
     metadata: dict[str, str] = {}
     for name, values in scan.metadata:
         _add_metadata(name, values, metadata)
-    if scan.lost and not any(len(t.log_ns) for t in by_topic.values()):
-        raise ValueError(scan.lost)
-    return by_topic, metadata, scan.profile, scan.lost
+    if not any(len(t.log_ns) for t in by_topic.values()):
+        if scan.skipped:
+            raise LogError(f"reading {path}: no message could be read: {'; '.join(scan.notes)}")
+        if scan.lost:
+            raise ValueError(scan.lost)
+    return by_topic, metadata, scan.profile, scan.notes
 
 
-def collect_sequential(path: Path, size: int) -> tuple[dict[str, TopicData], dict[str, str], str, str]:
-    """Read records in file order; returns topics, metadata, profile and a note on what was lost ("" if none)."""
-    from mcap.records import Channel, Header, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
+def collect_sequential(path: Path, size: int) -> tuple[dict[str, TopicData], dict[str, str], str, list[str]]:
+    """Read records in file order with the mcap package, the chunks under the scanner's policy (CRC checked,
+    a bad chunk skipped with a note); returns topics, metadata, profile and the notes on what was lost."""
+    from mcap.reader import SeekingReader
+    from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
+    from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
+
+    from deftrack_cli.io.ros_mcap_scan import skipped_chunk_note, summarise_skipped, unknown_channels_note
 
     schemas: dict[int, Any] = {}
     channels: dict[int, TopicData] = {}
     by_topic: dict[str, TopicData] = {}
     supported: dict[int, bool] = {}
     metadata: dict[str, str] = {}
+    unknown: dict[int, int] = {}
+    skipped: list[str] = []
     profile = ""
     lost = ""
+    chunks = 0
+
+    def take(records: Any) -> None:
+        nonlocal profile
+        for record in records:
+            if isinstance(record, Message):
+                data = channels.get(record.channel_id)
+                if data is None:
+                    unknown[record.channel_id] = unknown.get(record.channel_id, 0) + 1
+                    continue
+                data.log_ns.append(record.log_time)
+                if supported[record.channel_id]:
+                    data.raws.append(record.data)
+            elif isinstance(record, Channel):
+                _add_channel(record, schemas, channels, by_topic, supported)
+            elif isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Metadata):
+                _add_metadata(record.name, record.metadata, metadata)
+            elif isinstance(record, Header):
+                profile = record.profile
+
     with path.open("rb") as handle:
-        reader = StreamReader(handle, skip_magic=False)
+        try:  # the summary's schemas and channels first, as the scanner does: a skipped chunk may hold them
+            summary = SeekingReader(handle).get_summary()
+            for schema in (summary.schemas if summary is not None else {}).values():
+                schemas[schema.id] = schema
+            for channel in (summary.channels if summary is not None else {}).values():
+                _add_channel(channel, schemas, channels, by_topic, supported)
+        except Exception:  # no summary, or a damaged one: the data section's records count alone
+            for table in (schemas, channels, by_topic, supported):
+                table.clear()
+        handle.seek(0)
+        reader = StreamReader(handle, skip_magic=False, emit_chunks=True)
         try:
             for record in reader.records:
-                if isinstance(record, Message):
-                    data = channels.get(record.channel_id)
-                    if data is None:
-                        continue
-                    data.log_ns.append(record.log_time)
-                    if supported[record.channel_id]:
-                        data.raws.append(record.data)
-                elif isinstance(record, Channel):
-                    _add_channel(record, schemas, channels, by_topic, supported)
-                elif isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Metadata):
-                    _add_metadata(record.name, record.metadata, metadata)
-                elif isinstance(record, Header):
-                    profile = record.profile
+                if not isinstance(record, Chunk):
+                    take([record])
+                    continue
+                chunks += 1
+                try:
+                    if record.compression not in ("", "zstd", "lz4"):
+                        raise ValueError(f"it is compressed with {record.compression!r}, which deftrack cannot "
+                                         "decompress (it reads zstd, lz4 and uncompressed chunks)")
+                    inner = breakup_chunk(record, validate_crc=True)
+                except Exception as err:  # any damage of one chunk: skipped, and said
+                    reason = (_brief(err) if str(err).startswith("it") else
+                              "its records do not match its CRC (the bytes are corrupted)"
+                              if isinstance(err, CRCValidationError) else f"its records are corrupted ({_brief(err)})")
+                    skipped.append(skipped_chunk_note(chunks, 0, None, None, reason))
+                    continue
+                take(inner)
         except Exception as err:  # truncated or corrupted: keep what was read
             n = sum(len(t.log_ns) for t in by_topic.values())
             if n == 0:
                 raise LogError(f"reading {path}: the MCAP file is truncated or corrupted before its first complete "
                                f"chunk ({_brief(err)}, {size} bytes); nothing could be recovered") \
                     from err
+            read = "of its complete chunks" if chunks else "before the damage"
             lost = (f"the MCAP file of {size} bytes is truncated or corrupted ({_brief(err)}): the {n} messages "
-                    f"of its complete chunks were read, the rest is lost")
-    return by_topic, metadata, profile, lost
+                    f"{read} were read, the rest is lost")
+    notes = [*summarise_skipped(skipped), *([unknown_channels_note(unknown)] if unknown else []),
+             *([lost] if lost else [])]
+    if skipped and not any(len(t.log_ns) for t in by_topic.values()):
+        raise LogError(f"reading {path}: no message could be read: {'; '.join(notes)}")
+    return by_topic, metadata, profile, notes
 
 
 def _brief(err: Exception) -> str:

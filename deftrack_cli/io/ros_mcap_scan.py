@@ -9,7 +9,13 @@ without the GIL.  The message indexes are not needed for that.  A chunk with sch
 metadata records inside is walked with :func:`~deftrack_cli.io.kernels.walk_mcap_records` and those
 records handled in Python in order; a chunk the compiled walk finds unusual (a cut record, a message
 shorter than its fixed fields, a log time past int64) is walked record by record in Python, which
-reports the problem.  The complete chunks of a truncated file are kept.  Record layout (MCAP spec):
+reports the problem.  The complete chunks of a truncated file are kept.
+
+One policy for every chunk, the first as the last: its CRC is checked (when the writer stored one), and
+a chunk that fails it, names a compression deftrack cannot undo, does not decompress or has malformed
+records is skipped whole; the reading goes on with the next record and a note names the chunk, its
+time span, the messages lost (from its message index) and why.  Messages on a channel id that no
+channel record defines are skipped and counted for a note.  Record layout (MCAP spec):
 ``opcode u8, length u64, content``; a chunk's content is ``start u64, end u64, uncompressed size
 u64, crc u32, compression string, records u64-length bytes``; a message record is ``channel u16,
 sequence u32, log time u64, publish time u64, data``.
@@ -68,6 +74,45 @@ class Scan:
     channels: dict[int, Channel]
     metadata: list[tuple[str, dict[str, str]]]
     lost: str  # "" when the whole file was read
+    skipped: list[str] = field(default_factory=list)  # one note per chunk skipped (see chunk_notes)
+    unknown: dict[int, int] = field(default_factory=dict)  # channel id without a channel record -> messages
+
+    @property
+    def notes(self) -> list[str]:
+        """What was lost, in the order of the reading: skipped chunks, unknown channels, the end of the file."""
+        return [*summarise_skipped(self.skipped), *([unknown_channels_note(self.unknown)] if self.unknown else []),
+                *([self.lost] if self.lost else [])]
+
+
+def summarise_skipped(skipped: list[str], shown: int = 3) -> list[str]:
+    """The skipped-chunk notes, the first ``shown`` in full and the rest as one count."""
+    if len(skipped) <= shown + 1:
+        return list(skipped)
+    return [*skipped[:shown], f"{len(skipped) - shown} more chunks were skipped for the same kinds of damage"]
+
+
+def unknown_channels_note(unknown: dict[int, int]) -> str:
+    """The note on messages skipped because their channel id has no channel record."""
+    total = sum(unknown.values())
+    ids = ", ".join(f"{cid} ({n})" for cid, n in sorted(unknown.items())[:8]) + (", ..." if len(unknown) > 8 else "")
+    return (f"{total} message{'s' if total != 1 else ''} on channel id{'s' if len(unknown) > 1 else ''} {ids} were "
+            "skipped: no channel record defines them before they appear, so their topic and type are unknown")
+
+
+def skipped_chunk_note(number: int, total: int, span_s: tuple[float, float] | None, lost: dict[str, int] | None,
+                       reason: str) -> str:
+    """One skipped chunk: which (number of total, time span in s from the first chunk's start), what was in it
+    (messages per topic from its message index, None when it has none) and why."""
+    where = f"chunk {number} of {total}" if total >= number else f"chunk {number}"
+    if span_s is not None:
+        where += f" ({span_s[0]:.3f}-{span_s[1]:.3f} s into the recording)"
+    if lost is None:
+        what = "its messages (how many is not known without its message index) are lost"
+    else:
+        n = sum(lost.values())
+        what = f"its {n} messages ({', '.join(f'{v} on {k}' for k, v in lost.items())}) are lost" if n else \
+            "it held no messages"
+    return f"{where} was skipped because {reason}; {what}, the other chunks were read"
 
 
 def _string(buf: Any, pos: int) -> tuple[str, int]:
@@ -96,7 +141,8 @@ def _decompress(kind: str, data: Any, size: int) -> Any:
         import lz4.frame  # type: ignore[import-untyped]
 
         return lz4.frame.decompress(bytes(data))
-    raise ValueError(f"unknown chunk compression {kind!r}")
+    raise ValueError(f"it is compressed with {kind!r}, which deftrack cannot decompress (it reads zstd, lz4 and "
+                     "uncompressed chunks)")
 
 
 def _prepare(kind: str, data: Any, size: int, slots: tuple[Any, ...]) -> tuple[Any, int, tuple[Any, ...], Any]:
@@ -123,6 +169,9 @@ class _Walker:
         self.metadata: list[tuple[str, dict[str, str]]] = []
         self.profile = ""
         self.pending: Sink = {}  # messages outside chunks, committed in batches
+        self.unknown: dict[int, int] = {}  # channel id without a channel record -> messages skipped
+        self.skipped: list[str] = []  # notes on the chunks skipped
+        self.chunks_seen = 0
         self.prefetch: _Prefetch | None = None
         self._slot_cache: tuple[Any, ...] = (None,)
 
@@ -143,6 +192,8 @@ class _Walker:
                     logs.append(log_ns)
                     if chan.keep:
                         raws.append(bytes(buf[start + _MESSAGE_FIXED:stop]))
+                else:
+                    self.unknown[cid] = self.unknown.get(cid, 0) + 1
             elif opcode == OP_CHUNK and top:
                 self.commit(self.pending)
                 self._chunk(buf, start, stop)
@@ -163,14 +214,16 @@ class _Walker:
 
     def _slots(self) -> tuple[Any, ...]:
         """Channel id -> group for :func:`~deftrack_cli.io.kernels.split_mcap_chunk`: (channel ids, (65537,)
-        int32 group per id (-1: no channel record), (K,) bool keep per group, the K channels); the same object
-        until the channels change (never changed in place: worker threads hold it)."""
+        int32 group per id, (K + 1,) bool keep per group, the K channels); group K collects (to count them) the
+        messages of ids without a channel record.  The same object until the channels change (never changed
+        in place: worker threads hold it)."""
         key = tuple((cid, id(chan)) for cid, chan in self.channels.items())
         if self._slot_cache[0] != key:
-            slot = np.full(kernels.NO_CHANNEL + 1, -1, np.int32)
             chans = list(self.channels.values())
+            slot = np.full(kernels.NO_CHANNEL + 1, len(chans), np.int32)
+            slot[kernels.NO_CHANNEL] = -1
             slot[list(self.channels)] = np.arange(len(chans), dtype=np.int32)
-            self._slot_cache = (key, slot, np.array([c.keep for c in chans], bool), chans)
+            self._slot_cache = (key, slot, np.array([c.keep for c in chans] + [False], bool), chans)
         return self._slot_cache
 
     def _known(self) -> Any:
@@ -203,7 +256,7 @@ class _Walker:
         kind, p = _string(buf, start + 28)
         (rec_len,) = _U64.unpack_from(buf, p)
         if p + 8 + rec_len > stop:
-            raise ValueError("a chunk is shorter than its records say")
+            raise ValueError("its records run past its end")
         ready = self.prefetch.take(start) if self.prefetch is not None else None
         split = None
         if ready is not None:
@@ -216,14 +269,14 @@ class _Walker:
             inner, actual = _decompress(kind, buf[p + 8:p + 8 + rec_len], size), None
         (crc,) = struct.unpack_from("<I", buf, start + 24)
         if crc and (zlib.crc32(inner) if actual is None else actual) != crc:  # 0 = the writer computed none
-            raise ValueError("a chunk fails its CRC check")
+            raise ValueError("its records do not match its CRC (the bytes are corrupted)")
         if self._walked(inner, split):
             return
         sink: Sink = {}
         try:
             self.walk(inner, 0, len(inner), False, sink)
         except Truncated:
-            raise ValueError("a chunk's records are cut short") from None
+            raise ValueError("its last record is cut short") from None
         self.commit(sink)
 
     def _walked(self, inner: Any, split: Any = None) -> bool:
@@ -238,7 +291,10 @@ class _Walker:
         status, groups, log_grouped, payload, sizes = \
             kernels.split_mcap_chunk(data, slot, keep, _IN_PYTHON) if split is None else split
         if status == kernels.WALK_OK:  # messages only (the usual chunk): already grouped by channel
-            for chan, (a, b, p, q, width) in zip(chans, groups.tolist(), strict=True):
+            if groups[-1, 1] > groups[-1, 0]:  # messages of no channel record: which ids (rare)
+                _status, _start, _length, channel, _log, _special = kernels.walk_mcap_records(data, _IN_PYTHON)
+                self._count_unknown(channel[~self._known()[channel] & (channel != kernels.NO_CHANNEL)])
+            for chan, (a, b, p, q, width) in zip(chans, groups[:-1].tolist(), strict=True):
                 if a == b:
                     continue
                 chan.log_parts.append(log_grouped[a:b])
@@ -266,6 +322,7 @@ class _Walker:
                     self.walk(inner, rec, rec + 9 + int(length[at]), False, {})
                 prev = at + 1
         if not bool(accepted.all()):
+            self._count_unknown(channel[~accepted & (channel != kernels.NO_CHANNEL)])
             channel, start, length, log_ns = channel[accepted], start[accepted], length[accepted], log_ns[accepted]
         if not len(channel):
             return True
@@ -277,6 +334,11 @@ class _Walker:
                 chan.pieces.append(Packed.gather(data, start[sel] + 9 + _MESSAGE_FIXED,
                                                  length[sel] - _MESSAGE_FIXED))
         return True
+
+
+    def _count_unknown(self, channel: Any) -> None:
+        for cid, n in zip(*np.unique(channel, return_counts=True), strict=True):
+            self.unknown[int(cid)] = self.unknown.get(int(cid), 0) + int(n)
 
 
 class _Prefetch:
@@ -359,13 +421,38 @@ def scan_mcap(path: Path, keep: Any) -> Scan:
         if buf[:len(MAGIC)] != MAGIC:
             raise ValueError("not an MCAP file (bad magic)")
         size = len(buf)
+        _summary_channels(walker, buf, size)
         walker.prefetch = _Prefetch(buf, size, walker._slots)
         try:
             lost = _walk_top(walker, buf, size)
         finally:
             walker.prefetch.close()
     walker.commit(walker.pending)
-    return Scan(walker.profile, walker.channels, walker.metadata, lost)
+    return Scan(walker.profile, walker.channels, walker.metadata, lost, walker.skipped, walker.unknown)
+
+
+def _summary_channels(walker: _Walker, buf: Any, size: int) -> None:
+    """Take the schema and channel records of the summary section (found through the footer) first: the data
+    section has them too, but in a chunk that may have to be skipped, and the chunks after it still need them.
+    A summary that does not check out is ignored (the data section's records then count alone)."""
+    footer = size - len(MAGIC) - 9 - 20
+    if footer <= len(MAGIC) or buf[size - len(MAGIC):] != MAGIC or buf[footer] != OP_FOOTER:
+        return
+    (summary_start,) = _U64.unpack_from(buf, footer + 9)
+    if not len(MAGIC) < summary_start < footer:
+        return
+    try:
+        pos = summary_start
+        while pos < footer:  # only schemas and channels: the rest (indexes, statistics) is not needed
+            opcode, length = _RECORD.unpack_from(buf, pos)
+            if pos + 9 + length > footer:
+                raise Truncated
+            if opcode in (OP_SCHEMA, OP_CHANNEL):
+                walker.walk(buf, pos, pos + 9 + length, False, {})
+            pos += 9 + length
+    except (Truncated, ValueError, struct.error, UnicodeDecodeError):
+        walker.schemas.clear()
+        walker.channels.clear()
 
 
 def _walk_top(walker: _Walker, buf: Any, size: int) -> str:
@@ -377,10 +464,12 @@ def _walk_top(walker: _Walker, buf: Any, size: int) -> str:
         try:
             pos = _top_record(walker, buf, pos, size)
         except Truncated:
+            walker.commit(walker.pending)  # the messages outside chunks before the cut
             n = sum(c.count for c in walker.channels.values())
-            return (f"the MCAP file of {size} bytes is truncated: the {n} messages of its complete chunks "
-                    f"were read, the rest is lost")
+            read = "of its complete chunks" if walker.chunks_seen else "before the cut"
+            return f"the MCAP file of {size} bytes is truncated: the {n} messages {read} were read, the rest is lost"
         except (ValueError, struct.error, OSError, OverflowError) as err:
+            walker.commit(walker.pending)
             n = sum(c.count for c in walker.channels.values())
             if n == 0:
                 raise
@@ -416,16 +505,44 @@ def _top_record(walker: _Walker, buf: Any, pos: int, size: int) -> int:
     if opcode != OP_CHUNK:
         return int(walker.walk(buf, pos, stop, True, walker.pending))
     walker.commit(walker.pending)
+    walker.chunks_seen += 1
     marks = {cid: (len(c.log_parts), len(c.pieces)) for cid, c in walker.channels.items()}
     known = set(walker.channels)
+    unknown = dict(walker.unknown)
     after = _after_message_indexes(buf, stop, size)  # skipped afterwards: they only index this chunk
     try:
         walker.walk(buf, pos, stop, True, walker.pending)
-    except BaseException:
+    except BaseException as err:
         for cid in set(walker.channels) - known:
             del walker.channels[cid]
         for cid, (n_log, n_raw) in marks.items():
             del walker.channels[cid].log_parts[n_log:]
             del walker.channels[cid].pieces[n_raw:]
-        raise
+        walker.unknown = unknown
+        if not isinstance(err, Exception) or isinstance(err, MemoryError):
+            raise
+        walker.skipped.append(_skipped_note(walker, buf, pos, stop, after, err))
     return int(after)
+
+
+def _skipped_note(walker: _Walker, buf: Any, pos: int, stop: int, after: int, err: Exception) -> str:
+    """The note on the chunk record at ``pos`` (its message indexes end at ``after``) that ``err`` stopped."""
+    starts = walker.prefetch.starts if walker.prefetch is not None else []
+    first = min((_U64.unpack_from(buf, s)[0] for s in starts), default=0)
+    begin_ns, end_ns = struct.unpack_from("<QQ", buf, pos + 9) if stop - pos >= 25 else (0, 0)
+    span = ((begin_ns - first) / 1e9, (end_ns - first) / 1e9) if first <= begin_ns <= end_ns else None
+    lost: dict[str, int] | None = None
+    at = stop
+    while at < after:  # the well-formed message indexes of this chunk: channel id, (log time, offset) pairs
+        cid, rec_len = struct.unpack_from("<HI", buf, at + 9)
+        chan = walker.channels.get(cid)
+        lost = lost or {}
+        name = chan.topic if chan is not None else f"channel id {cid}"
+        lost[name] = lost.get(name, 0) + rec_len // 16
+        at += 9 + int(_U64.unpack_from(buf, at + 1)[0])
+    reason = str(err).strip().rstrip(".") or type(err).__name__
+    if isinstance(err, OverflowError):
+        reason = "a log time in it is beyond int64 nanoseconds (after the year 2262), so its records are corrupted"
+    elif not isinstance(err, ValueError) or not reason.startswith("it"):
+        reason = f"its records are corrupted ({type(err).__name__}: {reason.splitlines()[0][:160]})"
+    return skipped_chunk_note(walker.chunks_seen, len(starts), span, lost, reason)

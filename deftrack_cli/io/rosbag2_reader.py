@@ -53,6 +53,8 @@ def _read_folder(path: Path, options: ReadOptions) -> Run:
         files, custom = storage
         try:
             topics, storage_notes = read_storage(files)
+        except LogError:
+            raise  # damage the fast path has judged (e.g. every chunk skipped): not for another reader to ignore
         except Exception:
             continue  # rosbags' reader below reports what is wrong
         with decoding(path):
@@ -175,8 +177,7 @@ def _scan_mcap_storage(files: list[Path]) -> tuple[dict[str, TopicData], list[st
     notes = [f"split bag: {len(files)} storage files read as one run"] if len(files) > 1 else []
     for storage in files:
         topics, _meta, _profile, lost = collect_scan(storage)
-        if lost:
-            notes.append(f"{storage.name}: {lost}")
+        notes.extend(f"{storage.name}: {note}" for note in lost)
         _merge(by_topic, topics)
     return by_topic, notes
 
@@ -343,8 +344,7 @@ def _recover_mcap_storage(path: Path, options: ReadOptions, err: Exception) -> R
     notes = [f"the ROS 2 bag could not be opened normally ({brief(err)}); its mcap storage was read sequentially"]
     for file in files:
         topics, _meta, _profile, lost = collect_sequential(file, file.stat().st_size)
-        if lost:
-            notes.append(f"{file.name}: {lost}")
+        notes.extend(f"{file.name}: {note}" for note in lost)
         _merge(by_topic, topics)
     with decoding(path):
         return build_run(str(path), "ros2bag", time_ordered(list(by_topic.values())), options, custom, notes)

@@ -3,6 +3,10 @@
 * :func:`sqlite_bag`: a ROS 2 bag in sqlite3 storage (deftrack writes mcap storage only);
 * :func:`left_in_wal`: the same bag as a killed recorder in WAL mode leaves it (the last messages only
   in ``<db>-wal``);
+* :func:`mcap_by_writer`: an MCAP written message by message by the mcap package's ``Writer``
+  (chunked or not, chunk size, compression), optionally with messages on a channel id it never defines;
+* :func:`chunk_offsets`, :func:`set_chunk_compression`, :func:`break_chunk_crc`: damage chunk records
+  in place (the file keeps its length and framing);
 * :func:`folder_state`: what a folder holds (names, sizes, modification times, content hashes), to
   compare before and after a command.
 """
@@ -12,10 +16,11 @@ from __future__ import annotations
 import hashlib
 import shutil
 import sqlite3
+import struct
 from pathlib import Path
 
 from deftrack_cli.io import ros_codec
-from deftrack_cli.io.ros_messages import encode_run, escape_custom_data, merged_order, output_metadata
+from deftrack_cli.io.ros_messages import encode_run, escape_custom_data, merged_order, output_metadata, ros2_schema
 from deftrack_cli.model import Run
 
 
@@ -74,3 +79,63 @@ def folder_state(folder: Path) -> dict[str, tuple[int, int, str]]:
         digest = hashlib.sha256(entry.read_bytes()).hexdigest() if entry.is_file() else ""
         state[str(entry.relative_to(folder))] = (info.st_size if entry.is_file() else -1, info.st_mtime_ns, digest)
     return state
+
+
+def mcap_by_writer(run: Run, path: Path, *, chunked: bool = True, chunk_size: int = 1 << 20,
+                   compression: str = "zstd", unknown_channel: int | None = None) -> Path:
+    """Write ``run``'s ROS 2 messages with ``mcap.writer.Writer``, one ``add_message`` each (log-time order);
+    ``unknown_channel``: every 10th pose message is also written on that channel id, which is never registered."""
+    from mcap.writer import CompressionType, Writer
+
+    topics = encode_run(run, "cdr")
+    with path.open("wb") as handle:
+        writer = Writer(handle, chunk_size=chunk_size, use_chunking=chunked,
+                        compression=getattr(CompressionType, compression.upper()))
+        writer.start(profile="ros2", library="tests")
+        schemas: dict[str, int] = {}
+        ids = []
+        for t in topics:
+            if t.msg_type not in schemas:
+                schemas[t.msg_type] = writer.register_schema(t.msg_type, "ros2msg", ros2_schema(t.msg_type))
+            ids.append(writer.register_channel(t.topic, "cdr", schemas[t.msg_type]))
+        raws = [t.messages() for t in topics]
+        for which, index in merged_order(topics):
+            t_ns = int(topics[which].t_ns[index])
+            writer.add_message(ids[which], t_ns, raws[which][index], t_ns, index)
+            if unknown_channel is not None and which == 0 and index % 10 == 0:
+                writer.add_message(unknown_channel, t_ns, raws[which][index], t_ns, index)
+        writer.finish()
+    return path
+
+
+def chunk_offsets(data: bytes) -> list[int]:
+    """Offsets of the top-level chunk records of an MCAP file."""
+    offsets, pos = [], 8
+    while pos + 9 <= len(data) - 8:
+        opcode, length = struct.unpack_from("<BQ", data, pos)
+        if opcode == 0x06:
+            offsets.append(pos)
+        if opcode == 0x0F:  # data end: the summary follows
+            break
+        pos += 9 + length
+    return offsets
+
+
+def set_chunk_compression(path: Path, index: int, name: str) -> None:
+    """Rename the compression of chunk ``index`` (same length as the old name: the framing stays valid)."""
+    data = bytearray(path.read_bytes())
+    at = chunk_offsets(bytes(data))[index] + 9 + 28
+    (length,) = struct.unpack_from("<I", data, at)
+    assert len(name) == length, (name, length)
+    data[at + 4:at + 4 + length] = name.encode()
+    path.write_bytes(bytes(data))
+
+
+def break_chunk_crc(path: Path, index: int) -> None:
+    """Flip the bits of chunk ``index``'s stored CRC of its uncompressed records."""
+    data = bytearray(path.read_bytes())
+    at = chunk_offsets(bytes(data))[index] + 9 + 24
+    (crc,) = struct.unpack_from("<I", data, at)
+    assert crc != 0, "the writer stored no CRC"
+    struct.pack_into("<I", data, at, crc ^ 0xFFFFFFFF)
+    path.write_bytes(bytes(data))

@@ -102,6 +102,7 @@ def test_mcap_chunks_with_channels_inside_and_unknown_ids(tmp_path: Path, monkey
     assert not fast.lost and not slow.lost
     _assert_same_channels(fast.channels, slow.channels)
     assert fast.channels[1].count == 80 and fast.channels[2].count == 29 and not fast.channels[3].pieces
+    assert fast.unknown == slow.unknown == {2: 1, 9: 40}  # counted for the note, on both paths
 
 
 @pytest.mark.parametrize("damage", ["cut record", "short message", "log time past int64"])

@@ -37,11 +37,13 @@ def test_corrupted_chunk_bytes_fail_the_crc_and_are_reported(tmp_path: Path) -> 
     reference = read_run(good)
     # zstd notices some corruptions itself; the others decompress and are caught by the chunk CRC
     assert any(("CRC" in note or "corrupt" in note) and "lost" in note for note in run.notes), run.notes
-    # what is returned is a prefix of the true data, never altered values
+    # the bad chunk is skipped and the chunks after it read: the true data less one chunk, never altered values
     n = len(run.pose)
     assert 0 < n < len(reference.pose)
-    assert (run.pose.values == reference.pose.values[:n]).all()
-    assert (run.pose.t_ns == reference.pose.t_ns[:n]).all()
+    index = np.searchsorted(reference.pose.t_ns, run.pose.t_ns)
+    assert (reference.pose.t_ns[index] == run.pose.t_ns).all()
+    assert (reference.pose.values[index] == run.pose.values).all()
+    assert run.pose.t_ns[-1] == reference.pose.t_ns[-1]
 
 
 def test_header_only_files_say_so(tmp_path: Path) -> None:
