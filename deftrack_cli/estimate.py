@@ -12,13 +12,13 @@ from typing import Any
 
 from deftrack_cli.analysis import EstimateResult, estimate_run, warm_up
 from deftrack_cli.errors import OutputError
-from deftrack_cli.io.base import ReadOptions
+from deftrack_cli.io.base import LogPath, ReadOptions
 from deftrack_cli.viz.view import ResultSinks, sink_session
 
 TABLE_SUFFIXES = (".csv", ".parquet")
 
 
-def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_path: str | Path | None = None,
+def estimate_log(log: LogPath, options: ReadOptions | None = None, *, config_path: str | Path | None = None,
                  preset: str | None = None, normal: str | None = None, deformation_m: float | None = None,
                  out: str | Path | None = None, summary_path: str | Path | None = None, force: bool = False,
                  progress: bool | None = None, warn: Callable[[str], None] | None = None,

@@ -8,12 +8,11 @@ ints and floats (no numpy); :func:`format_description` renders that as the align
 from __future__ import annotations
 
 import datetime as _dt
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from deftrack_cli.io.base import ReadOptions
+from deftrack_cli.io.base import LogPath, ReadOptions
 from deftrack_cli.model import Run, Stream
 
 Description = dict[str, Any]
@@ -84,7 +83,7 @@ def describe_run(run: Run) -> Description:
     }
 
 
-def describe_log(path: str | Path, options: ReadOptions | None = None) -> Description:
+def describe_log(path: LogPath, options: ReadOptions | None = None) -> Description:
     """Read ``path`` (any supported format) and describe it; user-facing problems raise DeftrackError."""
     from deftrack_cli.io import read_run
 

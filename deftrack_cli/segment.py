@@ -14,6 +14,7 @@ import numpy as np
 from deftrack_cli.config import Config, section
 from deftrack_cli.contact import AXIS_NAMES, ContactConfig, ContactGeometry, ContactInterval, detect_contacts
 from deftrack_cli.errors import DataError, OutputError
+from deftrack_cli.io.base import LogPath
 from deftrack_cli.model import FloatArray, IntArray, Role, Run
 from deftrack_cli.phases import (
     STAT_COLUMNS,
@@ -287,7 +288,7 @@ def render_table(result: SegmentResult) -> str:
     return "\n".join(text)
 
 
-def segment_log(log: str | Path, options: Any = None, *, config_path: str | Path | None = None,
+def segment_log(log: LogPath, options: Any = None, *, config_path: str | Path | None = None,
                 preset: str | None = None, out: str | Path | None = None, force: bool = False,
                 with_estimate: bool = True, warn: Callable[[str], None] | None = None,
                 sinks: Any = None) -> tuple[SegmentResult, str]:

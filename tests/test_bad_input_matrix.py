@@ -351,7 +351,7 @@ CASES = [
     Case("dir-not-ros2-bag", lambda tmp: (tmp / "folder").mkdir() or tmp / "folder", ("info", "{log}"), 1,
          "not a ROS 2 bag"),
     Case("ros2-bag-storage-missing", ros2_dir_without_storage, ("info", "{log}"), 1, "bag2"),
-    Case("sqlite-without-metadata", sqlite_alone, ("info", "{log}"), 1, "metadata.yaml"),
+    Case("sqlite-not-a-bag", sqlite_alone, ("info", "{log}"), 1, "not ROS 2 bag storage"),
     Case("unknown-message-types", only_strings_mcap, ("estimate", "{log}"), 1, "no measured pose stream found"),
     Case("missing-wrench", lambda tmp: write_run(pose_only_run(), tmp / "pose.mcap"), ("estimate", "{log}"), 1,
          "no wrench (force) stream found; name it with --wrench-topic"),

@@ -83,8 +83,10 @@ def parse_mapping(text: str | None, option: str) -> dict[str, str]:
 
 
 # Arguments and options several commands share, declared once.
-LogArg = Annotated[Path, typer.Argument(metavar="LOG", help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV.",
-                                        show_default=False)]
+LogArg = Annotated[list[Path], typer.Argument(
+    metavar="LOG...", show_default=False,
+    help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV; several files (or a folder of split bags) are read as the "
+         "parts of one recording.")]
 ConfigFile = Annotated[Path | None, typer.Option("--config", help="TOML configuration file.")]
 Preset = Annotated[str | None, typer.Option("--preset", help="Configuration preset (default, paper).")]
 Force = Annotated[bool, typer.Option("--force", help="Overwrite existing output files.")]

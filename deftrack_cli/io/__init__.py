@@ -11,19 +11,28 @@ from __future__ import annotations
 from pathlib import Path
 
 from deftrack_cli.errors import LogError, OutputError
-from deftrack_cli.io.base import ReadOptions
+from deftrack_cli.io.base import LogPath, ReadOptions
 from deftrack_cli.model import Run
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
 SQLITE_MAGIC = b"SQLite format 3\x00"
+ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"  # rosbag2's file and message compression
 
 FORMATS = ("mcap", "ros1bag", "ros2bag", "csv")
 _SUFFIX_FORMATS = {".mcap": "mcap", ".bag": "ros1bag", ".csv": "csv", ".tsv": "csv", ".txt": "csv"}
 
 
+def log_paths(log: LogPath) -> list[Path]:
+    """The paths ``log`` names (one path, or several parts), as :class:`Path` objects."""
+    paths = [Path(log)] if isinstance(log, str | Path) else [Path(p) for p in log]
+    if not paths:
+        raise LogError("no log given; pass a log file, a ROS 2 bag folder or the parts of one recording")
+    return paths
+
+
 def sniff_format(path: Path) -> str:
-    """Return the format of ``path`` from its content.
+    """Return the format of ``path`` from its content (a folder without metadata.yaml: that of its parts).
 
     Raises
     ------
@@ -35,26 +44,50 @@ def sniff_format(path: Path) -> str:
     if path.is_dir():
         if (path / "metadata.yaml").is_file():
             return "ros2bag"
-        raise LogError(f"{path}: is a directory without metadata.yaml, so not a ROS 2 bag; pass a log file "
-                       "or a ROS 2 bag folder")
-    with path.open("rb") as handle:
-        head = handle.read(64)
+        from deftrack_cli.io.parts import folder_parts
+
+        parts, storage, _note = folder_parts(path)
+        return "ros2bag" if storage else sniff_format(parts[0])
+    head = head_of(path)
     if not head:
         raise LogError(f"{path}: the file is empty (0 bytes), so the recording holds no data; pass another log")
+    compressed = is_zstd(path)
     if head.startswith(MCAP_MAGIC):
-        return "mcap"
-    if head.startswith(ROS1_MAGIC):
+        return "ros2bag" if compressed else "mcap"
+    if head.startswith(ROS1_MAGIC) and not compressed:
         return "ros1bag"
-    if head.startswith(b"#ROSBAG"):
+    if head.startswith(b"#ROSBAG") and not compressed:
         raise LogError(f"{path}: ROS bag version {head[8:11].decode(errors='replace')} is not supported "
                        "(only v2.0); convert it to v2.0 with the ROS 1 rosbag tools first")
     if head.startswith(SQLITE_MAGIC):
-        if (path.parent / "metadata.yaml").is_file():
-            return "ros2bag"
-        raise LogError(f"{path}: an sqlite3 file without metadata.yaml beside it; pass the ROS 2 bag folder")
+        return "ros2bag"
+    if compressed:
+        raise LogError(f"{path}: a zstd-compressed file that holds neither ROS 2 bag storage (sqlite3, MCAP) nor "
+                       f"an MCAP file; decompress it first (zstd -d {path.name}) and pass the result")
     if _looks_like_text(head):
         return "csv"
     raise LogError(f"{path}: unknown log format (not MCAP, ROS 1 bag, ROS 2 bag or CSV); pass one of those")
+
+
+def is_zstd(path: Path) -> bool:
+    """Whether the file is zstd-compressed (its first bytes are a zstd frame's magic number)."""
+    with path.open("rb") as handle:
+        return handle.read(4) == ZSTD_MAGIC
+
+
+def head_of(path: Path, size: int = 64) -> bytes:
+    """The first bytes of ``path``; of its decompressed content when it is a zstd file."""
+    with path.open("rb") as handle:
+        head = handle.read(size)
+        if not head.startswith(ZSTD_MAGIC):
+            return head
+        import zstandard
+
+        handle.seek(0)
+        try:
+            return bytes(zstandard.ZstdDecompressor().stream_reader(handle).read(size))
+        except zstandard.ZstdError:
+            return head
 
 
 def _looks_like_text(head: bytes) -> bool:
@@ -68,30 +101,39 @@ def _looks_like_text(head: bytes) -> bool:
     return b"\x00" not in head
 
 
-def read_run(path: str | Path, options: ReadOptions | None = None) -> Run:
-    """Read any supported log into the canonical run model."""
-    path = Path(path)
+def read_run(path: LogPath, options: ReadOptions | None = None) -> Run:
+    """Read any supported log into the canonical run model.
+
+    ``path``: a log file or ROS 2 bag folder, a folder of split bags, or several paths that are the parts of
+    one recording (read as one run; :mod:`deftrack_cli.io.parts`).
+    """
+    paths = log_paths(path)
     options = options or ReadOptions()
-    fmt = sniff_format(path)
-    suffix_fmt = _SUFFIX_FORMATS.get(path.suffix.lower())
-    if fmt == "mcap":
-        from deftrack_cli.io.mcap_reader import read_mcap as reader
-    elif fmt == "ros1bag":
-        from deftrack_cli.io.rosbag1_reader import read_rosbag1 as reader
-    elif fmt == "ros2bag":
-        from deftrack_cli.io.rosbag2_reader import read_rosbag2 as reader
+    formats = [sniff_format(p) for p in paths]
+    if "csv" in formats and len(paths) > 1:
+        raise LogError(f"{paths[formats.index('csv')]}: a CSV file cannot be one part of a recording read from "
+                       "several paths; pass it alone (deftrack batch reads many logs, each as its own run)")
+    if formats == ["csv"]:
+        from deftrack_cli.io.csv_reader import read_csv
+
+        run = read_csv(paths[0], options)
     else:
-        from deftrack_cli.io.csv_reader import read_csv as reader
-    run = reader(path if fmt != "ros2bag" or path.is_dir() else path.parent, options)
+        from deftrack_cli.io.parts import read_log
+
+        run = read_log(paths, options)
     trim_heap()  # the readers' decode buffers are freed by now; give their pages back
     if not any(len(stream) for stream in run.streams):
-        size = sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) if path.is_dir() else path.stat().st_size
-        if size <= 64:
-            raise LogError(f"{path}: the {fmt} file ends after its {size}-byte header; no message was recorded")
-        raise LogError(f"{path}: the log holds no messages on any topic; check that the recording ran")
-    if suffix_fmt is not None and suffix_fmt != fmt:
-        run = run.with_notes(f"the file extension {path.suffix} says {suffix_fmt} but the content is {fmt}; "
-                             f"read as {fmt}")
+        size = sum(f.stat().st_size for p in paths for f in ([*p.rglob("*")] if p.is_dir() else [p]) if f.is_file())
+        if size <= 64 and len(paths) == 1:
+            raise LogError(f"{paths[0]}: the {formats[0]} file ends after its {size}-byte header; no message was "
+                           "recorded")
+        raise LogError(f"{run.source}: the log holds no messages on any topic; check that the recording ran")
+    if len(paths) == 1 and not paths[0].is_dir():
+        suffix_fmt = _SUFFIX_FORMATS.get(paths[0].suffix.lower())
+        if suffix_fmt is not None and suffix_fmt != formats[0] and not (suffix_fmt == "mcap" and formats[0] ==
+                                                                        "ros2bag"):
+            run = run.with_notes(f"the file extension {paths[0].suffix} says {suffix_fmt} but the content is "
+                                 f"{formats[0]}; read as {formats[0]}")
     return run
 
 

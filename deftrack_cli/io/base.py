@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Protocol
@@ -10,6 +10,7 @@ from typing import Literal, Protocol
 from deftrack_cli.model import Run
 
 WrenchFrame = Literal["base", "tool"]
+LogPath = str | Path | Sequence[str | Path]  # one log, or the parts of one recording (read as one run)
 
 
 @dataclass(frozen=True)

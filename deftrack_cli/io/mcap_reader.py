@@ -16,8 +16,9 @@ from typing import Any
 
 from deftrack_cli.errors import LogError
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.ros_collect import concat_log, decoding, library_errors, time_ordered
-from deftrack_cli.io.ros_messages import METADATA_RECORD, SUPPORTED_TYPES, TopicData, build_run, normalise_type
+from deftrack_cli.io.parts import Collected
+from deftrack_cli.io.ros_collect import concat_log, library_errors
+from deftrack_cli.io.ros_messages import METADATA_RECORD, SUPPORTED_TYPES, TopicData, normalise_type
 from deftrack_cli.model import Run
 
 _ENCODINGS = {"cdr": "cdr", "ros1": "ros1", "json": "json"}
@@ -31,6 +32,20 @@ def read_mcap(path: Path, options: ReadOptions) -> Run:
     LogError
         Empty, not MCAP, or so damaged that no message can be read.
     """
+    return collect_mcap(Path(path)).build(str(path), options)
+
+
+def collect_mcap(path: Path) -> Collected:
+    """The topics, metadata and notes of an MCAP file (messages compressed one by one, as in a rosbag2 mcap
+    storage file with message compression, are decompressed).
+
+    Raises
+    ------
+    LogError
+        Empty, not MCAP, or so damaged that no message can be read.
+    """
+    from deftrack_cli.io.rosbag2_reader import custom_from_serialized, decompress_messages
+
     path = Path(path)
     with library_errors(path, "opening the MCAP file"):
         size = path.stat().st_size
@@ -44,8 +59,12 @@ def read_mcap(path: Path, options: ReadOptions) -> Run:
         topics, metadata, profile, notes = collect_sequential(path, size)
     if profile:
         notes.append(f"MCAP profile {profile!r}")
-    with decoding(path):
-        return build_run(str(path), "mcap", time_ordered(list(topics.values())), options, metadata, notes)
+    notes.extend(decompress_messages(topics))
+    serialized = metadata.pop("rosbag2.serialized_metadata", None)
+    if serialized is not None:  # a rosbag2 storage file: its copy of metadata.yaml holds the bag's custom_data
+        for key, value in custom_from_serialized(serialized).items():
+            metadata.setdefault(key, value)
+    return Collected("mcap", topics, metadata, notes)
 
 
 def collect_scan(path: Path) -> tuple[dict[str, TopicData], dict[str, str], str, list[str]]:

@@ -15,13 +15,13 @@ from pathlib import Path
 
 from deftrack_cli.errors import LogError
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.ros_collect import brief, collect_messages, concat_log, decoding, library_errors, time_ordered
+from deftrack_cli.io.parts import Collected
+from deftrack_cli.io.ros_collect import brief, collect_messages, concat_log, library_errors
 from deftrack_cli.io.ros_messages import (
     METADATA_TOPIC,
     STRING,
     SUPPORTED_TYPES,
     TopicData,
-    build_run,
     normalise_type,
     parse_metadata_json,
     same_topic,
@@ -31,6 +31,17 @@ from deftrack_cli.model import Run
 
 def read_rosbag1(path: Path, options: ReadOptions) -> Run:
     """Read a ROS 1 bag into a :class:`Run`; metadata from the ``/deftrack/metadata`` JSON topic.
+
+    Raises
+    ------
+    LogError
+        Not a bag, or corrupted before its first complete chunk.
+    """
+    return collect_rosbag1(Path(path)).build(str(path), options)
+
+
+def collect_rosbag1(path: Path) -> Collected:
+    """The topics, metadata (from the ``/deftrack/metadata`` JSON topic) and notes of a ROS 1 bag.
 
     Raises
     ------
@@ -68,8 +79,7 @@ def read_rosbag1(path: Path, options: ReadOptions) -> Run:
             texts = [_ros1_string(raw) for piece in data.messages() for raw in piece.to_list()]
             metadata, meta_notes = parse_metadata_json(str(path), texts)
             notes.extend(meta_notes)
-    with decoding(path):
-        return build_run(str(path), "ros1bag", time_ordered(list(by_topic.values())), options, metadata, notes)
+    return Collected("ros1bag", by_topic, metadata, notes)
 
 
 def _read_with_rosbags(path: Path, scan_error: Exception) -> dict[str, TopicData]:

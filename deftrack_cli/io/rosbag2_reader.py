@@ -14,14 +14,17 @@ directory with that log applied, and a note says so.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from deftrack_cli.errors import LogError
+from deftrack_cli.io import MCAP_MAGIC, SQLITE_MAGIC, ZSTD_MAGIC, head_of, is_zstd
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.ros_collect import brief, collect_messages, concat_log, decoding, library_errors, time_ordered
-from deftrack_cli.io.ros_messages import TopicData, build_run, normalise_type, unescape_custom_data
+from deftrack_cli.io.parts import Collected, merge_topics
+from deftrack_cli.io.ros_collect import brief, collect_messages, concat_log, library_errors
+from deftrack_cli.io.ros_messages import TopicData, normalise_type, unescape_custom_data
 from deftrack_cli.model import Run
 
 
@@ -33,56 +36,247 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Run:
     LogError
         No metadata.yaml, unreadable metadata, missing or truncated storage files.
     """
+    return collect_rosbag2(Path(path)).build(str(path), options)
+
+
+def collect_rosbag2(path: Path, only: Sequence[Path] | None = None) -> Collected:
+    """The topics, custom_data and notes of the bag folder ``path``; ``only``: which of its storage files to read
+    (default: all that metadata.yaml lists), under the bag's settings (storage, compression).
+
+    Raises
+    ------
+    LogError
+        No metadata.yaml, unreadable metadata, missing or truncated storage files.
+    """
     path = Path(path)
     if not (path / "metadata.yaml").is_file():
         raise LogError(f"reading {path}: a directory without metadata.yaml is not a ROS 2 bag; pass the bag folder")
     with readable_bag(path) as (bag, notes):
-        run = _read_folder(bag, options)
-    return run.with_notes(*notes) if notes else run
+        collected = _collect_folder(bag, path, None if only is None else [bag / f.name for f in only])
+    collected.notes[:0] = notes
+    return collected
 
 
-def _read_folder(path: Path, options: ReadOptions) -> Run:
-    """:func:`read_rosbag2` of a folder whose sqlite3 storage has no pending log beside it."""
-    from rosbags.rosbag2 import Reader
+def collect_storage_alone(files: Sequence[Path], *, note: bool = True) -> Collected:
+    """ROS 2 storage files (sqlite3 or mcap, either zstd-compressed whole) read without a metadata.yaml: the
+    topics and types they hold, messages compressed one by one recognised by their zstd frames.
 
-    # our own column-wise readers per storage plugin; rosbags' reader is the fallback
-    for plugin, read_storage in (("mcap", _scan_mcap_storage), ("sqlite3", _query_sqlite_storage)):
-        storage = _storage_files(path, plugin)
-        if storage is None:
-            continue
-        files, custom = storage
+    Raises
+    ------
+    LogError
+        A file is neither sqlite3 nor MCAP storage, or damaged beyond reading.
+    """
+    topics: dict[str, TopicData] = {}
+    custom: dict[str, str] = {}
+    notes = [f"{files[0].name}: no metadata.yaml beside it names it, so it was read on its own, with the topics and "
+             "types it holds"] if note and len(files) == 1 else []
+    with _local_storage(files) as (storage, storage_notes):
+        notes.extend(storage_notes)
+        for original, file in zip(files, storage, strict=True):
+            head = head_of(file)
+            if head.startswith(SQLITE_MAGIC):
+                found, more = _sqlite_alone(original, file, custom)
+            elif head.startswith(MCAP_MAGIC):
+                from deftrack_cli.io.mcap_reader import collect_mcap
+
+                alone = collect_mcap(file)
+                found, more = alone.topics, alone.notes
+                custom.update({k: v for k, v in alone.metadata.items() if k not in custom})
+            else:
+                raise LogError(f"reading {original}: neither sqlite3 nor MCAP storage (after decompressing it)"
+                               if original != file else f"reading {original}: neither sqlite3 nor MCAP storage")
+            notes.extend(f"{original.name}: {n}" if len(files) > 1 else n for n in more)
+            merge_topics(topics, found, str(original))
+    notes.extend(decompress_messages(topics))
+    if custom:
+        notes.append("custom_data metadata read from the copy of the bag's metadata kept in the storage file")
+    return Collected("ros2bag", topics, custom, notes)
+
+
+def custom_from_serialized(text: str) -> dict[str, str]:
+    """The custom_data of a serialised metadata.yaml (the copy rosbag2 stores in its storage files); {} if none."""
+    from ruamel.yaml import YAML
+
+    try:
+        doc: Any = YAML(typ="safe").load(text)
+        info = doc.get("rosbag2_bagfile_information", doc)
+        return {str(k): unescape_custom_data(str(v)) for k, v in (info.get("custom_data") or {}).items()}
+    except Exception:
+        return {}
+
+
+def _sqlite_alone(original: Path, file: Path, custom: dict[str, str]) -> tuple[dict[str, TopicData], list[str]]:
+    """:func:`_query_sqlite_storage` of one file (the custom_data of its copy of the bag metadata into
+    ``custom``), its sqlite errors as one sentence."""
+    import sqlite3
+
+    try:
+        with contextlib.closing(sqlite3.connect(sqlite_uri(file), uri=True)) as db:
+            tables = {name for (name,) in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        if not {"topics", "messages"} <= tables:
+            raise LogError(f"reading {original}: an sqlite3 database but not ROS 2 bag storage (it has no topics and "
+                           "messages tables); pass a ROS 2 bag folder or one of its .db3 files")
+        topics, notes = _query_sqlite_storage([file])
+        if "metadata" in tables:  # rosbag2 (iron and later) keeps a copy of metadata.yaml in the database
+            with contextlib.closing(sqlite3.connect(sqlite_uri(file), uri=True)) as db:
+                row = db.execute("SELECT metadata FROM metadata ORDER BY id DESC LIMIT 1").fetchone()
+            if row is not None:
+                custom.update(custom_from_serialized(str(row[0])))
+        return topics, notes
+    except sqlite3.Error as err:
+        raise LogError(f"reading {original}: the sqlite3 storage cannot be read ({brief(err)}); it is corrupted or "
+                       "not ROS 2 bag storage") from err
+
+
+@dataclass
+class _BagInfo:
+    storage: str  # storage_identifier: mcap, sqlite3
+    compression_mode: str  # "", "file" or "message"
+    compression_format: str
+    files: list[Path]
+    custom: dict[str, str]
+
+
+def _bag_info(path: Path) -> _BagInfo | None:
+    """What metadata.yaml says (None when it cannot be read: rosbags' reader then says what is wrong)."""
+    from ruamel.yaml import YAML
+
+    try:
+        info: Any = YAML(typ="safe").load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        mode = str(info.get("compression_mode", "") or "").lower()
+        return _BagInfo(str(info.get("storage_identifier", "")), "" if mode == "none" else mode,
+                        str(info.get("compression_format", "") or "").lower(),
+                        [path / Path(str(name)).name for name in info["relative_file_paths"]],
+                        {str(k): unescape_custom_data(str(v)) for k, v in (info.get("custom_data") or {}).items()})
+    except Exception:
+        return None
+
+
+def _collect_folder(bag: Path, shown: Path, only: list[Path] | None) -> Collected:
+    """:func:`collect_rosbag2` of a folder whose sqlite3 storage has no pending log beside it (``shown``: the
+    folder the user named)."""
+    info = _bag_info(bag)
+    readers = {"mcap": _scan_mcap_storage, "sqlite3": _query_sqlite_storage}
+    if info is not None and info.storage in readers and info.compression_format in ("", "zstd") and info.files \
+            and all(f.is_file() for f in info.files) and info.compression_mode in ("", "file", "message"):
+        files = info.files if only is None else only
+        notes: list[str] = []
+        if only is not None and len(info.files) > 1:
+            notes.append(f"{only[0].name} is one of the {len(info.files)} storage files of the ROS 2 bag {shown}; only "
+                         "it was read (pass the folder to read the whole recording)")
+        elif len(files) > 1:
+            notes.append(f"split bag: its {len(files)} storage files {', '.join(f.name for f in files)} were read "
+                         "as one run")
         try:
-            topics, storage_notes = read_storage(files)
+            with _local_storage(files) as (storage, _notes):
+                topics, storage_notes = readers[info.storage](storage)
         except LogError:
             raise  # damage the fast path has judged (e.g. every chunk skipped): not for another reader to ignore
         except Exception:
-            continue  # rosbags' reader below reports what is wrong
-        with decoding(path):
-            return build_run(str(path), "ros2bag", time_ordered(list(topics.values())), options, custom,
-                             storage_notes)
+            pass  # rosbags' reader below reports what is wrong
+        else:
+            return Collected("ros2bag", topics, info.custom, notes + storage_notes + decompress_messages(topics))
+    if only is not None and info is not None and len(info.files) > 1:
+        raise LogError(f"reading {only[0]}: this storage file of the ROS 2 bag {shown} cannot be read on its own; "
+                       "pass the bag folder")
+    return _collect_with_rosbags(bag, shown)
+
+
+def _collect_with_rosbags(bag: Path, shown: Path) -> Collected:
+    """The whole bag through rosbags' reader (compressed bags, other metadata versions, damaged storage)."""
+    from rosbags.rosbag2 import Reader
+
     try:
-        reader = Reader(path)
+        reader = Reader(bag)
         reader.open()
     except Exception as err:
-        recovered = _recover_mcap_storage(path, options, err)
+        recovered = _recover_mcap_storage(bag, err)
         if recovered is not None:
             return recovered
-        raise LogError(f"reading {path}: the ROS 2 bag cannot be opened (bad metadata.yaml or storage file): "
+        raise LogError(f"reading {shown}: the ROS 2 bag cannot be opened (bad metadata.yaml or storage file): "
                        f"{brief(err)}") from err
     notes: list[str] = []
     try:
-        with library_errors(path, "reading messages (a storage file is truncated or corrupted)"):
+        with library_errors(shown, "reading messages (a storage file is truncated or corrupted)"):
             by_topic = collect_messages(reader, "cdr")
             reader_meta = getattr(getattr(reader, "storage", None), "metadata", None)
             metadata = dict(getattr(reader_meta, "custom", None) or {})
             files = getattr(getattr(reader, "storage", None), "storages", None) or []
             if len(files) > 1:
-                notes.append(f"split bag: {len(files)} storage files read as one run")
+                notes.append(f"split bag: its {len(files)} storage files were read as one run")
     finally:
         reader.close()
-    with decoding(path):
-        return build_run(str(path), "ros2bag", time_ordered(list(by_topic.values())), options,
-                         {str(k): unescape_custom_data(str(v)) for k, v in metadata.items()}, notes)
+    return Collected("ros2bag", by_topic, {str(k): unescape_custom_data(str(v)) for k, v in metadata.items()}, notes)
+
+
+@contextlib.contextmanager
+def _local_storage(files: Sequence[Path]) -> Iterator[tuple[list[Path], list[str]]]:
+    """Each storage file as it can be read in place, and notes: a zstd-compressed file (rosbag2's file
+    compression) decompressed, and a database with a pending write-ahead log or journal beside it copied with
+    the log applied, both into a temporary directory (never beside the input)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="deftrack-storage-") as tmp:
+        out: list[Path] = []
+        notes: list[str] = []
+        for file in files:
+            if is_zstd(file):
+                import zstandard
+
+                target = Path(tmp) / (file.name[:-5] if file.name.lower().endswith(".zstd") else file.name)
+                with file.open("rb") as source, target.open("wb") as sink:
+                    try:
+                        zstandard.ZstdDecompressor().copy_stream(source, sink)
+                    except zstandard.ZstdError as err:
+                        raise LogError(f"reading {file}: its zstd compression is damaged ({brief(err)}); "
+                                       "nothing could be decompressed") from err
+                out.append(target)
+            elif (log := _pending_log(file)) is not None:
+                copy = Path(tmp) / file.name
+                notes.append(_apply_log(file, log, copy))
+                out.append(copy)
+            else:
+                out.append(file)
+        yield out, notes
+
+
+def decompress_messages(topics: dict[str, TopicData]) -> list[str]:
+    """Decompress, in place, the messages of the topics deftrack decodes that are zstd frames (rosbag2's
+    message compression; a CDR message never starts with the zstd magic); returns a note when there were any.
+
+    Raises
+    ------
+    LogError
+        A compressed message does not decompress.
+    """
+    import zstandard
+
+    from deftrack_cli.io.ros_codec import Packed
+
+    done = []
+    for data in topics.values():
+        if data.encoding != "cdr" or not data.supported or not data.has_messages:
+            continue
+        batches = data.messages()
+        if not any(len(b) and b[0][:4] == ZSTD_MAGIC for b in batches):
+            continue
+        decompressor = zstandard.ZstdDecompressor()
+
+        def plain(message: bytes, decompressor: Any = decompressor, topic: str = data.topic) -> bytes:
+            if message[:4] != ZSTD_MAGIC:
+                return message
+            try:
+                return bytes(decompressor.decompressobj().decompress(message))
+            except zstandard.ZstdError as err:
+                raise LogError(f"a message on {topic} is zstd-compressed but does not decompress ({brief(err)}); "
+                               "the storage is corrupted") from err
+        data.pieces = [Packed.from_bytes([plain(m) for m in batch]) for batch in batches]
+        data.raws = []
+        done.append(data.topic)
+    if not done:
+        return []
+    return [f"the messages of {', '.join(done)} were zstd-compressed one by one (rosbag2 message compression) and "
+            "were decompressed"]
 
 
 def sqlite_uri(storage: Path) -> str:
@@ -174,11 +368,11 @@ def _scan_mcap_storage(files: list[Path]) -> tuple[dict[str, TopicData], list[st
     from deftrack_cli.io.mcap_reader import collect_scan
 
     by_topic: dict[str, TopicData] = {}
-    notes = [f"split bag: {len(files)} storage files read as one run"] if len(files) > 1 else []
+    notes: list[str] = []
     for storage in files:
         topics, _meta, _profile, lost = collect_scan(storage)
         notes.extend(f"{storage.name}: {note}" for note in lost)
-        _merge(by_topic, topics)
+        merge_topics(by_topic, topics, str(storage))
     return by_topic, notes
 
 
@@ -189,7 +383,7 @@ def _query_sqlite_storage(files: list[Path], batch: int = 200_000) -> tuple[dict
     import sqlite3
 
     by_topic: dict[str, TopicData] = {}
-    notes = [f"split bag: {len(files)} storage files read as one run"] if len(files) > 1 else []
+    notes: list[str] = []
     for storage in files:
         with contextlib.closing(sqlite3.connect(sqlite_uri(storage), uri=True)) as db:
             topics: dict[int, TopicData] = {}
@@ -321,21 +515,9 @@ def _sqlite_rows(db: Any, topics: dict[int, TopicData], batch: int) -> _Parts:
     return parts
 
 
-def _merge(by_topic: dict[str, TopicData], topics: dict[str, TopicData]) -> None:
-    for name, data in topics.items():
-        data.msg_type = normalise_type(data.msg_type)
-        if name in by_topic:
-            by_topic[name].log_ns = concat_log(by_topic[name].log_ns, [data.log_ns])
-            by_topic[name].raws.extend(data.raws)
-            by_topic[name].pieces.extend(data.pieces)
-        else:
-            by_topic[name] = data
-
-
-def _recover_mcap_storage(path: Path, options: ReadOptions, err: Exception) -> Run | None:
+def _recover_mcap_storage(path: Path, err: Exception) -> Collected | None:
     """A bag with damaged mcap storage: read each file with the mcap package and keep what is readable."""
     from deftrack_cli.io.mcap_reader import collect_sequential
-
     storage = _storage_files(path)
     if storage is None:
         return None
@@ -345,6 +527,5 @@ def _recover_mcap_storage(path: Path, options: ReadOptions, err: Exception) -> R
     for file in files:
         topics, _meta, _profile, lost = collect_sequential(file, file.stat().st_size)
         notes.extend(f"{file.name}: {note}" for note in lost)
-        _merge(by_topic, topics)
-    with decoding(path):
-        return build_run(str(path), "ros2bag", time_ordered(list(by_topic.values())), options, custom, notes)
+        merge_topics(by_topic, topics, str(file))
+    return Collected("ros2bag", by_topic, custom, notes)

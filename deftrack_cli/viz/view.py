@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from deftrack_cli.errors import DataError
-from deftrack_cli.io.base import ReadOptions
+from deftrack_cli.io.base import LogPath, ReadOptions
 from deftrack_cli.model import Run
 
 
@@ -162,7 +162,7 @@ def sink_session(sinks: ResultSinks | None, *, force: bool = False,
         raise
 
 
-def view_log(log: str | Path, options: ReadOptions | None = None, *, config_path: str | Path | None = None,
+def view_log(log: LogPath, options: ReadOptions | None = None, *, config_path: str | Path | None = None,
              preset: str | None = None, normal: str | None = None, deformation_m: float | None = None,
              rrd: str | Path | None = None, spawn: bool = False, connect_url: str | None = None,
              plot: str | Path | None = None, force: bool = False, progress: bool | None = None,

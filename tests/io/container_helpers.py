@@ -1,6 +1,7 @@
 """Containers and damaged copies for the reader tests, written in tmp_path with rosbags' / mcap's writers.
 
 * :func:`sqlite_bag`: a ROS 2 bag in sqlite3 storage (deftrack writes mcap storage only);
+* :func:`time_slice`: a stretch of a run (the parts of a split recording);
 * :func:`left_in_wal`: the same bag as a killed recorder in WAL mode leaves it (the last messages only
   in ``<db>-wal``);
 * :func:`mcap_by_writer`: an MCAP written message by message by the mcap package's ``Writer``
@@ -24,15 +25,16 @@ from deftrack_cli.io.ros_messages import encode_run, escape_custom_data, merged_
 from deftrack_cli.model import Run
 
 
-def sqlite_bag(run: Run, path: Path, *, compression: str = "") -> Path:
-    """Write ``run`` as a ROS 2 bag folder in sqlite3 storage (``compression``: "", "message" or "file")."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
+def sqlite_bag(run: Run, path: Path, *, compression: str = "", storage: str = "sqlite3") -> Path:
+    """Write ``run`` as a ROS 2 bag folder with rosbags' writer (``storage``: sqlite3 or mcap; ``compression``:
+    "", "message" or "file", zstd)."""
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
     topics = encode_run(run, "cdr")
     store = ros_codec.typestore("cdr")
-    writer = Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3)
+    writer = Writer(path, version=9, storage_plugin=getattr(StoragePlugin, storage.upper()))
     if compression:
-        writer.set_compression(getattr(Writer.CompressionMode, compression.upper()), Writer.CompressionFormat.ZSTD)
+        writer.set_compression(getattr(CompressionMode, compression.upper()), CompressionFormat.ZSTD)
     for key, value in output_metadata(run).items():
         writer.set_custom_data(key, escape_custom_data(value))
     with writer:
@@ -42,6 +44,17 @@ def sqlite_bag(run: Run, path: Path, *, compression: str = "") -> Path:
         for which, index in merged_order(topics):
             writer.write(conns[which], times[which][index], raws[which][index])
     return path
+
+
+def time_slice(run: Run, start_s: float, end_s: float) -> Run:
+    """The samples of ``run`` in [start_s, end_s) from its start (a part of a split recording)."""
+    import dataclasses
+
+    streams = []
+    for stream in run.streams:
+        sel = (stream.t_ns >= run.start_ns + int(start_s * 1e9)) & (stream.t_ns < run.start_ns + int(end_s * 1e9))
+        streams.append(dataclasses.replace(stream, t_ns=stream.t_ns[sel], values=stream.values[sel]))
+    return dataclasses.replace(run, streams=tuple(streams))
 
 
 def left_in_wal(bag: Path, out: Path, pending_messages: int) -> Path:

@@ -395,7 +395,7 @@ def test_ros2_bag_storage_and_split_bag(tmp_path: Path, storage: str) -> None:
     run = read_run(first)
     np.testing.assert_array_equal(run.pose.t_ns, T0 + np.arange(50) * MS)
     np.testing.assert_allclose(run.pose.position_m[:, 0], 0.1 * np.arange(50))
-    assert "split bag: 2 storage files read as one run" in run.notes
+    assert f"split bag: its 2 storage files split{extra.suffix}, {target} were read as one run" in run.notes
 
 
 def test_tf_pose_is_written_back_as_pose_stamped(tmp_path: Path) -> None:
