@@ -75,6 +75,32 @@ class EstimateResult:
     segments: SegmentResult
 
 
+MIN_SAMPLES = 10  # per stream: fewer cannot show a contact, let alone a stiffness
+
+
+def _require_enough_data(source: str, pose_t: IntArray, wrench_t: IntArray, debounce_s: float) -> None:
+    """Refuse, saying how much there is and how much is needed, a log too short for any estimate: at least
+    :data:`MIN_SAMPLES` valid pose and wrench samples each, over at least twice the contact debounce (a contact
+    must hold for the debounce time after the free space it is told from).
+
+    Raises
+    ------
+    DataError
+        Too few samples, or too short a time span.
+    """
+    need_s = 2 * debounce_s
+
+    def span_s(t: IntArray) -> float:
+        return float(t[-1] - t[0]) / 1e9 if len(t) > 1 else 0.0
+
+    if min(len(pose_t), len(wrench_t)) >= MIN_SAMPLES and min(span_s(pose_t), span_s(wrench_t)) >= need_s:
+        return
+    raise DataError(f"{source}: too little data to estimate: {len(pose_t)} valid pose samples over "
+                    f"{span_s(pose_t) * 1e3:.0f} ms and {len(wrench_t)} valid wrench samples over "
+                    f"{span_s(wrench_t) * 1e3:.0f} ms; an estimate needs at least {MIN_SAMPLES} of each over at least "
+                    f"{need_s * 1e3:.0f} ms (twice the contact debounce, [contact] debounce_s)")
+
+
 def _finite_rows(t_ns: IntArray, values: FloatArray, what: str, warnings: list[str]) -> tuple[IntArray, FloatArray]:
     if all_finite(values):  # the usual case (readers drop non-finite rows): no mask, no copy
         return t_ns, values
@@ -109,11 +135,10 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     pose, wrench = run.pose, run.wrench
     pose_t, position = _finite_rows(pose.t_ns, pose.position_m, f"{pose.topic}", warnings)
     wrench_t, force = _finite_rows(wrench.t_ns, wrench.force_n, f"{wrench.topic}", warnings)
-    if len(pose_t) < 2 or len(wrench_t) < 2:
-        raise DataError(f"{run.source}: too few valid pose/wrench samples to estimate anything")
+    contact_cfg = ContactConfig.from_config(section(config, "contact"))
+    _require_enough_data(run.source, pose_t, wrench_t, contact_cfg.debounce_s)
     origin = run.start_ns
     tell("contact")
-    contact_cfg = ContactConfig.from_config(section(config, "contact"))
     with _naming(run.source):
         contacts = detect_contacts(wrench_t, force, contact_cfg, origin_ns=origin)
     if not contacts:
