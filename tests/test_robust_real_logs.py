@@ -44,6 +44,10 @@ EXPECTED = {
     ("pr2_2010_bag/joints_2010-08-17-19-51-09.bag", "info"): (0, "r_arm_controller/state"),
     ("pr2_2010_bag/joints_2010-08-17-19-51-09.bag", "estimate"): (1, "no measured pose stream found"),
     ("pr2_2010_bag/joints_2010-08-17-19-51-09.bag", "segment"): (1, "--pose-topic"),
+    # headerless, whitespace-aligned: the time's position is needed (tests/test_text_tables.py maps them all)
+    ("ur5_netft/max_force_Fz.txt", "info"): (1, "give its position with --columns 0=time"),
+    ("ur5_netft/max_force_Fz.txt", "estimate"): (1, "--columns 0=time"),
+    ("ur5_netft/max_force_Fz.txt", "segment"): (1, "--rate HZ"),
 }
 
 

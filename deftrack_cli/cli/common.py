@@ -99,7 +99,8 @@ ToolFrame = Annotated[str | None, typer.Option("--tool-frame", help="Child frame
 WrenchFrameOpt = Annotated[str | None, typer.Option(
     "--wrench-frame", help="Frame of the wrench when the log does not say: base or tool.")]
 Columns = Annotated[str | None, typer.Option(
-    "--columns", help="CSV column mapping, e.g. 'time=stamp,x=PosX,fz=Force_Z'.")]
+    "--columns", help="CSV column mapping, e.g. 'time=stamp,x=PosX,fz=Force_Z', or by position (0 is the first "
+                      "column) '0=time,1=x,2=y,3=z'.")]
 Units = Annotated[str | None, typer.Option(
     "--units", help="CSV unit override, e.g. 'position=mm,force=N,time=ms'.")]
 RateHz = Annotated[float | None, typer.Option("--rate", help="Sample rate [Hz] of a CSV with no time column.")]

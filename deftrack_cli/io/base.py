@@ -25,8 +25,9 @@ class ReadOptions:
         Child frame to take from ``tf2_msgs/TFMessage`` / ``TransformStamped``.
     wrench_frame : "base", "tool" or None
         Frame the wrench is expressed in when the log does not say.
-    columns : mapping role-column -> CSV column name
-        CSV overrides, e.g. ``{"x": "PosX", "fz": "Force_Z", "time": "stamp"}``.
+    columns : mapping role-column -> CSV column name, or column position -> role-column
+        CSV overrides, e.g. ``{"x": "PosX", "fz": "Force_Z", "time": "stamp"}`` or ``{"0": "time", "7": "x"}``
+        (positions from 0, for tables without a header).
     units : mapping str -> str
         CSV unit overrides, e.g. ``{"position": "mm", "time": "ms", "force": "N"}``.
     rate_hz : float or None

@@ -3,9 +3,12 @@
 A CSV carries no schema, so this reader guesses, and every guess and every unit conversion goes
 into ``Run.notes`` (``deftrack info`` prints them):
 
-* delimiter sniffed among ``,``, tab and ``;``; leading ``# key=value`` lines are metadata (what
-  :mod:`deftrack_cli.io.csv_writer` writes); a free-text first line (one that is not a header of
-  the rest) is skipped, and a ``... Features: a; b; c`` description line gives the column names;
+* delimiter sniffed among ``,``, tab, ``;`` and runs of whitespace (the one that splits the rows and the
+  header alike); ``;`` files with decimal commas (``0,25``) are read as such; leading ``# key=value``
+  lines are metadata (what :mod:`deftrack_cli.io.csv_writer` writes); a free-text first line (one that
+  is not a header of the rest) is skipped, and a ``... Features: a; b; c`` description line gives the
+  column names; a file without a header names its columns ``column_0`` .. (``--columns 0=time,7=x``
+  maps them by position); a row of units under the header (``s; mm; mm; N``) gives the columns' units;
 * column names are split into tokens (``objectRightFx (N)`` -> group ``object_right``, force x,
   unit N; ``current_orientation_w`` -> group ``current``, quaternion w; ``pos_x_mm`` -> position
   x in mm) and grouped; groups named ``goal`` / ``desired`` / ``cmd`` / ... become the commanded
@@ -52,7 +55,9 @@ from deftrack_cli.model import (
     Stream,
 )
 
-DELIMITERS = (",", "\t", ";")
+WHITESPACE = r"\s+"  # the delimiter of whitespace-aligned tables (pandas' regular expression for it)
+DELIMITERS = (",", "\t", ";", WHITESPACE)
+_DELIMITER_NAMES = {",": "comma", "\t": "tab", ";": "';'", WHITESPACE: "whitespace"}
 META_PREFIX = "csv."  # metadata keys the writer uses for the run's own fields (frames, topics)
 
 POSE_KEYS = ("x", "y", "z", "qx", "qy", "qz", "qw", "roll", "pitch", "yaw")
@@ -94,6 +99,12 @@ class _Layout:
     metadata: dict[str, str]
     description: str
     notes: list[str] = field(default_factory=list)
+    units: dict[str, str] = field(default_factory=dict)  # column -> unit token from a units row under the header
+    headerless: bool = False
+
+    def unit_of(self, column: str) -> str:
+        """The unit token of a column: from the units row, else from its name ("" when neither says)."""
+        return self.units.get(column) or _tokens(column)[1]
 
     @property
     def description_rate_hz(self) -> float | None:
@@ -124,7 +135,29 @@ def _is_number(text: str) -> bool:
 
 
 def _split(line: str, delimiter: str) -> list[str]:
+    if delimiter == WHITESPACE:
+        return line.split()
     return next(csv.reader([line], delimiter=delimiter), [])
+
+
+def _mostly_numbers(lines: Sequence[str]) -> bool:
+    """At least half of the whitespace-separated cells of ``lines`` are numbers."""
+    cells = [c for ln in lines for c in ln.split()]
+    return bool(cells) and sum(_is_number(c) for c in cells) * 2 >= len(cells)
+
+
+_UNITLESS_MARKS = {"", "-", "1", "none", "unitless", "[]", "()", "[-]", "(-)", "[1]", "(1)"}
+
+
+def _unit_token(text: str) -> str | None:
+    """The unit token a units-row cell names (``mm``, ``[N]``, ``(N·m)``), "" for a unitless mark, None if the
+    cell is not a unit."""
+    cell = text.strip()
+    if cell.lower() in _UNITLESS_MARKS:
+        return ""
+    inner = re.fullmatch(r"[(\[](.*)[)\]]", cell)
+    token = re.sub(r"[\s·*.]+", "", inner.group(1) if inner else cell).lower()
+    return token if token in _UNITS else None
 
 
 def _sniff_layout(path: Path) -> _Layout:
@@ -149,21 +182,33 @@ def _sniff_layout(path: Path) -> _Layout:
         raise LogError(f"{path}: only one line of text, no data rows below it")
     # The delimiter is the one that splits (nearly) all lines after the first into the same number (>1) of
     # fields; a short or long row here and there (a truncated last line) is pandas' to report or fill.
-    best: tuple[float, int, str] | None = None
+    # A delimiter that also splits the first line (the header) that way wins over one that does not: a ';' file
+    # with decimal commas splits consistently at the commas too, but its header does not.
+    best: tuple[float, bool, int, str] | None = None
     sample = [ln for _, ln in body[1:60]]
     for delimiter in DELIMITERS:
         counts = [len(_split(ln, delimiter)) for ln in sample]
         n = max(set(counts), key=counts.count)
         share = counts.count(n) / len(counts)
-        if n > 1 and (share >= 0.8 or len(counts) - counts.count(n) <= 1) and (best is None or (share, n) > best[:2]):
-            best = (share, n, delimiter)
+        header_fits = len(_split(body[0][1], delimiter)) == n
+        if delimiter == WHITESPACE and not _mostly_numbers(sample):
+            continue  # any prose splits at its spaces: a whitespace table must hold numbers
+        if n > 1 and (share >= 0.8 or len(counts) - counts.count(n) <= 1) and (
+                best is None or (share, header_fits, n) > best[:3]):
+            best = (share, header_fits, n, delimiter)
     if best is None:
-        raise LogError(f"{path}: cannot tell the delimiter (tried comma, tab and ';'); the rows do not split "
-                       "into a consistent number of columns")
-    _, ncols, delimiter = best
+        raise LogError(f"{path}: cannot tell the delimiter (tried comma, tab, ';' and whitespace); the rows do not "
+                       "split into a consistent number of columns")
+    _, _, ncols, delimiter = best
     data_fields = [f for _, ln in body[1:6] for f in _split(ln, delimiter)]
-    decimal = "," if delimiter == ";" and any("," in f and _is_number(f) for f in data_fields) else "."
+    decimal = "," if delimiter in (";", "\t", WHITESPACE) and any(
+        re.fullmatch(r"[+-]?\d+,\d+(?:[eE][+-]?\d+)?", f.strip()) for f in data_fields) and not any(
+        re.fullmatch(r"[+-]?\d*\.\d+(?:[eE][+-]?\d+)?", f.strip()) for f in data_fields) else "."
     notes: list[str] = []
+    if delimiter == WHITESPACE:
+        notes.append("columns separated by whitespace")
+    if decimal == ",":
+        notes.append(f"decimal commas (0,5 = 0.5) in a table delimited by {_DELIMITER_NAMES[delimiter]}")
     description = ""
     first_no, first = body[0]
     first_fields = [f.strip() for f in _split(first, delimiter)]
@@ -174,9 +219,12 @@ def _sniff_layout(path: Path) -> _Layout:
             raise LogError(f"{path}: no data rows below the header")
         first_no, first = body[1]
         first_fields = [f.strip() for f in _split(first, delimiter)]
-    if all(_is_number(f) for f in first_fields if f):
-        names = [f"column_{i + 1}" for i in range(ncols)]
-        notes.append(f"no header line: columns named column_1..column_{ncols} (map them with --columns)")
+    units: dict[str, str] = {}
+    headerless = all(_is_number(f) for f in first_fields if f)
+    if headerless:
+        names = [f"column_{i}" for i in range(ncols)]
+        notes.append(f"no header line: {ncols} columns named column_0..column_{ncols - 1}; map them by position "
+                     "with --columns, e.g. --columns 0=time,1=x,2=y,3=z,4=fx,5=fy,6=fz (0 is the first column)")
         skiprows = first_no
     else:
         head, sep, tail = first_fields[0].rpartition(":")
@@ -186,9 +234,23 @@ def _sniff_layout(path: Path) -> _Layout:
             first_fields[0] = tail.strip()
             notes.append(f"line {first_no + 1} is a description ({_shorten(head)!r}) followed by the column "
                          "names; names taken from it")
-        names = _unique([f or f"column_{i + 1}" for i, f in enumerate(first_fields)])
+        names = _unique([f or f"column_{i}" for i, f in enumerate(first_fields)])
         skiprows = first_no + 1
-    return _Layout(delimiter, decimal, skiprows, names, metadata, description, notes)
+        below = next(((i, ln) for i, ln in body if i > first_no), None)
+        cells = [c.strip() for c in _split(below[1], delimiter)] if below is not None else []
+        tokens = [_unit_token(c) for c in cells]
+        if len(cells) == ncols and not any(_is_number(c) for c in cells) and sum(t is not None for t in tokens) \
+                >= max(1, len(cells) // 2) and any(tokens):
+            assert below is not None
+            units = {name: token for name, token in zip(names, tokens, strict=True) if token}
+            skiprows = below[0] + 1
+            shown = ", ".join(f"{name} [{cell}]" for name, cell, t in zip(names, cells, tokens, strict=True) if t)
+            notes.append(f"line {below[0] + 1} under the header gives the columns' units ({_shorten(shown, 120)})")
+            ignored = [c for c, t in zip(cells, tokens, strict=True) if t is None]
+            if ignored:
+                notes.append(f"units row: {', '.join(repr(c) for c in ignored[:6])} not understood as units; those "
+                             "columns are taken as unitless (override with --units)")
+    return _Layout(delimiter, decimal, skiprows, names, metadata, description, notes, units, headerless)
 
 
 def _shorten(text: str, limit: int = 60) -> str:
@@ -384,14 +446,36 @@ def _orientation_fields(fields: Mapping[str, _Col], notes: list[str], what: str)
     return out
 
 
+def _column_overrides(path: Path, names: Sequence[str], columns: Mapping[str, str]) -> list[tuple[str, str]]:
+    """``--columns`` as (role key, column name) pairs: ``time=stamp`` by name, ``0=time`` by position (0 is the
+    first column).
+
+    Raises
+    ------
+    ConfigError
+        A position past the last column.
+    """
+    out = []
+    for key, value in columns.items():
+        if key.strip().isdigit() and value in COLUMN_KEYS:
+            index = int(key)
+            if index >= len(names):
+                raise ConfigError(f"--columns {key}={value}: {path} has {len(names)} columns, so positions 0 to "
+                                  f"{len(names) - 1}")
+            out.append((value, names[index]))
+        else:
+            out.append((key, value))
+    return out
+
+
 def _apply_overrides(path: Path, names: Sequence[str], options: ReadOptions, plan: _Plan) -> None:
     if not options.columns:
         return
     lookup = {n.lower(): n for n in names}
-    for key, wanted in options.columns.items():
+    for key, wanted in _column_overrides(path, names, options.columns):
         if key not in COLUMN_KEYS:
             raise ConfigError(f"--columns: unknown key {key!r}; use time, {', '.join(POSE_KEYS)}, "
-                              f"{', '.join(WRENCH_KEYS)} or cmd_<pose key>")
+                              f"{', '.join(WRENCH_KEYS)} or cmd_<pose key> (KEY=COLUMN, or POSITION=KEY as in 0=time)")
         column = wanted if wanted in names else lookup.get(wanted.lower())
         if column is None:
             raise ConfigError(f"--columns {key}={wanted}: {path} has no column {wanted!r} "
@@ -415,8 +499,9 @@ def _apply_overrides(path: Path, names: Sequence[str], options: ReadOptions, pla
                           f"{column!r} (--columns)")
 
 
-def _unit_factor(path: Path, column: str, quantity: str, options: ReadOptions, notes: list[str]) -> tuple[float, str]:
-    """Factor to SI for one column and the unit it was read in ('' for unitless)."""
+def _unit_factor(path: Path, column: str, quantity: str, options: ReadOptions, notes: list[str],
+                 layout: _Layout | None = None) -> tuple[float, str]:
+    """Factor to SI for one column and the unit it was read in ('' for unitless); ``layout``: its units row."""
     family = _QUANTITY_FAMILY.get(quantity, "")
     if not family:
         return 1.0, ""
@@ -426,7 +511,7 @@ def _unit_factor(path: Path, column: str, quantity: str, options: ReadOptions, n
         if token not in _UNITS or _UNITS[token][0] != family:
             raise ConfigError(f"--units: {override!r} is not a unit of {family}")
         return _UNITS[token][1], override
-    _, unit = _tokens(column)
+    unit = layout.unit_of(column) if layout is not None else _tokens(column)[1]
     if unit in _UNITS and _UNITS[unit][0] == family:
         return _UNITS[unit][1], unit
     notes.append(f"{family} columns without a unit in their names: {_SI_NAMES[family]} assumed (override with "
@@ -545,6 +630,10 @@ def _time_ns(path: Path, table: Any, plan: _Plan, layout: _Layout, options: Read
     n = len(table)
     if plan.time is None:
         if options.rate_hz is None:
+            if layout.headerless:
+                raise LogError(f"{path}: no header line, so no column is known to be the time; give its position "
+                               f"with --columns 0=time (0 is the first of the {len(layout.names)} columns) or the "
+                               "sample rate with --rate HZ")
             shown = ", ".join(layout.names[:12]) + (", ..." if len(layout.names) > 12 else "")
             raise LogError(f"{path}: no time column (looked for time, timestamp, time_s, t_ns, stamp_ns; the "
                            f"columns are {shown}); name it with --columns time=NAME or give the sample rate "
@@ -556,7 +645,7 @@ def _time_ns(path: Path, table: Any, plan: _Plan, layout: _Layout, options: Read
     present = raw.notna() & (raw.astype(str).str.strip() != "")
     if not present.all():
         notes.append(f"time column {column!r}: {int((~present).sum())} rows without a time dropped")
-    _, unit = _tokens(column)
+    unit = layout.unit_of(column)
     override = options.units.get("time")
     rate_used = False
     if override is not None:
@@ -567,7 +656,8 @@ def _time_ns(path: Path, table: Any, plan: _Plan, layout: _Layout, options: Read
         notes.append(f"time column {column!r} in {token} (--units)")
     elif unit in _UNITS and _UNITS[unit][0] == "time":
         factor = _UNITS[unit][1]
-        notes.append(f"time from column {column!r} in {unit} (from its name)")
+        origin = "units row" if column in layout.units else "name"
+        notes.append(f"time from column {column!r} in {unit} (from its {origin})")
     else:
         values = _numeric(path, table.loc[present], column, layout)
         factor, rate_used = _guess_time_factor(column, values, layout, options.rate_hz, notes)
@@ -641,7 +731,7 @@ class _Builder:
                        if k.startswith(f"{META_PREFIX}frame.")}
 
     def column(self, name: str, quantity: str) -> tuple[FloatArray, str]:
-        factor, unit = _unit_factor(self.path, name, quantity, self.options, self.notes)
+        factor, unit = _unit_factor(self.path, name, quantity, self.options, self.notes, self.layout)
         values = _numeric(self.path, self.table, name, self.layout)
         return values * factor if factor != 1.0 else values, unit
 
@@ -670,7 +760,7 @@ class _Builder:
         self.notes.append(f"{what}: position from " + _units_note([fields[k] for k in "xyz"], [r[1] for r in read],
                                                                 "m"))
         rows = _rows(position) & self.valid_time
-        unitless = [fields[k] for k in "xyz" if _tokens(fields[k])[1] not in _UNITS]
+        unitless = [fields[k] for k in "xyz" if self.layout.unit_of(fields[k]) not in _UNITS]
         plausible = np.abs(position[np.isfinite(position)])
         plausible = plausible[plausible <= NON_PHYSICAL]  # a corrupted sample is not a unit hint
         peak_m = float(plausible.max()) if plausible.size else 0.0
