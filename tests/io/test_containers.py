@@ -476,3 +476,53 @@ def test_folders_that_are_not_one_recording(tmp_path: Path, press: Run) -> None:
     assert result.exit_code == 1 and "a folder of 1 text tables, not one recording" in result.output
     result = runner.invoke(app, ["info", str(tables / "a.csv"), str(mixed / "a.bag")])
     assert result.exit_code == 1 and "a CSV file cannot be one part of a recording" in result.output
+
+
+# ------------------------------------------------------------------ nothing beside any input, whatever it is
+
+
+def _kind(kind: str, press: Run, tmp_path: Path) -> tuple[Path, list[str]]:
+    """One input of each kind (damaged ones included) and the extra options it needs."""
+    from deftrack_cli.io import write_run
+    from tests.io.container_helpers import break_chunk_crc, mcap_by_writer
+
+    folder = tmp_path / "input"
+    folder.mkdir()
+    if kind in ("mcap", "bag", "csv"):
+        return write_run(press, folder / f"log.{kind}"), []
+    if kind == "ros2-mcap":
+        return write_run(press, folder / "bag"), []
+    if kind == "damaged-mcap":
+        path = mcap_by_writer(press, folder / "damaged.mcap", chunk_size=64 << 10)
+        break_chunk_crc(path, 2)
+        return path, []
+    if kind == "killed-wal":
+        return left_in_wal(sqlite_bag(press, tmp_path / "bag"), folder / "killed", pending_messages=300), []
+    if kind == "db3-zstd-alone":
+        bag = sqlite_bag(press, tmp_path / "zbag", compression="file")
+        (compressed,) = bag.glob("*.zstd")
+        shutil.copyfile(compressed, folder / compressed.name)
+        return folder / compressed.name, []
+    if kind == "split-folder":
+        write_parts(press, folder, "a_.bag")
+        return folder, []
+    assert kind == "headerless-txt"
+    table = np.column_stack([(press.wrench.t_ns - press.start_ns) / 1e9, press.wrench.force_n,
+                             press.pose.position_m[np.searchsorted(press.pose.t_ns, press.wrench.t_ns)]])
+    np.savetxt(folder / "log.txt", table, fmt="%.17g")
+    return folder / "log.txt", ["--columns", "0=time,1=fx,2=fy,3=fz,4=x,5=y,6=z"]
+
+
+@pytest.mark.parametrize("kind", ["mcap", "bag", "csv", "ros2-mcap", "damaged-mcap", "killed-wal", "db3-zstd-alone",
+                                  "split-folder", "headerless-txt"])
+def test_no_command_writes_beside_its_input(press: Run, tmp_path: Path, kind: str) -> None:
+    log, extra = _kind(kind, press, tmp_path)
+    folder = log if log.is_dir() else log.parent
+    before = folder_state(folder)
+    out = tmp_path / "out"
+    out.mkdir()
+    for args in (["info", str(log)], ["segment", str(log), "--out", str(out / "seg.csv"), "--force"],
+                 ["estimate", str(log), "--out", str(out / "est.csv"), "--summary", str(out / "est.json"), "--force"]):
+        result = runner.invoke(app, [*args, *extra])
+        assert result.exit_code == 0, (args, result.output)
+        assert folder_state(folder) == before, args
