@@ -84,7 +84,7 @@ def parse_mapping(text: str | None, option: str) -> dict[str, str]:
 
 # Arguments and options several commands share, declared once.
 LogArg = Annotated[list[Path], typer.Argument(
-    metavar="LOG...", show_default=False,
+    metavar="LOG", show_default=False,
     help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV; several files (or a folder of split bags) are read as the "
          "parts of one recording.")]
 ConfigFile = Annotated[Path | None, typer.Option("--config", help="TOML configuration file.")]
