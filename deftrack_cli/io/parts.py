@@ -230,33 +230,42 @@ def merge_parts(parts: Sequence[tuple[Path, Collected]]) -> Collected:
                 merged.metadata[key] = value
             elif merged.metadata[key] != value:
                 differing.append(key)
-        merge_topics(merged.topics, part.topics, str(path))
+    merged.topics = merge_topics([(str(parts[i][0]), parts[i][1].topics) for i in order])
     if differing:
         merged.notes.append(f"metadata {', '.join(sorted(set(differing)))} differ between the parts; the values of the "
                             "earliest part were used")
     return merged
 
 
-def merge_topics(into: dict[str, TopicData], topics: dict[str, TopicData], part: str = "") -> None:
-    """Append each topic's log times and messages to the same topic in ``into`` (added if new).
+def merge_topics(parts: Sequence[tuple[str, dict[str, TopicData]]]) -> dict[str, TopicData]:
+    """The topics of several parts (name, topics) as one: each topic's log times and messages in part order
+    (the log times concatenated once, not part by part).
 
     Raises
     ------
     LogError
         One topic with two message types or encodings.
     """
-    for name, data in topics.items():
-        data.msg_type = normalise_type(data.msg_type)
-        have = into.get(name)
-        if have is None:
-            into[name] = data
-            continue
-        if (have.msg_type, have.encoding) != (data.msg_type, data.encoding):
-            raise LogError(f"{part}: topic {name} is {data.msg_type} ({data.encoding}) here but {have.msg_type} "
-                           f"({have.encoding}) in an earlier part, so these are not parts of one recording")
-        have.log_ns = concat_log(have.log_ns, [data.log_ns])
-        have.raws.extend(data.raws)
-        have.pieces.extend(data.pieces)
+    into: dict[str, TopicData] = {}
+    logs: dict[str, list[object]] = {}
+    for part, topics in parts:
+        for name, data in topics.items():
+            data.msg_type = normalise_type(data.msg_type)
+            have = into.get(name)
+            if have is None:
+                into[name] = data
+                logs[name] = [data.log_ns]
+                continue
+            if (have.msg_type, have.encoding) != (data.msg_type, data.encoding):
+                raise LogError(f"{part}: topic {name} is {data.msg_type} ({data.encoding}) here but {have.msg_type} "
+                               f"({have.encoding}) in an earlier part, so these are not parts of one recording")
+            logs[name].append(data.log_ns)
+            have.raws.extend(data.raws)
+            have.pieces.extend(data.pieces)
+    for name, parts_log in logs.items():
+        if len(parts_log) > 1:
+            into[name].log_ns = concat_log([], parts_log)
+    return into
 
 
 def _span(topics: dict[str, TopicData]) -> tuple[int, int]:

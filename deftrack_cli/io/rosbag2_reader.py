@@ -66,7 +66,7 @@ def collect_storage_alone(files: Sequence[Path], *, note: bool = True) -> Collec
     LogError
         A file is neither sqlite3 nor MCAP storage, or damaged beyond reading.
     """
-    topics: dict[str, TopicData] = {}
+    found_parts: list[tuple[str, dict[str, TopicData]]] = []
     custom: dict[str, str] = {}
     notes = [f"{files[0].name}: no metadata.yaml beside it names it, so it was read on its own, with the topics and "
              "types it holds"] if note and len(files) == 1 else []
@@ -86,7 +86,8 @@ def collect_storage_alone(files: Sequence[Path], *, note: bool = True) -> Collec
                 raise LogError(f"reading {original}: neither sqlite3 nor MCAP storage (after decompressing it)"
                                if original != file else f"reading {original}: neither sqlite3 nor MCAP storage")
             notes.extend(f"{original.name}: {n}" if len(files) > 1 else n for n in more)
-            merge_topics(topics, found, str(original))
+            found_parts.append((str(original), found))
+    topics = merge_topics(found_parts)
     notes.extend(decompress_messages(topics))
     if custom:
         notes.append("custom_data metadata read from the copy of the bag's metadata kept in the storage file")
@@ -367,13 +368,13 @@ def _scan_mcap_storage(files: list[Path]) -> tuple[dict[str, TopicData], list[st
     """Fast path: walk each mcap storage file with deftrack's scanner (as the MCAP reader does)."""
     from deftrack_cli.io.mcap_reader import collect_scan
 
-    by_topic: dict[str, TopicData] = {}
+    found: list[tuple[str, dict[str, TopicData]]] = []
     notes: list[str] = []
     for storage in files:
         topics, _meta, _profile, lost = collect_scan(storage)
         notes.extend(f"{storage.name}: {note}" for note in lost)
-        merge_topics(by_topic, topics, str(storage))
-    return by_topic, notes
+        found.append((str(storage), topics))
+    return merge_topics(found), notes
 
 
 def _query_sqlite_storage(files: list[Path], batch: int = 200_000) -> tuple[dict[str, TopicData], list[str]]:
@@ -522,10 +523,10 @@ def _recover_mcap_storage(path: Path, err: Exception) -> Collected | None:
     if storage is None:
         return None
     files, custom = storage
-    by_topic: dict[str, TopicData] = {}
+    found: list[tuple[str, dict[str, TopicData]]] = []
     notes = [f"the ROS 2 bag could not be opened normally ({brief(err)}); its mcap storage was read sequentially"]
     for file in files:
         topics, _meta, _profile, lost = collect_sequential(file, file.stat().st_size)
         notes.extend(f"{file.name}: {note}" for note in lost)
-        merge_topics(by_topic, topics, str(file))
-    return Collected("ros2bag", by_topic, custom, notes)
+        found.append((str(file), topics))
+    return Collected("ros2bag", merge_topics(found), custom, notes)
