@@ -291,6 +291,7 @@ def _value_sigma(window: FloatArray, centre: FloatArray) -> tuple[FloatArray, Fl
 
 
 _DEPARTURE_MARGIN_S = 0.1  # the free-space stretch ends this long before the force first rises
+_MIN_TRAVEL_M = 1e-4       # a force can only be seen to follow a motion of at least this much
 
 
 def _free_space_stretch(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, origin: int,
@@ -338,7 +339,8 @@ def _force_follows_motion(t_ns: IntArray, force_n: FloatArray, motion: tuple[Int
     motion when the fitted force varies more than its residual (the noise: a spurious fit of noise,
     even low-pass filtered noise, explains far less) and swings, peak to peak along its main
     direction, by more than ``min_swing_n`` and ``factor`` times the residual.  Neither a force that
-    stays put while the tool moves (an offset in free space) nor a tool standing still passes."""
+    stays put while the tool moves (an offset in free space) nor a tool standing still (moving less
+    than ``_MIN_TRAVEL_M``: a wrench rotated with a jittering orientation follows the jitter) passes."""
     pose_t, position = motion
     if len(t_ns) < 10 or len(pose_t) < 10:
         return ""
@@ -360,6 +362,9 @@ def _force_follows_motion(t_ns: IntArray, force_n: FloatArray, motion: tuple[Int
             rate = savgol2(x, window, dt)[1]
             ok = np.isfinite(rate)
             columns.append(np.interp(t_f, tp[ok], rate[ok]) if ok.sum() > 1 else np.zeros(len(t_f)))
+    travel = float(np.linalg.norm(np.ptp(np.column_stack(columns[::2] if len(columns) == 6 else columns), axis=0)))
+    if travel < _MIN_TRAVEL_M:
+        return ""  # the tool stands still: its pose jitter (and the wrench rotated with it) is no evidence
     regressors = np.column_stack(columns)
     regressors -= regressors.mean(axis=0)
     scale = np.abs(regressors).max(axis=0)

@@ -39,8 +39,9 @@ EXPECTED = {
     ("sarafun_snapfit/Trial_3.csv", "estimate"): (0, "stiffness N/m"),
     ("sarafun_snapfit/Trial_3.csv", "segment"): (0, "phases found"),
     ("json_mcap/trajectory_20250527_003442_00m02s.mcap", "info"): (0, "/joint_states"),
-    ("json_mcap/trajectory_20250527_003442_00m02s.mcap", "estimate"): (1, "no wrench (force) stream found"),
-    ("json_mcap/trajectory_20250527_003442_00m02s.mcap", "segment"): (1, "--wrench-topic"),
+    # its /tf holds two identity transforms that never change: no tool pose (issue 15)
+    ("json_mcap/trajectory_20250527_003442_00m02s.mcap", "estimate"): (1, "no measured pose stream found"),
+    ("json_mcap/trajectory_20250527_003442_00m02s.mcap", "segment"): (1, "--pose-topic"),
     ("pr2_2010_bag/joints_2010-08-17-19-51-09.bag", "info"): (0, "r_arm_controller/state"),
     ("pr2_2010_bag/joints_2010-08-17-19-51-09.bag", "estimate"): (1, "no measured pose stream found"),
     ("pr2_2010_bag/joints_2010-08-17-19-51-09.bag", "segment"): (1, "--pose-topic"),
@@ -51,11 +52,13 @@ EXPECTED = {
     ("iiwa_forearm/wrist_1.bag", "estimate"): (0, "sensor offset removed"),
     ("iiwa_forearm/wrist_1.bag", "segment"): (0, "phases found"),
     ("abb_push/Test_st_1.bag", "info"): (0, "/forcetorque"),
-    ("abb_push/Test_st_1.bag", "estimate"): (0, "[sliding]"),  # pushing a block: nothing identifiable
+    # pushing a block: with link_ft rotated through /tf the tool moves along the force (sliding); nothing identifiable
+    ("abb_push/Test_st_1.bag", "estimate"): (0, "[sliding]"),
     ("abb_push/Test_st_1.bag", "segment"): (0, "phases found"),
     ("franka_state/calib_0108.bag", "info"): (0, "franka_msgs/msg/FrankaState"),
-    ("franka_state/calib_0108.bag", "estimate"): (1, "--pose-topic"),
-    ("franka_state/calib_0108.bag", "segment"): (1, "--pose-topic"),
+    # FrankaState read as pose and wrench (issue 15); the robot touches nothing in this second
+    ("franka_state/calib_0108.bag", "estimate"): (1, "no contact found in /franka_state_controller/franka_states"),
+    ("franka_state/calib_0108.bag", "segment"): (0, "no contact found: the whole run is approach (A)"),
     # headerless, whitespace-aligned: the time's position is needed (tests/test_text_tables.py maps them all)
     ("ur5_netft/max_force_Fz.txt", "info"): (1, "give its position with --columns 0=time"),
     ("ur5_netft/max_force_Fz.txt", "estimate"): (1, "--columns 0=time"),

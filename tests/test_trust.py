@@ -169,3 +169,60 @@ def test_abb_push_is_sliding_and_nothing_is_identifiable() -> None:
     assert not any(axis["identifiable"] for axis in result.summary["axes"].values())
     assert any("[sliding]" in w for w in result.warnings)
 
+
+
+@pytest.mark.real_logs
+@needs_real_logs
+@pytest.mark.parametrize(("name", "rise_s"), [("forearm_r2.bag", 3.3), ("wrist_1.bag", 2.6)])
+def test_iiwa_forearm_offset_onset_and_stiffness(name: str, rise_s: float) -> None:
+    """4.9 N of tool weight and bias in free space: removed; contact where the force rises; the contact's
+    stiffness within 0.6-1.4x the secant |Δf|/|Δx| from the force rise to the deepest press."""
+    run = read_run(REAL_LOGS / "iiwa_forearm" / name)
+    result = estimate_run(run, load_config())
+    summary = result.summary
+    assert np.linalg.norm(summary["force_bias_removed_n"]) > 4.0
+    assert "sensor offset removed" in format_summary(summary)
+    (first, *_) = result.contacts
+    assert abs((first.start_ns - run.start_ns) * 1e-9 - rise_s) < 0.3
+    pose, wrench = run.pose, run.wrench
+    onset = np.array([np.interp(first.start_ns, pose.t_ns, pose.position_m[:, a]) for a in range(3)])
+    travel = np.linalg.norm(pose.position_m - onset, axis=1)
+    deepest = int(np.argmax(np.where(pose.t_ns >= first.start_ns, travel, 0.0)))
+    force = np.array([np.interp(pose.t_ns[deepest], wrench.t_ns, wrench.force_n[:, a]) for a in range(3)])
+    secant = np.linalg.norm(force - np.asarray(summary["force_bias_removed_n"])) / travel[deepest]
+    axis = summary["axes"]["z"]
+    assert axis["identifiable"]
+    assert 0.6 * secant < axis["per_contact"][0]["stiffness_n_per_m"] < 1.4 * secant
+
+
+def test_smoothing_removes_the_lag_on_a_varying_stiffness() -> None:
+    """[observer] smoothing: forward and backward passes averaged; a stiffness ramping up and down is
+    followed far closer than by the causal filter, which still drives the control-law replay."""
+    knots = ((0.0, 1500.0), (2.0, 1500.0), (4.0, 3000.0), (6.0, 1200.0), (8.0, 2500.0), (9.0, 2500.0))
+    run = generate(SyntheticSpec(seed=5, stiffness_knots=knots))
+    causal = estimate_run(run, load_config())
+    smooth = estimate_run(run, load_config(overrides={"observer.smoothing": True}))
+    assert smooth.observer.stiffness_causal_n_per_m is not None
+    np.testing.assert_allclose(smooth.observer.stiffness_causal_n_per_m[:, 2], causal.observer.stiffness_n_per_m[:, 2],
+                               equal_nan=True)
+    error_causal = causal.summary["truth_metrics"]["z"]["mean_relative_error"]
+    error_smooth = smooth.summary["truth_metrics"]["z"]["mean_relative_error"]
+    assert error_smooth < 0.6 * error_causal
+    # the replay uses the causal estimate: the same set-points either way
+    np.testing.assert_allclose(smooth.table["force_setpoint_z_n"], causal.table["force_setpoint_z_n"], equal_nan=True)
+
+
+@pytest.mark.parametrize("n", [2, 3, 50])
+def test_smoothing_on_tiny_inputs_stays_finite(n: int) -> None:
+    from deftrack_cli.contact import ContactGeometry
+    from deftrack_cli.observer import ObserverConfig, run_observer
+
+    t = 1_700_000_000_000_000_000 + np.arange(n, dtype=np.int64) * 1_000_000
+    position = np.zeros((n, 3))
+    position[:, 2] = -np.linspace(0.0, 1e-3, n)
+    force = np.zeros((n, 3))
+    force[:, 2] = np.linspace(0.0, 1.0, n)
+    geometry = ContactGeometry(np.zeros(3), np.array([0.0, 0.0, -1.0]), (2,), np.array([1.0, 1.0, -1.0]))
+    plain = run_observer(t, position, t, force, geometry, ObserverConfig()).stiffness_n_per_m[:, 2]
+    k = run_observer(t, position, t, force, geometry, ObserverConfig(smoothing=True)).stiffness_n_per_m[:, 2]
+    assert (np.isfinite(k) == np.isfinite(plain)).all() and (k[np.isfinite(k)] > 0).all()

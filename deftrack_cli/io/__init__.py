@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from deftrack_cli.errors import LogError, OutputError
+from deftrack_cli.errors import ConfigError, LogError, OutputError
 from deftrack_cli.io.base import LogPath, ReadOptions
 from deftrack_cli.model import Run
 
@@ -109,6 +109,8 @@ def read_run(path: LogPath, options: ReadOptions | None = None) -> Run:
     """
     paths = log_paths(path)
     options = options or ReadOptions()
+    if options.tip_link is not None and options.urdf is None:
+        raise ConfigError("--tip-link names a link of the URDF given with --urdf; pass --urdf too")
     formats = [sniff_format(p) for p in paths]
     if "csv" in formats and len(paths) > 1:
         raise LogError(f"{paths[formats.index('csv')]}: a CSV file cannot be one part of a recording read from "
@@ -128,6 +130,8 @@ def read_run(path: LogPath, options: ReadOptions | None = None) -> Run:
             raise LogError(f"{paths[0]}: the {formats[0]} file ends after its {size}-byte header; no message was "
                            "recorded")
         raise LogError(f"{run.source}: the log holds no messages on any topic; check that the recording ran")
+    if options.urdf is not None:
+        run = _pose_from_joints(run, options)
     if len(paths) == 1 and not paths[0].is_dir():
         suffix_fmt = _SUFFIX_FORMATS.get(paths[0].suffix.lower())
         if suffix_fmt is not None and suffix_fmt != formats[0] and not (suffix_fmt == "mcap" and formats[0] ==
@@ -135,6 +139,20 @@ def read_run(path: LogPath, options: ReadOptions | None = None) -> Run:
             run = run.with_notes(f"the file extension {paths[0].suffix} says {suffix_fmt} but the content is "
                                  f"{formats[0]}; read as {formats[0]}")
     return run
+
+
+def _pose_from_joints(run: Run, options: ReadOptions) -> Run:
+    """The pose by forward kinematics of ``--urdf`` from the joint states, then the wrench frame and offsets."""
+    from deftrack_cli.io.cleanup import express_wrench_in_base, offset_warning
+    from deftrack_cli.kinematics import pose_from_joint_states
+    from deftrack_cli.model import Role
+
+    assert options.urdf is not None
+    had_pose = run.get(Role.POSE) is not None
+    run = pose_from_joint_states(run, options.urdf, options.tip_link)
+    if not had_pose:  # the readers could not place the wrench without a pose
+        run = express_wrench_in_base(run, options)
+    return offset_warning(run)
 
 
 def trim_heap() -> None:

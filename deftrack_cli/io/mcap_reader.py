@@ -18,7 +18,7 @@ from deftrack_cli.errors import LogError
 from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.io.parts import Collected
 from deftrack_cli.io.ros_collect import concat_log, library_errors
-from deftrack_cli.io.ros_messages import METADATA_RECORD, SUPPORTED_TYPES, TopicData, normalise_type
+from deftrack_cli.io.ros_messages import METADATA_RECORD, TopicData, collects, new_topic, normalise_type
 from deftrack_cli.model import Run
 
 _ENCODINGS = {"cdr": "cdr", "ros1": "ros1", "json": "json"}
@@ -32,12 +32,13 @@ def read_mcap(path: Path, options: ReadOptions) -> Run:
     LogError
         Empty, not MCAP, or so damaged that no message can be read.
     """
-    return collect_mcap(Path(path)).build(str(path), options)
+    return collect_mcap(Path(path), options).build(str(path), options)
 
 
-def collect_mcap(path: Path) -> Collected:
+def collect_mcap(path: Path, options: ReadOptions | None = None) -> Collected:
     """The topics, metadata and notes of an MCAP file (messages compressed one by one, as in a rosbag2 mcap
-    storage file with message compression, are decompressed).
+    storage file with message compression, are decompressed); ``options`` say which topics' messages are
+    collected (the supported types and the topics named with fields).
 
     Raises
     ------
@@ -52,11 +53,11 @@ def collect_mcap(path: Path) -> Collected:
     if size == 0:
         raise LogError(f"reading {path}: the file is empty")
     try:
-        topics, metadata, profile, notes = collect_scan(path)
+        topics, metadata, profile, notes = collect_scan(path, options)
     except LogError:
         raise
     except Exception:  # the scanner cannot walk it: the mcap package's reader says what is wrong
-        topics, metadata, profile, notes = collect_sequential(path, size)
+        topics, metadata, profile, notes = collect_sequential(path, size, options)
     if profile:
         notes.append(f"MCAP profile {profile!r}")
     notes.extend(decompress_messages(topics))
@@ -67,7 +68,8 @@ def collect_mcap(path: Path) -> Collected:
     return Collected("mcap", topics, metadata, notes)
 
 
-def collect_scan(path: Path) -> tuple[dict[str, TopicData], dict[str, str], str, list[str]]:
+def collect_scan(path: Path, options: ReadOptions | None = None
+                 ) -> tuple[dict[str, TopicData], dict[str, str], str, list[str]]:
     """Fast path: :mod:`deftrack_cli.io.ros_mcap_scan` (raw chunk records, one struct call per message); returns
     topics, metadata, profile and the notes on what was lost.
 
@@ -82,7 +84,7 @@ def collect_scan(path: Path) -> tuple[dict[str, TopicData], dict[str, str], str,
     from deftrack_cli.io.ros_mcap_scan import scan_mcap
 
     def keep(chan: Any) -> bool:
-        return _ENCODINGS.get(chan.message_encoding, "") != "" and normalise_type(chan.schema_name) in SUPPORTED_TYPES
+        return _ENCODINGS.get(chan.message_encoding, "") != "" and collects(chan.topic, chan.schema_name, options)
 
     scan = scan_mcap(path, keep)
     by_topic: dict[str, TopicData] = {}
@@ -91,8 +93,11 @@ def collect_scan(path: Path) -> tuple[dict[str, TopicData], dict[str, str], str,
         name = normalise_type(chan.schema_name) if chan.schema_name else "(no schema)"
         data = by_topic.get(chan.topic)
         if data is None:
-            shown = name if encoding else f"{name} [{chan.message_encoding}]"
-            data = by_topic[chan.topic] = TopicData(chan.topic, shown, encoding=encoding or "other")
+            if encoding:
+                data = new_topic(chan.topic, name, encoding, options, chan.schema_data, chan.schema_encoding)
+            else:
+                data = TopicData(chan.topic, f"{name} [{chan.message_encoding}]", encoding="other")
+            by_topic[chan.topic] = data
         data.log_ns = concat_log(data.log_ns, chan.log_parts)
         data.pieces.extend(chan.pieces)
         chan.log_parts, chan.pieces = [], []  # TopicData holds them now (freed once decoded)
@@ -107,7 +112,8 @@ def collect_scan(path: Path) -> tuple[dict[str, TopicData], dict[str, str], str,
     return by_topic, metadata, scan.profile, scan.notes
 
 
-def collect_sequential(path: Path, size: int) -> tuple[dict[str, TopicData], dict[str, str], str, list[str]]:
+def collect_sequential(path: Path, size: int, options: ReadOptions | None = None
+                       ) -> tuple[dict[str, TopicData], dict[str, str], str, list[str]]:
     """Read records in file order with the mcap package, the chunks under the scanner's policy (CRC checked,
     a bad chunk skipped with a note); returns topics, metadata, profile and the notes on what was lost."""
     from mcap.reader import SeekingReader
@@ -139,7 +145,7 @@ def collect_sequential(path: Path, size: int) -> tuple[dict[str, TopicData], dic
                 if supported[record.channel_id]:
                     data.raws.append(record.data)
             elif isinstance(record, Channel):
-                _add_channel(record, schemas, channels, by_topic, supported)
+                _add_channel(record, schemas, channels, by_topic, supported, options)
             elif isinstance(record, Schema):
                 schemas[record.id] = record
             elif isinstance(record, Metadata):
@@ -153,7 +159,7 @@ def collect_sequential(path: Path, size: int) -> tuple[dict[str, TopicData], dic
             for schema in (summary.schemas if summary is not None else {}).values():
                 schemas[schema.id] = schema
             for channel in (summary.channels if summary is not None else {}).values():
-                _add_channel(channel, schemas, channels, by_topic, supported)
+                _add_channel(channel, schemas, channels, by_topic, supported, options)
         except Exception:  # no summary, or a damaged one: the data section's records count alone
             for table in (schemas, channels, by_topic, supported):
                 table.clear()
@@ -198,14 +204,17 @@ def _brief(err: Exception) -> str:
 
 
 def _add_channel(record: Any, schemas: dict[int, Any], channels: dict[int, TopicData],
-                 by_topic: dict[str, TopicData], supported: dict[int, bool]) -> None:
+                 by_topic: dict[str, TopicData], supported: dict[int, bool], options: ReadOptions | None) -> None:
     schema = schemas.get(record.schema_id)
     name = normalise_type(schema.name) if schema is not None and schema.name else "(no schema)"
     encoding = _ENCODINGS.get(record.message_encoding, "")
     data = by_topic.get(record.topic)
     if data is None:
-        data = TopicData(record.topic, name if encoding else f"{name} [{record.message_encoding}]",
-                         encoding=encoding or "other")
+        if encoding:
+            text = bytes(schema.data).decode("utf-8", errors="replace") if schema is not None else ""
+            data = new_topic(record.topic, name, encoding, options, text, schema.encoding if schema else "")
+        else:
+            data = TopicData(record.topic, f"{name} [{record.message_encoding}]", encoding="other")
         by_topic[record.topic] = data
     channels[record.id] = data
     supported[record.id] = data.supported and data.encoding in ("cdr", "ros1", "json")

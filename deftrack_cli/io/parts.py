@@ -145,8 +145,9 @@ def expand(paths: Sequence[Path]) -> tuple[list[Path], set[Path], list[str]]:
     return parts, storage, notes
 
 
-def collect_part(path: Path, *, storage: bool = False) -> Collected:
-    """Collect one MCAP / ROS part with its format's reader (see the module docstring for what it can be).
+def collect_part(path: Path, options: ReadOptions | None = None, *, storage: bool = False) -> Collected:
+    """Collect one MCAP / ROS part with its format's reader (see the module docstring for what it can be);
+    ``options`` say which topics' messages are collected (the supported types and the topics named with fields).
 
     ``storage``: a ROS 2 storage file of a folder without metadata.yaml (the folder's note says so, once for
     all its files): an ``.mcap`` file too is read as ROS 2 storage.
@@ -161,26 +162,26 @@ def collect_part(path: Path, *, storage: bool = False) -> Collected:
     if path.is_dir():
         from deftrack_cli.io.rosbag2_reader import collect_rosbag2
 
-        return collect_rosbag2(path)
+        return collect_rosbag2(path, options)
     head = head_of(path)
     storage_bag = bag_listing(path) if has_suffix(path, STORAGE_SUFFIXES) or head.startswith(SQLITE_MAGIC) else None
     if storage_bag is not None:
         from deftrack_cli.io.rosbag2_reader import collect_rosbag2
 
-        return collect_rosbag2(storage_bag, only=[path])
+        return collect_rosbag2(storage_bag, options, only=[path])
     if storage or head.startswith(SQLITE_MAGIC) or is_zstd(path):
         from deftrack_cli.io.rosbag2_reader import collect_storage_alone
 
-        return collect_storage_alone([path], note=not storage)
+        return collect_storage_alone([path], options, note=not storage)
     fmt = sniff_format(path)
     if fmt == "mcap":
         from deftrack_cli.io.mcap_reader import collect_mcap
 
-        return collect_mcap(path)
+        return collect_mcap(path, options)
     if fmt == "ros1bag":
         from deftrack_cli.io.rosbag1_reader import collect_rosbag1
 
-        return collect_rosbag1(path)
+        return collect_rosbag1(path, options)
     raise LogError(f"{path}: a {fmt} file cannot be a part of a split recording; pass it alone")
 
 
@@ -195,10 +196,10 @@ def read_log(paths: Sequence[Path], options: ReadOptions) -> Run:
     parts, storage, notes = expand(paths)
     source = str(paths[0]) if len(paths) == 1 else ", ".join(str(p) for p in paths)
     if len(parts) == 1:
-        collected = collect_part(parts[0], storage=parts[0] in storage)
+        collected = collect_part(parts[0], options, storage=parts[0] in storage)
         collected.notes[:0] = notes
         return collected.build(source, options)
-    collected_parts = [(part, collect_part(part, storage=part in storage)) for part in parts]
+    collected_parts = [(part, collect_part(part, options, storage=part in storage)) for part in parts]
     merged = merge_parts(collected_parts)
     merged.notes[:0] = notes
     return merged.build(source, options)
@@ -260,6 +261,8 @@ def merge_topics(parts: Sequence[tuple[str, dict[str, TopicData]]]) -> dict[str,
                 raise LogError(f"{part}: topic {name} is {data.msg_type} ({data.encoding}) here but {have.msg_type} "
                                f"({have.encoding}) in an earlier part, so these are not parts of one recording")
             logs[name].append(data.log_ns)
+            if not have.msgdef:  # a part written without the definition: a later part's serves for all
+                have.msgdef, have.msgdef_format = data.msgdef, data.msgdef_format
             have.raws.extend(data.raws)
             have.pieces.extend(data.pieces)
     for name, parts_log in logs.items():

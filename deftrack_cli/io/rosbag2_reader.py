@@ -24,7 +24,7 @@ from deftrack_cli.io import MCAP_MAGIC, SQLITE_MAGIC, ZSTD_MAGIC, head_of, is_zs
 from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.io.parts import Collected, merge_topics
 from deftrack_cli.io.ros_collect import brief, collect_messages, concat_log, library_errors
-from deftrack_cli.io.ros_messages import TopicData, normalise_type, unescape_custom_data
+from deftrack_cli.io.ros_messages import TopicData, new_topic, unescape_custom_data
 from deftrack_cli.model import Run
 
 
@@ -36,12 +36,13 @@ def read_rosbag2(path: Path, options: ReadOptions) -> Run:
     LogError
         No metadata.yaml, unreadable metadata, missing or truncated storage files.
     """
-    return collect_rosbag2(Path(path)).build(str(path), options)
+    return collect_rosbag2(Path(path), options).build(str(path), options)
 
 
-def collect_rosbag2(path: Path, only: Sequence[Path] | None = None) -> Collected:
+def collect_rosbag2(path: Path, options: ReadOptions | None = None, only: Sequence[Path] | None = None) -> Collected:
     """The topics, custom_data and notes of the bag folder ``path``; ``only``: which of its storage files to read
-    (default: all that metadata.yaml lists), under the bag's settings (storage, compression).
+    (default: all that metadata.yaml lists), under the bag's settings (storage, compression); ``options`` say
+    which topics' messages are collected (the supported types and the topics named with fields).
 
     Raises
     ------
@@ -52,12 +53,13 @@ def collect_rosbag2(path: Path, only: Sequence[Path] | None = None) -> Collected
     if not (path / "metadata.yaml").is_file():
         raise LogError(f"reading {path}: a directory without metadata.yaml is not a ROS 2 bag; pass the bag folder")
     with readable_bag(path) as (bag, notes):
-        collected = _collect_folder(bag, path, None if only is None else [bag / f.name for f in only])
+        collected = _collect_folder(bag, path, None if only is None else [bag / f.name for f in only], options)
     collected.notes[:0] = notes
     return collected
 
 
-def collect_storage_alone(files: Sequence[Path], *, note: bool = True) -> Collected:
+def collect_storage_alone(files: Sequence[Path], options: ReadOptions | None = None, *, note: bool = True
+                          ) -> Collected:
     """ROS 2 storage files (sqlite3 or mcap, either zstd-compressed whole) read without a metadata.yaml: the
     topics and types they hold, messages compressed one by one recognised by their zstd frames.
 
@@ -75,11 +77,11 @@ def collect_storage_alone(files: Sequence[Path], *, note: bool = True) -> Collec
         for original, file in zip(files, storage, strict=True):
             head = head_of(file)
             if head.startswith(SQLITE_MAGIC):
-                found, more = _sqlite_alone(original, file, custom)
+                found, more = _sqlite_alone(original, file, custom, options)
             elif head.startswith(MCAP_MAGIC):
                 from deftrack_cli.io.mcap_reader import collect_mcap
 
-                alone = collect_mcap(file)
+                alone = collect_mcap(file, options)
                 found, more = alone.topics, alone.notes
                 custom.update({k: v for k, v in alone.metadata.items() if k not in custom})
             else:
@@ -106,7 +108,8 @@ def custom_from_serialized(text: str) -> dict[str, str]:
         return {}
 
 
-def _sqlite_alone(original: Path, file: Path, custom: dict[str, str]) -> tuple[dict[str, TopicData], list[str]]:
+def _sqlite_alone(original: Path, file: Path, custom: dict[str, str], options: ReadOptions | None
+                  ) -> tuple[dict[str, TopicData], list[str]]:
     """:func:`_query_sqlite_storage` of one file (the custom_data of its copy of the bag metadata into
     ``custom``), its sqlite errors as one sentence."""
     import sqlite3
@@ -117,7 +120,7 @@ def _sqlite_alone(original: Path, file: Path, custom: dict[str, str]) -> tuple[d
         if not {"topics", "messages"} <= tables:
             raise LogError(f"reading {original}: an sqlite3 database but not ROS 2 bag storage (it has no topics and "
                            "messages tables); pass a ROS 2 bag folder or one of its .db3 files")
-        topics, notes = _query_sqlite_storage([file])
+        topics, notes = _query_sqlite_storage([file], options)
         if "metadata" in tables:  # rosbag2 (iron and later) keeps a copy of metadata.yaml in the database
             with contextlib.closing(sqlite3.connect(sqlite_uri(file), uri=True)) as db:
                 row = db.execute("SELECT metadata FROM metadata ORDER BY id DESC LIMIT 1").fetchone()
@@ -153,7 +156,7 @@ def _bag_info(path: Path) -> _BagInfo | None:
         return None
 
 
-def _collect_folder(bag: Path, shown: Path, only: list[Path] | None) -> Collected:
+def _collect_folder(bag: Path, shown: Path, only: list[Path] | None, options: ReadOptions | None) -> Collected:
     """:func:`collect_rosbag2` of a folder whose sqlite3 storage has no pending log beside it (``shown``: the
     folder the user named)."""
     info = _bag_info(bag)
@@ -170,7 +173,7 @@ def _collect_folder(bag: Path, shown: Path, only: list[Path] | None) -> Collecte
                          "as one run")
         try:
             with _local_storage(files) as (storage, _notes):
-                topics, storage_notes = readers[info.storage](storage)
+                topics, storage_notes = readers[info.storage](storage, options)
         except LogError:
             raise  # damage the fast path has judged (e.g. every chunk skipped): not for another reader to ignore
         except Exception:
@@ -180,10 +183,10 @@ def _collect_folder(bag: Path, shown: Path, only: list[Path] | None) -> Collecte
     if only is not None and info is not None and len(info.files) > 1:
         raise LogError(f"reading {only[0]}: this storage file of the ROS 2 bag {shown} cannot be read on its own; "
                        "pass the bag folder")
-    return _collect_with_rosbags(bag, shown)
+    return _collect_with_rosbags(bag, shown, options)
 
 
-def _collect_with_rosbags(bag: Path, shown: Path) -> Collected:
+def _collect_with_rosbags(bag: Path, shown: Path, options: ReadOptions | None) -> Collected:
     """The whole bag through rosbags' reader (compressed bags, other metadata versions, damaged storage)."""
     from rosbags.rosbag2 import Reader
 
@@ -191,7 +194,7 @@ def _collect_with_rosbags(bag: Path, shown: Path) -> Collected:
         reader = Reader(bag)
         reader.open()
     except Exception as err:
-        recovered = _recover_mcap_storage(bag, err)
+        recovered = _recover_mcap_storage(bag, err, options)
         if recovered is not None:
             return recovered
         raise LogError(f"reading {shown}: the ROS 2 bag cannot be opened (bad metadata.yaml or storage file): "
@@ -199,7 +202,7 @@ def _collect_with_rosbags(bag: Path, shown: Path) -> Collected:
     notes: list[str] = []
     try:
         with library_errors(shown, "reading messages (a storage file is truncated or corrupted)"):
-            by_topic = collect_messages(reader, "cdr")
+            by_topic = collect_messages(reader, "cdr", options)
             reader_meta = getattr(getattr(reader, "storage", None), "metadata", None)
             metadata = dict(getattr(reader_meta, "custom", None) or {})
             files = getattr(getattr(reader, "storage", None), "storages", None) or []
@@ -364,20 +367,22 @@ def _storage_files(path: Path, identifier: str = "mcap") -> tuple[list[Path], di
     return files, custom
 
 
-def _scan_mcap_storage(files: list[Path]) -> tuple[dict[str, TopicData], list[str]]:
+def _scan_mcap_storage(files: list[Path], options: ReadOptions | None = None
+                       ) -> tuple[dict[str, TopicData], list[str]]:
     """Fast path: walk each mcap storage file with deftrack's scanner (as the MCAP reader does)."""
     from deftrack_cli.io.mcap_reader import collect_scan
 
     found: list[tuple[str, dict[str, TopicData]]] = []
     notes: list[str] = []
     for storage in files:
-        topics, _meta, _profile, lost = collect_scan(storage)
+        topics, _meta, _profile, lost = collect_scan(storage, options)
         notes.extend(f"{storage.name}: {note}" for note in lost)
         found.append((str(storage), topics))
     return merge_topics(found), notes
 
 
-def _query_sqlite_storage(files: list[Path], batch: int = 200_000) -> tuple[dict[str, TopicData], list[str]]:
+def _query_sqlite_storage(files: list[Path], options: ReadOptions | None = None, batch: int = 200_000
+                          ) -> tuple[dict[str, TopicData], list[str]]:
     """Fast path for sqlite3 storage: the messages in id (recording) order, read in batches in one pass over the
     table (:func:`_sqlite_batches`, else per topic row by row); the blobs of the topics deftrack converts go into
     :class:`~deftrack_cli.io.ros_codec.Packed` buffers, the other topics keep their timestamps only."""
@@ -388,10 +393,12 @@ def _query_sqlite_storage(files: list[Path], batch: int = 200_000) -> tuple[dict
     for storage in files:
         with contextlib.closing(sqlite3.connect(sqlite_uri(storage), uri=True)) as db:
             topics: dict[int, TopicData] = {}
+            definitions = _sqlite_definitions(db)
             for tid, name, msg_type in db.execute("SELECT id, name, type FROM topics ORDER BY id").fetchall():
                 data = by_topic.get(name)
                 if data is None:
-                    data = by_topic[name] = TopicData(name, normalise_type(msg_type), encoding="cdr")
+                    text, fmt = definitions.get(str(msg_type), ("", ""))
+                    data = by_topic[name] = new_topic(name, msg_type, "cdr", options, text, fmt)
                 topics[int(tid)] = data
             parts = _sqlite_batches(db, topics, batch, storage)
             if parts is None:
@@ -400,6 +407,17 @@ def _query_sqlite_storage(files: list[Path], batch: int = 200_000) -> tuple[dict
                 topics[tid].log_ns = concat_log(topics[tid].log_ns, logs)
                 topics[tid].pieces.extend(pieces)
     return by_topic, notes
+
+
+def _sqlite_definitions(db: Any) -> dict[str, tuple[str, str]]:
+    """Message definitions of a storage file (rosbag2 Iron and later): type -> (text, ros2msg or ros2idl)."""
+    import sqlite3
+
+    try:
+        rows = db.execute("SELECT topic_type, encoding, encoded_message_definition FROM message_definitions").fetchall()
+    except sqlite3.Error:  # older bags have no such table
+        return {}
+    return {str(msg_type): (str(text or ""), str(encoding or "")) for msg_type, encoding, text in rows}
 
 
 _Parts = dict[int, tuple[list[Any], list[Any]]]  # topic id -> log time batches, Packed batches
@@ -516,7 +534,7 @@ def _sqlite_rows(db: Any, topics: dict[int, TopicData], batch: int) -> _Parts:
     return parts
 
 
-def _recover_mcap_storage(path: Path, err: Exception) -> Collected | None:
+def _recover_mcap_storage(path: Path, err: Exception, options: ReadOptions | None) -> Collected | None:
     """A bag with damaged mcap storage: read each file with the mcap package and keep what is readable."""
     from deftrack_cli.io.mcap_reader import collect_sequential
     storage = _storage_files(path)
@@ -526,7 +544,7 @@ def _recover_mcap_storage(path: Path, err: Exception) -> Collected | None:
     found: list[tuple[str, dict[str, TopicData]]] = []
     notes = [f"the ROS 2 bag could not be opened normally ({brief(err)}); its mcap storage was read sequentially"]
     for file in files:
-        topics, _meta, _profile, lost = collect_sequential(file, file.stat().st_size)
+        topics, _meta, _profile, lost = collect_sequential(file, file.stat().st_size, options)
         notes.extend(f"{file.name}: {note}" for note in lost)
         found.append((str(file), topics))
     return Collected("ros2bag", merge_topics(found), custom, notes)
