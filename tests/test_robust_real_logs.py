@@ -59,9 +59,10 @@ EXPECTED = {
     # FrankaState read as pose and wrench (issue 15); the robot touches nothing in this second
     ("franka_state/calib_0108.bag", "estimate"): (1, "no contact found in /franka_state_controller/franka_states"),
     ("franka_state/calib_0108.bag", "segment"): (0, "no contact found: the whole run is approach (A)"),
-    ("ur5_netft/max_force_Fz.txt", "info"): (1, "cannot tell the delimiter"),
-    ("ur5_netft/max_force_Fz.txt", "estimate"): (1, "cannot tell the delimiter"),
-    ("ur5_netft/max_force_Fz.txt", "segment"): (1, "cannot tell the delimiter"),
+    # headerless, whitespace-aligned: the time's position is needed (tests/test_text_tables.py maps them all)
+    ("ur5_netft/max_force_Fz.txt", "info"): (1, "give its position with --columns 0=time"),
+    ("ur5_netft/max_force_Fz.txt", "estimate"): (1, "--columns 0=time"),
+    ("ur5_netft/max_force_Fz.txt", "segment"): (1, "--rate HZ"),
 }
 
 

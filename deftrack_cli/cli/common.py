@@ -83,8 +83,10 @@ def parse_mapping(text: str | None, option: str) -> dict[str, str]:
 
 
 # Arguments and options several commands share, declared once.
-LogArg = Annotated[Path, typer.Argument(metavar="LOG", help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV.",
-                                        show_default=False)]
+LogArg = Annotated[list[Path], typer.Argument(
+    metavar="LOG", show_default=False,
+    help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV; several files (or a folder of split bags) are read as the "
+         "parts of one recording.")]
 ConfigFile = Annotated[Path | None, typer.Option("--config", help="TOML configuration file.")]
 Preset = Annotated[str | None, typer.Option("--preset", help="Configuration preset (default, paper).")]
 Force = Annotated[bool, typer.Option("--force", help="Overwrite existing output files.")]
@@ -101,7 +103,8 @@ ToolFrame = Annotated[str | None, typer.Option("--tool-frame", help="Child frame
 WrenchFrameOpt = Annotated[str | None, typer.Option(
     "--wrench-frame", help="Frame of the wrench when the log does not say: base or tool.")]
 Columns = Annotated[str | None, typer.Option(
-    "--columns", help="CSV column mapping, e.g. 'time=stamp,x=PosX,fz=Force_Z'.")]
+    "--columns", help="CSV column mapping, e.g. 'time=stamp,x=PosX,fz=Force_Z', or by position (0 is the first "
+                      "column) '0=time,1=x,2=y,3=z'.")]
 Units = Annotated[str | None, typer.Option(
     "--units", help="Units of CSV columns or of TOPIC:FIELDS, e.g. 'position=mm,angle=deg,force=N,time=ms'.")]
 RateHz = Annotated[float | None, typer.Option("--rate", help="Sample rate [Hz] of a CSV with no time column.")]
