@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -230,7 +231,7 @@ def fit_rest_position(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArra
     best: tuple[float, _Solution, int] | None = None
     n = len(data.f_n)
     for degree in degrees:
-        layout = _Layout(data, len(pieces), degree if own_onset else -1, y_hi)
+        layout = _Layout(data, len(pieces), degree if own_onset else -1)
         solution = _profile(layout, y_lo, y_hi, open_lo, open_hi)
         if solution is None:
             continue
@@ -259,75 +260,98 @@ class _Solution:
     residual_rms: float
 
 
+@dataclass(frozen=True, eq=False)
+class _Normal:
+    """The normal equations of G trial rest positions, in the arrow form of :class:`_Layout`.
+
+    head (G, H, H): D and the onset terms; cross (G, J): D with each stretch's K; diag (G, J): each
+    stretch's K with itself (the stretches share no sample, so they couple only through D);
+    rhs_head (G, H), rhs_k (G, J): X'Wf; ff: f'Wf, the same for every trial.
+    """
+
+    head: FloatArray
+    cross: FloatArray
+    diag: FloatArray
+    rhs_head: FloatArray
+    rhs_k: FloatArray
+    ff: float
+
+    def dense(self, g: int) -> tuple[FloatArray, FloatArray]:
+        """X'WX (P, P) and X'Wf (P,) of trial ``g`` as plain matrices."""
+        h, j = self.head.shape[1], self.diag.shape[1]
+        normal = np.zeros((h + j, h + j))
+        normal[:h, :h] = self.head[g]
+        normal[0, h:] = normal[h:, 0] = self.cross[g]
+        normal[np.arange(h, h + j), np.arange(h, h + j)] = self.diag[g]
+        return normal, np.concatenate([self.rhs_head[g], self.rhs_k[g]])
+
+
 class _Layout:
     """The least-squares problem of one model of K(t): parameters [D, onset K(t) terms..., K per stretch].
 
-    Samples that may be on either side of the surface for some trial y_eq (and every sample of the
-    onset stretch with its own K(t)) are kept explicitly; the others are deep in contact for all
-    trials and their normal equations are quadratic in y_eq, from per-stretch sums.
+    A sample in contact (y > y_eq) has the force D ẏ + K(t) (y - y_eq), one out of contact none: every
+    entry of the normal equations is a sum, over the samples in contact, of terms quadratic in y_eq.
+    A sample is in contact for the trials below its y, so the sums of all trials come from one pass
+    over the samples (binned by how many trials they are in contact for, then summed from the deepest
+    down): the cost is samples + trials x stretches, not their product, however long the contact.
     """
 
-    def __init__(self, data: _Samples, n_pieces: int, onset_degree: int, y_hi: float) -> None:
+    def __init__(self, data: _Samples, n_pieces: int, onset_degree: int) -> None:
         self.data = data
         self.n_pieces = n_pieces
         self.onset_terms = onset_degree + 1 if onset_degree >= 0 else 0
         self.n_params = 1 + self.onset_terms + n_pieces
-        self.explicit = (data.piece < 0) | (data.y_m <= y_hi)
-        self.bulk = ~self.explicit
         self.weights = np.ones(len(data.f_n))
+        self.onset = data.piece == -1 if self.onset_terms else np.zeros(len(data.f_n), dtype=np.bool_)
+        self.steady = data.piece >= 0
 
-    def k_columns(self) -> list[int]:
-        return list(range(1, self.n_params))
-
-    def design(self, y_eq: FloatArray) -> FloatArray:
-        """(G, n_explicit, P) regressors of the explicit samples for trial rest positions (G,)."""
-        d = self.data
-        sel = self.explicit
-        y = d.y_m[sel][None, :] - y_eq[:, None]
-        contact = y > 0
-        u = np.where(contact, y, 0.0)
-        x = np.zeros((len(y_eq), int(sel.sum()), self.n_params))
-        x[:, :, 0] = np.where(contact, d.v_m_s[sel][None, :], 0.0)
-        piece = d.piece[sel]
-        onset = (piece == -1)[None, :]
-        for k in range(self.onset_terms):
-            x[:, :, 1 + k] = np.where(onset, u * d.tau_s[sel][None, :] ** k, 0.0)
-        for j in range(self.n_pieces):
-            x[:, :, 1 + self.onset_terms + j] = np.where((piece == j)[None, :], u, 0.0)
-        return x
-
-    def normal_equations(self, y_eq: FloatArray) -> tuple[FloatArray, FloatArray, float]:
-        """X'WX (G, P, P), X'Wf (G, P) and f'Wf over all samples, for trial rest positions (G,)."""
+    def normal_equations(self, y_eq: FloatArray) -> _Normal:
+        """The normal equations for trial rest positions ``y_eq`` (G,), ascending."""
         d, w = self.data, self.weights
-        x = self.design(y_eq)
-        we = w[self.explicit]
-        fe = d.f_n[self.explicit]
-        xw = x * np.sqrt(we)[None, :, None]
-        normal = np.matmul(xw.transpose(0, 2, 1), xw)  # batched X'WX through BLAS
-        rhs = np.matmul(x.transpose(0, 2, 1), we * fe)
-        ff = float(np.sum(we * fe * fe))
-        if self.bulk.any():
-            s = self._sums()
-            col = 1 + self.onset_terms + np.arange(self.n_pieces)
-            ye = y_eq[:, None]
-            normal[:, 0, 0] += s["vv"].sum()
-            cross = s["vy"][None, :] - ye * s["v"][None, :]
-            normal[:, 0, col] += cross
-            normal[:, col, 0] += cross
-            normal[:, col, col] += s["yy"][None, :] - 2.0 * ye * s["y"][None, :] + ye * ye * s["n"][None, :]
-            rhs[:, 0] += s["vf"].sum()
-            rhs[:, col] += s["yf"][None, :] - ye * s["f"][None, :]
-            ff += float(s["ff"].sum())
-        return normal, rhs, ff
+        trials = len(y_eq)
+        # sample n is in contact for the first until[n] trials (those below its y)
+        until = np.searchsorted(y_eq, d.y_m, side="left")
 
-    def _sums(self) -> dict[str, FloatArray]:
-        d, b = self.data, self.bulk
-        w, y, v, f = self.weights[b], d.y_m[b], d.v_m_s[b], d.f_n[b]
-        piece = d.piece[b]
-        return {name: np.bincount(piece, weights=w * values, minlength=self.n_pieces).astype(np.float64)
-                for name, values in (
-            ("n", np.ones_like(y)), ("y", y), ("yy", y * y), ("v", v), ("vv", v * v), ("vy", v * y), ("f", f),
-            ("vf", v * f), ("yf", y * f), ("ff", f * f))}
+        def in_contact(sel: Any, moments: list[FloatArray], group: IntArray | None = None,
+                       groups: int = 1) -> FloatArray:
+            """(M, G, groups) sums of each of the M ``moments`` of the samples ``sel`` over those in
+            contact at each trial: binned by until (and group), then summed from the deepest bin down."""
+            bins = until[sel] if group is None else until[sel] * groups + group
+            size = (trials + 1) * groups
+            keys = (bins[None, :] + size * np.arange(len(moments))[:, None]).ravel()
+            # weighted counts are float64 already (numpy's stubs type bincount as int)
+            binned = np.asarray(np.bincount(keys, weights=np.concatenate(moments), minlength=size * len(moments)),
+                                dtype=np.float64).reshape(len(moments), trials + 1, groups)
+            sums: FloatArray = np.cumsum(binned[:, ::-1], axis=1)[:, ::-1][:, 1:]
+            return sums
+
+        ye = y_eq[:, None]
+        h, j = 1 + self.onset_terms, self.n_pieces
+        head = np.zeros((trials, h, h))
+        rhs_head = np.zeros((trials, h))
+        vv, vf = in_contact(slice(None), [w * d.v_m_s * d.v_m_s, w * d.v_m_s * d.f_n])[:, :, 0]
+        head[:, 0, 0], rhs_head[:, 0] = vv, vf
+        if self.onset_terms:
+            on = self.onset
+            wo, yo, vo, fo, to = w[on], d.y_m[on], d.v_m_s[on], d.f_n[on], d.tau_s[on]
+            # (y - y_eq)² τ^(k+l) for K(t)'s terms k, l; D ẏ with (y - y_eq) τ^k; (y - y_eq) τ^k f
+            powers = [wo * to ** p for p in range(2 * self.onset_terms - 1)]
+            squares = in_contact(on, [m for tp in powers for m in (tp * yo * yo, tp * yo, tp)])[:, :, 0]
+            for p in range(len(powers)):
+                moment = squares[3 * p] - 2.0 * y_eq * squares[3 * p + 1] + y_eq * y_eq * squares[3 * p + 2]
+                for k in range(max(0, p - self.onset_terms + 1), min(p, self.onset_terms - 1) + 1):
+                    head[:, 1 + k, 1 + p - k] = moment
+            cross = [m for tk in powers[:self.onset_terms] for m in (tk * vo * yo, tk * vo, tk * yo * fo, tk * fo)]
+            terms = in_contact(on, cross)[:, :, 0]
+            for k in range(self.onset_terms):
+                head[:, 0, 1 + k] = head[:, 1 + k, 0] = terms[4 * k] - y_eq * terms[4 * k + 1]
+                rhs_head[:, 1 + k] = terms[4 * k + 2] - y_eq * terms[4 * k + 3]
+        st = self.steady
+        ws, ys, vs, fs = w[st], d.y_m[st], d.v_m_s[st], d.f_n[st]
+        moments = [ws * ys * ys, ws * ys, ws, ws * vs * ys, ws * vs, ws * ys * fs, ws * fs]
+        yy, y, n, vy, v, yf, f = in_contact(st, moments, d.piece[st], j)
+        return _Normal(head, vy - ye * v, yy - 2.0 * ye * y + ye * ye * n, rhs_head, yf - ye * f,
+                       float(np.sum(w * d.f_n * d.f_n)))
 
     def predict(self, y_eq: float, coef: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Predicted force (n,) and ∂f/∂y_eq (n,) at one trial rest position."""
@@ -336,30 +360,45 @@ class _Layout:
         contact = u > 0
         u = np.where(contact, u, 0.0)
         k_t = np.zeros(len(u))
-        onset = d.piece == -1
+        onset = self.onset
         for k in range(self.onset_terms):
             k_t[onset] += coef[1 + k] * d.tau_s[onset] ** k
-        steady = d.piece >= 0
+        steady = self.steady
         k_t[steady] = coef[1 + self.onset_terms + d.piece[steady]]
         k_t = np.where(contact, k_t, 0.0)
         return k_t * u + np.where(contact, coef[0] * d.v_m_s, 0.0), -k_t
 
 
-def _solve(normal: FloatArray, rhs: FloatArray, ff: float) -> tuple[FloatArray, FloatArray]:
-    """Least squares from normal equations per trial with D (parameter 0) >= 0: coefficients (G, P), RSS (G,)."""
+def _scaled_solve(normal: FloatArray, rhs: FloatArray) -> FloatArray:
+    """Solutions (G, H) of the systems normal (G, H, H) x = rhs (G, H), scaled to a unit diagonal first."""
     scale = np.sqrt(np.maximum(np.einsum("gii->gi", normal), 1e-300))
     a = normal / (scale[:, :, None] * scale[:, None, :]) + 1e-12 * np.eye(normal.shape[1])[None]
-    coef = np.linalg.solve(a, (rhs / scale)[..., None])[..., 0] / scale
-    negative = coef[:, 0] < 0
+    out: FloatArray = np.linalg.solve(a, (rhs / scale)[..., None])[..., 0] / scale
+    return out
+
+
+def _solve(ne: _Normal) -> tuple[FloatArray, FloatArray]:
+    """Least squares from the normal equations of each trial with D (parameter 0) >= 0: coefficients (G, P), RSS (G,).
+
+    Each stretch's K is eliminated first (K_j = (rhs_j - cross_j D) / diag_j); what is left is the
+    small system of D and the onset terms.
+    """
+    inverse = np.where(ne.diag > 0, 1.0 / np.where(ne.diag > 0, ne.diag, 1.0), 0.0)  # no sample in contact: K = 0
+    head, rhs = ne.head.copy(), ne.rhs_head.copy()
+    head[:, 0, 0] -= np.sum(ne.cross * ne.cross * inverse, axis=1)
+    rhs[:, 0] -= np.sum(ne.cross * ne.rhs_k * inverse, axis=1)
+    top = _scaled_solve(head, rhs)
+    negative = top[:, 0] < 0
     if negative.any():  # D_e >= 0: the best fit without the damping term
         rows = np.flatnonzero(negative)
-        keep = np.arange(1, normal.shape[1])
-        sub = a[np.ix_(rows, keep, keep)]
-        fixed = np.zeros((len(rows), normal.shape[1]))
-        fixed[:, keep] = np.linalg.solve(sub, (rhs[rows][:, keep] / scale[rows][:, keep])[..., None])[..., 0] \
-            / scale[rows][:, keep]
-        coef[rows] = fixed
-    rss = ff - 2.0 * np.einsum("gi,gi->g", coef, rhs) + np.einsum("gi,gij,gj->g", coef, normal, coef)
+        top[rows] = 0.0
+        if head.shape[1] > 1:
+            top[rows, 1:] = _scaled_solve(ne.head[rows][:, 1:, 1:], ne.rhs_head[rows][:, 1:])
+    k = (ne.rhs_k - ne.cross * top[:, :1]) * inverse
+    coef = np.concatenate([top, k], axis=1)
+    quadratic = (np.einsum("gi,gij,gj->g", top, ne.head, top) + 2.0 * top[:, 0] * np.sum(ne.cross * k, axis=1)
+                 + np.sum(ne.diag * k * k, axis=1))
+    rss = ne.ff - 2.0 * (np.sum(top * ne.rhs_head, axis=1) + np.sum(k * ne.rhs_k, axis=1)) + quadratic
     return coef, rss
 
 
@@ -371,14 +410,11 @@ def _profile(layout: _Layout, y_lo: float, y_hi: float, open_lo: bool, open_hi: 
     d = layout.data
     y_best, rss_best = 0.0, np.inf
     coef_best: FloatArray = np.zeros(layout.n_params)
-    # trial rest positions in blocks: the explicit design is (trials, samples, parameters)
-    block = max(1, int(2e6 // max(1, int(layout.explicit.sum()) * layout.n_params)))
     for _ in range(2):
-        rss = np.concatenate([_solve(*layout.normal_equations(part))[1]
-                              for part in np.array_split(coarse, max(1, -(-len(coarse) // block)))])
+        rss = _solve(layout.normal_equations(coarse))[1]
         start = float(coarse[int(np.nanargmin(rss))])
         fine = np.clip(start + np.arange(-COARSE_STEP_M, COARSE_STEP_M + 0.5 * FINE_STEP_M, FINE_STEP_M), y_lo, y_hi)
-        coef, rss_fine = _solve(*layout.normal_equations(fine))
+        coef, rss_fine = _solve(layout.normal_equations(fine))
         i = int(np.nanargmin(rss_fine))
         y_best, coef_best, rss_best = float(fine[i]), coef[i], float(rss_fine[i])
         # Huber weights (1.5 robust sigmas): a few wild samples must not pull the kink
@@ -410,21 +446,20 @@ def _covariance(layout: _Layout, y_eq: float, coef: FloatArray) -> tuple[FloatAr
     d, w = layout.data, layout.weights
     prediction, d_dy = layout.predict(y_eq, coef)
     residual = d.f_n - prediction
-    normal, _, _ = layout.normal_equations(np.array([y_eq]))
     p = layout.n_params
     info = np.zeros((p + 1, p + 1))
-    info[:p, :p] = normal[0]
+    info[:p, :p], _ = layout.normal_equations(np.array([y_eq])).dense(0)
     # the y_eq column of the Jacobian is -K(t) in contact: its products with the others and itself
-    x_explicit = layout.design(np.array([y_eq]))[0]
-    we = w[layout.explicit]
-    info[:p, p] = x_explicit.T @ (we * d_dy[layout.explicit])
-    if layout.bulk.any():
-        b = layout.bulk
-        k_b = -d_dy[b]
-        col = 1 + layout.onset_terms + d.piece[b]
-        info[0, p] += float(np.sum(w[b] * d.v_m_s[b] * d_dy[b]))
-        np.add.at(info[:, p], col, w[b] * (d.y_m[b] - y_eq) * d_dy[b])
-        del k_b
+    contact = d.y_m > y_eq
+    u = np.where(contact, d.y_m - y_eq, 0.0)
+    wd = w * d_dy
+    info[0, p] = float(np.sum(np.where(contact, d.v_m_s, 0.0) * wd))
+    onset = layout.onset
+    for k in range(layout.onset_terms):
+        info[1 + k, p] = float(np.sum(u[onset] * d.tau_s[onset] ** k * wd[onset]))
+    steady = layout.steady
+    info[1 + layout.onset_terms:p, p] = np.bincount(d.piece[steady], weights=u[steady] * wd[steady],
+                                                    minlength=layout.n_pieces)
     info[p, :p] = info[:p, p]
     info[p, p] = float(np.sum(w * d_dy * d_dy))
     if coef[0] == 0.0:  # D on its bound: not a free parameter

@@ -145,6 +145,48 @@ def test_rest_position_without_free_space_comes_from_the_ramp_or_not_at_all() ->
     assert fit is None or fit.on_edge or abs(fit.rest_m - _truth_rest(run)[2]) < 3 * fit.rest_std_m + 2e-5
 
 
+def test_rest_fit_normal_equations_match_the_explicit_design() -> None:
+    """The per-trial sums of _Layout (samples binned by how many trials they touch) are X'WX and X'Wf of
+    the design built sample by sample for each trial, and the arrow solve is the plain solve."""
+    from deftrack_cli.rest_position import _Layout, _Samples, _solve
+
+    rng = np.random.default_rng(3)
+    n = 400
+    tau = np.sort(rng.uniform(-0.3, 3.0, n))
+    piece = np.where(tau < 0.6, -1, np.where(tau < 1.8, 0, np.where(tau < 2.2, -2, 1)))
+    keep = piece > -2
+    y = np.where(tau < 0, -1e-3 + 1e-4 * tau, 2e-3 * np.tanh(tau)) + rng.normal(0, 2e-5, n)
+    data = _Samples(tau[keep], y[keep], rng.normal(0, 1e-3, n)[keep], rng.normal(2.0, 1.0, n)[keep], piece[keep])
+    trials = np.linspace(-1.2e-3, 1.5e-3, 37)
+    for degree in (-1, 0, 2):
+        samples = data if degree >= 0 else _Samples(data.tau_s, data.y_m, data.v_m_s, data.f_n,
+                                                    np.maximum(data.piece, 0))
+        layout = _Layout(samples, 2, degree)
+        layout.weights = rng.uniform(0.2, 1.0, len(samples.f_n))
+        ne = layout.normal_equations(trials)
+        onset_terms = degree + 1
+        for g, y_eq in enumerate(trials):
+            u = samples.y_m - y_eq
+            contact = u > 0
+            x = np.zeros((len(u), 1 + onset_terms + 2))
+            x[:, 0] = np.where(contact, samples.v_m_s, 0.0)
+            for k in range(onset_terms):
+                x[:, 1 + k] = np.where(contact & (samples.piece == -1), u * samples.tau_s ** k, 0.0)
+            for j in range(2):
+                x[:, 1 + onset_terms + j] = np.where(contact & (samples.piece == j), u, 0.0)
+            normal, rhs = ne.dense(g)
+            w = layout.weights
+            np.testing.assert_allclose(normal, x.T @ (w[:, None] * x), rtol=1e-9, atol=1e-15)
+            np.testing.assert_allclose(rhs, x.T @ (w * samples.f_n), rtol=1e-9, atol=1e-15)
+        coef, rss = _solve(ne)
+        for g in (0, 18, 36):
+            normal, rhs = ne.dense(g)
+            if coef[g, 0] > 0:  # D inside its bound: the unconstrained least squares
+                np.testing.assert_allclose(coef[g], np.linalg.lstsq(normal, rhs, rcond=None)[0], rtol=1e-6, atol=1e-8)
+            direct = ne.ff - 2 * coef[g] @ rhs + coef[g] @ normal @ coef[g]
+            np.testing.assert_allclose(rss[g], direct, rtol=1e-9)
+
+
 def test_steady_pieces_split_at_a_step_and_skip_a_sine() -> None:
     from deftrack_cli.rest_position import steady_pieces
 
