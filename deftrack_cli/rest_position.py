@@ -231,7 +231,7 @@ def fit_rest_position(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArra
     best: tuple[float, _Solution, int] | None = None
     n = len(data.f_n)
     for degree in degrees:
-        layout = _Layout(data, len(pieces), degree if own_onset else -1)
+        layout = _Layout(data, len(pieces), degree if own_onset else -1, y_hi + COARSE_STEP_M)
         solution = _profile(layout, y_lo, y_hi, open_lo, open_hi)
         if solution is None:
             continue
@@ -291,22 +291,47 @@ class _Layout:
 
     A sample in contact (y > y_eq) has the force D ẏ + K(t) (y - y_eq), one out of contact none: every
     entry of the normal equations is a sum, over the samples in contact, of terms quadratic in y_eq.
-    A sample is in contact for the trials below its y, so the sums of all trials come from one pass
-    over the samples (binned by how many trials they are in contact for, then summed from the deepest
-    down): the cost is samples + trials x stretches, not their product, however long the contact.
+    Most samples of a contact are deeper than any trial y_eq (``top_m``): their sums, one per stretch,
+    are the same for every trial and are kept until the weights change.  A shallower sample is in
+    contact for the trials below its y, so the sums of all trials come from one pass over those
+    samples (binned by how many trials they are in contact for, then summed from the deepest down):
+    the cost is samples + trials x stretches, not their product, however long the contact.
     """
 
-    def __init__(self, data: _Samples, n_pieces: int, onset_degree: int) -> None:
+    def __init__(self, data: _Samples, n_pieces: int, onset_degree: int, top_m: float) -> None:
         self.data = data
         self.n_pieces = n_pieces
         self.onset_terms = onset_degree + 1 if onset_degree >= 0 else 0
         self.n_params = 1 + self.onset_terms + n_pieces
-        self.weights = np.ones(len(data.f_n))
         self.onset = data.piece == -1 if self.onset_terms else np.zeros(len(data.f_n), dtype=np.bool_)
         self.steady = data.piece >= 0
+        self.deep = self.steady & (data.y_m > top_m)
+        self.shallow_steady = self.steady & ~self.deep
+        self.reweight(np.ones(len(data.f_n)))
+
+    def reweight(self, weights: FloatArray) -> None:
+        """Set the samples' weights (n,) and the deep samples' sums that depend on them."""
+        self.weights = weights
+        deep = self.deep
+        self._deep_d = np.array([np.sum(m) for m in self._d_moments(deep)])
+        piece = self.data.piece[deep]
+        self._deep_k = np.array([np.bincount(piece, weights=m, minlength=self.n_pieces)
+                                 for m in self._k_moments(deep)])
+
+    def _d_moments(self, sel: Any) -> list[FloatArray]:
+        """w ẏ², w ẏ f of the samples ``sel``: D with itself and with the force."""
+        d, w = self.data, self.weights[sel]
+        v = d.v_m_s[sel]
+        return [w * v * v, w * v * d.f_n[sel]]
+
+    def _k_moments(self, sel: Any) -> list[FloatArray]:
+        """w y², w y, w, w ẏ y, w ẏ, w y f, w f of the samples ``sel``: the terms of a stretch's K in y_eq."""
+        d, w = self.data, self.weights[sel]
+        y, v, f = d.y_m[sel], d.v_m_s[sel], d.f_n[sel]
+        return [w * y * y, w * y, w, w * v * y, w * v, w * y * f, w * f]
 
     def normal_equations(self, y_eq: FloatArray) -> _Normal:
-        """The normal equations for trial rest positions ``y_eq`` (G,), ascending."""
+        """The normal equations for trial rest positions ``y_eq`` (G,), ascending, none above ``top_m``."""
         d, w = self.data, self.weights
         trials = len(y_eq)
         # sample n is in contact for the first until[n] trials (those below its y)
@@ -329,7 +354,8 @@ class _Layout:
         h, j = 1 + self.onset_terms, self.n_pieces
         head = np.zeros((trials, h, h))
         rhs_head = np.zeros((trials, h))
-        vv, vf = in_contact(slice(None), [w * d.v_m_s * d.v_m_s, w * d.v_m_s * d.f_n])[:, :, 0]
+        shallow = ~self.deep
+        vv, vf = in_contact(shallow, self._d_moments(shallow))[:, :, 0] + self._deep_d[:, None]
         head[:, 0, 0], rhs_head[:, 0] = vv, vf
         if self.onset_terms:
             on = self.onset
@@ -346,10 +372,8 @@ class _Layout:
             for k in range(self.onset_terms):
                 head[:, 0, 1 + k] = head[:, 1 + k, 0] = terms[4 * k] - y_eq * terms[4 * k + 1]
                 rhs_head[:, 1 + k] = terms[4 * k + 2] - y_eq * terms[4 * k + 3]
-        st = self.steady
-        ws, ys, vs, fs = w[st], d.y_m[st], d.v_m_s[st], d.f_n[st]
-        moments = [ws * ys * ys, ws * ys, ws, ws * vs * ys, ws * vs, ws * ys * fs, ws * fs]
-        yy, y, n, vy, v, yf, f = in_contact(st, moments, d.piece[st], j)
+        st = self.shallow_steady
+        yy, y, n, vy, v, yf, f = in_contact(st, self._k_moments(st), d.piece[st], j) + self._deep_k[:, None, :]
         return _Normal(head, vy - ye * v, yy - 2.0 * ye * y + ye * ye * n, rhs_head, yf - ye * f,
                        float(np.sum(w * d.f_n * d.f_n)))
 
@@ -423,7 +447,7 @@ def _profile(layout: _Layout, y_lo: float, y_hi: float, open_lo: bool, open_hi: 
         sigma = 1.4826 * float(np.median(np.abs(residual - np.median(residual))))
         if not sigma > 0:
             break
-        layout.weights = np.minimum(1.0, 1.5 * sigma / np.maximum(np.abs(residual), 1e-300))
+        layout.reweight(np.minimum(1.0, 1.5 * sigma / np.maximum(np.abs(residual), 1e-300)))
     if not np.isfinite(rss_best):
         return None
     stiffness = coef_best[1:]

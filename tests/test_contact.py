@@ -157,12 +157,12 @@ def test_rest_fit_normal_equations_match_the_explicit_design() -> None:
     keep = piece > -2
     y = np.where(tau < 0, -1e-3 + 1e-4 * tau, 2e-3 * np.tanh(tau)) + rng.normal(0, 2e-5, n)
     data = _Samples(tau[keep], y[keep], rng.normal(0, 1e-3, n)[keep], rng.normal(2.0, 1.0, n)[keep], piece[keep])
-    trials = np.linspace(-1.2e-3, 1.5e-3, 37)
+    trials = np.linspace(-1.2e-3, 1.0e-3, 37)
     for degree in (-1, 0, 2):
         samples = data if degree >= 0 else _Samples(data.tau_s, data.y_m, data.v_m_s, data.f_n,
                                                     np.maximum(data.piece, 0))
-        layout = _Layout(samples, 2, degree)
-        layout.weights = rng.uniform(0.2, 1.0, len(samples.f_n))
+        layout = _Layout(samples, 2, degree, 1.0e-3)  # samples deeper than 1 mm: the deep sums
+        layout.reweight(rng.uniform(0.2, 1.0, len(samples.f_n)))
         ne = layout.normal_equations(trials)
         onset_terms = degree + 1
         for g, y_eq in enumerate(trials):
@@ -181,10 +181,11 @@ def test_rest_fit_normal_equations_match_the_explicit_design() -> None:
         coef, rss = _solve(ne)
         for g in (0, 18, 36):
             normal, rhs = ne.dense(g)
-            if coef[g, 0] > 0:  # D inside its bound: the unconstrained least squares
-                np.testing.assert_allclose(coef[g], np.linalg.lstsq(normal, rhs, rcond=None)[0], rtol=1e-6, atol=1e-8)
-            direct = ne.ff - 2 * coef[g] @ rhs + coef[g] @ normal @ coef[g]
-            np.testing.assert_allclose(rss[g], direct, rtol=1e-9)
+            best = np.linalg.lstsq(normal, rhs, rcond=None)[0]
+            rss_direct, rss_best = (float(ne.ff - 2 * c @ rhs + c @ normal @ c) for c in (coef[g], best))
+            np.testing.assert_allclose(rss[g], rss_direct, rtol=1e-9)
+            if coef[g, 0] > 0:  # D inside its bound: as good as the unconstrained least squares
+                np.testing.assert_allclose(rss[g], rss_best, rtol=1e-6)
 
 
 def test_steady_pieces_split_at_a_step_and_skip_a_sine() -> None:
