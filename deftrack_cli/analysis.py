@@ -10,13 +10,14 @@ import contextlib
 import itertools
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from deftrack_cli import forked
 from deftrack_cli.checks import ChecksConfig
 from deftrack_cli.config import Config, section
 from deftrack_cli.contact import (
@@ -322,85 +323,141 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
     """Locate the environment and run the EKF separately for every contact, then stitch the results.
 
     ``on_first_geometry`` is called with the first contact's geometry as soon as it is final (located
-    and refined), before the filter's last pass over that contact.
+    and refined; for a single contact before the filter's last pass over it).
 
     Each new contact is a new environment location (the tool may touch another face, a hole's wall
     after an insertion): its own normal, axes and rest position, located at its onset and refined
     over the contact (eqs. (6)-(8) with x_e,eq of that contact).  The filter restarts at each onset.
+    The contacts share nothing but the log: after the first, about half of them (by samples) are
+    processed in a forked child process meanwhile (:func:`deftrack_cli.forked.beside`).
     """
     n = len(pose_t)
-    fields = ("stiffness_n_per_m", "stiffness_std_n_per_m", "damping_ns_per_m", "damping_std_ns_per_m",
-              "deformation_m", "force_n", "rest_offset_m", "stiffness_causal_n_per_m")
-    single = len(contacts) == 1  # the usual long log: one contact, no stitching copy (half the peak memory)
-    out = {} if single else {name: np.full((n, 3), np.nan) for name in fields}
+    ends = [None, *(end for _, end in windows[:-1])]  # the free space before a contact starts at the previous end
+    slices = [(sorted_range(pose_t, *w), sorted_range(wrench_t, *w)) for w in windows]
+    too_short = [p.stop - p.start < 2 or w.stop - w.start < 2 for p, w in slices]
+
+    def locate(i: int) -> ContactGeometry:
+        return _locate_contact(pose_t, position, wrench_t, force, contacts[i], windows[i], ends[i], contact_cfg,
+                               obs_cfg, normal, backend)
+
+    if len(contacts) == 1:  # the usual long log: the whole log through the filter, no stitching copy
+        geometry = locate(0)
+        if on_first_geometry is not None:
+            on_first_geometry(geometry)
+        if too_short[0]:
+            return [geometry], _stitch(pose_t, {name: np.full((n, 3), np.nan) for name in _STITCHED}, [])
+        return [geometry], run_observer(pose_t, position, wrench_t, force, geometry, obs_cfg, windows=[windows[0]],
+                                        backend=backend)
+
+    parallel = forked.can_fork() and sum(p.stop - p.start for p, _ in slices) >= _FORK_MIN_SAMPLES
+    columns = {name: forked.shared_nan((n, 3)) if parallel else np.full((n, 3), np.nan) for name in _STITCHED}
+
+    def observe(indices: Sequence[int]) -> list[_ContactPart]:
+        """Geometry and filter of the contacts ``indices``: estimates into ``columns``, the rest returned."""
+        parts = []
+        for i in indices:
+            geometry = locate(i)
+            p_sel, w_sel = slices[i]
+            if too_short[i]:
+                parts.append(_ContactPart(i, geometry))
+                continue
+            result = run_observer(pose_t[p_sel], position[p_sel], wrench_t[w_sel], force[w_sel], geometry, obs_cfg,
+                                  windows=[windows[i]], backend=backend)
+            for name in _STITCHED:
+                value = getattr(result, name)
+                columns[name][p_sel] = result.stiffness_n_per_m if value is None else value  # unsmoothed: causal = K̂
+            parts.append(_ContactPart(i, geometry, result.nis_position, result.nis_force, result.restarts,
+                                      result.saturated_intervals, result.saturated_samples, result.nonfinite_samples))
+        return parts
+
+    first = observe([0])
+    if on_first_geometry is not None:
+        on_first_geometry(first[0].geometry)
+    rest = range(1, len(contacts))
+    if parallel:  # the child gets about half of the remaining samples, in contacts of the log's order
+        cost = np.cumsum([slices[i][0].stop - slices[i][0].start for i in rest])
+        mine = [i for i, c in zip(rest, cost, strict=True) if c <= cost[-1] / 2]
+        theirs = [i for i in rest if i not in set(mine)]
+        own, other = forked.beside(lambda: observe(mine), lambda: observe(theirs))
+        parts = first + sorted(own + other, key=lambda part: part.index)
+    else:
+        parts = first + observe(rest)
+    return [part.geometry for part in parts], _stitch(pose_t, columns, parts)
+
+
+_FORK_MIN_SAMPLES = 200_000  # pose samples in contacts below which a forked child is not worth its start
+
+
+@dataclass(frozen=True, eq=False)
+class _ContactPart:
+    """What the filter's run over one contact adds to the stitched result besides its estimate columns."""
+
+    index: int
+    geometry: ContactGeometry
+    nis_position: Mapping[int, FloatArray] = field(default_factory=dict)  # (a child's part is pickled)
+    nis_force: Mapping[int, FloatArray] = field(default_factory=dict)
+    restarts: tuple[Any, ...] = ()
+    saturated_intervals: tuple[tuple[int, int], ...] = ()
+    saturated_samples: int = 0
+    nonfinite_samples: int = 0
+
+
+_STITCHED = ("stiffness_n_per_m", "stiffness_std_n_per_m", "damping_ns_per_m", "damping_std_ns_per_m",
+             "deformation_m", "force_n", "rest_offset_m", "stiffness_causal_n_per_m")
+
+
+def _locate_contact(pose_t: IntArray, position: FloatArray, wrench_t: IntArray, force: FloatArray,
+                    contact: ContactInterval, window: tuple[int, int | None], previous_end: int | None,
+                    contact_cfg: ContactConfig, obs_cfg: ObserverConfig, normal: FloatArray | None,
+                    backend: str) -> ContactGeometry:
+    """The geometry of one contact: located at its onset, then the rest position refined over the contact."""
+    start, end = window
+    # the stamps are sorted: each window is a slice (views, not masks and copies of an hour of samples)
+    p_sel = sorted_range(pose_t, start, end)
+    w_sel = sorted_range(wrench_t, start, end)
+    # the locator looks back at the approach motion, so it gets the stretch before the onset too
+    lookback = max(int(contact_cfg.approach_window_s * 2e9), int((FREE_SPACE_S + 0.1) * 1e9))
+    p_ctx = sorted_range(pose_t, start - lookback, end)
+    geometry = locate_environment(pose_t[p_ctx], position[p_ctx], wrench_t, force, contact, contact_cfg,
+                                  normal=normal, free_from_ns=previous_end)
+    if p_sel.stop - p_sel.start < 2 or w_sel.stop - w_sel.start < 2:
+        return geometry
+    pt, pp, wt, wf = pose_t[p_sel], position[p_sel], wrench_t[w_sel], force[w_sel]
+    # a first pass gives K̂_e(t); the rest position is then fitted over the steady stretches of the
+    # contact jointly with their stiffness and the filter run again (contact.refine_rest_position).
+    # The first pass only has to say where K̂_e is steady: a long contact's runs on the streams
+    # thinned to about 200 Hz; a short one's at the full rate, where a step shows at once.
+    long_contact = (wt[-1] - wt[0]) * 1e-9 > _FULL_RATE_FIRST_PASS_S
+    ps = _thinning(pt, _FIRST_PASS_RATE_HZ) if long_contact else slice(None)
+    ws = _thinning(wt, _FIRST_PASS_RATE_HZ) if long_contact else slice(None)
+    for _ in range(contact_cfg.refine_passes):
+        first = run_observer(pt[ps], pp[ps], wt[ws], wf[ws], geometry, obs_cfg, windows=[(start, end)],
+                             backend=backend, smooth=False)
+        geometry = refine_rest_position(geometry, pose_t[p_ctx], position[p_ctx], wrench_t, force, pt[ps],
+                                        first.stiffness_n_per_m, end)
+        del first  # a long contact's first pass is ~120 MB of estimates
+    return geometry
+
+
+def _stitch(pose_t: IntArray, columns: Mapping[str, FloatArray], parts: Sequence[_ContactPart]) -> ObserverResult:
+    """One ObserverResult over the whole log from the (N, 3) estimate ``columns`` (:data:`_STITCHED`, NaN between
+    contacts) and what the filter's runs over the contacts returned, in contact order."""
     nis_p: dict[int, list[FloatArray]] = {}
     nis_f: dict[int, list[FloatArray]] = {}
-    restarts: list[Any] = []
-    saturated: list[tuple[int, int]] = []
-    saturated_samples = nonfinite = 0
-    geometries: list[ContactGeometry] = []
-    previous_end: int | None = None
-    for contact, (start, end) in zip(contacts, windows, strict=True):
-        # the stamps are sorted: each window is a slice (views, not masks and copies of an hour of samples)
-        p_sel = sorted_range(pose_t, start, end)
-        w_sel = sorted_range(wrench_t, start, end)
-        # the locator looks back at the approach motion, so it gets the stretch before the onset too
-        lookback = max(int(contact_cfg.approach_window_s * 2e9), int((FREE_SPACE_S + 0.1) * 1e9))
-        p_ctx = sorted_range(pose_t, start - lookback, end)
-        geometry = locate_environment(pose_t[p_ctx], position[p_ctx], wrench_t, force, contact, contact_cfg,
-                                      normal=normal, free_from_ns=previous_end)
-        previous_end = end
-        if p_sel.stop - p_sel.start < 2 or w_sel.stop - w_sel.start < 2:
-            geometries.append(geometry)
-            if len(geometries) == 1 and on_first_geometry is not None:
-                on_first_geometry(geometry)
-            continue
-        pt, pp, wt, wf = pose_t[p_sel], position[p_sel], wrench_t[w_sel], force[w_sel]
-        # a first pass gives K̂_e(t); the rest position is then fitted over the steady stretches of the
-        # contact jointly with their stiffness and the filter run again (contact.refine_rest_position).
-        # The first pass only has to say where K̂_e is steady: a long contact's runs on the streams
-        # thinned to about 200 Hz; a short one's at the full rate, where a step shows at once.
-        long_contact = (wt[-1] - wt[0]) * 1e-9 > _FULL_RATE_FIRST_PASS_S
-        for _ in range(contact_cfg.refine_passes):
-            ps = _thinning(pt, _FIRST_PASS_RATE_HZ) if long_contact else slice(None)
-            ws = _thinning(wt, _FIRST_PASS_RATE_HZ) if long_contact else slice(None)
-            first = run_observer(pt[ps], pp[ps], wt[ws], wf[ws], geometry, obs_cfg, windows=[(start, end)],
-                                 backend=backend, smooth=False)
-            geometry = refine_rest_position(geometry, pose_t[p_ctx], position[p_ctx], wrench_t, force, pt[ps],
-                                            first.stiffness_n_per_m, end)
-        geometries.append(geometry)
-        if len(geometries) == 1 and on_first_geometry is not None:
-            on_first_geometry(geometry)
-        if single:  # the whole log through the filter, active in the contact window only
-            del pt, pp, wt, wf
-            if contact_cfg.refine_passes:
-                del first  # the first pass's ~120 MB of estimates are not needed during the last pass
-            result = run_observer(pose_t, position, wrench_t, force, geometry, obs_cfg, windows=[(start, end)],
-                                  backend=backend)
-            return geometries, result
-        result = run_observer(pt, pp, wt, wf, geometry, obs_cfg, windows=[(start, end)], backend=backend)
-        for name in fields:
-            value = getattr(result, name)
-            out[name][p_sel] = result.stiffness_n_per_m if value is None else value  # unsmoothed: causal = K̂
-        for axis, values in result.nis_position.items():
+    for part in parts:
+        for axis, values in part.nis_position.items():
             nis_p.setdefault(axis, []).append(values)
-        for axis, values in result.nis_force.items():
+        for axis, values in part.nis_force.items():
             nis_f.setdefault(axis, []).append(values)
-        restarts.extend(result.restarts)
-        saturated.extend(result.saturated_intervals)
-        saturated_samples += result.saturated_samples
-        nonfinite += result.nonfinite_samples
-        del result
-    if single:  # the only contact was too short to run the filter
-        out = {name: np.full((n, 3), np.nan) for name in fields}
-    merged = ObserverResult(pose_t, out["stiffness_n_per_m"], out["stiffness_std_n_per_m"], out["damping_ns_per_m"],
-                            out["damping_std_ns_per_m"], out["deformation_m"], out["force_n"], out["rest_offset_m"],
-                            {a: np.concatenate(v) for a, v in nis_p.items()},
-                            {a: np.concatenate(v) for a, v in nis_f.items()}, tuple(restarts), tuple(saturated),
-                            saturated_samples, nonfinite, out["stiffness_causal_n_per_m"])
-    return geometries, merged
-
-
+    return ObserverResult(pose_t, columns["stiffness_n_per_m"], columns["stiffness_std_n_per_m"],
+                          columns["damping_ns_per_m"], columns["damping_std_ns_per_m"], columns["deformation_m"],
+                          columns["force_n"], columns["rest_offset_m"],
+                          {a: np.concatenate(v) for a, v in nis_p.items()},
+                          {a: np.concatenate(v) for a, v in nis_f.items()},
+                          tuple(r for part in parts for r in part.restarts),
+                          tuple(s for part in parts for s in part.saturated_intervals),
+                          sum(part.saturated_samples for part in parts),
+                          sum(part.nonfinite_samples for part in parts), columns["stiffness_causal_n_per_m"])
 
 
 class _TruthOnPose:

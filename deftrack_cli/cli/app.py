@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import os
 from typing import Annotated
+
+# Before numpy loads OpenBLAS: deftrack keeps both cores busy itself (contacts in a forked child, axes and
+# side work in threads), and OpenBLAS's own threads only woke up for the small products of the fits, where
+# handing the work over cost more than the products (a shared machine made that several times worse).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import typer
 

@@ -1,0 +1,83 @@
+"""deftrack_cli.forked: a part of the work in a forked child, the same result whatever happens to the child."""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Any
+
+import numpy as np
+import pytest
+
+from deftrack_cli import forked
+from deftrack_cli.config import load_config
+from deftrack_cli.errors import DataError
+from deftrack_cli.synthetic import SyntheticSpec, generate
+
+pytestmark = pytest.mark.skipif(not forked.can_fork(), reason="forks only on Linux with more than one core")
+
+
+def test_the_child_computes_its_part_and_writes_shared_arrays() -> None:
+    parent = os.getpid()
+    shared = forked.shared_nan((4, 3))
+
+    def there() -> int:
+        shared[2] = [1.0, 2.0, 3.0]
+        return os.getpid()
+
+    mine, theirs = forked.beside(lambda: os.getpid(), there)
+    assert mine == parent and theirs != parent  # really another process
+    np.testing.assert_array_equal(shared[2], [1.0, 2.0, 3.0])
+    assert np.isnan(shared[[0, 1, 3]]).all()
+
+
+def test_an_error_in_the_child_is_raised_here() -> None:
+    def there() -> None:
+        raise DataError(f"bad contact (raised in {'the child' if os.getpid() != parent else 'this process'})")
+
+    parent = os.getpid()
+    with pytest.raises(DataError, match="raised in this process"):  # the part is run again here
+        forked.beside(lambda: 1, there)
+
+
+def test_a_crashed_or_stuck_child_costs_time_not_the_result(monkeypatch: pytest.MonkeyPatch) -> None:
+    parent = os.getpid()
+
+    def crash() -> str:
+        if os.getpid() != parent:
+            os._exit(3)
+        return "done here"
+
+    assert forked.beside(lambda: 1, crash) == (1, "done here")
+    monkeypatch.setattr(forked, "MIN_PATIENCE_S", 0.2)
+
+    def stuck() -> str:
+        if os.getpid() != parent:
+            import time
+
+            time.sleep(60)
+        return "done here"
+
+    assert forked.beside(lambda: 1, stuck) == (1, "done here")
+
+
+def test_contacts_in_a_child_give_the_same_estimate(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Three contacts, two of them processed by the child: table and summary as all in this process."""
+    import deftrack_cli.analysis as analysis
+
+    run = generate(SyntheticSpec(duration_s=9.0, lift_intervals=((2.5, 3.2), (5.5, 6.2)), seed=2))
+    monkeypatch.setattr(analysis, "_FORK_MIN_SAMPLES", 0)
+    children: list[int] = []
+    real_beside = forked.beside
+
+    def counted(here: Any, there: Any) -> Any:
+        children.append(1)
+        return real_beside(here, there)
+
+    monkeypatch.setattr(forked, "beside", counted)
+    together = analysis.estimate_run(run, load_config())
+    assert children and len(together.summary["contacts"]) == 3
+    monkeypatch.setattr(forked, "can_fork", lambda: False)
+    alone = analysis.estimate_run(run, load_config())
+    assert together.table.equals(alone.table)
+    assert json.dumps(together.summary, default=dict) == json.dumps(alone.summary, default=dict)  # NaN too
