@@ -15,7 +15,7 @@ all four phases are normal: the result says what was found and why.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -563,8 +563,8 @@ def label_samples(intervals: Sequence[PhaseInterval], t_ns: IntArray) -> StrArra
     """Phase label of each stamp, (N,) array of str ("" outside every interval)."""
     t_ns = np.asarray(t_ns, dtype=np.int64)
     labels = np.full(len(t_ns), "", dtype="<U1")
-    for k, iv in enumerate(intervals):
-        labels[_rows_of(t_ns, iv, k == len(intervals) - 1)] = iv.phase
+    for iv, rows in zip(intervals, _interval_rows(t_ns, intervals), strict=True):
+        labels[rows] = iv.phase
     return labels
 
 
@@ -573,17 +573,22 @@ def label_codes(intervals: Sequence[PhaseInterval], t_ns: IntArray) -> Any:
     interval): the codes of a categorical column, without an array of strings."""
     t_ns = np.asarray(t_ns, dtype=np.int64)
     codes = np.full(len(t_ns), len(PHASE_LABELS), dtype=np.int8)
-    for k, iv in enumerate(intervals):
-        codes[_rows_of(t_ns, iv, k == len(intervals) - 1)] = PHASE_LABELS.index(iv.phase)
+    for iv, rows in zip(intervals, _interval_rows(t_ns, intervals), strict=True):
+        codes[rows] = PHASE_LABELS.index(iv.phase)
     return codes
 
 
-def _rows_of(t_ns: IntArray, interval: PhaseInterval, last: bool) -> Any:
-    """The stamps in ``[start_ns, end_ns)`` of an interval (``end_ns`` included for the last one): a slice
-    of sorted stamps (the usual pose stream), the mask otherwise."""
-    if is_sorted(t_ns):
-        return sorted_range(t_ns, interval.start_ns, interval.end_ns, inclusive=last)
-    return (t_ns >= interval.start_ns) & ((t_ns <= interval.end_ns) if last else (t_ns < interval.end_ns))
+def _interval_rows(t_ns: IntArray, intervals: Sequence[PhaseInterval]) -> Iterator[Any]:
+    """The stamps in ``[start_ns, end_ns)`` of each interval (``end_ns`` included for the last one): slices
+    of sorted stamps (the usual pose stream), masks otherwise.  Sortedness is checked once: an hour of
+    many contacts has hundreds of intervals."""
+    ordered = is_sorted(t_ns)
+    for k, interval in enumerate(intervals):
+        last = k == len(intervals) - 1
+        if ordered:
+            yield sorted_range(t_ns, interval.start_ns, interval.end_ns, inclusive=last)
+        else:
+            yield (t_ns >= interval.start_ns) & ((t_ns <= interval.end_ns) if last else (t_ns < interval.end_ns))
 
 
 def phase_index(labels: StrArray) -> IntArray:
@@ -664,7 +669,6 @@ def phase_statistics(intervals: Sequence[PhaseInterval], t_ns: IntArray, normal_
     step_angle = np.zeros(len(t_ns) if quat_xyzw is not None else 0)  # (only read with an orientation)
     if quat_xyzw is not None and len(t_ns) > 1:
         step_angle[1:] = angular_speed_rad_s(t_ns, quat_xyzw, 0.05)[1:] * np.diff(t_ns) * 1e-9
-    labels_at = [_rows_of(t_ns, iv, k == len(intervals) - 1) for k, iv in enumerate(intervals)]
 
     def mean(values: FloatArray, mask: BoolArray) -> float:
         chosen = values[mask]
@@ -677,7 +681,7 @@ def phase_statistics(intervals: Sequence[PhaseInterval], t_ns: IntArray, normal_
         return float(np.median(chosen)) if len(chosen) else float("nan")
 
     out = []
-    for mask in labels_at:
+    for mask in _interval_rows(t_ns, intervals):
         force = normal_force_n[mask]
         force = force[np.isfinite(force)]
         out.append({
