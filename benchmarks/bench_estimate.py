@@ -1,22 +1,37 @@
-"""``deftrack estimate`` on a 10-minute 1 kHz log (pose 1 kHz, wrench 500 Hz, truth 2 x 500 Hz: 1.2 M messages).
+"""``deftrack estimate`` where users wait for it: an hour of many presses, and short logs (issue 19).
 
-Generates the synthetic log once (deftrack_cli.synthetic, stiffness stepping every 5 s), writes it
-as MCAP with the project's writer into a temporary folder, then times the command end to end in a
-fresh process (start-up, reading, contact, two observer passes, control replay, metrics, CSV output).
+Every figure is a ratio to a baseline measured in the same run, on the same machine:
 
-    python benchmarks/bench_estimate.py [--minutes 10] [--format mcap]
-    python benchmarks/bench_estimate.py --stages LOG   # stage times of estimate_run on an existing log
+1. **The 120-contact hour**: one hour of 1 kHz pose + 500 Hz wrench (+ 50 Hz truth: 5.76 M messages)
+   with 120 separate presses (the tool lifted off for 1 s every 30 s; stiffness stepping every 5 s),
+   written once as MCAP into ``--dir`` (reused with ``--keep``).  ``deftrack estimate LOG --out
+   table.parquet`` in a fresh process: wall time, CPU time (the forked child's included) and peak
+   memory; against plain rosbags (``AnyReader`` + ``deserialize``) decoding the first tenth of the
+   same file.  Targets: <= 5 s, <= 0.5x the rosbags tenth, <= 2 GB.
+2. **Short logs**: ``deftrack estimate sample_logs/press.mcap`` (8 s) and ``deftrack info`` of it
+   against ``python -c "import numpy, scipy.linalg, pandas"``, each the median of ``--repeat`` runs
+   taken in turn.  Targets: <= 1.2x and <= 0.6x.
+
+The machine is shared: the load average is printed before and after; compare CPU times, and ratios
+of runs taken in turn, rather than single wall times.
+
+    python benchmarks/bench_estimate.py [--dir /tmp/deftrack_bench] [--keep] [--only hour|short] [--repeat 5]
+    python benchmarks/bench_estimate.py --long MINUTES   # one long contact instead (stiffness steps every 5 s)
+    python benchmarks/bench_estimate.py --stages LOG     # stage times of estimate_run on an existing log
 
 ``--stages`` reads LOG in this process, then runs ``deftrack_cli.analysis.estimate_run`` with its
 stages wrapped: wall and CPU time of the calling thread for each (the filter and the summary run on
-a second thread, shown by its name), the total wall and process CPU time of the analysis, and the
-load average before and after (the machine is shared: compare CPU times, not wall times).
+a second thread, shown by its name; a forked child's stages print too, as ``MainThread`` or the
+thread it was forked from), the total wall and process CPU time of the analysis, and the load
+average before and after.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -24,9 +39,14 @@ import time
 from pathlib import Path
 from typing import Any
 
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the deftrack command runs (cli/app.py)
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "sample_logs" / "press.mcap"
 STAGES = {"analysis": ("locate_environment", "refine_rest_position", "run_observer", "motion_of", "normal_force_of",
                        "replay_control", "segment_parts", "_summary"),
           "contact": ("detect_contacts",)}
+HOUR_S, PRESS_EVERY_S, LIFT_S = 3600.0, 30.0, 1.0
 
 
 def stages(log: str) -> None:
@@ -67,49 +87,138 @@ def stages(log: str) -> None:
     wall, cpu = time.perf_counter(), time.process_time()
     analysis.estimate_run(run, load_config(None, None))
     print(f"estimate_run: wall {time.perf_counter() - wall:.2f} s, CPU {time.process_time() - cpu:.2f} s "
-          f"(all threads); load {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+          f"(all threads of this process); load {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+
+
+def _stepping(duration_s: float) -> tuple[tuple[float, float], ...]:
+    """Stiffness knots stepping every 5 s through five levels [N/m]."""
+    levels = (1000.0, 3000.0, 600.0, 4500.0, 2000.0)
+    knots: list[tuple[float, float]] = [(0.0, 1000.0)]
+    for i in range(1, int(duration_s // 5) + 1):
+        knots += [(5.0 * i, levels[(i - 1) % 5]), (5.0 * i, levels[i % 5])]
+    return tuple(knots)
+
+
+def hour_log(root: Path, keep: bool) -> Path:
+    """The 120-contact hour as MCAP under ``root`` (generated unless ``keep`` finds it there)."""
+    path = root / "presses_120.mcap"
+    if keep and path.is_file():
+        return path
+    from deftrack_cli.io import write_run
+    from deftrack_cli.synthetic import SyntheticSpec, generate
+
+    lifts = tuple((PRESS_EVERY_S * (i + 1) - 4.0, PRESS_EVERY_S * (i + 1) - 4.0 + LIFT_S)
+                  for i in range(int(HOUR_S // PRESS_EVERY_S)))
+    start = time.perf_counter()
+    run = generate(SyntheticSpec(duration_s=HOUR_S, stiffness_knots=_stepping(HOUR_S), lift_intervals=lifts,
+                                 truth_rate_hz=50.0, with_cmd_pose=False))
+    root.mkdir(parents=True, exist_ok=True)
+    path.unlink(missing_ok=True)
+    write_run(run, path)
+    print(f"generated {path}: {sum(len(s) for s in run.streams):,} messages in {time.perf_counter() - start:.0f} s",
+          flush=True)
+    return path
+
+
+def _command(args: list[str]) -> tuple[float, float, float]:
+    """Wall s, CPU s (children included) and peak resident memory [GB] of a fresh process."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.perf_counter()
+    subprocess.run(args, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu, after.ru_maxrss / 1024**2  # ru_maxrss: kB, the largest child so far
+
+
+def _deftrack(*args: str) -> list[str]:
+    return [sys.executable, "-m", "deftrack_cli", *args]
+
+
+def rosbags_tenth(path: Path) -> tuple[float, int]:
+    """Wall s and messages of plain rosbags decoding the first tenth (in time) of ``path``."""
+    from rosbags.highlevel import AnyReader
+
+    start = time.perf_counter()
+    count = 0
+    with AnyReader([path]) as reader:
+        stop = reader.start_time + (reader.end_time - reader.start_time) // 10
+        for conn, _t, raw in reader.messages(stop=stop):
+            reader.deserialize(raw, conn.msgtype)
+            count += 1
+    return time.perf_counter() - start, count
+
+
+def bench_hour(root: Path, keep: bool) -> None:
+    log = hour_log(root, keep)
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "table.parquet"
+        _command(_deftrack("estimate", str(SAMPLE)))  # numba's cache warm
+        load = os.getloadavg()[0]
+        wall, cpu, peak_gb = _command(_deftrack("estimate", str(log), "--out", str(out)))
+        base_wall, messages = rosbags_tenth(log)
+    print(f"120-contact hour ({log.name}, MCAP): deftrack estimate --out table.parquet {wall:.2f} s wall "
+          f"(target <= 5 s), {cpu:.2f} s CPU, peak {peak_gb:.2f} GB (target <= 2 GB)")
+    print(f"  plain rosbags AnyReader + deserialize of its first tenth ({messages:,} messages): {base_wall:.2f} s; "
+          f"estimate / that = {wall / base_wall:.2f} (target <= 0.5); load {load:.2f} -> {os.getloadavg()[0]:.2f}")
+
+
+def bench_short(repeat: int) -> None:
+    commands = {"imports": [sys.executable, "-c", "import numpy, scipy.linalg, pandas"],
+                "estimate": _deftrack("estimate", str(SAMPLE)), "info": _deftrack("info", str(SAMPLE))}
+    _command(commands["estimate"])  # numba's cache warm
+    load = os.getloadavg()[0]
+    times: dict[str, list[float]] = {name: [] for name in commands}
+    for _ in range(repeat):  # in turn: a burst of load on the shared machine hits all three alike
+        for name, args in commands.items():
+            times[name].append(_command(args)[0])
+    median = {name: statistics.median(values) for name, values in times.items()}
+    print(f"short log ({SAMPLE.relative_to(ROOT)}, 8 s), median of {repeat}: "
+          f'python -c "import numpy, scipy.linalg, pandas" {median["imports"]:.2f} s')
+    for name, target in (("estimate", 1.2), ("info", 0.6)):
+        print(f"  deftrack {name:8s} {median[name]:.2f} s = {median[name] / median['imports']:.2f}x the imports "
+              f"(target <= {target}x)")
+    print(f"  load {load:.2f} -> {os.getloadavg()[0]:.2f}")
+
+
+def bench_long(minutes: float) -> None:
+    """One long contact (the older benchmark): 1 kHz pose, 500 Hz wrench, 500 Hz truth."""
+    from deftrack_cli.io import write_run
+    from deftrack_cli.synthetic import SyntheticSpec, generate
+
+    duration = minutes * 60.0
+    run = generate(SyntheticSpec(duration_s=duration, stiffness_knots=_stepping(duration), truth_rate_hz=500.0,
+                                 with_cmd_pose=False))
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "long.mcap"
+        write_run(run, log)
+        out = Path(tmp) / "est.csv"
+        _command(_deftrack("estimate", str(SAMPLE)))  # numba's cache warm
+        wall, cpu, peak_gb = _command(_deftrack("estimate", str(log), "--out", str(out)))
+    print(f"one contact of {minutes:g} min ({sum(len(s) for s in run.streams):,} messages, MCAP): deftrack estimate "
+          f"--out est.csv {wall:.2f} s wall, {cpu:.2f} s CPU, peak {peak_gb:.2f} GB")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--minutes", type=float, default=10.0)
-    parser.add_argument("--format", default="mcap", choices=["mcap", "ros1bag", "csv"])
+    parser.add_argument("--dir", type=Path, default=Path(tempfile.gettempdir()) / "deftrack_bench")
+    parser.add_argument("--keep", action="store_true", help="reuse the hour's log already in --dir")
+    parser.add_argument("--only", choices=["hour", "short"])
+    parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--long", type=float, metavar="MINUTES", help="one long contact of this many minutes")
     parser.add_argument("--stages", metavar="LOG", help="stage times of estimate_run on this log instead")
     args = parser.parse_args()
     if args.stages:
         stages(args.stages)
         return
-
-    from deftrack_cli.io import write_run
-    from deftrack_cli.synthetic import SyntheticSpec, generate
-
-    duration = args.minutes * 60.0
-    knots: list[tuple[float, float]] = [(0.0, 1000.0)]
-    levels = (1000.0, 3000.0, 600.0, 4500.0, 2000.0)
-    for i in range(1, int(duration // 5) + 1):
-        knots += [(5.0 * i, levels[(i - 1) % 5]), (5.0 * i, levels[i % 5])]
-    start = time.perf_counter()
-    run = generate(SyntheticSpec(duration_s=duration, stiffness_knots=tuple(knots), truth_rate_hz=500.0,
-                                 with_cmd_pose=False))
-    gen_s = time.perf_counter() - start
-    messages = sum(len(s) for s in run.streams)
-    suffix = {"mcap": ".mcap", "ros1bag": ".bag", "csv": ".csv"}[args.format]
-    with tempfile.TemporaryDirectory() as tmp:
-        log = Path(tmp) / f"long{suffix}"
-        start = time.perf_counter()
-        write_run(run, log, args.format)
-        write_s = time.perf_counter() - start
-        out = Path(tmp) / "est.csv"
-        cmd = [sys.executable, "-m", "deftrack_cli", "estimate", str(log), "--out", str(out)]
-        subprocess.run(cmd, check=True, capture_output=True)  # warm the numba cache
-        out.unlink()
-        start = time.perf_counter()
-        done = subprocess.run(cmd, check=True, capture_output=True, text=True)
-        est_s = time.perf_counter() - start
-    print(f"log: {args.minutes:g} min, {messages:,} messages, {args.format} "
-          f"(generated in {gen_s:.1f} s, written in {write_s:.1f} s)")
-    print(f"deftrack estimate: {est_s:.2f} s wall clock (target < 15 s)")
-    print("\n".join(done.stdout.splitlines()[:9]))
+    if args.long:
+        bench_long(args.long)
+        return
+    print(f"load {' '.join(f'{v:.2f}' for v in os.getloadavg())} (1, 5, 15 min), {os.cpu_count()} cores")
+    if args.only != "short":
+        bench_hour(args.dir, args.keep)
+    if args.only != "hour":
+        bench_short(args.repeat)
 
 
 if __name__ == "__main__":
