@@ -1,6 +1,6 @@
-"""Real-time factor of `deftrack simulate --scenario press` in DIRECT mode.
+"""Real-time factor of `deftrack simulate` in DIRECT mode: the press, and the assembly of section IV.
 
-Usage: python benchmarks/bench_sim.py [DURATION_S] [--ft500]   (default 60)
+Usage: python benchmarks/bench_sim.py [DURATION_S] [--ft500] [--no-assembly]   (default 60)
 
 1. The whole command as a user runs it (`deftrack simulate --scenario press --duration D`, a fresh
    process: interpreter, imports, numba cache load, pybullet, the loop, MCAP writing): its wall
@@ -9,9 +9,11 @@ Usage: python benchmarks/bench_sim.py [DURATION_S] [--ft500]   (default 60)
 2. The same in this process, split: imports, set-up (pybullet world, controller warm-up: numba's
    cache), the 1 kHz loop (wall and CPU, from the run's own note) and the MCAP writing.
 3. With --ft500: the loop with a 500 Hz F/T sensor (half the observer's force updates).
+4. `deftrack simulate --scenario assembly --duration 12` as a whole command, its factors likewise.
 
 The load average before and after is printed: the machine is shared, a busy one gives lower wall
-factors; the CPU-time factors vary less.  Target (issue 4): >= 20x for a 60 s press.
+factors; the CPU-time factors vary less.  Targets (issue 19): the whole command >= 30x for a 60 s
+press, >= 8x for the 12 s assembly.
 """
 
 from __future__ import annotations
@@ -25,13 +27,15 @@ import time
 from pathlib import Path
 from tempfile import TemporaryDirectory
 
+ASSEMBLY_S = 12.0
 
-def _whole_command(duration_s: float, out: Path) -> tuple[float, float]:
+
+def _whole_command(duration_s: float, out: Path, scenario: str = "press") -> tuple[float, float]:
     """Wall and CPU seconds of `deftrack simulate` in a child process."""
     exe = shutil.which("deftrack") or str(Path(sys.executable).with_name("deftrack"))
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    subprocess.run([exe, "simulate", "--scenario", "press", "--duration", f"{duration_s:g}", "--out", str(out)],
+    subprocess.run([exe, "simulate", "--scenario", scenario, "--duration", f"{duration_s:g}", "--out", str(out)],
                    check=True, stdout=subprocess.DEVNULL)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -46,7 +50,7 @@ def main() -> None:
     with TemporaryDirectory() as tmp:
         wall, cpu = _whole_command(duration_s, Path(tmp) / "cli.mcap")
         print(f"  whole command : {wall:6.2f} s wall = {duration_s / wall:5.1f}x real time; "
-              f"{cpu:6.2f} s CPU = {duration_s / cpu:5.1f}x")
+              f"{cpu:6.2f} s CPU = {duration_s / cpu:5.1f}x (target >= 30x for 60 s)")
         # what any run pays whatever its length: interpreter, imports, numba's cache, the pybullet world
         fixed_wall, fixed_cpu = _whole_command(0.01, Path(tmp) / "short.mcap")
         print(f"  of which fixed: {fixed_wall:6.2f} s wall, {fixed_cpu:6.2f} s CPU (the same command for 0.01 s); "
@@ -86,6 +90,11 @@ def main() -> None:
         run = simulate(SimParams(scenario="press", duration_s=duration_s, seed=0, progress=False,
                                  config=load_config(overrides={"sim.wrench_rate_hz": 500.0})))
         print(f"  F/T at 500 Hz : {run.notes[0].split('), ', 1)[1]}")
+    if "--no-assembly" not in sys.argv:
+        with TemporaryDirectory() as tmp:
+            wall, cpu = _whole_command(ASSEMBLY_S, Path(tmp) / "assembly.mcap", "assembly")
+        print(f"assembly {ASSEMBLY_S:g} s, whole command: {wall:6.2f} s wall = {ASSEMBLY_S / wall:5.1f}x real time; "
+              f"{cpu:6.2f} s CPU = {ASSEMBLY_S / cpu:5.1f}x (target >= 8x)")
     print("load average (1, 5, 15 min) before: {:.2f} {:.2f} {:.2f}, after: {:.2f} {:.2f} {:.2f}".format(
         *load_before, *os.getloadavg()))
 
