@@ -108,9 +108,10 @@ def _contact_axis(contact: ContactInterval, geometry: ContactGeometry, a: int, r
     deformation = result.deformation_m[rows, a]
     force = result.force_n[rows, a]
     pieces = geometry.steady_pieces.get(a, ())
+    # the stamps are sorted: each stretch is a slice (a long contact has hundreds of stretches)
     steady = np.zeros(len(t), dtype=np.bool_)
     for s, e in pieces:
-        steady |= (t >= s) & (t <= e)
+        steady[sorted_range(t, s, e, inclusive=True)] = True
     basis = "steady stretches"
     if (steady & np.isfinite(k)).sum() < 10:
         steady = t >= contact.start_ns + int(SETTLING_ALLOWANCE_S * 1e9)
@@ -121,7 +122,7 @@ def _contact_axis(contact: ContactInterval, geometry: ContactGeometry, a: int, r
     settled = t >= contact.start_ns + int(0.2e9)
     findings, episodes = _coherence(contact, t, settled, deformation, force, pieces, name, config)
     for s, e in episodes:  # where the force did not follow the deformation there is no spring to report
-        steady &= (t < s) | (t > e)
+        steady[sorted_range(t, s, e, inclusive=True)] = False
     use = steady & np.isfinite(k)
     entry: dict[str, Any] = {
         "start_s": (contact.start_ns - origin_ns) * 1e-9,
@@ -143,11 +144,12 @@ def _contact_axis(contact: ContactInterval, geometry: ContactGeometry, a: int, r
     if fit is not None and len(fit.stiffness_n_per_m) == len(pieces):
         relative = []
         for (s, e), k_ls, k_ls_std in zip(pieces, fit.stiffness_n_per_m, fit.stiffness_std_n_per_m, strict=True):
-            inside = np.isfinite(k) & (t >= s) & (t <= e)
-            if inside.sum() < 10:
+            k_in = k[sorted_range(t, s, e, inclusive=True)]
+            k_in = k_in[np.isfinite(k_in)]
+            if len(k_in) < 10:
                 continue
-            k_ekf = float(np.median(k[inside]))
-            spread = 1.4826 * float(np.median(np.abs(k[inside] - k_ekf)))
+            k_ekf = float(np.median(k_in))
+            spread = 1.4826 * float(np.median(np.abs(k_in - k_ekf)))
             n_eff = max((e - s) * 1e-9 / _CORRELATION_TIME_S, 1.0)
             ekf_se = 1.2533 * spread / np.sqrt(n_eff)
             stretches.append({"start_s": (s - origin_ns) * 1e-9, "end_s": (e - origin_ns) * 1e-9,
@@ -201,10 +203,11 @@ def _coherence(contact: ContactInterval, t: IntArray, settled: Any, deformation:
     failed: list[tuple[int, int, Check]] = []
     creep: Check | None = None
     for s, e in spans:
-        inside = settled & (t >= s) & (t <= e) & np.isfinite(deformation)
+        rows = sorted_range(t, s, e, inclusive=True)  # sorted stamps: a slice, not a mask of the whole contact
+        inside = settled[rows] & np.isfinite(deformation[rows])
         if inside.sum() < 20:
             continue
-        found = force_follows_deformation(deformation[inside], force[inside], name,
+        found = force_follows_deformation(deformation[rows][inside], force[rows][inside], name,
                                           min_correlation=config.min_correlation)
         if found is None:
             continue

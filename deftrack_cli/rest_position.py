@@ -168,9 +168,9 @@ def _samples(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArray, f_env_
     piece = np.full(len(tw), -2, dtype=np.int64)
     piece[tw < ONSET_S] = -1
     stamps = wrench_t_ns[w_sel]
-    for j, (s, e) in enumerate(pieces):
-        inside = (stamps >= s) & (stamps <= e)
-        piece[inside & (piece == -2)] = j
+    for j, (s, e) in enumerate(pieces):  # sorted stamps: a slice per stretch (a long contact has hundreds)
+        rows = sorted_range(stamps, s, e, inclusive=True)
+        piece[rows] = np.where(piece[rows] == -2, j, piece[rows])
     if pieces and pieces[0][0] <= onset_ns + int(ONSET_S * 1e9):
         # the first steady stretch reaches back into the onset stretch: one K for both
         piece[piece == -1] = 0
