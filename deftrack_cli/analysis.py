@@ -7,15 +7,15 @@ batch runs call it too.  The result is immutable: a per-pose-sample table and a 
 from __future__ import annotations
 
 import contextlib
+import functools
 import itertools
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from deftrack_cli import forked
 from deftrack_cli.checks import ChecksConfig
@@ -57,6 +57,9 @@ from deftrack_cli.timeline import (
     sorted_range,
 )
 
+if TYPE_CHECKING:
+    import pandas as pd
+
 TABLE_QUANTITIES = ("stiffness_{a}_n_per_m", "stiffness_std_{a}_n_per_m", "damping_{a}_ns_per_m",
                     "deformation_{a}_m", "force_{a}_n", "force_setpoint_{a}_n", "ref_update_{a}_m", "ref_pose_{a}_m")
 TABLE_COLUMNS = ("stamp_ns", "time_s", "phase", *(q.format(a=a) for q in TABLE_QUANTITIES for a in AXIS_NAMES))
@@ -67,11 +70,13 @@ class EstimateResult:
     """What ``estimate`` produced for a run.
 
     ``table``: one row per pose sample, columns :data:`TABLE_COLUMNS` (SI, NaN where not estimated;
-    deformation, force and set-point positive into the environment, ``ref_*`` in the base frame).
+    deformation, force and set-point positive into the environment, ``ref_*`` in the base frame),
+    made from ``columns`` (the same (N,) arrays; ``phase`` as int8 codes into ``PHASE_LABELS`` + "")
+    when first asked for, so that a command that writes no table never loads pandas.
     ``summary``: JSON-ready mapping.  ``warnings``: sentences for stderr.
     """
 
-    table: pd.DataFrame
+    columns: Mapping[str, Any]
     summary: Mapping[str, Any]
     warnings: tuple[str, ...]
     contacts: tuple[ContactInterval, ...]
@@ -79,6 +84,15 @@ class EstimateResult:
     observer: ObserverResult
     segments: SegmentResult
     opinions: SecondOpinions | None = None  # the other estimators (--method / --compare)
+
+    @functools.cached_property
+    def table(self) -> pd.DataFrame:
+        """The per-pose-sample table (see the class docstring), its columns not copied."""
+        import pandas as pd
+
+        columns = dict(self.columns)
+        columns["phase"] = pd.Categorical.from_codes(columns["phase"], dtype=pd.CategoricalDtype([*PHASE_LABELS, ""]))
+        return pd.DataFrame(columns, columns=list(columns), copy=False)
 
 
 MIN_SAMPLES = 10  # per stream: fewer cannot show a contact, let alone a stiffness
@@ -258,12 +272,12 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
     segments = segment_parts(run, config, contacts=contacts, geometry=geometry, table=columns, motion=motion,
                              normal_force=normal_force)
     del motion, normal_force
-    columns["phase"] = pd.Categorical.from_codes(label_codes(segments.segmentation.intervals, pose_t),
-                                                 dtype=pd.CategoricalDtype([*PHASE_LABELS, ""]))
+    columns["phase"] = label_codes(segments.segmentation.intervals, pose_t)
     trim_heap()
-    # built once, from the finished columns, without copying them (an hour at 1 kHz is ~0.7 GB of columns)
+    # the table's columns in its order; the table is made from them without copying (an hour at 1 kHz is
+    # ~0.7 GB of columns) when it is first used
     extra = opinions.columns() if opinions is not None else {}
-    table = pd.DataFrame(columns | extra, columns=[*TABLE_COLUMNS, *extra], copy=False)
+    table = {name: (columns | extra)[name] for name in (*TABLE_COLUMNS, *extra)}
     summary = summarising.result()
     if opinions is not None:
         opinions.add_to(summary, warnings)
