@@ -27,7 +27,7 @@ from deftrack_cli.contact import (
     locate_environment,
     refine_rest_position,
 )
-from deftrack_cli.control import ControlConfig, replay_control
+from deftrack_cli.control import ControlConfig, ControlOverrides, ControlReplay, compare_with_command, replay_control
 from deftrack_cli.errors import DataError
 from deftrack_cli.io import trim_heap
 from deftrack_cli.metrics import (
@@ -54,6 +54,10 @@ from deftrack_cli.timeline import (
 
 TABLE_QUANTITIES = ("stiffness_{a}_n_per_m", "stiffness_std_{a}_n_per_m", "damping_{a}_ns_per_m",
                     "deformation_{a}_m", "force_{a}_n", "force_setpoint_{a}_n", "ref_update_{a}_m", "ref_pose_{a}_m")
+# The stages of a command reading a log and analysing it (``stage`` of estimate_run is called with each
+# after "read"), with their usual shares of the time (a 300 s log at 1 kHz: reading half, the filter a fifth)
+ANALYSIS_STAGES: dict[str, float] = {"read": 5.0, "contact": 0.3, "observer": 2.0, "control": 0.4,
+                                     "metrics": 0.4, "phases": 0.6}
 TABLE_COLUMNS = ("stamp_ns", "time_s", "phase", *(q.format(a=a) for q in TABLE_QUANTITIES for a in AXIS_NAMES))
 
 
@@ -83,8 +87,9 @@ def _finite_rows(t_ns: IntArray, values: FloatArray, what: str, warnings: list[s
     return t_ns[ok], values[ok]
 
 
-def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, deformation_m: float | None = None,
-                 backend: str = "numba", stage: Callable[[str], None] | None = None) -> EstimateResult:
+def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None,
+                 control: ControlOverrides | None = None, backend: str = "numba",
+                 stage: Callable[[str], None] | None = None) -> EstimateResult:
     """Contact, rest position, EKF, control-law replay and (with truth) metrics for ``run``.
 
     Parameters
@@ -92,7 +97,8 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     run : the log
     config : effective configuration (:func:`deftrack_cli.config.load_config`)
     normal : (3,) override of the contact normal, into the environment
-    deformation_m : desired deformation overriding the configuration / log metadata [m]
+    control : values of the control law overriding the configuration / log metadata (the options
+        ``--deformation``, ``--kp``, ``--robot-stiffness``, ``--control-period``)
     backend : observer backend, ``numba`` or ``numpy``
     stage : called with a short label before each stage (progress reporting)
 
@@ -164,7 +170,7 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
             finally:
                 geometries, result = observing.result()
         return _after_observer(run, config, pose_t, position, origin, time_s, contacts, geometries, result, motion,
-                               truth, normal_force, obs_cfg, deformation_m, warnings, tell, pool)
+                               truth, normal_force, obs_cfg, control, warnings, tell, pool)
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 
@@ -172,7 +178,7 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
 def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatArray, origin: int, time_s: FloatArray,
                     contacts: tuple[ContactInterval, ...], geometries: list[ContactGeometry], result: ObserverResult,
                     motion: Any, truth: _TruthOnPose, normal_force: FloatArray | None, obs_cfg: ObserverConfig,
-                    deformation_m: float | None,
+                    control: ControlOverrides | None,
                     warnings: list[str], tell: Callable[[str], None], pool: ThreadPoolExecutor) -> EstimateResult:
     """Control-law replay, table, phases and summary once the filter has run (estimate_run's second half).
 
@@ -192,7 +198,7 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
         warnings.append(f"the filter broke down numerically {len(breakdowns)} times (first at "
                         f"{(breakdowns[0].t_ns - origin) * 1e-9:.3f} s) and was restarted each time")
     tell("control")
-    ctrl_cfg = ControlConfig.resolve(section(config, "control"), run.metadata, deformation_m)
+    ctrl_cfg = ControlConfig.resolve(section(config, "control"), run.metadata, overrides=control)
     summarising = pool.submit(_summary, run, contacts, geometries, result, ctrl_cfg, time_s, pose_t, origin, truth,
                               obs_cfg, warnings)
     cmd = run.get(Role.CMD_POSE)
@@ -206,7 +212,7 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
     replay = replay_control(pose_t, result.stiffness_n_per_m, result.force_n, geometry.axis_signs, ctrl_cfg, x0,
                             start_ns=onset)
     tell("metrics")
-    cmd_rms = _commanded_rms(run, pose_t, geometries, replay.ref_pose_m)
+    versus_command = _replay_vs_command(run, pose_t, geometries, replay)
     columns: dict[str, Any] = {"stamp_ns": pose_t, "time_s": time_s}
     blocks = (result.stiffness_n_per_m, result.stiffness_std_n_per_m, result.damping_ns_per_m, result.deformation_m,
               result.force_n, replay.force_setpoint_n, replay.ref_update_m, replay.ref_pose_m)
@@ -215,7 +221,7 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
             columns[template.format(a=name)] = block[:, a]
     tell("phases")
     segments = segment_parts(run, config, contacts=contacts, geometry=geometry, table=columns, motion=motion,
-                             normal_force=normal_force)
+                             normal_force=normal_force, control=ctrl_cfg)
     del motion, normal_force
     columns["phase"] = pd.Categorical.from_codes(label_codes(segments.segmentation.intervals, pose_t),
                                                  dtype=pd.CategoricalDtype([*PHASE_LABELS, ""]))
@@ -224,7 +230,7 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
     table = pd.DataFrame(columns, columns=list(TABLE_COLUMNS), copy=False)
     summary = summarising.result()
     summary["control"]["reference_start"] = x0_source
-    summary["control"]["replayed_vs_commanded_rms_m"] = cmd_rms
+    summary["control"]["replay_vs_command"] = versus_command
     summary["phases"] = summary_of_segments(segments)
     return EstimateResult(table, MappingProxyType(summary), tuple(warnings), contacts, geometry, result, segments)
 
@@ -395,24 +401,30 @@ class _TruthOnPose:
                 self.column(self.damping, axis)
 
 
-def _commanded_rms(run: Run, pose_t: IntArray, geometries: Sequence[ContactGeometry],
-                   ref_pose: FloatArray) -> float | None:
-    """RMS distance [m] between the replayed reference x⁰ and the logged command, on the estimated axes."""
+def _replay_vs_command(run: Run, pose_t: IntArray, geometries: Sequence[ContactGeometry],
+                       replay: ControlReplay) -> dict[str, Any] | None:
+    """The replayed law's Δx⁰ against the logged command's change, tick by tick, on the estimated axes
+    (:func:`deftrack_cli.control.compare_with_command`); None without a logged command."""
     cmd = run.get(Role.CMD_POSE)
     if cmd is None or not len(cmd):
         return None
     est_axes = sorted(set().union(*(g.axes for g in geometries)))
-    cmd_at = np.column_stack([np.interp(pose_t.astype(float), cmd.t_ns.astype(float), cmd.position_m[:, a])
-                              for a in est_axes])
-    diff = ref_pose[:, est_axes] - cmd_at
-    ok = np.isfinite(diff).all(axis=1)
-    return float(np.sqrt(np.mean(diff[ok] ** 2))) if ok.any() else None
+    rows = np.searchsorted(pose_t, replay.tick_t_ns)
+    found = compare_with_command(replay.tick_t_ns, replay.ref_update_m[rows], cmd.t_ns, cmd.position_m, est_axes)
+    if found is None:
+        return None
+    origin = run.start_ns
+    return {"ticks": found.ticks, "axes": [AXIS_NAMES[a] for a in est_axes],
+            "rms_difference_m": found.rms_difference_m, "rms_logged_change_m": found.rms_logged_change_m,
+            "rms_replayed_update_m": found.rms_replayed_update_m,
+            "disagreeing_s": [[(a - origin) * 1e-9, (b - origin) * 1e-9] for a, b in found.disagreeing_ns],
+            "rms_difference_elsewhere_m": found.rms_difference_elsewhere_m}
 
 
 def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequence[ContactGeometry],
              result: ObserverResult, ctrl: ControlConfig, t_s: FloatArray, pose_t: IntArray, origin: int,
              truth: _TruthOnPose, obs_cfg: ObserverConfig, warnings: list[str]) -> dict[str, Any]:
-    """The JSON-ready summary; ``control.reference_start`` and ``control.replayed_vs_commanded_rms_m``
+    """The JSON-ready summary; ``control.reference_start`` and ``control.replay_vs_command``
     are filled in by the caller (they need the control-law replay, computed meanwhile)."""
     geometry = geometries[0]
     estimated = sorted(set().union(*(g.axes for g in geometries)))
@@ -476,7 +488,6 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
                 entry["damping_mean_relative_error"] = float(np.mean(damping_errors)) if len(damping_errors) \
                     else None
             metrics[name] = entry
-    cmd_rms: float | None = None  # filled in by the caller (_commanded_rms)
     x0_source = ""  # filled in by the caller
     return {
         "source": run.source,
@@ -505,7 +516,7 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
                     "robot_stiffness_n_per_m": [float(v) for v in ctrl.robot_stiffness_n_per_m],
                     "desired_deformation_m": [float(v) for v in ctrl.desired_deformation_m],
                     "sources": dict(ctrl.sources), "reference_start": x0_source,
-                    "replayed_vs_commanded_rms_m": cmd_rms},
+                    "replay_vs_command": None},  # filled in by the caller (_replay_vs_command)
         "truth_metrics": metrics or None,
         "warnings": list(warnings),
         "notes": list(run.notes),

@@ -13,9 +13,9 @@ in the base frame: ``Δx⁰_base,a = s_a Δx⁰_a`` with ``s_a`` the sign of the
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 from numba import njit
@@ -30,6 +30,29 @@ Value = TypeVar("Value", float, FloatArray)  # eqs. (1)-(2) on arrays, or on one
 METADATA_ROBOT_STIFFNESS = "deftrack.robot_stiffness_n_per_m"
 METADATA_KP = "deftrack.kp"
 METADATA_DEFORMATION = "deftrack.desired_deformation_m"
+
+
+@dataclass(frozen=True, eq=False)
+class ControlOverrides:
+    """Values of the law given on the command line (``--deformation``, ``--kp``, ``--robot-stiffness``,
+    ``--control-period``); None keeps the configuration / log metadata.
+
+    Parameters
+    ----------
+    desired_deformation_m : x_d for every axis [m], or (3,) per axis
+    kp : (3,) K_p of (2) [dimensionless]
+    robot_stiffness_n_per_m : (3,) K of (2) [N/m]
+    period_s : control-law period [s]
+    """
+
+    desired_deformation_m: float | Sequence[float] | None = None
+    kp: Sequence[float] | None = None
+    robot_stiffness_n_per_m: Sequence[float] | None = None
+    period_s: float | None = None
+
+    # field -> the option that sets it (the source the summary names)
+    OPTIONS: ClassVar[dict[str, str]] = {"desired_deformation_m": "--deformation", "kp": "--kp",
+               "robot_stiffness_n_per_m": "--robot-stiffness", "period_s": "--control-period"}
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,18 +76,26 @@ class ControlConfig:
 
     @classmethod
     def resolve(cls, section: Mapping[str, Any], metadata: Mapping[str, str] | None = None,
-                deformation_m: float | None = None) -> ControlConfig:
+                deformation_m: float | None = None, overrides: ControlOverrides | None = None) -> ControlConfig:
         """Build from ``[control]``; empty lists mean "from the log metadata, else the fallback".
 
         Keys: ``period_s``, ``kp``, ``robot_stiffness_n_per_m``, ``desired_deformation_m`` (each a
         number, 3 numbers, or ``[]``) and ``fallback_kp``, ``fallback_robot_stiffness_n_per_m``,
-        ``fallback_desired_deformation_m``.
+        ``fallback_desired_deformation_m``.  ``deformation_m`` and ``overrides`` (the command line)
+        come first.
         """
         metadata = metadata or {}
-        period = float(section.get("period_s", 0.01))
-        if not 0.001 <= period <= 1.0:
-            raise ConfigError(f"[control] period_s must be between 0.001 and 1 s (paper: 0.01-0.02), got {period}")
+        overrides = overrides or ControlOverrides()
+        if deformation_m is not None:
+            overrides = replace(overrides, desired_deformation_m=deformation_m)
         sources: dict[str, str] = {}
+        if overrides.period_s is not None:
+            period, sources["period_s"] = float(overrides.period_s), "--control-period"
+        else:
+            period, sources["period_s"] = float(section.get("period_s", 0.01)), "config"
+        if not 0.001 <= period <= 1.0:
+            where = "--control-period" if overrides.period_s is not None else "[control] period_s"
+            raise ConfigError(f"{where} must be between 1 ms and 1 s (paper: 10-20 ms), got {period * 1e3:g} ms")
         values: dict[str, FloatArray] = {}
         for key, meta_key in (("kp", METADATA_KP), ("robot_stiffness_n_per_m", METADATA_ROBOT_STIFFNESS),
                               ("desired_deformation_m", METADATA_DEFORMATION)):
@@ -76,12 +107,16 @@ class ControlConfig:
                 sources[key] = f"log metadata {meta_key}"
             else:
                 values[key] = vector3(section.get(f"fallback_{key}", cls._fallback(key)), f"[control] fallback_{key}")
-                sources[key] = "default (not in config or log metadata)"
-        if deformation_m is not None:
-            values["desired_deformation_m"] = vector3(deformation_m, "--deformation")
-            sources["desired_deformation_m"] = "--deformation"
+                sources[key] = (f"default: not in the configuration or the log metadata; set it with "
+                                f"{ControlOverrides.OPTIONS[key]}")
+        for key in ("kp", "robot_stiffness_n_per_m", "desired_deformation_m"):
+            given = getattr(overrides, key)
+            if given is not None:
+                option = ControlOverrides.OPTIONS[key]
+                values[key], sources[key] = vector3(given, option), option
         if (values["robot_stiffness_n_per_m"] <= 0).any():
-            raise ConfigError("the robot stiffness K must be > 0 on every axis")
+            where = sources["robot_stiffness_n_per_m"]
+            raise ConfigError(f"the robot stiffness K must be > 0 on every axis (from {where})")
         return cls(period, values["kp"], values["robot_stiffness_n_per_m"], values["desired_deformation_m"],
                    sources)
 
@@ -263,3 +298,106 @@ def replay_law(t_ns: IntArray, stiffness_n_per_m: FloatArray, force_n: FloatArra
     _replay_law(np.asarray(stiffness_n_per_m, dtype=np.float64), np.asarray(force_n, dtype=np.float64), rows,
                 n_ticks, last_tick, i0, every, desired_m, gain, signs, x0_start_m, f_d, upd, ref)
     return rows[:n_ticks]
+
+
+@dataclass(frozen=True)
+class CommandComparison:
+    """The replayed law against the logged command, tick by tick (:func:`compare_with_command`).
+
+    ``ticks``: ticks compared; ``rms_difference_m``: RMS over them and the estimated axes of Δx⁰
+    (replayed) minus the logged command's change over the same tick; ``rms_logged_change_m`` and
+    ``rms_replayed_update_m``: the RMS of each, the scale to judge the difference by.
+    ``disagreeing_ns``: stretches (start, end) where the two differ beyond noise over
+    :data:`COMPARISON_WINDOW_TICKS` ticks (the logged controller ran another law there, or other
+    gains); ``rms_difference_elsewhere_m``: the RMS difference outside them (None if none is left).
+    """
+
+    ticks: int
+    rms_difference_m: float
+    rms_logged_change_m: float
+    rms_replayed_update_m: float
+    disagreeing_ns: tuple[tuple[int, int], ...]
+    rms_difference_elsewhere_m: float | None
+
+
+COMPARISON_WINDOW_TICKS = 10  # sums over this many ticks decide agreement (the per-tick force noise averages out)
+
+
+def compare_with_command(tick_t_ns: IntArray, tick_update_m: FloatArray, cmd_t_ns: IntArray,
+                         cmd_position_m: FloatArray, axes: Sequence[int]) -> CommandComparison | None:
+    """Each tick's replayed Δx⁰ against the change of the logged command over that tick.
+
+    Integrating eq. (2) from one start (the replayed x⁰) drifts from the logged command by every
+    difference of estimate, force or mode, summed over the run; one tick's update against the
+    command's change over the same tick is what can be compared (a replay re-anchored on the
+    logged command at every tick).  The change is taken between the midpoints of the neighbouring
+    tick intervals, so a command logged one sample before or after its tick counts the same.
+
+    Agreement is judged on sums over :data:`COMPARISON_WINDOW_TICKS` ticks: they disagree where
+    the sums differ by more than half the larger one, by more than 3 robust standard deviations of
+    the per-tick difference (its noise, from the force: the tick-to-tick jitter of each signal)
+    times √window, and by more than a fifth of the RMS of the command's sums (a small steady
+    offset of a settled law is agreement).
+
+    Parameters
+    ----------
+    tick_t_ns : (M,) int64 control ticks of the replay
+    tick_update_m : (M, 3) replayed Δx⁰ at those ticks, base frame [m] (NaN: not estimated)
+    cmd_t_ns : (K,) int64 stamps of the logged commanded pose; cmd_position_m : (K, 3) [m]
+    axes : the estimated axes to compare
+
+    Returns
+    -------
+    CommandComparison, or None with fewer than three ticks or no finite pair
+    """
+    if len(tick_t_ns) < 3 or len(cmd_t_ns) == 0 or not len(axes):
+        return None
+    t = np.asarray(tick_t_ns, dtype=np.int64)
+    mid = t[:-1] + (t[1:] - t[:-1]) // 2  # (M-1,) between ticks m and m+1
+    held = np.clip(np.searchsorted(cmd_t_ns, mid, side="right") - 1, 0, len(cmd_t_ns) - 1)
+    command = np.asarray(cmd_position_m, dtype=np.float64)[held][:, list(axes)]
+    logged = command[1:] - command[:-1]  # (M-2, A): the change around ticks 1..M-2
+    replayed = np.asarray(tick_update_m, dtype=np.float64)[1:-1][:, list(axes)]
+    ok = np.isfinite(replayed) & np.isfinite(logged) & (mid[:-1] >= cmd_t_ns[0])[:, None]  # (M-2, A)
+    if not ok.any():
+        return None
+    stamps = t[1:-1]
+    diff = np.where(ok, replayed - logged, 0.0)
+    disagree = np.zeros(len(stamps), dtype=bool)
+    for a in range(ok.shape[1]):  # each axis over its own ticks (contacts estimate different axes)
+        rows = np.flatnonzero(ok[:, a])
+        if len(rows) == 0:
+            continue
+        r_a, l_a = replayed[rows, a], logged[rows, a]
+        noise = math.hypot(_jitter(r_a), _jitter(l_a))  # of one tick's difference, from the force noise
+        window = min(COMPARISON_WINDOW_TICKS, len(rows))
+        sum_r, sum_l = _window_sums(r_a, window), _window_sums(l_a, window)
+        gap = np.abs(sum_r - sum_l)
+        floor = max(3.0 * noise * math.sqrt(window), 0.2 * float(np.sqrt(np.mean(sum_l ** 2))))
+        apart = (gap > 0.5 * np.maximum(np.abs(sum_r), np.abs(sum_l))) & (gap > floor)
+        marked = np.convolve(apart.astype(np.int64), np.ones(window, dtype=np.int64)) > 0  # a window marks its ticks
+        disagree[rows[marked]] = True
+    edges = np.flatnonzero(np.diff(np.r_[0, disagree.astype(np.int8), 0]))
+    stretches = tuple((int(stamps[a]), int(stamps[b - 1])) for a, b in zip(edges[::2], edges[1::2], strict=True))
+    compared = ok.any(axis=1)
+    rest = diff[ok & ~disagree[:, None]]
+    return CommandComparison(ticks=int(compared.sum()), rms_difference_m=float(np.sqrt(np.mean(diff[ok] ** 2))),
+                             rms_logged_change_m=float(np.sqrt(np.mean(logged[ok] ** 2))),
+                             rms_replayed_update_m=float(np.sqrt(np.mean(replayed[ok] ** 2))),
+                             disagreeing_ns=stretches,
+                             rms_difference_elsewhere_m=float(np.sqrt(np.mean(rest ** 2))) if rest.size else None)
+
+
+def _window_sums(values: FloatArray, window: int) -> FloatArray:
+    """(N - window + 1,) sums of ``window`` consecutive values."""
+    total = np.concatenate([[0.0], np.cumsum(values)])
+    sums: FloatArray = total[window:] - total[:-window]
+    return sums
+
+
+def _jitter(values: FloatArray) -> float:
+    """Robust standard deviation of the noise of a slowly varying signal, from its tick-to-tick changes."""
+    if len(values) < 3:
+        return 0.0
+    steps = np.diff(values)
+    return 1.4826 * float(np.median(np.abs(steps - np.median(steps)))) / math.sqrt(2.0)

@@ -6,11 +6,12 @@ from __future__ import annotations
 import json
 import math
 import threading
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from deftrack_cli.analysis import EstimateResult, estimate_run, warm_up
+from deftrack_cli.analysis import ANALYSIS_STAGES, EstimateResult, estimate_run, warm_up
+from deftrack_cli.control import ControlOverrides
 from deftrack_cli.errors import OutputError
 from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.viz.view import ResultSinks, sink_session
@@ -18,54 +19,65 @@ from deftrack_cli.viz.view import ResultSinks, sink_session
 TABLE_SUFFIXES = (".csv", ".parquet")
 
 
-def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_path: str | Path | None = None,
-                 preset: str | None = None, normal: str | None = None, deformation_m: float | None = None,
-                 out: str | Path | None = None, summary_path: str | Path | None = None, force: bool = False,
-                 progress: bool | None = None, warn: Callable[[str], None] | None = None,
-                 sinks: ResultSinks | None = None) -> tuple[EstimateResult, str]:
-    """Run ``estimate`` on a file; returns the result and the text table for stdout.
+STDOUT = "-"  # --summary - writes the summary to stdout (the text table then goes to stderr)
 
-    Outputs are checked before any work (bad extension, existing file without ``force``, unreachable
-    viewer) and written atomically.  Warnings go to ``warn`` (stderr in the CLI).  ``sinks``: Rerun
-    recording / viewer and Fig. 8 plot of the result.
-    """
-    from deftrack_cli.config import load_config
-    from deftrack_cli.contact import parse_normal
-    from deftrack_cli.io import read_run
-    from deftrack_cli.progress import Progress
 
-    for path, allowed in ((out, TABLE_SUFFIXES), (summary_path, (".json",))):
-        if path is None:
+def is_stdout(path: str | Path | None) -> bool:
+    """Whether an output path asks for stdout (``-``)."""
+    return path is not None and str(path) == STDOUT
+
+
+def check_output_paths(paths: Iterable[tuple[str | Path | None, Sequence[str]]], *, force: bool = False) -> None:
+    """Refuse bad output paths before any work: unknown extension, or an existing file without ``force``."""
+    for path, allowed in paths:
+        if path is None or is_stdout(path):
             continue
         path = Path(path)
         if path.suffix.lower() not in allowed:
             raise OutputError(f"{path}: unsupported output extension {path.suffix!r}; use {' or '.join(allowed)}")
         if path.exists() and not force:
             raise OutputError(f"{path}: already exists; pass --force to overwrite it")
+
+
+def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_path: str | Path | None = None,
+                 preset: str | None = None, normal: str | None = None, control: ControlOverrides | None = None,
+                 out: str | Path | None = None, summary_path: str | Path | None = None, force: bool = False,
+                 progress: bool | None = None, warn: Callable[[str], None] | None = None,
+                 sinks: ResultSinks | None = None) -> tuple[EstimateResult, str]:
+    """Run ``estimate`` on a file; returns the result and the text table for stdout.
+
+    Outputs are checked before any work (bad extension, existing file without ``force``, unreachable
+    viewer) and written atomically; ``summary_path`` ``-`` writes nothing (the caller prints
+    :func:`summary_json` of the result).  Warnings go to ``warn`` (stderr in the CLI), the reader's
+    notes that change the result among them.  ``control``: the control law's values from the
+    command line.  ``sinks``: Rerun recording / viewer and Fig. 8 plot of the result.
+    """
+    from deftrack_cli.config import load_config
+    from deftrack_cli.contact import parse_normal
+    from deftrack_cli.io import read_run
+    from deftrack_cli.io.reading_notes import notes_that_matter
+    from deftrack_cli.progress import StageBar
+
+    check_output_paths(((out, TABLE_SUFFIXES), (summary_path, (".json",))), force=force)
     config = load_config(config_path, preset)
     normal_vec = parse_normal(normal) if normal is not None else None
-    stages = ["read", "contact", "observer", "control", "metrics", "phases", "write"]
-    bar = Progress("estimate", len(stages), enabled=progress)
-
-    def stage(label: str) -> None:
-        bar.update(stages.index(label), label)
-
-    try:
-        with sink_session(sinks, force=force, warn=warn) as session:
-            bar.update(0, "reading")
-            # numba's cache loads (~1-2 s) on the other core while the log is read
-            threading.Thread(target=warm_up, name="deftrack-warm-up", daemon=True).start()
+    with StageBar("estimate", {**ANALYSIS_STAGES, "write": 1.0}, enabled=progress) as bar, \
+            sink_session(sinks, force=force, warn=warn) as session:
+        # numba's cache loads (~1-2 s) on the other core while the log is read
+        threading.Thread(target=warm_up, name="deftrack-warm-up", daemon=True).start()
+        with bar.reading():
             run = read_run(log, options or ReadOptions())
-            result = estimate_run(run, config, normal=normal_vec, deformation_m=deformation_m, stage=stage)
-            bar.update(stages.index("write"), "writing")
-            if out is not None:
-                write_table(result, Path(out), force=force)
-            if summary_path is not None:
-                write_summary(result.summary, Path(summary_path), force=force)
-            if session is not None:
-                session.send(run, result)
-    finally:
-        bar.close()
+        for message in notes_that_matter(run.notes):
+            if warn is not None:
+                warn(message)
+        result = estimate_run(run, config, normal=normal_vec, control=control, stage=bar.stage)
+        bar.stage("write", "writing")
+        if out is not None:
+            write_table(result, Path(out), force=force)
+        if summary_path is not None and not is_stdout(summary_path):
+            write_summary(result.summary, Path(summary_path), force=force)
+        if session is not None:
+            session.send(run, result)
     for message in result.warnings:
         if warn is not None:
             warn(message)
@@ -127,12 +139,17 @@ def _clean(value: Any) -> Any:
     return value
 
 
+def summary_json(summary: Mapping[str, Any]) -> str:
+    """The summary as JSON text (NaN and infinities written as null)."""
+    return json.dumps(_clean(summary), indent=2)
+
+
 def write_summary(summary: Mapping[str, Any], path: Path, *, force: bool = False) -> None:
-    """The summary as JSON (NaN written as null), atomically."""
+    """The summary as JSON (:func:`summary_json`), atomically."""
     from deftrack_cli.io.atomic import atomic_output
 
     with atomic_output(path, force=force) as tmp:
-        tmp.write_text(json.dumps(_clean(summary), indent=2), encoding="utf-8")
+        tmp.write_text(summary_json(summary), encoding="utf-8")
 
 
 def _pct(value: Any) -> Any:
@@ -141,6 +158,85 @@ def _pct(value: Any) -> Any:
 
 def _num(value: Any, fmt: str) -> str:
     return "-" if value is None or (isinstance(value, float) and not math.isfinite(value)) else format(value, fmt)
+
+
+def _or_word(value: Any, fmt: str, word: str, unit: str = "") -> str:
+    """``value`` formatted with its unit, or a word saying why there is none (never "nan" or "-")."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return word
+    return f"{format(value, fmt)}{unit}"
+
+
+def _truth_headline(m: Mapping[str, Any]) -> str:
+    worst = m["max_steady_state_error"]
+    parts = [f"worst steady-state error {_or_word(_pct(worst), '.2f', 'unknown', ' %')}"
+             if m["segments"] else "no stretch of constant truth to judge the steady state by"]
+    if m["max_settling_time_s"] is not None:
+        never = m["steps_never_settled"]
+        parts.append(f"worst settling {m['max_settling_time_s']:.3f} s"
+                     + (f" ({never} steps never within ±5 %)" if never else ""))
+    elif m["steps_never_settled"]:
+        parts.append(f"{m['steps_never_settled']} steps never within ±5 %")
+    parts.append(f"lag {_or_word(m['lag_s'], '.3f', 'unknown', ' s')}")
+    mean = m.get("mean_relative_error")
+    if mean is not None:
+        parts.append(f"mean error {100 * mean:.2f} % over the contact")
+    return ", ".join(parts)
+
+
+def _settling_text(seg: Mapping[str, Any], *, first: bool) -> str:
+    if seg["settling_time_s"] is not None:
+        return f"settled in {seg['settling_time_s']:.3f} s"
+    if first or seg.get("overshoot") is None:
+        return "no step before it"
+    return "never within ±5 %"
+
+
+def _per_axis(values: Any, scale: float, fmt: str, unit: str) -> str:
+    """One number when the three axes agree, else x/y/z: ``1000 N/m`` or ``800/800/1200 N/m``."""
+    shown = [format(v * scale, fmt) for v in values]
+    return f"{shown[0]} {unit}" if len(set(shown)) == 1 else f"{'/'.join(shown)} {unit} (x/y/z)"
+
+
+def _source(text: str) -> str:
+    return "configuration [control]" if text == "config" else text.replace("log metadata deftrack.", "log metadata ")
+
+
+def control_lines(ctrl: Mapping[str, Any]) -> list[str]:
+    """The control law's gains with their sources and the replay against the logged command."""
+    sources = ctrl["sources"]
+    period = _source(sources.get("period_s", "config"))
+    lines = [f"control law (eqs. 1-2) every {ctrl['period_s'] * 1e3:g} ms ({period}):",
+             f"  K   = {_per_axis(ctrl['robot_stiffness_n_per_m'], 1.0, 'g', 'N/m')}  "
+             f"({_source(sources['robot_stiffness_n_per_m'])})",
+             f"  K_p = {_per_axis(ctrl['kp'], 1.0, 'g', '')}".rstrip()
+             + f"  ({_source(sources['kp'])})",
+             f"  x_d = {_per_axis(ctrl['desired_deformation_m'], 1e3, 'g', 'mm')}  "
+             f"({_source(sources['desired_deformation_m'])})"]
+    versus = ctrl.get("replay_vs_command")
+    if versus is None:
+        lines.append("replay vs logged command: the log has no commanded pose to compare with")
+        return lines
+    lines.append(f"replay vs logged command, tick by tick ({versus['ticks']} ticks, {'/'.join(versus['axes'])}): "
+                 f"the replayed update Δx⁰ differs from the command's change over the tick by "
+                 f"{_length(versus['rms_difference_m'])} RMS (the command changed by "
+                 f"{_length(versus['rms_logged_change_m'])} RMS per tick)")
+    stretches = versus["disagreeing_s"]
+    if not stretches:
+        lines.append("  they agree over the whole contact: the logged controller ran this law with these gains")
+    else:
+        shown = ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in stretches[:4])
+        more = f" and {len(stretches) - 4} more" if len(stretches) > 4 else ""
+        elsewhere = versus["rms_difference_elsewhere_m"]
+        lines.append(f"  they disagree {shown}{more} (the logged controller ran another law, other gains or another "
+                     "estimate there)"
+                     + (f"; elsewhere they differ by {_length(elsewhere)} RMS" if elsewhere is not None else ""))
+    return lines
+
+
+def _length(value_m: float) -> str:
+    """A small length with a unit that keeps 3 significant digits readable: µm or mm."""
+    return f"{value_m * 1e6:.3g} µm" if abs(value_m) < 1e-3 else f"{value_m * 1e3:.3g} mm"
 
 
 def format_summary(summary: Mapping[str, Any]) -> str:
@@ -172,31 +268,24 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         lines.append("")
         lines.append("against ground truth:")
         for name, m in truth.items():
-            lines.append(f"  {name}: worst steady-state error {_num(100 * m['max_steady_state_error'], '.2f')} %, "
-                         f"worst settling {_num(m['max_settling_time_s'], '.3f')} s "
-                         f"({m['steps_never_settled']} steps never within ±5 %), lag {_num(m['lag_s'], '.3f')} s, "
-                         f"mean error {_num(_pct(m.get('mean_relative_error')), '.2f')} % over the contact")
-            for seg in m["segments"]:
+            lines.append(f"  {name}: {_truth_headline(m)}")
+            for index, seg in enumerate(m["segments"]):
                 lines.append(f"     {seg['start_s']:7.3f}-{seg['end_s']:7.3f} s  truth {seg['truth']:8.1f}  "
-                             f"mean {_num(seg['mean_estimate'], '8.1f')}  error "
-                             f"{_num(100 * seg['steady_state_error'], '.2f')} %  settling "
-                             f"{_num(seg['settling_time_s'], '.3f')} s")
+                             f"mean {_or_word(seg['mean_estimate'], '8.1f', 'no estimate')}  error "
+                             f"{_or_word(_pct(seg['steady_state_error']), '.2f', 'unknown', ' %')}  "
+                             f"{_settling_text(seg, first=index == 0)}")
     phases = summary.get("phases")
     if phases and phases["intervals"]:
         lines.append("")
         lines.append(f"phases ({' '.join(phases['found'])}; evidence in `deftrack segment` and --summary):")
         for iv in phases["intervals"][:12]:
+            deformation = None if iv["mean_deformation_m"] is None else iv["mean_deformation_m"] * 1e3
             lines.append(f"  {iv['phase']}  {iv['start_s']:8.3f}-{iv['end_s']:8.3f} s  mean force "
-                         f"{_num(iv['mean_normal_force_n'], '6.2f')} N  deformation "
-                         f"{_num(None if iv['mean_deformation_m'] is None else iv['mean_deformation_m'] * 1e3, '6.3f')}"
-                         f" mm  stiffness {_num(iv['mean_stiffness_n_per_m'], '7.0f')} N/m")
+                         f"{_or_word(iv['mean_normal_force_n'], '6.2f', 'unknown', ' N')}  deformation "
+                         f"{_or_word(deformation, '6.3f', 'none (no contact)', ' mm')}  stiffness "
+                         f"{_or_word(iv['mean_stiffness_n_per_m'], '7.0f', 'not estimated', ' N/m')}")
         if len(phases["intervals"]) > 12:
             lines.append(f"  ... and {len(phases['intervals']) - 12} more intervals")
-    ctrl = summary["control"]
     lines.append("")
-    lines.append(f"control law: period {ctrl['period_s'] * 1e3:.0f} ms, K = {ctrl['robot_stiffness_n_per_m']} N/m "
-                 f"({ctrl['sources']['robot_stiffness_n_per_m']}), K_p = {ctrl['kp']} ({ctrl['sources']['kp']}), "
-                 f"x_d = {ctrl['desired_deformation_m']} m ({ctrl['sources']['desired_deformation_m']})")
-    if ctrl["replayed_vs_commanded_rms_m"] is not None:
-        lines.append(f"replayed x0 vs logged commanded pose: RMS {ctrl['replayed_vs_commanded_rms_m'] * 1e3:.3f} mm")
+    lines += control_lines(summary["control"])
     return "\n".join(lines)

@@ -7,7 +7,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -28,8 +28,12 @@ from deftrack_cli.phases import (
 )
 from deftrack_cli.timeline import all_finite, column_ptp, pick_strongest_axis
 
+if TYPE_CHECKING:
+    from deftrack_cli.control import ControlConfig
+
 OUT_COLUMNS = ("phase", "start_ns", "end_ns", "start_s", "end_s", "duration_s", *STAT_COLUMNS, "evidence")
 OUT_SUFFIXES = (".csv", ".json")
+STDOUT = "-"  # --out - prints the intervals as JSON (the text table then goes to stderr)
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,12 +99,14 @@ def motion_of(run: Run, config: Config) -> MotionSignals:
 
 def segment_parts(run: Run, config: Config, *, contacts: Sequence[ContactInterval] | None = None,
                   geometry: ContactGeometry | None = None, table: Any = None,
-                  motion: MotionSignals | None = None, normal_force: FloatArray | None = None) -> SegmentResult:
+                  motion: MotionSignals | None = None, normal_force: FloatArray | None = None,
+                  control: ControlConfig | None = None) -> SegmentResult:
     """Segmentation from the pieces an estimate already computed (contacts, geometry, table, motion).
 
     ``table``: the estimate's per-sample columns (a DataFrame or a mapping of column name -> array);
     ``motion``: :func:`motion_of` the run; ``normal_force``: :func:`normal_force_of` the run and
-    ``geometry`` (``estimate`` computes both while the observer runs).
+    ``geometry`` (``estimate`` computes both while the observer runs); ``control``: the control law
+    the estimate replayed (its desired deformation marks D), resolved here from ``config`` otherwise.
 
     Without them the contacts are detected here and the statistics use the force magnitude only.
     """
@@ -115,7 +121,7 @@ def segment_parts(run: Run, config: Config, *, contacts: Sequence[ContactInterva
     t_ns, position, quat = pose.t_ns, pose.position_m, pose.quaternion_xyzw
     normal_force, deformation, stiffness = _normal_signals(run, geometry, table, t_ns, wrench_t, force,
                                                            normal_force=normal_force)
-    desired = _known_desired_deformation(run, config, geometry)
+    desired = _known_desired_deformation(run, config, geometry, control)
     seg = segment_phases(t_ns, position, quat if oriented else None, contacts, phase_cfg,
                          cmd_t_ns=cmd.t_ns if (cmd is not None and oriented) else None,
                          cmd_quat_xyzw=cmd.quaternion_xyzw if (cmd is not None and oriented) else None,
@@ -141,13 +147,15 @@ def segment_parts(run: Run, config: Config, *, contacts: Sequence[ContactInterva
     return SegmentResult(seg, tuple(rows), tuple(notes), agreement)
 
 
-def _known_desired_deformation(run: Run, config: Config, geometry: ContactGeometry | None) -> float | None:
-    """Desired deformation along the normal [m] when the log metadata or the configuration gives it."""
+def _known_desired_deformation(run: Run, config: Config, geometry: ContactGeometry | None,
+                               control: ControlConfig | None = None) -> float | None:
+    """Desired deformation along the normal [m] when the options, the log metadata or the configuration give it."""
     if geometry is None:
         return None
     from deftrack_cli.control import ControlConfig
 
-    control = ControlConfig.resolve(section(config, "control"), run.metadata)
+    if control is None:
+        control = ControlConfig.resolve(section(config, "control"), run.metadata)
     if control.sources.get("desired_deformation_m", "").startswith("default"):
         return None
     return float(control.desired_deformation_m[int(np.argmax(np.abs(geometry.normal)))])
@@ -243,13 +251,18 @@ def write_segments(result: SegmentResult, path: Path, *, force: bool = False) ->
     check_output(path, force)
     with atomic_output(path, force=force) as tmp:
         if path.suffix.lower() == ".json":
-            doc = {"intervals": [_jsonable(r) for r in result.rows], "notes": list(result.notes),
-                   "truth_agreement": result.truth_agreement}
-            tmp.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+            tmp.write_text(segments_json(result) + "\n", encoding="utf-8")
         else:
             import pandas as pd
 
             pd.DataFrame(list(result.rows), columns=list(OUT_COLUMNS)).to_csv(tmp, index=False)
+
+
+def segments_json(result: SegmentResult) -> str:
+    """The intervals, notes and truth agreement as JSON text (what ``--out FILE.json`` and ``--out -`` write)."""
+    doc = {"intervals": [_jsonable(r) for r in result.rows], "notes": list(result.notes),
+           "truth_agreement": result.truth_agreement}
+    return json.dumps(doc, indent=2)
 
 
 def _jsonable(row: dict[str, Any]) -> dict[str, Any]:
@@ -259,8 +272,8 @@ def _jsonable(row: dict[str, Any]) -> dict[str, Any]:
 def render_table(result: SegmentResult) -> str:
     """Aligned text table of the intervals with their evidence, for stdout."""
 
-    def fmt(value: float, scale: float = 1.0, digits: int = 2) -> str:
-        return "-" if not math.isfinite(value) else f"{value * scale:.{digits}f}"
+    def fmt(value: float, scale: float = 1.0, digits: int = 2, missing: str = "unknown") -> str:
+        return missing if not math.isfinite(value) else f"{value * scale:.{digits}f}"
 
     head = ("phase", "start [s]", "end [s]", "dur [s]", "F mean [N]", "F peak [N]", "defo [mm]", "K [N/m]",
             "rot [deg]")
@@ -268,8 +281,9 @@ def render_table(result: SegmentResult) -> str:
     for r in result.rows:
         lines.append((r["phase"], fmt(r["start_s"], digits=3), fmt(r["end_s"], digits=3),
                       fmt(r["duration_s"], digits=3), fmt(r["mean_normal_force_n"]), fmt(r["peak_normal_force_n"]),
-                      fmt(r["mean_deformation_m"], 1e3, 3), fmt(r["mean_stiffness_n_per_m"], digits=0),
-                      fmt(r["angular_travel_rad"], 180 / math.pi, 1)))
+                      fmt(r["mean_deformation_m"], 1e3, 3, "none"),
+                      fmt(r["mean_stiffness_n_per_m"], digits=0, missing="none"),
+                      fmt(r["angular_travel_rad"], 180 / math.pi, 1, "no orientation")))
     widths = [max(len(row[i]) for row in lines) for i in range(len(head))]
     text = ["  ".join(cell.rjust(w) for cell, w in zip(row, widths, strict=True)) for row in lines]
     found = result.segmentation.phases_found() or "none"
@@ -281,39 +295,51 @@ def render_table(result: SegmentResult) -> str:
         text.append(f"note: {n}")
     if result.truth_agreement is not None:
         ag = result.truth_agreement
+        median_s = ag["median_boundary_error_s"]
+        error = (f"median boundary error {median_s * 1e3:.0f} ms" if math.isfinite(median_s)
+                 else "no boundary to compare")
         text.append(f"against the logged true phase: {ag['framewise_agreement'] * 100:.2f} % of samples agree, "
-                    f"median boundary error {ag['median_boundary_error_s'] * 1e3:.0f} ms "
-                    f"({int(ag['matched_boundaries'])}/{int(ag['true_boundaries'])} boundaries matched)")
+                    f"{error} ({int(ag['matched_boundaries'])}/{int(ag['true_boundaries'])} boundaries matched)")
     return "\n".join(text)
 
 
 def segment_log(log: str | Path, options: Any = None, *, config_path: str | Path | None = None,
                 preset: str | None = None, out: str | Path | None = None, force: bool = False,
                 with_estimate: bool = True, warn: Callable[[str], None] | None = None,
-                sinks: Any = None) -> tuple[SegmentResult, str]:
+                sinks: Any = None, progress: bool | None = None) -> tuple[SegmentResult, str]:
     """Read a log, segment it (with the estimate for per-phase stiffness), write ``out``, return the table.
 
-    ``sinks`` (:class:`deftrack_cli.viz.view.ResultSinks`): Rerun recording / viewer and Fig. 8 plot.
+    ``out`` ``-`` writes nothing (the caller prints :func:`segments_json` of the result).  The reader's
+    notes that change the result go to ``warn``.  ``sinks``
+    (:class:`deftrack_cli.viz.view.ResultSinks`): Rerun recording / viewer and Fig. 8 plot.
     """
-    from deftrack_cli.analysis import estimate_run
+    from deftrack_cli.analysis import ANALYSIS_STAGES, estimate_run
     from deftrack_cli.config import load_config
     from deftrack_cli.io import read_run
     from deftrack_cli.io.base import ReadOptions
+    from deftrack_cli.io.reading_notes import notes_that_matter
+    from deftrack_cli.progress import StageBar
     from deftrack_cli.viz.view import sink_session
 
-    out_path = Path(out) if out is not None else None
+    out_path = Path(out) if out is not None and str(out) != STDOUT else None
     check_output(out_path, force)
     config = load_config(config_path, preset)
-    with sink_session(sinks, force=force, warn=warn) as session:
-        run = read_run(log, options or ReadOptions())
+    with StageBar("segment", ANALYSIS_STAGES, enabled=progress) as bar, \
+            sink_session(sinks, force=force, warn=warn) as session:
+        with bar.reading():
+            run = read_run(log, options or ReadOptions())
+        for message in notes_that_matter(run.notes):
+            if warn is not None:
+                warn(message)
         _ = run.pose, run.wrench  # a log with no pose or no force stops here with one sentence
         estimate = None
         if with_estimate:
             try:
-                estimate = estimate_run(run, config)
+                estimate = estimate_run(run, config, stage=bar.stage)
             except DataError as err:
                 if warn is not None:
                     warn(f"no stiffness estimate per phase: {err}")
+        bar.stage("phases")
         result = segment_run(run, config, estimate=estimate)
         if out_path is not None:
             write_segments(result, out_path, force=force)

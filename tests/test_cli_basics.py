@@ -20,7 +20,7 @@ HEAVY = ("numpy", "pandas", "scipy", "mcap", "rosbags", "rerun", "pybullet", "nu
 def test_help_lists_info() -> None:
     result = runner.invoke(app, ["--help"])
     assert result.exit_code == 0
-    assert "info" in result.stdout and "Describe a log" in result.stdout
+    assert "info" in result.stdout and "What a log holds" in result.stdout
 
 
 def test_info_help_shows_shared_read_options() -> None:

@@ -59,5 +59,6 @@ def test_real_log(name: str, command: str) -> None:
     assert result.exit_code == code, result.output
     assert fragment in result.output
     assert "Traceback" not in result.output
-    if code == 1:
-        assert [line.startswith("error: ") for line in result.stderr.splitlines()] == [True]
+    if code == 1:  # one error sentence, after the reading notes that matter (warnings)
+        lines = result.stderr.splitlines()
+        assert lines[-1].startswith("error: ") and all(line.startswith("warning: ") for line in lines[:-1]), lines

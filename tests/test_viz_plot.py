@@ -14,6 +14,7 @@ from deftrack_cli.model import Role
 from deftrack_cli.viz import PHASE_COLORS, hex_color, lighten, phase_color
 from deftrack_cli.viz.plot import check_plot_path, plot_fig8
 from deftrack_cli.viz.series import (
+    PANELS,
     decimation_stride,
     desired_deformation_m,
     fig8_series,
@@ -134,13 +135,97 @@ def test_colours() -> None:
 
 
 def test_positions_are_drawn_in_mm_from_the_measured_start() -> None:
-    from deftrack_cli.viz.plot import _relative_to_start_mm
-    from deftrack_cli.viz.series import Series
+    from deftrack_cli.viz.series import Series, for_display
 
     t = np.arange(3, dtype=np.int64)
     measured = Series("position", "measured", t, np.array([[np.nan, 0.5, 0.3], [0.6, 0.5, 0.299], [0.6, 0.5, 0.298]]),
                       "actual")
     commanded = Series("position", "commanded", t, np.full((3, 3), [0.6, 0.5, 0.295]), "target")
-    out = {s.name: s.values for s in _relative_to_start_mm([commanded, measured])}
+    deformation = Series("deformation", "obtained", t, np.full((3, 3), 0.003), "actual")
+    out = {s.name: s.values for s in for_display([commanded, measured, deformation])}
     np.testing.assert_allclose(out["measured"][1:], [[0.0, 0.0, -1.0], [0.0, 0.0, -2.0]], atol=1e-9)
     np.testing.assert_allclose(out["commanded"][0], [0.0, 0.0, -5.0], atol=1e-9)
+    np.testing.assert_allclose(out["obtained"], 3.0)  # deformations in mm too
+    assert PANELS["position"][1] == "mm" and PANELS["deformation"][1] == "mm"
+
+
+def test_truth_is_dashed_in_each_axis_colour(tmp_path: Path) -> None:
+    import re
+
+    from deftrack_cli.viz import AXIS_COLORS, darken
+
+    run = make_run(4.0, 200.0)
+    table = make_table(run)
+    table["stiffness_x_n_per_m"] = table["stiffness_z_n_per_m"]  # two estimated axes, two truths
+    path = plot_fig8(run, table, make_phases(run), tmp_path / "fig.svg")
+    svg = path.read_text(encoding="utf-8")
+    dashed = set(re.findall(r'stroke-dasharray: [0-9.,]+; stroke-dashoffset: 0; stroke: (#[0-9a-f]{6})', svg))
+    assert hex_color(darken(AXIS_COLORS["z"], 0.35)) in dashed and hex_color(darken(AXIS_COLORS["x"], 0.35)) in dashed
+    assert "#262626" not in dashed  # no black truth of unknown axis
+
+
+def test_desired_deformation_is_the_laws_x_d(data: tuple[object, object, object]) -> None:
+    _run, table, _phases = data
+    series = {s.name: s for s in table_series(table, law_deformation_m=[0.001, 0.002, 0.003])  # type: ignore[arg-type]
+              if s.panel == "deformation"}
+    k = np.asarray(table["stiffness_z_n_per_m"])  # type: ignore[index]
+    desired = series["desired"].values
+    np.testing.assert_allclose(desired[np.isfinite(k), 2], 0.003)  # x_d itself, no f_d / K̂ spikes
+    assert np.isnan(desired[~np.isfinite(k), 2]).all()
+
+
+def test_plot_size_and_fonts(data: tuple[object, object, object], tmp_path: Path) -> None:
+    from matplotlib.image import imread
+
+    from deftrack_cli.viz.plot import figure_style
+
+    run, table, phases = data
+    path = plot_fig8(run, table, phases, tmp_path / "column.png", size_in=(3.5, 4.5))  # type: ignore[arg-type]
+    height, width = imread(path).shape[:2]
+    assert (width, height) == (1050, 1350)  # 300 dpi for a paper column
+    small, _ = figure_style((3.5, 4.5))
+    large, _ = figure_style((9.0, 10.0))
+    assert small >= 6.5 and large > small
+
+
+def test_time_window_draws_only_that_stretch(data: tuple[object, object, object], tmp_path: Path) -> None:
+    import re
+
+    run, table, phases = data
+    whole = plot_fig8(run, table, phases, tmp_path / "whole.svg")  # type: ignore[arg-type]
+    part = plot_fig8(run, table, phases, tmp_path / "part.svg", time_window_s=(2.0, 3.0))  # type: ignore[arg-type]
+    ticks = re.findall(r"<!-- (\d+(?:\.\d+)?) -->", part.read_text(encoding="utf-8"))
+    assert "2.0" in ticks and "3.0" in ticks and "5" not in ticks, ticks
+    assert part.stat().st_size < 0.5 * whole.stat().st_size  # a sixth of the samples
+    with pytest.raises(OutputError, match="holds no sample"):
+        plot_fig8(run, table, phases, tmp_path / "none.png", time_window_s=(100.0, None))  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(("text", "expected"), [("3.5x2.6", (3.5, 2.6)), ("88.9mmx66.04mm", (3.5, 2.6)),
+                                                ("17.78cmx10in", (7.0, 10.0))])
+def test_plot_size_option(text: str, expected: tuple[float, float]) -> None:
+    from deftrack_cli.viz import parse_plot_size
+
+    assert parse_plot_size(text) == pytest.approx(expected)
+
+
+@pytest.mark.parametrize(("text", "expected"), [("2:6", (2.0, 6.0)), (":10", (None, 10.0)), ("1500ms:", (1.5, None)),
+                                                ("1s:4.5s", (1.0, 4.5))])
+def test_time_window_option(text: str, expected: tuple[float | None, float | None]) -> None:
+    from deftrack_cli.viz import parse_time_window
+
+    assert parse_time_window(text) == expected
+
+
+@pytest.mark.parametrize(("option", "text", "said"), [("--plot-size", "9", "WIDTHxHEIGHT"),
+                                                      ("--plot-size", "0.1x4", "between 0.5 and 50"),
+                                                      ("--time-window", "6:2", "after its start"),
+                                                      ("--time-window", "2-6", "START:END")])
+def test_figure_options_refuse_bad_values(option: str, text: str, said: str, tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from deftrack_cli.cli.app import app
+
+    result = CliRunner().invoke(app, ["view", str(tmp_path / "x.mcap"), "--plot", str(tmp_path / "x.png"), option,
+                                      text])
+    assert result.exit_code == 2 and said in result.output, result.output

@@ -29,7 +29,8 @@ def _version(value: bool) -> None:
 def _root(
     version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
                                           help="Print the version and exit.")] = False,
-    debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks of user-facing errors.")] = False,
+    debug: Annotated[bool, typer.Option("--debug", help="Show the traceback of an error (also after the command, "
+                                                        "or DEFTRACK_DEBUG=1).")] = False,
 ) -> None:
     from deftrack_cli.cli.common import set_debug
 
@@ -37,14 +38,20 @@ def _root(
 
 
 def _register() -> None:
-    for name in ("info", "estimate", "config", "simulate", "segment", "view", "batch"):
+    from deftrack_cli.cli.help import command_class
+
+    for name in ("info", "estimate", "segment", "view", "simulate", "batch", "config"):
         try:
             module = __import__(f"deftrack_cli.cli.{name}", fromlist=[name])
         except ModuleNotFoundError as err:
             if err.name != f"deftrack_cli.cli.{name}":
                 raise
             continue  # command not built yet
-        app.command(name)(getattr(module, name))
+        # the command list shows SHORT_HELP whole (click cuts the docstring at 45 characters, mid-phrase);
+        # every command's help ends with its EXAMPLES
+        app.command(name, cls=command_class(getattr(module, "EXAMPLES", ())),
+                    short_help=getattr(module, "SHORT_HELP", None),
+                    context_settings={"show_default": True})(getattr(module, name))
 
 
 _register()

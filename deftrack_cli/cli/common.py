@@ -10,9 +10,10 @@ import functools
 import inspect
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, TypeVar
+from typing import Annotated, Any, Literal, TypeVar
 
 import typer
 
@@ -41,8 +42,13 @@ def user_errors(func: F) -> F:
     (:func:`deftrack_cli.io.atomic.all_or_nothing`): an error or Ctrl-C leaves none of them.
     """
 
+    signature = inspect.signature(func, eval_str=True)
+    own = [p for p in signature.parameters.values() if p.name != "debug"]
+
     @functools.wraps(func)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
+    def wrapper(*args: Any, debug: bool = False, **kwargs: Any) -> Any:
+        if debug:
+            set_debug(True)
         try:
             from deftrack_cli.io.atomic import all_or_nothing  # here, not at import: keeps --help light
 
@@ -57,7 +63,16 @@ def user_errors(func: F) -> F:
             typer.echo("interrupted; no output was written", err=True)
             raise typer.Exit(130) from None
 
+    # --debug after the command too (`deftrack estimate LOG --debug`), not only before it
+    _with_parameters(wrapper, signature, [*own, inspect.Parameter("debug", inspect.Parameter.KEYWORD_ONLY,
+                                                                   default=False, annotation=Debug)])
     return wrapper  # type: ignore[return-value]
+
+
+def _with_parameters(wrapper: Any, signature: inspect.Signature, parameters: list[inspect.Parameter]) -> None:
+    """Give ``wrapper`` the signature typer reads its options from."""
+    wrapper.__signature__ = signature.replace(parameters=parameters)
+    wrapper.__annotations__ = {p.name: p.annotation for p in parameters} | {"return": signature.return_annotation}
 
 
 def warn(message: str) -> None:
@@ -82,44 +97,126 @@ def parse_mapping(text: str | None, option: str) -> dict[str, str]:
     return out
 
 
-# Arguments and options several commands share, declared once.
+def quantity_parser(quantity: str) -> Callable[[Any], float]:
+    """A typer ``parser`` reading a number with an optional unit of ``quantity`` (``3mm``, ``0.5N``) in SI."""
+    from deftrack_cli.units import parse_quantity
+
+    def parse(value: Any) -> float:
+        if isinstance(value, int | float):  # a default
+            return float(value)
+        try:
+            return parse_quantity(str(value), quantity)
+        except ValueError as err:
+            raise typer.BadParameter(str(err)) from None
+
+    return parse
+
+
+@dataclass(frozen=True)
+class AxisValues:
+    """One value per base-frame axis x, y, z, in SI units, as an option gave it (a class of its own:
+    typer would read a tuple annotation as three separate arguments)."""
+
+    values: tuple[float, float, float]
+
+
+def vector_parser(quantity: str) -> Callable[[Any], AxisValues | None]:
+    """A typer ``parser`` reading one value for x, y, z or three separated by commas, units allowed."""
+    from deftrack_cli.units import parse_vector3
+
+    def parse(value: Any) -> AxisValues | None:
+        if value is None or isinstance(value, AxisValues):
+            return value
+        try:
+            return AxisValues(parse_vector3(str(value), quantity))
+        except ValueError as err:
+            raise typer.BadParameter(str(err)) from None
+
+    return parse
+
+
+# Arguments and options several commands share, declared once.  Units in help texts: "[unit]".
+PRESETS = ("default", "paper")  # deftrack_cli/presets/*.toml (a test keeps the two in step)
 LogArg = Annotated[Path, typer.Argument(metavar="LOG", help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV.",
                                         show_default=False)]
-ConfigFile = Annotated[Path | None, typer.Option("--config", help="TOML configuration file.")]
-Preset = Annotated[str | None, typer.Option("--preset", help="Configuration preset (default, paper).")]
+ConfigFile = Annotated[Path | None, typer.Option("--config", metavar="FILE.toml",
+                                                 help="TOML configuration file (see `deftrack config`).")]
+Preset = Annotated[Literal["default", "paper"] | None, typer.Option(
+    "--preset", help="Configuration preset: default (SI, tuned on simulated logs) or paper (the paper's noise "
+                     "values).  [default: default]")]
 Force = Annotated[bool, typer.Option("--force", help="Overwrite existing output files.")]
+Debug = Annotated[bool, typer.Option("--debug", help="Show the traceback of an error (also DEFTRACK_DEBUG=1).")]
+Deformation = Annotated[float | None, typer.Option(
+    "--deformation", metavar="LENGTH", parser=quantity_parser("length"),
+    help="Desired deformation x_d of the control law [m], or with a unit: 3mm.  [default: the log's "
+         "metadata, else [control] of the configuration]")]
+Normal = Annotated[str | None, typer.Option(
+    "--normal", metavar="AXIS", help="Contact normal into the environment: x, y, z, -x, -y, -z or nx,ny,nz.  "
+                                     "[default: from the force direction and the approach motion]")]
+Kp = Annotated[AxisValues | None, typer.Option(
+    "--kp", metavar="GAIN", parser=vector_parser("gain"),
+    help="Force-tracking gain K_p of eq. (2), one value or x,y,z.  [default: the log's metadata, else [control]]")]
+RobotStiffness = Annotated[AxisValues | None, typer.Option(
+    "--robot-stiffness", metavar="STIFFNESS", parser=vector_parser("stiffness"),
+    help="Robot stiffness K of eq. (2) [N/m] (or 1.5kN/m), one value or x,y,z.  [default: the log's metadata, "
+         "else [control]]")]
+ControlPeriod = Annotated[float | None, typer.Option(
+    "--control-period", metavar="TIME", parser=quantity_parser("time"),
+    help="Period of the control law [s], or with a unit: 10ms.  [default: [control] period_s, 10 ms]")]
 
 # Options shared by every command that reads a log.
-PoseTopic = Annotated[str | None, typer.Option("--pose-topic", help="Topic of the measured tool pose.")]
-WrenchTopic = Annotated[str | None, typer.Option("--wrench-topic", help="Topic of the measured wrench.")]
-CmdTopic = Annotated[str | None, typer.Option("--cmd-topic", help="Topic of the commanded pose.")]
-ToolFrame = Annotated[str | None, typer.Option("--tool-frame", help="Child frame to use from /tf.")]
-WrenchFrameOpt = Annotated[str | None, typer.Option(
-    "--wrench-frame", help="Frame of the wrench when the log does not say: base or tool.")]
+PoseTopic = Annotated[str | None, typer.Option("--pose-topic", metavar="TOPIC",
+                                               help="Topic of the measured tool pose.")]
+WrenchTopic = Annotated[str | None, typer.Option("--wrench-topic", metavar="TOPIC",
+                                                 help="Topic of the measured wrench.")]
+CmdTopic = Annotated[str | None, typer.Option("--cmd-topic", metavar="TOPIC", help="Topic of the commanded pose.")]
+ToolFrame = Annotated[str | None, typer.Option("--tool-frame", metavar="FRAME", help="Child frame to use from /tf.")]
+WrenchFrameOpt = Annotated[Literal["base", "tool"] | None, typer.Option(
+    "--wrench-frame", help="Frame of the wrench when the log does not say.")]
 Columns = Annotated[str | None, typer.Option(
-    "--columns", help="CSV column mapping, e.g. 'time=stamp,x=PosX,fz=Force_Z'.")]
-Units = Annotated[str | None, typer.Option(
-    "--units", help="CSV unit override, e.g. 'position=mm,force=N,time=ms'.")]
-RateHz = Annotated[float | None, typer.Option("--rate", help="Sample rate [Hz] of a CSV with no time column.")]
+    "--columns", metavar="ROLE=COLUMN,...", help="CSV column mapping, e.g. time=stamp,x=PosX,fz=Force_Z.")]
+Units = Annotated[list[str] | None, typer.Option(
+    "--units", metavar="QUANTITY=UNIT,...",
+    help="CSV units, e.g. position=mm,force=N,time=ms; may be repeated (--units position=mm --units time=ms).")]
+RateHz = Annotated[float | None, typer.Option("--rate", metavar="HZ",
+                                              help="Sample rate of a CSV with no time column [Hz].")]
 AllowClockJumps = Annotated[bool, typer.Option(
     "--allow-clock-jumps", help="Sort samples whose clock jumps backwards instead of refusing.")]
 
 
 def read_options(pose_topic: str | None = None, wrench_topic: str | None = None, cmd_topic: str | None = None,
                  tool_frame: str | None = None, wrench_frame: str | None = None, columns: str | None = None,
-                 units: str | None = None, rate_hz: float | None = None,
+                 units: str | Sequence[str] | None = None, rate_hz: float | None = None,
                  allow_clock_jumps: bool = False) -> Any:
-    """Build :class:`deftrack_cli.io.base.ReadOptions` from the shared options."""
+    """Build :class:`deftrack_cli.io.base.ReadOptions` from the shared options.
+
+    ``units``: one ``--units`` value or several (repeated options accumulate; a later value of the
+    same quantity wins).
+    """
     from deftrack_cli.io.base import ReadOptions
 
     if wrench_frame not in (None, "base", "tool"):
         raise typer.BadParameter("must be 'base' or 'tool'", param_hint="--wrench-frame")
     if rate_hz is not None and not rate_hz > 0:
         raise typer.BadParameter("must be a positive rate in Hz", param_hint="--rate")
+    unit_mapping: dict[str, str] = {}
+    for text in [units] if isinstance(units, str) else (units or ()):
+        unit_mapping.update(parse_mapping(text, "--units"))
     return ReadOptions(pose_topic=pose_topic, wrench_topic=wrench_topic, cmd_topic=cmd_topic,
                        tool_frame=tool_frame, wrench_frame=wrench_frame,  # type: ignore[arg-type]
-                       columns=parse_mapping(columns, "--columns"), units=parse_mapping(units, "--units"),
+                       columns=parse_mapping(columns, "--columns"), units=unit_mapping,
                        rate_hz=rate_hz, allow_clock_jumps=allow_clock_jumps)
+
+
+def control_overrides(deformation_m: float | None, kp: AxisValues | None, robot_stiffness: AxisValues | None,
+                      period_s: float | None) -> Any:
+    """The :class:`deftrack_cli.control.ControlOverrides` of ``--deformation``, ``--kp``,
+    ``--robot-stiffness`` and ``--control-period``."""
+    from deftrack_cli.control import ControlOverrides
+
+    return ControlOverrides(desired_deformation_m=deformation_m, kp=None if kp is None else kp.values,
+                            robot_stiffness_n_per_m=None if robot_stiffness is None else robot_stiffness.values,
+                            period_s=period_s)
 
 
 def stderr_is_tty() -> bool:
@@ -154,7 +251,5 @@ def reads_logs(func: F) -> F:
                                          values["units"], values["rate"], values["allow_clock_jumps"])
         return func(*args, **kwargs)
 
-    parameters = [*own, *shared]
-    wrapper.__signature__ = signature.replace(parameters=parameters)  # type: ignore[attr-defined]
-    wrapper.__annotations__ = {p.name: p.annotation for p in parameters} | {"return": signature.return_annotation}
+    _with_parameters(wrapper, signature, [*own, *shared])
     return wrapper  # type: ignore[return-value]

@@ -6,6 +6,13 @@ import typer
 
 from deftrack_cli.cli.common import ConfigFile, Preset, user_errors
 
+SHORT_HELP = "The effective configuration as TOML."
+EXAMPLES = (
+    ("the defaults, to start a configuration file of your own", "deftrack config > my.toml"),
+    ("the paper's noise values", "deftrack config --preset paper"),
+    ("what a run with your file uses (unknown keys are refused)", "deftrack config --config my.toml"),
+)
+
 
 @user_errors
 def config(

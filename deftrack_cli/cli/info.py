@@ -9,6 +9,14 @@ import typer
 
 from deftrack_cli.cli.common import LogArg, reads_logs, user_errors
 
+SHORT_HELP = "What a log holds (streams, rates, units) and what was assumed."
+EXAMPLES = (
+    ("the streams of a log, their rates and units, and every assumption", "deftrack info sample_logs/press.mcap"),
+    ("the same as JSON", "deftrack info sample_logs/assembly.bag --json | jq '.streams[].topic'"),
+    ("a CSV whose columns say no units, read in mm and ms",
+     "deftrack info press_mm.csv --units position=mm --units time=ms"),
+)
+
 
 @user_errors
 @reads_logs

@@ -7,15 +7,25 @@ from typing import Annotated, Any
 
 import typer
 
-from deftrack_cli.cli.common import ConfigFile, Force, LogArg, Preset, reads_logs, user_errors, warn
-from deftrack_cli.cli.viz_options import Connect, Plot, Rrd, Viewer
+from deftrack_cli.cli.common import ConfigFile, Force, LogArg, Preset, note, reads_logs, user_errors, warn
+from deftrack_cli.cli.viz_options import Connect, Plot, PlotSize, Rrd, TimeWindow, Viewer, result_sinks
+
+SHORT_HELP = "Task phases A-D with their statistics and evidence."
+EXAMPLES = (
+    ("the phases of an assembly, as a table and as CSV", "deftrack segment sample_logs/assembly.bag -o phases.csv"),
+    ("the intervals as JSON on stdout (the table goes to stderr)",
+     "deftrack segment sample_logs/press.mcap -o - | jq '.intervals[].phase'"),
+    ("with the phases shaded in the Fig. 8 figure", "deftrack segment sample_logs/assembly.bag --plot phases.png"),
+)
 
 
 @user_errors
 @reads_logs
 def segment(
     log: LogArg,
-    out: Annotated[Path | None, typer.Option("--out", help="Intervals as .csv or .json.")] = None,
+    out: Annotated[Path | None, typer.Option(
+        "--out", "-o", metavar="FILE", help="Intervals as .csv or .json; - writes the JSON to stdout (the table "
+                                            "then goes to stderr).")] = None,
     config: ConfigFile = None,
     preset: Preset = None,
     force: Force = False,
@@ -23,12 +33,17 @@ def segment(
     viewer: Viewer = False,
     connect: Connect = None,
     plot: Plot = None,
+    plot_size: PlotSize = None,
+    time_window: TimeWindow = None,
     options: Any = None,
 ) -> None:
     """Split a run into the phases of the paper's section IV: A approach, B exploration, C insertion, D holding."""
-    from deftrack_cli.segment import segment_log
-    from deftrack_cli.viz.view import ResultSinks
+    from deftrack_cli.segment import STDOUT, segment_log, segments_json
 
-    _, text = segment_log(log, options, config_path=config, preset=preset, out=out, force=force, warn=warn,
-                          sinks=ResultSinks(rrd, viewer, connect, plot))
-    typer.echo(text)
+    result, text = segment_log(log, options, config_path=config, preset=preset, out=out, force=force, warn=warn,
+                               sinks=result_sinks(rrd, viewer, connect, plot, plot_size, time_window))
+    if out is not None and str(out) == STDOUT:
+        note(text)
+        typer.echo(segments_json(result))
+    else:
+        typer.echo(text)

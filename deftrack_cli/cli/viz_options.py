@@ -25,14 +25,68 @@ import typer
 from deftrack_cli.cli.common import warn
 
 Rrd = Annotated[Path | None, typer.Option(
-    "--rrd", dir_okay=False, help="Save a Rerun recording (.rrd) here; works without a display.")]
+    "--rrd", metavar="FILE.rrd", dir_okay=False, help="Save a Rerun recording here; works without a display.")]
 Viewer = Annotated[bool, typer.Option(
     "--viewer", help="Spawn the Rerun viewer (shipped with rerun-sdk) and stream the results to it.")]
 Connect = Annotated[str | None, typer.Option(
     "--connect", metavar="URL",
     help="Stream to a Rerun viewer already running, e.g. rerun+http://laptop:9876/proxy.")]
 Plot = Annotated[Path | None, typer.Option(
-    "--plot", dir_okay=False, help="Write a static figure like the paper's Fig. 8 (.png, .svg or .pdf).")]
+    "--plot", metavar="FILE.png", dir_okay=False,
+    help="Write a figure like the paper's Fig. 8 (.png, .svg or .pdf).")]
+
+
+class _Parsed:
+    """A figure option's parsed value (a class of its own: typer reads a tuple as several arguments)."""
+
+    def __init__(self, value: Any) -> None:
+        self.value = value
+
+
+def _figure_parser(parse: Any) -> Any:
+    def parser(text: Any) -> _Parsed | None:
+        if text is None or isinstance(text, _Parsed):
+            return text
+        try:
+            return _Parsed(parse(str(text)))
+        except ValueError as err:
+            raise typer.BadParameter(str(err)) from None
+
+    return parser
+
+
+def _size(text: str) -> Any:
+    from deftrack_cli.viz import parse_plot_size
+
+    return parse_plot_size(text)
+
+
+def _window(text: str) -> Any:
+    from deftrack_cli.viz import parse_time_window
+
+    return parse_time_window(text)
+
+
+PlotSize = Annotated[_Parsed | None, typer.Option(
+    "--plot-size", metavar="WxH", parser=_figure_parser(_size),
+    help="Size of the --plot figure [in], or with a unit: 7x5, 88mmx110mm (a paper column).  [default: 9x10 in]")]
+TimeWindow = Annotated[_Parsed | None, typer.Option(
+    "--time-window", metavar="START:END", parser=_figure_parser(_window),
+    help="Draw only this stretch in the --plot figure [s since the start], e.g. 2:6, 3:, :10, 1500ms:4s.  "
+         "[default: the whole run]")]
+
+
+def result_sinks(rrd: Path | None, viewer: bool, connect: str | None, plot: Path | None,
+                 plot_size: _Parsed | None = None, time_window: _Parsed | None = None) -> Any:
+    """The :class:`deftrack_cli.viz.view.ResultSinks` the options ask for."""
+    from deftrack_cli.viz import FigureOptions
+    from deftrack_cli.viz.view import ResultSinks
+
+    figure = FigureOptions(size_in=None if plot_size is None else plot_size.value,
+                           time_window_s=None if time_window is None else time_window.value)
+    if plot is None and (plot_size is not None or time_window is not None):
+        warn("--plot-size and --time-window shape the --plot figure; without --plot they are ignored")
+    return ResultSinks(rrd, viewer, connect, plot, figure)
 
 
 def check_outputs(rrd: Path | None, plot: Path | None, *, force: bool = False) -> None:

@@ -29,6 +29,7 @@ import numpy as np
 from deftrack_cli.io import kernels
 from deftrack_cli.io.ros_codec import Packed, by_index, column, equal_ranges, gather_rows
 from deftrack_cli.model import IntArray
+from deftrack_cli.progress import bytes_read
 
 _U32 = struct.Struct("<I")
 _TIME = struct.Struct("<II")
@@ -285,6 +286,7 @@ def scan_bag1(path: Path, wanted: set[str] | None = None) -> Scan:
         # Records one by one at the top level so that a cut file keeps its complete chunks.
         pos, lost = len(MAGIC), ""
         while pos < size:
+            bytes_read(pos, size)  # the progress bar's reading stage
             try:
                 pos = _top_record(buf, pos, size, conns, wanted)
             except Truncated:

@@ -29,6 +29,7 @@ import numpy as np
 from deftrack_cli.io import kernels
 from deftrack_cli.io.ros_codec import Packed
 from deftrack_cli.model import IntArray
+from deftrack_cli.progress import bytes_read
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
@@ -374,6 +375,7 @@ def _walk_top(walker: _Walker, buf: Any, size: int) -> str:
     while pos < size:
         if size - pos == len(MAGIC) and buf[pos:] == MAGIC:
             break
+        bytes_read(pos, size)  # the progress bar's reading stage (a chunk is ~1-4 MB)
         try:
             pos = _top_record(walker, buf, pos, size)
         except Truncated:

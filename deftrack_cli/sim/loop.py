@@ -546,6 +546,7 @@ def simulate(params: SimParams) -> Run:
     environment_force: Any = getattr(scenario, "environment_force", None)  # press: the simulated body's force
     # The loop makes tuples by the million and keeps most (the recorded rows): the cyclic garbage
     # collector would walk all of them again and again (~6 % of the loop); it makes no cycles.
+    completed = False
     try:
         with _without_cyclic_gc():
             state = world.state
@@ -598,9 +599,10 @@ def simulate(params: SimParams) -> Run:
             tracker.feed(n_steps - 1)  # the observer sees every sample (its final state)
             rec.truth_k[:] = truth_k_all
             rec.truth_d[:] = truth_d_all
+        completed = True
     finally:
         world.close()
-        progress.close()
+        progress.close(finished=completed)  # an interrupted run's bar stays where it stopped
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     # the CPU time too: on a shared machine the wall time says more about the others' load
     notes = [f"simulated by deftrack ({params.scenario}), {params.duration_s:g} s in {wall:.2f} s "

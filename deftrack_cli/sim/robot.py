@@ -25,10 +25,12 @@ from __future__ import annotations
 import math
 import os
 import re
+import sys
 import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -114,6 +116,25 @@ def orientation_error(q: tuple[float, ...], q0: tuple[float, ...]) -> tuple[floa
     return ex * scale, ey * scale, ez * scale
 
 
+def _import_pybullet() -> tuple[Any, Any]:
+    """pybullet and pybullet_data, without the "pybullet build time: ..." line its C extension writes to
+    the process's stderr when first imported (every `deftrack simulate` printed it)."""
+    if "pybullet" not in sys.modules:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        try:
+            with open(os.devnull, "w") as devnull:
+                os.dup2(devnull.fileno(), 2)
+            import pybullet
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+    import pybullet
+    import pybullet_data
+
+    return pybullet, pybullet_data
+
+
 class SimWorld:
     """pybullet world: the iiwa with its tool (a probe or a peg), optionally the compliant substrate.
 
@@ -133,9 +154,7 @@ class SimWorld:
     def __init__(self, gains: ImpedanceGains, dt_s: float = 1e-3, peg: PegSpec | None = None,
                  substrate: SubstrateSpec | None = None, gui: bool = False,
                  home_q_rad: tuple[float, ...] = HOME_Q_RAD, model_period_steps: int = 1) -> None:
-        import pybullet as pb
-        import pybullet_data
-
+        pb, pybullet_data = _import_pybullet()
         self.pb = pb
         if gui:
             if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):

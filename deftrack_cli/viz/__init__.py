@@ -7,9 +7,11 @@ matplotlib; the two submodules import them lazily, inside their functions.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Protocol
 
 from deftrack_cli.model import PHASE_LABELS
+from deftrack_cli.units import parse_quantity
 
 RGB = tuple[int, int, int]
 
@@ -69,3 +71,62 @@ def darken(color: RGB, amount: float = 0.45) -> RGB:
 def hex_color(color: RGB) -> str:
     """``#rrggbb`` for matplotlib."""
     return "#{:02x}{:02x}{:02x}".format(*color)
+
+
+@dataclass(frozen=True)
+class FigureOptions:
+    """How the Fig. 8 figure is drawn: ``--plot-size`` and ``--time-window``.
+
+    Parameters
+    ----------
+    size_in : (width, height) in inches, or None for the default size
+    time_window_s : (start, end) in s since the run's first sample, either None for open, or None
+        for the whole run
+    """
+
+    size_in: tuple[float, float] | None = None
+    time_window_s: tuple[float | None, float | None] | None = None
+
+
+def parse_plot_size(text: str) -> tuple[float, float]:
+    """``WIDTHxHEIGHT`` in inches, or with a unit on either (``3.5x2.6``, ``88mmx70mm``, ``17cmx12cm``).
+
+    Raises ValueError saying what was expected.
+    """
+    width, sep, height = text.lower().partition("x")
+    if not sep or not width.strip() or not height.strip():
+        raise ValueError(f"{text!r}: give the size as WIDTHxHEIGHT, in inches or with a unit "
+                         "(3.5x2.6, 88mmx66mm)")
+    sizes = []
+    for part in (width, height):
+        part = part.strip()
+        value_m = parse_quantity(part, "length")
+        inches = float(part) if _bare_number(part) else value_m / 0.0254
+        if not 0.5 <= inches <= 50:
+            raise ValueError(f"{text!r}: each side must be between 0.5 and 50 inches (1.3-127 cm)")
+        sizes.append(inches)
+    return sizes[0], sizes[1]
+
+
+def parse_time_window(text: str) -> tuple[float | None, float | None]:
+    """``START:END`` in s since the start of the run, a unit allowed, either side empty for open
+    (``2:6``, ``2s:6.5s``, ``:10``, ``1500ms:``).
+
+    Raises ValueError saying what was expected.
+    """
+    start_text, sep, end_text = text.partition(":")
+    if not sep or not (start_text.strip() or end_text.strip()):
+        raise ValueError(f"{text!r}: give the window as START:END in s since the start of the run (2:6, :10, 3:)")
+    start = parse_quantity(start_text, "time") if start_text.strip() else None
+    end = parse_quantity(end_text, "time") if end_text.strip() else None
+    if start is not None and end is not None and not end > start:
+        raise ValueError(f"{text!r}: the end of the window must come after its start")
+    return start, end
+
+
+def _bare_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True

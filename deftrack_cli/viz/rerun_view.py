@@ -659,6 +659,7 @@ def log_run(
     phases: Sequence[PhaseLike] = (),
     rest_position_m: Any | None = None,
     normal: Any | None = None,
+    law_deformation_m: Any | None = None,
 ) -> Mapping[str, int]:
     """Log a run, its analysis table and its phases to an open recording.
 
@@ -679,6 +680,8 @@ def log_run(
         Detected rest position x_e,eq of the environment, m.
     normal : (3,) array or None
         Unit contact normal pointing into the environment.
+    law_deformation_m : (3,) array or None
+        x_d of the replayed control law: the desired deformation, where the law runs.
 
     Returns
     -------
@@ -690,7 +693,8 @@ def log_run(
     stream = recording.stream
     indexes = _Indexes(run.start_ns)
     has_cmd = "plots/position/commanded" in counts
-    analysis = table_series(table, max_rows=ANALYSIS_MAX_ROWS, reference=not has_cmd)
+    analysis = table_series(table, max_rows=ANALYSIS_MAX_ROWS, reference=not has_cmd,
+                            law_deformation_m=law_deformation_m)
     for panel in PANELS:
         group = [s for s in analysis if s.panel == panel]
         if group:

@@ -7,7 +7,8 @@ same thing.  Pure numpy; pandas is only touched through the table's columns.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -18,10 +19,10 @@ from deftrack_cli.viz import AXIS_NAMES
 Panel = Literal["position", "deformation", "force", "stiffness", "damping"]
 Kind = Literal["actual", "target", "band", "truth"]
 
-# Panel -> (title, unit); the first four are the four panels of Fig. 8.
+# Panel -> (title, unit as drawn, see :func:`for_display`); the first four are the four panels of Fig. 8.
 PANELS: dict[str, tuple[str, str]] = {
-    "position": ("TCP position: commanded vs measured", "m"),
-    "deformation": ("Environment deformation: desired vs obtained", "m"),
+    "position": ("TCP position from the start: commanded vs measured", "mm"),
+    "deformation": ("Environment deformation: desired vs obtained", "mm"),
     "force": ("Interaction force: desired vs measured", "N"),
     "stiffness": ("Estimated environment stiffness", "N/m"),
     "damping": ("Estimated environment damping", "N·s/m"),
@@ -43,7 +44,8 @@ class Series:
     t_ns : (N,) int64
         Stamps, ns since the epoch (the run's clock).
     values : (N, 3) float64
-        x, y, z in the panel's unit; NaN where not estimated.
+        x, y, z in SI units (m, N, N/m, N·s/m; :func:`for_display` turns lengths into the mm of
+        :data:`PANELS`); NaN where not estimated.
     kind : str
         ``actual`` (solid), ``target`` (commanded / desired: dotted or light), ``band``
         (±2σ) or ``truth`` (ground truth of simulated runs).
@@ -84,21 +86,29 @@ def _columns(values: FloatArray, index: list[int]) -> FloatArray:
     return np.take(values, index, axis=1)
 
 
-def desired_deformation_m(table: Any, stride: int = 1) -> FloatArray | None:
+def desired_deformation_m(table: Any, stride: int = 1, law_m: Any = None) -> FloatArray | None:
     """(N, 3) desired deformation Δx_d of the table (every ``stride``-th row), m; NaN where undefined.
 
-    Taken from ``deformation_desired_{a}_m`` when the analysis provides it, otherwise recovered
-    from eq. (1), f_d = K̂_e Δx_d, as ``force_setpoint / stiffness``.
+    ``law_m`` (3,): the x_d the control law was replayed with, drawn where the law runs (where the
+    stiffness is estimated).  Without it, ``deformation_desired_{a}_m`` when the table has it, else
+    recovered from eq. (1), f_d = K̂_e Δx_d, as ``force_setpoint / stiffness`` (which spikes where
+    the set-point, held between control ticks, meets a new estimate).
     """
+    stiffness = _table_block(table, "stiffness_{}_n_per_m", stride)
+    if law_m is not None:
+        if stiffness is None:
+            return None
+        law = np.asarray(law_m, dtype=np.float64).reshape(3)
+        out: FloatArray = np.where(np.isfinite(stiffness), law, np.nan)
+        return out
     given = _table_block(table, "deformation_desired_{}_m", stride)
     if given is not None:
         return given
     force_d = _table_block(table, "force_setpoint_{}_n", stride)
-    stiffness = _table_block(table, "stiffness_{}_n_per_m", stride)
     if force_d is None or stiffness is None:
         return None
     with np.errstate(divide="ignore", invalid="ignore"):
-        out: FloatArray = np.where(np.abs(stiffness) > 1e-9, force_d / stiffness, np.nan)
+        out = np.where(np.abs(stiffness) > 1e-9, force_d / stiffness, np.nan)
     return out if np.isfinite(out).any() else None
 
 
@@ -150,7 +160,8 @@ def logged_force_series(run: Run, *, max_rows: int | None = None) -> Series | No
     return _from_stream(run, Role.WRENCH, "force", "measured", ("fx", "fy", "fz"), "actual", max_rows)
 
 
-def table_series(table: Any | None, *, max_rows: int | None = None, reference: bool = True) -> list[Series]:
+def table_series(table: Any | None, *, max_rows: int | None = None, reference: bool = True,
+                 law_deformation_m: Any = None) -> list[Series]:
     """The signals of Fig. 8 that the analysis table provides, all at the table's stamps.
 
     Parameters
@@ -163,6 +174,9 @@ def table_series(table: Any | None, *, max_rows: int | None = None, reference: b
     reference : bool
         Include position/reference, the x⁰ replayed by eq. (2) (wanted when the log has no
         commanded pose).
+    law_deformation_m : (3,) or None
+        The x_d of the replayed law (``summary["control"]["desired_deformation_m"]``): the
+        desired deformation drawn where the law runs (see :func:`desired_deformation_m`).
 
     Returns
     -------
@@ -182,7 +196,7 @@ def table_series(table: Any | None, *, max_rows: int | None = None, reference: b
 
     if reference:
         add("position", "reference", "ref_pose_{}_m", "target")
-    desired = desired_deformation_m(table, k)
+    desired = desired_deformation_m(table, k, law_deformation_m)
     if desired is not None:
         out.append(Series("deformation", "desired", table_t, desired, "target"))
     add("deformation", "obtained", "deformation_{}_m", "actual")
@@ -201,7 +215,8 @@ def table_series(table: Any | None, *, max_rows: int | None = None, reference: b
     return out
 
 
-def fig8_series(run: Run, table: Any | None = None, *, max_rows: int | None = None) -> list[Series]:
+def fig8_series(run: Run, table: Any | None = None, *, max_rows: int | None = None,
+                law_deformation_m: Any = None) -> list[Series]:
     """Every signal of Fig. 8 (plus damping) that the run and the table provide.
 
     :func:`stream_series` and :func:`table_series` together; position/reference only when the
@@ -217,6 +232,8 @@ def fig8_series(run: Run, table: Any | None = None, *, max_rows: int | None = No
     max_rows : int or None
         Keep every k-th sample of a source longer than this (k = ceil(N / max_rows)); slicing
         happens before any column is copied, so long runs stay cheap.  None keeps every sample.
+    law_deformation_m : (3,) or None
+        The replayed law's x_d (see :func:`table_series`).
 
     Returns
     -------
@@ -226,7 +243,7 @@ def fig8_series(run: Run, table: Any | None = None, *, max_rows: int | None = No
     """
     out = stream_series(run, max_rows=max_rows)
     has_cmd = any(s.panel == "position" and s.name == "commanded" for s in out)
-    out += table_series(table, max_rows=max_rows, reference=not has_cmd)
+    out += table_series(table, max_rows=max_rows, reference=not has_cmd, law_deformation_m=law_deformation_m)
     if not any(s.panel == "force" and s.name == "measured" for s in out):
         fallback = logged_force_series(run, max_rows=max_rows)
         if fallback is not None:
@@ -255,3 +272,25 @@ def decimation_stride(t_ns: IntArray, max_rate_hz: float, max_rows: int) -> int:
     by_rate = math.ceil(rate_hz / max_rate_hz) if math.isfinite(rate_hz) else n
     by_rows = math.ceil(n / max_rows)
     return max(1, by_rate, by_rows)
+
+
+def for_display(series: Sequence[Series]) -> list[Series]:
+    """The series in the units of :data:`PANELS`: positions as mm from the measured start, per axis (an
+    arm half a metre out in metres flattens the millimetres of a press into a straight line; the
+    commanded pose keeps its offset from the measured start), deformations in mm; the rest as it is."""
+    position = [s for s in series if s.panel == "position"]
+    source = next((s for s in position if s.name == "measured"), position[0] if position else None)
+    origin = np.full(3, np.nan)
+    if source is not None:
+        for i in range(3):
+            finite = np.flatnonzero(np.isfinite(source.values[:, i]))
+            if len(finite):
+                origin[i] = source.values[finite[0], i]
+    out = []
+    for s in series:
+        if s.panel == "position":
+            s = replace(s, values=(s.values - origin) * 1e3)
+        elif s.panel == "deformation":
+            s = replace(s, values=s.values * 1e3)
+        out.append(s)
+    return out

@@ -12,13 +12,15 @@ from __future__ import annotations
 import contextlib
 import threading
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from deftrack_cli.control import ControlOverrides
 from deftrack_cli.errors import DataError
 from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.model import Run
+from deftrack_cli.viz import FigureOptions
 
 
 @dataclass(frozen=True)
@@ -29,6 +31,7 @@ class ResultSinks:
     spawn: bool = False
     connect_url: str | None = None
     plot: Path | None = None
+    figure: FigureOptions = field(default_factory=FigureOptions)  # --plot-size, --time-window
 
     @property
     def wanted(self) -> bool:
@@ -96,9 +99,10 @@ class SinkSession:
 
     def send(self, run: Run, estimate: Any | None = None) -> None:
         """Show ``run`` with the table, contact geometry and phases of ``estimate`` (when there is one)."""
-        table = phases = rest = normal = None
+        table = phases = rest = normal = desired = None
         if estimate is not None:
             table = estimate.table
+            desired = estimate.summary["control"]["desired_deformation_m"]  # the replayed law's x_d
             phases = tuple(estimate.segments.segmentation.intervals)
             rest, normal = estimate.geometry.rest_position_m, estimate.geometry.normal
         self._wait()
@@ -106,7 +110,8 @@ class SinkSession:
         if self.recording is not None:
             from deftrack_cli.viz.rerun_view import close_recording, log_run
 
-            log_run(self.recording, run, table, phases or (), rest_position_m=rest, normal=normal)
+            log_run(self.recording, run, table, phases or (), rest_position_m=rest, normal=normal,
+                    law_deformation_m=desired)
             reached = self.recording.viewer_url is not None and self.recording.viewer_error is None
             written = close_recording(self.recording)
             if written is not None:
@@ -118,7 +123,10 @@ class SinkSession:
         if self.sinks.plot is not None:
             from deftrack_cli.viz.plot import plot_fig8
 
-            self.lines.append(f"wrote {plot_fig8(run, table, phases or (), self.sinks.plot, force=self.force)}")
+            written = plot_fig8(run, table, phases or (), self.sinks.plot, force=self.force,
+                                size_in=self.sinks.figure.size_in, time_window_s=self.sinks.figure.time_window_s,
+                                law_deformation_m=desired)
+            self.lines.append(f"wrote {written}")
 
     def discard(self) -> None:
         with contextlib.suppress(BaseException):  # the command failed already; that error is the one to report
@@ -163,53 +171,53 @@ def sink_session(sinks: ResultSinks | None, *, force: bool = False,
 
 
 def view_log(log: str | Path, options: ReadOptions | None = None, *, config_path: str | Path | None = None,
-             preset: str | None = None, normal: str | None = None, deformation_m: float | None = None,
+             preset: str | None = None, normal: str | None = None, control: ControlOverrides | None = None,
              rrd: str | Path | None = None, spawn: bool = False, connect_url: str | None = None,
-             plot: str | Path | None = None, force: bool = False, progress: bool | None = None,
-             warn: Callable[[str], None] | None = None) -> str:
+             plot: str | Path | None = None, figure: FigureOptions | None = None, force: bool = False,
+             progress: bool | None = None, warn: Callable[[str], None] | None = None) -> str:
     """Analyse ``log`` and send it to the sinks asked for; return what was written, for stdout.
 
     With no sink and no plot the viewer is spawned (that is what ``view`` means).  A log without
-    contact is still shown (pose, command, wrench) with a warning instead of an analysis.
+    contact is still shown (pose, command, wrench) with a warning instead of an analysis.  ``control``:
+    the control law's values from the command line; ``figure``: the --plot figure's size and window.
 
     Raises
     ------
     OutputError, ViewerError, ConfigError, LogError
         Bad output path, unreachable viewer without ``--rrd``, bad option, unreadable log.
     """
-    from deftrack_cli.analysis import estimate_run, warm_up
+    from deftrack_cli.analysis import ANALYSIS_STAGES, estimate_run, warm_up
     from deftrack_cli.config import load_config
     from deftrack_cli.contact import parse_normal
     from deftrack_cli.io import read_run
-    from deftrack_cli.progress import Progress
+    from deftrack_cli.io.reading_notes import notes_that_matter
+    from deftrack_cli.progress import StageBar
 
     say = warn or (lambda _message: None)
     if rrd is None and connect_url is None and plot is None:
         spawn = True
-    sinks = ResultSinks(None if rrd is None else Path(rrd), spawn, connect_url, None if plot is None else Path(plot))
+    sinks = ResultSinks(None if rrd is None else Path(rrd), spawn, connect_url, None if plot is None else Path(plot),
+                        figure or FigureOptions())
     config = load_config(config_path, preset)
     normal_vec = parse_normal(normal) if normal is not None else None
-    stages = ["read", "contact", "observer", "control", "metrics", "phases", "show"]
-    bar = Progress("view", len(stages), enabled=progress)
-    try:
-        with sink_session(sinks, force=force, warn=say) as session:
-            assert session is not None
-            bar.update(0, "reading")
-            # numba's cache loads (~1-2 s) on the other core while the log is read, as in estimate
-            threading.Thread(target=warm_up, name="deftrack-warm-up", daemon=True).start()
+    with StageBar("view", {**ANALYSIS_STAGES, "show": 2.0}, enabled=progress) as bar, \
+            sink_session(sinks, force=force, warn=say) as session:
+        assert session is not None
+        # numba's cache loads (~1-2 s) on the other core while the log is read, as in estimate
+        threading.Thread(target=warm_up, name="deftrack-warm-up", daemon=True).start()
+        with bar.reading():
             run = read_run(log, options or ReadOptions())
-            session.show_streams(run)  # logged and encoded beside the analysis
-            result = None
-            try:
-                result = estimate_run(run, config, normal=normal_vec, deformation_m=deformation_m,
-                                      stage=lambda label: bar.update(stages.index(label), label))
-            except DataError as err:
-                say(f"{err}; showing the logged data without an analysis")
-            else:
-                for message in result.warnings:
-                    say(message)
-            bar.update(stages.index("show"), "show")
-            session.send(run, result)
-    finally:
-        bar.close()
+        for message in notes_that_matter(run.notes):
+            say(message)
+        session.show_streams(run)  # logged and encoded beside the analysis
+        result = None
+        try:
+            result = estimate_run(run, config, normal=normal_vec, control=control, stage=bar.stage)
+        except DataError as err:
+            say(f"{err}; showing the logged data without an analysis")
+        else:
+            for message in result.warnings:
+                say(message)
+        bar.stage("show")
+        session.send(run, result)
     return "\n".join(session.lines)

@@ -1,0 +1,94 @@
+"""Progress bars: the reading stage follows the bytes read; an interrupted bar never shows 100 %."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from deftrack_cli import progress
+from deftrack_cli.io import read_run, write_run
+from deftrack_cli.progress import Progress, StageBar, bytes_read, listening_to_bytes
+from deftrack_cli.synthetic import SyntheticSpec, generate
+
+
+class _Stderr:
+    def __init__(self, capsys: pytest.CaptureFixture[str]) -> None:
+        self.capsys, self.text = capsys, ""
+
+    def getvalue(self) -> str:
+        self.text += self.capsys.readouterr().err
+        return self.text
+
+
+@pytest.fixture
+def stderr(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> _Stderr:
+    monkeypatch.setattr(progress.time, "perf_counter", _clock())  # every update is drawn
+    return _Stderr(capsys)
+
+
+def _clock() -> object:
+    now = [0.0]
+
+    def tick() -> float:
+        now[0] += 1.0
+        return now[0]
+
+    return tick
+
+
+def _percentages(text: str) -> list[float]:
+    return [float(part.split("]")[1].split("%")[0]) for part in text.split("\r") if "%" in part]
+
+
+@pytest.mark.parametrize("fmt", ["mcap", "ros1bag"])
+def test_readers_report_the_bytes_they_got_through(tmp_path: Path, fmt: str) -> None:
+    suffix = "bag" if fmt == "ros1bag" else fmt
+    path = write_run(generate(SyntheticSpec(duration_s=20.0, seed=0)), tmp_path / f"run.{suffix}", fmt)
+    seen: list[tuple[int, int]] = []
+    with listening_to_bytes(lambda done, total: seen.append((done, total))):
+        read_run(path)
+    size = path.stat().st_size
+    assert len(seen) >= 5 and {total for _, total in seen} == {size}
+    done = [d for d, _ in seen]
+    assert done == sorted(done) and done[-1] > 0.8 * size
+
+
+def test_the_reading_stage_advances_with_the_bytes(stderr: _Stderr) -> None:
+    with StageBar("estimate", {"read": 5.0, "observer": 5.0}, enabled=True) as bar:
+        with bar.reading():
+            for done in range(0, 101, 25):
+                bytes_read(done, 100)
+        bar.stage("observer")
+    shown = _percentages(stderr.getvalue())
+    assert shown[:6] == [0.0, 0.0, 12.5, 25.0, 37.5, 50.0], shown  # reading is half the bar
+    assert shown[-1] == 100.0
+    bytes_read(50, 100)  # nobody listens any more: nothing drawn, nothing raised
+    assert _percentages(stderr.getvalue())[-1] == 100.0
+
+
+def test_an_interrupted_bar_stays_where_it_stopped(stderr: _Stderr) -> None:
+    with pytest.raises(KeyboardInterrupt), StageBar("view", {"read": 1.0, "show": 1.0}, enabled=True) as bar:
+        bar.stage("show")
+        raise KeyboardInterrupt
+    text = stderr.getvalue()
+    assert "100.0%" not in text and "(stopped)" in text and text.endswith("\n")
+    shown = _percentages(text)
+    assert shown[-1] == 50.0
+
+
+def test_a_plain_bar_closes_at_100_only_when_finished(stderr: _Stderr) -> None:
+    bar = Progress("simulate", 10.0, enabled=True)
+    bar.update(3.0)
+    bar.close(finished=False)
+    assert _percentages(stderr.getvalue())[-1] == 30.0
+    bar.close()  # already closed: nothing more
+    assert _percentages(stderr.getvalue())[-1] == 30.0
+    with Progress("simulate", 10.0, enabled=True) as done:
+        done.update(3.0)
+    assert _percentages(stderr.getvalue())[-1] == 100.0
+
+
+def test_a_disabled_bar_does_not_listen() -> None:
+    with StageBar("estimate", {"read": 1.0}, enabled=False) as bar, bar.reading():
+        assert progress._byte_listener is None
