@@ -58,6 +58,30 @@ def scalars(column: Any, width: int) -> Any:
     return np.asarray(column.flatten(), dtype=np.float64).reshape(-1, width)
 
 
+def named(temporal: dict[str, dict[str, Any]], static: dict[str, list[Any]], entity: str) -> dict[str, Any]:
+    """The instances of a packed entity by their series names (``x measured`` -> (N,) values)."""
+    names = static[entity][0].column("SeriesLines:names").flatten().to_pylist()
+    values = scalars(temporal[entity]["Scalars:scalars"], len(names))
+    return {name: values[:, i] for i, name in enumerate(names)}
+
+
+def in_mm_from(values: Any, start: Any) -> Any:
+    return (values - start) * 1e3
+
+
+def undashed(logged: Any, expected: Any) -> None:
+    """A dashed series: where it is drawn it is the expected one; about a third of it is left out."""
+    drawn, known = np.isfinite(logged), np.isfinite(expected)
+    assert not (drawn & ~known).any()
+    assert 0.5 < drawn[known].mean() < 0.8, drawn[known].mean()
+    np.testing.assert_allclose(logged[drawn], expected[drawn])
+
+
+def _static_named(path: Path, entity: str) -> dict[str, Any]:
+    temporal, static, _reader = read_back(path)
+    return named(temporal, static, entity)
+
+
 def vectors(column: Any) -> Any:
     return np.asarray(column.flatten().flatten(), dtype=np.float64).reshape(len(column), -1)
 
@@ -89,6 +113,9 @@ def test_rrd_has_every_entity_and_a_blueprint(written: Any) -> None:
                        "plots/damping", "plots/wrench", "plots/phase"}
     expected = {"/world/tcp", "/world/cmd", "/world/force", "/phases", "/plots/phase/truth",
                 *(f"/plots/phase/{p}" for p in "ABCD"),
+                # the phase boundaries drawn on every time-series panel
+                *(f"/plots/{p}/phase_boundaries" for p in ("position", "deformation", "force", "stiffness",
+                                                           "damping", "wrench")),
                 # what the log carries, one entity per stream
                 "/plots/position/measured", "/plots/position/commanded", "/plots/wrench/force",
                 "/plots/stiffness/truth", "/plots/damping/truth",
@@ -106,43 +133,52 @@ def test_rrd_has_every_entity_and_a_blueprint(written: Any) -> None:
 
 def test_time_series_values_and_both_timelines_match_the_run(written: Any) -> None:
     run, table, _phases, _counts, path = written
-    temporal, _static, _reader = read_back(path)
+    temporal, static, _reader = read_back(path)
     pose = run.get(Role.POSE)
+    start = pose.position_m[0]
     measured = temporal["/plots/position/measured"]
     assert len(measured["log_time"]) == len(pose)  # below SERIES_MAX_ROWS: every sample
     np.testing.assert_array_equal(stamps_ns(measured["log_time"]), pose.t_ns)  # ns exact, sub-ms digits kept
     assert stamps_ns(measured["log_time"])[0] == T0_NS
     np.testing.assert_array_equal(stamps_ns(measured["time"]), pose.t_ns - run.start_ns)
-    np.testing.assert_array_equal(scalars(measured["Scalars:scalars"], 3), pose.position_m)
+    # positions in mm from the measured start
+    np.testing.assert_allclose(scalars(measured["Scalars:scalars"], 3), in_mm_from(pose.position_m, start))
+    commanded = named(temporal, static, "/plots/position/commanded")  # dashed: a third left out
+    cmd = run.get(Role.CMD_POSE)
+    for i, a in enumerate("xyz"):
+        undashed(commanded[f"{a} commanded"], in_mm_from(cmd.position_m[:, i], start[i]))
 
     raw = temporal["/plots/wrench/force"]  # the logged wrench, at its own stamps
     np.testing.assert_array_equal(stamps_ns(raw["log_time"]), run.wrench.t_ns)
     np.testing.assert_array_equal(scalars(raw["Scalars:scalars"], 3), run.wrench.force_n)
-    force = temporal["/plots/force/analysis"]  # desired, then the analysis' force (same convention as f_d)
+    force = temporal["/plots/force/analysis"]  # desired (dashed), then the analysis' force (same convention as f_d)
     np.testing.assert_array_equal(stamps_ns(force["log_time"]), table["stamp_ns"].to_numpy())
     np.testing.assert_array_equal(stamps_ns(force["time"]), table["stamp_ns"].to_numpy() - run.start_ns)
-    both = scalars(force["Scalars:scalars"], 6)
-    np.testing.assert_array_equal(both[:, 3:], table[["force_x_n", "force_y_n", "force_z_n"]].to_numpy())
-    np.testing.assert_array_equal(both[:, :3], table[["force_setpoint_x_n", "force_setpoint_y_n",
-                                                      "force_setpoint_z_n"]].to_numpy())
+    forces = named(temporal, static, "/plots/force/analysis")
+    for a in "xyz":
+        np.testing.assert_array_equal(forces[f"{a} measured"], table[f"force_{a}_n"].to_numpy())
+        undashed(forces[f"{a} desired"], table[f"force_setpoint_{a}_n"].to_numpy())
 
-    k = table[["stiffness_x_n_per_m", "stiffness_y_n_per_m", "stiffness_z_n_per_m"]].to_numpy()
-    sd = table[["stiffness_std_x_n_per_m", "stiffness_std_y_n_per_m", "stiffness_std_z_n_per_m"]].to_numpy()
-    stiffness = scalars(temporal["/plots/stiffness/analysis"]["Scalars:scalars"], 9)  # +2σ, −2σ, estimate
-    np.testing.assert_array_equal(stiffness[:, 6:], k)  # NaN where not estimated survives the trip
-    np.testing.assert_allclose(stiffness[:, :3], k + 2 * sd)
-    np.testing.assert_allclose(stiffness[:, 3:6], k - 2 * sd)
-    damping = scalars(temporal["/plots/damping/analysis"]["Scalars:scalars"], 3)
-    np.testing.assert_array_equal(damping, table[["damping_x_ns_per_m", "damping_y_ns_per_m",
-                                                  "damping_z_ns_per_m"]].to_numpy())
+    stiffness = named(temporal, static, "/plots/stiffness/analysis")
     truth = run.get(Role.TRUTH_STIFFNESS)
-    np.testing.assert_array_equal(scalars(temporal["/plots/stiffness/truth"]["Scalars:scalars"], 3),
-                                  truth.values)
-    deformation = scalars(temporal["/plots/deformation/analysis"]["Scalars:scalars"], 6)  # desired, obtained
-    contact = np.isfinite(k[:, 2])
-    np.testing.assert_allclose(deformation[contact, 2], 0.004)  # eq. (1): f_d / K̂
-    np.testing.assert_array_equal(deformation[:, 3:], table[["deformation_x_m", "deformation_y_m",
-                                                             "deformation_z_m"]].to_numpy())
+    truth_lines = named(temporal, static, "/plots/stiffness/truth")
+    for i, a in enumerate("xyz"):
+        k = table[f"stiffness_{a}_n_per_m"].to_numpy()
+        sd = table[f"stiffness_std_{a}_n_per_m"].to_numpy()
+        np.testing.assert_array_equal(stiffness[f"{a} estimate"], k)  # NaN where not estimated survives the trip
+        # the ±2σ band, clipped to a margin around the estimate and the truth (the filter's first σ is huge)
+        upper = stiffness[f"{a} +2σ"]
+        inside = np.isfinite(k) & (sd < 100.0)
+        np.testing.assert_allclose(upper[inside], (k + 2 * sd)[inside])
+        assert np.nanmax(upper) <= 1.5 * np.nanmax(truth.values)
+        undashed(truth_lines[f"{a} truth"], truth.values[:, i])
+    damping = named(temporal, static, "/plots/damping/analysis")
+    for a in "xyz":
+        np.testing.assert_array_equal(damping[f"{a} estimate"], table[f"damping_{a}_ns_per_m"].to_numpy())
+    deformation = named(temporal, static, "/plots/deformation/analysis")  # mm
+    contact = np.isfinite(table["stiffness_z_n_per_m"].to_numpy())
+    np.testing.assert_allclose(np.nan_to_num(deformation["z desired"][contact], nan=4.0), 4.0)  # eq. (1): f_d / K̂
+    np.testing.assert_allclose(deformation["z obtained"], table["deformation_z_m"].to_numpy() * 1e3)
 
 
 def test_each_instance_of_a_packed_entity_is_named_and_coloured(written: Any) -> None:
@@ -219,9 +255,11 @@ def test_logged_streams_stay_complete_and_a_long_table_is_decimated_with_exact_s
     np.testing.assert_array_equal(scalars(analysis["Scalars:scalars"], 9)[:, 6:],
                                   table[["stiffness_x_n_per_m", "stiffness_y_n_per_m",
                                          "stiffness_z_n_per_m"]].to_numpy()[::3])
+    start = run.pose.position_m[0]
     assert counts["plots/stiffness/analysis"] == len(run.pose.t_ns[::3])
-    reference = scalars(temporal["/plots/position/analysis"]["Scalars:scalars"], 3)  # no command: x⁰ of eq. (2)
-    np.testing.assert_array_equal(reference, table[["ref_pose_x_m", "ref_pose_y_m", "ref_pose_z_m"]].to_numpy()[::3])
+    reference = _static_named(path, "/plots/position/analysis")  # no command: x⁰ of eq. (2), dashed, mm
+    for i, a in enumerate("xyz"):
+        undashed(reference[f"{a} reference"], in_mm_from(table[f"ref_pose_{a}_m"].to_numpy()[::3], start[i]))
     assert "/plots/force/measured" not in temporal  # the analysis has the force; the logged one is in wrench/
 
     monkeypatch.setattr(rv, "STREAM_MAX_ROWS", 900)
@@ -263,7 +301,11 @@ def test_streams_logged_before_the_analysis_are_not_logged_again(tmp_path: Path,
     measured = temporal["/plots/position/measured"]  # the chunks put back together: every sample, in order
     np.testing.assert_array_equal(stamps_ns(measured["log_time"]), run.pose.t_ns)
     np.testing.assert_array_equal(stamps_ns(measured["time"]), run.pose.t_ns - run.start_ns)
-    np.testing.assert_array_equal(scalars(measured["Scalars:scalars"], 3), run.pose.position_m)
+    lines = named(temporal, _static, "/plots/position/measured")
+    assert set(lines) == {"x measured", "z measured"}  # y travels 1 mm in that second: left out
+    for i, a in ((0, "x"), (2, "z")):
+        np.testing.assert_allclose(lines[f"{a} measured"], in_mm_from(run.pose.position_m[:, i],
+                                                                       run.pose.position_m[0, i]))
 
 
 def test_rrd_is_atomic_and_refuses_to_overwrite(tmp_path: Path) -> None:
@@ -409,3 +451,96 @@ def test_rerun_is_imported_by_no_other_module() -> None:
                        if "import rerun" in p.read_text(encoding="utf-8")
                        or "from rerun" in p.read_text(encoding="utf-8"))
     assert importers == ["viz/rerun_view.py"]
+
+
+def _blueprint(reader: Any) -> tuple[dict[str, dict[str, Any]], str]:
+    """The blueprint's entities (path -> component -> first value) and the root container's path."""
+    parts: dict[str, dict[str, Any]] = {}
+    for chunk in reader.stream(store=reader.blueprints()[0]).to_chunks():
+        batch = chunk.to_record_batch()
+        entry = parts.setdefault(chunk.entity_path.lstrip("/"), {})
+        for name in batch.schema.names:
+            if ":" in name:
+                entry[name.split(":", 1)[1]] = batch.column(name).to_pylist()[-1]
+    root = bytes(parts["viewport"]["root_container"][0])
+    import uuid
+
+    return parts, f"container/{uuid.UUID(bytes=root)}"
+
+
+def test_the_default_blueprint_reads_at_a_glance(written: Any) -> None:
+    """Side panels collapsed, the time panel on the time since the start, damping and every Fig. 8
+    panel in view (only the raw logged wrench behind a tab, beside the force), titles with units and
+    with what the line styles mean."""
+    _run, _table, _phases, _counts, path = written
+    _temporal, _static, reader = read_back(path)
+    parts, root = _blueprint(reader)
+    collapsed = 2  # rerun's PanelState: hidden 1, collapsed 2, expanded 3
+    assert parts["blueprint_panel"]["state"] == [collapsed] and parts["selection_panel"]["state"] == [collapsed]
+    assert parts["time_panel"]["state"] == [collapsed] and parts["time_panel"]["timeline"] == ["time"]
+
+    views = {entry["space_origin"][0]: (key, entry) for key, entry in parts.items() if "space_origin" in entry}
+    parent = {child: key for key, entry in parts.items() for child in entry.get("contents") or []}
+    tabs = [key for key, entry in parts.items() if entry.get("container_kind") == [1]]  # ContainerKind.Tabs
+    assert len(tabs) == 1
+    assert [parts[c]["space_origin"][0] for c in parts[tabs[0]]["contents"]] == ["plots/force", "plots/wrench"]
+    for origin in ("plots/position", "plots/deformation", "plots/stiffness", "plots/damping", "plots/phase"):
+        assert parent[views[origin][0]] not in tabs, origin  # in view, not behind a tab
+    names = {origin: entry["display_name"][0] for origin, (_key, entry) in views.items()}
+    assert "[mm]" in names["plots/position"] and "from the start" in names["plots/position"]
+    assert "[mm]" in names["plots/deformation"]
+    assert "dashed: truth" in names["plots/stiffness"] and "dashed: desired" in names["plots/force"]
+    # three columns from the root: 3D and phases, then two columns of three panels
+    columns = parts[root]["contents"]
+    assert parts[root]["container_kind"] == [2] and len(columns) == 3  # ContainerKind.Horizontal
+    assert [len(parts[c]["contents"]) for c in columns] == [2, 3, 3]
+
+
+def test_legends_name_only_the_axes_that_have_data(tmp_path: Path) -> None:
+    """A press along z: x and y hold still, x and y of the estimate are NaN -> no legend entry for them;
+    the truth is drawn on the estimated axis only."""
+    from dataclasses import replace
+
+    run = make_run(4.0, 500.0)
+    streams = []
+    for stream in run.streams:
+        if stream.role in (Role.POSE, Role.CMD_POSE):
+            values = stream.values.copy()
+            values[:, 0], values[:, 1] = 0.5, 0.1
+            stream = replace(stream, values=values)
+        streams.append(stream)
+    run = run.with_streams(streams)
+    table = make_table(run)
+    for a in "xy":
+        for name in ("stiffness_{}_n_per_m", "stiffness_std_{}_n_per_m", "damping_{}_ns_per_m", "deformation_{}_m",
+                     "force_setpoint_{}_n"):
+            table[name.format(a)] = np.nan
+    path = tmp_path / "press.rrd"
+    recording = rv.open_recording("deftrack-test", path)
+    rv.log_run(recording, run, table, make_phases(run), rest_position_m=REST, normal=NORMAL)
+    rv.close_recording(recording)
+    _temporal, static, _reader = read_back(path)
+
+    def legend(entity: str) -> list[str]:
+        return static[entity][0].column("SeriesLines:names").flatten().to_pylist()
+
+    assert legend("/plots/stiffness/analysis") == ["z +2σ", "z −2σ", "z estimate"]
+    assert legend("/plots/stiffness/truth") == ["z truth"]
+    assert legend("/plots/deformation/analysis") == ["z desired", "z obtained"]
+    assert legend("/plots/position/measured") == ["z measured"]
+    assert legend("/plots/position/commanded") == ["z commanded"]
+
+
+def test_phase_boundaries_are_vertical_lines_on_every_panel(written: Any) -> None:
+    run, _table, phases, _counts, path = written
+    temporal, static, _reader = read_back(path)
+    inner = [int(p.start_ns) for p in phases if int(p.start_ns) != run.start_ns]
+    for panel in ("position", "deformation", "force", "stiffness", "damping"):
+        entity = f"/plots/{panel}/phase_boundaries"
+        stamps = stamps_ns(temporal[entity]["log_time"])
+        np.testing.assert_array_equal(stamps[0::3], inner)  # bottom, top, break at each boundary
+        np.testing.assert_array_equal(stamps[1::3] - stamps[0::3], 1)
+        heights = scalars(temporal[entity]["Scalars:scalars"], 1)[:, 0]
+        assert (heights[0::3] < heights[1::3]).all() and np.isnan(heights[2::3]).all()
+        style = static[entity][0]
+        assert style.column("SeriesLines:names").flatten().to_pylist() == ["phase boundary"]

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_viz_rerun import read_back, scalars, stamps_ns
+from test_viz_rerun import named, read_back, stamps_ns
 from typer.testing import CliRunner
 
 from deftrack_cli.cli.app import app
@@ -47,7 +47,7 @@ def test_view_writes_rrd_and_plot(log: tuple[Path, Run], tmp_path: Path) -> None
     assert pose is not None
     np.testing.assert_array_equal(stamps_ns(estimate["log_time"]), pose.t_ns)  # every pose sample, exact stamps
     np.testing.assert_array_equal(stamps_ns(temporal["/plots/position/measured"]["log_time"]), pose.t_ns)
-    k = scalars(estimate["Scalars:scalars"], 9)[:, 8]
+    k = named(temporal, static, "/plots/stiffness/analysis")["z estimate"]
     assert np.isfinite(k).sum() > len(k) // 2  # estimated along z once in contact
     assert 500.0 < np.nanmedian(k[len(k) // 2:]) < 5000.0
     assert len(temporal["/phases"]["log_time"]) >= 2  # at least approach and contact

@@ -22,15 +22,22 @@ Entity layout (the default blueprint of :func:`fig8_blueprint` opens on it)::
     world/tcp_path, world/cmd_path     LineStrips3D (static, decimated)
     world/force                        Arrows3D at the TCP (decimated)
     world/environment/rest, /surface, /normal   rest position x_e,eq, contact plane, normal
-    plots/position/measured, plots/position/commanded, plots/wrench/force,
-    plots/stiffness/truth, plots/damping/truth
-                                       Scalars of the logged streams, three instances x, y, z
-    plots/<panel>/analysis             Scalars of the analysis table, one entity per panel, three
-                                       instances per signal (e.g. stiffness: −2σ, +2σ, estimate;
-                                       force: desired, measured, in the analysis' sign convention)
+    plots/position/measured, plots/position/commanded, plots/wrench/force
+                                       Scalars of the logged streams, one instance per axis that has
+                                       data (positions: per axis that travels), positions in mm from
+                                       the measured start
+    plots/stiffness/truth, plots/damping/truth   the logged truth on the estimated axes (log_run)
+    plots/<panel>/analysis             Scalars of the analysis table, one entity per panel, one
+                                       instance per signal and axis with data (e.g. stiffness: +2σ,
+                                       −2σ, estimate; force: desired, measured, in the analysis' sign
+                                       convention); lengths in mm
     plots/force/measured               the logged force, only when there is no analysis
+    plots/<panel>/phase_boundaries     vertical lines at the phase boundaries, on every panel
     plots/phase/<A..D>, plots/phase/truth        phase lanes (value = phase index)
     phases                             TextLog, one entry per phase boundary with its evidence
+
+Rerun draws no dashed lines: commanded, desired and truth lines get regular NaN gaps
+(:func:`_dashed`), measured and estimated ones are solid; the colour is the axis everywhere.
 """
 
 from __future__ import annotations
@@ -56,9 +63,7 @@ from deftrack_cli.model import PHASE_LABELS, POSE_COLUMNS, WRENCH_COLUMNS, Float
 from deftrack_cli.viz import (
     AXIS_COLORS,
     AXIS_NAMES,
-    RGB,
     PhaseLike,
-    darken,
     lighten,
     phase_color,
 )
@@ -66,10 +71,17 @@ from deftrack_cli.viz.series import (
     PANELS,
     Series,
     decimation_stride,
+    first_values,
+    for_display,
     logged_force_series,
+    moving_axes,
+    only_axes,
     stream_series,
     table_series,
 )
+
+RGBA = tuple[int, int, int, int]
+BOUNDARY_COLOR: RGBA = (200, 200, 200, 150)
 
 APP_ID = "deftrack"
 TIMELINE_STAMP = "log_time"  # absolute stamps of the log (timestamp timeline)
@@ -87,8 +99,10 @@ CHUNK_MAX_ROWS = 32_768  # rows per send_columns call of a time series: ~2 MB, t
 SCENE_MAX_RATE_HZ = 30.0  # transforms and force arrows of the 3D view
 PATH_MAX_POINTS = 20_000
 AXES_LENGTH_M = 0.05
-ARROW_MAX_LENGTH_M = 0.15  # the 99th-percentile force is drawn this long
+ARROW_MAX_LENGTH_M = 0.15  # the 99th-percentile force is drawn this long at the most
+ARROW_MIN_LENGTH_M = 0.02
 SURFACE_HALF_SIZE_M = 0.15
+SURFACE_MIN_HALF_SIZE_M = 0.03
 
 DEFAULT_VIEWER_PORT = 9876
 PROBE_TIMEOUT_S = 1.5
@@ -364,36 +378,56 @@ def close_recording(recording: Recording, *, discard: bool = False) -> Path | No
 # ------------------------------------------------------------------------------------ blueprint
 
 
+BLUEPRINT_LEGENDS = {  # what each panel's line styles mean, in its title (the legend only names the lines)
+    "position": "dashed: commanded", "deformation": "dashed: desired", "force": "dashed: desired",
+    "stiffness": "dashed: truth, thin: ±2σ", "damping": "dashed: truth",
+}
+
+
 def fig8_blueprint() -> Any:
-    """Default layout: 3D scene and phase log on the left, the Fig. 8 panels stacked on the right."""
+    """Default layout, meant to read at a glance: the Fig. 8 panels in two columns (position,
+    deformation, force with the raw logged wrench in a tab behind it; stiffness, damping, phase),
+    the 3D scene and the phases with their evidence on the left, the blueprint and selection panels
+    and the stream tree collapsed (they took 40 % of the window), the time panel on the time since
+    the start."""
     import rerun.blueprint as rrb
 
     linked = rrb.TimeAxis(link=rrb.components.LinkAxis.LinkToGlobal)
 
-    def series_view(panel: str, label: str) -> Any:
-        return rrb.TimeSeriesView(origin=f"plots/{panel}", name=label, axis_x=linked,
-                                  plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.RightTop))
+    def series_view(panel: str) -> Any:
+        title, unit = PANELS[panel]
+        styles = BLUEPRINT_LEGENDS.get(panel)
+        name = f"{title} [{unit}]" + (f" ({styles})" if styles else "")
+        return rrb.TimeSeriesView(origin=f"plots/{panel}", name=name, axis_x=linked,
+                                  plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.LeftTop))
 
-    titles = {k: f"{title} [{unit}]" for k, (title, unit) in PANELS.items()}
+    # two columns of three panels: each is tall enough for its legend (6-8 lines with three axes) and
+    # for more than one tick label on its y axis
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.Spatial3DView(origin="world", name="TCP, command, force and environment"),
-                rrb.TextLogView(origin="phases", name="Phase boundaries"),
-                row_shares=[3.0, 1.0],
+                rrb.Spatial3DView(origin="world", name="TCP path (white), command (blue), force (yellow), surface"),
+                rrb.TextLogView(origin="phases", name="Phases and their evidence"),
+                row_shares=[3.0, 2.0],
             ),
             rrb.Vertical(
-                series_view("position", titles["position"]),
-                series_view("deformation", titles["deformation"]),
-                series_view("force", titles["force"]),
-                series_view("stiffness", titles["stiffness"] + " (light: ±2σ, dark: truth)"),
-                rrb.Tabs(series_view("damping", titles["damping"]), series_view("wrench", titles["wrench"])),
-                series_view("phase", "Task phase A-D"),
-                row_shares=[1.0, 1.0, 1.0, 1.0, 0.7, 0.5],
+                series_view("position"),
+                series_view("deformation"),
+                rrb.Tabs(series_view("force"), series_view("wrench")),
             ),
-            column_shares=[2.0, 3.0],
+            rrb.Vertical(
+                series_view("stiffness"),
+                series_view("damping"),
+                rrb.TimeSeriesView(origin="plots/phase", name="Task phase A-D (thin: the logged truth)", axis_x=linked,
+                                   axis_y=rrb.ScalarAxis(range=(-0.5, 3.5)),
+                                   plot_legend=rrb.PlotLegend(visible=False)),
+                row_shares=[1.0, 1.0, 0.5],
+            ),
+            column_shares=[1.0, 1.5, 1.5],
         ),
-        collapse_panels=False,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline=TIMELINE_SINCE_START),
     )
 
 
@@ -422,8 +456,8 @@ class _Times:
 class _Indexes:
     """:class:`_Times` of each stamp array, built once and shared by every entity at those stamps."""
 
-    def __init__(self, start_ns: int) -> None:
-        self.start_ns = np.int64(start_ns)
+    def __init__(self, start_ns: int, end_ns: int) -> None:
+        self.start_ns, self.end_ns = np.int64(start_ns), np.int64(end_ns)
         self._built: list[_Times] = []
 
     def __call__(self, t_ns: IntArray) -> _Times:
@@ -447,36 +481,61 @@ def _scalars(values: FloatArray) -> Any:
                               offsets=np.arange(0, n * k + 1, k, dtype=np.int32))
 
 
-def _series_style(series: Series) -> tuple[list[RGB], float]:
+def _series_style(series: Series) -> tuple[list[RGBA], float]:
+    """Colour per axis, width: the axis colour for every role (the dashes say desired or truth); the
+    truth a little brighter so that it stands out on the viewer's dark background, the ±2σ band faint."""
     colors = [AXIS_COLORS[a] for a in AXIS_NAMES]
-    if series.kind == "target":
-        return [lighten(c) for c in colors], 1.5
     if series.kind == "band":
-        return [lighten(c, 0.75) for c in colors], 1.0
+        return [(*lighten(c, 0.3), 120) for c in colors], 1.0
     if series.kind == "truth":
-        return [darken(c) for c in colors], 2.0
-    return colors, 1.5
+        return [(*lighten(c, 0.35), 255) for c in colors], 2.0
+    return [(*c, 255) for c in colors], 2.0 if series.kind == "actual" else 1.75
 
 
 def _series_label(series: Series) -> str:
     return series.name.replace("plus_2sigma", "+2σ").replace("minus_2sigma", "−2σ")
 
 
+DASH_PERIODS = 150  # dashes across a whole run: Rerun draws no dashed lines, so desired and truth get gaps
+DASH_OFF = 0.35  # the fraction of each dash period left out
+
+
+def _dashed(values: FloatArray, t_ns: IntArray, span_ns: int) -> FloatArray:
+    """``values`` with NaN gaps at regular times, so that the line is drawn dashed (NaN breaks a line)."""
+    if len(t_ns) < 2 or span_ns <= 0:
+        return values
+    period = max(span_ns // DASH_PERIODS, 1)
+    phase = ((t_ns - t_ns[0]) % period) / period
+    out = values.copy()
+    out[phase >= 1.0 - DASH_OFF] = np.nan
+    return out
+
+
 def _log_lines(stream: Any, entity: str, group: Sequence[Series], indexes: _Indexes,
                counts: dict[str, int]) -> None:
-    """Series at the same stamps as one entity, three instances x, y, z each (one row per stamp)."""
+    """Series at the same stamps as one entity: one instance per axis that has data (an axis with no
+    sample would still take a legend entry), one row per stamp; desired, commanded and truth dashed."""
     import rerun as rr
 
     names: list[str] = []
-    colors: list[RGB] = []
+    colors: list[RGBA] = []
     widths: list[float] = []
+    blocks: list[FloatArray] = []
+    span_ns = int(indexes.end_ns - indexes.start_ns)
     for series in group:
         series_colors, width = _series_style(series)
-        names += [f"{a} {_series_label(series)}" for a in AXIS_NAMES]
-        colors += series_colors
-        widths += [width] * 3
+        for i, axis in enumerate(AXIS_NAMES):
+            column = series.values[:, i]
+            if not np.isfinite(column).any():
+                continue
+            names.append(f"{axis} {_series_label(series)}")
+            colors.append(series_colors[i])
+            widths.append(width)
+            blocks.append(_dashed(column, series.t_ns, span_ns) if series.kind in ("target", "truth") else column)
+    if not blocks:
+        return
     stream.log(entity, rr.SeriesLines(names=names, colors=colors, widths=widths), static=True)
-    values = group[0].values if len(group) == 1 else np.hstack([s.values for s in group])
+    values = np.column_stack(blocks)
     times = indexes(group[0].t_ns)
     # Chunks of at most CHUNK_MAX_ROWS: rerun starts encoding the first while the next are converted,
     # its buffers stay small (an hour in one chunk kept ~0.2 GB until close), the viewer loads piecewise.
@@ -484,6 +543,58 @@ def _log_lines(stream: Any, entity: str, group: Sequence[Series], indexes: _Inde
         stop = min(len(values), start + CHUNK_MAX_ROWS)
         stream.send_columns(entity, indexes=times.columns(start, stop), columns=[_scalars(values[start:stop])])
     counts[entity] = len(group[0])
+
+
+def _estimated_axes(analysis: Sequence[Series]) -> tuple[bool, bool, bool]:
+    """The axes with a stiffness estimate (all three without an analysis: nothing to narrow the truth to)."""
+    estimate = next((s for s in analysis if s.panel == "stiffness" and s.name == "estimate"), None)
+    if estimate is None:
+        return True, True, True
+    x, y, z = (bool(np.isfinite(estimate.values[:, i]).any()) for i in range(3))
+    return x, y, z
+
+
+def _bands_within_lines(group: Sequence[Series], lines: Sequence[Series]) -> list[Series]:
+    """The ±2σ band clipped to a margin around the estimate and the truth: the filter's initial
+    uncertainty (10⁴ N/m and more) would otherwise set the panel's scale and flatten the lines."""
+    from dataclasses import replace
+
+    values = np.concatenate([s.values.ravel() for s in lines if s.kind != "band"] or [np.zeros(0)])
+    values = values[np.isfinite(values)]
+    if len(values) < 2:
+        return list(group)
+    lo, hi = np.percentile(values, [0.5, 99.5])
+    margin = 0.5 * max(float(hi - lo), abs(float(hi)) * 0.1)
+    return [replace(s, values=np.clip(s.values, lo - margin, hi + margin)) if s.kind == "band" else s for s in group]
+
+
+def _log_boundaries(stream: Any, run: Run, phases: Sequence[PhaseLike], shown: Sequence[Series],
+                    indexes: _Indexes, counts: dict[str, int]) -> None:
+    """The phase boundaries as vertical lines on every time-series panel: two rows at each boundary's
+    stamp (the bottom and the top of what the panel draws), then a NaN that breaks the line."""
+    import rerun as rr
+
+    starts = sorted({int(p.start_ns) for p in phases} - {int(run.start_ns)})
+    if not starts:
+        return
+    for panel in PANELS:
+        lines = [s for s in shown if s.panel == panel and s.kind != "band"]
+        values = np.concatenate([s.values.ravel() for s in lines]) if lines else np.zeros(0)
+        values = values[np.isfinite(values)]
+        if len(values) < 2:
+            continue
+        lo, hi = (float(v) for v in np.percentile(values, [0.5, 99.5]))
+        if hi - lo < 1e-9 * max(abs(hi), 1.0):  # a flat panel (a constant damping): a line of its own height
+            lo, hi = lo - max(0.1 * abs(lo), 1.0), hi + max(0.1 * abs(hi), 1.0)
+        # 1 ns apart: the viewer keeps the order; no aggregation, which would merge the two ends into one point
+        t_rows = np.repeat(np.array(starts, dtype=np.int64), 3) + np.tile(np.array([0, 1, 2], dtype=np.int64),
+                                                                         len(starts))
+        heights = np.tile([lo, hi, np.nan], len(starts))
+        entity = f"plots/{panel}/phase_boundaries"
+        stream.log(entity, rr.SeriesLines(names=["phase boundary"], colors=[BOUNDARY_COLOR], widths=[1.0],
+                                          aggregation_policy="Off"), static=True)
+        stream.send_columns(entity, indexes=indexes(t_rows).columns(), columns=[_scalars(heights[:, None])])
+        counts[entity] = len(t_rows)
 
 
 def _log_pose(stream: Any, entity: str, pose: Stream, indexes: _Indexes, counts: dict[str, int]) -> None:
@@ -530,12 +641,12 @@ def _log_scene(stream: Any, run: Run, indexes: _Indexes, counts: dict[str, int])
         stream.log("world/tcp", rr.TransformAxes3D(AXES_LENGTH_M), static=True)
         _log_pose(stream, "world/tcp", pose, indexes, counts)
         stream.log("world/tcp_path", rr.LineStrips3D([_path(pose.position_m)], colors=[(230, 230, 230)],
-                                                     radii=[0.001], labels=["TCP path"]), static=True)
+                                                     radii=[0.001]), static=True)
     if cmd is not None and len(cmd):
         stream.log("world/cmd", rr.TransformAxes3D(AXES_LENGTH_M * 0.6), static=True)
         _log_pose(stream, "world/cmd", cmd, indexes, counts)
-        stream.log("world/cmd_path", rr.LineStrips3D([_path(cmd.position_m)], colors=[(150, 150, 220)],
-                                                     radii=[0.0007], labels=["commanded path"]), static=True)
+        stream.log("world/cmd_path", rr.LineStrips3D([_path(cmd.position_m)], colors=[(120, 150, 255)],
+                                                     radii=[0.0007]), static=True)
     if wrench is not None and len(wrench) and pose is not None and len(pose):
         stride = decimation_stride(wrench.t_ns, SCENE_MAX_RATE_HZ, STREAM_MAX_ROWS)
         t_ns = wrench.t_ns[::stride]
@@ -546,32 +657,39 @@ def _log_scene(stream: Any, run: Run, indexes: _Indexes, counts: dict[str, int])
         origins = np.column_stack([np.interp(t_rel, pose_rel, pose.position_m[:, i]) for i in range(3)])
         magnitude = np.linalg.norm(force_n, axis=1)
         reference_n = float(np.percentile(magnitude, 99)) if len(magnitude) else 0.0
-        m_per_n = ARROW_MAX_LENGTH_M / reference_n if reference_n > 0 else 0.0
+        # as long as the TCP's travel at most: a 15 cm arrow over a 2 cm press hid the press
+        travel_m = float(np.nanmax(np.ptp(pose.position_m, axis=0)))
+        length_m = float(np.clip(travel_m, ARROW_MIN_LENGTH_M, ARROW_MAX_LENGTH_M))
+        m_per_n = length_m / reference_n if reference_n > 0 else 0.0
         stream.log("world/force", rr.Arrows3D.from_fields(colors=[(240, 180, 0)], radii=[0.002]), static=True)
         stream.send_columns("world/force", indexes=indexes(t_ns).columns(),
                             columns=rr.Arrows3D.columns(origins=origins, vectors=force_n * m_per_n))
         counts["world/force"] = len(t_ns)
 
 
-def _log_environment(stream: Any, rest_position_m: Any, normal: Any) -> None:
+def _log_environment(stream: Any, rest_position_m: Any, normal: Any, run: Run) -> None:
+    """Rest position, contact plane and normal; the plane a little larger than the TCP's travel (a
+    30 cm plate under a 2 cm press made the 3D view frame the plate, not the motion)."""
     import rerun as rr
 
     if rest_position_m is None:
         return
+    pose = run.get(Role.POSE)
+    travel = float(np.nanmax(np.ptp(pose.position_m, axis=0))) if pose is not None and len(pose) else 0.0
+    surface_half_m = float(np.clip(1.5 * travel, SURFACE_MIN_HALF_SIZE_M, SURFACE_HALF_SIZE_M))
     rest = np.asarray(rest_position_m, dtype=np.float64).reshape(3)
     stream.log("world/environment/rest", rr.Points3D([rest], radii=[0.004], colors=[(255, 80, 80)],
-                                                     labels=["rest position x_e,eq"]), static=True)
+                                                     labels=["x_e,eq"]), static=True)
     if normal is not None and np.linalg.norm(np.asarray(normal, dtype=np.float64)) > 0:
         n = np.asarray(normal, dtype=np.float64).reshape(3)
         n = n / np.linalg.norm(n)
-        half = SURFACE_HALF_SIZE_M
+        half = surface_half_m
         stream.log("world/environment/surface",
                    rr.Boxes3D(half_sizes=[[half, half, 0.0005]], centers=[rest + n * 0.0005],
                               quaternions=[_rotation_z_to(n)], colors=[(160, 120, 90, 110)],
-                              fill_mode="solid", labels=["environment surface"]), static=True)
+                              fill_mode="solid"), static=True)
         stream.log("world/environment/normal", rr.Arrows3D(origins=[rest], vectors=[n * 0.05],
-                                                           colors=[(255, 80, 80)], labels=["normal"]),
-                   static=True)
+                                                           colors=[(255, 80, 80)]), static=True)
 
 
 def _log_truth_phase(stream: Any, run: Run, indexes: _Indexes, counts: dict[str, int]) -> None:
@@ -585,7 +703,7 @@ def _log_truth_phase(stream: Any, run: Run, indexes: _Indexes, counts: dict[str,
     keep = np.ones(len(heights), dtype=bool)
     keep[1:] = heights[1:] != heights[:-1]  # changes only; drawn as steps
     keep[-1] = True
-    stream.log("plots/phase/truth", rr.SeriesLines(names=["phase (truth)"], colors=[(60, 60, 60)],
+    stream.log("plots/phase/truth", rr.SeriesLines(names=["phase (truth)"], colors=[(220, 220, 220)],
                                                    widths=[1.5], interpolation_mode="StepAfter"), static=True)
     stream.send_columns("plots/phase/truth", indexes=indexes(truth.t_ns[keep]).columns(),
                         columns=[_scalars(heights[keep][:, None])])
@@ -624,6 +742,17 @@ def _log_phases(stream: Any, run: Run, phases: Sequence[PhaseLike], indexes: _In
     counts["phases"] = len(texts)
 
 
+BOUNDARY_SAMPLE_ROWS = 20_000
+
+
+def _start_position_m(run: Run) -> FloatArray | None:
+    """(3,) the first finite measured position [m]: the origin positions are drawn from (in mm)."""
+    pose = run.get(Role.POSE)
+    if pose is None or not len(pose):
+        return None
+    return first_values(pose.position_m)
+
+
 def log_streams(recording: Recording, run: Run) -> Mapping[str, int]:
     """Log what the log itself carries, before (and while) it is analysed.
 
@@ -644,9 +773,14 @@ def log_streams(recording: Recording, run: Run) -> Mapping[str, int]:
     stream, counts = recording.stream, recording.counts
     stream.send_recording_name(Path(run.source).name or run.source)
     stream.send_recording_start_time_nanos(int(run.start_ns))
-    indexes = _Indexes(run.start_ns)
+    indexes = _Indexes(run.start_ns, run.end_ns)
     _log_scene(stream, run, indexes, counts)
-    for series in stream_series(run, max_rows=STREAM_MAX_ROWS):
+    # the truth waits for the analysis (log_run): it is drawn on the axes that are estimated only
+    logged = for_display(stream_series(run, max_rows=STREAM_MAX_ROWS, truth=False), origin_m=_start_position_m(run))
+    moving = moving_axes([s for s in logged if s.panel == "position"])
+    for series in logged:
+        if series.panel == "position":
+            series = only_axes(series, moving)
         _log_lines(stream, f"plots/{series.panel}/{series.name}", [series], indexes, counts)
     _log_truth_phase(stream, run, indexes, counts)
     return counts
@@ -691,12 +825,19 @@ def log_run(
     """
     counts = dict(log_streams(recording, run))
     stream = recording.stream
-    indexes = _Indexes(run.start_ns)
+    indexes = _Indexes(run.start_ns, run.end_ns)
     has_cmd = "plots/position/commanded" in counts
-    analysis = table_series(table, max_rows=ANALYSIS_MAX_ROWS, reference=not has_cmd,
-                            law_deformation_m=law_deformation_m)
+    origin = _start_position_m(run)
+    analysis = for_display(table_series(table, max_rows=ANALYSIS_MAX_ROWS, reference=not has_cmd,
+                                        law_deformation_m=law_deformation_m), origin_m=origin)
+    estimated = _estimated_axes(analysis)
+    truths = [only_axes(s, estimated) for s in stream_series(run, max_rows=STREAM_MAX_ROWS) if s.kind == "truth"]
+    for series in truths:
+        _log_lines(stream, f"plots/{series.panel}/{series.name}", [series], indexes, counts)
     for panel in PANELS:
         group = [s for s in analysis if s.panel == panel]
+        if panel == "stiffness":
+            group = _bands_within_lines(group, [*group, *truths])
         if group:
             _log_lines(stream, f"plots/{panel}/analysis", group, indexes, counts)
     if not any(s.panel == "force" and s.name == "measured" for s in analysis):
@@ -704,7 +845,10 @@ def log_run(
         fallback = logged_force_series(run, max_rows=STREAM_MAX_ROWS)
         if fallback is not None:
             _log_lines(stream, "plots/force/measured", [fallback], indexes, counts)
-    _log_environment(stream, rest_position_m, normal)
+    _log_environment(stream, rest_position_m, normal, run)
     _log_phases(stream, run, phases, indexes, counts)
+    # the boundaries span what each panel shows (a decimated look at the streams is enough for that)
+    shown = for_display(stream_series(run, max_rows=BOUNDARY_SAMPLE_ROWS), origin_m=origin) + analysis
+    _log_boundaries(stream, run, phases, shown, indexes, counts)
     recording.counts.update(counts)
     return counts

@@ -129,7 +129,7 @@ def _from_stream(run: Run, role: Role, panel: str, name: str, columns: tuple[str
     return Series(panel, name, stream.t_ns[::k], _columns(stream.values[::k], index), kind)
 
 
-def stream_series(run: Run, *, max_rows: int | None = None) -> list[Series]:
+def stream_series(run: Run, *, max_rows: int | None = None, truth: bool = True) -> list[Series]:
     """The signals of Fig. 8 that the log itself carries (no analysis needed).
 
     Parameters
@@ -139,6 +139,8 @@ def stream_series(run: Run, *, max_rows: int | None = None) -> list[Series]:
         logged force in the base frame), TRUTH_STIFFNESS and TRUTH_DAMPING (``*/truth``).
     max_rows : int or None
         Keep every k-th sample of a stream longer than this; None keeps every sample.
+    truth : bool
+        Include the ground truth (False: only the measured and commanded streams).
 
     Returns
     -------
@@ -148,9 +150,10 @@ def stream_series(run: Run, *, max_rows: int | None = None) -> list[Series]:
     wanted: list[tuple[Role, str, str, tuple[str, ...], Kind]] = [
         (Role.CMD_POSE, "position", "commanded", ("x", "y", "z"), "target"),
         (Role.POSE, "position", "measured", ("x", "y", "z"), "actual"),
-        (Role.WRENCH, "wrench", "force", ("fx", "fy", "fz"), "actual"),
-        (Role.TRUTH_STIFFNESS, "stiffness", "truth", AXIS_NAMES, "truth"),
-        (Role.TRUTH_DAMPING, "damping", "truth", AXIS_NAMES, "truth")]
+        (Role.WRENCH, "wrench", "force", ("fx", "fy", "fz"), "actual")]
+    if truth:
+        wanted += [(Role.TRUTH_STIFFNESS, "stiffness", "truth", AXIS_NAMES, "truth"),
+                   (Role.TRUTH_DAMPING, "damping", "truth", AXIS_NAMES, "truth")]
     out = [_from_stream(run, role, panel, name, columns, kind, max_rows) for role, panel, name, columns, kind in wanted]
     return [s for s in out if s is not None]
 
@@ -274,18 +277,19 @@ def decimation_stride(t_ns: IntArray, max_rate_hz: float, max_rows: int) -> int:
     return max(1, by_rate, by_rows)
 
 
-def for_display(series: Sequence[Series]) -> list[Series]:
+def for_display(series: Sequence[Series], origin_m: Any = None) -> list[Series]:
     """The series in the units of :data:`PANELS`: positions as mm from the measured start, per axis (an
     arm half a metre out in metres flattens the millimetres of a press into a straight line; the
-    commanded pose keeps its offset from the measured start), deformations in mm; the rest as it is."""
+    commanded pose keeps its offset from the measured start), deformations in mm; the rest as it is.
+
+    ``origin_m`` (3,): the measured start position [m] when the measured series is not among ``series``.
+    """
     position = [s for s in series if s.panel == "position"]
     source = next((s for s in position if s.name == "measured"), position[0] if position else None)
-    origin = np.full(3, np.nan)
-    if source is not None:
-        for i in range(3):
-            finite = np.flatnonzero(np.isfinite(source.values[:, i]))
-            if len(finite):
-                origin[i] = source.values[finite[0], i]
+    if origin_m is not None:
+        origin = np.asarray(origin_m, dtype=np.float64).reshape(3)
+    else:
+        origin = first_values(source.values) if source is not None else np.full(3, np.nan)
     out = []
     for s in series:
         if s.panel == "position":
@@ -294,3 +298,39 @@ def for_display(series: Sequence[Series]) -> list[Series]:
             s = replace(s, values=s.values * 1e3)
         out.append(s)
     return out
+
+
+def first_values(values: FloatArray) -> FloatArray:
+    """(3,) the first finite value of each column of ``values`` (N, 3); NaN for a column with none."""
+    out = np.full(3, np.nan)
+    for i in range(3):
+        finite = np.flatnonzero(np.isfinite(values[:, i]))
+        if len(finite):
+            out[i] = values[finite[0], i]
+    return out
+
+
+def moving_axes(series: Sequence[Series], *, min_travel: float = 2.0,
+                min_share: float = 0.1) -> tuple[bool, bool, bool]:
+    """Axes along which any of ``series`` travels at least ``min_travel`` (in their unit, mm for
+    positions) and at least ``min_share`` of the longest travel: a press along z leaves x and y
+    flat, and their lines at 0 only take the legend's room."""
+    travel = np.zeros(3)
+    for s in series:
+        for i in range(3):
+            column = s.values[:, i]
+            finite = column[np.isfinite(column)]
+            if len(finite):
+                travel[i] = max(travel[i], float(finite.max() - finite.min()))
+    longest = float(travel.max())
+    x, y, z = (bool(t >= min_travel and t >= min_share * longest) for t in travel)
+    return x, y, z
+
+
+def only_axes(series: Series, shown: Sequence[bool]) -> Series:
+    """``series`` with the axes not ``shown`` set to NaN (left out of a drawing)."""
+    if all(shown):
+        return series
+    values = series.values.copy()
+    values[:, [i for i in range(3) if not shown[i]]] = np.nan
+    return replace(series, values=values)
