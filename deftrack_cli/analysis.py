@@ -150,7 +150,9 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None,
     obs_cfg = ObserverConfig.from_config(section(config, "observer"))
     # the compiled filter releases the GIL: the tool speeds of the segmentation and the truth lookups of
     # the metrics, which need neither the contacts nor the filter, are computed meanwhile on the other core
-    time_s = np.asarray((pose_t - origin) * 1e-9, dtype=np.float64)  # the time column, and the metrics' time base
+    # the time column and the metrics' time base; divided, not times 1e-9: 9 ms is then 0.009 in a CSV,
+    # not 0.009000000000000001
+    time_s = np.asarray((pose_t - origin) / 1e9, dtype=np.float64)
     pool = ThreadPoolExecutor(max_workers=1)
     located: Future[ContactGeometry] = Future()  # the first contact's final geometry, before the last pass
     try:
@@ -417,7 +419,7 @@ def _replay_vs_command(run: Run, pose_t: IntArray, geometries: Sequence[ContactG
     return {"ticks": found.ticks, "axes": [AXIS_NAMES[a] for a in est_axes],
             "rms_difference_m": found.rms_difference_m, "rms_logged_change_m": found.rms_logged_change_m,
             "rms_replayed_update_m": found.rms_replayed_update_m,
-            "disagreeing_s": [[(a - origin) * 1e-9, (b - origin) * 1e-9] for a, b in found.disagreeing_ns],
+            "disagreeing_s": [[(a - origin) / 1e9, (b - origin) / 1e9] for a, b in found.disagreeing_ns],
             "rms_difference_elsewhere_m": found.rms_difference_elsewhere_m}
 
 
@@ -492,14 +494,14 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
     return {
         "source": run.source,
         "format": run.format,
-        "contacts": [{"start_s": (c.start_ns - origin) * 1e-9,
-                      "end_s": None if c.end_ns is None else (c.end_ns - origin) * 1e-9,
+        "contacts": [{"start_s": (c.start_ns - origin) / 1e9,
+                      "end_s": None if c.end_ns is None else (c.end_ns - origin) / 1e9,
                       "threshold_n": c.threshold_n, "evidence": c.evidence} for c in contacts],
-        "contact_onset_s": (contacts[0].start_ns - origin) * 1e-9,
+        "contact_onset_s": (contacts[0].start_ns - origin) / 1e9,
         "surface_position_m": [float(v) for v in geometry.rest_position_m],
         "normal": [float(v) for v in geometry.normal],
         "estimated_axes": [AXIS_NAMES[a] for a in estimated],
-        "contact_geometries": [{"onset_s": (g.onset_ns - origin) * 1e-9,
+        "contact_geometries": [{"onset_s": (g.onset_ns - origin) / 1e9,
                                 "surface_position_m": [float(v) for v in g.rest_position_m],
                                 "normal": [float(v) for v in g.normal],
                                 "estimated_axes": [AXIS_NAMES[a] for a in g.axes]} for g in geometries],
@@ -510,7 +512,7 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
         "observer": {"position_variance_m2": obs_cfg.position_variance_m2,
                      "force_variance_n2": obs_cfg.force_variance_n2,
                      "process_psd": [float(v) for v in obs_cfg.process_psd],
-                     "restarts": [{"t_s": (r.t_ns - origin) * 1e-9, "axis": AXIS_NAMES[r.axis], "reason": r.reason}
+                     "restarts": [{"t_s": (r.t_ns - origin) / 1e9, "axis": AXIS_NAMES[r.axis], "reason": r.reason}
                                   for r in result.restarts]},
         "control": {"period_s": ctrl.period_s, "kp": [float(v) for v in ctrl.kp],
                     "robot_stiffness_n_per_m": [float(v) for v in ctrl.robot_stiffness_n_per_m],

@@ -294,11 +294,13 @@ def run_task(task: Task) -> dict[str, Any]:
     """
     from deftrack_cli.analysis import estimate_run
     from deftrack_cli.io import read_run
+    from deftrack_cli.io.reading_notes import notes_that_matter
 
     row = _base_row(task)
     try:
         run = read_run(task.path, task.options)
         row["format"] = run.format
+        row["reading_warnings"] = json.dumps(notes_that_matter(run.notes))  # listed by the report
         row["duration_s"] = (run.end_ns - run.start_ns) * 1e-9
         result = estimate_run(run, task.config)
         row.update(flatten(result.summary, "summary"))
@@ -593,6 +595,9 @@ def _count(n: int, noun: str) -> str:
     return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
 
 
+SHOWN_NOTES = 4  # reading notes per run in the report
+
+
 def format_report(result: BatchResult) -> str:
     """Aligned table (log, parameters, status, final stiffness or the error), then totals."""
     table = result.table
@@ -604,7 +609,7 @@ def format_report(result: BatchResult) -> str:
         ok = row["status"] == "ok"
         phases = row.get("segment.phases_found")
         lines.append([_short_path(str(row["path"])), *(str(row[p]) for p in params), str(row["status"]),
-                      str(phases) if ok and isinstance(phases, str) else "-",
+                      str(phases) if ok and isinstance(phases, str) else "none",
                       _final_stiffness(row) if ok else str(row["error"])])
     widths = [max(len(r[i]) for r in lines) for i in range(len(head) - 1)]
     text = ["  ".join([*(c.ljust(w) for c, w in zip(r[:-1], widths, strict=True)), r[-1]]).rstrip()
@@ -616,4 +621,14 @@ def format_report(result: BatchResult) -> str:
     text.append(f"{_count(len(records), 'run')} ({_count(result.n_logs, 'log')}{combos}): {result.n_ok} ok, "
                 f"{result.n_failed} failed, {result.wall_s:.1f} s on {result.engine}")
     text.append(f"written: {result.out}" if result.out is not None else "not written (no --out)")
+    warned = [(str(r["path"]), json.loads(r["reading_warnings"])) for r in records
+              if isinstance(r.get("reading_warnings"), str) and r["reading_warnings"] != "[]"]
+    if warned:  # what the reader guessed that changes a result (the column reading_warnings has them all)
+        text.append("")
+        text.append(f"reading notes that change a result ({_count(len(warned), 'run')}; column reading_warnings):")
+        for path, notes in warned[:SHOWN_ROWS]:
+            text.append(f"  {_short_path(path)}:")
+            text += [f"    - {note}" for note in notes[:SHOWN_NOTES]]
+            if len(notes) > SHOWN_NOTES:
+                text.append(f"    ... and {len(notes) - SHOWN_NOTES} more")
     return "\n".join(text)

@@ -132,8 +132,8 @@ def segment_parts(run: Run, config: Config, *, contacts: Sequence[ContactInterva
     rows = []
     for iv, st in zip(seg.intervals, stats, strict=True):
         rows.append({"phase": iv.phase, "start_ns": iv.start_ns, "end_ns": iv.end_ns,
-                     "start_s": (iv.start_ns - run.start_ns) * 1e-9, "end_s": (iv.end_ns - run.start_ns) * 1e-9,
-                     "duration_s": (iv.end_ns - iv.start_ns) * 1e-9, **st, "evidence": iv.evidence})
+                     "start_s": (iv.start_ns - run.start_ns) / 1e9, "end_s": (iv.end_ns - run.start_ns) / 1e9,
+                     "duration_s": (iv.end_ns - iv.start_ns) / 1e9, **st, "evidence": iv.evidence})
     notes = list(seg.notes)
     if not contacts:
         notes.append("no contact found: the whole run is approach (A)")

@@ -209,3 +209,27 @@ def test_pybullet_says_nothing_when_the_simulator_starts() -> None:
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.strip() == "ok"
     assert "pybullet build time" not in done.stderr and done.stderr.strip() == ""
+
+
+def test_times_in_tables_are_tidy(press: Path, tmp_path: Path) -> None:
+    """Seconds are ns divided by 1e9 (not times 1e-9): 0.009, never 0.009000000000000001."""
+    import re
+
+    table = tmp_path / "est.csv"
+    assert runner.invoke(app, ["estimate", str(press), "-o", str(table)]).exit_code == 0
+    times = pd.read_csv(table, dtype={"time_s": str})["time_s"]
+    untidy = [t for t in times if len(t.partition(".")[2]) > 9]  # stamps are ns: 9 decimals at most
+    assert not untidy, untidy[:5]
+    segments = runner.invoke(app, ["segment", str(press), "-o", "-"])
+    seconds = re.findall(r'"(?:start|end|duration)_s": ([0-9.e-]+)', segments.stdout)
+    assert seconds and all(len(v.partition(".")[2]) <= 9 for v in seconds), seconds
+
+
+def test_batch_lists_the_reading_notes_that_matter(tmp_path: Path) -> None:
+    log = _unitless_csv(tmp_path / "press_mm.csv", position_scale=1e3, time_scale=1.0)
+    out = tmp_path / "results.csv"
+    result = runner.invoke(app, ["batch", str(log), "-o", str(out), "--jobs", "1", "--no-segment"])
+    assert result.exit_code == 0, result.output
+    assert "reading notes that change a result (1 run" in result.stdout and "large for a robot" in result.stdout
+    notes = json.loads(pd.read_csv(out)["reading_warnings"][0])
+    assert any("large for a robot" in n for n in notes)
