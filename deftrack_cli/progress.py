@@ -2,8 +2,9 @@
 
 :class:`Progress` is one bar; :class:`StageBar` walks it through the weighted stages of a command
 (read, contact, observer, ...).  While a log is read, the readers call :func:`bytes_read` as they
-get through the file, so the reading stage advances with the bytes instead of sitting at 0 % for
-most of a long log.  A bar closed by an error or Ctrl-C stays where it was (never 100 %).
+get through the file and :func:`decoding_topic` / :func:`decoding_within` as they decode its
+messages, so the reading stage advances instead of sitting at 0 % for most of a long log.  A bar
+closed by an error or Ctrl-C stays where it was (never 100 %).
 """
 
 from __future__ import annotations
@@ -71,10 +72,12 @@ def progress(label: str, total: float, enabled: bool | None = None) -> Iterator[
         yield bar
 
 
-# -------------------------------------------------------------------------- reading by bytes
+# ------------------------------------------------------------ reading by bytes, then by messages
 
 _lock = threading.Lock()
 _byte_listener: Callable[[int, int], None] | None = None
+_decode_listener: Callable[[int, int], None] | None = None
+_topic = (0, 0, 1)  # messages decoded before the current topic, its messages, all messages
 
 
 def bytes_read(done: int, total: int) -> None:
@@ -84,17 +87,40 @@ def bytes_read(done: int, total: int) -> None:
         listener(done, total)
 
 
+def decoding_topic(done: int, count: int, total: int) -> None:
+    """A reader starts decoding a topic of ``count`` messages, ``done`` of ``total`` being decoded already."""
+    global _topic
+    _topic = (done, count, max(total, 1))
+    listener = _decode_listener
+    if listener is not None:
+        listener(done, _topic[2])
+
+
+def decoding_within(done: int, count: int) -> None:
+    """``done`` of the ``count`` messages of the current topic are decoded (a slow, per-message decoder)."""
+    listener = _decode_listener
+    if listener is not None and count > 0:
+        before, size, total = _topic
+        listener(before + round(size * min(done / count, 1.0)), total)
+
+
 @contextmanager
-def listening_to_bytes(listener: Callable[[int, int], None]) -> Iterator[None]:
-    """Send :func:`bytes_read` calls to ``listener`` for the duration (one listener at a time)."""
-    global _byte_listener
+def listening_to_bytes(listener: Callable[[int, int], None],
+                       decoded: Callable[[int, int], None] | None = None) -> Iterator[None]:
+    """Send :func:`bytes_read` calls to ``listener`` (and the decoding's to ``decoded``) for the duration
+    (one listener at a time)."""
+    global _byte_listener, _decode_listener
     with _lock:
-        previous, _byte_listener = _byte_listener, listener
+        previous = _byte_listener, _decode_listener
+        _byte_listener, _decode_listener = listener, decoded
     try:
         yield
     finally:
         with _lock:
-            _byte_listener = previous
+            _byte_listener, _decode_listener = previous
+
+
+SCAN_SHARE = 0.4  # of a log's reading: going through the file; the rest is decoding its messages
 
 
 class StageBar:
@@ -119,14 +145,19 @@ class StageBar:
 
     @contextmanager
     def reading(self, name: str = "read") -> Iterator[None]:
-        """The stage ``name`` advances with the fraction of the log's bytes read."""
+        """The stage ``name`` advances with the fraction of the log's bytes read (its first
+        :data:`SCAN_SHARE`), then with the messages decoded."""
         start, weight = self.starts[name], self.weights[name]
         self.stage(name, "reading")
 
-        def advance(done: int, total: int) -> None:
-            self.bar.update(start + weight * min(done / total, 1.0), "reading")
+        def scanned(done: int, total: int) -> None:
+            self.bar.update(start + weight * SCAN_SHARE * min(done / total, 1.0), "reading")
 
-        with listening_to_bytes(advance) if self.bar.enabled else contextlib.nullcontext():
+        def decoded(done: int, total: int) -> None:
+            share = SCAN_SHARE + (1.0 - SCAN_SHARE) * min(done / total, 1.0)
+            self.bar.update(start + weight * share, "decoding")
+
+        with listening_to_bytes(scanned, decoded) if self.bar.enabled else contextlib.nullcontext():
             yield
 
     def __enter__(self) -> StageBar:

@@ -61,7 +61,8 @@ def test_the_reading_stage_advances_with_the_bytes(stderr: _Stderr) -> None:
                 bytes_read(done, 100)
         bar.stage("observer")
     shown = _percentages(stderr.getvalue())
-    assert shown[:6] == [0.0, 0.0, 12.5, 25.0, 37.5, 50.0], shown  # reading is half the bar
+    # reading is half the bar, the scan of the file its first SCAN_SHARE
+    assert shown[:6] == pytest.approx([0.0, 0.0, *(50.0 * progress.SCAN_SHARE * f for f in (0.25, 0.5, 0.75, 1.0))])
     assert shown[-1] == 100.0
     bytes_read(50, 100)  # nobody listens any more: nothing drawn, nothing raised
     assert _percentages(stderr.getvalue())[-1] == 100.0
@@ -92,3 +93,33 @@ def test_a_plain_bar_closes_at_100_only_when_finished(stderr: _Stderr) -> None:
 def test_a_disabled_bar_does_not_listen() -> None:
     with StageBar("estimate", {"read": 1.0}, enabled=False) as bar, bar.reading():
         assert progress._byte_listener is None
+
+
+def test_decoding_advances_the_second_part_of_the_reading_stage(stderr: _Stderr) -> None:
+    from deftrack_cli.progress import SCAN_SHARE, decoding_topic, decoding_within
+
+    with StageBar("estimate", {"read": 1.0, "observer": 1.0}, enabled=True) as bar, bar.reading():
+        bytes_read(100, 100)  # the file is scanned
+        decoding_topic(0, 600, 1000)  # a slow topic of 600 of the 1000 messages
+        decoding_within(300, 600)
+        decoding_topic(600, 400, 1000)
+    shown = _percentages(stderr.getvalue())
+    scanned = 50.0 * SCAN_SHARE
+    assert shown[1:5] == pytest.approx([scanned, scanned, scanned + 50.0 * (1 - SCAN_SHARE) * 0.3,
+                                        scanned + 50.0 * (1 - SCAN_SHARE) * 0.6]), shown
+
+
+def test_slow_decoding_reports_its_blocks(tmp_path: Path) -> None:
+    from deftrack_cli.io.ros_codec import _DESERIALIZE_BLOCK, deserialize_all, encode_fixed
+    from deftrack_cli.progress import decoding_topic
+
+    n = 2 * _DESERIALIZE_BLOCK + 10
+    import numpy as np
+
+    raws = encode_fixed("geometry_msgs/msg/Vector3Stamped", "cdr", np.arange(n, dtype=np.int64),
+                        np.zeros((n, 3)))
+    seen: list[tuple[int, int]] = []
+    with listening_to_bytes(lambda _d, _t: None, lambda done, total: seen.append((done, total))):
+        decoding_topic(0, n, n)
+        assert len(deserialize_all(raws, "geometry_msgs/msg/Vector3Stamped", "cdr")) == n
+    assert [done for done, _ in seen] == [0, _DESERIALIZE_BLOCK, 2 * _DESERIALIZE_BLOCK, n]

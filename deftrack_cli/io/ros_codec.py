@@ -37,6 +37,7 @@ from typing import Any, Literal
 import numpy as np
 
 from deftrack_cli.model import FloatArray, IntArray
+from deftrack_cli.progress import decoding_within
 
 Encoding = Literal["cdr", "ros1"]
 U8Array = np.ndarray[Any, np.dtype[np.uint8]]
@@ -635,10 +636,18 @@ def _decode_generic_fixed(raws: Sequence[bytes | memoryview], msg_type: str, enc
 
 
 def deserialize_all(raws: Sequence[bytes | memoryview], msg_type: str, encoding: Encoding) -> list[Any]:
-    """Deserialize with rosbags' typestore (one object per message)."""
+    """Deserialize with rosbags' typestore (one object per message; ~5 µs each, so the progress bar
+    hears of every block of them)."""
     store = typestore(encoding)
     func = store.deserialize_cdr if encoding == "cdr" else store.deserialize_ros1
-    return [func(raw, msg_type) for raw in raws]
+    out: list[Any] = []
+    for start in range(0, len(raws), _DESERIALIZE_BLOCK):
+        out += [func(raw, msg_type) for raw in raws[start:start + _DESERIALIZE_BLOCK]]
+        decoding_within(len(out), len(raws))
+    return out
+
+
+_DESERIALIZE_BLOCK = 20_000
 
 
 # --------------------------------------------------------------------------------------- encoding

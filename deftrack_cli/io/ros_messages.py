@@ -48,6 +48,7 @@ from deftrack_cli.model import (
     Run,
     Stream,
 )
+from deftrack_cli.progress import decoding_topic
 
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 POSE = "geometry_msgs/msg/Pose"
@@ -616,9 +617,12 @@ def build_run(source: str, fmt: str, topics: Sequence[TopicData], options: ReadO
 
     built: list[tuple[tuple[int, int, int, str], Stream]] = []
     children: dict[str, str] = {}  # topic -> child_frame_id of its first message
+    n_messages, decoded = sum(len(t.log_ns) for t in topics), 0
     for t in topics:
         role = roles[t.topic]
         log_ns = np.asarray(t.log_ns, np.int64)
+        decoding_topic(decoded, len(log_ns), n_messages)  # the progress bar's reading stage
+        decoded += len(log_ns)
         if same_topic(t.topic, METADATA_TOPIC) and t.msg_type == STRING:
             continue  # consumed by the ROS 1 reader as metadata
         if t.msg_type == TF_MESSAGE:
