@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from deftrack_cli.checks import ChecksConfig
 from deftrack_cli.config import Config, section
 from deftrack_cli.contact import (
     AXIS_NAMES,
@@ -29,6 +30,7 @@ from deftrack_cli.contact import (
 )
 from deftrack_cli.control import ControlConfig, ControlOverrides, ControlReplay, compare_with_command, replay_control
 from deftrack_cli.errors import DataError
+from deftrack_cli.headline import SETTLING_ALLOWANCE_S, axis_headline, contact_findings
 from deftrack_cli.io import trim_heap
 from deftrack_cli.metrics import (
     constant_segments,
@@ -41,6 +43,7 @@ from deftrack_cli.metrics import (
 from deftrack_cli.model import PHASE_LABELS, FloatArray, IntArray, Role, Run
 from deftrack_cli.observer import ObserverConfig, ObserverResult, run_observer
 from deftrack_cli.phases import label_codes
+from deftrack_cli.rest_position import FREE_SPACE_S
 from deftrack_cli.segment import SegmentResult, motion_of, normal_force_of, segment_parts, summary_of_segments
 from deftrack_cli.timeline import (
     all_finite,
@@ -121,7 +124,7 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None,
     tell("contact")
     contact_cfg = ContactConfig.from_config(section(config, "contact"))
     with _naming(run.source):
-        contacts = detect_contacts(wrench_t, force, contact_cfg, origin_ns=origin)
+        contacts = detect_contacts(wrench_t, force, contact_cfg, origin_ns=origin, motion=(pose_t, position))
     if not contacts:
         floor = contact_cfg.threshold_n or max(contact_cfg.min_threshold_n, contact_cfg.threshold_factor * float(
             np.linalg.norm(np.std(force[: max(2, len(force) // 10)], axis=0))))
@@ -201,8 +204,8 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
                         f"{(breakdowns[0].t_ns - origin) * 1e-9:.3f} s) and was restarted each time")
     tell("control")
     ctrl_cfg = ControlConfig.resolve(section(config, "control"), run.metadata, overrides=control)
-    summarising = pool.submit(_summary, run, contacts, geometries, result, ctrl_cfg, time_s, pose_t, origin, truth,
-                              obs_cfg, warnings)
+    summarising = pool.submit(_summary, run, config, contacts, geometries, result, ctrl_cfg, time_s, pose_t, position,
+                              origin, truth, obs_cfg, warnings)
     cmd = run.get(Role.CMD_POSE)
     onset = contacts[0].start_ns
     if cmd is not None and len(cmd):
@@ -238,6 +241,7 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
 
 
 _FIRST_PASS_RATE_HZ = 200.0
+_FULL_RATE_FIRST_PASS_S = 120.0  # contacts longer than this get a thinned first pass
 
 
 def warm_up() -> None:
@@ -302,30 +306,35 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
     saturated: list[tuple[int, int]] = []
     saturated_samples = nonfinite = 0
     geometries: list[ContactGeometry] = []
+    previous_end: int | None = None
     for contact, (start, end) in zip(contacts, windows, strict=True):
         # the stamps are sorted: each window is a slice (views, not masks and copies of an hour of samples)
         p_sel = sorted_range(pose_t, start, end)
         w_sel = sorted_range(wrench_t, start, end)
         # the locator looks back at the approach motion, so it gets the stretch before the onset too
-        lookback = int(contact_cfg.approach_window_s * 2e9)
+        lookback = max(int(contact_cfg.approach_window_s * 2e9), int((FREE_SPACE_S + 0.1) * 1e9))
         p_ctx = sorted_range(pose_t, start - lookback, end)
         geometry = locate_environment(pose_t[p_ctx], position[p_ctx], wrench_t, force, contact, contact_cfg,
-                                      normal=normal)
+                                      normal=normal, free_from_ns=previous_end)
+        previous_end = end
         if p_sel.stop - p_sel.start < 2 or w_sel.stop - w_sel.start < 2:
             geometries.append(geometry)
             if len(geometries) == 1 and on_first_geometry is not None:
                 on_first_geometry(geometry)
             continue
         pt, pp, wt, wf = pose_t[p_sel], position[p_sel], wrench_t[w_sel], force[w_sel]
-        # a first pass gives K̂_e(t); the rest position is then refined over the steady stretches of the
-        # contact and the filter run again (see contact.refine_rest_position).  The first pass only has
-        # to say where K̂_e is steady, so it runs on the streams thinned to about 200 Hz (5× less work
-        # on 1 kHz logs); the pass that is reported always uses every sample.
+        # a first pass gives K̂_e(t); the rest position is then fitted over the steady stretches of the
+        # contact jointly with their stiffness and the filter run again (contact.refine_rest_position).
+        # The first pass only has to say where K̂_e is steady: a long contact's runs on the streams
+        # thinned to about 200 Hz; a short one's at the full rate, where a step shows at once.
+        long_contact = (wt[-1] - wt[0]) * 1e-9 > _FULL_RATE_FIRST_PASS_S
         for _ in range(contact_cfg.refine_passes):
-            ps, ws = _thinning(pt, _FIRST_PASS_RATE_HZ), _thinning(wt, _FIRST_PASS_RATE_HZ)
+            ps = _thinning(pt, _FIRST_PASS_RATE_HZ) if long_contact else slice(None)
+            ws = _thinning(wt, _FIRST_PASS_RATE_HZ) if long_contact else slice(None)
             first = run_observer(pt[ps], pp[ps], wt[ws], wf[ws], geometry, obs_cfg, windows=[(start, end)],
                                  backend=backend)
-            geometry = refine_rest_position(geometry, pt, pp, wt, wf, pt[ps], first.stiffness_n_per_m)
+            geometry = refine_rest_position(geometry, pose_t[p_ctx], position[p_ctx], wrench_t, force, pt[ps],
+                                            first.stiffness_n_per_m, end)
         geometries.append(geometry)
         if len(geometries) == 1 and on_first_geometry is not None:
             on_first_geometry(geometry)
@@ -358,7 +367,6 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
     return geometries, merged
 
 
-_SETTLING_ALLOWANCE_S = 0.5  # the paper's estimation delay (section III)
 
 
 class _TruthOnPose:
@@ -423,9 +431,9 @@ def _replay_vs_command(run: Run, pose_t: IntArray, geometries: Sequence[ContactG
             "rms_difference_elsewhere_m": found.rms_difference_elsewhere_m}
 
 
-def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequence[ContactGeometry],
-             result: ObserverResult, ctrl: ControlConfig, t_s: FloatArray, pose_t: IntArray, origin: int,
-             truth: _TruthOnPose, obs_cfg: ObserverConfig, warnings: list[str]) -> dict[str, Any]:
+def _summary(run: Run, config: Config, contacts: tuple[ContactInterval, ...], geometries: Sequence[ContactGeometry],
+             result: ObserverResult, ctrl: ControlConfig, t_s: FloatArray, pose_t: IntArray, position: FloatArray,
+             origin: int, truth: _TruthOnPose, obs_cfg: ObserverConfig, warnings: list[str]) -> dict[str, Any]:
     """The JSON-ready summary; ``control.reference_start`` and ``control.replay_vs_command``
     are filled in by the caller (they need the control-law replay, computed meanwhile)."""
     geometry = geometries[0]
@@ -433,31 +441,21 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
     axes: dict[str, Any] = {}
     truth_k, truth_d = truth.stiffness, truth.damping
     metrics: dict[str, Any] = {}
+    checks_cfg = ChecksConfig.from_config(section(config, "checks"))
+    checks, per_contact_by_axis = contact_findings(contacts, geometries, result, pose_t, position, origin, obs_cfg,
+                                                   checks_cfg)
+    warnings.extend(f"{c.message} [{c.code}]" for c in checks)
     for a in estimated:
         name = AXIS_NAMES[a]
         k = result.stiffness_n_per_m[:, a]
         last = last_finite(k)  # the last finite row (-1: none)
-        per_contact = []
-        for c in contacts:
-            rows = sorted_range(pose_t, c.start_ns, c.end_ns)  # sorted stamps: the contact is a slice
-            idx = rows.start + np.flatnonzero(np.isfinite(k[rows]))
-            tail = idx[int(0.4 * len(idx)):]
-            per_contact.append({
-                "start_s": (c.start_ns - origin) * 1e-9,
-                "end_s": None if c.end_ns is None else (c.end_ns - origin) * 1e-9,
-                "mean_stiffness_n_per_m": float(np.mean(k[tail])) if len(tail) else None,
-                "mean_damping_ns_per_m": float(np.mean(result.damping_ns_per_m[tail, a])) if len(tail) else None,
-            })
+        per_contact = per_contact_by_axis[a]
         final_k = float(k[last]) if last >= 0 else None
-        final_std = float(result.stiffness_std_n_per_m[last, a]) if last >= 0 else None
-        # a filter that never left its prior or sits on the positivity bound has not observed K_e
-        identifiable = (final_k is not None and final_std is not None
-                        and final_k > 1.5 * obs_cfg.min_stiffness_n_per_m and final_std < final_k)
-        if final_k is not None and not identifiable:
-            warnings.append(f"axis {name}: the stiffness is not identifiable from this log (K̂ = {final_k:.3g} N/m, "
-                            f"±{final_std:.3g}); too little deformation or force along {name}")
+        headline = axis_headline(per_contact)
+        identifiable = headline["contacts_reported"] > 0
         axes[name] = {
             "identifiable": identifiable,
+            **headline,
             "final_stiffness_n_per_m": final_k,
             "final_stiffness_std_n_per_m": float(result.stiffness_std_n_per_m[last, a]) if last >= 0 else None,
             "final_damping_ns_per_m": float(result.damping_ns_per_m[last, a]) if last >= 0 else None,
@@ -477,7 +475,7 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
             # for truth that never stays constant (operator, sine): error over the whole contact, after
             # a settling allowance at each (re)start of the filter
             # |K̂ - K| / K where both are known (K > 0), outside those allowances, in one pass
-            allowances = [sorted_range(pose_t, c.start_ns, c.start_ns + int(_SETTLING_ALLOWANCE_S * 1e9))
+            allowances = [sorted_range(pose_t, c.start_ns, c.start_ns + int(SETTLING_ALLOWANCE_S * 1e9))
                           for c in contacts]
             relative = relative_errors(k, tk, [(r.start, r.stop) for r in allowances])
             entry["mean_relative_error"] = float(np.mean(relative)) if len(relative) else None
@@ -499,14 +497,18 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
                       "threshold_n": c.threshold_n, "evidence": c.evidence} for c in contacts],
         "contact_onset_s": (contacts[0].start_ns - origin) / 1e9,
         "surface_position_m": [float(v) for v in geometry.rest_position_m],
+        "rest_position_std_m": [float(v) if np.isfinite(v) else None for v in geometry.rest_position_std_m],
         "normal": [float(v) for v in geometry.normal],
         "estimated_axes": [AXIS_NAMES[a] for a in estimated],
         "contact_geometries": [{"onset_s": (g.onset_ns - origin) / 1e9,
                                 "surface_position_m": [float(v) for v in g.rest_position_m],
+                                "rest_position_std_m": [float(v) if np.isfinite(v) else None
+                                                        for v in g.rest_position_std_m],
                                 "normal": [float(v) for v in g.normal],
                                 "estimated_axes": [AXIS_NAMES[a] for a in g.axes]} for g in geometries],
         "force_sign_convention": "force on the environment" if geometry.force_sign > 0 else "force on the tool",
         "force_bias_removed_n": [float(v) for v in geometry.bias_n],
+        "force_bias_source": contacts[0].bias_source,
         "geometry_notes": list(geometry.notes),
         "axes": axes,
         "observer": {"position_variance_m2": obs_cfg.position_variance_m2,
@@ -520,6 +522,7 @@ def _summary(run: Run, contacts: tuple[ContactInterval, ...], geometries: Sequen
                     "sources": dict(ctrl.sources), "reference_start": x0_source,
                     "replay_vs_command": None},  # filled in by the caller (_replay_vs_command)
         "truth_metrics": metrics or None,
+        "checks": [c.as_dict() for c in checks],
         "warnings": list(warnings),
         "notes": list(run.notes),
     }

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -115,7 +115,8 @@ def segment_parts(run: Run, config: Config, *, contacts: Sequence[ContactInterva
     wrench_t, force = _finite_force(run)
     if contacts is None:
         contact_cfg = ContactConfig.from_config(section(config, "contact"))
-        contacts = detect_contacts(wrench_t, force, contact_cfg, origin_ns=run.start_ns)
+        contacts = detect_contacts(wrench_t, force, contact_cfg, origin_ns=run.start_ns,
+                                   motion=(pose.t_ns, pose.position_m))
     oriented = has_orientation(run)
     cmd = run.get(Role.CMD_POSE)
     t_ns, position, quat = pose.t_ns, pose.position_m, pose.quaternion_xyzw
@@ -306,12 +307,14 @@ def render_table(result: SegmentResult) -> str:
 def segment_log(log: str | Path, options: Any = None, *, config_path: str | Path | None = None,
                 preset: str | None = None, out: str | Path | None = None, force: bool = False,
                 with_estimate: bool = True, warn: Callable[[str], None] | None = None,
-                sinks: Any = None, progress: bool | None = None) -> tuple[SegmentResult, str]:
+                sinks: Any = None, progress: bool | None = None,
+                overrides: Mapping[str, Any] | None = None) -> tuple[SegmentResult, str]:
     """Read a log, segment it (with the estimate for per-phase stiffness), write ``out``, return the table.
 
     ``out`` ``-`` writes nothing (the caller prints :func:`segments_json` of the result).  The reader's
     notes that change the result go to ``warn``.  ``sinks``
-    (:class:`deftrack_cli.viz.view.ResultSinks`): Rerun recording / viewer and Fig. 8 plot.
+    (:class:`deftrack_cli.viz.view.ResultSinks`): Rerun recording / viewer and Fig. 8 plot;
+    ``overrides``: dotted configuration keys applied over the file and preset.
     """
     from deftrack_cli.analysis import ANALYSIS_STAGES, estimate_run
     from deftrack_cli.config import load_config
@@ -323,7 +326,7 @@ def segment_log(log: str | Path, options: Any = None, *, config_path: str | Path
 
     out_path = Path(out) if out is not None and str(out) != STDOUT else None
     check_output(out_path, force)
-    config = load_config(config_path, preset)
+    config = load_config(config_path, preset, overrides)
     with StageBar("segment", ANALYSIS_STAGES, enabled=progress) as bar, \
             sink_session(sinks, force=force, warn=warn) as session:
         with bar.reading():

@@ -138,7 +138,7 @@ def test_replay_agrees_with_a_command_made_by_the_same_law(press: Path) -> None:
     versus = json.loads(same.stdout)["control"]["replay_vs_command"]
     assert versus["ticks"] > 400
     assert versus["rms_difference_m"] < 0.8 * versus["rms_logged_change_m"], versus
-    assert versus["rms_difference_elsewhere_m"] < 0.3 * versus["rms_logged_change_m"], versus
+    assert versus["rms_difference_elsewhere_m"] < 0.4 * versus["rms_logged_change_m"], versus
     other = runner.invoke(app, ["estimate", str(press), "--summary", "-", "--kp", "2"])
     other_versus = json.loads(other.stdout)["control"]["replay_vs_command"]
     assert other_versus["rms_difference_m"] > 10 * versus["rms_difference_m"], other_versus

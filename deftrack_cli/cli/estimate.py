@@ -12,11 +12,14 @@ from deftrack_cli.cli.common import (
     ControlPeriod,
     Deformation,
     Force,
+    ForceBias,
+    FreeSpaceUntil,
     Kp,
     LogArg,
     Normal,
     Preset,
     RobotStiffness,
+    contact_overrides,
     control_overrides,
     note,
     reads_logs,
@@ -60,6 +63,8 @@ def estimate(
     plot: Plot = None,
     plot_size: PlotSize = None,
     time_window: TimeWindow = None,
+    free_space_until: FreeSpaceUntil = None,
+    force_bias: ForceBias = None,
     options: Any = None,
 ) -> None:
     """Estimate the environment stiffness and damping over time with the EKF of the paper (eqs. 6-15),
@@ -69,7 +74,8 @@ def estimate(
     result, text = estimate_log(log, options, config_path=config, preset=preset, normal=normal,
                                 control=control_overrides(deformation, kp, robot_stiffness, control_period),
                                 out=out, summary_path=summary, force=force, warn=warn,
-                                sinks=result_sinks(rrd, viewer, connect, plot, plot_size, time_window))
+                                sinks=result_sinks(rrd, viewer, connect, plot, plot_size, time_window),
+                                overrides=contact_overrides(free_space_until, force_bias))
     if is_stdout(summary):
         note(text)
         typer.echo(summary_json(result.summary))

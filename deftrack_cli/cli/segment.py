@@ -7,7 +7,19 @@ from typing import Annotated, Any
 
 import typer
 
-from deftrack_cli.cli.common import ConfigFile, Force, LogArg, Preset, note, reads_logs, user_errors, warn
+from deftrack_cli.cli.common import (
+    ConfigFile,
+    Force,
+    ForceBias,
+    FreeSpaceUntil,
+    LogArg,
+    Preset,
+    contact_overrides,
+    note,
+    reads_logs,
+    user_errors,
+    warn,
+)
 from deftrack_cli.cli.viz_options import Connect, Plot, PlotSize, Rrd, TimeWindow, Viewer, result_sinks
 
 SHORT_HELP = "Task phases A-D with their statistics and evidence."
@@ -35,13 +47,16 @@ def segment(
     plot: Plot = None,
     plot_size: PlotSize = None,
     time_window: TimeWindow = None,
+    free_space_until: FreeSpaceUntil = None,
+    force_bias: ForceBias = None,
     options: Any = None,
 ) -> None:
     """Split a run into the phases of the paper's section IV: A approach, B exploration, C insertion, D holding."""
     from deftrack_cli.segment import STDOUT, segment_log, segments_json
 
     result, text = segment_log(log, options, config_path=config, preset=preset, out=out, force=force, warn=warn,
-                               sinks=result_sinks(rrd, viewer, connect, plot, plot_size, time_window))
+                               sinks=result_sinks(rrd, viewer, connect, plot, plot_size, time_window),
+                               overrides=contact_overrides(free_space_until, force_bias))
     if out is not None and str(out) == STDOUT:
         note(text)
         typer.echo(segments_json(result))
