@@ -141,3 +141,13 @@ def test_a_unit_suffix_on_the_command_line(tmp_path: Path) -> None:
     good = runner.invoke(app, ["estimate", str(tmp_path / "x.mcap"), "--deformation", "3mm", "--kp", "0.05",
                                "--robot-stiffness", "1kN/m", "--control-period", "20ms"])
     assert good.exit_code == 1 and "no such file" in good.output  # parsed; the missing log is what stops it
+
+
+def test_force_bias_and_free_space_take_units(tmp_path: Path) -> None:
+    from deftrack_cli.cli.common import contact_overrides
+
+    assert contact_overrides(None, "0.2N,0,-150mN") == {"contact.force_bias_n": [0.2, 0.0, -0.15]}
+    bad = runner.invoke(app, ["estimate", str(tmp_path / "x.mcap"), "--force-bias", "0.2m,0,0"])
+    assert bad.exit_code == 2 and "FX,FY,FZ" in bad.output
+    parsed = runner.invoke(app, ["estimate", str(tmp_path / "x.mcap"), "--free-space-until", "800ms"])
+    assert parsed.exit_code == 1 and "no such file" in parsed.output

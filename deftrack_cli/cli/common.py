@@ -185,12 +185,13 @@ AllowClockJumps = Annotated[bool, typer.Option(
 
 # Options of the commands that find the contact (estimate, segment).
 FreeSpaceUntil = Annotated[float | None, typer.Option(
-    "--free-space-until", metavar="SECONDS",
-    help="The tool is in free space from the start of the log until this time [s]: its median force there is the "
-         "sensor's bias (default: found from the force).")]
+    "--free-space-until", metavar="TIME", parser=quantity_parser("time"),
+    help="The tool is in free space from the start of the log until this time [s], or with a unit: 800ms; its "
+         "median force there is the sensor's bias.  [default: found from the force]")]
 ForceBias = Annotated[str | None, typer.Option(
     "--force-bias", metavar="FX,FY,FZ",
-    help="The sensor's bias [N], instead of estimating it; '0,0,0' for a tared sensor or a log that starts pressing.")]
+    help="The sensor's bias [N] (units allowed: 0.2N,0,-150mN), instead of estimating it; 0,0,0 for a tared sensor "
+         "or a log that starts pressing.")]
 
 
 def contact_overrides(free_space_until: float | None, force_bias: str | None) -> dict[str, Any]:
@@ -202,13 +203,16 @@ def contact_overrides(free_space_until: float | None, force_bias: str | None) ->
                                      param_hint="--free-space-until")
         out["contact.free_space_until_s"] = float(free_space_until)
     if force_bias is not None:
+        from deftrack_cli.units import parse_quantity
+
+        parts = force_bias.split(",")
         try:
-            values = [float(v) for v in force_bias.split(",")]
+            values = [parse_quantity(v, "force") for v in parts] if len(parts) == 3 else []
         except ValueError:
             values = []
-        if len(values) != 3 or not all(abs(v) < float("inf") for v in values):
-            raise typer.BadParameter(f"expected three numbers FX,FY,FZ in N, got {force_bias!r}",
-                                     param_hint="--force-bias")
+        if len(values) != 3:
+            raise typer.BadParameter(f"expected three forces FX,FY,FZ in N (or with a unit: 0.2N,0,-150mN), got "
+                                     f"{force_bias!r}", param_hint="--force-bias")
         out["contact.force_bias_n"] = values
     return out
 
