@@ -186,10 +186,11 @@ def test_each_instance_of_a_packed_entity_is_named_and_coloured(written: Any) ->
     _temporal, static, _reader = read_back(path)
     lines = static["/plots/stiffness/analysis"][0]
     names = lines.column("SeriesLines:names").flatten().to_pylist()
-    assert names == [f"{a} {n}" for n in ("+2σ", "−2σ", "estimate") for a in "xyz"]
+    # the legend cuts what does not fit: the estimate first, the band last
+    assert names == [f"{a} {n}" for n in ("estimate", "+2σ", "−2σ") for a in "xyz"]
     assert len(lines.column("SeriesLines:colors").flatten()) == 9
     assert static["/plots/force/analysis"][0].column("SeriesLines:names").flatten().to_pylist() == [
-        f"{a} {n}" for n in ("desired", "measured") for a in "xyz"]
+        f"{a} {n}" for n in ("measured", "desired") for a in "xyz"]
 
 
 def test_3d_pose_and_force_are_decimated_for_the_scene_only(written: Any) -> None:
@@ -252,7 +253,7 @@ def test_logged_streams_stay_complete_and_a_long_table_is_decimated_with_exact_s
     np.testing.assert_array_equal(stamps_ns(measured["log_time"]), run.pose.t_ns)  # every sample
     analysis = temporal["/plots/stiffness/analysis"]
     np.testing.assert_array_equal(stamps_ns(analysis["log_time"]), run.pose.t_ns[::3])
-    np.testing.assert_array_equal(scalars(analysis["Scalars:scalars"], 9)[:, 6:],
+    np.testing.assert_array_equal(scalars(analysis["Scalars:scalars"], 9)[:, :3],  # the estimate, then ±2σ
                                   table[["stiffness_x_n_per_m", "stiffness_y_n_per_m",
                                          "stiffness_z_n_per_m"]].to_numpy()[::3])
     start = run.pose.position_m[0]
@@ -524,9 +525,9 @@ def test_legends_name_only_the_axes_that_have_data(tmp_path: Path) -> None:
     def legend(entity: str) -> list[str]:
         return static[entity][0].column("SeriesLines:names").flatten().to_pylist()
 
-    assert legend("/plots/stiffness/analysis") == ["z +2σ", "z −2σ", "z estimate"]
+    assert legend("/plots/stiffness/analysis") == ["z estimate", "z +2σ", "z −2σ"]
     assert legend("/plots/stiffness/truth") == ["z truth"]
-    assert legend("/plots/deformation/analysis") == ["z desired", "z obtained"]
+    assert legend("/plots/deformation/analysis") == ["z obtained", "z desired"]
     assert legend("/plots/position/measured") == ["z measured"]
     assert legend("/plots/position/commanded") == ["z commanded"]
 

@@ -421,7 +421,7 @@ def fig8_blueprint() -> Any:
                 rrb.TimeSeriesView(origin="plots/phase", name="Task phase A-D (thin: the logged truth)", axis_x=linked,
                                    axis_y=rrb.ScalarAxis(range=(-0.5, 3.5)),
                                    plot_legend=rrb.PlotLegend(visible=False)),
-                row_shares=[1.0, 1.0, 0.5],
+                row_shares=[1.5, 0.9, 0.5],  # the stiffness legend has 10-12 lines with three axes
             ),
             column_shares=[1.0, 1.5, 1.5],
         ),
@@ -511,6 +511,9 @@ def _dashed(values: FloatArray, t_ns: IntArray, span_ns: int) -> FloatArray:
     return out
 
 
+_LEGEND_ORDER = {"actual": 0, "truth": 1, "target": 2, "band": 3}
+
+
 def _log_lines(stream: Any, entity: str, group: Sequence[Series], indexes: _Indexes,
                counts: dict[str, int]) -> None:
     """Series at the same stamps as one entity: one instance per axis that has data (an axis with no
@@ -522,7 +525,8 @@ def _log_lines(stream: Any, entity: str, group: Sequence[Series], indexes: _Inde
     widths: list[float] = []
     blocks: list[FloatArray] = []
     span_ns = int(indexes.end_ns - indexes.start_ns)
-    for series in group:
+    # the legend lists the instances in this order and cuts what does not fit: the estimate first, the band last
+    for series in sorted(group, key=lambda s: _LEGEND_ORDER[s.kind]):
         series_colors, width = _series_style(series)
         for i, axis in enumerate(AXIS_NAMES):
             column = series.values[:, i]
