@@ -69,7 +69,8 @@ def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_
         threading.Thread(target=warm_up, name="deftrack-warm-up", daemon=True).start()
         with bar.reading():
             run = read_run(log, options or ReadOptions())
-        for message in notes_that_matter(run.notes):
+        told = notes_that_matter(run.notes)  # now: they may explain an error of the analysis
+        for message in told:
             if warn is not None:
                 warn(message)
         result = estimate_run(run, config, normal=normal_vec, control=control, stage=bar.stage)
@@ -81,7 +82,7 @@ def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_
         if session is not None:
             session.send(run, result)
     for message in result.warnings:
-        if warn is not None:
+        if warn is not None and message not in told:  # the reader's warnings lead result.warnings too
             warn(message)
     text = format_summary(result.summary)
     if session is not None and session.lines:
@@ -308,8 +309,8 @@ def format_summary(summary: Mapping[str, Any]) -> str:
             deformation = None if iv["mean_deformation_m"] is None else iv["mean_deformation_m"] * 1e3
             lines.append(f"  {iv['phase']}  {iv['start_s']:8.3f}-{iv['end_s']:8.3f} s  mean force "
                          f"{_or_word(iv['mean_normal_force_n'], '6.2f', 'unknown', ' N')}  deformation "
-                         f"{_or_word(deformation, '6.3f', 'none (no contact)', ' mm')}  stiffness "
-                         f"{_or_word(iv['mean_stiffness_n_per_m'], '7.0f', 'not estimated', ' N/m')}")
+                         f"{_or_word(deformation, '6.3f', 'none (no contact)', ' mm')}  median stiffness "
+                         f"{_or_word(iv.get('median_stiffness_n_per_m'), '7.0f', 'not estimated', ' N/m')}")
         if len(phases["intervals"]) > 12:
             lines.append(f"  ... and {len(phases['intervals']) - 12} more intervals")
     lines.append("")

@@ -57,7 +57,8 @@ def contact_findings(contacts: Sequence[ContactInterval], geometries: Sequence[C
         when = f"contact at {(contact.start_ns - origin_ns) * 1e-9:.3f} s"
         contact_checks = [c for c in geometry.checks if c.axis is None]
         slid = sliding(position_m[rows], geometry.normal, result.deformation_m[rows][:, list(geometry.axes)],
-                       ratio=config.sliding_ratio, min_travel_m=config.sliding_min_travel_m)
+                       ratio=config.sliding_ratio, min_travel_m=config.sliding_min_travel_m,
+                       max_deformation_m=config.max_deformation_m)
         if slid is not None:
             contact_checks.append(slid)
         findings.extend(_at(c, when) for c in contact_checks)
@@ -117,8 +118,11 @@ def _contact_axis(contact: ContactInterval, geometry: ContactGeometry, a: int, r
         if (steady & np.isfinite(k)).sum() < 10:
             steady = np.ones(len(t), dtype=np.bool_)
             basis = "the whole contact (too short to settle)"
+    settled = t >= contact.start_ns + int(0.2e9)
+    findings, episodes = _coherence(contact, t, settled, deformation, force, pieces, name, config)
+    for s, e in episodes:  # where the force did not follow the deformation there is no spring to report
+        steady &= (t < s) | (t > e)
     use = steady & np.isfinite(k)
-    findings: list[Check] = []
     entry: dict[str, Any] = {
         "start_s": (contact.start_ns - origin_ns) * 1e-9,
         "end_s": None if contact.end_ns is None else (contact.end_ns - origin_ns) * 1e-9,
@@ -168,31 +172,62 @@ def _contact_axis(contact: ContactInterval, geometry: ContactGeometry, a: int, r
                  mean_deformation_m=_finite_or_none(mean_deformation),
                  damping_ns_per_m=_finite_or_none(float(np.nanmedian(result.damping_ns_per_m[rows, a][use]))),
                  stretches=stretches)
-    settled = t >= contact.start_ns + int(0.2e9)
     implausible = implausible_deformation(deformation[settled], name, max_m=config.max_deformation_m,
                                           tolerance_m=tolerance_m)
     if implausible is not None:
         findings.append(implausible)
-    # the force follows the deformation where the stiffness is constant: within each steady stretch,
-    # else within 1 s windows; the stretch where the deformation varies most is the test
-    spans = list(pieces) or [(int(s), int(s) + int(1e9)) for s in range(contact.start_ns + int(0.2e9), int(t[-1]),
-                                                                       int(1e9))] if len(t) else []
-    best: tuple[float, Check | None] | None = None
-    for s, e in spans:
-        inside = settled & (t >= s) & (t <= e) & np.isfinite(deformation)
-        if inside.sum() < 20:
-            continue
-        d_range = float(np.ptp(np.quantile(deformation[inside], [0.02, 0.98])))
-        if best is None or d_range > best[0]:
-            best = (d_range, force_follows_deformation(deformation[inside], force[inside], name,
-                                                       min_correlation=config.min_correlation))
-    if best is not None and best[1] is not None:
-        findings.append(best[1])
     if k_median <= 1.5 * observer.min_stiffness_n_per_m or not np.median(std[use]) < k_median:
         findings.append(Check("stiffness-at-bound", f"along {name} the estimate sits at its bound or never left its "
                               f"prior (K̂ = {k_median:.3g} N/m, ± {float(np.median(std[use])):.3g}): too little "
                               "deformation or force", name))
     return entry, findings
+
+
+_EPISODE_SHARE = 0.3  # not following the deformation over more than this share of a contact: no spring
+
+
+def _coherence(contact: ContactInterval, t: IntArray, settled: Any, deformation: FloatArray, force: FloatArray,
+               pieces: Sequence[tuple[int, int]], name: str, config: ChecksConfig,
+               ) -> tuple[list[Check], list[tuple[int, int]]]:
+    """Where the force should follow the deformation (each steady stretch, else each 1 s window): the
+    stretches where it does not.  Over more than ``_EPISODE_SHARE`` of the contact that is the finding
+    ``force-does-not-follow-deformation``; shorter episodes (an arm that moves, tissue that yields) are
+    the warning ``not-a-spring-briefly``; creep is its own warning.  Returns the findings and the
+    (start_ns, end_ns) of the stretches that failed (left out of the median)."""
+    if not len(t):
+        return [], []
+    spans = list(pieces) or [(int(s), int(s) + int(1e9)) for s in range(contact.start_ns + int(0.2e9), int(t[-1]),
+                                                                       int(1e9))]
+    failed: list[tuple[int, int, Check]] = []
+    creep: Check | None = None
+    for s, e in spans:
+        inside = settled & (t >= s) & (t <= e) & np.isfinite(deformation)
+        if inside.sum() < 20:
+            continue
+        found = force_follows_deformation(deformation[inside], force[inside], name,
+                                          min_correlation=config.min_correlation)
+        if found is None:
+            continue
+        if found.code == "creep":
+            creep = creep or found
+        else:
+            failed.append((s, min(e, int(t[-1])), found))
+    out: list[Check] = [creep] if creep is not None else []
+    if not failed:
+        return out, []
+    length = max(int(t[-1]) - contact.start_ns, 1)
+    share = sum(e - s for s, e, _ in failed) / length
+    if share > _EPISODE_SHARE:
+        out.append(failed[0][2] if len(failed) == 1 else Check(
+            failed[0][2].code, f"{failed[0][2].message} (and in {len(failed) - 1} more stretches, {share:.0%} of the "
+            "contact)", name))
+    else:
+        when = ", ".join(f"{(s - contact.start_ns) * 1e-9:.1f}-{(e - contact.start_ns) * 1e-9:.1f} s" for s, e, _ in
+                         failed[:4])
+        out.append(Check("not-a-spring-briefly", f"along {name} the force did not follow the deformation for "
+                         f"{share:.0%} of the contact ({when} after its onset: the environment moved or yielded); "
+                         "the stiffness is the median over the rest", name))
+    return out, [(s, e) for s, e, _ in failed]
 
 
 def _finite_or_none(value: float) -> float | None:

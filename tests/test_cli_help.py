@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from deftrack_cli.cli.app import app
 from deftrack_cli.cli.common import PRESETS
-from deftrack_cli.units import parse_quantity, parse_vector3
+from deftrack_cli.io.units import parse_quantity, parse_vector3
 
 runner = CliRunner()
 COMMANDS = ("info", "estimate", "segment", "view", "simulate", "batch", "config")

@@ -196,6 +196,7 @@ def test_segment_table_has_no_nan() -> None:
 
     row = {"phase": "A", "start_s": 0.0, "end_s": 1.0, "duration_s": 1.0, "mean_normal_force_n": 0.01,
            "peak_normal_force_n": 0.1, "mean_deformation_m": float("nan"), "mean_stiffness_n_per_m": float("nan"),
+           "median_stiffness_n_per_m": float("nan"),
            "angular_travel_rad": float("nan"), "evidence": "no contact"}
     text = render_table(SegmentResult(_Seg(), (row,), (), {"framewise_agreement": 1.0,  # type: ignore[arg-type]
                                                              "median_boundary_error_s": float("nan"),

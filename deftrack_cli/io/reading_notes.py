@@ -12,6 +12,8 @@ from __future__ import annotations
 import re
 from collections.abc import Sequence
 
+from deftrack_cli.model import WARNING_PREFIX
+
 # What makes a note matter, matched anywhere in it (the readers' wording; tests pin each kind)
 _MATTERS = re.compile("|".join((
     r"\bassumed\b",  # a unit, quaternion order or orientation the log does not state
@@ -27,5 +29,8 @@ _MATTERS = re.compile("|".join((
 
 
 def notes_that_matter(notes: Sequence[str]) -> list[str]:
-    """The notes of :attr:`deftrack_cli.model.Run.notes` that change what a command computes, in order."""
-    return [note for note in notes if _MATTERS.search(note)]
+    """The notes of :attr:`deftrack_cli.model.Run.notes` that change what a command computes, in order:
+    those a reader marked as warnings (:data:`~deftrack_cli.model.WARNING_PREFIX`, without it) and those
+    of the kinds above."""
+    return [note.removeprefix(WARNING_PREFIX) for note in notes
+            if note.startswith(WARNING_PREFIX) or _MATTERS.search(note)]

@@ -10,8 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
+from deftrack_cli.io.units import parse_quantity
 from deftrack_cli.model import PHASE_LABELS
-from deftrack_cli.units import parse_quantity
 
 RGB = tuple[int, int, int]
 

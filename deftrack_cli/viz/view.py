@@ -207,7 +207,8 @@ def view_log(log: str | Path, options: ReadOptions | None = None, *, config_path
         threading.Thread(target=warm_up, name="deftrack-warm-up", daemon=True).start()
         with bar.reading():
             run = read_run(log, options or ReadOptions())
-        for message in notes_that_matter(run.notes):
+        told = notes_that_matter(run.notes)  # now: they may explain an error of the analysis
+        for message in told:
             say(message)
         session.show_streams(run)  # logged and encoded beside the analysis
         result = None
@@ -217,7 +218,8 @@ def view_log(log: str | Path, options: ReadOptions | None = None, *, config_path
             say(f"{err}; showing the logged data without an analysis")
         else:
             for message in result.warnings:
-                say(message)
+                if message not in told:  # the reader's warnings lead result.warnings too
+                    say(message)
         bar.stage("show")
         session.send(run, result)
     return "\n".join(session.lines)
