@@ -32,6 +32,7 @@ from deftrack_cli.control import ControlConfig, ControlOverrides, ControlReplay,
 from deftrack_cli.errors import DataError
 from deftrack_cli.headline import SETTLING_ALLOWANCE_S, axis_headline, contact_findings
 from deftrack_cli.io import trim_heap
+from deftrack_cli.methods import SecondOpinions, compute_second_opinions
 from deftrack_cli.metrics import (
     constant_segments,
     lag_s,
@@ -80,6 +81,7 @@ class EstimateResult:
     geometry: ContactGeometry
     observer: ObserverResult
     segments: SegmentResult
+    opinions: SecondOpinions | None = None  # the other estimators (--method / --compare)
 
 
 def _finite_rows(t_ns: IntArray, values: FloatArray, what: str, warnings: list[str]) -> tuple[IntArray, FloatArray]:
@@ -92,7 +94,8 @@ def _finite_rows(t_ns: IntArray, values: FloatArray, what: str, warnings: list[s
 
 def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None,
                  control: ControlOverrides | None = None, backend: str = "numba",
-                 stage: Callable[[str], None] | None = None) -> EstimateResult:
+                 stage: Callable[[str], None] | None = None, method: str = "ekf",
+                 compare: bool = False) -> EstimateResult:
     """Contact, rest position, EKF, control-law replay and (with truth) metrics for ``run``.
 
     Parameters
@@ -104,6 +107,8 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None,
         ``--deformation``, ``--kp``, ``--robot-stiffness``, ``--control-period``)
     backend : observer backend, ``numba`` or ``numpy``
     stage : called with a short label before each stage (progress reporting)
+    method : the estimator reported (:data:`deftrack_cli.methods.METHODS`); the EKF always runs
+    compare : run every method beside the EKF (summary ``methods``, extra table columns)
 
     Raises
     ------
@@ -174,8 +179,12 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None,
                     truth.prepare(located.result().axes, time_s)  # the metrics' truth columns and segments
             finally:
                 geometries, result = observing.result()
+        opinions = compute_second_opinions(run, config, method, compare, pose_t, position, wrench_t, force, contacts,
+                                           windows, geometries, result, warnings)
+        if opinions is not None and method != "ekf":
+            result = opinions.as_observer(method, result)
         return _after_observer(run, config, pose_t, position, origin, time_s, contacts, geometries, result, motion,
-                               truth, normal_force, obs_cfg, control, warnings, tell, pool)
+                               truth, normal_force, obs_cfg, control, warnings, tell, pool, opinions)
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 
@@ -184,7 +193,8 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
                     contacts: tuple[ContactInterval, ...], geometries: list[ContactGeometry], result: ObserverResult,
                     motion: Any, truth: _TruthOnPose, normal_force: FloatArray | None, obs_cfg: ObserverConfig,
                     control: ControlOverrides | None,
-                    warnings: list[str], tell: Callable[[str], None], pool: ThreadPoolExecutor) -> EstimateResult:
+                    warnings: list[str], tell: Callable[[str], None], pool: ThreadPoolExecutor,
+                    opinions: SecondOpinions | None = None) -> EstimateResult:
     """Control-law replay, table, phases and summary once the filter has run (estimate_run's second half).
 
     The summary's metrics need only the filter's result: they are computed on the other core (numpy
@@ -214,7 +224,9 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
     else:
         x0 = np.array([interp_at(float(onset), pose_t, position[:, a]) for a in range(3)])
         x0_source = "measured pose at contact onset"
-    replay = replay_control(pose_t, result.stiffness_n_per_m, result.force_n, geometry.axis_signs, ctrl_cfg, x0,
+    # the law is replayed with the filter's causal estimate: the K̂_e a controller running it had
+    causal = result.stiffness_n_per_m if result.stiffness_causal_n_per_m is None else result.stiffness_causal_n_per_m
+    replay = replay_control(pose_t, causal, result.force_n, geometry.axis_signs, ctrl_cfg, x0,
                             start_ns=onset)
     tell("metrics")
     versus_command = _replay_vs_command(run, pose_t, geometries, replay)
@@ -232,12 +244,16 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
                                                  dtype=pd.CategoricalDtype([*PHASE_LABELS, ""]))
     trim_heap()
     # built once, from the finished columns, without copying them (an hour at 1 kHz is ~0.7 GB of columns)
-    table = pd.DataFrame(columns, columns=list(TABLE_COLUMNS), copy=False)
+    extra = opinions.columns() if opinions is not None else {}
+    table = pd.DataFrame(columns | extra, columns=[*TABLE_COLUMNS, *extra], copy=False)
     summary = summarising.result()
+    if opinions is not None:
+        opinions.add_to(summary, warnings)
     summary["control"]["reference_start"] = x0_source
     summary["control"]["replay_vs_command"] = versus_command
     summary["phases"] = summary_of_segments(segments)
-    return EstimateResult(table, MappingProxyType(summary), tuple(warnings), contacts, geometry, result, segments)
+    return EstimateResult(table, MappingProxyType(summary), tuple(warnings), contacts, geometry, result, segments,
+                          opinions)
 
 
 _FIRST_PASS_RATE_HZ = 200.0
@@ -297,7 +313,7 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
     """
     n = len(pose_t)
     fields = ("stiffness_n_per_m", "stiffness_std_n_per_m", "damping_ns_per_m", "damping_std_ns_per_m",
-              "deformation_m", "force_n", "rest_offset_m")
+              "deformation_m", "force_n", "rest_offset_m", "stiffness_causal_n_per_m")
     single = len(contacts) == 1  # the usual long log: one contact, no stitching copy (half the peak memory)
     out = {} if single else {name: np.full((n, 3), np.nan) for name in fields}
     nis_p: dict[int, list[FloatArray]] = {}
@@ -332,7 +348,7 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
             ps = _thinning(pt, _FIRST_PASS_RATE_HZ) if long_contact else slice(None)
             ws = _thinning(wt, _FIRST_PASS_RATE_HZ) if long_contact else slice(None)
             first = run_observer(pt[ps], pp[ps], wt[ws], wf[ws], geometry, obs_cfg, windows=[(start, end)],
-                                 backend=backend)
+                                 backend=backend, smooth=False)
             geometry = refine_rest_position(geometry, pose_t[p_ctx], position[p_ctx], wrench_t, force, pt[ps],
                                             first.stiffness_n_per_m, end)
         geometries.append(geometry)
@@ -347,7 +363,8 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
             return geometries, result
         result = run_observer(pt, pp, wt, wf, geometry, obs_cfg, windows=[(start, end)], backend=backend)
         for name in fields:
-            out[name][p_sel] = getattr(result, name)
+            value = getattr(result, name)
+            out[name][p_sel] = result.stiffness_n_per_m if value is None else value  # unsmoothed: causal = K̂
         for axis, values in result.nis_position.items():
             nis_p.setdefault(axis, []).append(values)
         for axis, values in result.nis_force.items():
@@ -363,7 +380,7 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
                             out["damping_std_ns_per_m"], out["deformation_m"], out["force_n"], out["rest_offset_m"],
                             {a: np.concatenate(v) for a, v in nis_p.items()},
                             {a: np.concatenate(v) for a, v in nis_f.items()}, tuple(restarts), tuple(saturated),
-                            saturated_samples, nonfinite)
+                            saturated_samples, nonfinite, out["stiffness_causal_n_per_m"])
     return geometries, merged
 
 

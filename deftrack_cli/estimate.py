@@ -43,8 +43,8 @@ def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_
                  preset: str | None = None, normal: str | None = None, control: ControlOverrides | None = None,
                  out: str | Path | None = None, summary_path: str | Path | None = None, force: bool = False,
                  progress: bool | None = None, warn: Callable[[str], None] | None = None,
-                 sinks: ResultSinks | None = None,
-                 overrides: Mapping[str, Any] | None = None) -> tuple[EstimateResult, str]:
+                 sinks: ResultSinks | None = None, overrides: Mapping[str, Any] | None = None,
+                 method: str = "ekf", compare: bool = False) -> tuple[EstimateResult, str]:
     """Run ``estimate`` on a file; returns the result and the text table for stdout.
 
     Outputs are checked before any work (bad extension, existing file without ``force``, unreachable
@@ -53,6 +53,8 @@ def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_
     notes that change the result among them.  ``control``: the control law's values from the
     command line.  ``sinks``: Rerun recording / viewer and Fig. 8 plot of the result.  ``overrides``:
     dotted configuration keys (``{"contact.force_bias_n": [0, 0, 0]}``) applied over the file and preset.
+    ``method``: the estimator reported (``ekf``, ``rls``, ``window-ls``, ``hunt-crossley``); ``compare``:
+    all of them side by side.
     """
     from deftrack_cli.config import load_config
     from deftrack_cli.contact import parse_normal
@@ -62,6 +64,9 @@ def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_
 
     check_output_paths(((out, TABLE_SUFFIXES), (summary_path, (".json",))), force=force)
     config = load_config(config_path, preset, overrides)
+    from deftrack_cli.methods import parse_methods
+
+    parse_methods(method, compare)  # a bad name fails before the log is read
     normal_vec = parse_normal(normal) if normal is not None else None
     with StageBar("estimate", {**ANALYSIS_STAGES, "write": 1.0}, enabled=progress) as bar, \
             sink_session(sinks, force=force, warn=warn) as session:
@@ -73,7 +78,8 @@ def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_
         for message in told:
             if warn is not None:
                 warn(message)
-        result = estimate_run(run, config, normal=normal_vec, control=control, stage=bar.stage)
+        result = estimate_run(run, config, normal=normal_vec, control=control, stage=bar.stage, method=method,
+                              compare=compare)
         bar.stage("write", "writing")
         if out is not None:
             write_table(result, Path(out), force=force)
@@ -313,6 +319,9 @@ def format_summary(summary: Mapping[str, Any]) -> str:
                          f"{_or_word(iv.get('median_stiffness_n_per_m'), '7.0f', 'not estimated', ' N/m')}")
         if len(phases["intervals"]) > 12:
             lines.append(f"  ... and {len(phases['intervals']) - 12} more intervals")
+    from deftrack_cli.methods import format_methods
+
+    lines.extend(format_methods(summary))
     lines.append("")
     lines += control_lines(summary["control"])
     return "\n".join(lines)

@@ -151,3 +151,12 @@ def test_force_bias_and_free_space_take_units(tmp_path: Path) -> None:
     assert bad.exit_code == 2 and "FX,FY,FZ" in bad.output
     parsed = runner.invoke(app, ["estimate", str(tmp_path / "x.mcap"), "--free-space-until", "800ms"])
     assert parsed.exit_code == 1 and "no such file" in parsed.output
+
+
+def test_methods_and_contact_models_offered_are_the_implemented_ones() -> None:
+    from deftrack_cli.methods import METHODS
+    from deftrack_cli.sim.scenarios import CONTACT_MODELS
+
+    estimate, simulate = _help("estimate"), _help("simulate")
+    assert f"--method <{'|'.join(METHODS)}>" in estimate
+    assert f"--contact-model <{'|'.join(CONTACT_MODELS)}>" in simulate

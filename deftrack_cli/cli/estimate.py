@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import typer
 
@@ -56,6 +56,12 @@ def estimate(
     kp: Kp = None,
     robot_stiffness: RobotStiffness = None,
     control_period: ControlPeriod = None,
+    method: Annotated[Literal["ekf", "rls", "window-ls", "hunt-crossley"], typer.Option(
+        "--method", help="Estimator reported: ekf (the paper's filter), rls (recursive least squares with "
+        "forgetting), window-ls (sliding-window least squares) or hunt-crossley (k δ^n + λ δ^n δ̇, "
+        "as dF/dδ).")] = "ekf",
+    compare: Annotated[bool, typer.Option(
+        "--compare", help="Run every method on the same contact geometry and show them side by side.")] = False,
     force: Force = False,
     rrd: Rrd = None,
     viewer: Viewer = False,
@@ -67,15 +73,17 @@ def estimate(
     force_bias: ForceBias = None,
     options: Any = None,
 ) -> None:
-    """Estimate the environment stiffness and damping over time with the EKF of the paper (eqs. 6-15),
-    replay the deformation-tracking control law (eqs. 1-2) and compare it with the logged command."""
+    """Estimate the environment stiffness and damping over time with the EKF of the paper (eqs. 6-15)
+    or another estimator, replay the deformation-tracking control law (eqs. 1-2) and compare it with
+    the logged command."""
     from deftrack_cli.estimate import estimate_log, is_stdout, summary_json
 
     result, text = estimate_log(log, options, config_path=config, preset=preset, normal=normal,
                                 control=control_overrides(deformation, kp, robot_stiffness, control_period),
                                 out=out, summary_path=summary, force=force, warn=warn,
                                 sinks=result_sinks(rrd, viewer, connect, plot, plot_size, time_window),
-                                overrides=contact_overrides(free_space_until, force_bias))
+                                overrides=contact_overrides(free_space_until, force_bias), method=method,
+                                compare=compare)
     if is_stdout(summary):
         note(text)
         typer.echo(summary_json(result.summary))

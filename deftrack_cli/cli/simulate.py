@@ -42,6 +42,13 @@ def simulate(
         "--deformation", metavar="LENGTH", parser=quantity_parser("length"),
         help="Desired deformation x_e^d of the simulated controller [m], or with a unit: 3mm.  "
              "[default: [sim] desired_deformation_m, 3 mm]")] = None,
+    contact_model: Annotated[Literal["kelvin-voigt", "hunt-crossley"] | None, typer.Option(
+        "--contact-model", help="kelvin-voigt (eq. 6) or hunt-crossley (f = k δ^n + λ δ^n δ̇; the stiffness "
+        "profile then gives k [N/m^n], the damping profile λ); press only.  [default: [sim] contact_model, "
+        "kelvin-voigt]")] = None,
+    hc_exponent: Annotated[float | None, typer.Option(
+        "--hc-exponent", metavar="N", help="Hunt-Crossley exponent n, 0.5-3.  [default: [sim] hc_exponent, 1.5]")
+    ] = None,
     fmt: Annotated[Literal["mcap", "ros1bag", "ros2bag", "csv"] | None, typer.Option(
         "--format", help="Output format.  [default: from the extension of --out]")] = None,
     force: Force = False,
@@ -63,6 +70,6 @@ def simulate(
 
     params = SimParams(scenario=scenario, duration_s=duration, seed=seed, stiffness_profile=stiffness_profile,
                        damping_profile=damping_profile, desired_deformation_m=deformation, gui=gui,
-                       joint_state_rate_hz=joint_state_rate)
+                       contact_model=contact_model, hc_exponent=hc_exponent, joint_state_rate_hz=joint_state_rate)
     typer.echo(simulate_to_file(params, out, fmt, force=force, config_path=config,
                                 sinks=result_sinks(rrd, viewer, connect, plot, plot_size, time_window), warn=warn))

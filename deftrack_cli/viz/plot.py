@@ -28,6 +28,14 @@ MAX_POINTS_PER_LINE = 20_000  # more is invisible at figure resolution and slows
 FIGURE_SIZE_IN = (9.0, 10.0)
 DPI = 150
 
+_LINESTYLE: dict[str, Any] = {"actual": "-", "target": ":", "truth": "--"}
+# the other estimators (series of kind "method"), one dash pattern each
+_METHOD_LINESTYLE: dict[str, Any] = {"rls": "-.", "window-ls": (0, (1, 1.5)), "hunt-crossley": (0, (6, 2))}
+
+
+def _linestyle(series: Series) -> Any:
+    return _METHOD_LINESTYLE.get(series.name, "-.") if series.kind == "method" else _LINESTYLE[series.kind]
+
 
 def check_plot_path(path: str | Path, *, force: bool = False) -> Path:
     """Validate a ``--plot`` target before any work: known suffix, folder exists, no overwrite.
@@ -71,11 +79,9 @@ def _draw_series(ax: Any, series: Series, start_ns: int, shown: Sequence[bool] =
         if not shown[i] or not np.isfinite(column).any():
             continue
         color = AXIS_COLORS[axis]
-        style: dict[str, Any] = {"actual": {"linestyle": "-", "linewidth": 1.3 * width},
-                                 "target": {"linestyle": ":", "linewidth": 1.3 * width},
-                                 "truth": {"linestyle": "--", "linewidth": 1.1 * width}}[series.kind]
-        ax.plot(t_s, column, color=hex_color(darken(color, 0.35) if series.kind == "truth" else color),
-                label=f"{axis} {series.name}", **style)
+        widths = {"actual": 1.3, "target": 1.3, "truth": 1.1, "method": 1.0}
+        ax.plot(t_s, column, color=hex_color(darken(color, 0.35) if series.kind in ("truth", "method") else color),
+                linestyle=_linestyle(series), linewidth=widths[series.kind] * width, label=f"{axis} {series.name}")
         if series.kind == "actual":
             _mark_ends(ax, t_s, column, hex_color(color))
 
@@ -154,7 +160,6 @@ def _legend(ax: Any, mine: Sequence[Series], fontsize: float) -> None:
 
     shown_axes = _shown_axes(mine)
     handles: list[Any] = []
-    styles: dict[str, Any] = {"actual": "-", "target": ":", "truth": "--"}
     for s in mine:
         if not any(np.isfinite(s.values[:, i]).any() for i in range(3) if shown_axes[i]):
             continue  # nothing of it drawn in this window
@@ -162,7 +167,7 @@ def _legend(ax: Any, mine: Sequence[Series], fontsize: float) -> None:
             if s.name == "plus_2sigma":
                 handles.append(Patch(facecolor="0.85", edgecolor="0.5", linewidth=0.5, label="±2σ"))
         else:
-            handles.append(Line2D([], [], color="0.3", linestyle=styles[s.kind], linewidth=1.2, label=s.name))
+            handles.append(Line2D([], [], color="0.3", linestyle=_linestyle(s), linewidth=1.2, label=s.name))
     if handles:
         ax.legend(handles=handles, fontsize=fontsize, loc="best", framealpha=0.8, handlelength=1.8)
 

@@ -64,6 +64,7 @@ from deftrack_cli.viz import (
     AXIS_COLORS,
     AXIS_NAMES,
     PhaseLike,
+    darken,
     lighten,
     phase_color,
 )
@@ -489,6 +490,8 @@ def _series_style(series: Series) -> tuple[list[RGBA], float]:
         return [(*lighten(c, 0.3), 120) for c in colors], 1.0
     if series.kind == "truth":
         return [(*lighten(c, 0.35), 255) for c in colors], 2.0
+    if series.kind == "method":  # another estimator beside the EKF: thinner, darker (named in the legend)
+        return [(*darken(c, 0.3), 255) for c in colors], 1.0
     return [(*c, 255) for c in colors], 2.0 if series.kind == "actual" else 1.75
 
 
@@ -511,7 +514,7 @@ def _dashed(values: FloatArray, t_ns: IntArray, span_ns: int) -> FloatArray:
     return out
 
 
-_LEGEND_ORDER = {"actual": 0, "truth": 1, "target": 2, "band": 3}
+_LEGEND_ORDER = {"actual": 0, "method": 1, "truth": 2, "target": 3, "band": 4}
 
 
 def _log_lines(stream: Any, entity: str, group: Sequence[Series], indexes: _Indexes,
