@@ -58,7 +58,7 @@ def test_streams_driver_equals_merged_driver(case: str) -> None:
         position[::13] = np.nan
         force = force.copy()
         force[5::17, 2] = np.inf
-    got = run_observer(p_t, position, w_t, force, g, cfg, windows=win, skip_saturated=False)
+    got = run_observer(p_t, position, w_t, force, g, cfg, windows=win, skip_saturated=False, smooth=False)
     if case == "unsorted":  # the reference needs time order; rows map back through the permutation
         op, ow = np.argsort(p_t, kind="stable"), np.argsort(w_t, kind="stable")
         ref = _merged_reference(p_t[op], position[op], w_t[ow], force[ow], g, cfg, win)
