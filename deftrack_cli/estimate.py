@@ -13,7 +13,7 @@ from typing import Any
 from deftrack_cli.analysis import ANALYSIS_STAGES, EstimateResult, estimate_run, warm_up
 from deftrack_cli.control import ControlOverrides
 from deftrack_cli.errors import OutputError
-from deftrack_cli.io.base import ReadOptions
+from deftrack_cli.io.base import LogPath, ReadOptions
 from deftrack_cli.viz.view import ResultSinks, sink_session
 
 TABLE_SUFFIXES = (".csv", ".parquet")
@@ -39,7 +39,7 @@ def check_output_paths(paths: Iterable[tuple[str | Path | None, Sequence[str]]],
             raise OutputError(f"{path}: already exists; pass --force to overwrite it")
 
 
-def estimate_log(log: str | Path, options: ReadOptions | None = None, *, config_path: str | Path | None = None,
+def estimate_log(log: LogPath, options: ReadOptions | None = None, *, config_path: str | Path | None = None,
                  preset: str | None = None, normal: str | None = None, control: ControlOverrides | None = None,
                  out: str | Path | None = None, summary_path: str | Path | None = None, force: bool = False,
                  progress: bool | None = None, warn: Callable[[str], None] | None = None,

@@ -139,8 +139,10 @@ def vector_parser(quantity: str) -> Callable[[Any], AxisValues | None]:
 
 # Arguments and options several commands share, declared once.  Units in help texts: "[unit]".
 PRESETS = ("default", "paper")  # deftrack_cli/presets/*.toml (a test keeps the two in step)
-LogArg = Annotated[Path, typer.Argument(metavar="LOG", help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV.",
-                                        show_default=False)]
+LogArg = Annotated[list[Path], typer.Argument(
+    metavar="LOG", show_default=False,
+    help="MCAP file, ROS 1 .bag, ROS 2 bag folder or CSV; several files (or a folder of split bags) are read as the "
+         "parts of one recording.")]
 ConfigFile = Annotated[Path | None, typer.Option("--config", metavar="FILE.toml",
                                                  help="TOML configuration file (see `deftrack config`).")]
 Preset = Annotated[Literal["default", "paper"] | None, typer.Option(
@@ -180,7 +182,9 @@ ToolFrame = Annotated[str | None, typer.Option("--tool-frame", metavar="FRAME", 
 WrenchFrameOpt = Annotated[Literal["base", "tool"] | None, typer.Option(
     "--wrench-frame", help="Frame of the wrench when the log does not say.")]
 Columns = Annotated[str | None, typer.Option(
-    "--columns", metavar="ROLE=COLUMN,...", help="CSV column mapping, e.g. time=stamp,x=PosX,fz=Force_Z.")]
+    "--columns", metavar="ROLE=COLUMN,...",
+    help="CSV column mapping, e.g. time=stamp,x=PosX,fz=Force_Z, or by position (0 is the first column) "
+         "0=time,1=x,2=y,3=z.")]
 Units = Annotated[list[str] | None, typer.Option(
     "--units", metavar="QUANTITY=UNIT,...",
     help="Units of CSV columns or of TOPIC:FIELDS, e.g. position=mm,angle=deg,force=N,time=ms; may be repeated "

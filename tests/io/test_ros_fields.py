@@ -71,12 +71,13 @@ Make = Callable[[Any, int, int], Any]  # (store, t_ns, i) -> message
 
 
 def write_bag(path: Path, fmt: str, store: Any, topics: Sequence[tuple[str, str, int, Make]],
-              step_ns: int = MS) -> Path:
-    """Write ``n`` messages per topic (log time T0 + i step) as a ROS 1 bag, an MCAP (ros2msg schemas) or a
-    ROS 2 bag; the definitions embedded are the typestore's."""
+              step_ns: int = MS, first: int = 0) -> Path:
+    """Write ``n`` messages per topic (log time T0 + i step, i from ``first``) as a ROS 1 bag, an MCAP (ros2msg
+    schemas) or a ROS 2 bag; the definitions embedded are the typestore's."""
     encoding = "ros1" if fmt == "ros1bag" else "cdr"
     serialize = store.serialize_ros1 if encoding == "ros1" else store.serialize_cdr
-    msgs = sorted(((T0 + i * step_ns, k, i) for k, (_, _, n, _) in enumerate(topics) for i in range(n)))
+    msgs = sorted(((T0 + i * step_ns, k, i) for k, (_, _, n, _) in enumerate(topics)
+                   for i in range(first, first + n)))
     if fmt == "mcap":
         from mcap.writer import Writer
 
@@ -281,6 +282,37 @@ def test_custom_message_pose_in_mm_and_its_errors(tmp_path: Path, fmt: str) -> N
     keyed = read_run(path, ReadOptions(pose_topic="/robot2_CartesianLog:x=x,y=y,z=z,qw=q0,qx=qx,qy=qy,qz=qz",
                                        units={"position": "mm"}))
     np.testing.assert_allclose(keyed.pose.values, run.pose.values)
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_fields_of_a_recording_in_parts(tmp_path: Path, fmt: str) -> None:
+    """--pose-topic TOPIC:FIELDS reaches every part's reader: split files given as paths, a folder of splits,
+    one storage file of a ROS 2 bag beside its metadata.yaml."""
+    encoding = "ros1" if fmt == "ros1bag" else "cdr"
+    store = store_with(encoding, {"robot_comm/msg/robot_CartesianLog": CARTESIAN_LOG})
+
+    def log(st: Any, t_ns: int, i: int) -> Any:
+        return st.types["robot_comm/msg/robot_CartesianLog"](date="", time="", timeStamp=float(i), x=360.0 + i,
+                                                             y=-300.0, z=217.0, q0=1.0, qx=0.0, qy=0.0, qz=0.0)
+
+    suffix = {"ros1bag": ".bag", "mcap": ".mcap", "ros2bag": ""}[fmt]
+    folder = tmp_path / "splits"
+    folder.mkdir()
+    parts = [write_bag(folder / f"log_{k}{suffix}", fmt, store,
+                       [("/robot2_CartesianLog", "robot_comm/msg/robot_CartesianLog", 5, log)], first=5 * k)
+             for k in range(2)]
+    options = ReadOptions(pose_topic="/robot2_CartesianLog:x,y,z,qx,qy,qz,q0", units={"position": "mm"})
+    expected = [[0.360 + 0.001 * i, -0.3, 0.217] for i in range(10)]
+    runs = [read_run(parts, options)]
+    if fmt != "ros2bag":
+        runs.append(read_run(folder, options))
+    for run in runs:
+        np.testing.assert_allclose(run.pose.position_m, expected)
+        assert any(n.startswith("read as one log from 2 parts") for n in run.notes)
+    if fmt == "ros2bag":  # a storage file beside the metadata.yaml that lists it: that file, under the bag
+        storage = next(parts[1].glob("*.mcap"))
+        alone = read_run(storage, options)
+        np.testing.assert_allclose(alone.pose.position_m, expected[5:])
 
 
 def test_csv_only_options_refused_for_a_bag(tmp_path: Path) -> None:
