@@ -145,10 +145,10 @@ def implausible_deformation(deformation_m: FloatArray, axis: str, *, max_m: floa
 
 
 def estimators_disagree(axis: str, what: str, ekf_n_per_m: float, ekf_std_n_per_m: float, other_n_per_m: float,
-                        other_std_n_per_m: float, *, sigmas: float = 3.0, floor: float = 0.01) -> Check | None:
-    """The EKF and an independent least-squares fit differ by more than their combined uncertainty.
-
-    ``sigmas`` combined standard errors, and at least ``floor`` (relative) apart."""
+                        other_std_n_per_m: float, *, sigmas: float = 3.0, floor: float = 0.01,
+                        other: str = "a least-squares fit of eq. (6)") -> Check | None:
+    """The EKF and an independent estimate (``other`` names it) differ by more than their combined
+    uncertainty: ``sigmas`` combined standard errors, and at least ``floor`` (relative) apart."""
     if not all(np.isfinite(v) for v in (ekf_n_per_m, other_n_per_m)):
         return None
     combined = float(np.hypot(ekf_std_n_per_m if np.isfinite(ekf_std_n_per_m) else 0.0,
@@ -156,7 +156,7 @@ def estimators_disagree(axis: str, what: str, ekf_n_per_m: float, ekf_std_n_per_
     gap = abs(ekf_n_per_m - other_n_per_m)
     if gap > sigmas * combined and gap > floor * abs(other_n_per_m):
         apart = gap / max(combined, 1e-9)
-        return Check("estimators-disagree", f"along {axis} {what}: the EKF gives {ekf_n_per_m:.0f} N/m, a "
-                     f"least-squares fit of eq. (6) {other_n_per_m:.0f} ± {other_std_n_per_m:.0f} N/m ({apart:.1f} "
-                     "combined standard errors apart)", axis)
+        return Check("estimators-disagree", f"along {axis} {what}: the EKF gives {ekf_n_per_m:.0f} ± "
+                     f"{ekf_std_n_per_m:.2g} N/m, {other} {other_n_per_m:.0f} ± {other_std_n_per_m:.2g} N/m "
+                     f"({apart:.1f} combined standard errors apart, more than {sigmas:g})", axis)
     return None

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from deftrack_cli.checks import Check, estimators_disagree
 from deftrack_cli.config import known_fields
 from deftrack_cli.contact import AXIS_NAMES, ContactGeometry, ContactInterval
 from deftrack_cli.errors import ConfigError
@@ -145,8 +146,10 @@ class SecondOpinions:
                         mine[key] = theirs.get(key)
         found = _disagreements({m: {name: axis["per_contact"] for name, axis in axes.items()}
                                 for m, axes in methods.items()}, self.methods, self.disagreement_sigma)
-        warnings.extend(found)
-        summary.setdefault("warnings", []).extend(found)
+        messages = [f"{c.message} [{c.code}]" for c in found]
+        warnings.extend(messages)
+        summary.setdefault("warnings", []).extend(messages)
+        summary.setdefault("checks", []).extend(c.as_dict() for c in found)
         summary["method"] = self.reported
         summary["methods"] = methods
         summary["models"] = [dict(m) for m in self.models]
@@ -483,8 +486,9 @@ def _model_comparison(hc: HuntCrossleyFit, kv: KelvinVoigtFit) -> dict[str, Any]
 
 
 def _disagreements(entries: Mapping[str, Mapping[str, list[dict[str, Any]]]], methods: Sequence[str],
-                   sigma: float) -> list[str]:
-    out: list[str] = []
+                   sigma: float) -> list[Check]:
+    """Each method's per-contact stiffness against the EKF's (:func:`deftrack_cli.checks.estimators_disagree`)."""
+    out: list[Check] = []
     for m in methods:
         for name, per in entries[m].items():
             for mine, ekf in zip(per, entries["ekf"][name], strict=True):
@@ -493,11 +497,10 @@ def _disagreements(entries: Mapping[str, Mapping[str, list[dict[str, Any]]]], me
                 if any(v is None for v in values):
                     continue
                 k_m, u_m, k_e, u_e = (float(v) for v in values if v is not None)
-                combined = math.hypot(u_m, u_e)
-                if abs(k_m - k_e) > sigma * combined:
-                    out.append(f"axis {name}, contact at {mine['start_s']:.3f} s: {m} gives {k_m:.4g} ± {u_m:.2g} "
-                               f"N/m, the EKF {k_e:.4g} ± {u_e:.2g} N/m ({abs(k_m - k_e) / max(combined, 1e-300):.1f} "
-                               f"combined standard errors apart, more than {sigma:g})")
+                found = estimators_disagree(name, f"in the contact at {mine['start_s']:.3f} s", k_e, u_e, k_m, u_m,
+                                            sigmas=sigma, floor=0.0, other=m)
+                if found is not None:
+                    out.append(found)
     return out
 
 

@@ -115,7 +115,8 @@ def test_disagreement_rule() -> None:
                "rls": {"z": [entry(1100.0, 40.0), entry(1300.0, 40.0), entry(900.0, 5.0)]}}
     warnings = _disagreements(entries, ["rls"], 3.0)
     # 100 N/m is 2 combined standard errors (50 N/m), 300 N/m is 6; no EKF value, no comparison
-    assert len(warnings) == 1 and "rls gives 1300 ± 40 N/m, the EKF 1000 ± 30 N/m (6.0 combined" in warnings[0]
+    assert len(warnings) == 1 and warnings[0].code == "estimators-disagree" and warnings[0].axis == "z"
+    assert "the EKF gives 1000 ± 30 N/m, rls 1300 ± 40 N/m (6.0 combined" in warnings[0].message
     assert len(_disagreements(entries, ["rls"], 1.5)) == 2
 
 
