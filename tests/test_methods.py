@@ -149,7 +149,7 @@ def test_cli_compare_writes_summary_and_table(tmp_path: Path, kv_press: tuple[Ru
 def test_simulate_rejects_bad_contact_models(tmp_path: Path) -> None:
     runner = CliRunner()
     out = runner.invoke(app, ["simulate", "-o", str(tmp_path / "a.mcap"), "--contact-model", "hertz"])
-    assert out.exit_code == 1 and "--contact-model must be kelvin-voigt or hunt-crossley" in out.output
+    assert out.exit_code == 2 and "'hertz' is not one of 'kelvin-voigt', 'hunt-crossley'" in out.output  # usage
     out = runner.invoke(app, ["simulate", "-o", str(tmp_path / "a.mcap"), "--contact-model", "hunt-crossley",
                               "--hc-exponent", "7"])
     assert out.exit_code == 1 and "--hc-exponent must be between 0.5 and 3" in out.output

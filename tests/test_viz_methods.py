@@ -47,7 +47,9 @@ def test_method_series_are_drawn_beside_the_estimate(tmp_path: Path) -> None:
     rv.close_recording(recording)
     _temporal, static, _reader = read_back(path)
     names = static["/plots/stiffness/analysis"][0].column("SeriesLines:names").flatten().to_pylist()
-    assert names[-9:] == [f"{a} {m}" for m in ("rls", "window-ls", "hunt-crossley") for a in "xyz"]
+    # after the EKF's estimate, before the ±2σ band; only the axis they estimate (z) in the legend
+    assert names[3:6] == [f"z {m}" for m in ("rls", "window-ls", "hunt-crossley")]
+    assert names[:3] == [f"{a} estimate" for a in "xyz"] and all("σ" in n for n in names[6:])
 
 
 def test_hunt_crossley_truth_is_not_drawn_as_a_stiffness() -> None:
