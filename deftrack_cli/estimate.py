@@ -259,14 +259,10 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         lines.append(f"... and {len(contacts) - 5} more contacts (all in --summary)")
     surface = ", ".join(f"{v:.6f}" for v in summary["surface_position_m"])
     normal = ", ".join(f"{v:+.3f}" for v in summary["normal"])
-    lines.append(f"surface position: ({surface}) m   normal: ({normal})   {summary['force_sign_convention']}")
-    lines.append("")
-    if lines and not lines[-1]:
-        lines.pop()
-    rest_std = [g for g in summary.get("rest_position_std_m", []) if g is not None]
-    if rest_std:
-        lines[-1] += "  ± " + ", ".join(f"{AXIS} {v * 1e6:.1f} µm" for AXIS, v in
-                                         zip("xyz", summary["rest_position_std_m"], strict=True) if v is not None)
+    spread = ", ".join(f"{axis} {v * 1e6:.1f} µm" for axis, v in
+                       zip("xyz", summary.get("rest_position_std_m") or [None] * 3, strict=True) if v is not None)
+    lines.append(f"surface position: ({surface}) m" + (f" ± {spread}" if spread else "")
+                 + f"   normal: ({normal})   {summary['force_sign_convention']}")
     bias = summary.get("force_bias_removed_n") or [0.0, 0.0, 0.0]
     if any(bias):
         removed = ", ".join(f"{axis} {v:+.3f}" for axis, v in zip("xyz", bias, strict=True))
