@@ -29,7 +29,7 @@ from deftrack_cli.contact import (
     locate_environment,
     refine_rest_position,
 )
-from deftrack_cli.control import ControlConfig, replay_control
+from deftrack_cli.control import ControlConfig, ControlOverrides, ControlReplay, compare_with_command, replay_control
 from deftrack_cli.errors import DataError
 from deftrack_cli.headline import SETTLING_ALLOWANCE_S, axis_headline, contact_findings
 from deftrack_cli.io import trim_heap
@@ -62,6 +62,10 @@ if TYPE_CHECKING:
 
 TABLE_QUANTITIES = ("stiffness_{a}_n_per_m", "stiffness_std_{a}_n_per_m", "damping_{a}_ns_per_m",
                     "deformation_{a}_m", "force_{a}_n", "force_setpoint_{a}_n", "ref_update_{a}_m", "ref_pose_{a}_m")
+# The stages of a command reading a log and analysing it (``stage`` of estimate_run is called with each
+# after "read"), with their usual shares of the time (a 300 s log at 1 kHz: reading half, the filter a fifth)
+ANALYSIS_STAGES: dict[str, float] = {"read": 5.0, "contact": 0.3, "observer": 2.0, "control": 0.4,
+                                     "metrics": 0.4, "phases": 0.6}
 TABLE_COLUMNS = ("stamp_ns", "time_s", "phase", *(q.format(a=a) for q in TABLE_QUANTITIES for a in AXIS_NAMES))
 
 
@@ -129,8 +133,9 @@ def _finite_rows(t_ns: IntArray, values: FloatArray, what: str, warnings: list[s
     return t_ns[ok], values[ok]
 
 
-def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, deformation_m: float | None = None,
-                 backend: str = "numba", stage: Callable[[str], None] | None = None, method: str = "ekf",
+def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None,
+                 control: ControlOverrides | None = None, backend: str = "numba",
+                 stage: Callable[[str], None] | None = None, method: str = "ekf",
                  compare: bool = False) -> EstimateResult:
     """Contact, rest position, EKF, control-law replay and (with truth) metrics for ``run``.
 
@@ -139,7 +144,8 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     run : the log
     config : effective configuration (:func:`deftrack_cli.config.load_config`)
     normal : (3,) override of the contact normal, into the environment
-    deformation_m : desired deformation overriding the configuration / log metadata [m]
+    control : values of the control law overriding the configuration / log metadata (the options
+        ``--deformation``, ``--kp``, ``--robot-stiffness``, ``--control-period``)
     backend : observer backend, ``numba`` or ``numpy``
     stage : called with a short label before each stage (progress reporting)
     method : the estimator reported (:data:`deftrack_cli.methods.METHODS`); the EKF always runs
@@ -192,7 +198,9 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
     obs_cfg = ObserverConfig.from_config(section(config, "observer"))
     # the compiled filter releases the GIL: the tool speeds of the segmentation and the truth lookups of
     # the metrics, which need neither the contacts nor the filter, are computed meanwhile on the other core
-    time_s = np.asarray((pose_t - origin) * 1e-9, dtype=np.float64)  # the time column, and the metrics' time base
+    # the time column and the metrics' time base; divided, not times 1e-9: 9 ms is then 0.009 in a CSV,
+    # not 0.009000000000000001
+    time_s = np.asarray((pose_t - origin) / 1e9, dtype=np.float64)
     pool = ThreadPoolExecutor(max_workers=1)
     located: Future[ContactGeometry] = Future()  # the first contact's final geometry, before the last pass
     try:
@@ -216,7 +224,7 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
         if opinions is not None and method != "ekf":
             result = opinions.as_observer(method, result)
         return _after_observer(run, config, pose_t, position, origin, time_s, contacts, geometries, result, motion,
-                               truth, normal_force, obs_cfg, deformation_m, warnings, tell, pool, opinions)
+                               truth, normal_force, obs_cfg, control, warnings, tell, pool, opinions)
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 
@@ -224,7 +232,7 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None, 
 def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatArray, origin: int, time_s: FloatArray,
                     contacts: tuple[ContactInterval, ...], geometries: list[ContactGeometry], result: ObserverResult,
                     motion: Any, truth: _TruthOnPose, normal_force: FloatArray | None, obs_cfg: ObserverConfig,
-                    deformation_m: float | None,
+                    control: ControlOverrides | None,
                     warnings: list[str], tell: Callable[[str], None], pool: ThreadPoolExecutor,
                     opinions: SecondOpinions | None = None) -> EstimateResult:
     """Control-law replay, table, phases and summary once the filter has run (estimate_run's second half).
@@ -245,7 +253,7 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
         warnings.append(f"the filter broke down numerically {len(breakdowns)} times (first at "
                         f"{(breakdowns[0].t_ns - origin) * 1e-9:.3f} s) and was restarted each time")
     tell("control")
-    ctrl_cfg = ControlConfig.resolve(section(config, "control"), run.metadata, deformation_m)
+    ctrl_cfg = ControlConfig.resolve(section(config, "control"), run.metadata, overrides=control)
     summarising = pool.submit(_summary, run, config, contacts, geometries, result, ctrl_cfg, time_s, pose_t, position,
                               origin, truth, obs_cfg, warnings)
     cmd = run.get(Role.CMD_POSE)
@@ -261,7 +269,7 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
     replay = replay_control(pose_t, causal, result.force_n, geometry.axis_signs, ctrl_cfg, x0,
                             start_ns=onset)
     tell("metrics")
-    cmd_rms = _commanded_rms(run, pose_t, geometries, replay.ref_pose_m)
+    versus_command = _replay_vs_command(run, pose_t, geometries, replay)
     columns: dict[str, Any] = {"stamp_ns": pose_t, "time_s": time_s}
     blocks = (result.stiffness_n_per_m, result.stiffness_std_n_per_m, result.damping_ns_per_m, result.deformation_m,
               result.force_n, replay.force_setpoint_n, replay.ref_update_m, replay.ref_pose_m)
@@ -270,7 +278,7 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
             columns[template.format(a=name)] = block[:, a]
     tell("phases")
     segments = segment_parts(run, config, contacts=contacts, geometry=geometry, table=columns, motion=motion,
-                             normal_force=normal_force)
+                             normal_force=normal_force, control=ctrl_cfg)
     del motion, normal_force
     columns["phase"] = label_codes(segments.segmentation.intervals, pose_t)
     trim_heap()
@@ -282,7 +290,7 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
     if opinions is not None:
         opinions.add_to(summary, warnings)
     summary["control"]["reference_start"] = x0_source
-    summary["control"]["replayed_vs_commanded_rms_m"] = cmd_rms
+    summary["control"]["replay_vs_command"] = versus_command
     summary["phases"] = summary_of_segments(segments)
     return EstimateResult(table, MappingProxyType(summary), tuple(warnings), contacts, geometry, result, segments,
                           opinions)
@@ -516,24 +524,30 @@ class _TruthOnPose:
                 self.column(self.damping, axis)
 
 
-def _commanded_rms(run: Run, pose_t: IntArray, geometries: Sequence[ContactGeometry],
-                   ref_pose: FloatArray) -> float | None:
-    """RMS distance [m] between the replayed reference x⁰ and the logged command, on the estimated axes."""
+def _replay_vs_command(run: Run, pose_t: IntArray, geometries: Sequence[ContactGeometry],
+                       replay: ControlReplay) -> dict[str, Any] | None:
+    """The replayed law's Δx⁰ against the logged command's change, tick by tick, on the estimated axes
+    (:func:`deftrack_cli.control.compare_with_command`); None without a logged command."""
     cmd = run.get(Role.CMD_POSE)
     if cmd is None or not len(cmd):
         return None
     est_axes = sorted(set().union(*(g.axes for g in geometries)))
-    cmd_at = np.column_stack([np.interp(pose_t.astype(float), cmd.t_ns.astype(float), cmd.position_m[:, a])
-                              for a in est_axes])
-    diff = ref_pose[:, est_axes] - cmd_at
-    ok = np.isfinite(diff).all(axis=1)
-    return float(np.sqrt(np.mean(diff[ok] ** 2))) if ok.any() else None
+    rows = np.searchsorted(pose_t, replay.tick_t_ns)
+    found = compare_with_command(replay.tick_t_ns, replay.ref_update_m[rows], cmd.t_ns, cmd.position_m, est_axes)
+    if found is None:
+        return None
+    origin = run.start_ns
+    return {"ticks": found.ticks, "axes": [AXIS_NAMES[a] for a in est_axes],
+            "rms_difference_m": found.rms_difference_m, "rms_logged_change_m": found.rms_logged_change_m,
+            "rms_replayed_update_m": found.rms_replayed_update_m,
+            "disagreeing_s": [[(a - origin) / 1e9, (b - origin) / 1e9] for a, b in found.disagreeing_ns],
+            "rms_difference_elsewhere_m": found.rms_difference_elsewhere_m}
 
 
 def _summary(run: Run, config: Config, contacts: tuple[ContactInterval, ...], geometries: Sequence[ContactGeometry],
              result: ObserverResult, ctrl: ControlConfig, t_s: FloatArray, pose_t: IntArray, position: FloatArray,
              origin: int, truth: _TruthOnPose, obs_cfg: ObserverConfig, warnings: list[str]) -> dict[str, Any]:
-    """The JSON-ready summary; ``control.reference_start`` and ``control.replayed_vs_commanded_rms_m``
+    """The JSON-ready summary; ``control.reference_start`` and ``control.replay_vs_command``
     are filled in by the caller (they need the control-law replay, computed meanwhile)."""
     geometry = geometries[0]
     estimated = sorted(set().union(*(g.axes for g in geometries)))
@@ -587,20 +601,19 @@ def _summary(run: Run, config: Config, contacts: tuple[ContactInterval, ...], ge
                 entry["damping_mean_relative_error"] = float(np.mean(damping_errors)) if len(damping_errors) \
                     else None
             metrics[name] = entry
-    cmd_rms: float | None = None  # filled in by the caller (_commanded_rms)
     x0_source = ""  # filled in by the caller
     return {
         "source": run.source,
         "format": run.format,
-        "contacts": [{"start_s": (c.start_ns - origin) * 1e-9,
-                      "end_s": None if c.end_ns is None else (c.end_ns - origin) * 1e-9,
+        "contacts": [{"start_s": (c.start_ns - origin) / 1e9,
+                      "end_s": None if c.end_ns is None else (c.end_ns - origin) / 1e9,
                       "threshold_n": c.threshold_n, "evidence": c.evidence} for c in contacts],
-        "contact_onset_s": (contacts[0].start_ns - origin) * 1e-9,
+        "contact_onset_s": (contacts[0].start_ns - origin) / 1e9,
         "surface_position_m": [float(v) for v in geometry.rest_position_m],
         "rest_position_std_m": [float(v) if np.isfinite(v) else None for v in geometry.rest_position_std_m],
         "normal": [float(v) for v in geometry.normal],
         "estimated_axes": [AXIS_NAMES[a] for a in estimated],
-        "contact_geometries": [{"onset_s": (g.onset_ns - origin) * 1e-9,
+        "contact_geometries": [{"onset_s": (g.onset_ns - origin) / 1e9,
                                 "surface_position_m": [float(v) for v in g.rest_position_m],
                                 "rest_position_std_m": [float(v) if np.isfinite(v) else None
                                                         for v in g.rest_position_std_m],
@@ -614,13 +627,13 @@ def _summary(run: Run, config: Config, contacts: tuple[ContactInterval, ...], ge
         "observer": {"position_variance_m2": obs_cfg.position_variance_m2,
                      "force_variance_n2": obs_cfg.force_variance_n2,
                      "process_psd": [float(v) for v in obs_cfg.process_psd],
-                     "restarts": [{"t_s": (r.t_ns - origin) * 1e-9, "axis": AXIS_NAMES[r.axis], "reason": r.reason}
+                     "restarts": [{"t_s": (r.t_ns - origin) / 1e9, "axis": AXIS_NAMES[r.axis], "reason": r.reason}
                                   for r in result.restarts]},
         "control": {"period_s": ctrl.period_s, "kp": [float(v) for v in ctrl.kp],
                     "robot_stiffness_n_per_m": [float(v) for v in ctrl.robot_stiffness_n_per_m],
                     "desired_deformation_m": [float(v) for v in ctrl.desired_deformation_m],
                     "sources": dict(ctrl.sources), "reference_start": x0_source,
-                    "replayed_vs_commanded_rms_m": cmd_rms},
+                    "replay_vs_command": None},  # filled in by the caller (_replay_vs_command)
         "truth_metrics": metrics or None,
         "checks": [c.as_dict() for c in checks],
         "warnings": list(warnings),

@@ -115,7 +115,8 @@ def test_disagreement_rule() -> None:
                "rls": {"z": [entry(1100.0, 40.0), entry(1300.0, 40.0), entry(900.0, 5.0)]}}
     warnings = _disagreements(entries, ["rls"], 3.0)
     # 100 N/m is 2 combined standard errors (50 N/m), 300 N/m is 6; no EKF value, no comparison
-    assert len(warnings) == 1 and "rls gives 1300 ± 40 N/m, the EKF 1000 ± 30 N/m (6.0 combined" in warnings[0]
+    assert len(warnings) == 1 and warnings[0].code == "estimators-disagree" and warnings[0].axis == "z"
+    assert "the EKF gives 1000 ± 30 N/m, rls 1300 ± 40 N/m (6.0 combined" in warnings[0].message
     assert len(_disagreements(entries, ["rls"], 1.5)) == 2
 
 
@@ -148,7 +149,7 @@ def test_cli_compare_writes_summary_and_table(tmp_path: Path, kv_press: tuple[Ru
 def test_simulate_rejects_bad_contact_models(tmp_path: Path) -> None:
     runner = CliRunner()
     out = runner.invoke(app, ["simulate", "-o", str(tmp_path / "a.mcap"), "--contact-model", "hertz"])
-    assert out.exit_code == 1 and "--contact-model must be kelvin-voigt or hunt-crossley" in out.output
+    assert out.exit_code == 2 and "'hertz' is not one of 'kelvin-voigt', 'hunt-crossley'" in out.output  # usage
     out = runner.invoke(app, ["simulate", "-o", str(tmp_path / "a.mcap"), "--contact-model", "hunt-crossley",
                               "--hc-exponent", "7"])
     assert out.exit_code == 1 and "--hc-exponent must be between 0.5 and 3" in out.output
