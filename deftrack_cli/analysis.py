@@ -371,7 +371,8 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
         return [geometry], run_observer(pose_t, position, wrench_t, force, geometry, obs_cfg, windows=[windows[0]],
                                         backend=backend)
 
-    parallel = forked.can_fork() and sum(p.stop - p.start for p, _ in slices) >= _FORK_MIN_SAMPLES
+    parallel = forked.can_fork() and (len(contacts) >= _FORK_MIN_CONTACTS
+                                      or sum(p.stop - p.start for p, _ in slices) >= _FORK_MIN_SAMPLES)
     columns = {name: forked.shared_nan((n, 3)) if parallel else np.full((n, 3), np.nan) for name in _STITCHED}
 
     def observe(indices: Sequence[int]) -> list[_ContactPart]:
@@ -396,10 +397,8 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
     if on_first_geometry is not None:
         on_first_geometry(first[0].geometry)
     rest = range(1, len(contacts))
-    if parallel:  # the child gets about half of the remaining samples, in contacts of the log's order
-        cost = np.cumsum([slices[i][0].stop - slices[i][0].start for i in rest])
-        mine = [i for i, c in zip(rest, cost, strict=True) if c <= cost[-1] / 2]
-        theirs = [i for i in rest if i not in set(mine)]
+    if parallel:
+        mine, theirs = _halves(rest, [slices[i][0].stop - slices[i][0].start + _CONTACT_COST_SAMPLES for i in rest])
         own, other = forked.beside(lambda: observe(mine), lambda: observe(theirs))
         parts = first + sorted(own + other, key=lambda part: part.index)
     else:
@@ -407,7 +406,21 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
     return [part.geometry for part in parts], _stitch(pose_t, columns, parts)
 
 
-_FORK_MIN_SAMPLES = 200_000  # pose samples in contacts below which a forked child is not worth its start
+# a forked child is worth its start (a few ms) from this many contacts (each costs tens of ms of fits
+# however short) or this many pose samples in contacts
+_FORK_MIN_CONTACTS, _FORK_MIN_SAMPLES = 3, 200_000
+_CONTACT_COST_SAMPLES = 25_000  # what a contact costs besides its samples (its fits), in pose samples
+
+
+def _halves(indices: Sequence[int], costs: Sequence[float]) -> tuple[list[int], list[int]]:
+    """``indices`` split into two lists of about equal total cost (the costliest first, each to the lighter side)."""
+    sides: tuple[list[int], list[int]] = ([], [])
+    loads = [0.0, 0.0]
+    for cost, index in sorted(zip(costs, indices, strict=True), reverse=True):
+        lighter = int(loads[1] < loads[0])
+        sides[lighter].append(index)
+        loads[lighter] += cost
+    return sorted(sides[0]), sorted(sides[1])
 
 
 @dataclass(frozen=True, eq=False)

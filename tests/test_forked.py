@@ -66,7 +66,7 @@ def test_contacts_in_a_child_give_the_same_estimate(monkeypatch: pytest.MonkeyPa
     import deftrack_cli.analysis as analysis
 
     run = generate(SyntheticSpec(duration_s=9.0, lift_intervals=((2.5, 3.2), (5.5, 6.2)), seed=2))
-    monkeypatch.setattr(analysis, "_FORK_MIN_SAMPLES", 0)
+    monkeypatch.setattr(analysis, "_FORK_MIN_CONTACTS", 2)
     children: list[int] = []
     real_beside = forked.beside
 
@@ -81,3 +81,12 @@ def test_contacts_in_a_child_give_the_same_estimate(monkeypatch: pytest.MonkeyPa
     alone = analysis.estimate_run(run, load_config())
     assert together.table.equals(alone.table)
     assert json.dumps(together.summary, default=dict) == json.dumps(alone.summary, default=dict)  # NaN too
+
+
+def test_contacts_are_split_by_cost() -> None:
+    """Every contact on one side; a long contact alone against many short ones."""
+    from deftrack_cli.analysis import _halves
+
+    mine, theirs = _halves([1, 2, 3, 4, 5], [100.0, 10.0, 20.0, 30.0, 35.0])
+    assert sorted(mine + theirs) == [1, 2, 3, 4, 5] and not set(mine) & set(theirs)
+    assert {tuple(mine), tuple(theirs)} == {(1,), (2, 3, 4, 5)}
