@@ -81,9 +81,9 @@ def to_sqlite3(source: Path, target: Path) -> None:
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
     from ruamel.yaml import YAML
 
-    from deftrack_cli.io import ros_codec
+    from deftrack_cli.io import ros_objects
 
-    store = ros_codec.typestore("cdr")
+    store = ros_objects.typestore("cdr")
     info = YAML(typ="safe").load((source / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     writer = Writer(target, version=9, storage_plugin=StoragePlugin.SQLITE3)
     for key, value in (info.get("custom_data") or {}).items():
@@ -104,9 +104,10 @@ def _type_messages(encoding: str, n: int) -> list[list[bytes]]:
     copies with their stamps and doubles rewritten (the layout does not change, so no per-message objects)."""
     import numpy as np
 
-    from deftrack_cli.io import ros_codec
+    from deftrack_cli.io import ros_objects
+    from deftrack_cli.io.fast import codec
 
-    store = ros_codec.typestore(encoding)  # type: ignore[arg-type]
+    store = ros_objects.typestore(encoding)  # type: ignore[arg-type]
     t = store.types
     serialize = store.serialize_ros1 if encoding == "ros1" else store.serialize_cdr
 
@@ -135,7 +136,7 @@ def _type_messages(encoding: str, n: int) -> list[list[bytes]]:
     out = []
     for (_topic, msg_type), obj in zip(TYPE_TOPICS, templates, strict=True):
         raw = bytes(serialize(obj, msg_type))
-        tpl = ros_codec._parse(raw, msg_type, encoding)  # type: ignore[arg-type]
+        tpl = codec._parse(raw, msg_type, encoding)  # type: ignore[arg-type]
         mat = np.tile(np.frombuffer(raw, np.uint8), (n, 1))
         sec, nsec = (t_ns // 1_000_000_000).astype("<u4"), (t_ns % 1_000_000_000).astype("<u4")
         for at in tpl.stamps:
@@ -175,9 +176,9 @@ def ensure_type_logs(root: Path, n: int, keep: bool) -> dict[str, Path]:
             continue
         encoding = "ros1" if fmt == "ros1bag" else "cdr"
         raws = _type_messages(encoding, n)
-        from deftrack_cli.io import ros_codec
+        from deftrack_cli.io import ros_objects
 
-        store = ros_codec.typestore(encoding)  # type: ignore[arg-type]
+        store = ros_objects.typestore(encoding)  # type: ignore[arg-type]
         log_ns = [1_700_000_000_000_000_000 + i * 1_000_000 + k for i, k in order]
         if fmt == "mcap":
             from mcap.writer import Writer

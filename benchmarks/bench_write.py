@@ -157,9 +157,9 @@ def main() -> None:
         return
 
     from deftrack_cli.io import write_run
-    from deftrack_cli.io.mcap_chunks import ChannelMessages, write_chunked
-    from deftrack_cli.io.ros_codec import typestore
+    from deftrack_cli.io.fast.chunk_writer import ChannelMessages, write_chunked
     from deftrack_cli.io.ros_messages import METADATA_RECORD, encode_run, output_metadata
+    from deftrack_cli.io.ros_objects import typestore
 
     run = _simulate(duration_s, cache)
     n = sum(len(s) for s in run.streams)

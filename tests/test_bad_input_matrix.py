@@ -72,10 +72,10 @@ def stamped_log(tmp: Path, name: str, header_ns: Callable[[np.ndarray], np.ndarr
     MCAP (``.mcap``), ROS 1 bag (``.bag``) or ROS 2 bag (no suffix), written message by message so
     that the file keeps what the header stamps say (the project's writers use the stamps as log time).
     """
-    from deftrack_cli.io import ros_codec
+    from deftrack_cli.io import ros_objects
 
     fmt = {".mcap": "mcap", ".bag": "ros1bag", "": "ros2bag"}[Path(name).suffix]
-    store = ros_codec.typestore("ros1" if fmt == "ros1bag" else "cdr")
+    store = ros_objects.typestore("ros1" if fmt == "ros1bag" else "cdr")
     t = store.types
     serialize = store.serialize_ros1 if fmt == "ros1bag" else store.serialize_cdr
     path = tmp / name

@@ -110,7 +110,8 @@ def test_decoding_advances_the_second_part_of_the_reading_stage(stderr: _Stderr)
 
 
 def test_slow_decoding_reports_its_blocks(tmp_path: Path) -> None:
-    from deftrack_cli.io.ros_codec import _DESERIALIZE_BLOCK, deserialize_all, encode_fixed
+    from deftrack_cli.io.fast.codec import encode_fixed
+    from deftrack_cli.io.ros_objects import _DESERIALIZE_BLOCK, deserialize_all
     from deftrack_cli.progress import decoding_topic
 
     n = 2 * _DESERIALIZE_BLOCK + 10

@@ -55,7 +55,7 @@ def clean_samples(
     t_ns = np.asarray(t_ns, dtype=np.int64)
     values = np.asarray(values, dtype=np.float64).reshape(len(t_ns), -1)
     if len(t_ns) >= _COMPILED_FROM and (max_abs is None or max_abs >= 0):
-        from deftrack_cli.io.kernels import needs_cleaning
+        from deftrack_cli.io.fast.kernels import needs_cleaning
 
         # one pass instead of the (N,) and (N, C) temporaries below: most streams need no repair at all
         limit = np.uint64(2**64 - 1) if max_abs is None else np.array(float(max_abs)).view(np.uint64)

@@ -1,12 +1,12 @@
 """MCAP reader: ROS 2 CDR channels, ROS 1 channels and JSON channels (jsonschema or no schema).
 
-The file is walked by :mod:`deftrack_cli.io.ros_mcap_scan`, which takes chunks apart in compiled
+The file is walked by :mod:`deftrack_cli.io.fast.mcap_scan`, which takes chunks apart in compiled
 passes in worker threads (no object per message; ``benchmarks/bench_ingest.py`` measures it
 against rosbags' ``AnyReader`` + ``deserialize``).  It keeps the complete chunks of a truncated file and a note
 says how much was lost.  Files the scanner cannot walk are read with the ``mcap`` package's
 record stream, whose error message then names the problem.
 
-Supported types are decoded column-wise by :mod:`deftrack_cli.io.ros_codec`.
+Supported types are decoded column-wise by :mod:`deftrack_cli.io.fast.codec`.
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ def collect_mcap(path: Path, options: ReadOptions | None = None) -> Collected:
 
 def collect_scan(path: Path, options: ReadOptions | None = None
                  ) -> tuple[dict[str, TopicData], dict[str, str], str, list[str]]:
-    """Fast path: :mod:`deftrack_cli.io.ros_mcap_scan` (raw chunk records, one struct call per message); returns
+    """Fast path: :mod:`deftrack_cli.io.fast.mcap_scan` (raw chunk records, one struct call per message); returns
     topics, metadata, profile and the notes on what was lost.
 
     Raises
@@ -81,7 +81,7 @@ def collect_scan(path: Path, options: ReadOptions | None = None
     ValueError, struct.error, OSError
         The scanner cannot walk the file (the caller tries :func:`collect_sequential`).
     """
-    from deftrack_cli.io.ros_mcap_scan import scan_mcap
+    from deftrack_cli.io.fast.mcap_scan import scan_mcap
 
     def keep(chan: Any) -> bool:
         return _ENCODINGS.get(chan.message_encoding, "") != "" and collects(chan.topic, chan.schema_name, options)
@@ -120,7 +120,7 @@ def collect_sequential(path: Path, size: int, options: ReadOptions | None = None
     from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
     from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
-    from deftrack_cli.io.ros_mcap_scan import skipped_chunk_note, summarise_skipped, unknown_channels_note
+    from deftrack_cli.io.fast.mcap_scan import skipped_chunk_note, summarise_skipped, unknown_channels_note
 
     schemas: dict[int, Any] = {}
     channels: dict[int, TopicData] = {}

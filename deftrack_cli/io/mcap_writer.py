@@ -16,9 +16,9 @@ def write_mcap(run: Run, path: Path) -> None:
 
     Messages go in log-time order (ties in topic order), sequence = index within the topic; the
     file is the one ``mcap.writer.Writer`` would write message by message, built a chunk at a time
-    (:mod:`deftrack_cli.io.mcap_chunks`).
+    (:mod:`deftrack_cli.io.fast.chunk_writer`).
     """
-    from deftrack_cli.io.mcap_chunks import ChannelMessages, write_chunked
+    from deftrack_cli.io.fast.chunk_writer import ChannelMessages, write_chunked
 
     topics = encode_run(run, "cdr")
     schemas: dict[str, bytes] = {}

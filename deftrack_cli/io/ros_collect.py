@@ -12,7 +12,7 @@ import numpy as np
 
 from deftrack_cli.errors import DeftrackError, LogError, OutputError
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.ros_codec import Packed
+from deftrack_cli.io.fast.batches import Packed
 from deftrack_cli.io.ros_messages import TopicData, new_topic
 from deftrack_cli.model import IntArray
 

@@ -9,7 +9,7 @@ Field paths are dotted, with indices for arrays and sequences: ``O_T_EE`` (all 1
 ``O_T_EE[12]``, ``pose.position``, ``poses[2].orientation.w``.  A path names every numeric leaf
 under it, in wire order.
 
-Reading works like the fixed layouts of :mod:`deftrack_cli.io.ros_codec`: one message of a batch is
+Reading works like the fixed layouts of :mod:`deftrack_cli.io.fast.codec`: one message of a batch is
 walked with its definition into a :class:`_Walked` layout (byte offset and dtype of every numeric
 leaf, the bytes that fix the layout: the CDR encapsulation and every string length and sequence
 count); all messages of the same length whose fixing bytes equal the walked one's share its
@@ -28,7 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from deftrack_cli.io import ros_codec
+from deftrack_cli.io.fast.batches import Packed, column, equal_ranges
+from deftrack_cli.io.ros_objects import typestore
 from deftrack_cli.model import FloatArray, IntArray
 
 Node = tuple[Any, ...]
@@ -111,7 +112,7 @@ def parse_definition(msg_type: str, text: str, fmt: str, encoding: str) -> Defin
             raw = dict(get_types_from_idl(text) if fmt == "ros2idl" else get_types_from_msg(text, msg_type))
         except Exception as err:  # rosbags' parser errors carry no common base class
             raise FieldError(f"the embedded definition of {msg_type} cannot be parsed ({err})") from err
-    store = ros_codec.typestore("ros1" if encoding == "ros1" else "cdr")
+    store = typestore("ros1" if encoding == "ros1" else "cdr")
     types: dict[str, tuple[tuple[str, Node], ...]] = {}
     pending = [msg_type]
     while pending:
@@ -436,7 +437,7 @@ def _stamp_path(defn: Definition) -> tuple[str, ...] | None:
     return None
 
 
-def read_binary(pieces: Sequence[ros_codec.Packed], defn: Definition, encoding: str,
+def read_binary(pieces: Sequence[Packed], defn: Definition, encoding: str,
                 paths: Sequence[str]) -> FieldValues:
     """Read the fields ``paths`` of every message in ``pieces`` (CDR or ROS 1), in message order.
 
@@ -475,11 +476,11 @@ def read_binary(pieces: Sequence[ros_codec.Packed], defn: Definition, encoding: 
             else offset + rows
         mat = np.ascontiguousarray(mat)
         for j, k, at, dtype in _runs(chosen):  # an array's entries read as one (n, k) view
-            values[target, j:j + k] = ros_codec.column(mat, at, dtype, k)
+            values[target, j:j + k] = column(mat, at, dtype, k)
         if stamp_path is not None and stamp_path in walked.stamps:
             at = walked.stamps[stamp_path]
-            sec = ros_codec.column(mat, at, _order(walked) + ("i4" if encoding == "cdr" else "u4"))
-            nsec = ros_codec.column(mat, at + 4, _order(walked) + "u4")
+            sec = column(mat, at, _order(walked) + ("i4" if encoding == "cdr" else "u4"))
+            nsec = column(mat, at + 4, _order(walked) + "u4")
             stamps[target] = sec.astype(np.int64) * 1_000_000_000 + nsec.astype(np.int64)
 
     for piece in pieces:
@@ -494,7 +495,7 @@ def read_binary(pieces: Sequence[ros_codec.Packed], defn: Definition, encoding: 
             while len(index):
                 walked = _Walker(defn, mat[0].tobytes(), encoding).walk()
                 walks += 1
-                ok = ros_codec.equal_ranges(mat, walked.message, walked.fixed) if walks <= _MAX_WALKS else \
+                ok = equal_ranges(mat, walked.message, walked.fixed) if walks <= _MAX_WALKS else \
                     np.eye(1, len(index), 0, dtype=bool)[0]
                 if bool(ok.all()):  # the usual case: one layout, no copy of the messages
                     store(walked, index, mat)

@@ -10,8 +10,8 @@ in ``Run.notes``.
 Writing is the inverse: :func:`encode_run` turns each stream of a run into the message type of
 its role (PoseStamped, WrenchStamped, JointState, Vector3Stamped, String, Float64), one batch per
 topic and no object per message: the fixed layouts and JointState as
-:class:`~deftrack_cli.io.ros_codec.Templated` (one message layout, its stamps and doubles), Strings
-from a table of the labels (:class:`~deftrack_cli.io.ros_codec.Packed`).  The bytes are those of
+:class:`~deftrack_cli.io.fast.batches.Templated` (one message layout, its stamps and doubles), Strings
+from a table of the labels (:class:`~deftrack_cli.io.fast.batches.Packed`).  The bytes are those of
 rosbags' serialiser (:func:`encode_joint_states_reference`, tests/io/test_write_fast.py).
 
 Run metadata travels as: an MCAP metadata record named ``deftrack``; ROS 2 bag ``custom_data``;
@@ -32,9 +32,11 @@ from typing import Any
 import numpy as np
 
 from deftrack_cli.errors import ConfigError, LogError, MissingStreamError, OutputError
-from deftrack_cli.io import ros_codec, tf_tree
+from deftrack_cli.io import ros_objects, tf_tree
 from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.io.cleanup import clean_samples, express_wrench_in_base, normalise_quaternions, offset_warning
+from deftrack_cli.io.fast import codec
+from deftrack_cli.io.fast.batches import Batch, Encoding, Packed, Templated
 from deftrack_cli.io.ros_fields import Definition, FieldError, numeric_fields, parse_definition, read_binary, read_json
 from deftrack_cli.io.ros_select import (
     POSE_ARRAY,
@@ -151,7 +153,7 @@ class TopicData:
     log_ns: Any = field(default_factory=list)  # list[int] or (N,) int64 array
     raws: list[Any] = field(default_factory=list)  # bytes (CDR / ROS 1) or dicts (JSON); empty if unsupported
     encoding: str = "cdr"  # "cdr", "ros1" or "json"
-    pieces: list[ros_codec.Packed] = field(default_factory=list)  # raw messages cut from chunks (scanners)
+    pieces: list[Packed] = field(default_factory=list)  # raw messages cut from chunks (scanners)
     msgdef: str = ""
     msgdef_format: str = ""
     wanted: bool = False
@@ -175,7 +177,7 @@ class TopicData:
         """The raw messages as Packed batches (JSON: the messages one by one), in collection order."""
         if self.encoding == "json":
             return [m for p in self.pieces for m in p.to_list()] + list(self.raws)
-        return [p for p in self.pieces if len(p)] + ([ros_codec.Packed.from_bytes(self.raws)] if self.raws else [])
+        return [p for p in self.pieces if len(p)] + ([Packed.from_bytes(self.raws)] if self.raws else [])
 
 
 def field_topics(options: ReadOptions | None) -> list[str]:
@@ -354,7 +356,7 @@ def _decode_joint_states(objs: Sequence[Any]) -> Decoded:
     return Decoded(stamps, values, tuple(columns), tuple(units), frame)
 
 
-def _joint_states_from_arrays(dec: ros_codec.JointStatesDecoded) -> Decoded:
+def _joint_states_from_arrays(dec: codec.JointStatesDecoded) -> Decoded:
     """Same columns as :func:`_decode_joint_states`: per joint, position / velocity / effort."""
     unit_of = {"position": "rad", "velocity": "rad/s", "effort": "N·m"}
     order = [fld for fld in ("position", "velocity", "effort") if fld in dec.arrays]
@@ -392,7 +394,7 @@ _SLOW = False  # tests: decode every message with rosbags' typestore (the refere
 def decode_topic(data: TopicData) -> Decoded | dict[str, Decoded]:
     """Decode the messages of one supported topic (a dict per child frame for TFMessage).
 
-    Column-wise (:mod:`deftrack_cli.io.ros_codec`) when the layout allows, else one rosbags object
+    Column-wise (:mod:`deftrack_cli.io.fast.codec`) when the layout allows, else one rosbags object
     per message; both give the same arrays.
     """
     msg_type = TF_MESSAGE if data.msg_type in TF_TYPES else data.msg_type  # tf/tfMessage: the same layout
@@ -400,23 +402,24 @@ def decode_topic(data: TopicData) -> Decoded | dict[str, Decoded]:
     if data.encoding == "json":
         objs: Sequence[Any] = [json.loads(raw) for raw in data.messages()]
     else:
-        enc: ros_codec.Encoding = "cdr" if data.encoding == "cdr" else "ros1"
+        enc: Encoding = "cdr" if data.encoding == "cdr" else "ros1"
         batches = data.messages()
-        if not _SLOW and msg_type in ros_codec.LAYOUTS:
-            fixed = ros_codec.decode_fixed(batches, msg_type, enc)
-            cols, units = _FIXED_COLUMNS[msg_type]
-            dec = Decoded(fixed.stamp_ns, fixed.values, cols, units, fixed.frame_id, fixed.child_frame_id,
-                          has_header=ros_codec.LAYOUTS[msg_type].has_header, frame_ids_vary=fixed.frame_ids_vary)
+        if not _SLOW and msg_type in codec.LAYOUTS:
+            fixed = codec.decode_fixed(batches, msg_type, enc)
+            if fixed is not None:
+                cols, units = _FIXED_COLUMNS[msg_type]
+                dec = Decoded(fixed.stamp_ns, fixed.values, cols, units, fixed.frame_id, fixed.child_frame_id,
+                              has_header=codec.LAYOUTS[msg_type].has_header, frame_ids_vary=fixed.frame_ids_vary)
         elif not _SLOW and msg_type == JOINT_STATE:
-            joints = ros_codec.decode_joint_states_fixed(batches, enc)
+            joints = codec.decode_joint_states_fixed(batches, enc)
             if joints is not None:
                 dec = _joint_states_from_arrays(joints)
         elif not _SLOW and msg_type == TF_MESSAGE:
-            transforms = ros_codec.decode_tf(batches, enc)
+            transforms = codec.decode_tf(batches, enc)
             if transforms is not None:
                 return {t.child: Decoded(t.stamp_ns, t.values, POSE_COLUMNS, POSE_UNITS, t.parent, t.child,
                                          rows=t.rows) for t in transforms}
-        objs = [] if dec is not None else ros_codec.deserialize_all(
+        objs = [] if dec is not None else ros_objects.deserialize_all(
             [m for b in batches for m in b.to_list()], msg_type, enc)
     if msg_type == TF_MESSAGE:
         return _decode_tf(objs)
@@ -1003,19 +1006,19 @@ def parse_metadata_json(source: str, texts: Sequence[str]) -> tuple[dict[str, st
 class OutTopic:
     """One topic to write: name, ROS 2 type name, log times (N,) and serialised messages.
 
-    ``raws``: N messages, as a list or as one batch (:class:`~deftrack_cli.io.ros_codec.Packed` or
-    :class:`~deftrack_cli.io.ros_codec.Templated`, what :func:`encode_run` gives: no bytes object per
+    ``raws``: N messages, as a list or as one batch (:class:`~deftrack_cli.io.fast.batches.Packed` or
+    :class:`~deftrack_cli.io.fast.batches.Templated`, what :func:`encode_run` gives: no bytes object per
     message; indexing it gives message i).
     """
 
     topic: str
     msg_type: str
     t_ns: IntArray
-    raws: Sequence[bytes] | ros_codec.Batch
+    raws: Sequence[bytes] | Batch
 
     def messages(self) -> list[bytes]:
         """The messages as a list of bytes (for writers that take them one at a time)."""
-        if isinstance(self.raws, ros_codec.Packed | ros_codec.Templated):
+        if isinstance(self.raws, Packed | Templated):
             return self.raws.to_list()
         return list(self.raws)
 
@@ -1062,7 +1065,7 @@ _SCHEMAS: dict[str, tuple[str, tuple[str, ...]]] = {
 def ros2_schema(msg_type: str) -> bytes:
     """The ros2msg schema text of ``msg_type`` (UTF-8), as MCAP files of ROS 2 messages carry it."""
     if msg_type not in _SCHEMAS:
-        msgdef: str = ros_codec.typestore("cdr").generate_msgdef(msg_type, ros_version=2)[0]
+        msgdef: str = ros_objects.typestore("cdr").generate_msgdef(msg_type, ros_version=2)[0]
         return msgdef.encode("utf-8")
     body, uses = _SCHEMAS[msg_type]
     return (body + "".join(f"{'=' * 80}\nMSG: {name}\n{_MSG_BODIES[name]}" for name in uses)).encode("utf-8")
@@ -1128,7 +1131,7 @@ def unescape_custom_data(value: str) -> str:
     return value
 
 
-def encode_run(run: Run, encoding: ros_codec.Encoding) -> list[OutTopic]:
+def encode_run(run: Run, encoding: Encoding) -> list[OutTopic]:
     """Serialise every writable stream of ``run``; header stamps and log times are ``t_ns``."""
     out = []
     used: set[str] = set()
@@ -1146,9 +1149,9 @@ def encode_run(run: Run, encoding: ros_codec.Encoding) -> list[OutTopic]:
         frame = stream.frame_id
         if not frame and stream.role in (Role.POSE, Role.CMD_POSE, Role.WRENCH):
             frame = run.base_frame
-        raws: Sequence[bytes] | ros_codec.Batch
+        raws: Sequence[bytes] | Batch
         if msg_type in (POSE_STAMPED, WRENCH_STAMPED, VECTOR3_STAMPED, FLOAT64):
-            raws = ros_codec.encode_fixed_batch(msg_type, encoding, stream.t_ns, stream.values, frame)
+            raws = codec.encode_fixed_batch(msg_type, encoding, stream.t_ns, stream.values, frame)
         elif msg_type == STRING:
             raws = encode_labels(stream, encoding)
         else:
@@ -1157,12 +1160,12 @@ def encode_run(run: Run, encoding: ros_codec.Encoding) -> list[OutTopic]:
     return out
 
 
-def encode_strings(texts: Sequence[str], encoding: ros_codec.Encoding) -> list[bytes]:
+def encode_strings(texts: Sequence[str], encoding: Encoding) -> list[bytes]:
     """std_msgs/String messages one by one (also the reference :func:`encode_labels` is tested against)."""
-    return [ros_codec.encode_string(text, encoding) for text in texts]
+    return [codec.encode_string(text, encoding) for text in texts]
 
 
-def encode_labels(stream: Stream, encoding: ros_codec.Encoding) -> Sequence[bytes] | ros_codec.Packed:
+def encode_labels(stream: Stream, encoding: Encoding) -> Sequence[bytes] | Packed:
     """String messages of a label stream (``values[:, 0]`` indexes ``labels``): each label encoded once.
 
     The messages of ``stream.label_at(i)`` for every i; codes that are not indices of a label
@@ -1173,7 +1176,7 @@ def encode_labels(stream: Stream, encoding: ros_codec.Encoding) -> Sequence[byte
     codes = codes_f.astype(np.int64) if len(codes_f) == n and bool(np.isfinite(codes_f).all()) else None
     if codes is None or not stream.labels or (n and (int(codes.min()) < 0 or int(codes.max()) >= len(stream.labels))):
         return encode_strings([stream.label_at(i) for i in range(n)], encoding)
-    return ros_codec.encode_strings_packed(stream.labels, codes, encoding)
+    return codec.encode_strings_packed(stream.labels, codes, encoding)
 
 
 def _joint_layout(stream: Stream) -> tuple[list[str], dict[str, list[int]]]:
@@ -1189,18 +1192,18 @@ def _joint_layout(stream: Stream) -> tuple[list[str], dict[str, list[int]]]:
     return joints, {fld: idx for fld, idx in fields.items() if len(idx) == len(joints)}
 
 
-def encode_joint_states(stream: Stream, frame: str, encoding: ros_codec.Encoding) -> ros_codec.Batch:
+def encode_joint_states(stream: Stream, frame: str, encoding: Encoding) -> Batch:
     """JointState messages of a joint stream (columns ``joint/field``) in one batch, without rosbags
-    objects per message (:func:`deftrack_cli.io.ros_codec.encode_joint_states`); the bytes of
+    objects per message (:func:`deftrack_cli.io.fast.codec.encode_joint_states`); the bytes of
     :func:`encode_joint_states_reference`."""
     joints, usable = _joint_layout(stream)
     arrays = {fld: stream.values[:, idx] for fld, idx in usable.items()}
-    return ros_codec.encode_joint_states(joints, frame, stream.t_ns, arrays, encoding)
+    return codec.encode_joint_states(joints, frame, stream.t_ns, arrays, encoding)
 
 
-def encode_joint_states_reference(stream: Stream, frame: str, encoding: ros_codec.Encoding) -> list[bytes]:
+def encode_joint_states_reference(stream: Stream, frame: str, encoding: Encoding) -> list[bytes]:
     """One rosbags JointState object serialised per message (the slow path; tests and benchmarks)."""
-    store = ros_codec.typestore(encoding)
+    store = ros_objects.typestore(encoding)
     joint_state = store.types[JOINT_STATE]
     header_t = store.types["std_msgs/msg/Header"]
     time_t = store.types["builtin_interfaces/msg/Time"]
@@ -1217,7 +1220,7 @@ def encode_joint_states_reference(stream: Stream, frame: str, encoding: ros_code
                           position=row[usable["position"]] if "position" in usable else empty,
                           velocity=row[usable["velocity"]] if "velocity" in usable else empty,
                           effort=row[usable["effort"]] if "effort" in usable else empty)
-        out.append(ros_codec.serialize(msg, JOINT_STATE, encoding))
+        out.append(ros_objects.serialize(msg, JOINT_STATE, encoding))
     return out
 
 

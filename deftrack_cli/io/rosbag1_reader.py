@@ -1,6 +1,6 @@
 """ROS 1 bag (v2.0, uncompressed, bz2 or lz4 chunks) reader, no ROS installation needed.
 
-The records are walked in file order by :mod:`deftrack_cli.io.ros_bag1_scan` (chunks taken apart
+The records are walked in file order by :mod:`deftrack_cli.io.fast.bag1_scan` (chunks taken apart
 with numpy through their index data records, and it keeps the complete chunks of a truncated
 bag); rosbags' reader is the fallback for bags the scanner cannot walk.  The embedded message definitions are
 not needed: deftrack only decodes standard types whose wire layout has not changed since ROS 1
@@ -49,7 +49,7 @@ def collect_rosbag1(path: Path, options: ReadOptions | None = None) -> Collected
     LogError
         Not a bag, or corrupted before its first complete chunk.
     """
-    from deftrack_cli.io.ros_bag1_scan import scan_bag1
+    from deftrack_cli.io.fast.bag1_scan import scan_bag1
 
     path = Path(path)
     notes: list[str] = []

@@ -4,9 +4,9 @@ The file is the one rosbags' ``rosbag1.Writer`` writes for ``open()``, ``add_con
 (typestore definitions), ``write`` of every message in log-time order (ties in topic order) and
 ``close()``, built a chunk at a time: ``Writer.write`` costs ~8 µs of Python per message (seconds
 for a one-minute simulation).  The chunks are planned as the MCAP ones
-(:class:`~deftrack_cli.io.mcap_chunks.MessageChunks`, ROS 1 layout): a chunk's message data
+(:class:`~deftrack_cli.io.fast.chunk_writer.MessageChunks`, ROS 1 layout): a chunk's message data
 records are written into one array by the compiled
-:func:`~deftrack_cli.io.kernels.bag1_message_records` and its index records are numpy ``tobytes``;
+:func:`~deftrack_cli.io.fast.kernels.bag1_message_records` and its index records are numpy ``tobytes``;
 the other records (bag header, connections, chunk headers, chunk infos) are rosbags'
 own ``Header`` records, in the Writer's layout: the connection records open the first chunk and
 are repeated at the index, a chunk is closed as soon as its data exceeds 1 MiB, the bag header is
@@ -23,7 +23,6 @@ from typing import TYPE_CHECKING, Any, BinaryIO
 
 import numpy as np
 
-from deftrack_cli.io import ros_codec
 from deftrack_cli.io.ros_collect import writing_errors
 from deftrack_cli.io.ros_messages import (
     METADATA_TOPIC,
@@ -33,10 +32,11 @@ from deftrack_cli.io.ros_messages import (
     encode_strings,
     output_metadata,
 )
+from deftrack_cli.io.ros_objects import typestore
 from deftrack_cli.model import Run
 
 if TYPE_CHECKING:
-    from deftrack_cli.io.mcap_chunks import MessageIndexes
+    from deftrack_cli.io.fast.chunk_writer import MessageIndexes
 
 CHUNK_THRESHOLD = 1 << 20  # rosbags' Writer.chunk_threshold
 _OP_MSGDATA, _OP_BAGHEADER, _OP_IDXDATA, _OP_CHUNK, _OP_CHUNK_INFO, _OP_CONNECTION = 2, 3, 4, 5, 6, 7
@@ -51,7 +51,7 @@ def write_rosbag1(run: Run, path: Path) -> None:
         text = json.dumps(meta, sort_keys=True)
         topics.append(OutTopic(METADATA_TOPIC, STRING, np.array([run.start_ns], np.int64),
                                encode_strings([text], "ros1")))
-    store = ros_codec.typestore("ros1")
+    store = typestore("ros1")
     with writing_errors(path, "the ROS 1 bag writer failed"), Path(path).open("xb") as handle:
         write_bag1_chunked(handle, topics, [store.generate_msgdef(t.msg_type) for t in topics])
 
@@ -63,7 +63,7 @@ def write_bag1_chunked(handle: BinaryIO, topics: Sequence[OutTopic], definitions
     from rosbags.rosbag1.writer import Header
     from rosbags.typesys.msg import denormalize_msgtype
 
-    from deftrack_cli.io.mcap_chunks import MessageChunks
+    from deftrack_cli.io.fast.chunk_writer import MessageChunks
 
     def bag_header(index_pos: int, conn_count: int, chunk_count: int) -> bytes:
         header = Header()

@@ -255,7 +255,7 @@ def decompress_messages(topics: dict[str, TopicData]) -> list[str]:
     """
     import zstandard
 
-    from deftrack_cli.io.ros_codec import Packed
+    from deftrack_cli.io.fast.batches import Packed
 
     done = []
     for data in topics.values():
@@ -385,7 +385,7 @@ def _query_sqlite_storage(files: list[Path], options: ReadOptions | None = None,
                           ) -> tuple[dict[str, TopicData], list[str]]:
     """Fast path for sqlite3 storage: the messages in id (recording) order, read in batches in one pass over the
     table (:func:`_sqlite_batches`, else per topic row by row); the blobs of the topics deftrack converts go into
-    :class:`~deftrack_cli.io.ros_codec.Packed` buffers, the other topics keep their timestamps only."""
+    :class:`~deftrack_cli.io.fast.batches.Packed` buffers, the other topics keep their timestamps only."""
     import sqlite3
 
     by_topic: dict[str, TopicData] = {}
@@ -486,7 +486,7 @@ def _sqlite_range(row: Any, bounds: tuple[int, int], topics: dict[int, TopicData
     out."""
     import numpy as np
 
-    from deftrack_cli.io.ros_codec import Packed
+    from deftrack_cli.io.fast.batches import Packed
 
     count, ids_txt, tids_txt, stamps_txt, sizes_txt, blob = row
     if not count:
@@ -515,7 +515,7 @@ def _sqlite_rows(db: Any, topics: dict[int, TopicData], batch: int) -> _Parts:
     """Per topic, its rows in id order (the Python sqlite3 rows, ~2 us each, are the limit here)."""
     import numpy as np
 
-    from deftrack_cli.io.ros_codec import Packed
+    from deftrack_cli.io.fast.batches import Packed
 
     parts: _Parts = {}
     for tid, data in topics.items():

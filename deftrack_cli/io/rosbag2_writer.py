@@ -4,7 +4,7 @@ rosbags' ``rosbag2.Writer`` opens the bag, registers the connections, writes ``m
 the MCAP summary; the messages are not handed to its ``write`` one at a time (~8 µs of Python per
 message, seconds for a one-minute simulation) but written a chunk at a time into its MCAP storage,
 as its ``McapWriter.write`` / ``close_chunk`` would write them (records from
-:class:`~deftrack_cli.io.mcap_chunks.MessageChunks`: sequence 0, no compression, no CRC, a chunk
+:class:`~deftrack_cli.io.fast.chunk_writer.MessageChunks`: sequence 0, no compression, no CRC, a chunk
 closed as soon as its records exceed 1 MiB), with the counts and times its ``close`` then writes.
 That relies on the storage's internals: with another storage class, compression or a bag already
 written to, every message goes through ``write`` instead (tests/io/test_write_fast.py compares the
@@ -18,9 +18,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from deftrack_cli.io import ros_codec
 from deftrack_cli.io.ros_collect import writing_errors
 from deftrack_cli.io.ros_messages import OutTopic, encode_run, escape_custom_data, merged_order, output_metadata
+from deftrack_cli.io.ros_objects import typestore
 from deftrack_cli.model import Run
 
 CHUNK_SIZE = 1 << 20  # rosbags' McapWriter closes a chunk past this many bytes of records
@@ -35,7 +35,7 @@ def write_rosbag2(run: Run, path: Path, *, per_message: bool = False) -> None:
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     topics = encode_run(run, "cdr")
-    store = ros_codec.typestore("cdr")
+    store = typestore("cdr")
     with writing_errors(path, "the ROS 2 bag writer failed"):
         writer = Writer(Path(path), version=9, storage_plugin=StoragePlugin.MCAP)
         for key, value in output_metadata(run).items():
@@ -61,7 +61,7 @@ def _write_chunks(writer: Any, conns: Sequence[Any], topics: Sequence[OutTopic])
     from rosbags.rosbag2 import CompressionMode
     from rosbags.rosbag2.storage_mcap import McapWriter, PendingChunk
 
-    from deftrack_cli.io.mcap_chunks import MessageChunks
+    from deftrack_cli.io.fast.chunk_writer import MessageChunks
 
     storage = writer.storage
     if type(storage) is not McapWriter or storage.compression or writer.compression_mode is not CompressionMode.NONE \

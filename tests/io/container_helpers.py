@@ -20,7 +20,7 @@ import sqlite3
 import struct
 from pathlib import Path
 
-from deftrack_cli.io import ros_codec
+from deftrack_cli.io import ros_objects
 from deftrack_cli.io.ros_messages import encode_run, escape_custom_data, merged_order, output_metadata, ros2_schema
 from deftrack_cli.model import Run
 
@@ -31,7 +31,7 @@ def sqlite_bag(run: Run, path: Path, *, compression: str = "", storage: str = "s
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
     topics = encode_run(run, "cdr")
-    store = ros_codec.typestore("cdr")
+    store = ros_objects.typestore("cdr")
     writer = Writer(path, version=9, storage_plugin=getattr(StoragePlugin, storage.upper()))
     if compression:
         writer.set_compression(getattr(CompressionMode, compression.upper()), CompressionFormat.ZSTD)

@@ -16,9 +16,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from deftrack_cli.io import ros_bag1_scan, ros_codec, ros_mcap_scan, rosbag2_reader
+from deftrack_cli.io import ros_objects, rosbag2_reader
 from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.io.cleanup import clean_samples
+from deftrack_cli.io.fast import bag1_scan, batches, codec, mcap_scan
 
 T0 = 1_700_000_000_000_000_000
 MS = 1_000_000
@@ -26,15 +27,15 @@ POSE = "geometry_msgs/msg/PoseStamped"
 
 
 def _pose_raw(t_ns: int, frame: str, values: Any, encoding: str = "cdr") -> bytes:
-    return ros_codec.encode_fixed(POSE, encoding, np.array([t_ns]), np.asarray(values, float).reshape(1, 7),  # type: ignore[arg-type]
-                                  frame)[0]
+    return codec.encode_fixed(POSE, encoding, np.array([t_ns]), np.asarray(values, float).reshape(1, 7),  # type: ignore[arg-type]
+                              frame)[0]
 
 
-def _scan_both(path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[ros_mcap_scan.Scan, ros_mcap_scan.Scan]:
-    fast = ros_mcap_scan.scan_mcap(path, lambda chan: chan.topic != "/ignored")
+def _scan_both(path: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[mcap_scan.Scan, mcap_scan.Scan]:
+    fast = mcap_scan.scan_mcap(path, lambda chan: chan.topic != "/ignored")
     with monkeypatch.context() as patch:
-        patch.setattr(ros_mcap_scan._Walker, "_walked", lambda self, inner, split=None: False)
-        slow = ros_mcap_scan.scan_mcap(path, lambda chan: chan.topic != "/ignored")
+        patch.setattr(mcap_scan._Walker, "_walked", lambda self, inner, split=None: False)
+        slow = mcap_scan.scan_mcap(path, lambda chan: chan.topic != "/ignored")
     return fast, slow
 
 
@@ -96,8 +97,8 @@ def test_mcap_chunks_with_channels_inside_and_unknown_ids(tmp_path: Path, monkey
         second += _message(9, i, T0 + (100 + i) * MS, b"no channel 9")  # never defined: ignored
     path = tmp_path / "inner_channels.mcap"
     header = _record(0x01, _string("ros2") + _string("test"))
-    path.write_bytes(ros_mcap_scan.MAGIC + header + _chunk(first) + _chunk(second) + _record(0x0F, b"\x00" * 4)
-                     + ros_mcap_scan.MAGIC)
+    path.write_bytes(mcap_scan.MAGIC + header + _chunk(first) + _chunk(second) + _record(0x0F, b"\x00" * 4)
+                     + mcap_scan.MAGIC)
     fast, slow = _scan_both(path, monkeypatch)
     assert not fast.lost and not slow.lost
     _assert_same_channels(fast.channels, slow.channels)
@@ -119,8 +120,8 @@ def test_mcap_unusual_chunk_is_left_to_the_record_walk(tmp_path: Path, monkeypat
     else:
         bad = _message(1, 99, 2**63 + 5, b"\x00\x01\x00\x00")
     path = tmp_path / "unusual.mcap"
-    path.write_bytes(ros_mcap_scan.MAGIC + _record(0x01, _string("") + _string("")) + _chunk(good)
-                     + _chunk(bad + good[len(_channel(1, 0, "/robot/tcp_pose")):]) + ros_mcap_scan.MAGIC)
+    path.write_bytes(mcap_scan.MAGIC + _record(0x01, _string("") + _string("")) + _chunk(good)
+                     + _chunk(bad + good[len(_channel(1, 0, "/robot/tcp_pose")):]) + mcap_scan.MAGIC)
     fast, slow = _scan_both(path, monkeypatch)
     assert fast.lost == slow.lost
     _assert_same_channels(fast.channels, slow.channels)
@@ -129,7 +130,7 @@ def test_mcap_unusual_chunk_is_left_to_the_record_walk(tmp_path: Path, monkeypat
 def test_ros1_compiled_chunks_equal_the_record_walk(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from rosbags.rosbag1 import Writer
 
-    store = ros_codec.typestore("ros1")
+    store = ros_objects.typestore("ros1")
     path = tmp_path / "log.bag"
     rng = np.random.default_rng(2)
     bag = Writer(path)
@@ -142,16 +143,16 @@ def test_ros1_compiled_chunks_equal_the_record_walk(tmp_path: Path, monkeypatch:
             if i > 150:  # a connection first seen in a later chunk
                 bag.write(other, T0 + i * MS + 5, _pose_raw(T0 + i * MS, "base", rng.normal(size=7), "ros1"))
     calls: list[bool] = []
-    real = ros_bag1_scan._split
+    real = bag1_scan._split
 
     def spy(*args: Any) -> bool:
         calls.append(real(*args))
         return calls[-1]
-    monkeypatch.setattr(ros_bag1_scan, "_split", spy)
-    fast = ros_bag1_scan.scan_bag1(path, {"geometry_msgs/PoseStamped"})
+    monkeypatch.setattr(bag1_scan, "_split", spy)
+    fast = bag1_scan.scan_bag1(path, {"geometry_msgs/PoseStamped"})
     assert sum(calls) >= len(calls) - 2 >= 5  # the chunks with connection records go the record walk
-    monkeypatch.setattr(ros_bag1_scan, "_split", lambda *args: False)
-    slow = ros_bag1_scan.scan_bag1(path, {"geometry_msgs/PoseStamped"})
+    monkeypatch.setattr(bag1_scan, "_split", lambda *args: False)
+    slow = bag1_scan.scan_bag1(path, {"geometry_msgs/PoseStamped"})
     assert fast.lost == slow.lost == ""
     _assert_same_channels(fast.connections, slow.connections)
 
@@ -161,7 +162,7 @@ def test_sqlite_batches_equal_rows(tmp_path: Path, monkeypatch: pytest.MonkeyPat
     (and an unsupported topic keeps its timestamps only)."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    store = ros_codec.typestore("cdr")
+    store = ros_objects.typestore("cdr")
     path = tmp_path / "bag"
     rng = np.random.default_rng(4)
     with Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3) as bag:
@@ -189,10 +190,10 @@ def test_decode_fixed_batches_that_change_layout(monkeypatch: pytest.MonkeyPatch
     rng = np.random.default_rng(9)
     frames = ["base"] * 30 + ["bass"] * 5 + ["base"] * 30 + ["world_frame"] * 10
     raws = [_pose_raw(T0 + i * MS, f, rng.normal(size=7)) for i, f in enumerate(frames)]
-    pieces = [ros_codec.Packed.from_bytes(raws[a:b]) for a, b in ((0, 30), (30, 40), (40, 65), (65, 75))]
+    pieces = [batches.Packed.from_bytes(raws[a:b]) for a, b in ((0, 30), (30, 40), (40, 65), (65, 75))]
     assert all(p.width is not None for p in pieces)
-    fast = ros_codec.decode_fixed(pieces, POSE, "cdr")
-    objs = ros_codec.deserialize_all(raws, POSE, "cdr")
+    fast = codec.decode_fixed(pieces, POSE, "cdr")
+    objs = ros_objects.deserialize_all(raws, POSE, "cdr")
     want = np.array([[o.pose.position.x, o.pose.position.y, o.pose.position.z, o.pose.orientation.x,
                       o.pose.orientation.y, o.pose.orientation.z, o.pose.orientation.w] for o in objs])
     assert fast.values.tobytes() == want.tobytes()
@@ -202,9 +203,9 @@ def test_decode_fixed_batches_that_change_layout(monkeypatch: pytest.MonkeyPatch
 
 def test_decode_fixed_corrupted_batch_raises_as_before() -> None:
     good = [_pose_raw(T0 + i * MS, "base", np.ones(7)) for i in range(4)]
-    cut = ros_codec.Packed.from_bytes([raw[:20] for raw in good])  # one length, shorter than the layout
+    cut = batches.Packed.from_bytes([raw[:20] for raw in good])  # one length, shorter than the layout
     with pytest.raises(struct.error):
-        ros_codec.decode_fixed([ros_codec.Packed.from_bytes(good), cut], POSE, "cdr")
+        codec.decode_fixed([batches.Packed.from_bytes(good), cut], POSE, "cdr")
 
 
 @pytest.mark.parametrize("defect", ["none", "nan", "inf", "huge", "repeated", "backwards", "negative zero"])

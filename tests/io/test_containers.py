@@ -233,7 +233,7 @@ def test_the_mcap_packages_reader_applies_the_same_chunk_policy(press: Run, tmp_
                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
     """The fallback for files the scanner cannot walk: the damaged chunk is skipped and named there too
     (the mcap package alone reads an unknown compression as raw records and ignores the CRC)."""
-    from deftrack_cli.io import ros_mcap_scan
+    from deftrack_cli.io.fast import mcap_scan
     from tests.io.container_helpers import break_chunk_crc, mcap_by_writer, set_chunk_compression
 
     good = mcap_by_writer(press, tmp_path / "good.mcap", chunk_size=64 << 10)
@@ -244,7 +244,7 @@ def test_the_mcap_packages_reader_applies_the_same_chunk_policy(press: Run, tmp_
 
     def cannot_walk(*_args: object) -> None:
         raise ValueError("the scanner gives up")
-    monkeypatch.setattr(ros_mcap_scan, "scan_mcap", cannot_walk)
+    monkeypatch.setattr(mcap_scan, "scan_mcap", cannot_walk)
     run = read_run(bad)
     (note,) = [n for n in run.notes if "was skipped" in n]
     assert note.startswith("chunk 1 was skipped because") and ("CRC" if damage == "crc" else "'zzzz'") in note

@@ -16,8 +16,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from deftrack_cli.io import read_run, ros_codec, ros_messages
+from deftrack_cli.io import read_run, ros_messages, ros_objects
 from deftrack_cli.io.base import ReadOptions
+from deftrack_cli.io.fast import batches, codec
 from deftrack_cli.io.ros_collect import time_ordered
 from deftrack_cli.io.ros_messages import TopicData, build_run
 from deftrack_cli.model import Role, Run
@@ -38,7 +39,7 @@ class Msgs:
     """Message constructors of one typestore (ROS 1 headers carry ``seq``)."""
 
     def __init__(self, encoding: str) -> None:
-        self.store = ros_codec.typestore("ros1" if encoding == "ros1" else "cdr")
+        self.store = ros_objects.typestore("ros1" if encoding == "ros1" else "cdr")
         self.t = self.store.types
 
     def header(self, t_ns: int, frame: str, seq: int) -> Any:
@@ -240,31 +241,31 @@ def test_fast_path_equals_rosbags_deserialize(logs: dict[str, Path], fmt: str, t
 def test_column_wise_path_is_taken(logs: dict[str, Path], fmt: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """Chunks are taken apart whole by one compiled walk and only the irregular JointState topic is
     deserialised."""
-    from deftrack_cli.io import ros_bag1_scan, ros_mcap_scan
+    from deftrack_cli.io.fast import bag1_scan, mcap_scan
 
     results: list[bool] = []
     deserialized: list[str] = []
-    scan = ros_bag1_scan if fmt == "ros1bag" else ros_mcap_scan
-    if scan is ros_bag1_scan:
-        original = ros_bag1_scan._split
+    scan = bag1_scan if fmt == "ros1bag" else mcap_scan
+    if scan is bag1_scan:
+        original = bag1_scan._split
 
         def spy(*args: Any) -> bool:
             results.append(original(*args))
             return results[-1]
-        monkeypatch.setattr(ros_bag1_scan, "_split", spy)
+        monkeypatch.setattr(bag1_scan, "_split", spy)
     else:
-        original_m = ros_mcap_scan._Walker._walked
+        original_m = mcap_scan._Walker._walked
 
         def spy_m(self: Any, *args: Any) -> bool:
             results.append(original_m(self, *args))
             return results[-1]
-        monkeypatch.setattr(ros_mcap_scan._Walker, "_walked", spy_m)
-    real = ros_codec.deserialize_all
+        monkeypatch.setattr(mcap_scan._Walker, "_walked", spy_m)
+    real = ros_objects.deserialize_all
 
     def record(raws: Any, msg_type: str, encoding: Any) -> list[Any]:
         deserialized.append(msg_type)
         return real(raws, msg_type, encoding)
-    monkeypatch.setattr(ros_codec, "deserialize_all", record)
+    monkeypatch.setattr(ros_objects, "deserialize_all", record)
     read_run(logs[fmt], ReadOptions(tool_frame="tool"))
     # several chunks, all but those carrying connection / channel records through the compiled walk
     assert len(results) >= 2 and sum(results) >= len(results) - 2 and results[-1]
@@ -295,10 +296,10 @@ def _serialized(encoding: str, build: Build, n: int, msg_type: str) -> list[byte
 def test_tf_column_wise_matches_objects(encoding: str) -> None:
     raws = _serialized(encoding, _tf, 40, "tf2_msgs/msg/TFMessage")
     # batches cut anywhere, as chunks are: the message index (rows) runs on across them
-    pieces = [ros_codec.Packed.from_bytes(raws[:7]), ros_codec.Packed.from_bytes(raws[7:])]
-    fast = ros_codec.decode_tf(pieces, encoding)  # type: ignore[arg-type]
+    pieces = [batches.Packed.from_bytes(raws[:7]), batches.Packed.from_bytes(raws[7:])]
+    fast = codec.decode_tf(pieces, encoding)  # type: ignore[arg-type]
     assert fast is not None
-    want = ros_messages._decode_tf(ros_codec.deserialize_all(raws, "tf2_msgs/msg/TFMessage", encoding))  # type: ignore[arg-type]
+    want = ros_messages._decode_tf(ros_objects.deserialize_all(raws, "tf2_msgs/msg/TFMessage", encoding))  # type: ignore[arg-type]
     assert [d.child for d in fast] == list(want)
     for dec in fast:
         ref = want[dec.child]
@@ -311,19 +312,19 @@ def test_tf_column_wise_matches_objects(encoding: str) -> None:
 @pytest.mark.parametrize("encoding", ["cdr", "ros1"])
 def test_joint_states_with_changing_names_are_left_to_rosbags(encoding: str) -> None:
     raws = _serialized(encoding, _joints(True), 10, "sensor_msgs/msg/JointState")
-    assert ros_codec.decode_joint_states_fixed(raws, encoding) is None  # type: ignore[arg-type]
+    assert codec.decode_joint_states_fixed(raws, encoding) is None  # type: ignore[arg-type]
     raws = _serialized(encoding, _joints(False), 10, "sensor_msgs/msg/JointState")
-    fast = ros_codec.decode_joint_states_fixed(raws, encoding)  # type: ignore[arg-type]
+    fast = codec.decode_joint_states_fixed(raws, encoding)  # type: ignore[arg-type]
     assert fast is not None and fast.names == JOINTS and fast.frame_id == ""
 
 
 @pytest.mark.parametrize("encoding", ["cdr", "ros1"])
 def test_many_frame_ids_fall_back_to_the_message_loop(encoding: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """A frame id that changes in every message (more layouts than MAX_LAYOUTS): same values, one by one."""
-    monkeypatch.setattr(ros_codec, "MAX_LAYOUTS", 4)
+    monkeypatch.setattr(codec, "MAX_LAYOUTS", 4)
     raws = _serialized(encoding, _pose(lambda i: f"frame_{i}"), 20, "geometry_msgs/msg/PoseStamped")
-    fast = ros_codec.decode_fixed(raws, "geometry_msgs/msg/PoseStamped", encoding)  # type: ignore[arg-type]
-    objs = ros_codec.deserialize_all(raws, "geometry_msgs/msg/PoseStamped", encoding)  # type: ignore[arg-type]
+    fast = codec.decode_fixed(raws, "geometry_msgs/msg/PoseStamped", encoding)  # type: ignore[arg-type]
+    objs = ros_objects.deserialize_all(raws, "geometry_msgs/msg/PoseStamped", encoding)  # type: ignore[arg-type]
     want = ros_messages.decode_objects("geometry_msgs/msg/PoseStamped", objs)
     assert fast.values.tobytes() == want.values.tobytes()
     np.testing.assert_array_equal(fast.stamp_ns, want.stamp_ns)
@@ -335,7 +336,7 @@ def test_truncated_message_is_a_decode_error() -> None:
 
     raws = _serialized("cdr", _wrench, 3, "geometry_msgs/msg/WrenchStamped")
     with pytest.raises(struct.error):
-        ros_codec.decode_fixed([raws[0], raws[1][:30]], "geometry_msgs/msg/WrenchStamped", "cdr")
+        codec.decode_fixed([raws[0], raws[1][:30]], "geometry_msgs/msg/WrenchStamped", "cdr")
 
 
 def test_sqlite3_storage_is_queried_directly(logs: dict[str, Path], monkeypatch: pytest.MonkeyPatch) -> None:

@@ -18,8 +18,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from deftrack_cli.io import ros_codec
-from deftrack_cli.io.mcap_chunks import ChannelMessages, merged_indices, write_chunked
+from deftrack_cli.io import ros_objects
+from deftrack_cli.io.fast.chunk_writer import ChannelMessages, merged_indices, write_chunked
 from deftrack_cli.io.mcap_writer import CHUNK_SIZE, write_mcap
 from deftrack_cli.io.ros_messages import METADATA_RECORD, OutTopic, encode_run, merged_order, output_metadata
 from deftrack_cli.model import Run
@@ -30,7 +30,7 @@ def reference_mcap(topics: list[OutTopic], metadata: dict[str, str], chunk_size:
     from mcap.writer import CompressionType, Writer
 
     handle = io.BytesIO()
-    store = ros_codec.typestore("cdr")
+    store = ros_objects.typestore("cdr")
     writer = Writer(handle, compression=CompressionType.ZSTD, chunk_size=chunk_size)
     writer.start(profile="ros2", library="deftrack")
     schema_ids: dict[str, int] = {}
@@ -52,7 +52,7 @@ def reference_mcap(topics: list[OutTopic], metadata: dict[str, str], chunk_size:
 
 
 def fast_mcap(topics: list[OutTopic], metadata: dict[str, str], chunk_size: int = CHUNK_SIZE) -> bytes:
-    store = ros_codec.typestore("cdr")
+    store = ros_objects.typestore("cdr")
     channels = [ChannelMessages(t.topic, "cdr", t.msg_type, "ros2msg",
                                 store.generate_msgdef(t.msg_type, ros_version=2)[0].encode("utf-8"), t.t_ns, t.raws)
                 for t in topics]

@@ -7,7 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from deftrack_cli.io.ros_codec import LAYOUTS, decode_fixed, encode_fixed, typestore
+from deftrack_cli.io.fast.codec import LAYOUTS, decode_fixed, encode_fixed
+from deftrack_cli.io.ros_objects import typestore
 
 FIXED_TYPES = ["geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/WrenchStamped", "geometry_msgs/msg/Vector3Stamped",
                "geometry_msgs/msg/Pose", "geometry_msgs/msg/Wrench", "std_msgs/msg/Float64"]
@@ -71,8 +72,9 @@ def test_decode_with_changing_frame_ids(encoding: str, frames_: list[str]) -> No
        with_velocity=st.booleans(), n=st.integers(1, 5))
 def test_joint_state_fast_path_matches_rosbags(encoding: str, names: list[str], frame: str, with_velocity: bool,
                                                n: int) -> None:
-    from deftrack_cli.io.ros_codec import decode_joint_states_fixed, deserialize_all
+    from deftrack_cli.io.fast.codec import decode_joint_states_fixed
     from deftrack_cli.io.ros_messages import JOINT_STATE, _joint_states_from_arrays, decode_objects
+    from deftrack_cli.io.ros_objects import deserialize_all
 
     store = typestore(encoding)  # type: ignore[arg-type]
     types = store.types

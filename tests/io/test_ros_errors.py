@@ -127,7 +127,7 @@ def test_missing_pose_says_which_option(tmp_path: Path, name: str) -> None:
 def test_corrupted_message_bytes(tmp_path: Path) -> None:
     from mcap.writer import Writer
 
-    from deftrack_cli.io.ros_codec import typestore
+    from deftrack_cli.io.ros_objects import typestore
 
     path = tmp_path / "bad.mcap"
     msgdef, _ = typestore("cdr").generate_msgdef("geometry_msgs/msg/PoseStamped", ros_version=2)

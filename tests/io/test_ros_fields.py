@@ -22,7 +22,7 @@ from deftrack_cli.cli.app import app
 from deftrack_cli.errors import ConfigError, DataError, MissingStreamError
 from deftrack_cli.io import read_run
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.ros_codec import Packed
+from deftrack_cli.io.fast.batches import Packed
 from deftrack_cli.io.ros_fields import FieldError, numeric_fields, parse_definition, read_binary, read_json
 from deftrack_cli.io.ros_select import parse_topic_option
 from deftrack_cli.model import Role

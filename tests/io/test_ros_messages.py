@@ -17,7 +17,7 @@ import pytest
 from deftrack_cli.errors import MissingStreamError
 from deftrack_cli.io import read_run
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.ros_codec import typestore
+from deftrack_cli.io.ros_objects import typestore
 from deftrack_cli.model import Role
 
 FORMATS = ("mcap", "ros1bag", "ros2bag")

@@ -19,10 +19,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from deftrack_cli.io import ros_codec, ros_messages
-from deftrack_cli.io.mcap_chunks import ChannelMessages, write_chunked
+from deftrack_cli.io import ros_messages, ros_objects
+from deftrack_cli.io.fast import batches, codec
+from deftrack_cli.io.fast.batches import Packed, Templated
+from deftrack_cli.io.fast.chunk_writer import ChannelMessages, write_chunked
 from deftrack_cli.io.mcap_writer import write_mcap
-from deftrack_cli.io.ros_codec import Packed, Templated, typestore
 from deftrack_cli.io.ros_messages import (
     JOINT_STATE,
     encode_joint_states,
@@ -31,6 +32,7 @@ from deftrack_cli.io.ros_messages import (
     encode_run,
     encode_strings,
 )
+from deftrack_cli.io.ros_objects import typestore
 from deftrack_cli.io.rosbag1_writer import write_rosbag1
 from deftrack_cli.io.rosbag2_writer import write_rosbag2
 from deftrack_cli.model import Role, Run, Stream
@@ -142,7 +144,7 @@ def _rosbags_fixed(msg_type: str, encoding: str, t_ns: Any, values: Any, frame_i
             field = {"geometry_msgs/msg/PoseStamped": "pose", "geometry_msgs/msg/WrenchStamped": "wrench",
                      "geometry_msgs/msg/Vector3Stamped": "vector"}[msg_type]
             msg = types[msg_type](header=header, **{field: msg})
-        out.append(ros_codec.serialize(msg, msg_type, encoding))  # type: ignore[arg-type]
+        out.append(ros_objects.serialize(msg, msg_type, encoding))  # type: ignore[arg-type]
     return out
 
 
@@ -154,13 +156,13 @@ def _rosbags_fixed(msg_type: str, encoding: str, t_ns: Any, values: Any, frame_i
 @given(t_ns=st.lists(stamps, max_size=6), frame=texts, data=st.data())
 def test_fixed_layouts_are_rosbags_messages(encoding: str, msg_type: str, t_ns: list[int], frame: str,
                                             data: st.DataObject) -> None:
-    k = ros_codec.LAYOUTS[msg_type].n_doubles
+    k = codec.LAYOUTS[msg_type].n_doubles
     values = np.array(data.draw(st.lists(st.floats(width=64), min_size=k * len(t_ns), max_size=k * len(t_ns))),
                       np.float64).reshape(len(t_ns), k)
     t = np.array(t_ns, np.int64)
-    packed = ros_codec.encode_fixed_batch(msg_type, encoding, t, values, frame)  # type: ignore[arg-type]
+    packed = codec.encode_fixed_batch(msg_type, encoding, t, values, frame)  # type: ignore[arg-type]
     assert list(packed) == _rosbags_fixed(msg_type, encoding, t, values, frame)
-    assert ros_codec.encode_fixed(msg_type, encoding, t, values, frame) == list(packed)  # type: ignore[arg-type]
+    assert codec.encode_fixed(msg_type, encoding, t, values, frame) == list(packed)  # type: ignore[arg-type]
 
 
 def test_packed_batches_index_like_lists() -> None:
@@ -173,7 +175,7 @@ def test_packed_batches_index_like_lists() -> None:
             packed[len(packed)]
         with pytest.raises(IndexError):
             packed[-len(packed) - 1]
-        assert ros_codec.as_pieces(packed) == [packed]
+        assert batches.as_pieces(packed) == [packed]
     assert Packed.from_bytes(raws).to_list() == raws
 
 
@@ -181,18 +183,18 @@ def test_packed_batches_index_like_lists() -> None:
 def test_templated_batches_index_like_lists_and_decode(encoding: str) -> None:
     t = np.array([0, 1_500_000_001, 2**31 * 10**9 - 1], np.int64)
     values = np.arange(21, dtype=float).reshape(3, 7)
-    batch = ros_codec.encode_fixed_batch("geometry_msgs/msg/PoseStamped", encoding, t, values, "base")  # type: ignore[arg-type]
+    batch = codec.encode_fixed_batch("geometry_msgs/msg/PoseStamped", encoding, t, values, "base")  # type: ignore[arg-type]
     assert isinstance(batch, Templated) and len(batch) == 3
     as_list = batch.to_list()
     assert list(batch) == as_list == [batch[i] for i in range(3)] and batch[-1] == as_list[2]
     assert {len(m) for m in as_list} == {batch.width}
     with pytest.raises(IndexError):
         batch[3]
-    decoded = ros_codec.decode_fixed(batch, "geometry_msgs/msg/PoseStamped", encoding)  # type: ignore[arg-type]
+    decoded = codec.decode_fixed(batch, "geometry_msgs/msg/PoseStamped", encoding)  # type: ignore[arg-type]
     np.testing.assert_array_equal(decoded.stamp_ns, t)
     np.testing.assert_array_equal(decoded.values, values)
     with pytest.raises(ValueError, match="values of shape"):
-        ros_codec.encode_fixed_batch("geometry_msgs/msg/PoseStamped", encoding, t, values[:, :6])  # type: ignore[arg-type]
+        codec.encode_fixed_batch("geometry_msgs/msg/PoseStamped", encoding, t, values[:, :6])  # type: ignore[arg-type]
 
 
 def _sim_like_run(n: int = 3000) -> Run:
@@ -245,7 +247,7 @@ def test_written_files_are_those_of_the_per_message_encoders(tmp_path: Path, mon
         patch.setattr(ros_messages, "encode_joint_states", encode_joint_states_reference)
         patch.setattr(ros_messages, "encode_labels", lambda stream, encoding: encode_strings(
             [stream.label_at(i) for i in range(len(stream))], encoding))
-        patch.setattr(ros_codec, "encode_fixed_batch", _rosbags_fixed)
+        patch.setattr(codec, "encode_fixed_batch", _rosbags_fixed)
         assert all(isinstance(t.raws, list) for t in encode_run(run, "cdr"))
         slow = _write_all(run, tmp_path / "slow")
     assert fast.keys() == slow.keys()

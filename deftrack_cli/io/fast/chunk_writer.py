@@ -3,10 +3,10 @@
 ``Writer.add_message`` costs ~12 µs of Python per message (a record object, a dozen
 ``struct.pack`` calls, bookkeeping), seconds for the ~370 000 messages of a one-minute simulation.
 Here the messages of a channel come as one batch, as the encoders give them (lists of bytes are
-packed first): either in one byte buffer (:class:`~deftrack_cli.io.ros_codec.Packed`), whose
-messages the compiled :func:`~deftrack_cli.io.kernels.mcap_message_records` copies into a chunk's
-records, or described by a template (:class:`~deftrack_cli.io.ros_codec.Templated`: stamps and
-doubles of messages of one layout), which :func:`~deftrack_cli.io.kernels.mcap_templated_records`
+packed first): either in one byte buffer (:class:`~deftrack_cli.io.fast.batches.Packed`), whose
+messages the compiled :func:`~deftrack_cli.io.fast.kernels.mcap_message_records` copies into a chunk's
+records, or described by a template (:class:`~deftrack_cli.io.fast.batches.Templated`: stamps and
+doubles of messages of one layout), which :func:`~deftrack_cli.io.fast.kernels.mcap_templated_records`
 renders straight into the records; a chunk's message indexes are numpy ``tobytes``.  A chunk is
 compressed (and its CRC taken) on a second thread while the next one is assembled: zstandard and
 zlib release the GIL, and the chunks are still written in order, so the file does not change.  Every
@@ -31,7 +31,7 @@ from typing import IO, Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from deftrack_cli.io.ros_codec import Batch, Packed, Templated, as_batch
+from deftrack_cli.io.fast.batches import Batch, Packed, Templated, as_batch
 
 IntArray = npt.NDArray[np.int64]
 
@@ -286,7 +286,7 @@ class MessageChunks:
         """Chunk ``number``'s uncompressed records (``prefix`` first in the first chunk; a view of a buffer
         reused by chunk ``number + 2``) and what its message indexes need.  ``channel_ids``: the id written
         for each channel; ``numbered``: sequence = index in the channel (mcap's Writer), else 0 (rosbags)."""
-        from deftrack_cli.io.kernels import bag1_message_records, mcap_message_records, mcap_templated_records
+        from deftrack_cli.io.fast.kernels import bag1_message_records, mcap_message_records, mcap_templated_records
 
         lo, hi, base = self.bounds[number]
         order, starts, times, end_offset = self.order, self.starts, self.times, self.end_offset

@@ -1,25 +1,27 @@
 """Byte-level codecs for the ROS message types deftrack converts (CDR for ROS 2, ROS 1 serialisation).
 
-Decoding works on :class:`Packed` batches (many raw messages in one numpy byte buffer, as the
-scanners cut them out of whole chunks) without one Python object per message.  Messages are
-grouped by length; within a group, one message is parsed in Python into a :class:`_Template`
-(byte offsets of its stamps and float64 runs, plus every other byte: encapsulation, string
-lengths, frame ids, padding).  All messages whose other bytes equal the template's share its
+Decoding works on :class:`~deftrack_cli.io.fast.batches.Packed` batches (many raw messages in one
+numpy byte buffer, as the scanners cut them out of whole chunks) without one Python object per
+message.  Messages are grouped by length; within a group, one message is parsed in Python into a
+:class:`_Template` (byte offsets of its stamps and float64 runs, plus every other byte:
+encapsulation, string lengths, frame ids, padding).  All messages whose other bytes equal the template's share its
 layout, so their stamps and doubles are read for the whole group with numpy slices of an
 ``(n, L)`` byte matrix; the rest of the group gets its own template.  A frame id of another
 length changes the message length (and in CDR the alignment of what follows), so it lands in
 another group with its own template.  Fixed-layout batches whose messages all share one length
-are first decoded whole by :func:`~deftrack_cli.io.kernels.decode_fixed_rows` (one compiled pass
+are first decoded whole by :func:`~deftrack_cli.io.fast.kernels.decode_fixed_rows` (one compiled pass
 checking every message's fixed bytes against the template of that length); a batch where any
 message differs is split by layout as above.  Types: PoseStamped, WrenchStamped, Vector3Stamped,
 TransformStamped, Odometry, Pose, Wrench, Float64 (fixed layouts), JointState and TFMessage
-(sequences).  Too many layouts or an unusual message falls back to a per-message loop or to
-rosbags' typestore, with the same result.
+(sequences).  Too many layouts fall back to a per-message loop; what is not decoded here at all
+(big-endian CDR, JointStates whose names change, an unusual layout) makes a decoder return None,
+and the caller takes rosbags' objects (:mod:`deftrack_cli.io.ros_objects`), with the same result.
 
 Encoding works the other way round: a message layout is built once (:class:`_Builder`, or by hand
 for the fixed layouts) and parsed by the same :func:`_parse`; N messages are then a
-:class:`Templated` batch of that template with N stamps and rows of doubles, which the writers
-render with compiled loops (:mod:`deftrack_cli.io.kernels`), straight into MCAP chunk records.
+:class:`~deftrack_cli.io.fast.batches.Templated` batch of that template with N stamps and rows of
+doubles, which the writers render with compiled loops (:mod:`deftrack_cli.io.fast.kernels`), straight
+into MCAP chunk records.
 
 CDR: 4-byte encapsulation header, then little-endian data aligned relative to the byte after
 it; strings are uint32 length (counting the NUL) + bytes + NUL.  ROS 1: little-endian, no
@@ -28,19 +30,25 @@ alignment, strings are uint32 length + bytes, the header starts with a uint32 ``
 
 from __future__ import annotations
 
-import functools
 import struct
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
+from deftrack_cli.io.fast.batches import (
+    Batch,
+    Encoding,
+    Packed,
+    Templated,
+    U8Array,
+    as_pieces,
+    column,
+    equal_ranges,
+)
 from deftrack_cli.model import FloatArray, IntArray
-from deftrack_cli.progress import decoding_within
 
-Encoding = Literal["cdr", "ros1"]
-U8Array = np.ndarray[Any, np.dtype[np.uint8]]
 JOINT_STATE = "sensor_msgs/msg/JointState"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 MAX_LAYOUTS = 64  # per batch; more (e.g. a counter in every frame id) -> per-message loop
@@ -84,179 +92,8 @@ class FixedDecoded:
     frame_ids_vary: bool
 
 
-@functools.cache
-def typestore(encoding: Encoding) -> Any:
-    """rosbags typestore with the standard message types (layouts stable across distros)."""
-    from rosbags.typesys import Stores, get_typestore
-
-    ros2 = get_typestore(Stores.ROS2_HUMBLE)
-    if encoding == "cdr":
-        return ros2
-    ros1 = get_typestore(Stores.ROS1_NOETIC)
-    # Noetic's store lacks tf2_msgs; its layout is the same array of TransformStamped as in ROS 2.
-    missing = {k: v for k, v in ros2.fielddefs.items() if k.startswith("tf2_msgs/") and k not in ros1.fielddefs}
-    if missing:
-        ros1.register(missing)
-    return ros1
-
-
 def _align(pos: int, size: int) -> int:
     return (pos + size - 1) // size * size
-
-
-# ------------------------------------------------------------------------------------ packed batches
-
-
-def gather_rows(source: U8Array, start: IntArray, width: int) -> U8Array:
-    """``source[start[i]:start[i] + width]`` for every i as one (n, width) copy (rows must lie inside)."""
-    n = len(start)
-    if width == 0 or n == 0:
-        return np.zeros((n, width), np.uint8)
-    # One width-byte item at every byte offset: fancy indexing then copies whole items (3x faster than
-    # indexing an (offsets, width) uint8 view byte by byte).
-    items = np.ndarray((len(source) - width + 1,), dtype=np.dtype((np.void, width)),
-                       buffer=np.ascontiguousarray(source), strides=(1,))
-    out: U8Array = items[start].view(np.uint8).reshape(n, width)
-    return out
-
-
-class Packed:
-    """N raw messages in one byte buffer: message i is ``buf[start[i]:start[i] + size[i]]``.
-
-    buf : (B,) uint8 ; start, size : (N,) int64.  A batch of N messages of one length L stored
-    back to back keeps only ``width = L`` (no per-message arrays: 16 bytes a message saved).
-    ``batch[i]`` is message i as bytes, so a batch stands where a list of messages did.
-    """
-
-    __slots__ = ("_size", "_start", "buf", "width")
-
-    def __init__(self, buf: U8Array, start: IntArray | None, size: IntArray | None, width: int | None = None) -> None:
-        self.buf, self._start, self._size, self.width = buf, start, size, width
-
-    @property
-    def start(self) -> IntArray:
-        if self._start is None:
-            return np.arange(len(self), dtype=np.int64) * int(self.width or 0)
-        return self._start
-
-    @property
-    def size(self) -> IntArray:
-        if self._size is None:
-            return np.full(len(self), int(self.width or 0), np.int64)
-        return self._size
-
-    @classmethod
-    def from_bytes(cls, raws: Sequence[bytes | memoryview]) -> Packed:
-        n = len(raws)
-        size = np.fromiter(map(len, raws), np.int64, n)
-        buf = np.frombuffer(b"".join(raws), np.uint8)
-        if n and int(size[0]) > 0 and bool((size == size[0]).all()):
-            return cls(buf, None, None, int(size[0]))  # one length: the compiled decoders take it whole
-        start = np.zeros(n, np.int64)
-        if n:
-            np.cumsum(size[:-1], out=start[1:])
-        return cls(buf, start, size)
-
-    @classmethod
-    def gather(cls, source: U8Array, start: IntArray, size: IntArray) -> Packed:
-        """Copy messages out of a larger buffer (a decompressed chunk) into a compact batch."""
-        n = len(start)
-        if n == 0:
-            return cls(np.zeros(0, np.uint8), np.zeros(0, np.int64), np.zeros(0, np.int64))
-        from deftrack_cli.io.kernels import gather_bytes
-
-        start, size = np.asarray(start, np.int64), np.asarray(size, np.int64)
-        if int(start.min()) < 0 or int((start + size).max()) > len(source) or int(size.min()) < 0:
-            raise ValueError("Packed.gather: a message lies outside the source buffer")
-        buf = gather_bytes(np.ascontiguousarray(source), start, size)
-        width = int(size[0])
-        if width > 0 and bool((size == width).all()):
-            return cls(buf, None, None, width)
-        ends = np.cumsum(size)
-        return cls(buf, ends - size, size)
-
-    @classmethod
-    def concat(cls, pieces: Sequence[Packed]) -> Packed:
-        if len(pieces) == 1:
-            return pieces[0]
-        shift = np.cumsum([0] + [len(p.buf) for p in pieces[:-1]])
-        return cls(np.concatenate([p.buf for p in pieces]) if pieces else np.zeros(0, np.uint8),
-                   np.concatenate([p.start + s for p, s in zip(pieces, shift, strict=True)]).astype(np.int64),
-                   np.concatenate([p.size for p in pieces]).astype(np.int64))
-
-    def __len__(self) -> int:
-        if self._start is None:
-            return len(self.buf) // int(self.width or 1)
-        return len(self._start)
-
-    def message(self, i: int) -> bytes:
-        if self._start is None:
-            width = int(self.width or 0)
-            return self.buf[i * width:(i + 1) * width].tobytes()
-        a = int(self._start[i])
-        return self.buf[a:a + int(self.size[i])].tobytes()
-
-    def to_list(self) -> list[bytes]:
-        flat = self.buf.tobytes()
-        if self._start is None:
-            width = int(self.width or 0)
-            return [flat[a:a + width] for a in range(0, len(self) * width, width)]
-        return [flat[a:a + s] for a, s in zip(self.start.tolist(), self.size.tolist(), strict=True)]
-
-    def __getitem__(self, i: int) -> bytes:
-        """Message ``i`` (negative counts from the end); a batch can stand where a list of messages did."""
-        n = len(self)
-        if not -n <= i < n:
-            raise IndexError(f"message {i} of a batch of {n}")
-        return self.message(i % n)
-
-    def __iter__(self) -> Iterator[bytes]:
-        return iter(self.to_list())
-
-    def take(self, order: IntArray) -> Packed:
-        return Packed(self.buf, self.start[order], self.size[order])
-
-    def little_endian_cdr(self) -> bool:
-        """Every message has a little-endian CDR encapsulation header."""
-        if not len(self):
-            return True
-        if self.width is not None:
-            return self.width >= 4 and bool((self.buf.reshape(-1, self.width)[:, 1] == 1).all())
-        return bool((self.size >= 4).all()) and bool((self.buf[self.start + 1] == 1).all())
-
-    def matrix(self, index: IntArray | None, width: int) -> U8Array:
-        """(n, width) bytes of the messages ``index`` (all), which are all ``width`` long."""
-        if index is None and self.width == width:
-            out: U8Array = self.buf.reshape(-1, width)
-            return out
-        return gather_rows(self.buf, self.start if index is None else self.start[index], width)
-
-
-def by_index(order: IntArray, groups: Sequence[tuple[int, int]]) -> list[tuple[int, IntArray]]:
-    """Positions in offset order of each channel's messages, in file order.
-
-    ``order`` sorts the concatenated index entries by offset; ``groups`` are (channel id, number
-    of entries) of the index records in that concatenation.  Returns (channel id, positions).
-    """
-    inverse = np.empty(len(order), np.int64)
-    inverse[order] = np.arange(len(order), dtype=np.int64)
-    found: dict[int, list[IntArray]] = {}
-    pos = 0
-    for cid, count in groups:
-        found.setdefault(cid, []).append(inverse[pos:pos + count])
-        pos += count
-    return [(cid, np.sort(np.concatenate(parts))) for cid, parts in found.items()]
-
-
-def as_pieces(raws: Sequence[Any] | Batch) -> list[Packed]:
-    """A list of Packed batches, one batch, or raw messages (bytes) -> a list of batches."""
-    if isinstance(raws, Packed):
-        return [raws]
-    if isinstance(raws, Templated):
-        return [raws.packed()]
-    if raws and isinstance(raws[0], Packed):
-        return list(raws)
-    return [Packed.from_bytes(raws)]
 
 
 def _all_raws(pieces: Sequence[Packed]) -> list[bytes]:
@@ -426,19 +263,6 @@ def _parse(data: bytes, msg_type: str, encoding: Encoding) -> _Template:
     raise ValueError(f"no wire layout for {msg_type}")
 
 
-def equal_ranges(mat: U8Array, reference: bytes, ranges: Sequence[tuple[int, int]]) -> Any:
-    """(n,) bool: the rows of ``mat`` (n, L) whose bytes in ``ranges`` equal those of ``reference``."""
-    ok = np.ones(len(mat), bool)
-    for a, b in ranges:
-        pos = a
-        while pos < b:  # compared as integers of up to 8 bytes (a byte-wise all(axis=1) is 5x slower)
-            size = next(s for s in (8, 4, 2, 1) if s <= b - pos)
-            dtype = {8: "<u8", 4: "<u4", 2: "<u2", 1: "u1"}[size]
-            ok &= column(mat, pos, dtype) == np.frombuffer(reference, dtype, count=1, offset=pos)[0]
-            pos += size
-    return ok
-
-
 def _layouts(piece: Packed, msg_type: str, encoding: Encoding) -> list[tuple[_Template, IntArray | None, U8Array]]:
     """Split a batch into groups sharing one layout: (template, message indices (n,), (n, L) bytes).
 
@@ -469,14 +293,6 @@ def _layouts(piece: Packed, msg_type: str, encoding: Encoding) -> list[tuple[_Te
     return out
 
 
-def column(mat: U8Array, at: int, dtype: str, k: int | None = None) -> Any:
-    """(n,) (no k) or (n, k) values of ``dtype`` starting at byte ``at`` of every row: a strided view, no copy."""
-    mat = np.ascontiguousarray(mat)
-    item = np.dtype(dtype).itemsize
-    shape, strides = ((len(mat),), (mat.shape[1],)) if k is None else ((len(mat), k), (mat.shape[1], item))
-    return np.ndarray(shape, dtype, buffer=mat, offset=at, strides=strides) if len(mat) else np.zeros(shape, dtype)
-
-
 def _stamp_ns(mat: U8Array, at: int, encoding: Encoding) -> IntArray:
     sec = column(mat, at, "<i4" if encoding == "cdr" else "<u4")
     out: IntArray = sec.astype(np.int64) * 1_000_000_000 + column(mat, at + 4, "<u4")
@@ -500,7 +316,7 @@ def _put(out: Any, rows: IntArray | None, offset: int, values: Any) -> None:
 
 
 class _CompiledFixed:
-    """Decodes whole fixed-width batches with :func:`~deftrack_cli.io.kernels.decode_fixed_rows`.
+    """Decodes whole fixed-width batches with :func:`~deftrack_cli.io.fast.kernels.decode_fixed_rows`.
 
     One template per message length, parsed from the first batch of that length; a batch is taken
     only when every message shares the template's fixed bytes (so the same layout, frame id
@@ -515,7 +331,7 @@ class _CompiledFixed:
         self.last: _Template | None = None
 
     def _template(self, piece: Packed, width: int) -> tuple[_Template, tuple[Any, Any, Any]] | None:
-        from deftrack_cli.io.kernels import fixed_words
+        from deftrack_cli.io.fast.kernels import fixed_words
 
         if width not in self.templates:
             entry = None
@@ -530,7 +346,7 @@ class _CompiledFixed:
         return self.templates[width]
 
     def decode(self, piece: Packed, offset: int) -> bool:
-        from deftrack_cli.io.kernels import decode_fixed_rows
+        from deftrack_cli.io.fast.kernels import decode_fixed_rows
 
         width = piece.width
         if width is None or not len(piece):
@@ -553,8 +369,9 @@ class _CompiledFixed:
         return self.has_header and self.last is not None and self.last.texts[0] != frame
 
 
-def decode_fixed(raws: Sequence[Any], msg_type: str, encoding: Encoding) -> FixedDecoded:
-    """Decode N messages of a fixed-layout type into stamps and doubles.
+def decode_fixed(raws: Sequence[Any], msg_type: str, encoding: Encoding) -> FixedDecoded | None:
+    """Decode N messages of a fixed-layout type into stamps and doubles; None for big-endian CDR
+    (the caller decodes rosbags' objects instead).
 
     ``raws``: raw messages (bytes) or :class:`Packed` batches.
 
@@ -571,7 +388,8 @@ def decode_fixed(raws: Sequence[Any], msg_type: str, encoding: Encoding) -> Fixe
         return FixedDecoded(np.zeros(0, np.int64), np.zeros((0, k)), "", "", False)
     first_piece = next(p for p in pieces if len(p))
     if encoding == "cdr" and not first_piece.little_endian_cdr():
-        return _decode_generic_fixed(_all_raws(pieces), msg_type, encoding)  # big-endian CDR: let rosbags do it
+        return None  # big-endian CDR: rosbags decodes it
+
     def all_little_endian() -> bool:  # checked only when a batch is not decoded whole (it reads every message)
         return encoding != "cdr" or all(p.little_endian_cdr() for p in pieces)
 
@@ -579,7 +397,7 @@ def decode_fixed(raws: Sequence[Any], msg_type: str, encoding: Encoding) -> Fixe
         first = _parse(first_piece.message(0), msg_type, encoding)
     except struct.error:
         if not all_little_endian():
-            return _decode_generic_fixed(_all_raws(pieces), msg_type, encoding)
+            return None
         raise
     frame = first.texts[0] if layout.has_header else ""
     child = first.texts[1] if len(first.texts) > 1 else ""
@@ -598,7 +416,7 @@ def decode_fixed(raws: Sequence[Any], msg_type: str, encoding: Encoding) -> Fixe
             if not checked:
                 checked = True
                 if not all_little_endian():
-                    return _decode_generic_fixed(_all_raws(pieces), msg_type, encoding)  # big-endian CDR: rosbags
+                    return None  # big-endian CDR: rosbags decodes it
             for tpl, index, mat in _layouts(piece, msg_type, encoding):
                 if layout.has_header:
                     _put(stamp, index, offset, _stamp_ns(mat, tpl.stamps[0], encoding))
@@ -625,29 +443,6 @@ def _decode_loop(raws: Sequence[bytes], msg_type: str, encoding: Encoding, frame
             vary = vary or tpl.texts[0] != frame
         values[i] = _doubles(mat, *tpl.blocks[0])[0]
     return FixedDecoded(stamp, values, frame, child, vary)
-
-
-def _decode_generic_fixed(raws: Sequence[bytes | memoryview], msg_type: str, encoding: Encoding) -> FixedDecoded:
-    from deftrack_cli.io import ros_messages
-
-    objs = deserialize_all(raws, msg_type, encoding)
-    dec = ros_messages.decode_objects(msg_type, objs)
-    return FixedDecoded(dec.stamp_ns, dec.values, dec.frame_id, dec.child_frame_id, dec.frame_ids_vary)
-
-
-def deserialize_all(raws: Sequence[bytes | memoryview], msg_type: str, encoding: Encoding) -> list[Any]:
-    """Deserialize with rosbags' typestore (one object per message; ~5 µs each, so the progress bar
-    hears of every block of them)."""
-    store = typestore(encoding)
-    func = store.deserialize_cdr if encoding == "cdr" else store.deserialize_ros1
-    out: list[Any] = []
-    for start in range(0, len(raws), _DESERIALIZE_BLOCK):
-        out += [func(raw, msg_type) for raw in raws[start:start + _DESERIALIZE_BLOCK]]
-        decoding_within(len(out), len(raws))
-    return out
-
-
-_DESERIALIZE_BLOCK = 20_000
 
 
 # --------------------------------------------------------------------------------------- encoding
@@ -691,88 +486,6 @@ def encode_fixed_batch(msg_type: str, encoding: Encoding, t_ns: IntArray, values
     template = head + bytes(prefix_len) + string + bytes(8 * k)
     stamp_at = len(head) + (4 if encoding == "ros1" else 0) if layout.has_header else -1
     return Templated(template, t_ns, stamp_at, encoding, [(len(template) - 8 * k, values)])
-
-
-def read_only(arr: Any, dtype: Any = None) -> Any:
-    """A read-only C-contiguous view of ``arr`` (as ``dtype``; a copy only when the layout needs one): the
-    compiled writers always get read-only inputs, so numba compiles and caches one specialisation."""
-    out = np.ascontiguousarray(arr, dtype=dtype).view()
-    out.setflags(write=False)
-    return out
-
-
-def as_batch(raws: Sequence[bytes] | Batch, *, templated: bool = True) -> Batch:
-    """Messages as one batch for the compiled writers: a :class:`Templated` one as is (``templated``) or
-    written out, else packed with start and size arrays; read-only arrays throughout (:func:`read_only`)."""
-    if isinstance(raws, Templated):
-        if templated:
-            return raws
-        raws = raws.packed()
-    batch = raws if isinstance(raws, Packed) else Packed.from_bytes(list(raws))
-    return Packed(read_only(batch.buf), read_only(batch.start, np.int64), read_only(batch.size, np.int64))
-
-
-class Templated:
-    """N messages of one layout, described rather than written out: copies of ``template`` (W bytes)
-    with, per message i, its header stamp ``t_ns[i]`` (u32 sec, u32 nanosec at ``stamp_at``; -1: no
-    header), in ROS 1 the seq = i (u32 at ``stamp_at - 4``) and doubles: ``bits`` (N, K) float64 bits,
-    split in order into runs of ``block_len`` (B,) written at ``block_at`` (B,).
-
-    The MCAP chunk writer renders the messages straight into its chunk records
-    (:func:`~deftrack_cli.io.kernels.mcap_templated_records`); :meth:`packed` writes them out once
-    (:func:`~deftrack_cli.io.kernels.fill_from_template`) for indexing and the other writers.
-    """
-
-    __slots__ = ("_packed", "bits", "block_at", "block_len", "seq_at", "stamp_at", "t_ns", "template")
-
-    def __init__(self, template: bytes, t_ns: IntArray, stamp_at: int, encoding: Encoding,
-                 blocks: Sequence[tuple[int, FloatArray]]) -> None:
-        n, width = len(t_ns), len(template)
-        blocks = [(at, arr) for at, arr in blocks if np.shape(arr)[1]]
-        if any(np.shape(arr)[0] != n for _at, arr in blocks) \
-                or any(at < 0 or at + 8 * np.shape(arr)[1] > width for at, arr in blocks) \
-                or stamp_at + 8 > width or (encoding == "ros1" and 0 <= stamp_at < 4):
-            raise ValueError("a message block lies outside the template")
-        values = blocks[0][1] if len(blocks) == 1 else \
-            np.hstack([np.asarray(arr, np.float64) for _at, arr in blocks]) if blocks else np.zeros((n, 0))
-        self.template = read_only(np.frombuffer(template, np.uint8), np.uint8)
-        self.t_ns = read_only(t_ns, np.int64)
-        self.stamp_at = stamp_at
-        self.seq_at = stamp_at - 4 if encoding == "ros1" and stamp_at >= 0 else -1
-        self.bits = read_only(values, np.float64).view(np.uint64)  # bit copies (NaN payloads kept)
-        self.block_at = read_only(np.array([at for at, _arr in blocks], np.int64), np.int64)
-        self.block_len = read_only(np.array([np.shape(arr)[1] for _at, arr in blocks], np.int64), np.int64)
-        self._packed: Packed | None = None
-
-    @property
-    def width(self) -> int:
-        return len(self.template)
-
-    def __len__(self) -> int:
-        return len(self.t_ns)
-
-    def packed(self) -> Packed:
-        """The messages written out back to back (once; kept)."""
-        if self._packed is None:
-            from deftrack_cli.io.kernels import fill_from_template
-
-            out = np.empty(len(self) * self.width, np.uint8)
-            fill_from_template(out, self.template, self.t_ns, self.stamp_at, self.seq_at, self.bits, self.block_at,
-                               self.block_len)
-            self._packed = Packed(out, None, None, self.width)
-        return self._packed
-
-    def to_list(self) -> list[bytes]:
-        return self.packed().to_list()
-
-    def __getitem__(self, i: int) -> bytes:
-        return self.packed()[i]
-
-    def __iter__(self) -> Iterator[bytes]:
-        return iter(self.to_list())
-
-
-Batch = Packed | Templated  # N encoded messages in one object (index it for message i)
 
 
 def encode_joint_states(names: Sequence[str], frame_id: str, t_ns: IntArray, arrays: dict[str, FloatArray],
@@ -835,14 +548,6 @@ def encode_string(text: str, encoding: Encoding) -> bytes:
     if encoding == "cdr":
         return b"\x00\x01\x00\x00" + struct.pack("<I", len(data) + 1) + data + b"\x00"
     return struct.pack("<I", len(data)) + data
-
-
-def serialize(obj: Any, msg_type: str, encoding: Encoding) -> bytes:
-    store = typestore(encoding)
-    func = store.serialize_cdr if encoding == "cdr" else store.serialize_ros1
-    return bytes(func(obj, msg_type))
-
-
 
 
 # ------------------------------------------------------------------------------------ sequences

@@ -7,8 +7,8 @@ records ``<header_len><header fields name=value><data_len><data>``; chunks (op 5
 (op 7) and message data (op 2) records, compressed with bz2, lz4 or not at all, and are followed
 by one index data record (op 4) per connection: ``(sec u32, nsec u32, offset u32)`` per message.
 A chunk of plain message data records (the usual one) is taken apart in one compiled pass
-(:func:`~deftrack_cli.io.kernels.split_bag1_chunk`: headers parsed field by field, grouped by
-connection, each connection's payloads copied into one :class:`~deftrack_cli.io.ros_codec.Packed`
+(:func:`~deftrack_cli.io.fast.kernels.split_bag1_chunk`: headers parsed field by field, grouped by
+connection, each connection's payloads copied into one :class:`~deftrack_cli.io.fast.batches.Packed`
 batch).  Other chunks (connection records inside) go through their index with numpy: the message
 records' headers are read as one ``(n, 50)`` byte matrix (checked against the first record's field
 layout, the index's connection, lengths and overlaps; the bytes between messages hold no other
@@ -20,15 +20,15 @@ from __future__ import annotations
 import bz2
 import mmap
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from deftrack_cli.io import kernels
-from deftrack_cli.io.ros_codec import Packed, by_index, column, equal_ranges, gather_rows
+from deftrack_cli.io.fast import kernels
+from deftrack_cli.io.fast.batches import Packed, column, equal_ranges, gather_rows
 from deftrack_cli.model import IntArray
 from deftrack_cli.progress import bytes_read
 
@@ -71,6 +71,22 @@ Parts = list[tuple[int, IntArray, Packed | None]]  # connection id, log times, m
 class Scan:
     connections: dict[int, Connection]
     lost: str  # "" when the whole file was read
+
+
+def by_index(order: IntArray, groups: Sequence[tuple[int, int]]) -> list[tuple[int, IntArray]]:
+    """Positions in offset order of each channel's messages, in file order.
+
+    ``order`` sorts the concatenated index entries by offset; ``groups`` are (channel id, number
+    of entries) of the index records in that concatenation.  Returns (channel id, positions).
+    """
+    inverse = np.empty(len(order), np.int64)
+    inverse[order] = np.arange(len(order), dtype=np.int64)
+    found: dict[int, list[IntArray]] = {}
+    pos = 0
+    for cid, count in groups:
+        found.setdefault(cid, []).append(inverse[pos:pos + count])
+        pos += count
+    return [(cid, np.sort(np.concatenate(parts))) for cid, parts in found.items()]
 
 
 def _fields(header: Any) -> dict[bytes, Any]:
@@ -157,7 +173,7 @@ def _records(buf: Any, start: int, end: int, conns: dict[int, Connection], wante
 
 
 def _split(inner: Any, conns: dict[int, Connection], wanted: Wanted, parts: Parts) -> bool:
-    """Take a chunk of plain message records apart in one compiled pass (:func:`~deftrack_cli.io.kernels.
+    """Take a chunk of plain message records apart in one compiled pass (:func:`~deftrack_cli.io.fast.kernels.
     split_bag1_chunk`); False (nothing added) for anything else: connection records, other header fields, a
     cut record, an unknown connection (the index or the record walk then reads it)."""
     ids = np.array(sorted(conns), np.int64)

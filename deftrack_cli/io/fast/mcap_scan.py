@@ -3,10 +3,10 @@
 Both the ``mcap`` package's record stream and rosbags' MCAP storage build several Python objects
 per message.  This scanner reads the records directly.  Worker threads decompress the next chunks,
 check their CRC and take each apart in one compiled pass
-(:func:`~deftrack_cli.io.kernels.split_mcap_chunk`: the record walk, grouping by channel, and one
-copy of each kept channel's payloads into a :class:`~deftrack_cli.io.ros_codec.Packed` batch), all
+(:func:`~deftrack_cli.io.fast.kernels.split_mcap_chunk`: the record walk, grouping by channel, and one
+copy of each kept channel's payloads into a :class:`~deftrack_cli.io.fast.batches.Packed` batch), all
 without the GIL.  The message indexes are not needed for that.  A chunk with schema / channel /
-metadata records inside is walked with :func:`~deftrack_cli.io.kernels.walk_mcap_records` and those
+metadata records inside is walked with :func:`~deftrack_cli.io.fast.kernels.walk_mcap_records` and those
 records handled in Python in order; a chunk the compiled walk finds unusual (a cut record, a message
 shorter than its fixed fields, a log time past int64) is walked record by record in Python, which
 reports the problem.  The complete chunks of a truncated file are kept.
@@ -32,8 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from deftrack_cli.io import kernels
-from deftrack_cli.io.ros_codec import Packed
+from deftrack_cli.io.fast import kernels
+from deftrack_cli.io.fast.batches import Packed
 from deftrack_cli.model import IntArray
 from deftrack_cli.progress import bytes_read
 
@@ -149,7 +149,7 @@ def _decompress(kind: str, data: Any, size: int) -> Any:
 
 def _prepare(kind: str, data: Any, size: int, slots: tuple[Any, ...]) -> tuple[Any, int, tuple[Any, ...], Any]:
     """A worker thread's job (zstd / lz4, zlib and the numba kernels release the GIL): the decompressed
-    records, their CRC-32, the channel slots used and :func:`~deftrack_cli.io.kernels.split_mcap_chunk` of
+    records, their CRC-32, the channel slots used and :func:`~deftrack_cli.io.fast.kernels.split_mcap_chunk` of
     them (valid while the channels are those of ``slots``)."""
     try:
         inner = _decompress(kind, data, size)
@@ -216,7 +216,7 @@ class _Walker:
         return pos
 
     def _slots(self) -> tuple[Any, ...]:
-        """Channel id -> group for :func:`~deftrack_cli.io.kernels.split_mcap_chunk`: (channel ids, (65537,)
+        """Channel id -> group for :func:`~deftrack_cli.io.fast.kernels.split_mcap_chunk`: (channel ids, (65537,)
         int32 group per id, (K + 1,) bool keep per group, the K channels); group K collects (to count them) the
         messages of ids without a channel record.  The same object until the channels change (never changed
         in place: worker threads hold it)."""
