@@ -278,7 +278,7 @@ def failed_row(task: Task, message: str, fmt: str | None = None, duration_s: flo
     row = _base_row(task)
     row.update(status="error", error=message, format=fmt, duration_s=duration_s)
     if fmt is None:
-        from deftrack_cli.io import sniff_format
+        from deftrack_cli.io.sniff import sniff_format
 
         with contextlib.suppress(DeftrackError):  # unreadable: the error says why
             row["format"] = sniff_format(Path(task.path))

@@ -1,4 +1,4 @@
-"""Pose from joint states and a URDF (deftrack_cli.kinematics), and real robots' logs in: a simulated press
+"""Pose from joint states and a URDF (deftrack_cli.io.kinematics), and real robots' logs in: a simulated press
 read back from its joint states alone, and re-encoded as franka_msgs/FrankaState only."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from deftrack_cli.cli.app import app
 from deftrack_cli.errors import ConfigError, MissingStreamError
 from deftrack_cli.io import read_run, write_run
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.kinematics import forward_kinematics, load_urdf, urdf_path
+from deftrack_cli.io.kinematics import forward_kinematics, load_urdf, urdf_path
 from deftrack_cli.model import Role, Run
 from deftrack_cli.sim.loop import SimParams, simulate
 

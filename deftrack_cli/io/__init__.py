@@ -12,12 +12,8 @@ from pathlib import Path
 
 from deftrack_cli.errors import ConfigError, LogError, OutputError
 from deftrack_cli.io.base import LogPath, ReadOptions
+from deftrack_cli.io.sniff import sniff_format
 from deftrack_cli.model import Run
-
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-ROS1_MAGIC = b"#ROSBAG V2.0\n"
-SQLITE_MAGIC = b"SQLite format 3\x00"
-ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"  # rosbag2's file and message compression
 
 FORMATS = ("mcap", "ros1bag", "ros2bag", "csv")
 _SUFFIX_FORMATS = {".mcap": "mcap", ".bag": "ros1bag", ".csv": "csv", ".tsv": "csv", ".txt": "csv"}
@@ -29,76 +25,6 @@ def log_paths(log: LogPath) -> list[Path]:
     if not paths:
         raise LogError("no log given; pass a log file, a ROS 2 bag folder or the parts of one recording")
     return paths
-
-
-def sniff_format(path: Path) -> str:
-    """Return the format of ``path`` from its content (a folder without metadata.yaml: that of its parts).
-
-    Raises
-    ------
-    LogError
-        The path does not exist, is empty, or is not a format deftrack reads.
-    """
-    if not path.exists():
-        raise LogError(f"{path}: no such file or directory; check the path")
-    if path.is_dir():
-        if (path / "metadata.yaml").is_file():
-            return "ros2bag"
-        from deftrack_cli.io.parts import folder_parts
-
-        parts, storage, _note = folder_parts(path)
-        return "ros2bag" if storage else sniff_format(parts[0])
-    head = head_of(path)
-    if not head:
-        raise LogError(f"{path}: the file is empty (0 bytes), so the recording holds no data; pass another log")
-    compressed = is_zstd(path)
-    if head.startswith(MCAP_MAGIC):
-        return "ros2bag" if compressed else "mcap"
-    if head.startswith(ROS1_MAGIC) and not compressed:
-        return "ros1bag"
-    if head.startswith(b"#ROSBAG") and not compressed:
-        raise LogError(f"{path}: ROS bag version {head[8:11].decode(errors='replace')} is not supported "
-                       "(only v2.0); convert it to v2.0 with the ROS 1 rosbag tools first")
-    if head.startswith(SQLITE_MAGIC):
-        return "ros2bag"
-    if compressed:
-        raise LogError(f"{path}: a zstd-compressed file that holds neither ROS 2 bag storage (sqlite3, MCAP) nor "
-                       f"an MCAP file; decompress it first (zstd -d {path.name}) and pass the result")
-    if _looks_like_text(head):
-        return "csv"
-    raise LogError(f"{path}: unknown log format (not MCAP, ROS 1 bag, ROS 2 bag or CSV); pass one of those")
-
-
-def is_zstd(path: Path) -> bool:
-    """Whether the file is zstd-compressed (its first bytes are a zstd frame's magic number)."""
-    with path.open("rb") as handle:
-        return handle.read(4) == ZSTD_MAGIC
-
-
-def head_of(path: Path, size: int = 64) -> bytes:
-    """The first bytes of ``path``; of its decompressed content when it is a zstd file."""
-    with path.open("rb") as handle:
-        head = handle.read(size)
-        if not head.startswith(ZSTD_MAGIC):
-            return head
-        import zstandard
-
-        handle.seek(0)
-        try:
-            return bytes(zstandard.ZstdDecompressor().stream_reader(handle).read(size))
-        except zstandard.ZstdError:
-            return head
-
-
-def _looks_like_text(head: bytes) -> bool:
-    try:
-        head.decode("utf-8")
-    except UnicodeDecodeError:
-        try:
-            head[:-4].decode("utf-8")  # a multi-byte character cut at the end of the window
-        except UnicodeDecodeError:
-            return False
-    return b"\x00" not in head
 
 
 def read_run(path: LogPath, options: ReadOptions | None = None) -> Run:
@@ -144,7 +70,7 @@ def read_run(path: LogPath, options: ReadOptions | None = None) -> Run:
 def _pose_from_joints(run: Run, options: ReadOptions) -> Run:
     """The pose by forward kinematics of ``--urdf`` from the joint states, then the wrench frame and offsets."""
     from deftrack_cli.io.cleanup import express_wrench_in_base, offset_warning
-    from deftrack_cli.kinematics import pose_from_joint_states
+    from deftrack_cli.io.kinematics import pose_from_joint_states
     from deftrack_cli.model import Role
 
     assert options.urdf is not None

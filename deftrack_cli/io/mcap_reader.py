@@ -16,8 +16,13 @@ from typing import Any
 
 from deftrack_cli.errors import LogError
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.parts import Collected
-from deftrack_cli.io.ros_collect import concat_log, library_errors
+from deftrack_cli.io.ros_collect import (
+    Collected,
+    concat_log,
+    custom_from_serialized,
+    decompress_messages,
+    library_errors,
+)
 from deftrack_cli.io.ros_messages import METADATA_RECORD, TopicData, collects, new_topic, normalise_type
 from deftrack_cli.model import Run
 
@@ -45,8 +50,6 @@ def collect_mcap(path: Path, options: ReadOptions | None = None) -> Collected:
     LogError
         Empty, not MCAP, or so damaged that no message can be read.
     """
-    from deftrack_cli.io.rosbag2_reader import custom_from_serialized, decompress_messages
-
     path = Path(path)
     with library_errors(path, "opening the MCAP file"):
         size = path.stat().st_size

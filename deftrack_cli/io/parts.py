@@ -21,47 +21,25 @@ their time spans.
 
 from __future__ import annotations
 
-import re
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from deftrack_cli.errors import LogError
-from deftrack_cli.io import SQLITE_MAGIC, head_of, is_zstd
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.ros_collect import concat_log, decoding, time_ordered
-from deftrack_cli.io.ros_messages import TopicData, build_run, normalise_type
+from deftrack_cli.io.ros_collect import Collected, merge_topics
+from deftrack_cli.io.ros_messages import TopicData
+from deftrack_cli.io.sniff import (
+    SQLITE_MAGIC,
+    STORAGE_SUFFIXES,
+    folder_parts,
+    has_suffix,
+    head_of,
+    is_zstd,
+    sniff_format,
+)
 from deftrack_cli.model import Run
-
-STORAGE_SUFFIXES = (".db3", ".mcap", ".db3.zstd", ".mcap.zstd")  # what rosbag2 writes
-PART_SUFFIXES = (".bag", *STORAGE_SUFFIXES)  # the files of a folder of splits
-
-
-@dataclass
-class Collected:
-    """What a reader took from one part, before the run is built: topics, metadata, notes and the format."""
-
-    fmt: str
-    topics: dict[str, TopicData]
-    metadata: dict[str, str] = field(default_factory=dict)
-    notes: list[str] = field(default_factory=list)
-
-    def build(self, source: str, options: ReadOptions) -> Run:
-        """The canonical run of these topics (roles, time source, clean-up, frames)."""
-        with decoding(Path(source)):
-            return build_run(source, self.fmt, time_ordered(list(self.topics.values())), options, self.metadata,
-                             self.notes)
-
-
-def natural_key(path: Path) -> tuple[object, ...]:
-    """Sort key that puts ``a_2.bag`` before ``a_10.bag``."""
-    return tuple(int(piece) if piece.isdigit() else piece for piece in re.split(r"(\d+)", path.name))
-
-
-def has_suffix(path: Path, suffixes: Sequence[str]) -> bool:
-    return path.name.lower().endswith(tuple(suffixes))
 
 
 def bag_listing(storage: Path) -> Path | None:
@@ -77,40 +55,6 @@ def bag_listing(storage: Path) -> Path | None:
     except Exception:
         return None
     return storage.parent if storage.name in names else None
-
-
-def folder_parts(folder: Path) -> tuple[list[Path], bool, str]:
-    """The parts of a folder without metadata.yaml, whether they are ROS 2 storage files (a ``.db3`` or
-    ``.zstd`` among them: a bag without its metadata.yaml) and a note on where they came from.
-
-    Raises
-    ------
-    LogError
-        The folder holds no logs, only text tables, or ROS 1 bags beside other logs.
-    """
-    files = sorted((f for f in folder.iterdir() if f.is_file() and has_suffix(f, PART_SUFFIXES)), key=natural_key)
-    bags = [f for f in files if has_suffix(f, (".bag",))]
-    others = [f for f in files if f not in bags]
-    if bags and others:
-        raise LogError(f"{folder}: holds ROS 1 bags ({len(bags)}) and other logs ({len(others)}), not the parts of "
-                       "one recording; pass the files of one recording (deftrack batch reads each log as its own run)")
-    if not files:
-        tables = [f.name for f in folder.iterdir() if has_suffix(f, (".csv", ".tsv", ".txt"))]
-        if tables:
-            raise LogError(f"{folder}: a folder of {len(tables)} text tables, not one recording; pass one file "
-                           "(deftrack batch reads each as its own run)")
-        raise LogError(f"{folder}: is a directory without metadata.yaml and without log files (*.bag, *.mcap, *.db3), "
-                       "so not a ROS 2 bag; pass a log file or a ROS 2 bag folder")
-    names = ", ".join(f.name for f in files)
-    plural = len(files) > 1
-    storage = any(not has_suffix(f, (".bag", ".mcap")) for f in files)
-    if storage:
-        return files, True, (f"{folder} has no metadata.yaml (a ROS 2 recording that was not closed, or a copied "
-                             f"folder): its storage file{'s' if plural else ''} {names} {'were' if plural else 'was'} "
-                             "read directly, with the topics and types they hold")
-    kind = "ROS 1 bag" if bags else "MCAP file"
-    return files, False, (f"{folder} is not a ROS 2 bag (no metadata.yaml): its {kind}{'s' if plural else ''} "
-                          f"{names} {'were' if plural else 'was'} read")
 
 
 def expand(paths: Sequence[Path]) -> tuple[list[Path], set[Path], list[str]]:
@@ -157,8 +101,6 @@ def collect_part(path: Path, options: ReadOptions | None = None, *, storage: boo
     LogError
         Not an MCAP / ROS log, or damaged beyond reading.
     """
-    from deftrack_cli.io import sniff_format
-
     if path.is_dir():
         from deftrack_cli.io.rosbag2_reader import collect_rosbag2
 
@@ -236,39 +178,6 @@ def merge_parts(parts: Sequence[tuple[Path, Collected]]) -> Collected:
         merged.notes.append(f"metadata {', '.join(sorted(set(differing)))} differ between the parts; the values of the "
                             "earliest part were used")
     return merged
-
-
-def merge_topics(parts: Sequence[tuple[str, dict[str, TopicData]]]) -> dict[str, TopicData]:
-    """The topics of several parts (name, topics) as one: each topic's log times and messages in part order
-    (the log times concatenated once, not part by part).
-
-    Raises
-    ------
-    LogError
-        One topic with two message types or encodings.
-    """
-    into: dict[str, TopicData] = {}
-    logs: dict[str, list[object]] = {}
-    for part, topics in parts:
-        for name, data in topics.items():
-            data.msg_type = normalise_type(data.msg_type)
-            have = into.get(name)
-            if have is None:
-                into[name] = data
-                logs[name] = [data.log_ns]
-                continue
-            if (have.msg_type, have.encoding) != (data.msg_type, data.encoding):
-                raise LogError(f"{part}: topic {name} is {data.msg_type} ({data.encoding}) here but {have.msg_type} "
-                               f"({have.encoding}) in an earlier part, so these are not parts of one recording")
-            logs[name].append(data.log_ns)
-            if not have.msgdef:  # a part written without the definition: a later part's serves for all
-                have.msgdef, have.msgdef_format = data.msgdef, data.msgdef_format
-            have.raws.extend(data.raws)
-            have.pieces.extend(data.pieces)
-    for name, parts_log in logs.items():
-        if len(parts_log) > 1:
-            into[name].log_ns = concat_log([], parts_log)
-    return into
 
 
 def _span(topics: dict[str, TopicData]) -> tuple[int, int]:

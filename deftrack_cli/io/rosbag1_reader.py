@@ -15,8 +15,7 @@ from pathlib import Path
 
 from deftrack_cli.errors import LogError
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.parts import Collected
-from deftrack_cli.io.ros_collect import brief, collect_messages, concat_log, library_errors
+from deftrack_cli.io.ros_collect import Collected, brief, collect_messages, concat_log, library_errors
 from deftrack_cli.io.ros_messages import (
     METADATA_TOPIC,
     STRING,

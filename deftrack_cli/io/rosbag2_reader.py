@@ -20,11 +20,19 @@ from pathlib import Path
 from typing import Any
 
 from deftrack_cli.errors import LogError
-from deftrack_cli.io import MCAP_MAGIC, SQLITE_MAGIC, ZSTD_MAGIC, head_of, is_zstd
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.parts import Collected, merge_topics
-from deftrack_cli.io.ros_collect import brief, collect_messages, concat_log, library_errors
+from deftrack_cli.io.ros_collect import (
+    Collected,
+    brief,
+    collect_messages,
+    concat_log,
+    custom_from_serialized,
+    decompress_messages,
+    library_errors,
+    merge_topics,
+)
 from deftrack_cli.io.ros_messages import TopicData, new_topic, unescape_custom_data
+from deftrack_cli.io.sniff import MCAP_MAGIC, SQLITE_MAGIC, head_of, is_zstd
 from deftrack_cli.model import Run
 
 
@@ -94,18 +102,6 @@ def collect_storage_alone(files: Sequence[Path], options: ReadOptions | None = N
     if custom:
         notes.append("custom_data metadata read from the copy of the bag's metadata kept in the storage file")
     return Collected("ros2bag", topics, custom, notes)
-
-
-def custom_from_serialized(text: str) -> dict[str, str]:
-    """The custom_data of a serialised metadata.yaml (the copy rosbag2 stores in its storage files); {} if none."""
-    from ruamel.yaml import YAML
-
-    try:
-        doc: Any = YAML(typ="safe").load(text)
-        info = doc.get("rosbag2_bagfile_information", doc)
-        return {str(k): unescape_custom_data(str(v)) for k, v in (info.get("custom_data") or {}).items()}
-    except Exception:
-        return {}
 
 
 def _sqlite_alone(original: Path, file: Path, custom: dict[str, str], options: ReadOptions | None
@@ -242,45 +238,6 @@ def _local_storage(files: Sequence[Path]) -> Iterator[tuple[list[Path], list[str
             else:
                 out.append(file)
         yield out, notes
-
-
-def decompress_messages(topics: dict[str, TopicData]) -> list[str]:
-    """Decompress, in place, the messages of the topics deftrack decodes that are zstd frames (rosbag2's
-    message compression; a CDR message never starts with the zstd magic); returns a note when there were any.
-
-    Raises
-    ------
-    LogError
-        A compressed message does not decompress.
-    """
-    import zstandard
-
-    from deftrack_cli.io.fast.batches import Packed
-
-    done = []
-    for data in topics.values():
-        if data.encoding != "cdr" or not data.supported or not data.has_messages:
-            continue
-        batches = data.messages()
-        if not any(len(b) and b[0][:4] == ZSTD_MAGIC for b in batches):
-            continue
-        decompressor = zstandard.ZstdDecompressor()
-
-        def plain(message: bytes, decompressor: Any = decompressor, topic: str = data.topic) -> bytes:
-            if message[:4] != ZSTD_MAGIC:
-                return message
-            try:
-                return bytes(decompressor.decompressobj().decompress(message))
-            except zstandard.ZstdError as err:
-                raise LogError(f"a message on {topic} is zstd-compressed but does not decompress ({brief(err)}); "
-                               "the storage is corrupted") from err
-        data.pieces = [Packed.from_bytes([plain(m) for m in batch]) for batch in batches]
-        data.raws = []
-        done.append(data.topic)
-    if not done:
-        return []
-    return [f"the messages of {', '.join(done)} were zstd-compressed one by one (rosbag2 message compression) and "
-            "were decompressed"]
 
 
 def sqlite_uri(storage: Path) -> str:

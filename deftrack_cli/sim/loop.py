@@ -757,8 +757,8 @@ def _metadata(params: SimParams, cfg: SimConfig, tracker: Tracker, k_text: str, 
 
 def _tool_metadata(world: Any) -> dict[str, str]:
     """The robot's URDF, the link its tool is fixed to and the TCP offset on it: what forward kinematics of the
-    logged joint states needs (``deftrack estimate --urdf kuka_iiwa``, :mod:`deftrack_cli.kinematics`)."""
-    from deftrack_cli.kinematics import META_TOOL_LINK, META_TOOL_RPY, META_TOOL_XYZ, META_URDF
+    logged joint states needs (``deftrack estimate --urdf kuka_iiwa``, :mod:`deftrack_cli.io.kinematics`)."""
+    from deftrack_cli.io.kinematics import META_TOOL_LINK, META_TOOL_RPY, META_TOOL_XYZ, META_URDF
     from deftrack_cli.sim.robot import FLANGE_LINK, URDF_NAME
 
     def join(values: Any) -> str:

@@ -42,7 +42,7 @@ FloatArray = npt.NDArray[np.float64]
 # Joint configuration with the flange pointing straight down (q6 = π − q2 + q4).
 HOME_Q_RAD: tuple[float, ...] = (0.0, 0.6, 0.0, -1.4, 0.0, math.pi - 2.0, 0.0)
 EE_LINK = 6
-URDF_NAME = "kuka_iiwa"  # pybullet_data's kuka_iiwa/model.urdf (deftrack_cli.kinematics resolves the name)
+URDF_NAME = "kuka_iiwa"  # pybullet_data's kuka_iiwa/model.urdf (deftrack_cli.io.kinematics resolves the name)
 FLANGE_LINK = "lbr_iiwa_link_7"  # the URDF link the tool is fixed to
 
 
@@ -227,7 +227,7 @@ class SimWorld:
         limit = re.compile(r'lower="([^"]+)" upper="([^"]+)"')
         self.joint_limits_rad = [(float(lo), float(hi)) for lo, hi in limit.findall(text)]
         text = limit.sub('lower="1" upper="-1"', text)
-        # the TCP in the flange's frame: what a log's metadata gives forward kinematics (deftrack_cli.kinematics)
+        # the TCP in the flange's frame: what a log's metadata gives forward kinematics (deftrack_cli.io.kinematics)
         self.tool_offset_xyz_m = (0.0, 0.0, 0.045 + peg.length_m)
         self.tool_offset_rpy_rad = (0.0, peg.tilt_rad, 0.0)
         xyz, rpy = (" ".join(repr(v) for v in vec) for vec in (self.tool_offset_xyz_m, self.tool_offset_rpy_rad))
