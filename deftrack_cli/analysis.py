@@ -286,17 +286,20 @@ _FULL_RATE_FIRST_PASS_S = 120.0  # contacts longer than this get a thinned first
 
 
 def warm_up() -> None:
-    """Load the compiled parts (numba's cache: observer kernel, timeline and contact passes) before they are needed.
+    """Load the compiled parts (numba's cache: observer kernel, timeline, control replay and contact passes) before
+    they are needed.
 
     Meant for a background thread while a log is read; a failure here only means the first real
     call loads them itself.
     """
     from deftrack_cli.contact import warm_up_contact
+    from deftrack_cli.control import warm_up_replay
     from deftrack_cli.observer import warm_up_kernel
     from deftrack_cli.timeline import warm_up_kernels
 
     try:
         warm_up_kernels()
+        warm_up_replay()
         warm_up_contact()
         warm_up_kernel()
     except Exception:  # best effort: the real call reports any problem

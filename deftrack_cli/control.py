@@ -300,6 +300,18 @@ def replay_law(t_ns: IntArray, stiffness_n_per_m: FloatArray, force_n: FloatArra
     return rows[:n_ticks]
 
 
+def warm_up_replay() -> None:
+    """Call :func:`replay_law` once on a few samples laid out as in ``estimate`` (int64 stamps, contiguous
+    (N, 3) estimates), so that numba loads its machine code from the cache now (analysis.warm_up, a
+    background thread while the log is read) instead of at first use."""
+    t = np.arange(0, 40_000_000, 1_000_000, dtype=np.int64)
+    t.setflags(write=False)  # a Stream's stamps are read-only (a numba type of their own)
+    estimate = np.linspace(0.0, 1.0, len(t) * 3).reshape(-1, 3)
+    f_d, upd, ref = np.empty((len(t), 3)), np.empty((len(t), 3)), np.empty((len(t), 3))
+    replay_law(t, estimate, estimate, 0, int(t[0]), 3_000_000, np.ones(3), np.ones(3), np.ones(3), np.zeros(3),
+               f_d, upd, ref)
+
+
 @dataclass(frozen=True)
 class CommandComparison:
     """The replayed law against the logged command, tick by tick (:func:`compare_with_command`).

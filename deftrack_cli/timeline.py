@@ -594,11 +594,6 @@ def warm_up_kernels() -> None:
     moving_sums_mean(pose[:, 0], *window_bounds(t, 2_000_000))
     linear_speed(t, pose[:, :3], 1_000_000, 2_000_000)
     first_finite_row(estimate)
-    from deftrack_cli.control import replay_law  # control imports this module
-
-    f_d, upd, ref = np.empty((len(t), 3)), np.empty((len(t), 3)), np.empty((len(t), 3))
-    replay_law(t, estimate, estimate, 0, int(t[0]), 3_000_000, np.ones(3), np.ones(3), np.ones(3), np.zeros(3),
-               f_d, upd, ref)
     columns = tuple(estimate[:, a] for a in range(3))
     pick_strongest_axis(columns, columns, columns)
     first_quiet(t, estimate[:, 0] > 0.5, 0, len(t), 2_000_000)
