@@ -155,7 +155,7 @@ def test_force_bias_and_free_space_take_units(tmp_path: Path) -> None:
 
 def test_methods_and_contact_models_offered_are_the_implemented_ones() -> None:
     from deftrack_cli.methods import METHODS
-    from deftrack_cli.sim.scenarios import CONTACT_MODELS
+    from deftrack_cli.sim.config import CONTACT_MODELS
 
     estimate, simulate = _help("estimate"), _help("simulate")
     assert f"--method <{'|'.join(METHODS)}>" in estimate

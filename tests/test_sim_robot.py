@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from deftrack_cli.sim.loop import SimConfig
+from deftrack_cli.sim.config import SimConfig
 from deftrack_cli.sim.robot import ImpedanceGains, SimWorld, orientation_error
 from deftrack_cli.sim.scenarios import kelvin_voigt_force_n
 

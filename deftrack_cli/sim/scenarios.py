@@ -2,8 +2,8 @@
 
 Each scenario is stepped at the physics rate (1 kHz) by :func:`deftrack_cli.sim.loop.simulate`:
 it reads the measured (noisy) state, runs the project's contact detector, observer and control
-law through :class:`~deftrack_cli.sim.loop.Tracker` at their own rates, and returns the next
-reference pose and the environment's force.  The true phase (A-D, section IV) is decided from
+law through the :class:`Controller` (:class:`~deftrack_cli.sim.loop.Tracker`) at their own rates,
+and returns the next reference pose and the environment's force.  The true phase (A-D, section IV) is decided from
 the simulator's ground truth, not from the controller's belief.
 """
 
@@ -12,15 +12,15 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 import numpy.typing as npt
 
 from deftrack_cli.model import FloatArray
+from deftrack_cli.sim.config import SimConfig
 
 if TYPE_CHECKING:
-    from deftrack_cli.sim.loop import SimConfig, Tracker
     from deftrack_cli.sim.robot import RobotState
 
 PHASE_A, PHASE_B, PHASE_C, PHASE_D = 0, 1, 2, 3
@@ -41,9 +41,6 @@ def hunt_crossley_force_n(depth_m: float, depth_rate_m_s: float, k: float, dampi
         return 0.0
     power = depth_m ** exponent
     return max(0.0, power * (k + damping * depth_rate_m_s))
-
-
-CONTACT_MODELS = ("kelvin-voigt", "hunt-crossley")
 
 
 def spring_observable(tool_position_m: FloatArray, substrate_displacement_m: FloatArray,
@@ -86,6 +83,26 @@ def spring_observable(tool_position_m: FloatArray, substrate_displacement_m: Flo
     return observable
 
 
+class Controller(Protocol):
+    """What a scenario asks of the controller side of Fig. 2 (:class:`deftrack_cli.sim.loop.Tracker`).
+
+    ``mode``: "approach", "seek", "track", "paused", "release" or "push"; ``control(i)``: the reference
+    update Δx⁰ (3,) [m] when a control period is due at step ``i``, else None; the assembly switches it
+    off for phase C (:meth:`pause`) and into phase D (:meth:`start_release`, :meth:`start_push`).
+    """
+
+    mode: str
+    period_steps: int
+
+    def control(self, i: int) -> FloatArray | tuple[float, float, float] | None: ...
+
+    def pause(self) -> None: ...
+
+    def start_release(self, i: int) -> None: ...
+
+    def start_push(self, i: int) -> None: ...
+
+
 @dataclass
 class Command:
     """What a scenario asks for at one step."""
@@ -112,7 +129,7 @@ class PressScenario:
     normal_into_env = np.array([0.0, 0.0, -1.0])
 
     def __init__(self, cfg: SimConfig, rng: np.random.Generator, start_position_m: tuple[float, float, float],
-                 start_quaternion_xyzw: tuple[float, float, float, float], tracker: Tracker, *,
+                 start_quaternion_xyzw: tuple[float, float, float, float], tracker: Controller, *,
                  contact_model: str = "kelvin-voigt", hc_exponent: float = 1.5) -> None:
         self.cfg = cfg
         self.tracker = tracker
@@ -187,7 +204,7 @@ class AssemblyScenario:
     def __init__(self, cfg: SimConfig, start_position_m: tuple[float, float, float],
                  tilted_quaternion_xyzw: tuple[float, float, float, float],
                  upright_quaternion_xyzw: tuple[float, float, float, float],
-                 hole_center_m: tuple[float, float, float], tracker: Tracker) -> None:
+                 hole_center_m: tuple[float, float, float], tracker: Controller) -> None:
         self.cfg = cfg
         self.tracker = tracker
         self.hole = np.array(hole_center_m)
