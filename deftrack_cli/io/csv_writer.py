@@ -79,7 +79,7 @@ def write_csv(run: Run, path: Path) -> None:
 
     Streams of role OTHER are written as ``other_<topic>__<column>`` (numbers only; string-valued
     ones are left out).  Floats are formatted by Arrow's shortest round-trip representation
-    (exact, and ~40x faster than ``to_csv(float_format='%.17g')``).
+    (exact, and not formatted float by float in Python as ``to_csv(float_format='%.17g')`` does).
     """
     import pyarrow as pa
     import pyarrow.csv as pa_csv

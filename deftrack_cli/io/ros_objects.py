@@ -33,8 +33,8 @@ def typestore(encoding: Encoding) -> Any:
 
 
 def deserialize_all(raws: Sequence[bytes | memoryview], msg_type: str, encoding: Encoding) -> list[Any]:
-    """Deserialize with rosbags' typestore (one object per message; ~5 µs each, so the progress bar
-    hears of every block of them)."""
+    """Deserialize with rosbags' typestore (one object per message, the slow part of reading such a
+    topic: the progress bar hears of every block of them)."""
     store = typestore(encoding)
     func = store.deserialize_cdr if encoding == "cdr" else store.deserialize_ros1
     out: list[Any] = []

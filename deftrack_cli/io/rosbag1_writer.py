@@ -2,8 +2,8 @@
 
 The file is the one rosbags' ``rosbag1.Writer`` writes for ``open()``, ``add_connection`` per topic
 (typestore definitions), ``write`` of every message in log-time order (ties in topic order) and
-``close()``, built a chunk at a time: ``Writer.write`` costs ~8 µs of Python per message (seconds
-for a one-minute simulation).  The chunks are planned as the MCAP ones
+``close()``, built a chunk at a time: ``Writer.write`` does Python work per message (seconds for a
+one-minute simulation).  The chunks are planned as the MCAP ones
 (:class:`~deftrack_cli.io.fast.chunk_writer.MessageChunks`, ROS 1 layout): a chunk's message data
 records are written into one array by the compiled
 :func:`~deftrack_cli.io.fast.kernels.bag1_message_records` and its index records are numpy ``tobytes``;

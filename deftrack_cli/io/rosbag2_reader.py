@@ -383,7 +383,7 @@ _Parts = dict[int, tuple[list[Any], list[Any]]]  # topic id -> log time batches,
 def _sqlite_batches(db: Any, topics: dict[int, TopicData], batch: int, storage: Path | None = None) -> _Parts | None:
     """All messages in id ranges of ``batch`` rows, each range ONE result row (``group_concat`` of the ids,
     topic ids, timestamps and blob lengths as text, and of the blobs of the topics deftrack converts as one
-    blob): no Python object per message (3x faster than fetching rows).  With ``storage``, two threads with
+    blob): no Python object per message, as fetching rows would make.  With ``storage``, two threads with
     a connection each read alternate ranges (sqlite and the payload copy release the GIL).  None when a
     range does not check out (ids not ascending, blob bytes not adding up, e.g. a UTF-16 database or TEXT
     payloads): the caller reads row by row instead."""
@@ -398,7 +398,7 @@ def _sqlite_batches(db: Any, topics: dict[int, TopicData], batch: int, storage: 
     length, blob = "length(data)", "data"
     if not all(t.supported for t in topics.values()):  # e.g. camera images: their blobs are not even copied
         wanted = ",".join(str(int(tid)) for tid, t in topics.items() if t.supported) or "NULL"
-        length = f"CASE WHEN topic_id IN ({wanted}) THEN length(data) ELSE 0 END"  # (costs ~0.4 us a row)
+        length = f"CASE WHEN topic_id IN ({wanted}) THEN length(data) ELSE 0 END"
         blob = f"CASE WHEN topic_id IN ({wanted}) THEN data ELSE X'' END"
     query = (f"SELECT count(*), group_concat(id), group_concat(topic_id), group_concat(timestamp), "
              f"group_concat({length}), CAST(group_concat({blob}, '') AS BLOB) FROM "
@@ -469,7 +469,7 @@ def _sqlite_range(row: Any, bounds: tuple[int, int], topics: dict[int, TopicData
 
 
 def _sqlite_rows(db: Any, topics: dict[int, TopicData], batch: int) -> _Parts:
-    """Per topic, its rows in id order (the Python sqlite3 rows, ~2 us each, are the limit here)."""
+    """Per topic, its rows in id order, one Python sqlite3 row per message (the slow path)."""
     import numpy as np
 
     from deftrack_cli.io.fast.batches import Packed

@@ -1,8 +1,8 @@
 """ROS 2 bag writer (mcap storage, version 9) from a :class:`Run`; metadata in ``custom_data``.
 
 rosbags' ``rosbag2.Writer`` opens the bag, registers the connections, writes ``metadata.yaml`` and
-the MCAP summary; the messages are not handed to its ``write`` one at a time (~8 µs of Python per
-message, seconds for a one-minute simulation) but written a chunk at a time into its MCAP storage,
+the MCAP summary; the messages are not handed to its ``write`` one at a time (Python work per
+message: seconds for a one-minute simulation) but written a chunk at a time into its MCAP storage,
 as its ``McapWriter.write`` / ``close_chunk`` would write them (records from
 :class:`~deftrack_cli.io.fast.chunk_writer.MessageChunks`: sequence 0, no compression, no CRC, a chunk
 closed as soon as its records exceed 1 MiB), with the counts and times its ``close`` then writes.

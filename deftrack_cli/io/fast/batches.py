@@ -233,8 +233,8 @@ def gather_rows(source: U8Array, start: IntArray, width: int) -> U8Array:
     n = len(start)
     if width == 0 or n == 0:
         return np.zeros((n, width), np.uint8)
-    # One width-byte item at every byte offset: fancy indexing then copies whole items (3x faster than
-    # indexing an (offsets, width) uint8 view byte by byte).
+    # One width-byte item at every byte offset: fancy indexing then copies whole items, not single bytes
+    # of an (offsets, width) uint8 view.
     items = np.ndarray((len(source) - width + 1,), dtype=np.dtype((np.void, width)),
                        buffer=np.ascontiguousarray(source), strides=(1,))
     out: U8Array = items[start].view(np.uint8).reshape(n, width)
@@ -254,7 +254,7 @@ def equal_ranges(mat: U8Array, reference: bytes, ranges: Sequence[tuple[int, int
     ok = np.ones(len(mat), bool)
     for a, b in ranges:
         pos = a
-        while pos < b:  # compared as integers of up to 8 bytes (a byte-wise all(axis=1) is 5x slower)
+        while pos < b:  # compared as integers of up to 8 bytes: fewer passes than a byte-wise all(axis=1)
             size = next(s for s in (8, 4, 2, 1) if s <= b - pos)
             dtype = {8: "<u8", 4: "<u4", 2: "<u2", 1: "u1"}[size]
             ok &= column(mat, pos, dtype) == np.frombuffer(reference, dtype, count=1, offset=pos)[0]

@@ -1,7 +1,7 @@
 """Whole-chunk MCAP writing: the file ``mcap.writer.Writer`` writes, built a chunk at a time.
 
-``Writer.add_message`` costs ~12 µs of Python per message (a record object, a dozen
-``struct.pack`` calls, bookkeeping), seconds for the ~370 000 messages of a one-minute simulation.
+``Writer.add_message`` makes a record object and a dozen ``struct.pack`` calls per message: seconds
+of Python for the ~370 000 messages of a one-minute simulation.
 Here the messages of a channel come as one batch, as the encoders give them (lists of bytes are
 packed first): either in one byte buffer (:class:`~deftrack_cli.io.fast.batches.Packed`), whose
 messages the compiled :func:`~deftrack_cli.io.fast.kernels.mcap_message_records` copies into a chunk's

@@ -264,8 +264,8 @@ def split_bag1_chunk(data: Any, conn_ids: Any, keep: Any) -> Any:  # pragma: no 
 def gather_bytes(data: Any, begin: Any, size: Any) -> Any:  # pragma: no cover - compiled
     """``data[begin[i]:begin[i] + size[i]]`` for every i, back to back in one new (sum(size),) array.
 
-    Indices are unsigned: numba then skips its negative-index wraparound and the copy loop vectorises
-    (15x faster).  The caller checks that every range lies inside ``data``.
+    Indices are unsigned: numba then skips its negative-index wraparound and the copy loop vectorises.
+    The caller checks that every range lies inside ``data``.
     """
     total = 0
     for i in range(begin.shape[0]):
