@@ -3,7 +3,7 @@
 Uses the logs of ``bench_ingest.py`` (generated once into ``--dir``; ``--keep`` reuses them): MCAP,
 ROS 1 bag, ROS 2 bag (mcap storage) and ROS 2 bag (sqlite3 storage).  For each format, in fresh subprocesses:
 
-* ``deftrack_cli.estimate.estimate_log`` (the library function behind ``deftrack estimate``, no
+* ``deftrack_cli.commands.estimate.estimate_log`` (the library function behind ``deftrack estimate``, no
   output files): total wall time, the split read (``read_run``) / analysis (everything after),
   the CPU time of all threads (total and read: less dependent on a shared machine's load), and
   peak memory (VmHWM of that process);
@@ -34,7 +34,7 @@ from bench_ingest import FORMATS, ensure_logs, measure, peak_rss_mb
 def child(path: str) -> None:
     """Subprocess entry: estimate_log on ``path`` with the read timed separately; JSON on stdout."""
     import deftrack_cli.io as io
-    from deftrack_cli.estimate import estimate_log
+    from deftrack_cli.commands.estimate import estimate_log
 
     seen: dict[str, float] = {}
     real_read = io.read_run

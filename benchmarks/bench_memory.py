@@ -55,7 +55,7 @@ PROFILE = textwrap.dedent("""
     from deftrack_cli.io import read_run
     from deftrack_cli.analysis import estimate_run
     from deftrack_cli.config import load_config
-    from deftrack_cli.estimate import write_table
+    from deftrack_cli.commands.estimate import write_table
     from pathlib import Path
 
     def mb(x):

@@ -1,7 +1,7 @@
 """Can the stiffness be trusted?  The sweep of issue 14's "Done when", against the simulator's truth.
 
 Cases (each run simulated once with the project's simulator and writers, cached, then estimated in
-this process with ``deftrack_cli.estimate.estimate_log``, as ``deftrack estimate`` does):
+this process with ``deftrack_cli.commands.estimate.estimate_log``, as ``deftrack estimate`` does):
 
 * ``step``: ``deftrack simulate --scenario press --duration 10 --seed S`` with
   ``--stiffness-profile step:1500,3000@5`` and ``step:600,2500@5``, seeds 0-15;
@@ -193,8 +193,8 @@ def measure(case: Case, cache: Path, fresh: bool) -> dict[str, Any]:
     """Simulate (or reuse) and estimate one case; the numbers of one row of the report."""
     import numpy as np
 
+    from deftrack_cli.commands.estimate import estimate_log
     from deftrack_cli.errors import DeftrackError
-    from deftrack_cli.estimate import estimate_log
     from deftrack_cli.io import read_run
     from deftrack_cli.model import Role
 

@@ -7,7 +7,7 @@ Three modes; each prints its times and the ratio to the 10 s target.
   ``log_streams`` (what the log carries, and importing rerun; calling thread), rerun encoding
   it (its own threads: what deftrack view hides behind the analysis), ``log_run`` (the table)
   and flush + close (what is left after the analysis).  ``--plot`` also times plot_fig8.
-* ``--view``: ``deftrack view LOG --rrd`` (deftrack_cli.viz.view.view_log) end to end on the 1-hour
+* ``--view``: ``deftrack view LOG --rrd`` (deftrack_cli.commands.view.view_log) end to end on the 1-hour
   MCAP of bench_ingest.py (``--dir``; generated there when missing), in fresh subprocesses:
   total wall, read / logged streams / analysis / after the analysis (table + flush + close),
   peak memory (VmHWM).  ``--sequential`` logs everything after the analysis instead (no
@@ -93,7 +93,8 @@ def view_child(log: str, rrd: str, sequential: bool) -> None:
     import deftrack_cli.analysis as analysis
     import deftrack_cli.io as io
     import deftrack_cli.viz.rerun_view as rerun_view
-    from deftrack_cli.viz import view
+    from deftrack_cli.commands import view
+    from deftrack_cli.viz import sinks
 
     seen: dict[str, float] = {}
 
@@ -112,9 +113,9 @@ def view_child(log: str, rrd: str, sequential: bool) -> None:
     timed(io, "read_run", "read_s")
     timed(analysis, "estimate_run", "analysis_s")
     timed(rerun_view, "log_streams", "streams_s")
-    timed(view.SinkSession, "send", "after_s")
+    timed(sinks.SinkSession, "send", "after_s")
     if sequential:
-        view.SinkSession.show_streams = lambda self, run: None  # type: ignore[method-assign]
+        sinks.SinkSession.show_streams = lambda self, run: None  # type: ignore[method-assign]
     start, cpu = time.perf_counter(), os.times()
     view.view_log(log, rrd=rrd, progress=False, warn=lambda _message: None)
     seen["total_s"] = time.perf_counter() - start

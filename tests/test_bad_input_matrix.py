@@ -477,13 +477,13 @@ def test_debug_shows_the_traceback_of_a_user_error(tmp_path: Path, monkeypatch: 
 
 
 def test_a_bug_keeps_its_traceback(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import deftrack_cli.inspect
+    import deftrack_cli.commands.info
 
     def broken(*_args: object, **_kwargs: object) -> None:
         raise ZeroDivisionError("a bug")
 
     monkeypatch.setenv("DEFTRACK_DEBUG", "0")
-    monkeypatch.setattr(deftrack_cli.inspect, "describe_log", broken)
+    monkeypatch.setattr(deftrack_cli.commands.info, "describe_log", broken)
     result = runner.invoke(app, ["info", str(csv_from(tmp_path))])
     assert result.exit_code == 1 and isinstance(result.exception, ZeroDivisionError)
     assert "error: " not in result.output

@@ -15,14 +15,14 @@ import pytest
 from typer.testing import CliRunner
 
 from deftrack_cli.analysis import estimate_run
-from deftrack_cli.batch import (
+from deftrack_cli.cli.app import app
+from deftrack_cli.commands.batch import (
     expand_paths,
     parameter_grid,
     parse_sets,
     run_batch,
     split_top_level,
 )
-from deftrack_cli.cli.app import app
 from deftrack_cli.config import load_config
 from deftrack_cli.errors import ConfigError, DeftrackError, LogError, OutputError
 from deftrack_cli.io import read_run, write_run
@@ -329,7 +329,7 @@ def test_cli_missing_path_and_usage(tmp_path: Path) -> None:
 
 
 def test_report_shows_n_a_for_an_axis_that_is_not_identifiable() -> None:
-    from deftrack_cli.batch import _stiffness
+    from deftrack_cli.commands.batch import _stiffness
 
     row = {"summary.axes.z.identifiable": False, "summary.axes.z.stiffness_n_per_m": None,
            "summary.axes.x.identifiable": True, "summary.axes.x.stiffness_n_per_m": 1234.5,

@@ -14,8 +14,8 @@ import pytest
 from typer.testing import CliRunner
 
 from deftrack_cli.cli.app import app
+from deftrack_cli.commands.estimate import format_summary
 from deftrack_cli.control import compare_with_command
-from deftrack_cli.estimate import format_summary
 from deftrack_cli.io import write_run
 from deftrack_cli.io.reading_notes import notes_that_matter
 from deftrack_cli.synthetic import SyntheticSpec, generate

@@ -178,7 +178,7 @@ def test_table_written_in_row_groups_reads_back_whole(tmp_path: Path, suffix: st
                                                       monkeypatch: pytest.MonkeyPatch) -> None:
     import pyarrow.parquet as pq
 
-    from deftrack_cli import estimate
+    from deftrack_cli.commands import estimate
 
     result = estimate_run(generate(SyntheticSpec(duration_s=3.0)), load_config(None, None))
     monkeypatch.setattr(estimate, "TABLE_ROWS_PER_GROUP", 300)  # several blocks, the last one short

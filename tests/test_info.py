@@ -1,4 +1,4 @@
-"""``deftrack info`` and :func:`deftrack_cli.inspect.describe_run`: content, JSON shape, bad input."""
+"""``deftrack info`` and :func:`deftrack_cli.commands.info.describe_run`: content, JSON shape, bad input."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from deftrack_cli.cli.app import app
-from deftrack_cli.inspect import describe_run, format_description
+from deftrack_cli.commands.info import describe_run, format_description
 from deftrack_cli.io import read_run, write_run
 from deftrack_cli.model import PHASE_LABELS, POSE_COLUMNS, POSE_UNITS, WRENCH_COLUMNS, WRENCH_UNITS, Role, Run, Stream
 

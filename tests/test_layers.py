@@ -21,7 +21,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "deftrack_cli"
 # longest prefix naming it (``deftrack_cli.io.fast.codec`` -> io.fast, ``deftrack_cli.io.parts`` -> io).
 LAYERS: tuple[dict[str, tuple[str, ...]], ...] = (
     {"cli": ("deftrack_cli.cli", "deftrack_cli.__main__")},
-    {"commands": ("deftrack_cli.commands", "deftrack_cli.estimate", "deftrack_cli.batch", "deftrack_cli.inspect")},
+    {"commands": ("deftrack_cli.commands",)},
     {"analysis": ("deftrack_cli.analysis", "deftrack_cli.segment"),
      "viz": ("deftrack_cli.viz",),
      "sim": ("deftrack_cli.sim",)},
@@ -31,19 +31,8 @@ LAYERS: tuple[dict[str, tuple[str, ...]], ...] = (
     {"io": ("deftrack_cli.io",)},
     {"io.fast": ("deftrack_cli.io.fast",)},
     {"base": ("deftrack_cli", "deftrack_cli.errors", "deftrack_cli.model", "deftrack_cli.config",
-              "deftrack_cli.progress")},
+              "deftrack_cli.progress", "deftrack_cli.forked")},
 )
-
-# Imports still to be moved into the commands layer (issue 20): the commands' library calls that read,
-# analyse, write and show live beside the pure parts in these modules.
-PENDING: frozenset[tuple[str, str]] = frozenset({
-    ("deftrack_cli.segment", "deftrack_cli.analysis"),  # segment_log
-    ("deftrack_cli.segment", "deftrack_cli.viz.view"),  # segment_log
-    ("deftrack_cli.viz.view", "deftrack_cli.analysis"),  # view_log
-    ("deftrack_cli.sim.loop", "deftrack_cli.analysis"),  # simulate_to_file
-    ("deftrack_cli.sim.loop", "deftrack_cli.viz.view"),  # simulate_to_file
-})
-
 
 def module_names() -> dict[str, Path]:
     """Dotted name -> file of every module of the package (a package is its ``__init__.py``)."""
@@ -146,7 +135,7 @@ def test_no_module_imports_a_layer_above_it_or_a_sibling() -> None:
         source = layer_of(name)
         for target, line in sorted(edges.items()):
             to = layer_of(target)
-            if source is None or to is None or (name, target) in PENDING:
+            if source is None or to is None:
                 continue
             if to[1] != source[1] and to[0] <= source[0]:
                 where = "above" if to[0] < source[0] else "beside"
@@ -155,19 +144,11 @@ def test_no_module_imports_a_layer_above_it_or_a_sibling() -> None:
 
 
 def test_no_import_cycle() -> None:
-    graph = {name: {t: line for t, line in edges.items() if (name, t) not in PENDING}
-             for name, edges in import_graph().items()}
+    graph = import_graph()
     found = cycles(graph)
     described = ["; ".join(f"{a} -> {b} (line {graph[a][b]})" for a in cycle for b in cycle if b in graph[a])
                  for cycle in found]
     assert not found, "\n".join(described)
-
-
-def test_pending_imports_still_exist() -> None:
-    """The allowance above shrinks as modules move: an entry whose import is gone must be deleted."""
-    graph = import_graph()
-    stale = sorted(edge for edge in PENDING if edge[1] not in graph.get(edge[0], {}))
-    assert not stale, f"delete from PENDING: {stale}"
 
 
 # The walk itself, on made-up modules: what it must find, so that the checks above can fail.

@@ -140,14 +140,14 @@ def test_missing_output_folder_is_one_sentence(tmp_path: Path) -> None:
 
 def test_estimate_interrupted_while_writing_the_summary_leaves_no_table(tmp_path: Path,
                                                                         monkeypatch: pytest.MonkeyPatch) -> None:
-    import deftrack_cli.estimate
+    import deftrack_cli.commands.estimate
 
     log = write_run(small_run(), tmp_path / "log.mcap")
 
     def interrupted(*_args: object, **_kwargs: object) -> None:
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(deftrack_cli.estimate, "write_summary", interrupted)
+    monkeypatch.setattr(deftrack_cli.commands.estimate, "write_summary", interrupted)
     result = runner.invoke(app, ["estimate", str(log), "--out", str(tmp_path / "t.csv"),
                                  "--summary", str(tmp_path / "s.json")])
     assert result.exit_code == 130 and "interrupted; no output was written" in result.output
@@ -164,17 +164,17 @@ def test_estimate_writes_both_outputs_when_it_succeeds(tmp_path: Path) -> None:
 
 
 def test_error_after_the_first_output_leaves_none(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import deftrack_cli.estimate
+    import deftrack_cli.commands.estimate
 
     log = write_run(small_run(), tmp_path / "log.mcap")
     (tmp_path / "s.json").write_text("{}")  # --force: both replaced, or neither
-    real = deftrack_cli.estimate.write_summary
+    real = deftrack_cli.commands.estimate.write_summary
 
     def failing(*args: Any, **kwargs: Any) -> None:
         real(*args, **kwargs)
         raise OutputError("disk full")
 
-    monkeypatch.setattr(deftrack_cli.estimate, "write_summary", failing)
+    monkeypatch.setattr(deftrack_cli.commands.estimate, "write_summary", failing)
     result = runner.invoke(app, ["estimate", str(log), "--out", str(tmp_path / "t.csv"), "--summary",
                                  str(tmp_path / "s.json"), "--force"])
     assert result.exit_code == 1 and "error: disk full" in result.output

@@ -97,8 +97,8 @@ def test_the_reference_stays_in_plain_floats() -> None:
 
 
 def test_the_cyclic_collector_is_back_on_after_a_run_and_after_an_error(tmp_path: Path) -> None:
+    from deftrack_cli.commands.simulate import simulate_to_file
     from deftrack_cli.errors import ConfigError
-    from deftrack_cli.sim.loop import simulate_to_file
 
     assert gc.isenabled()
     simulate_to_file(SimParams(scenario="press", duration_s=0.3, seed=1, progress=False, config=fast_config()),

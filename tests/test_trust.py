@@ -15,10 +15,10 @@ from typer.testing import CliRunner
 
 from deftrack_cli.analysis import estimate_run
 from deftrack_cli.cli.app import app
+from deftrack_cli.commands.estimate import format_summary
 from deftrack_cli.config import load_config
 from deftrack_cli.contact import ContactConfig, detect_contacts, noise_floor
 from deftrack_cli.errors import ConfigError
-from deftrack_cli.estimate import format_summary
 from deftrack_cli.io import read_run, write_run
 from deftrack_cli.synthetic import SyntheticSpec, generate
 

@@ -115,7 +115,7 @@ def test_view_refuses_to_overwrite(log: tuple[Path, Run], tmp_path: Path) -> Non
 def test_a_failure_while_logging_the_streams_reaches_the_caller(tmp_path: Path,
                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
     from deftrack_cli.viz import rerun_view
-    from deftrack_cli.viz.view import ResultSinks, sink_session
+    from deftrack_cli.viz.sinks import ResultSinks, sink_session
 
     def broken(recording: object, run: object) -> None:
         raise RuntimeError("stream logging broke")

@@ -48,7 +48,7 @@ def batch(
     options: Any = None,
 ) -> None:
     """Estimate (and segment) many logs, over a parameter grid, into one table; a failed run is recorded, not fatal."""
-    from deftrack_cli.batch import run_batch
+    from deftrack_cli.commands.batch import run_batch
 
     result = run_batch(paths, out, sets=sets or (), config_path=config, preset=preset, options=options,
                        segment=not no_segment, jobs=jobs, scheduler=scheduler, scheduler_timeout_s=scheduler_timeout,

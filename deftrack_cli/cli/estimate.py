@@ -76,7 +76,7 @@ def estimate(
     """Estimate the environment stiffness and damping over time with the EKF of the paper (eqs. 6-15)
     or another estimator, replay the deformation-tracking control law (eqs. 1-2) and compare it with
     the logged command."""
-    from deftrack_cli.estimate import estimate_log, is_stdout, summary_json
+    from deftrack_cli.commands.estimate import estimate_log, is_stdout, summary_json
 
     result, text = estimate_log(log, options, config_path=config, preset=preset, normal=normal,
                                 control=control_overrides(deformation, kp, robot_stiffness, control_period),

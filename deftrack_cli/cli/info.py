@@ -26,7 +26,7 @@ def info(
     options: Any = None,
 ) -> None:
     """Describe a log: format, duration, streams (role, count, rate, jitter, gaps, units) and assumptions."""
-    from deftrack_cli.inspect import describe_log, format_description
+    from deftrack_cli.commands.info import describe_log, format_description
 
     description = describe_log(log, options)
     typer.echo(json.dumps(description, indent=2) if as_json else format_description(description))

@@ -52,7 +52,8 @@ def segment(
     options: Any = None,
 ) -> None:
     """Split a run into the phases of the paper's section IV: A approach, B exploration, C insertion, D holding."""
-    from deftrack_cli.segment import STDOUT, segment_log, segments_json
+    from deftrack_cli.commands.segment import STDOUT, segment_log
+    from deftrack_cli.segment import segments_json
 
     result, text = segment_log(log, options, config_path=config, preset=preset, out=out, force=force, warn=warn,
                                sinks=result_sinks(rrd, viewer, connect, plot, plot_size, time_window),

@@ -66,7 +66,8 @@ def simulate(
 ) -> None:
     """Simulate a torque-controlled KUKA iiwa pressing on (or assembling into) an environment whose
     stiffness follows a profile, with the project's observer and control law in the loop."""
-    from deftrack_cli.sim.loop import SimParams, simulate_to_file
+    from deftrack_cli.commands.simulate import simulate_to_file
+    from deftrack_cli.sim.loop import SimParams
 
     params = SimParams(scenario=scenario, duration_s=duration, seed=seed, stiffness_profile=stiffness_profile,
                        damping_profile=damping_profile, desired_deformation_m=deformation, gui=gui,

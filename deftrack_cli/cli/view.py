@@ -56,7 +56,7 @@ def view(
 ) -> None:
     """Show a log and its analysis in the Rerun viewer (spawned when no --rrd, --connect or --plot is
     given), save it as a .rrd recording, and/or draw the four panels of the paper's Fig. 8."""
-    from deftrack_cli.viz.view import view_log
+    from deftrack_cli.commands.view import view_log
 
     sinks = result_sinks(None, False, None, plot, plot_size, time_window)
     text = view_log(log, options, config_path=config, preset=preset, normal=normal,

@@ -78,9 +78,9 @@ TimeWindow = Annotated[_Parsed | None, typer.Option(
 
 def result_sinks(rrd: Path | None, viewer: bool, connect: str | None, plot: Path | None,
                  plot_size: _Parsed | None = None, time_window: _Parsed | None = None) -> Any:
-    """The :class:`deftrack_cli.viz.view.ResultSinks` the options ask for."""
+    """The :class:`deftrack_cli.viz.sinks.ResultSinks` the options ask for."""
     from deftrack_cli.viz import FigureOptions
-    from deftrack_cli.viz.view import ResultSinks
+    from deftrack_cli.viz.sinks import ResultSinks
 
     figure = FigureOptions(size_in=None if plot_size is None else plot_size.value,
                            time_window_s=None if time_window is None else time_window.value)

@@ -3,8 +3,8 @@
 :class:`ResultSinks` is what ``--rrd``, ``--viewer``, ``--connect`` and ``--plot`` ask for; every
 command that produces results (``estimate``, ``segment``, ``simulate``, ``view``) opens a
 :func:`sink_session` *before* its analysis, so a bad path or an unreachable viewer is reported in
-seconds, not after minutes, and sends its run and estimate to it afterwards.  ``view_log`` is
-``deftrack view``: the whole analysis, shown.
+seconds, not after minutes, and sends its run and estimate to it afterwards (``deftrack view`` is
+:func:`deftrack_cli.commands.view.view_log`).  The sinks render a result; they never compute one.
 """
 
 from __future__ import annotations
@@ -16,9 +16,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from deftrack_cli.control import ControlOverrides
-from deftrack_cli.errors import DataError
-from deftrack_cli.io.base import LogPath, ReadOptions
 from deftrack_cli.model import Run
 from deftrack_cli.viz import FigureOptions
 
@@ -170,56 +167,3 @@ def sink_session(sinks: ResultSinks | None, *, force: bool = False,
         raise
 
 
-def view_log(log: LogPath, options: ReadOptions | None = None, *, config_path: str | Path | None = None,
-             preset: str | None = None, normal: str | None = None, control: ControlOverrides | None = None,
-             rrd: str | Path | None = None, spawn: bool = False, connect_url: str | None = None,
-             plot: str | Path | None = None, figure: FigureOptions | None = None, force: bool = False,
-             progress: bool | None = None, warn: Callable[[str], None] | None = None) -> str:
-    """Analyse ``log`` and send it to the sinks asked for; return what was written, for stdout.
-
-    With no sink and no plot the viewer is spawned (that is what ``view`` means).  A log without
-    contact is still shown (pose, command, wrench) with a warning instead of an analysis.  ``control``:
-    the control law's values from the command line; ``figure``: the --plot figure's size and window.
-
-    Raises
-    ------
-    OutputError, ViewerError, ConfigError, LogError
-        Bad output path, unreachable viewer without ``--rrd``, bad option, unreadable log.
-    """
-    from deftrack_cli.analysis import ANALYSIS_STAGES, estimate_run, warm_up
-    from deftrack_cli.config import load_config
-    from deftrack_cli.contact import parse_normal
-    from deftrack_cli.io import read_run
-    from deftrack_cli.io.reading_notes import notes_that_matter
-    from deftrack_cli.progress import StageBar
-
-    say = warn or (lambda _message: None)
-    if rrd is None and connect_url is None and plot is None:
-        spawn = True
-    sinks = ResultSinks(None if rrd is None else Path(rrd), spawn, connect_url, None if plot is None else Path(plot),
-                        figure or FigureOptions())
-    config = load_config(config_path, preset)
-    normal_vec = parse_normal(normal) if normal is not None else None
-    with StageBar("view", {**ANALYSIS_STAGES, "show": 2.0}, enabled=progress) as bar, \
-            sink_session(sinks, force=force, warn=say) as session:
-        assert session is not None
-        # numba's cache loads (~1-2 s) on the other core while the log is read, as in estimate
-        threading.Thread(target=warm_up, name="deftrack-warm-up", daemon=True).start()
-        with bar.reading():
-            run = read_run(log, options or ReadOptions())
-        told = notes_that_matter(run.notes)  # now: they may explain an error of the analysis
-        for message in told:
-            say(message)
-        session.show_streams(run)  # logged and encoded beside the analysis
-        result = None
-        try:
-            result = estimate_run(run, config, normal=normal_vec, control=control, stage=bar.stage)
-        except DataError as err:
-            say(f"{err}; showing the logged data without an analysis")
-        else:
-            for message in result.warnings:
-                if message not in told:  # the reader's warnings lead result.warnings too
-                    say(message)
-        bar.stage("show")
-        session.send(run, result)
-    return "\n".join(session.lines)

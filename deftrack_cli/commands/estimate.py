@@ -14,7 +14,7 @@ from deftrack_cli.analysis import ANALYSIS_STAGES, EstimateResult, estimate_run,
 from deftrack_cli.control import ControlOverrides
 from deftrack_cli.errors import OutputError
 from deftrack_cli.io.base import LogPath, ReadOptions
-from deftrack_cli.viz.view import ResultSinks, sink_session
+from deftrack_cli.viz.sinks import ResultSinks, sink_session
 
 TABLE_SUFFIXES = (".csv", ".parquet")
 

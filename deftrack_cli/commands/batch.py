@@ -374,7 +374,7 @@ def _run_local(tasks: Sequence[Task], jobs: int, done: Done) -> None:
     method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
     context = multiprocessing.get_context(method)
     if method == "forkserver":
-        context.set_forkserver_preload(["deftrack_cli.batch", "deftrack_cli.analysis", "deftrack_cli.segment",
+        context.set_forkserver_preload(["deftrack_cli.commands.batch", "deftrack_cli.analysis", "deftrack_cli.segment",
                                         "deftrack_cli.io"])
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=context)
     try:
