@@ -1,8 +1,8 @@
 """Linear passes over sorted int64 timelines (numba), for hour-long 1 kHz logs.
 
-``np.searchsorted`` costs a binary search per key (~0.1 s for 3.6 M keys); when the keys are
-sorted too (window ends around every stamp, one stream's stamps in another's), a two-pointer
-merge gives the same indices ~20x faster.  Unsorted keys fall back to ``np.searchsorted``.
+``np.searchsorted`` costs a binary search per key; when the keys are sorted too (window ends
+around every stamp, one stream's stamps in another's), a two-pointer merge gives the same indices
+in one linear pass.  Unsorted keys fall back to ``np.searchsorted``.
 
 The other kernels replace chains of whole-array numpy passes (masks, ``np.where``, temporaries)
 by one loop each, with the same floating-point operations in the same order: their results are

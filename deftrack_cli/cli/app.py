@@ -38,15 +38,12 @@ def _root(
 
 
 def _register() -> None:
+    from importlib import import_module
+
     from deftrack_cli.cli.help import command_class
 
     for name in ("info", "estimate", "segment", "view", "simulate", "batch", "config"):
-        try:
-            module = __import__(f"deftrack_cli.cli.{name}", fromlist=[name])
-        except ModuleNotFoundError as err:
-            if err.name != f"deftrack_cli.cli.{name}":
-                raise
-            continue  # command not built yet
+        module = import_module(f"deftrack_cli.cli.{name}")
         # the command list shows SHORT_HELP whole (click cuts the docstring at 45 characters, mid-phrase);
         # every command's help ends with its EXAMPLES
         app.command(name, cls=command_class(getattr(module, "EXAMPLES", ())),

@@ -463,8 +463,7 @@ def simulate(params: SimParams) -> Run:
     torque_noise = rng.normal(0.0, cfg.torque_noise_nm, (n_steps, 3))
     pos_noise = rng.normal(0.0, cfg.position_noise_m, (n_steps, 3))
     is_assembly = params.scenario == "assembly"
-    # the truth as plain floats for the loop: press needs z only (rows of three as lists cost ~1 µs a
-    # step to make, a tenth of a second per simulated minute)
+    # the truth as plain floats for the loop: press needs z only (no row of three to make at every step)
     truth_k_rows = truth_k_all.tolist() if is_assembly else []
     truth_d_rows = truth_d_all.tolist() if is_assembly else []
     truth_kz, truth_dz = truth_k_all[:, 2].tolist(), truth_d_all[:, 2].tolist()

@@ -13,8 +13,8 @@ pybullet pitfalls handled here: calculateJacobian / calculateInverseDynamics get
 (numpy arrays crash the process) covering every movable joint.
 
 Speed (issue 4): pybullet's own calls are most of a 1 kHz step, so the world keeps them few.  The
-iiwa's joint limits are not given to pybullet's constraint solver (their rows cost ~2.5 µs of a
-~13 µs step whether a joint is near its limit or not); :meth:`SimWorld.check` stops the run with
+iiwa's joint limits are not given to pybullet's constraint solver (their rows would be solved at
+every step, whether a joint is near its limit or not); :meth:`SimWorld.check` stops the run with
 an error instead if a joint ever reaches one.  The simulated environment's force on the tool is
 added to the commanded joint torques as J_vᵀ·f (what applyExternalForce at the TCP does), and J,
 g + C·q̇ are refreshed every ``model_period_steps``.
@@ -385,7 +385,7 @@ class SimWorld:
         if substrate_force_n is not None and self.substrate_id is not None:
             pb.setJointMotorControlArray(self.substrate_id, [0, 1, 2], pb.TORQUE_CONTROL,
                                          forces=list(substrate_force_n), physicsClientId=cid)
-        # (the client id passed by position: pybullet's keyword parsing costs ~0.5 µs a call)
+        # (the client id passed by position: pybullet parses keyword arguments on every call)
         pb.stepSimulation(cid)
         self._steps = steps = steps + 1
         # what read() does, inline

@@ -92,8 +92,8 @@ TIMELINE_SINCE_START = "time"  # since the run's first sample (duration timeline
 # The logged streams keep every sample up to STREAM_MAX_ROWS (an hour at 1 kHz, then every k-th):
 # rerun encodes them while the analysis runs.  The analysis table can only be logged after it,
 # so it keeps every row up to ANALYSIS_MAX_ROWS (4 min at 1 kHz; an hour at 69 Hz, plenty for
-# estimates that settle in ~0.3 s), then every k-th: 250k rows cost ~1 s after the analysis on
-# the team machine, 500k ~2 s.
+# estimates that settle in ~0.3 s), then every k-th: those rows are encoded after the analysis,
+# while the user waits for the viewer.
 STREAM_MAX_ROWS = 4_000_000
 ANALYSIS_MAX_ROWS = 250_000
 CHUNK_MAX_ROWS = 32_768  # rows per send_columns call of a time series: ~2 MB, the size rerun's batcher aims at
