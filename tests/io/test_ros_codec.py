@@ -96,3 +96,26 @@ def test_joint_state_fast_path_matches_rosbags(encoding: str, names: list[str], 
     assert got.columns == want.columns and got.units == want.units and got.frame_id == want.frame_id
     np.testing.assert_array_equal(got.values, want.values)
     np.testing.assert_array_equal(got.stamp_ns, want.stamp_ns)
+
+
+@pytest.mark.parametrize("msg_type", ["geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/Wrench"])
+def test_big_endian_cdr_is_left_to_rosbags_with_the_same_columns(msg_type: str) -> None:
+    """The column-wise decoder declines big-endian CDR (None) and the reader decodes rosbags' objects
+    instead: the same stamps, values and frame as the little-endian messages give."""
+    from deftrack_cli.io.ros_messages import TopicData, decode_topic
+
+    k = LAYOUTS[msg_type].n_doubles
+    t = np.array([1_700_000_000_000_000_000 + i * 1_000_000 for i in range(5)], dtype=np.int64)
+    values = np.arange(5.0 * k).reshape(5, k) - 3.5
+    little = encode_fixed(msg_type, "cdr", t, values, "base")
+    store = typestore("cdr")
+    big = [bytes(store.serialize_cdr(store.deserialize_cdr(raw, msg_type), msg_type, little_endian=False))
+           for raw in little]
+    assert big[0][:2] == b"\x00\x00" and decode_fixed(big, msg_type, "cdr") is None
+    decoded = [decode_topic(TopicData("/t", msg_type, log_ns=list(t), raws=raws, encoding="cdr"))
+               for raws in (little, big)]
+    assert not isinstance(decoded[0], dict) and not isinstance(decoded[1], dict)
+    np.testing.assert_array_equal(decoded[1].values, decoded[0].values)
+    np.testing.assert_array_equal(decoded[1].stamp_ns, decoded[0].stamp_ns)
+    assert (decoded[1].frame_id, decoded[1].has_header, decoded[1].columns) == \
+        (decoded[0].frame_id, decoded[0].has_header, decoded[0].columns)
