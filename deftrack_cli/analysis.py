@@ -301,17 +301,20 @@ _FULL_RATE_FIRST_PASS_S = 120.0  # contacts longer than this get a thinned first
 
 
 def warm_up() -> None:
-    """Load the compiled parts (numba's cache: observer kernel, timeline and contact passes) before they are needed.
+    """Load the compiled parts (numba's cache: observer kernel, timeline, control replay and contact passes) before
+    they are needed.
 
     Meant for a background thread while a log is read; a failure here only means the first real
     call loads them itself.
     """
     from deftrack_cli.contact import warm_up_contact
+    from deftrack_cli.control import warm_up_replay
     from deftrack_cli.observer import warm_up_kernel
     from deftrack_cli.timeline import warm_up_kernels
 
     try:
         warm_up_kernels()
+        warm_up_replay()
         warm_up_contact()
         warm_up_kernel()
     except Exception:  # best effort: the real call reports any problem
@@ -350,8 +353,9 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
     Each new contact is a new environment location (the tool may touch another face, a hole's wall
     after an insertion): its own normal, axes and rest position, located at its onset and refined
     over the contact (eqs. (6)-(8) with x_e,eq of that contact).  The filter restarts at each onset.
-    The contacts share nothing but the log: after the first, about half of them (by samples) are
-    processed in a forked child process meanwhile (:func:`deftrack_cli.forked.beside`).
+    The contacts share nothing but the log: from ``_FORK_MIN_CONTACTS`` on, the contacts after the first
+    are split in two halves of about equal cost, one processed in a forked child process meanwhile
+    (:func:`deftrack_cli.forked.beside`).
     """
     n = len(pose_t)
     ends = [None, *(end for _, end in windows[:-1])]  # the free space before a contact starts at the previous end

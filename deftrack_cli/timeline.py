@@ -1,8 +1,8 @@
 """Linear passes over sorted int64 timelines (numba), for hour-long 1 kHz logs.
 
-``np.searchsorted`` costs a binary search per key (~0.1 s for 3.6 M keys); when the keys are
-sorted too (window ends around every stamp, one stream's stamps in another's), a two-pointer
-merge gives the same indices ~20x faster.  Unsorted keys fall back to ``np.searchsorted``.
+``np.searchsorted`` costs a binary search per key; when the keys are sorted too (window ends
+around every stamp, one stream's stamps in another's), a two-pointer merge gives the same indices
+in one linear pass.  Unsorted keys fall back to ``np.searchsorted``.
 
 The other kernels replace chains of whole-array numpy passes (masks, ``np.where``, temporaries)
 by one loop each, with the same floating-point operations in the same order: their results are
@@ -594,11 +594,6 @@ def warm_up_kernels() -> None:
     moving_sums_mean(pose[:, 0], *window_bounds(t, 2_000_000))
     linear_speed(t, pose[:, :3], 1_000_000, 2_000_000)
     first_finite_row(estimate)
-    from deftrack_cli.control import replay_law  # control imports this module
-
-    f_d, upd, ref = np.empty((len(t), 3)), np.empty((len(t), 3)), np.empty((len(t), 3))
-    replay_law(t, estimate, estimate, 0, int(t[0]), 3_000_000, np.ones(3), np.ones(3), np.ones(3), np.zeros(3),
-               f_d, upd, ref)
     columns = tuple(estimate[:, a] for a in range(3))
     pick_strongest_axis(columns, columns, columns)
     first_quiet(t, estimate[:, 0] > 0.5, 0, len(t), 2_000_000)

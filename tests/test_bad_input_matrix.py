@@ -72,10 +72,10 @@ def stamped_log(tmp: Path, name: str, header_ns: Callable[[np.ndarray], np.ndarr
     MCAP (``.mcap``), ROS 1 bag (``.bag``) or ROS 2 bag (no suffix), written message by message so
     that the file keeps what the header stamps say (the project's writers use the stamps as log time).
     """
-    from deftrack_cli.io import ros_codec
+    from deftrack_cli.io import ros_objects
 
     fmt = {".mcap": "mcap", ".bag": "ros1bag", "": "ros2bag"}[Path(name).suffix]
-    store = ros_codec.typestore("ros1" if fmt == "ros1bag" else "cdr")
+    store = ros_objects.typestore("ros1" if fmt == "ros1bag" else "cdr")
     t = store.types
     serialize = store.serialize_ros1 if fmt == "ros1bag" else store.serialize_cdr
     path = tmp / name
@@ -477,13 +477,13 @@ def test_debug_shows_the_traceback_of_a_user_error(tmp_path: Path, monkeypatch: 
 
 
 def test_a_bug_keeps_its_traceback(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import deftrack_cli.inspect
+    import deftrack_cli.commands.info
 
     def broken(*_args: object, **_kwargs: object) -> None:
         raise ZeroDivisionError("a bug")
 
     monkeypatch.setenv("DEFTRACK_DEBUG", "0")
-    monkeypatch.setattr(deftrack_cli.inspect, "describe_log", broken)
+    monkeypatch.setattr(deftrack_cli.commands.info, "describe_log", broken)
     result = runner.invoke(app, ["info", str(csv_from(tmp_path))])
     assert result.exit_code == 1 and isinstance(result.exception, ZeroDivisionError)
     assert "error: " not in result.output

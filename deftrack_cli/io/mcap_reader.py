@@ -1,12 +1,12 @@
 """MCAP reader: ROS 2 CDR channels, ROS 1 channels and JSON channels (jsonschema or no schema).
 
-The file is walked by :mod:`deftrack_cli.io.ros_mcap_scan`, which takes chunks apart in compiled
+The file is walked by :mod:`deftrack_cli.io.fast.mcap_scan`, which takes chunks apart in compiled
 passes in worker threads (no object per message; ``benchmarks/bench_ingest.py`` measures it
 against rosbags' ``AnyReader`` + ``deserialize``).  It keeps the complete chunks of a truncated file and a note
 says how much was lost.  Files the scanner cannot walk are read with the ``mcap`` package's
 record stream, whose error message then names the problem.
 
-Supported types are decoded column-wise by :mod:`deftrack_cli.io.ros_codec`.
+Supported types are decoded column-wise by :mod:`deftrack_cli.io.fast.codec`.
 """
 
 from __future__ import annotations
@@ -16,8 +16,13 @@ from typing import Any
 
 from deftrack_cli.errors import LogError
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.parts import Collected
-from deftrack_cli.io.ros_collect import concat_log, library_errors
+from deftrack_cli.io.ros_collect import (
+    Collected,
+    concat_log,
+    custom_from_serialized,
+    decompress_messages,
+    library_errors,
+)
 from deftrack_cli.io.ros_messages import METADATA_RECORD, TopicData, collects, new_topic, normalise_type
 from deftrack_cli.model import Run
 
@@ -45,8 +50,6 @@ def collect_mcap(path: Path, options: ReadOptions | None = None) -> Collected:
     LogError
         Empty, not MCAP, or so damaged that no message can be read.
     """
-    from deftrack_cli.io.rosbag2_reader import custom_from_serialized, decompress_messages
-
     path = Path(path)
     with library_errors(path, "opening the MCAP file"):
         size = path.stat().st_size
@@ -70,7 +73,7 @@ def collect_mcap(path: Path, options: ReadOptions | None = None) -> Collected:
 
 def collect_scan(path: Path, options: ReadOptions | None = None
                  ) -> tuple[dict[str, TopicData], dict[str, str], str, list[str]]:
-    """Fast path: :mod:`deftrack_cli.io.ros_mcap_scan` (raw chunk records, one struct call per message); returns
+    """Fast path: :mod:`deftrack_cli.io.fast.mcap_scan` (raw chunk records, one struct call per message); returns
     topics, metadata, profile and the notes on what was lost.
 
     Raises
@@ -81,7 +84,7 @@ def collect_scan(path: Path, options: ReadOptions | None = None
     ValueError, struct.error, OSError
         The scanner cannot walk the file (the caller tries :func:`collect_sequential`).
     """
-    from deftrack_cli.io.ros_mcap_scan import scan_mcap
+    from deftrack_cli.io.fast.mcap_scan import scan_mcap
 
     def keep(chan: Any) -> bool:
         return _ENCODINGS.get(chan.message_encoding, "") != "" and collects(chan.topic, chan.schema_name, options)
@@ -120,7 +123,7 @@ def collect_sequential(path: Path, size: int, options: ReadOptions | None = None
     from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
     from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
-    from deftrack_cli.io.ros_mcap_scan import skipped_chunk_note, summarise_skipped, unknown_channels_note
+    from deftrack_cli.io.fast.mcap_scan import skipped_chunk_note, summarise_skipped, unknown_channels_note
 
     schemas: dict[int, Any] = {}
     channels: dict[int, TopicData] = {}

@@ -20,11 +20,19 @@ from pathlib import Path
 from typing import Any
 
 from deftrack_cli.errors import LogError
-from deftrack_cli.io import MCAP_MAGIC, SQLITE_MAGIC, ZSTD_MAGIC, head_of, is_zstd
 from deftrack_cli.io.base import ReadOptions
-from deftrack_cli.io.parts import Collected, merge_topics
-from deftrack_cli.io.ros_collect import brief, collect_messages, concat_log, library_errors
+from deftrack_cli.io.ros_collect import (
+    Collected,
+    brief,
+    collect_messages,
+    concat_log,
+    custom_from_serialized,
+    decompress_messages,
+    library_errors,
+    merge_topics,
+)
 from deftrack_cli.io.ros_messages import TopicData, new_topic, unescape_custom_data
+from deftrack_cli.io.sniff import MCAP_MAGIC, SQLITE_MAGIC, head_of, is_zstd
 from deftrack_cli.model import Run
 
 
@@ -94,18 +102,6 @@ def collect_storage_alone(files: Sequence[Path], options: ReadOptions | None = N
     if custom:
         notes.append("custom_data metadata read from the copy of the bag's metadata kept in the storage file")
     return Collected("ros2bag", topics, custom, notes)
-
-
-def custom_from_serialized(text: str) -> dict[str, str]:
-    """The custom_data of a serialised metadata.yaml (the copy rosbag2 stores in its storage files); {} if none."""
-    from ruamel.yaml import YAML
-
-    try:
-        doc: Any = YAML(typ="safe").load(text)
-        info = doc.get("rosbag2_bagfile_information", doc)
-        return {str(k): unescape_custom_data(str(v)) for k, v in (info.get("custom_data") or {}).items()}
-    except Exception:
-        return {}
 
 
 def _sqlite_alone(original: Path, file: Path, custom: dict[str, str], options: ReadOptions | None
@@ -244,45 +240,6 @@ def _local_storage(files: Sequence[Path]) -> Iterator[tuple[list[Path], list[str
         yield out, notes
 
 
-def decompress_messages(topics: dict[str, TopicData]) -> list[str]:
-    """Decompress, in place, the messages of the topics deftrack decodes that are zstd frames (rosbag2's
-    message compression; a CDR message never starts with the zstd magic); returns a note when there were any.
-
-    Raises
-    ------
-    LogError
-        A compressed message does not decompress.
-    """
-    import zstandard
-
-    from deftrack_cli.io.ros_codec import Packed
-
-    done = []
-    for data in topics.values():
-        if data.encoding != "cdr" or not data.supported or not data.has_messages:
-            continue
-        batches = data.messages()
-        if not any(len(b) and b[0][:4] == ZSTD_MAGIC for b in batches):
-            continue
-        decompressor = zstandard.ZstdDecompressor()
-
-        def plain(message: bytes, decompressor: Any = decompressor, topic: str = data.topic) -> bytes:
-            if message[:4] != ZSTD_MAGIC:
-                return message
-            try:
-                return bytes(decompressor.decompressobj().decompress(message))
-            except zstandard.ZstdError as err:
-                raise LogError(f"a message on {topic} is zstd-compressed but does not decompress ({brief(err)}); "
-                               "the storage is corrupted") from err
-        data.pieces = [Packed.from_bytes([plain(m) for m in batch]) for batch in batches]
-        data.raws = []
-        done.append(data.topic)
-    if not done:
-        return []
-    return [f"the messages of {', '.join(done)} were zstd-compressed one by one (rosbag2 message compression) and "
-            "were decompressed"]
-
-
 def sqlite_uri(storage: Path) -> str:
     """URI opening an sqlite3 file read-only and ``immutable``: sqlite creates no ``-shm`` / ``-wal`` file beside
     it and takes no lock (a WAL-mode database opened ``mode=ro`` would get both, and fails on a read-only mount).
@@ -385,7 +342,7 @@ def _query_sqlite_storage(files: list[Path], options: ReadOptions | None = None,
                           ) -> tuple[dict[str, TopicData], list[str]]:
     """Fast path for sqlite3 storage: the messages in id (recording) order, read in batches in one pass over the
     table (:func:`_sqlite_batches`, else per topic row by row); the blobs of the topics deftrack converts go into
-    :class:`~deftrack_cli.io.ros_codec.Packed` buffers, the other topics keep their timestamps only."""
+    :class:`~deftrack_cli.io.fast.batches.Packed` buffers, the other topics keep their timestamps only."""
     import sqlite3
 
     by_topic: dict[str, TopicData] = {}
@@ -426,7 +383,7 @@ _Parts = dict[int, tuple[list[Any], list[Any]]]  # topic id -> log time batches,
 def _sqlite_batches(db: Any, topics: dict[int, TopicData], batch: int, storage: Path | None = None) -> _Parts | None:
     """All messages in id ranges of ``batch`` rows, each range ONE result row (``group_concat`` of the ids,
     topic ids, timestamps and blob lengths as text, and of the blobs of the topics deftrack converts as one
-    blob): no Python object per message (3x faster than fetching rows).  With ``storage``, two threads with
+    blob): no Python object per message, as fetching rows would make.  With ``storage``, two threads with
     a connection each read alternate ranges (sqlite and the payload copy release the GIL).  None when a
     range does not check out (ids not ascending, blob bytes not adding up, e.g. a UTF-16 database or TEXT
     payloads): the caller reads row by row instead."""
@@ -441,7 +398,7 @@ def _sqlite_batches(db: Any, topics: dict[int, TopicData], batch: int, storage: 
     length, blob = "length(data)", "data"
     if not all(t.supported for t in topics.values()):  # e.g. camera images: their blobs are not even copied
         wanted = ",".join(str(int(tid)) for tid, t in topics.items() if t.supported) or "NULL"
-        length = f"CASE WHEN topic_id IN ({wanted}) THEN length(data) ELSE 0 END"  # (costs ~0.4 us a row)
+        length = f"CASE WHEN topic_id IN ({wanted}) THEN length(data) ELSE 0 END"
         blob = f"CASE WHEN topic_id IN ({wanted}) THEN data ELSE X'' END"
     query = (f"SELECT count(*), group_concat(id), group_concat(topic_id), group_concat(timestamp), "
              f"group_concat({length}), CAST(group_concat({blob}, '') AS BLOB) FROM "
@@ -486,7 +443,7 @@ def _sqlite_range(row: Any, bounds: tuple[int, int], topics: dict[int, TopicData
     out."""
     import numpy as np
 
-    from deftrack_cli.io.ros_codec import Packed
+    from deftrack_cli.io.fast.batches import Packed
 
     count, ids_txt, tids_txt, stamps_txt, sizes_txt, blob = row
     if not count:
@@ -512,10 +469,10 @@ def _sqlite_range(row: Any, bounds: tuple[int, int], topics: dict[int, TopicData
 
 
 def _sqlite_rows(db: Any, topics: dict[int, TopicData], batch: int) -> _Parts:
-    """Per topic, its rows in id order (the Python sqlite3 rows, ~2 us each, are the limit here)."""
+    """Per topic, its rows in id order, one Python sqlite3 row per message (the slow path)."""
     import numpy as np
 
-    from deftrack_cli.io.ros_codec import Packed
+    from deftrack_cli.io.fast.batches import Packed
 
     parts: _Parts = {}
     for tid, data in topics.items():

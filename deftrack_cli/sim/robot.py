@@ -13,8 +13,8 @@ pybullet pitfalls handled here: calculateJacobian / calculateInverseDynamics get
 (numpy arrays crash the process) covering every movable joint.
 
 Speed (issue 4): pybullet's own calls are most of a 1 kHz step, so the world keeps them few.  The
-iiwa's joint limits are not given to pybullet's constraint solver (their rows cost ~2.5 µs of a
-~13 µs step whether a joint is near its limit or not); :meth:`SimWorld.check` stops the run with
+iiwa's joint limits are not given to pybullet's constraint solver (their rows would be solved at
+every step, whether a joint is near its limit or not); :meth:`SimWorld.check` stops the run with
 an error instead if a joint ever reaches one.  The simulated environment's force on the tool is
 added to the commanded joint torques as J_vᵀ·f (what applyExternalForce at the TCP does), and J,
 g + C·q̇ are refreshed every ``model_period_steps``.
@@ -42,7 +42,7 @@ FloatArray = npt.NDArray[np.float64]
 # Joint configuration with the flange pointing straight down (q6 = π − q2 + q4).
 HOME_Q_RAD: tuple[float, ...] = (0.0, 0.6, 0.0, -1.4, 0.0, math.pi - 2.0, 0.0)
 EE_LINK = 6
-URDF_NAME = "kuka_iiwa"  # pybullet_data's kuka_iiwa/model.urdf (deftrack_cli.kinematics resolves the name)
+URDF_NAME = "kuka_iiwa"  # pybullet_data's kuka_iiwa/model.urdf (deftrack_cli.io.kinematics resolves the name)
 FLANGE_LINK = "lbr_iiwa_link_7"  # the URDF link the tool is fixed to
 
 
@@ -227,7 +227,7 @@ class SimWorld:
         limit = re.compile(r'lower="([^"]+)" upper="([^"]+)"')
         self.joint_limits_rad = [(float(lo), float(hi)) for lo, hi in limit.findall(text)]
         text = limit.sub('lower="1" upper="-1"', text)
-        # the TCP in the flange's frame: what a log's metadata gives forward kinematics (deftrack_cli.kinematics)
+        # the TCP in the flange's frame: what a log's metadata gives forward kinematics (deftrack_cli.io.kinematics)
         self.tool_offset_xyz_m = (0.0, 0.0, 0.045 + peg.length_m)
         self.tool_offset_rpy_rad = (0.0, peg.tilt_rad, 0.0)
         xyz, rpy = (" ".join(repr(v) for v in vec) for vec in (self.tool_offset_xyz_m, self.tool_offset_rpy_rad))
@@ -385,7 +385,7 @@ class SimWorld:
         if substrate_force_n is not None and self.substrate_id is not None:
             pb.setJointMotorControlArray(self.substrate_id, [0, 1, 2], pb.TORQUE_CONTROL,
                                          forces=list(substrate_force_n), physicsClientId=cid)
-        # (the client id passed by position: pybullet's keyword parsing costs ~0.5 µs a call)
+        # (the client id passed by position: pybullet parses keyword arguments on every call)
         pb.stepSimulation(cid)
         self._steps = steps = steps + 1
         # what read() does, inline

@@ -278,7 +278,7 @@ def failed_row(task: Task, message: str, fmt: str | None = None, duration_s: flo
     row = _base_row(task)
     row.update(status="error", error=message, format=fmt, duration_s=duration_s)
     if fmt is None:
-        from deftrack_cli.io import sniff_format
+        from deftrack_cli.io.sniff import sniff_format
 
         with contextlib.suppress(DeftrackError):  # unreadable: the error says why
             row["format"] = sniff_format(Path(task.path))
@@ -374,7 +374,7 @@ def _run_local(tasks: Sequence[Task], jobs: int, done: Done) -> None:
     method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
     context = multiprocessing.get_context(method)
     if method == "forkserver":
-        context.set_forkserver_preload(["deftrack_cli.batch", "deftrack_cli.analysis", "deftrack_cli.segment",
+        context.set_forkserver_preload(["deftrack_cli.commands.batch", "deftrack_cli.analysis", "deftrack_cli.segment",
                                         "deftrack_cli.io"])
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=context)
     try:
