@@ -37,6 +37,7 @@ class ChecksConfig:
     sliding_min_travel_m: float = 0.03
     min_correlation: float = 0.5
     disagreement_sigmas: float = 3.0
+    max_rest_std_fraction: float = 0.05
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any]) -> ChecksConfig:
@@ -52,7 +53,8 @@ class ChecksConfig:
 
 # codes after which an axis of a contact has no stiffness to report
 FATAL = frozenset({"sliding", "force-does-not-follow-deformation", "implausible-deformation",
-                   "rest-position-unlocated", "rest-position-inconsistent", "stiffness-at-bound"})
+                   "rest-position-unlocated", "rest-position-inconsistent", "rest-position-uncertain",
+                   "stiffness-at-bound"})
 
 
 def sliding(position_m: FloatArray, normal: FloatArray, deformation_m: FloatArray, *, ratio: float = 20.0,

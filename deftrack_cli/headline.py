@@ -178,6 +178,11 @@ def _contact_axis(contact: ContactInterval, geometry: ContactGeometry, a: int, r
                                           tolerance_m=tolerance_m)
     if implausible is not None:
         findings.append(implausible)
+    if np.isfinite(rest_std) and mean_deformation > 0 and rest_std > config.max_rest_std_fraction * mean_deformation:
+        findings.append(Check("rest-position-uncertain", f"along {name} the environment's rest position is only "
+                              f"known to ± {rest_std * 1e6:.0f} µm, {rest_std / mean_deformation:.0%} of the mean "
+                              f"deformation ({mean_deformation * 1e3:.2f} mm): the stiffness could be off by as much; "
+                              "not identifiable", name))
     if k_median <= 1.5 * observer.min_stiffness_n_per_m or not np.median(std[use]) < k_median:
         findings.append(Check("stiffness-at-bound", f"along {name} the estimate sits at its bound or never left its "
                               f"prior (K̂ = {k_median:.3g} N/m, ± {float(np.median(std[use])):.3g}): too little "

@@ -226,3 +226,29 @@ def test_smoothing_on_tiny_inputs_stays_finite(n: int) -> None:
     plain = run_observer(t, position, t, force, geometry, ObserverConfig()).stiffness_n_per_m[:, 2]
     k = run_observer(t, position, t, force, geometry, ObserverConfig(smoothing=True)).stiffness_n_per_m[:, 2]
     assert (np.isfinite(k) == np.isfinite(plain)).all() and (k[np.isfinite(k)] > 0).all()
+
+
+def test_a_re_touch_just_before_a_stiffness_step_is_not_reported() -> None:
+    """Presses every 30 s (lifted off for 1 s), the stiffness stepping every 5 s: the fourth touch comes
+    0.15 s before a 600 -> 4500 N/m step, so its onset cannot place the surface (0.7 mm off). That contact
+    must say so (rest-position-uncertain), not print a stiffness; the others are reported and right."""
+    levels = (1000.0, 3000.0, 600.0, 4500.0, 2000.0)
+    knots: list[tuple[float, float]] = [(0.0, 1000.0)]
+    for i in range(1, 24):
+        knots += [(5.0 * i, levels[(i - 1) % 5]), (5.0 * i, levels[i % 5])]
+    lifts = tuple((30.0 * (i + 1) - 4.0, 30.0 * (i + 1) - 3.0) for i in range(4))
+    run = generate(SyntheticSpec(duration_s=118.0, stiffness_knots=tuple(knots), lift_intervals=lifts,
+                                 truth_rate_hz=50.0, with_cmd_pose=False))
+    per_contact = estimate_run(run, load_config()).summary["axes"]["z"]["per_contact"]
+    assert len(per_contact) == 4
+    retouch = per_contact[3]
+    assert 89.0 < retouch["start_s"] < 90.0
+    assert not retouch["identifiable"] and retouch["stiffness_n_per_m"] is None
+    assert "rest-position-uncertain" in retouch["checks"]
+    # the others either report the median over their 1000..4500 N/m steady stretches (2000) or, where the
+    # touch also comes just before a step (29.7 s on this seed), say that they cannot
+    reported = [c for c in per_contact[:3] if c["identifiable"]]
+    assert len(reported) >= 2
+    assert all(abs(c["stiffness_n_per_m"] - 2000.0) < 40.0 for c in reported)
+    assert all(set(c["checks"]) & {"rest-position-uncertain", "rest-position-unlocated"}
+               for c in per_contact[:3] if not c["identifiable"])
