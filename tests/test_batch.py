@@ -333,5 +333,5 @@ def test_report_shows_n_a_for_an_axis_that_is_not_identifiable() -> None:
 
     row = {"summary.axes.z.identifiable": False, "summary.axes.z.stiffness_n_per_m": None,
            "summary.axes.x.identifiable": True, "summary.axes.x.stiffness_n_per_m": 1234.5,
-           "summary.axes.z.final_stiffness_n_per_m": 3.0}
-    assert _stiffness(row) == "x=1234.5 z=n/a"
+           "summary.axes.z.final_stiffness_n_per_m": 3.0, "summary.axes.y.identifiable": float("nan")}
+    assert _stiffness(row) == "x=1234.5 z=n/a"  # y: a column of other runs, not estimated in this one

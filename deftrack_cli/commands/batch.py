@@ -586,8 +586,9 @@ def _stiffness(row: Mapping[str, Any]) -> str:
     """The headline stiffness of each estimated axis (median over the steady part), n/a where not identifiable."""
     parts = []
     for axis in "xyz":
-        if row.get(f"summary.axes.{axis}.identifiable") is None:
-            continue  # not estimated in this run
+        flag = row.get(f"summary.axes.{axis}.identifiable")
+        if flag is None or (isinstance(flag, float) and math.isnan(flag)):
+            continue  # not estimated in this run (a column other runs have)
         value = row.get(f"summary.axes.{axis}.stiffness_n_per_m")
         shown = f"{value:.1f}" if isinstance(value, float) and math.isfinite(value) else "n/a"
         parts.append(f"{axis}={shown}")
