@@ -75,7 +75,7 @@ def contact_findings(contacts: Sequence[ContactInterval], geometries: Sequence[C
             entry["checks"] = codes
             entry["identifiable"] = entry["stiffness_estimate_n_per_m"] is not None and not (set(codes) & FATAL)
             if not entry["identifiable"]:
-                entry["stiffness_n_per_m"] = entry["stiffness_std_n_per_m"] = None
+                entry["stiffness_n_per_m"] = entry["stiffness_std_n_per_m"] = entry["mean_stiffness_n_per_m"] = None
             per_axis[a].append(entry)
     return findings, per_axis
 
@@ -88,6 +88,7 @@ def _not_estimated(contact: ContactInterval, origin_ns: int) -> dict[str, Any]:
     return {"start_s": (contact.start_ns - origin_ns) * 1e-9,
             "end_s": None if contact.end_ns is None else (contact.end_ns - origin_ns) * 1e-9,
             "identifiable": False, "stiffness_n_per_m": None, "stiffness_std_n_per_m": None,
+            "mean_stiffness_n_per_m": None,
             "stiffness_estimate_n_per_m": None, "checks": ["not-estimated"], "basis": "axis not estimated here"}
 
 
@@ -97,9 +98,10 @@ def _contact_axis(contact: ContactInterval, geometry: ContactGeometry, a: int, r
     """The headline of one axis of one contact and its own findings.
 
     Keys: start_s, end_s, stiffness_n_per_m (median of K̂_e over the steady part; None when not
-    identifiable), stiffness_std_n_per_m, stiffness_estimate_n_per_m (the median whatever the checks
-    say), basis (which samples), steady_s, rest_position_m, rest_position_std_m, mean_deformation_m,
-    damping_ns_per_m, stretches (per steady stretch: the filter's median and the least-squares K).
+    identifiable), mean_stiffness_n_per_m (its mean over the same samples), stiffness_std_n_per_m,
+    stiffness_estimate_n_per_m (the median whatever the checks say), basis (which samples), steady_s,
+    rest_position_m, rest_position_std_m, mean_deformation_m, damping_ns_per_m, stretches (per steady
+    stretch: the filter's median and the least-squares K).
     """
     name = AXIS_NAMES[a]
     t = pose_t_ns[rows]
@@ -134,6 +136,7 @@ def _contact_axis(contact: ContactInterval, geometry: ContactGeometry, a: int, r
     }
     if not use.any():
         entry.update(stiffness_n_per_m=None, stiffness_std_n_per_m=None, stiffness_estimate_n_per_m=None,
+                     mean_stiffness_n_per_m=None,
                      mean_deformation_m=None, damping_ns_per_m=None, stretches=[])
         return entry, findings
     k_median = float(np.median(k[use]))
@@ -169,7 +172,7 @@ def _contact_axis(contact: ContactInterval, geometry: ContactGeometry, a: int, r
         else float("nan")
     combined = float(np.hypot(statistical, from_rest)) if np.isfinite(from_rest) else statistical
     entry.update(stiffness_n_per_m=k_median, stiffness_std_n_per_m=_finite_or_none(combined),
-                 stiffness_estimate_n_per_m=k_median,
+                 stiffness_estimate_n_per_m=k_median, mean_stiffness_n_per_m=float(np.mean(k[use])),
                  stiffness_std_from_rest_position_n_per_m=_finite_or_none(from_rest),
                  mean_deformation_m=_finite_or_none(mean_deformation),
                  damping_ns_per_m=_finite_or_none(float(np.nanmedian(result.damping_ns_per_m[rows, a][use]))),

@@ -93,7 +93,9 @@ def test_sliding_is_not_a_spring() -> None:
     summary = estimate_run(slid, load_config()).summary
     assert "sliding" in [c["code"] for c in summary["checks"]]
     assert not summary["axes"]["z"]["identifiable"] and summary["axes"]["z"]["stiffness_n_per_m"] is None
-    assert "n/a" in format_summary(summary)
+    assert all(c["mean_stiffness_n_per_m"] is None for c in summary["axes"]["z"]["per_contact"])
+    row = next(line for line in format_summary(summary).splitlines() if line.startswith("z "))
+    assert "n/a" in row and "not identifiable" in row and "sliding" in row
 
 
 def test_wrong_normal_gives_implausible_deformation() -> None:
@@ -192,7 +194,12 @@ def test_iiwa_forearm_offset_onset_and_stiffness(name: str, rise_s: float) -> No
     secant = np.linalg.norm(force - np.asarray(summary["force_bias_removed_n"])) / travel[deepest]
     axis = summary["axes"]["z"]
     assert axis["identifiable"]
-    assert 0.6 * secant < axis["per_contact"][0]["stiffness_n_per_m"] < 1.4 * secant
+    contact = axis["per_contact"][0]
+    assert 0.6 * secant < contact["stiffness_n_per_m"] < 1.4 * secant
+    assert 0.6 * secant < contact["mean_stiffness_n_per_m"] < 1.4 * secant
+    # the table's per-contact column carries the same number (what a script reading stdout sees)
+    row = next(line for line in format_summary(summary).splitlines() if line.startswith("z "))
+    assert row.split()[-1] == f"{contact['stiffness_n_per_m']:.0f}"
 
 
 def test_smoothing_removes_the_lag_on_a_varying_stiffness() -> None:

@@ -270,28 +270,26 @@ def format_summary(summary: Mapping[str, Any]) -> str:
     lines.append("")
     lines.append("stiffness: the median of K̂_e over each contact's steady part, ± its uncertainty (rest position "
                  "included)")
-    lines.append(f"{'axis':<5}{'stiffness N/m':>15}{'± std':>10}{'damping N·s/m':>15}   contacts")
+    lines.append(f"{'axis':<5}{'stiffness N/m':>15}{'± std':>10}{'damping N·s/m':>15}{'per contact N/m':>28}")
     for name, axis in summary["axes"].items():
         contacts = axis["per_contact"]
         estimated = [p for p in contacts if "not-estimated" not in p["checks"]]
         reported = [p for p in estimated if p["identifiable"]]
         damping = [p["damping_ns_per_m"] for p in reported if p.get("damping_ns_per_m") is not None]
-        tail = f"{len(reported)} of {len(estimated)}"
+        shown = [("n/a" if p["stiffness_n_per_m"] is None else f"{p['stiffness_n_per_m']:.0f}") for p in estimated[:4]]
+        per = " / ".join(shown) + (f" (+{len(estimated) - len(shown)})" if len(estimated) > len(shown) else "")
         if len(reported) < len(estimated):
             codes = sorted({c for p in estimated if not p["identifiable"] for c in p["checks"]})
-            tail += "  not identifiable" + (f" ({', '.join(codes)})" if codes else "")
+            per += (f"  not identifiable in {len(estimated) - len(reported)} of {len(estimated)}"
+                    + (f" ({', '.join(codes)})" if codes else ""))
         value = axis.get("stiffness_n_per_m")
         lines.append(f"{name:<5}{_num(value, '.1f') if value is not None else 'n/a':>15}"
                      f"{_num(axis.get('stiffness_std_n_per_m'), '.1f') if value is not None else '':>10}"
-                     f"{_num(float(sum(damping) / len(damping)), '.2f') if damping else '':>15}   {tail}")
+                     f"{_num(float(sum(damping) / len(damping)), '.2f') if damping else '':>15}  {per:>26}")
         if len(estimated) == 1 and len(estimated[0].get("stretches", [])) > 1:
             parts = [f"{st['filter_median_n_per_m']:.0f} ({st['start_s']:.2f}-{st['end_s']:.2f} s)"
                      for st in estimated[0]["stretches"][:6]]
             lines.append(f"{'':<5}steady stretches: {', '.join(parts)} N/m")
-        if len(estimated) > 1:
-            shown = [("n/a" if p["stiffness_n_per_m"] is None else f"{p['stiffness_n_per_m']:.0f}") for p in estimated]
-            more = f" (+{len(shown) - 6})" if len(shown) > 6 else ""
-            lines.append(f"{'':<5}per contact: {' / '.join(shown[:6])}{more} N/m")
     truth = summary.get("truth_metrics")
     if truth:
         lines.append("")
