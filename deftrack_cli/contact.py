@@ -24,7 +24,7 @@ from deftrack_cli.config import known_fields
 from deftrack_cli.errors import ConfigError, DataError
 from deftrack_cli.model import FloatArray, IntArray
 from deftrack_cli.rest_position import FREE_SPACE_S, ONSET_S, RestFit, fit_rest_position, savgol2, steady_pieces
-from deftrack_cli.timeline import interp_at, sorted_range
+from deftrack_cli.timeline import interp_at, sorted_range, true_runs
 
 AXIS_NAMES = ("x", "y", "z")
 _MAD_TO_SIGMA = 1.4826
@@ -322,9 +322,7 @@ def _free_space_stretch(t_ns: IntArray, force_n: FloatArray, config: ContactConf
 
 def _first_sustained(t_ns: IntArray, above: Any, hold_ns: int) -> int:
     """Index of the first sample from which ``above`` holds for at least ``hold_ns`` (-1: never)."""
-    padded = np.concatenate([[False], np.asarray(above, dtype=np.bool_), [False]]).astype(np.int8)
-    edges = np.flatnonzero(np.diff(padded))
-    for s, e in zip(edges[0::2], edges[1::2], strict=True):
+    for s, e in zip(*true_runs(above), strict=True):
         if int(t_ns[e - 1]) - int(t_ns[s]) >= hold_ns:
             return int(s)
     return -1
@@ -793,11 +791,8 @@ def saturation_mask(force_n: FloatArray, *, min_run: int = 5, extreme_fraction: 
 
 def _long_runs(mask: Any, min_run: int) -> Any:
     """(M,) bool: the True runs of ``mask`` that are at least ``min_run`` long."""
-    padded = np.concatenate([[False], mask, [False]]).astype(np.int8)
-    edges = np.flatnonzero(np.diff(padded))
-    starts, ends = edges[0::2], edges[1::2]
     out = np.zeros(len(mask), dtype=np.bool_)
-    for s, e in zip(starts, ends, strict=True):
+    for s, e in zip(*true_runs(mask), strict=True):
         if e - s >= min_run:
             out[s:e] = True
     return out
@@ -805,6 +800,4 @@ def _long_runs(mask: Any, min_run: int) -> Any:
 
 def flagged_intervals(t_ns: IntArray, mask: Any) -> tuple[tuple[int, int], ...]:
     """(first_ns, last_ns) of each True run of ``mask`` over the stamps ``t_ns`` (N,)."""
-    padded = np.concatenate([[False], np.asarray(mask, dtype=np.bool_), [False]]).astype(np.int8)
-    edges = np.flatnonzero(np.diff(padded))
-    return tuple((int(t_ns[s]), int(t_ns[e - 1])) for s, e in zip(edges[0::2], edges[1::2], strict=True))
+    return tuple((int(t_ns[s]), int(t_ns[e - 1])) for s, e in zip(*true_runs(mask), strict=True))

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from deftrack_cli.model import FloatArray, IntArray
-from deftrack_cli.timeline import sorted_range
+from deftrack_cli.timeline import sorted_range, true_runs
 
 FREE_SPACE_S = 0.3      # free-space stretch before the onset used by the fit [s]
 ONSET_S = 0.6           # stretch after the onset fitted sample by sample (the kink and the first ramp) [s]
@@ -99,9 +99,7 @@ def steady_pieces(t_ns: IntArray, stiffness_n_per_m: FloatArray, start_ns: int, 
         kernel = np.ones(2 * grow + 1)
         changing = np.convolve(changing.astype(np.float64), kernel, mode="same") > 0
     pieces: list[tuple[int, int]] = []
-    padded = np.concatenate([[False], ~changing, [False]]).astype(np.int8)
-    edges = np.flatnonzero(np.diff(padded))
-    for s, e in zip(edges[0::2], edges[1::2], strict=True):
+    for s, e in zip(*true_runs(~changing), strict=True):
         if (e - 1 - s) * step_ns < min_length_s * 1e9:
             continue
         # a stiffness that drifts or oscillates without a jump (a sine, an operator) is no steady stretch
@@ -228,36 +226,15 @@ def fit_rest_position(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArra
     open_lo, open_hi = y_lo <= -SEARCH_M, y_hi >= SEARCH_M
     own_onset = bool((data.piece == -1).any())
     degrees = [onset_degree] if (onset_degree is not None and own_onset) else ([0, 1, 2] if own_onset else [0])
-    best: tuple[float, _Solution, int] | None = None
-    n = len(data.f_n)
+    best: tuple[RestFit, float] | None = None
     for degree in degrees:
         layout = _Layout(data, len(pieces), degree if own_onset else -1, y_hi + COARSE_STEP_M)
-        solution = _profile(layout, y_lo, y_hi, open_lo, open_hi)
-        if solution is None:
-            continue
-        bic = n * np.log(max(solution.rss, 1e-300) / n) + solution.n_params * np.log(n)
-        if best is None or bic < best[0]:
-            best = (float(bic), solution, degree)
-    if best is None:
-        return None
-    _, solution, degree = best
-    model = ("constant", "linear in time", "quadratic in time")[degree] if own_onset else \
-        "shared with the first steady stretch"
-    return RestFit(guess_m + sign * solution.y_eq, solution.y_eq_std, solution.stiffness, solution.stiffness_std,
-                   solution.damping, model, n, solution.on_edge, solution.residual_rms)
-
-
-@dataclass(frozen=True, eq=False)
-class _Solution:
-    y_eq: float
-    y_eq_std: float
-    rss: float
-    n_params: int
-    stiffness: tuple[float, ...]
-    stiffness_std: tuple[float, ...]
-    damping: float
-    on_edge: bool
-    residual_rms: float
+        model = ("constant", "linear in time", "quadratic in time")[degree] if own_onset else \
+            "shared with the first steady stretch"
+        found = _profile(layout, y_lo, y_hi, open_lo, open_hi, guess_m, sign, model)
+        if found is not None and (best is None or found[1] < best[1]):
+            best = found
+    return None if best is None else best[0]
 
 
 @dataclass(frozen=True, eq=False)
@@ -426,8 +403,12 @@ def _solve(ne: _Normal) -> tuple[FloatArray, FloatArray]:
     return coef, rss
 
 
-def _profile(layout: _Layout, y_lo: float, y_hi: float, open_lo: bool, open_hi: bool) -> _Solution | None:
-    """Grid search of y_eq for one model of K(t), then Huber weights from its residuals and again."""
+def _profile(layout: _Layout, y_lo: float, y_hi: float, open_lo: bool, open_hi: bool, guess_m: float, sign: float,
+             model: str) -> tuple[RestFit, float] | None:
+    """Grid search of y_eq for one model of K(t), then Huber weights from its residuals and again.
+
+    Returns the fit (x_eq = ``guess_m + sign * y_eq`` in the base frame, ``model`` naming K(t) at the
+    onset) and its BIC, which :func:`fit_rest_position` compares across models."""
     coarse = np.arange(y_lo, y_hi + 0.5 * COARSE_STEP_M, COARSE_STEP_M)
     if len(coarse) < 3:
         coarse = np.linspace(y_lo, y_hi, 3)
@@ -460,8 +441,11 @@ def _profile(layout: _Layout, y_lo: float, y_hi: float, open_lo: bool, open_hi: 
     y_std = float(np.sqrt(max(cov[-1, -1], 0.0)))
     k_var = np.diag(cov)[1:-1]
     k_std = np.sqrt(np.maximum(np.concatenate([k_var[:1] if onset_terms else [], k_var[onset_terms:]]), 0.0))
-    return _Solution(y_best, y_std, rss_best, layout.n_params + 1, tuple(float(v) for v in k_at),
-                     tuple(float(v) for v in k_std), float(coef_best[0]), on_edge, residual_rms)
+    n = len(d.f_n)
+    bic = n * np.log(max(rss_best, 1e-300) / n) + (layout.n_params + 1) * np.log(n)
+    fit = RestFit(guess_m + sign * y_best, y_std, tuple(float(v) for v in k_at), tuple(float(v) for v in k_std),
+                  float(coef_best[0]), model, n, on_edge, residual_rms)
+    return fit, float(bic)
 
 
 def _covariance(layout: _Layout, y_eq: float, coef: FloatArray) -> tuple[FloatArray, float]:

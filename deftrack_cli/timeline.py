@@ -87,6 +87,13 @@ def search_sorted_float(stamps: FloatArray, keys: FloatArray, side: str = "left"
     return result
 
 
+def true_runs(mask: Any) -> tuple[IntArray, IntArray]:
+    """Start and stop (exclusive) indices of the runs of True in the (N,) bool ``mask``, in order."""
+    padded = np.concatenate([[False], np.asarray(mask, dtype=np.bool_), [False]]).astype(np.int8)
+    edges = np.flatnonzero(np.diff(padded))
+    return edges[0::2], edges[1::2]
+
+
 def sorted_range(t_ns: IntArray, start_ns: int | None, stop_ns: int | None, *, inclusive: bool = False) -> slice:
     """The rows of sorted ``t_ns`` with ``start_ns <= t < stop_ns`` (``<=`` with ``inclusive``) as a slice.
 

@@ -259,3 +259,22 @@ def test_a_re_touch_just_before_a_stiffness_step_is_not_reported() -> None:
     assert all(abs(c["stiffness_n_per_m"] - 2000.0) < 40.0 for c in reported)
     assert all(set(c["checks"]) & {"rest-position-uncertain", "rest-position-unlocated"}
                for c in per_contact[:3] if not c["identifiable"])
+
+
+def test_time_reversed_parameters_negate_the_damping_only() -> None:
+    from deftrack_cli.observer import ObserverConfig
+
+    config = ObserverConfig(initial_damping_ns_per_m=np.full(3, 37.0), min_damping_ns_per_m=0.3)
+    forward = config.params(2)
+    backward = ObserverConfig.time_reversed(forward)
+    changed = np.flatnonzero(forward != backward)
+    assert list(changed) == [7, 11]
+    assert backward[7] == -37.0 and backward[11] == -np.inf
+
+
+def test_true_runs() -> None:
+    from deftrack_cli.timeline import true_runs
+
+    starts, stops = true_runs(np.array([True, True, False, True, False, False, True]))
+    assert list(starts) == [0, 3, 6] and list(stops) == [2, 4, 7]
+    assert [len(x) for x in true_runs(np.zeros(4, dtype=bool))] == [0, 0]

@@ -124,6 +124,15 @@ class ObserverConfig:
                          self.step_hold_s],
                         dtype=np.float64)
 
+    @staticmethod
+    def time_reversed(params: FloatArray) -> FloatArray:
+        """:meth:`params` for the filter on time-reversed streams: eq. (6)'s damping force D_e ẋ_e turns
+        into -D_e ẋ_e there, so the initial damping is negated and its lower bound lifted."""
+        out = params.copy()
+        out[7] = -params[7]      # initial D_e (see the order in params)
+        out[11] = -np.inf        # min_damping_ns_per_m
+        return out
+
     def params_for(self, geometry: ContactGeometry, axis: int) -> FloatArray:
         """:meth:`params` of one axis, started from the located environment's fits when configured."""
         if not self.start_from_fit:
@@ -363,12 +372,12 @@ def run_observer(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntAr
     causal = None
     if (config.smoothing if smooth is None else smooth) and axes and len(pose_t_ns) > 1:
         causal = out["k"].copy()
-        _smooth_backwards(out, pose_t_ns, position_m, wrench_t_ns, force_n, geometry, params, windows, backend)
+        _smooth_backwards(out, pose_t_ns, position_m, wrench_t_ns, force_n, geometry, config, params, windows,
+                          backend)
     return ObserverResult(pose_t_ns, out["k"], out["ks"], out["d"], out["ds"], out["x"], out["f"], out["b"], nis_p,
                           nis_f, tuple(restarts), saturated_intervals, int(saturated.sum()), nonfinite, causal)
 
 
-_D0, _MIN_D = 7, 11  # positions of the initial damping and its lower bound in the kernel's parameter vector
 
 
 def _filter_pass(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntArray, force_n: FloatArray,
@@ -401,8 +410,9 @@ def _filter_pass(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntAr
 
 
 def _smooth_backwards(out: dict[str, FloatArray], pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns: IntArray,
-                      force_n: FloatArray, geometry: ContactGeometry, params: dict[int, FloatArray],
-                      windows: Sequence[tuple[int, int | None]] | None, backend: str) -> None:
+                      force_n: FloatArray, geometry: ContactGeometry, config: ObserverConfig,
+                      params: dict[int, FloatArray], windows: Sequence[tuple[int, int | None]] | None,
+                      backend: str) -> None:
     """Replace ``out``'s stiffness by the two-filter smoothed one, in place.
 
     The same filter runs on the time-reversed streams: reversing time turns eq. (6)'s damping force
@@ -420,12 +430,7 @@ def _smooth_backwards(out: dict[str, FloatArray], pose_t_ns: IntArray, position_
         (mirror - (end if e is None else int(e)) + 1, None if s is None else mirror - int(s) + 1) for s, e in spans]
     if windows is None:
         reversed_windows = [(mirror - end + 1, None)]
-    back_params = {}
-    for a, p in params.items():
-        q = p.copy()
-        q[_D0] = -p[_D0]
-        q[_MIN_D] = -np.inf
-        back_params[a] = q
+    back_params = {a: ObserverConfig.time_reversed(p) for a, p in params.items()}
     back, _ = _filter_pass(mirror - pose_t_ns[::-1], position_m[::-1], mirror - wrench_t_ns[::-1], force_n[::-1],
                            geometry, back_params, reversed_windows[::-1], backend)
     # each pass starts where its contact window starts in its own time: the forward one at the onset,
@@ -444,7 +449,7 @@ def _smooth_backwards(out: dict[str, FloatArray], pose_t_ns: IntArray, position_
         # right after a step each pass lags until its step detector fires, its variance not yet raised:
         # the pass whose K̂ explains the local force better weighs more (the squared misfit of eq. 6 over
         # 10 ms); in steady stretches and on a smooth change both explain it alike and are averaged
-        floor = 0.01 * _force_variance(params[a])  # keeps a noiseless log's misfits apart from zero
+        floor = 0.01 * config.force_variance_n2  # keeps a noiseless log's misfits apart from zero
         misfit_f = _local_misfit(pose_t_ns, deformation[:, a], force_at_pose[:, a], kf, out["d"][:, a]) + floor
         misfit_b = _local_misfit(pose_t_ns, deformation[:, a], force_at_pose[:, a], kb, out["d"][:, a]) + floor
         ok = both & np.isfinite(misfit_f) & np.isfinite(misfit_b)
@@ -457,7 +462,6 @@ def _smooth_backwards(out: dict[str, FloatArray], pose_t_ns: IntArray, position_
 
 
 _MISFIT_S = 0.03  # the local force misfit of a pass is averaged over this long
-_FORCE_VARIANCE = 1  # position of W_f, the force measurement variance, in the kernel's parameter vector
 
 
 _START_UP_S = 0.5  # a pass is trusted fully this long after its (re)start (the paper's estimation delay)
@@ -490,10 +494,6 @@ def _moving_mean(t_ns: IntArray, values: FloatArray) -> FloatArray:
     out[: width // 2] = values[: width // 2]
     out[len(values) - width // 2:] = values[len(values) - width // 2:]
     return out
-
-
-def _force_variance(params: FloatArray) -> float:
-    return float(params[_FORCE_VARIANCE])
 
 
 def _local_misfit(t_ns: IntArray, deformation_m: FloatArray, force_n: FloatArray, stiffness_n_per_m: FloatArray,
