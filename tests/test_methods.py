@@ -76,7 +76,7 @@ def test_hunt_crossley_press_recovers_k_and_n_and_kv_stiffness_rises(hc_press: t
         assert medians[-1] > 1.3 * medians[0], (column, medians)
     # the user is told that the EKF's Kelvin-Voigt stiffness is not this body's: either its headline is not
     # identifiable (the contact is no spring at one rest position) or it disagrees with the Hunt-Crossley slope
-    assert any("[rest-position-inconsistent]" in w or ("hunt-crossley gives" in w and "combined standard errors" in w)
+    assert any("[rest-position-inconsistent]" in w or ("[estimators-disagree]" in w and "hunt-crossley" in w)
                for w in result.warnings)
     assert any("truth_metrics compare unlike quantities" in w for w in result.warnings)
 

@@ -20,6 +20,7 @@ from deftrack_cli.config import load_config
 from deftrack_cli.contact import ContactConfig, detect_contacts, noise_floor
 from deftrack_cli.errors import ConfigError
 from deftrack_cli.io import read_run, write_run
+from deftrack_cli.model import Role
 from deftrack_cli.synthetic import SyntheticSpec, generate
 
 REAL_LOGS = Path(__file__).resolve().parents[1].parent / "shared" / "real_logs"
@@ -278,3 +279,62 @@ def test_true_runs() -> None:
     starts, stops = true_runs(np.array([True, True, False, True, False, False, True]))
     assert list(starts) == [0, 3, 6] and list(stops) == [2, 4, 7]
     assert [len(x) for x in true_runs(np.zeros(4, dtype=bool))] == [0, 0]
+
+
+def test_check_rules_one_by_one() -> None:
+    """Each self-check on hand-made signals: what fires, with which code, and what stays quiet."""
+    from deftrack_cli.checks import force_follows_deformation, implausible_deformation, sliding
+
+    rng = np.random.default_rng(0)
+    n = 2000
+    normal = np.array([0.0, 0.0, -1.0])
+    press = np.zeros((n, 3))
+    press[:, 2] = -np.linspace(0.0, 0.003, n)
+    depth = np.linspace(0.0, 0.003, n)[:, None]
+    assert sliding(press, normal, depth) is None
+    wipe = press.copy()
+    wipe[:, 0] = np.linspace(0.0, 0.1, n)  # 100 mm across while pressing 3 mm
+    assert sliding(wipe, normal, depth).code == "sliding"  # type: ignore[union-attr]
+    push = np.zeros((n, 3))
+    push[:, 2] = -np.linspace(0.0, 0.2, n)  # 200 mm along the force
+    assert sliding(push, normal, np.linspace(0.0, 0.2, n)[:, None]).code == "sliding"  # type: ignore[union-attr]
+
+    d = np.linspace(0.002, 0.006, n)
+    spring = 1500.0 * d + rng.normal(0.0, 0.15, n)
+    assert force_follows_deformation(d, spring, "z") is None
+    sinking = 8.0 - 1000.0 * d + rng.normal(0.0, 0.15, n)  # the force falls as the tool goes deeper
+    assert force_follows_deformation(d, sinking, "z").code == "force-does-not-follow-deformation"  # type: ignore[union-attr]
+    creeping = np.linspace(0.010, 0.012, n)  # 2 mm further at a constant force: creep
+    assert force_follows_deformation(creeping, 5.0 + rng.normal(0.0, 0.15, n), "z").code == "creep"  # type: ignore[union-attr]
+    pushing = np.linspace(0.002, 0.030, n)  # 28 mm further at a constant force: no spring
+    assert force_follows_deformation(pushing, 5.0 + rng.normal(0.0, 0.15, n),
+                                     "z").code == "force-does-not-follow-deformation"  # type: ignore[union-attr]
+
+    assert implausible_deformation(d, "z", max_m=0.05, tolerance_m=1e-4) is None
+    assert implausible_deformation(-d, "z", max_m=0.05, tolerance_m=1e-4).code == "implausible-deformation"  # type: ignore[union-attr]
+    assert implausible_deformation(d * 20, "z", max_m=0.05, tolerance_m=1e-4).code == "implausible-deformation"  # type: ignore[union-attr]
+
+
+def test_a_surface_the_whole_contact_cannot_agree_with_is_refused() -> None:
+    """An onset fit claiming ±1 µm, 150 µm from where the whole contact puts the surface: the refinement
+    keeps the onset fit and says rest-position-inconsistent, which makes the axis not identifiable."""
+    from deftrack_cli.checks import FATAL
+    from deftrack_cli.contact import locate_environment, refine_rest_position
+
+    run = generate(SyntheticSpec(duration_s=9.0, seed=0))
+    p, w = run.pose, run.wrench
+    (c,) = detect_contacts(w.t_ns, w.force_n, ContactConfig())
+    g = locate_environment(p.t_ns, p.position_m, w.t_ns, w.force_n, c, ContactConfig())
+    rest = g.rest_position_m.copy()
+    rest[2] += 1.5e-4
+    std = g.rest_position_std_m.copy()
+    std[2] = 1e-6
+    overconfident = replace(g, rest_position_m=rest, rest_position_std_m=std)
+    k = np.full((len(p.t_ns), 3), np.nan)
+    inside = p.t_ns >= c.start_ns
+    truth = run.require(Role.TRUTH_STIFFNESS)
+    k[inside, 2] = np.interp(p.t_ns[inside], truth.t_ns, truth.values[:, 2])
+    refined = refine_rest_position(overconfident, p.t_ns, p.position_m, w.t_ns, w.force_n, p.t_ns, k, None)
+    assert [ch.code for ch in refined.checks] == ["rest-position-inconsistent"]
+    assert refined.rest_position_m[2] == rest[2]  # the surface was not moved silently
+    assert "rest-position-inconsistent" in FATAL
