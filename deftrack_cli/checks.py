@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from deftrack_cli.config import known_fields
+from deftrack_cli.errors import ConfigError
 from deftrack_cli.model import FloatArray
 
 
@@ -41,12 +43,10 @@ class ChecksConfig:
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any]) -> ChecksConfig:
-        from deftrack_cli.config import known_fields
-        from deftrack_cli.errors import ConfigError
-
         config = cls(**known_fields(cls, section))
         if not all(v > 0 for v in (config.max_deformation_m, config.sliding_ratio, config.sliding_min_travel_m,
-                                   config.disagreement_sigmas)) or not -1 <= config.min_correlation <= 1:
+                                   config.disagreement_sigmas, config.max_rest_std_fraction)) \
+                or not -1 <= config.min_correlation <= 1:
             raise ConfigError("[checks] thresholds must be > 0 and min_correlation in [-1, 1]")
         return config
 

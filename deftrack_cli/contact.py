@@ -47,7 +47,8 @@ class ContactConfig:
     debounce_s : float
         A contact must last, and a release must last, this long [s].
     noise_window_s : float
-        Length of the first stretch of the log used for the noise floor and force bias [s].
+        The first look at the log [s]: it sets where the free-space stretch ends (the force's first
+        rise) and is where the evidence that a log starts in contact is looked for.
     subtract_bias : bool or "auto"
         Remove the median free-space force (sensor bias) before everything else; ``"auto"`` removes
         only the components that differ from zero by more than 3 standard errors (a tared sensor's
