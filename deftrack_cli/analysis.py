@@ -472,10 +472,24 @@ def _locate_contact(pose_t: IntArray, position: FloatArray, wrench_t: IntArray, 
     for _ in range(contact_cfg.refine_passes):
         first = run_observer(pt[ps], pp[ps], wt[ws], wf[ws], geometry, obs_cfg, windows=[(start, end)],
                              backend=backend, smooth=False)
-        geometry = refine_rest_position(geometry, pose_t[p_ctx], position[p_ctx], wrench_t, force, pt[ps],
-                                        first.stiffness_n_per_m, end)
+        refined = refine_rest_position(geometry, pose_t[p_ctx], position[p_ctx], wrench_t, force, pt[ps],
+                                       first.stiffness_n_per_m, end)
         del first  # a long contact's first pass is ~120 MB of estimates
+        settled = _rest_settled(geometry, refined)
+        geometry = refined
+        if settled:
+            break
     return geometry
+
+
+def _rest_settled(before: ContactGeometry, after: ContactGeometry) -> bool:
+    """Whether a refinement pass left every axis's rest position within its standard error of where it was.
+
+    Another pass would run the filter with the same rest position (to within what the data resolves),
+    find the same steady stretches and fit the same rest position: it is skipped.
+    """
+    shift = np.abs(after.rest_position_m - before.rest_position_m)
+    return all(shift[a] == 0.0 or shift[a] <= after.rest_position_std_m[a] for a in after.axes)
 
 
 def _stitch(pose_t: IntArray, columns: Mapping[str, FloatArray], parts: Sequence[_ContactPart]) -> ObserverResult:

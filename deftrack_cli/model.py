@@ -54,9 +54,24 @@ VECTOR_COLUMNS: tuple[str, ...] = ("x", "y", "z")
 
 
 def _frozen(array: npt.ArrayLike, dtype: type) -> Any:
+    """A read-only copy of ``array``; an array already read-only and of ``dtype`` is kept as it is
+    (:func:`handed_over`: a reader's columns of an hour of samples are not copied again)."""
+    if isinstance(array, np.ndarray) and array.dtype == dtype and not array.flags.writeable:
+        return array
     out: Any = np.array(array, dtype=dtype, copy=True)
     out.setflags(write=False)
     return out
+
+
+def handed_over(array: Any) -> Any:
+    """A read-only view of ``array``, for a :class:`Stream` to keep without a copy.
+
+    For arrays their maker has just computed and will not write again (a reader's decoded columns);
+    anything else is copied by the Stream, so that nobody's later writes reach it.
+    """
+    view = np.asarray(array).view()
+    view.setflags(write=False)
+    return view
 
 
 @dataclass(frozen=True, eq=False)

@@ -59,6 +59,7 @@ from deftrack_cli.model import (
     Role,
     Run,
     Stream,
+    handed_over,
 )
 from deftrack_cli.progress import decoding_topic
 
@@ -900,8 +901,9 @@ def _stream_from_decoded(source: str, t: TopicData, dec: Decoded, log_ns: IntArr
     if dec.columns == POSE_COLUMNS and len(values) and (
             role in (Role.POSE, Role.CMD_POSE) or (np.linalg.norm(values[:, 3:7], axis=1) > 1e-9).all()):
         values = _normalise_pose_rows(source, t.topic, values)
-    stream = Stream(t.topic, t.msg_type, role, stamps, values, dec.columns, units, frame_id=dec.frame_id,
-                    labels=labels, time_source=time_source)
+    # the decoded columns are this reader's own, written no more: the stream keeps them without a copy
+    stream = Stream(t.topic, t.msg_type, role, handed_over(stamps), handed_over(values), dec.columns, units,
+                    frame_id=dec.frame_id, labels=labels, time_source=time_source)
     return stream, notes
 
 

@@ -490,7 +490,7 @@ def _moving_mean(t_ns: IntArray, values: FloatArray) -> FloatArray:
     width = max(1, round(_MISFIT_S / max(dt, 1e-9)) | 1)
     if width >= len(values):
         return values
-    out: FloatArray = np.convolve(values, np.ones(width) / width, mode="same")
+    out = _box_mean(values, width)
     out[: width // 2] = values[: width // 2]
     out[len(values) - width // 2:] = values[len(values) - width // 2:]
     return out
@@ -504,13 +504,23 @@ def _local_misfit(t_ns: IntArray, deformation_m: FloatArray, force_n: FloatArray
     width = min(max(3, round(_MISFIT_S / max(dt, 1e-9)) | 1), max(1, len(t_s)) | 1)
     if width > len(t_s):
         width = 1
-    kernel = np.ones(width) / width
     rate = np.gradient(deformation_m, t_s) if len(t_s) > 1 else np.zeros(len(t_s))
-    rate = np.convolve(np.nan_to_num(rate), kernel, mode="same")
+    rate = _box_mean(np.nan_to_num(rate), width)
     residual = force_n - stiffness_n_per_m * deformation_m - np.nan_to_num(damping_ns_per_m) * rate
     squared = np.where(np.isfinite(residual), residual * residual, 0.0)
-    counts = np.convolve(np.isfinite(residual).astype(np.float64), kernel, mode="same")
-    out: FloatArray = np.convolve(squared, kernel, mode="same") / np.maximum(counts, 1e-12)
+    counts = _box_mean(np.isfinite(residual).astype(np.float64), width)
+    # (a running sum's rounding can leave a hair below zero after large residuals)
+    out: FloatArray = np.maximum(_box_mean(squared, width), 0.0) / np.maximum(counts, 1e-12)
+    return out
+
+
+def _box_mean(values: FloatArray, width: int) -> FloatArray:
+    """(N,) centred mean of ``values`` (N,) over an odd ``width`` of samples, zeros beyond the ends:
+    ``np.convolve(values, np.ones(width) / width, mode="same")``, from a running sum (one pass, not
+    one per sample of the window)."""
+    pad = np.zeros(width // 2)
+    running = np.concatenate([[0.0], np.cumsum(np.concatenate([pad, values, pad]))])
+    out: FloatArray = (running[width:] - running[:-width]) / width
     return out
 
 

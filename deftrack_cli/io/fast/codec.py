@@ -328,7 +328,6 @@ class _CompiledFixed:
         self.values_u64 = values.reshape(-1).view(np.uint64)
         self.has_header = LAYOUTS[msg_type].has_header
         self.templates: dict[int, tuple[_Template, tuple[Any, Any, Any]] | None] = {}
-        self.last: _Template | None = None
 
     def _template(self, piece: Packed, width: int) -> tuple[_Template, tuple[Any, Any, Any]] | None:
         from deftrack_cli.io.fast.kernels import fixed_words
@@ -345,28 +344,40 @@ class _CompiledFixed:
             self.templates[width] = entry
         return self.templates[width]
 
-    def decode(self, piece: Packed, offset: int) -> bool:
+    def decode(self, piece: Packed, offset: int) -> tuple[bool, str | None]:
+        """Rows ``offset...`` from ``piece``: whether it was decoded whole, and the frame id of its template
+        (None: no header, or an empty batch).  Batches write disjoint rows: two threads may decode at once."""
         from deftrack_cli.io.fast.kernels import decode_fixed_rows
 
         width = piece.width
         if width is None or not len(piece):
-            return width is not None
+            return width is not None, None
         entry = self._template(piece, width)
         if entry is None:
-            return False
+            return False, None
         tpl, (word_at, word_mask, word_value) = entry
         stamp_at = tpl.stamps[0] if self.has_header else -1
         at, k = tpl.blocks[0]
         if len(piece.buf) != width * len(piece) or offset + len(piece) > len(self.stamp):
-            return False  # (the kernel does not check bounds)
+            return False, None  # (the kernel does not check bounds)
         bad = decode_fixed_rows(piece.buf, width, word_at, word_mask, word_value, stamp_at, self.encoding == "cdr",
                                 at, k, self.stamp, self.values_u64, offset)
-        self.last = tpl
-        return int(bad) == 0
+        return int(bad) == 0, tpl.texts[0] if self.has_header else None
 
-    def varies(self, frame: str) -> bool:
-        """The frame id of the last batch decoded differs from ``frame``."""
-        return self.has_header and self.last is not None and self.last.texts[0] != frame
+    def decode_all(self, pieces: Sequence[Packed], offsets: Sequence[int]) -> list[tuple[bool, str | None]]:
+        """:meth:`decode` of every batch; those of a long topic on two threads (the kernel leaves the GIL)."""
+        if offsets[-1] < _THREADED_MESSAGES or len(pieces) < 2:
+            return [self.decode(piece, offset) for piece, offset in zip(pieces, offsets, strict=False)]
+        from concurrent.futures import ThreadPoolExecutor
+
+        for piece in pieces:  # the templates first, so that the threads only read them
+            if piece.width is not None and len(piece):
+                self._template(piece, piece.width)
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            return list(pool.map(self.decode, pieces, offsets[:-1]))
+
+
+_THREADED_MESSAGES = 200_000  # a topic this long is decoded on two threads (fewer: not worth a thread's start)
 
 
 def decode_fixed(raws: Sequence[Any], msg_type: str, encoding: Encoding) -> FixedDecoded | None:
@@ -404,14 +415,14 @@ def decode_fixed(raws: Sequence[Any], msg_type: str, encoding: Encoding) -> Fixe
     stamp = np.zeros(n, np.int64)
     values = np.empty((n, k))
     vary = False
-    offset = 0
     compiled = _CompiledFixed(msg_type, encoding, stamp, values)
+    offsets = np.cumsum([0, *(len(p) for p in pieces)]).tolist()
+    decoded = compiled.decode_all(pieces, offsets)
     checked = False
     try:
-        for piece in pieces:
-            if compiled.decode(piece, offset):  # one layout throughout (the usual case)
-                vary = vary or compiled.varies(frame)
-                offset += len(piece)
+        for piece, offset, (whole, piece_frame) in zip(pieces, offsets, decoded, strict=False):
+            if whole:  # one layout throughout (the usual case)
+                vary = vary or (piece_frame is not None and piece_frame != frame)
                 continue
             if not checked:
                 checked = True
@@ -422,7 +433,6 @@ def decode_fixed(raws: Sequence[Any], msg_type: str, encoding: Encoding) -> Fixe
                     _put(stamp, index, offset, _stamp_ns(mat, tpl.stamps[0], encoding))
                     vary = vary or tpl.texts[0] != frame
                 _put(values, index, offset, _doubles(mat, *tpl.blocks[0]))
-            offset += len(piece)
     except _NoFastPath:
         return _decode_loop(_all_raws(pieces), msg_type, encoding, frame, child)
     return FixedDecoded(stamp, values, frame, child, vary)
