@@ -44,11 +44,11 @@ from deftrack_cli.model import Run
 
 def bag_listing(storage: Path) -> Path | None:
     """The ROS 2 bag folder whose metadata.yaml lists ``storage`` among its files, else None."""
-    from ruamel.yaml import YAML
-
     meta = storage.parent / "metadata.yaml"
     if not meta.is_file():
         return None
+    from ruamel.yaml import YAML  # (only now: most logs have no metadata.yaml beside them)
+
     try:
         info = YAML(typ="safe").load(meta.read_text())["rosbag2_bagfile_information"]
         names = [Path(str(name)).name for name in info["relative_file_paths"]]

@@ -415,6 +415,10 @@ def decode_topic(data: TopicData) -> Decoded | dict[str, Decoded]:
             joints = codec.decode_joint_states_fixed(batches, enc)
             if joints is not None:
                 dec = _joint_states_from_arrays(joints)
+        elif not _SLOW and msg_type == STRING:
+            texts = codec.decode_strings(batches, enc)
+            if texts is not None:
+                dec = _decode_strings(texts, has_header=False)
         elif not _SLOW and msg_type == TF_MESSAGE:
             transforms = codec.decode_tf(batches, enc)
             if transforms is not None:

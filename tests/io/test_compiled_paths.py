@@ -21,6 +21,8 @@ from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.io.cleanup import clean_samples
 from deftrack_cli.io.fast import bag1_scan, batches, codec, mcap_scan
 
+pytestmark = pytest.mark.usefixtures("compiled_paths")  # (small files would take the Python walk)
+
 T0 = 1_700_000_000_000_000_000
 MS = 1_000_000
 POSE = "geometry_msgs/msg/PoseStamped"

@@ -23,6 +23,8 @@ from deftrack_cli.io.ros_collect import time_ordered
 from deftrack_cli.io.ros_messages import TopicData, build_run
 from deftrack_cli.model import Role, Run
 
+pytestmark = pytest.mark.usefixtures("compiled_paths")  # (small files would take the Python walk)
+
 T0 = 1_700_000_000_000_000_000
 MS = 1_000_000
 FRAMES = ("base", "", "b", "world_frame", "é/ü")

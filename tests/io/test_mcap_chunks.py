@@ -24,6 +24,8 @@ from deftrack_cli.io.mcap_writer import CHUNK_SIZE, write_mcap
 from deftrack_cli.io.ros_messages import METADATA_RECORD, OutTopic, encode_run, merged_order, output_metadata
 from deftrack_cli.model import Run
 
+pytestmark = pytest.mark.usefixtures("compiled_paths")  # (small files would take the Python walk)
+
 
 def reference_mcap(topics: list[OutTopic], metadata: dict[str, str], chunk_size: int = CHUNK_SIZE) -> bytes:
     """What write_mcap wrote before: mcap's Writer, one add_message call per message."""

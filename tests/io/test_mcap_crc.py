@@ -6,9 +6,12 @@ import struct
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from deftrack_cli.io import read_run, write_run
 from deftrack_cli.synthetic import SyntheticSpec, generate
+
+pytestmark = pytest.mark.usefixtures("compiled_paths")  # (small files would take the Python walk)
 
 
 def _chunk_offsets(data: bytes) -> list[int]:

@@ -10,6 +10,8 @@ from hypothesis import strategies as st
 from deftrack_cli.io.fast.codec import LAYOUTS, decode_fixed, encode_fixed
 from deftrack_cli.io.ros_objects import typestore
 
+pytestmark = pytest.mark.usefixtures("compiled_paths")  # (small files would take the Python walk)
+
 FIXED_TYPES = ["geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/WrenchStamped", "geometry_msgs/msg/Vector3Stamped",
                "geometry_msgs/msg/Pose", "geometry_msgs/msg/Wrench", "std_msgs/msg/Float64"]
 frames = st.text(alphabet=st.characters(codec="utf-8", exclude_categories=("Cs",)), max_size=12)
@@ -119,3 +121,38 @@ def test_big_endian_cdr_is_left_to_rosbags_with_the_same_columns(msg_type: str) 
     np.testing.assert_array_equal(decoded[1].stamp_ns, decoded[0].stamp_ns)
     assert (decoded[1].frame_id, decoded[1].has_header, decoded[1].columns) == \
         (decoded[0].frame_id, decoded[0].has_header, decoded[0].columns)
+
+
+@pytest.mark.parametrize("encoding", ["cdr", "ros1"])
+@settings(max_examples=40, deadline=None)
+@given(texts=st.lists(frames, min_size=1, max_size=6))
+def test_strings_fast_path_matches_rosbags(encoding: str, texts: list[str]) -> None:
+    from deftrack_cli.io.fast.codec import decode_strings
+
+    store = typestore(encoding)  # type: ignore[arg-type]
+    serialize = store.serialize_cdr if encoding == "cdr" else store.serialize_ros1
+    deserialize = store.deserialize_cdr if encoding == "cdr" else store.deserialize_ros1
+    string = store.types["std_msgs/msg/String"]
+    raws = [bytes(serialize(string(data=text), "std_msgs/msg/String")) for text in texts]
+    assert decode_strings(raws, encoding) == [deserialize(raw, "std_msgs/msg/String").data  # type: ignore[arg-type]
+                                              for raw in raws] == texts
+
+
+@pytest.mark.parametrize(("encoding", "raw"), [
+    ("cdr", b"\x00\x00\x00\x00\x00\x00\x00\x02A\x00"),      # big-endian CDR
+    ("cdr", b"\x00\x01\x00\x00\x05\x00\x00\x00AB\x00"),     # shorter than its length says
+    ("cdr", b"\x00\x01\x00\x00\x02\x00\x00\x00AB"),         # no closing NUL
+    ("cdr", b"\x00\x01\x00\x00\x02\x00\x00\x00A\x00junk"),  # bytes after the string
+    ("ros1", b"\x03\x00\x00\x00AB"),                         # shorter than its length says
+    ("ros1", b"\x02\x00\x00\x00\xff\xfe"),                   # not UTF-8
+])
+def test_strings_fast_path_leaves_odd_messages_to_rosbags(encoding: str, raw: bytes) -> None:
+    from deftrack_cli.io.fast.codec import decode_strings
+
+    assert decode_strings([encode_one(encoding), raw], encoding) is None  # type: ignore[arg-type]
+
+
+def encode_one(encoding: str) -> bytes:
+    from deftrack_cli.io.fast.codec import encode_string
+
+    return encode_string("B", encoding)  # type: ignore[arg-type]

@@ -37,6 +37,8 @@ from deftrack_cli.io.rosbag1_writer import write_rosbag1
 from deftrack_cli.io.rosbag2_writer import write_rosbag2
 from deftrack_cli.model import Role, Run, Stream
 
+pytestmark = pytest.mark.usefixtures("compiled_paths")  # (small files would take the Python walk)
+
 ENCODINGS = ["cdr", "ros1"]
 NO_SURROGATES: tuple[Literal["Cs"]] = ("Cs",)
 texts = st.text(alphabet=st.characters(codec="utf-8", exclude_categories=NO_SURROGATES), max_size=6)

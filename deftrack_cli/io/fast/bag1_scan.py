@@ -27,7 +27,6 @@ from typing import Any
 
 import numpy as np
 
-from deftrack_cli.io.fast import kernels
 from deftrack_cli.io.fast.batches import Packed, column, equal_ranges, gather_rows
 from deftrack_cli.model import IntArray
 from deftrack_cli.progress import bytes_read
@@ -36,6 +35,9 @@ _U32 = struct.Struct("<I")
 _TIME = struct.Struct("<II")
 OP_MSG_DATA, OP_BAG_HEADER, OP_INDEX_DATA, OP_CHUNK, OP_CONNECTION = 0x02, 0x03, 0x04, 0x05, 0x07
 MAGIC = b"#ROSBAG V2.0\n"
+# A smaller bag's chunks are walked record by record in Python (~0.1 s), not by the compiled split, whose
+# loading (numba and its cache, ~0.5 s) would be most of a short command's time
+COMPILED_FROM_BYTES = 8 << 20
 # Header fields of a message data record, each with its uint32 length prefix.
 _OP_MSG = b"\x04\x00\x00\x00op=\x02"
 _OP_CHUNK = b"\x04\x00\x00\x00op=\x05"
@@ -114,8 +116,10 @@ def _decompress(kind: bytes, data: Any) -> Any:
 
 
 def _records(buf: Any, start: int, end: int, conns: dict[int, Connection], wanted: Wanted,
-             in_chunk: bool, sink: Sink, parts: Parts, indexes: list[tuple[int, bytes]] | None = None) -> int:
-    """Walk records in ``buf[start:end]``; returns the position after the last complete record."""
+             in_chunk: bool, sink: Sink, parts: Parts, indexes: list[tuple[int, bytes]] | None = None,
+             compiled: bool = True) -> int:
+    """Walk records in ``buf[start:end]``; returns the position after the last complete record.  ``compiled``:
+    chunks are first offered to the compiled split (else walked here, record by record)."""
     pos = start
     while pos < end:
         if pos + 4 > end:
@@ -162,8 +166,9 @@ def _records(buf: Any, start: int, end: int, conns: dict[int, Connection], wante
                 conns[cid] = Connection(topic, msg_type, keep=keep, msgdef=msgdef)
         elif op == OP_CHUNK and not in_chunk:
             inner = _decompress(bytes(fields[b"compression"]), buf[dstart:dstart + dlen])
-            if not (_split(inner, conns, wanted, parts) or (indexes and _indexed(bytes(inner), indexes, conns, wanted,
-                                                                                parts))):
+            taken = compiled and (_split(inner, conns, wanted, parts)
+                                  or bool(indexes and _indexed(bytes(inner), indexes, conns, wanted, parts)))
+            if not taken:
                 try:
                     _records(inner, 0, len(inner), conns, wanted, True, sink, parts)
                 except Truncated:
@@ -176,6 +181,8 @@ def _split(inner: Any, conns: dict[int, Connection], wanted: Wanted, parts: Part
     """Take a chunk of plain message records apart in one compiled pass (:func:`~deftrack_cli.io.fast.kernels.
     split_bag1_chunk`); False (nothing added) for anything else: connection records, other header fields, a
     cut record, an unknown connection (the index or the record walk then reads it)."""
+    from deftrack_cli.io.fast import kernels
+
     ids = np.array(sorted(conns), np.int64)
     keep = np.array([conns[c].keep for c in ids.tolist()], bool)
     status, groups, log_ns, payload, sizes = kernels.split_bag1_chunk(np.frombuffer(inner, np.uint8), ids, keep)
@@ -311,7 +318,7 @@ def scan_bag1(path: Path, wanted: Wanted = None) -> Scan:
         while pos < size:
             bytes_read(pos, size)  # the progress bar's reading stage
             try:
-                pos = _top_record(buf, pos, size, conns, wanted)
+                pos = _top_record(buf, pos, size, conns, wanted, size >= COMPILED_FROM_BYTES)
             except Truncated:
                 n = sum(c.count for c in conns.values())
                 lost = (f"the bag of {size} bytes is truncated: the {n} messages of its complete chunks were "
@@ -327,7 +334,7 @@ def scan_bag1(path: Path, wanted: Wanted = None) -> Scan:
     return Scan(conns, lost)
 
 
-def _top_record(buf: Any, pos: int, size: int, conns: dict[int, Connection], wanted: Wanted) -> int:
+def _top_record(buf: Any, pos: int, size: int, conns: dict[int, Connection], wanted: Wanted, compiled: bool) -> int:
     if pos + 4 > size:
         raise Truncated
     (hlen,) = _U32.unpack_from(buf, pos)
@@ -344,7 +351,7 @@ def _top_record(buf: Any, pos: int, size: int, conns: dict[int, Connection], wan
     indexes, after = None, end
     if buf.find(_OP_CHUNK, pos + 4, pos + 4 + hlen) >= 0:
         indexes, after = _index_records(buf, end, size)  # skipped afterwards: they only index this chunk
-    _records(buf, pos, end, scratch, wanted, False, sink, parts, indexes)
+    _records(buf, pos, end, scratch, wanted, False, sink, parts, indexes, compiled)
     conns.update(scratch)
     for cid, log_ns, piece in parts:
         conns[cid].log_parts.append(log_ns)

@@ -377,6 +377,7 @@ class _CompiledFixed:
             return list(pool.map(self.decode, pieces, offsets[:-1]))
 
 
+COMPILED_FROM_MESSAGES = 50_000  # a topic this long is decoded by the compiled pass (numba loaded for it)
 _THREADED_MESSAGES = 200_000  # a topic this long is decoded on two threads (fewer: not worth a thread's start)
 
 
@@ -417,7 +418,8 @@ def decode_fixed(raws: Sequence[Any], msg_type: str, encoding: Encoding) -> Fixe
     vary = False
     compiled = _CompiledFixed(msg_type, encoding, stamp, values)
     offsets = np.cumsum([0, *(len(p) for p in pieces)]).tolist()
-    decoded = compiled.decode_all(pieces, offsets)
+    # a short topic is split by layout with numpy alone: loading the compiled decoder would cost more
+    decoded = compiled.decode_all(pieces, offsets) if n >= COMPILED_FROM_MESSAGES else [(False, None)] * len(pieces)
     checked = False
     try:
         for piece, offset, (whole, piece_frame) in zip(pieces, offsets, decoded, strict=False):
@@ -558,6 +560,46 @@ def encode_string(text: str, encoding: Encoding) -> bytes:
     if encoding == "cdr":
         return b"\x00\x01\x00\x00" + struct.pack("<I", len(data) + 1) + data + b"\x00"
     return struct.pack("<I", len(data)) + data
+
+
+def decode_strings(raws: Sequence[Any], encoding: Encoding) -> list[str] | None:
+    """The texts of N std_msgs/String messages (the inverse of :func:`encode_string`), or None when a
+    message is not one such message in little-endian CDR or ROS 1 (rosbags decodes it then, and says
+    what is wrong).
+
+    ``raws``: raw messages (bytes) or :class:`Packed` batches.  A log's strings repeat (phase labels,
+    states): each distinct message is decoded once.
+    """
+    texts: dict[bytes, str] = {}
+    out: list[str] = []
+    for piece in as_pieces(raws):
+        for raw in piece.to_list():
+            text = texts.get(raw)
+            if text is None:
+                text = _string_of(raw, encoding)
+                if text is None:
+                    return None
+                texts[raw] = text
+            out.append(text)
+    return out
+
+
+def _string_of(raw: bytes, encoding: Encoding) -> str | None:
+    head = 4 if encoding == "cdr" else 0
+    if len(raw) < head + 4 or (encoding == "cdr" and raw[:2] != b"\x00\x01"):
+        return None
+    (n,) = struct.unpack_from("<I", raw, head)
+    end = head + 4 + n
+    if encoding == "cdr":  # the length counts a closing NUL; a writer may pad the message to 4 bytes
+        if n < 1 or raw[end - 1:end] != b"\x00" or not end <= len(raw) < end + 4 or raw[end:].strip(b"\x00"):
+            return None
+        end -= 1
+    elif len(raw) != end:
+        return None
+    try:
+        return raw[head + 4:end].decode("utf-8")
+    except UnicodeDecodeError:
+        return None
 
 
 # ------------------------------------------------------------------------------------ sequences

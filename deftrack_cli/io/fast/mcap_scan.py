@@ -32,7 +32,6 @@ from typing import Any
 
 import numpy as np
 
-from deftrack_cli.io.fast import kernels
 from deftrack_cli.io.fast.batches import Packed
 from deftrack_cli.model import IntArray
 from deftrack_cli.progress import bytes_read
@@ -45,6 +44,9 @@ _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, length, channel id, sequence, log
 _MESSAGE_FIXED = 2 + 4 + 8 + 8
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
 _IN_PYTHON = np.isin(np.arange(256), [OP_HEADER, OP_SCHEMA, OP_CHANNEL, OP_METADATA])  # opcodes walk() handles
+# A smaller file is walked record by record in Python: its ~0.1 s beats loading the compiled walk (numba
+# and its cache, ~0.5 s), which a command like ``info`` of a short log would otherwise spend most of its time on.
+COMPILED_FROM_BYTES = 8 << 20
 
 
 class Truncated(Exception):
@@ -147,25 +149,38 @@ def _decompress(kind: str, data: Any, size: int) -> Any:
                      "uncompressed chunks)")
 
 
-def _prepare(kind: str, data: Any, size: int, slots: tuple[Any, ...]) -> tuple[Any, int, tuple[Any, ...], Any]:
+def _prepare(kind: str, data: Any, size: int, slots: tuple[Any, ...] | None
+             ) -> tuple[Any, int, tuple[Any, ...] | None, Any]:
     """A worker thread's job (zstd / lz4, zlib and the numba kernels release the GIL): the decompressed
     records, their CRC-32, the channel slots used and :func:`~deftrack_cli.io.fast.kernels.split_mcap_chunk` of
-    them (valid while the channels are those of ``slots``)."""
+    them (valid while the channels are those of ``slots``; None: no compiled walk, the split is None)."""
     try:
         inner = _decompress(kind, data, size)
         crc = zlib.crc32(inner)
-        array = np.frombuffer(inner, np.uint8)
-        split = kernels.split_mcap_chunk(array, slots[1], slots[2], _IN_PYTHON)
-        del array  # (a view of the mmap when uncompressed)
+        split = None
+        if slots is not None:
+            from deftrack_cli.io.fast import kernels
+
+            array = np.frombuffer(inner, np.uint8)
+            split = kernels.split_mcap_chunk(array, slots[1], slots[2], _IN_PYTHON)
+            del array  # (a view of the mmap when uncompressed)
     finally:
         if isinstance(data, memoryview):
             data.release()  # the mmap cannot close while a view of it is alive
     return (None if kind == "" else inner), crc, slots, split  # None: the caller reads the records again
 
 
+def _split_whole(split: Any) -> bool:
+    """Whether the compiled split of a chunk took all its records apart."""
+    from deftrack_cli.io.fast import kernels
+
+    return bool(split[0] == kernels.WALK_OK)
+
+
 class _Walker:
-    def __init__(self, keep: Any) -> None:
+    def __init__(self, keep: Any, compiled: bool = True) -> None:
         self.keep = keep  # callable(Channel) -> bool
+        self.compiled = compiled  # take chunks apart with the compiled walk (else record by record)
         self.schemas: dict[int, tuple[str, str, str]] = {}
         self.channels: dict[int, Channel] = {}
         self.metadata: list[tuple[str, dict[str, str]]] = []
@@ -220,6 +235,8 @@ class _Walker:
         int32 group per id, (K + 1,) bool keep per group, the K channels); group K collects (to count them) the
         messages of ids without a channel record.  The same object until the channels change (never changed
         in place: worker threads hold it)."""
+        from deftrack_cli.io.fast import kernels
+
         key = tuple((cid, id(chan)) for cid, chan in self.channels.items())
         if self._slot_cache[0] != key:
             chans = list(self.channels.values())
@@ -231,6 +248,8 @@ class _Walker:
 
     def _known(self) -> Any:
         """(65537,) bool: which channel ids have a channel record (the last entry: not a message)."""
+        from deftrack_cli.io.fast import kernels
+
         known = np.zeros(kernels.NO_CHANNEL + 1, bool)
         known[list(self.channels)] = True
         return known
@@ -264,10 +283,10 @@ class _Walker:
         split = None
         if ready is not None:
             inner, actual, slots, split = ready
-            if slots is not self._slots():
+            if split is not None and slots is not self._slots():
                 split = None  # a channel record came in between: split again
-            if inner is None:  # uncompressed: the worker read the records in place
-                inner = buf[p + 8:p + 8 + rec_len] if split is None or split[0] != kernels.WALK_OK else b""
+            if inner is None:  # uncompressed: the worker read the records in place (the split needs no copy)
+                inner = buf[p + 8:p + 8 + rec_len] if split is None or not _split_whole(split) else b""
         else:
             inner, actual = _decompress(kind, buf[p + 8:p + 8 + rec_len], size), None
         (crc,) = struct.unpack_from("<I", buf, start + 24)
@@ -289,6 +308,10 @@ class _Walker:
         Messages count for the channels known when they come (as in the record walk): schema / channel /
         metadata / header records inside the chunk are handled in Python, in order, between the messages.
         """
+        if not self.compiled:
+            return False
+        from deftrack_cli.io.fast import kernels
+
         data = np.frombuffer(inner, np.uint8)
         _key, slot, keep, chans = self._slots()
         status, groups, log_grouped, payload, sizes = \
@@ -419,13 +442,13 @@ def scan_mcap(path: Path, keep: Any) -> Scan:
     ValueError, struct.error, OSError
         Not MCAP, or corrupted before the first message; callers wrap them in LogError.
     """
-    walker = _Walker(keep)
     with path.open("rb") as handle, mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ) as buf:
         if buf[:len(MAGIC)] != MAGIC:
             raise ValueError("not an MCAP file (bad magic)")
         size = len(buf)
+        walker = _Walker(keep, compiled=size >= COMPILED_FROM_BYTES)
         _summary_channels(walker, buf, size)
-        walker.prefetch = _Prefetch(buf, size, walker._slots)
+        walker.prefetch = _Prefetch(buf, size, walker._slots if walker.compiled else lambda: None)
         try:
             lost = _walk_top(walker, buf, size)
         finally:

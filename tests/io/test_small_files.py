@@ -1,0 +1,47 @@
+"""Small logs are read without the compiled paths (no numba to load), to the same result."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from deftrack_cli.io import read_run
+from deftrack_cli.io.fast import bag1_scan, codec, mcap_scan
+from deftrack_cli.model import Run
+
+SAMPLES = Path(__file__).resolve().parents[2] / "sample_logs"
+
+
+def _assert_same_run(a: Run, b: Run) -> None:
+    assert [(s.topic, s.role, s.columns, s.frame_id, s.labels, s.time_source) for s in a.streams] == \
+        [(s.topic, s.role, s.columns, s.frame_id, s.labels, s.time_source) for s in b.streams]
+    for x, y in zip(a.streams, b.streams, strict=True):
+        np.testing.assert_array_equal(x.t_ns, y.t_ns)
+        np.testing.assert_array_equal(x.values, y.values)
+    assert a.read_warnings == b.read_warnings
+    assert dict(a.metadata) == dict(b.metadata)
+
+
+@pytest.mark.parametrize("name", ["press.mcap", "assembly.bag"])
+def test_small_log_reads_the_same_without_the_compiled_paths(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = SAMPLES / name
+    assert path.stat().st_size < min(mcap_scan.COMPILED_FROM_BYTES, bag1_scan.COMPILED_FROM_BYTES)
+    plain = read_run(path)
+    monkeypatch.setattr(mcap_scan, "COMPILED_FROM_BYTES", 0)
+    monkeypatch.setattr(bag1_scan, "COMPILED_FROM_BYTES", 0)
+    monkeypatch.setattr(codec, "COMPILED_FROM_MESSAGES", 0)
+    _assert_same_run(plain, read_run(path))
+
+
+@pytest.mark.parametrize("name", ["press.mcap", "assembly.bag", "press.csv"])
+def test_info_of_a_small_log_does_not_load_numba(name: str) -> None:
+    code = ("import sys\nfrom typer.testing import CliRunner\nfrom deftrack_cli.cli.app import app\n"
+            f"result = CliRunner().invoke(app, ['info', {str(SAMPLES / name)!r}])\n"
+            "assert result.exit_code == 0, result.output\n"
+            "print(sorted(m for m in sys.modules if m == 'numba' or m.startswith('scipy')))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
