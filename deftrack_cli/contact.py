@@ -148,6 +148,8 @@ class ContactGeometry:
     checks : self-check findings of the location (codes and sentences)
     free_from_ns : where the free space before this contact starts (the previous contact's end; None: the log's start)
     rest_fits : per axis, the whole-contact fit (:class:`deftrack_cli.rest_position.RestFit`, K per steady stretch)
+    onset_fits : per axis, the onset fit of :func:`locate_environment` (its model of K(t) at the onset is
+        the whole-contact fit's too)
     """
 
     rest_position_m: FloatArray
@@ -165,6 +167,7 @@ class ContactGeometry:
     checks: tuple[Check, ...] = ()
     free_from_ns: int | None = None
     rest_fits: Mapping[int, RestFit] = field(default_factory=dict)
+    onset_fits: Mapping[int, RestFit] = field(default_factory=dict)
 
     def deformation_m(self, position_m: FloatArray) -> FloatArray:
         """(N, 3) deformation along each axis, positive into the environment, from (N, 3) positions."""
@@ -625,6 +628,7 @@ def locate_environment(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns:
     fitted_damping = np.full(3, np.nan)
     rest_std = np.full(3, np.nan)
     checks: list[Check] = []
+    onset_fits: dict[int, RestFit] = {}
     bounds = _rest_bounds(position_at, start)
     # the onset fit reads the force around the onset only: a slice of the sorted stamps
     near = sorted_range(wrench_t_ns, start - int(FREE_SPACE_S * 1e9), start + int((ONSET_S + 0.1) * 1e9),
@@ -644,12 +648,13 @@ def locate_environment(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns:
             continue
         rest[a], fitted[a], fitted_damping[a], rest_std[a] = fit.rest_m, fit.stiffness_n_per_m[0], \
             fit.damping_ns_per_m, fit.rest_std_m
+        onset_fits[a] = fit
         notes.append(f"axis {AXIS_NAMES[a]}: rest position {(rest[a] - p_on[a]) * 1e3:+.3f} ± "
                      f"{fit.rest_std_m * 1e3:.3f} mm from the onset position, where the force of eq. (6) starts "
                      f"(K {fit.onset_model}, "
                      f"K = {fitted[a]:.0f} N/m at the onset, D = {fitted_damping[a]:.1f} N·s/m)")
     return ContactGeometry(rest, n, axes, signs, force_sign, bias, start, fitted, tuple(notes), fitted_damping,
-                           rest_std, {}, tuple(checks), free_from_ns)
+                           rest_std, {}, tuple(checks), free_from_ns, onset_fits=onset_fits)
 
 
 def _rest_bounds(position_at: Any, onset_ns: int) -> tuple[FloatArray, FloatArray]:
@@ -701,9 +706,13 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
                          "is the onset fit's (K(t) modelled there)")
             continue
         f_env = geometry.force_sign * geometry.axis_signs[a] * (force_n[span, a] - geometry.bias_n[a])
+        # K(t) at the onset as the onset fit chose it: the steady stretches say nothing more about its shape
+        onset_fit = geometry.onset_fits.get(a)
+        degree = onset_fit.onset_degree if onset_fit is not None and onset_fit.onset_degree >= 0 else None
         fit = fit_rest_position(pose_t_ns, position_m[:, a], wrench_t_ns[span], f_env, float(geometry.axis_signs[a]),
                                 onset, end_ns, float(rest[a]), steady,
-                                bounds_m=(float(bounds[0][a]), float(bounds[1][a])), free_from_ns=geometry.free_from_ns)
+                                bounds_m=(float(bounds[0][a]), float(bounds[1][a])), onset_degree=degree,
+                                free_from_ns=geometry.free_from_ns)
         if fit is None or fit.on_edge:
             notes.append(f"axis {name[a]}: the whole-contact rest-position fit failed; kept the onset fit")
             continue

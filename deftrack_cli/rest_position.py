@@ -44,7 +44,8 @@ class RestFit:
     rest_m : x_e,eq [m] (base frame); rest_std_m : its standard error [m] (residual autocorrelation
     accounted for); stiffness_n_per_m / stiffness_std_n_per_m : K per steady stretch (pieces order),
     preceded by the onset stretch's own K at the onset when it has one [N/m]; damping_ns_per_m : the
-    shared D_e [N·s/m]; onset_model : how K was modelled at the onset; samples : force samples used;
+    shared D_e [N·s/m]; onset_model : how K was modelled at the onset (onset_degree: its degree in time,
+    -1 when the onset shares the first steady stretch's K); samples : force samples used;
     on_edge : the best trial rest position is on the edge of the ±``SEARCH_M`` search range (not located);
         a best fit on a physical bound (the tool's position at the onset, or in free space) is accepted.
     """
@@ -58,6 +59,7 @@ class RestFit:
     samples: int
     on_edge: bool
     residual_rms_n: float
+    onset_degree: int = -1
 
 
 def steady_pieces(t_ns: IntArray, stiffness_n_per_m: FloatArray, start_ns: int, end_ns: int | None, *,
@@ -444,7 +446,7 @@ def _profile(layout: _Layout, y_lo: float, y_hi: float, open_lo: bool, open_hi: 
     n = len(d.f_n)
     bic = n * np.log(max(rss_best, 1e-300) / n) + (layout.n_params + 1) * np.log(n)
     fit = RestFit(guess_m + sign * y_best, y_std, tuple(float(v) for v in k_at), tuple(float(v) for v in k_std),
-                  float(coef_best[0]), model, n, on_edge, residual_rms)
+                  float(coef_best[0]), model, n, on_edge, residual_rms, onset_terms - 1)
     return fit, float(bic)
 
 

@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -330,3 +332,34 @@ def test_has_orientation_is_the_peak_to_peak_test() -> None:
     assert has_orientation(run_with(turned))
     turned[10, 0] = np.nan  # np.ptp propagates NaN, and NaN > 0 is False
     assert not has_orientation(run_with(turned))
+
+
+def test_whole_contact_fit_keeps_the_onset_fits_model_of_k(monkeypatch: pytest.MonkeyPatch) -> None:
+    """K ramping through the onset, then two holds: the whole-contact fit models K(t) at the onset as the onset
+    fit chose it (linear or quadratic, not constant; that model alone is fitted), and still places the surface."""
+    import deftrack_cli.contact as contact
+    from deftrack_cli.contact import refine_rest_position
+
+    run = generate(SyntheticSpec(duration_s=9.0, seed=2, stiffness_knots=(
+        (0.0, 800.0), (2.5, 1600.0), (5.5, 1600.0), (5.5, 2400.0), (9.0, 2400.0))))
+    p, w = run.pose, run.wrench
+    (c,) = detect_contacts(w.t_ns, w.force_n, ContactConfig())
+    g = locate_environment(p.t_ns, p.position_m, w.t_ns, w.force_n, c, ContactConfig())
+    truth = run.require(Role.TRUTH_STIFFNESS)
+    k = np.full((len(p.t_ns), 3), np.nan)
+    inside = p.t_ns >= c.start_ns
+    k[inside, 2] = np.interp(p.t_ns[inside], truth.t_ns, truth.values[:, 2])
+    asked: list[int | None] = []
+    real = contact.fit_rest_position
+
+    def spy(*args: Any, **kwargs: Any) -> Any:
+        asked.append(kwargs.get("onset_degree"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(contact, "fit_rest_position", spy)
+    refined = refine_rest_position(g, p.t_ns, p.position_m, w.t_ns, w.force_n, p.t_ns, k, None)
+    onset, whole = g.onset_fits[2], refined.rest_fits[2]
+    assert asked == [onset.onset_degree]
+    assert onset.onset_degree > 0 and onset.onset_model != "constant"
+    assert (whole.onset_degree, whole.onset_model) == (onset.onset_degree, onset.onset_model)
+    assert abs(refined.rest_position_m[2] - _truth_rest(run)[2]) < 4e-5
