@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import math
 import threading
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -102,40 +102,48 @@ TABLE_ROWS_PER_GROUP = 1 << 18
 def write_table(result: EstimateResult, path: Path, *, force: bool = False) -> None:
     """The per-pose-sample table as CSV or Parquet, atomically (Arrow writers: fast, exact floats).
 
-    Written in blocks of :data:`TABLE_ROWS_PER_GROUP` rows (one Parquet row group each), so an hour
-    at 1 kHz never has a second, Arrow copy of the whole table in memory.  Only the phase column is
-    dictionary-encoded: the float columns hardly repeat, and trying a dictionary on them first
-    doubled the Parquet writing time.
+    Made from the result's columns (:attr:`EstimateResult.columns`) straight into Arrow, without pandas,
+    in blocks of :data:`TABLE_ROWS_PER_GROUP` rows (one Parquet row group each), so an hour at 1 kHz
+    never has a second, Arrow copy of the whole table in memory.  The phase column is a dictionary of
+    the phase labels (a categorical column when read back with pandas); only it is dictionary-encoded
+    in Parquet: the float columns hardly repeat, and trying a dictionary on them first doubled the
+    Parquet writing time.
     """
-    import pandas as pd
     import pyarrow as pa
 
     from deftrack_cli.io import trim_heap
     from deftrack_cli.io.atomic import atomic_output
+    from deftrack_cli.model import PHASE_LABELS
 
     trim_heap()  # the analysis' freed temporaries (~0.3 GB on an hour at 1 kHz) go back before the blocks come
-    frame = result.table
-    schema = pa.Schema.from_pandas(frame.iloc[:0], preserve_index=False)
+    columns = result.columns
+    names = list(columns)
+    rows = len(columns[names[0]])
+    labels = pa.array([*PHASE_LABELS, ""])
 
-    def blocks() -> Iterator[Any]:
-        for start in range(0, max(len(frame), 1), TABLE_ROWS_PER_GROUP):
-            yield pa.Table.from_pandas(frame.iloc[start:start + TABLE_ROWS_PER_GROUP], schema=schema,
-                                       preserve_index=False)
+    def block(start: int) -> Any:
+        arrays = []
+        for name in names:
+            values = columns[name][start:start + TABLE_ROWS_PER_GROUP]
+            arrays.append(pa.DictionaryArray.from_arrays(pa.array(values, pa.int8()), labels) if name == "phase"
+                          else pa.array(values, from_pandas=True))  # NaN: a null (an empty CSV field)
+        return pa.Table.from_arrays(arrays, names=names)
 
+    first = block(0)
     with atomic_output(path, force=force) as tmp:
         writer: Any
         if path.suffix.lower() == ".parquet":
             import pyarrow.parquet as pq
 
-            dictionary = [name for name, dtype in frame.dtypes.items() if isinstance(dtype, pd.CategoricalDtype)]
-            writer = pq.ParquetWriter(tmp, schema, use_dictionary=dictionary)
+            writer = pq.ParquetWriter(tmp, first.schema, use_dictionary=["phase"])
         else:
             import pyarrow.csv as pacsv
 
-            writer = pacsv.CSVWriter(tmp, schema)
+            writer = pacsv.CSVWriter(tmp, first.schema)
         with writer:
-            for block in blocks():
-                writer.write_table(block)
+            writer.write_table(first)
+            for start in range(TABLE_ROWS_PER_GROUP, rows, TABLE_ROWS_PER_GROUP):
+                writer.write_table(block(start))
 
 
 def _clean(value: Any) -> Any:
