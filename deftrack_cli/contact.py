@@ -67,7 +67,8 @@ class ContactConfig:
     force_bias_n : list of 3 floats
         The sensor's bias [N], given instead of estimated (empty: estimated).
     refine_passes : int
-        Passes of the whole-contact rest-position refinement in ``estimate`` (0 = onset fit only).
+        Passes of the whole-contact rest-position refinement in ``estimate``, at most (0 = onset fit only); a
+        pass that moves the rest position by no more than its standard error is the last.
     """
 
     threshold_n: float = 0.0

@@ -194,3 +194,45 @@ def test_table_written_in_row_groups_reads_back_whole(tmp_path: Path, suffix: st
         np.testing.assert_array_equal(back["stamp_ns"].to_numpy(), result.table["stamp_ns"].to_numpy())
         np.testing.assert_array_equal(back[floats].to_numpy(), result.table[floats].to_numpy())
         assert list(back["phase"].fillna("")) == list(result.table["phase"].astype(str))
+
+
+def test_rest_settled_compares_the_shift_with_the_standard_error() -> None:
+    from dataclasses import replace
+
+    from deftrack_cli.analysis import _rest_settled
+    from deftrack_cli.contact import ContactGeometry
+
+    before = ContactGeometry(np.array([0.0, 0.0, 0.01]), np.array([0.0, 0.0, -1.0]), (2,),
+                             rest_position_std_m=np.array([np.nan, np.nan, 5e-6]))
+    assert _rest_settled(before, before)  # nothing moved (also where the std is NaN)
+    assert _rest_settled(before, replace(before, rest_position_m=np.array([0.0, 0.0, 0.01 + 4e-6])))
+    assert not _rest_settled(before, replace(before, rest_position_m=np.array([0.0, 0.0, 0.01 + 6e-6])))
+    unlocated = replace(before, rest_position_m=np.array([0.0, 0.0, 0.01 + 1e-6]),
+                        rest_position_std_m=np.full(3, np.nan))
+    assert not _rest_settled(before, unlocated)
+    # an axis that is not estimated does not count
+    assert _rest_settled(before, replace(before, rest_position_m=np.array([1.0, 0.0, 0.01])))
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_refinement_passes_end_once_the_rest_position_settles(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    import deftrack_cli.analysis as analysis
+    from deftrack_cli.contact import ContactConfig, detect_contacts
+    from deftrack_cli.observer import ObserverConfig
+
+    run = generate(SyntheticSpec(duration_s=9.0, seed=seed))
+    p, w = run.pose, run.wrench
+    (c,) = detect_contacts(w.t_ns, w.force_n, ContactConfig())
+    passes: list[bool] = []
+    real = analysis.refine_rest_position
+
+    def spy(geometry: object, *args: object, **kwargs: object) -> object:
+        refined = real(geometry, *args, **kwargs)  # type: ignore[arg-type]
+        passes.append(analysis._rest_settled(geometry, refined))  # type: ignore[arg-type]
+        return refined
+
+    monkeypatch.setattr(analysis, "refine_rest_position", spy)
+    analysis._locate_contact(p.t_ns, p.position_m, w.t_ns, w.force_n, c, (c.start_ns, c.end_ns), None,
+                             ContactConfig(refine_passes=4), ObserverConfig(), None, "numba")
+    assert passes and not any(passes[:-1])  # every pass but the last moved the surface beyond its error
+    assert passes[-1] or len(passes) == 4
