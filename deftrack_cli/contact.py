@@ -23,7 +23,15 @@ from deftrack_cli.checks import Check
 from deftrack_cli.config import known_fields
 from deftrack_cli.errors import ConfigError, DataError
 from deftrack_cli.model import FloatArray, IntArray
-from deftrack_cli.rest_position import FREE_SPACE_S, ONSET_S, RestFit, fit_rest_position, savgol2, steady_pieces
+from deftrack_cli.rest_position import (
+    FINE_STEP_M,
+    FREE_SPACE_S,
+    ONSET_S,
+    RestFit,
+    fit_rest_position,
+    savgol2,
+    steady_pieces,
+)
 from deftrack_cli.timeline import interp_at, sorted_range, true_runs
 
 AXIS_NAMES = ("x", "y", "z")
@@ -639,9 +647,14 @@ def locate_environment(pose_t_ns: IntArray, position_m: FloatArray, wrench_t_ns:
         fit = fit_rest_position(pose_t_ns, position_m[:, a], wrench_t_ns[near], f_env, signs[a], start,
                                 interval.end_ns, float(p_on[a]), bounds_m=(float(bounds[0][a]), float(bounds[1][a])),
                                 free_from_ns=free_from_ns)
-        if fit is None or fit.on_edge:
+        # the surface at the tool's position where the force along the axis had already risen: no deformation
+        # under a force, which eq. (6) cannot give (a stiffness that jumps right after the touch can)
+        pressed = fit is not None and fit.on_bound and abs(fit.rest_m - p_on[a]) <= FINE_STEP_M and abs(
+            interp_at(float(start), wrench_t_ns[near], f_env)) >= 0.5 * interval.threshold_n
+        if fit is None or fit.on_edge or pressed:
             why = "too little free space or motion around the onset" if fit is None else \
-                "the best fit is on the edge of the search range"
+                "the best fit is on the edge of the search range" if fit.on_edge else \
+                "the best fit puts the surface where the tool already pressed with the force above threshold"
             notes.append(f"axis {AXIS_NAMES[a]}: the rest position could not be located where the force starts "
                          f"({why}); the position at the threshold crossing is used")
             checks.append(Check("rest-position-unlocated", f"the environment's rest position along {AXIS_NAMES[a]} "
@@ -716,6 +729,10 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
                                 free_from_ns=geometry.free_from_ns)
         if fit is None or fit.on_edge:
             notes.append(f"axis {name[a]}: the whole-contact rest-position fit failed; kept the onset fit")
+            continue
+        if fit.on_bound:  # its standard error would be that of a minimum it does not have: it locates nothing
+            notes.append(f"axis {name[a]}: the whole-contact fit puts the rest position on the limit of where it can "
+                         f"be (the tool's position at the onset or {FREE_SPACE_S:g} s before it); kept the onset fit")
             continue
         shift = fit.rest_m - rest[a]
         allowed = consistency_sigmas * float(np.hypot(rest_std[a], fit.rest_std_m))

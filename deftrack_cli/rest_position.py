@@ -60,6 +60,7 @@ class RestFit:
     on_edge: bool
     residual_rms_n: float
     onset_degree: int = -1
+    on_bound: bool = False
 
 
 def steady_pieces(t_ns: IntArray, stiffness_n_per_m: FloatArray, start_ns: int, end_ns: int | None, *,
@@ -439,6 +440,7 @@ def _profile(layout: _Layout, y_lo: float, y_hi: float, open_lo: bool, open_hi: 
     if not len(k_at) or not (k_at > 0).all():
         return None
     on_edge = (open_lo and y_best <= y_lo + COARSE_STEP_M) or (open_hi and y_best >= y_hi - COARSE_STEP_M)
+    on_bound = (not open_lo and y_best <= y_lo + FINE_STEP_M) or (not open_hi and y_best >= y_hi - FINE_STEP_M)
     cov, residual_rms = _covariance(layout, y_best, coef_best)
     y_std = float(np.sqrt(max(cov[-1, -1], 0.0)))
     k_var = np.diag(cov)[1:-1]
@@ -446,7 +448,7 @@ def _profile(layout: _Layout, y_lo: float, y_hi: float, open_lo: bool, open_hi: 
     n = len(d.f_n)
     bic = n * np.log(max(rss_best, 1e-300) / n) + (layout.n_params + 1) * np.log(n)
     fit = RestFit(guess_m + sign * y_best, y_std, tuple(float(v) for v in k_at), tuple(float(v) for v in k_std),
-                  float(coef_best[0]), model, n, on_edge, residual_rms, onset_terms - 1)
+                  float(coef_best[0]), model, n, on_edge, residual_rms, onset_terms - 1, on_bound)
     return fit, float(bic)
 
 

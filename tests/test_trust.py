@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -239,7 +240,8 @@ def test_smoothing_on_tiny_inputs_stays_finite(n: int) -> None:
 def test_a_re_touch_just_before_a_stiffness_step_is_not_reported() -> None:
     """Presses every 30 s (lifted off for 1 s), the stiffness stepping every 5 s: the fourth touch comes
     0.15 s before a 600 -> 4500 N/m step, so its onset cannot place the surface (0.7 mm off). That contact
-    must say so (rest-position-uncertain), not print a stiffness; the others are reported and right."""
+    must say so (rest-position-unlocated: its onset fit puts the surface where the tool already pressed; or
+    -uncertain), not print a stiffness; the others are reported and right."""
     levels = (1000.0, 3000.0, 600.0, 4500.0, 2000.0)
     knots: list[tuple[float, float]] = [(0.0, 1000.0)]
     for i in range(1, 24):
@@ -252,7 +254,7 @@ def test_a_re_touch_just_before_a_stiffness_step_is_not_reported() -> None:
     retouch = per_contact[3]
     assert 89.0 < retouch["start_s"] < 90.0
     assert not retouch["identifiable"] and retouch["stiffness_n_per_m"] is None
-    assert "rest-position-uncertain" in retouch["checks"]
+    assert set(retouch["checks"]) & {"rest-position-uncertain", "rest-position-unlocated"}
     # the others either report the median over their 1000..4500 N/m steady stretches (2000) or, where the
     # touch also comes just before a step (29.7 s on this seed), say that they cannot
     reported = [c for c in per_contact[:3] if c["identifiable"]]
@@ -338,3 +340,47 @@ def test_a_surface_the_whole_contact_cannot_agree_with_is_refused() -> None:
     assert [ch.code for ch in refined.checks] == ["rest-position-inconsistent"]
     assert refined.rest_position_m[2] == rest[2]  # the surface was not moved silently
     assert "rest-position-inconsistent" in FATAL
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_a_touch_right_before_a_stiffness_jump_is_not_located(seed: int) -> None:
+    """Lifted off, touched again 0.03-0.06 s before the stiffness jumps 600 -> 4500 N/m: the onset fit puts
+    the surface at the tool's position where the force had already risen (0.7 mm off; before, 50 % too stiff
+    and reported).  It must say the rest position is not located instead."""
+    run = generate(SyntheticSpec(duration_s=18.0, seed=seed, lift_intervals=((8.0, 9.0),), stiffness_knots=(
+        (0.0, 600.0), (11.9, 600.0), (11.9, 4500.0), (18.0, 4500.0))))
+    result = estimate_run(run, load_config())
+    last = result.summary["axes"]["z"]["per_contact"][-1]
+    assert 11.8 < last["start_s"] < 11.9
+    assert not last["identifiable"] and "rest-position-unlocated" in last["checks"]
+    assert any("where the tool already pressed" in check["message"] for check in result.summary["checks"])
+
+
+def test_a_whole_contact_fit_on_its_bound_keeps_the_onset_fit() -> None:
+    """A whole-contact fit whose best rest position is on a physical bound has no standard error of its own:
+    the onset fit (and its larger one) is kept."""
+    import deftrack_cli.contact as contact
+    from deftrack_cli.contact import locate_environment, refine_rest_position
+
+    run = generate(SyntheticSpec(duration_s=9.0, seed=1))
+    p, w = run.pose, run.wrench
+    (c,) = detect_contacts(w.t_ns, w.force_n, ContactConfig())
+    g = locate_environment(p.t_ns, p.position_m, w.t_ns, w.force_n, c, ContactConfig())
+    truth = run.require(Role.TRUTH_STIFFNESS)
+    k = np.full((len(p.t_ns), 3), np.nan)
+    inside = p.t_ns >= c.start_ns
+    k[inside, 2] = np.interp(p.t_ns[inside], truth.t_ns, truth.values[:, 2])
+    free = refine_rest_position(g, p.t_ns, p.position_m, w.t_ns, w.force_n, p.t_ns, k, None)
+    assert 2 in free.rest_fits  # the joint fit is taken when it is free ...
+    real = contact.fit_rest_position
+
+    def pinned(*args: Any, **kwargs: Any) -> Any:
+        fit = real(*args, **kwargs)
+        return None if fit is None else replace(fit, on_bound=True)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(contact, "fit_rest_position", pinned)
+        kept = refine_rest_position(g, p.t_ns, p.position_m, w.t_ns, w.force_n, p.t_ns, k, None)
+    assert 2 not in kept.rest_fits  # ... and refused on a bound
+    assert kept.rest_position_m[2] == g.rest_position_m[2] and kept.rest_position_std_m[2] == g.rest_position_std_m[2]
+    assert any("on the limit of where it can be" in n for n in kept.notes)
