@@ -45,7 +45,8 @@ class RestFit:
     accounted for); stiffness_n_per_m / stiffness_std_n_per_m : K per steady stretch (pieces order),
     preceded by the onset stretch's own K at the onset when it has one [N/m]; damping_ns_per_m : the
     shared D_e [N·s/m]; onset_model : how K was modelled at the onset (onset_degree: its degree in time,
-    -1 when the onset shares the first steady stretch's K); samples : force samples used;
+    -1 when the onset shares the first steady stretch's K; onset_step_s: when K steps from one value to
+    another within the onset stretch, the time of the step after the onset [s]); samples : force samples used;
     on_edge : the best trial rest position is on the edge of the ±``SEARCH_M`` search range (not located);
         a best fit on a physical bound (the tool's position at the onset, or in free space) is accepted.
     """
@@ -61,6 +62,7 @@ class RestFit:
     residual_rms_n: float
     onset_degree: int = -1
     on_bound: bool = False
+    onset_step_s: float | None = None
 
 
 def steady_pieces(t_ns: IntArray, stiffness_n_per_m: FloatArray, start_ns: int, end_ns: int | None, *,
@@ -278,12 +280,18 @@ class _Layout:
     the cost is samples + trials x stretches, not their product, however long the contact.
     """
 
-    def __init__(self, data: _Samples, n_pieces: int, onset_degree: int, top_m: float) -> None:
+    def __init__(self, data: _Samples, n_pieces: int, onset_degree: int, top_m: float,
+                 step_s: float | None = None) -> None:
         self.data = data
         self.n_pieces = n_pieces
-        self.onset_terms = onset_degree + 1 if onset_degree >= 0 else 0
+        self.onset_terms = (2 if step_s is not None else onset_degree + 1) if onset_degree >= 0 else 0
         self.n_params = 1 + self.onset_terms + n_pieces
         self.onset = data.piece == -1 if self.onset_terms else np.zeros(len(data.f_n), dtype=np.bool_)
+        # K(t) over the onset stretch = basis @ its terms: powers of τ, or a constant and a step at step_s
+        tau = data.tau_s[self.onset]
+        self.basis = np.column_stack([np.ones(len(tau)), tau >= step_s]).astype(np.float64) if step_s is not None \
+            else np.column_stack([tau ** k for k in range(self.onset_terms)]) if self.onset_terms \
+            else np.zeros((len(tau), 0))
         self.steady = data.piece >= 0
         self.deep = self.steady & (data.y_m > top_m)
         self.shallow_steady = self.steady & ~self.deep
@@ -339,15 +347,18 @@ class _Layout:
         head[:, 0, 0], rhs_head[:, 0] = vv, vf
         if self.onset_terms:
             on = self.onset
-            wo, yo, vo, fo, to = w[on], d.y_m[on], d.v_m_s[on], d.f_n[on], d.tau_s[on]
-            # (y - y_eq)² τ^(k+l) for K(t)'s terms k, l; D ẏ with (y - y_eq) τ^k; (y - y_eq) τ^k f
-            powers = [wo * to ** p for p in range(2 * self.onset_terms - 1)]
-            squares = in_contact(on, [m for tp in powers for m in (tp * yo * yo, tp * yo, tp)])[:, :, 0]
-            for p in range(len(powers)):
-                moment = squares[3 * p] - 2.0 * y_eq * squares[3 * p + 1] + y_eq * y_eq * squares[3 * p + 2]
-                for k in range(max(0, p - self.onset_terms + 1), min(p, self.onset_terms - 1) + 1):
-                    head[:, 1 + k, 1 + p - k] = moment
-            cross = [m for tk in powers[:self.onset_terms] for m in (tk * vo * yo, tk * vo, tk * yo * fo, tk * fo)]
+            wo, yo, vo, fo = w[on], d.y_m[on], d.v_m_s[on], d.f_n[on]
+            # (y - y_eq)² φ_k φ_l for K(t)'s basis functions k <= l; D ẏ with (y - y_eq) φ_k; (y - y_eq) φ_k f
+            wb = wo[:, None] * self.basis
+            pairs = [(k, m) for k in range(self.onset_terms) for m in range(k, self.onset_terms)]
+            squares = in_contact(on, [x for k, m in pairs for x in (wb[:, k] * self.basis[:, m] * yo * yo,
+                                                                     wb[:, k] * self.basis[:, m] * yo,
+                                                                     wb[:, k] * self.basis[:, m])])[:, :, 0]
+            for i, (k, m) in enumerate(pairs):
+                moment = squares[3 * i] - 2.0 * y_eq * squares[3 * i + 1] + y_eq * y_eq * squares[3 * i + 2]
+                head[:, 1 + k, 1 + m] = head[:, 1 + m, 1 + k] = moment
+            cross = [x for k in range(self.onset_terms)
+                     for x in (wb[:, k] * vo * yo, wb[:, k] * vo, wb[:, k] * yo * fo, wb[:, k] * fo)]
             terms = in_contact(on, cross)[:, :, 0]
             for k in range(self.onset_terms):
                 head[:, 0, 1 + k] = head[:, 1 + k, 0] = terms[4 * k] - y_eq * terms[4 * k + 1]
@@ -365,8 +376,8 @@ class _Layout:
         u = np.where(contact, u, 0.0)
         k_t = np.zeros(len(u))
         onset = self.onset
-        for k in range(self.onset_terms):
-            k_t[onset] += coef[1 + k] * d.tau_s[onset] ** k
+        if self.onset_terms:
+            k_t[onset] = self.basis @ coef[1:1 + self.onset_terms]
         steady = self.steady
         k_t[steady] = coef[1 + self.onset_terms + d.piece[steady]]
         k_t = np.where(contact, k_t, 0.0)
@@ -468,7 +479,7 @@ def _covariance(layout: _Layout, y_eq: float, coef: FloatArray) -> tuple[FloatAr
     info[0, p] = float(np.sum(np.where(contact, d.v_m_s, 0.0) * wd))
     onset = layout.onset
     for k in range(layout.onset_terms):
-        info[1 + k, p] = float(np.sum(u[onset] * d.tau_s[onset] ** k * wd[onset]))
+        info[1 + k, p] = float(np.sum(u[onset] * layout.basis[:, k] * wd[onset]))
     steady = layout.steady
     info[1 + layout.onset_terms:p, p] = np.bincount(d.piece[steady], weights=u[steady] * wd[steady],
                                                     minlength=layout.n_pieces)
