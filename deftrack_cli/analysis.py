@@ -88,6 +88,7 @@ class EstimateResult:
     observer: ObserverResult
     segments: SegmentResult
     opinions: SecondOpinions | None = None  # the other estimators (--method / --compare)
+    geometries: tuple[ContactGeometry, ...] = ()  # every contact's, in the order of ``contacts``
 
     @functools.cached_property
     def table(self) -> pd.DataFrame:
@@ -293,7 +294,7 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
     summary["control"]["replay_vs_command"] = versus_command
     summary["phases"] = summary_of_segments(segments)
     return EstimateResult(table, MappingProxyType(summary), tuple(warnings), contacts, geometry, result, segments,
-                          opinions)
+                          opinions, tuple(geometries))
 
 
 _FIRST_PASS_RATE_HZ = 200.0

@@ -726,7 +726,8 @@ def refine_rest_position(geometry: ContactGeometry, pose_t_ns: IntArray, positio
         fit = fit_rest_position(pose_t_ns, position_m[:, a], wrench_t_ns[span], f_env, float(geometry.axis_signs[a]),
                                 onset, end_ns, float(rest[a]), steady,
                                 bounds_m=(float(bounds[0][a]), float(bounds[1][a])), onset_degree=degree,
-                                free_from_ns=geometry.free_from_ns)
+                                free_from_ns=geometry.free_from_ns,
+                                onset_step_s=None if onset_fit is None else onset_fit.onset_step_s)
         if fit is None or fit.on_edge:
             notes.append(f"axis {name[a]}: the whole-contact rest-position fit failed; kept the onset fit")
             continue

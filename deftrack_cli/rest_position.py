@@ -12,7 +12,9 @@ jointly with the stiffness:
 Stretches where the stiffness changes (found from a first pass of the filter, see
 :func:`steady_pieces`) are left out.  Where no steady stretch reaches back to the onset (a
 stiffness that varies all the time: a sine, an operator), the onset stretch gets its own K(t),
-constant, linear or quadratic in time (chosen by BIC).  The damping is shared and kept >= 0.
+constant, linear or quadratic in time (chosen by BIC), or one step at the time that explains the
+force best (a stiffness jumping right after a touch; taken only when it halves the residual
+variance).  The damping is shared and kept >= 0.
 
 Pure numpy; no I/O.  Coordinates along one axis: ``y = sign (x - guess)``, positive into the
 environment.
@@ -21,7 +23,7 @@ environment.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -145,7 +147,7 @@ class _Samples:
 
 def _samples(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArray, f_env_n: FloatArray, sign: float,
              onset_ns: int, end_ns: int | None, guess_m: float, pieces: Sequence[tuple[int, int]],
-             free_from_ns: int | None) -> _Samples | None:
+             free_from_ns: int | None, onset_apart: bool = False) -> _Samples | None:
     lo = onset_ns - int(FREE_SPACE_S * 1e9)
     if free_from_ns is not None:
         lo = max(lo, free_from_ns)
@@ -174,8 +176,8 @@ def _samples(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArray, f_env_
     for j, (s, e) in enumerate(pieces):  # sorted stamps: a slice per stretch (a long contact has hundreds)
         rows = sorted_range(stamps, s, e, inclusive=True)
         piece[rows] = np.where(piece[rows] == -2, j, piece[rows])
-    if pieces and pieces[0][0] <= onset_ns + int(ONSET_S * 1e9):
-        # the first steady stretch reaches back into the onset stretch: one K for both
+    if pieces and pieces[0][0] <= onset_ns + int(ONSET_S * 1e9) and not onset_apart:
+        # the first steady stretch reaches back into the onset stretch: one K for both (unless K steps there)
         piece[piece == -1] = 0
     keep = np.isfinite(y) & np.isfinite(v) & np.isfinite(f) & (piece > -2)
     if keep.sum() < 20:
@@ -186,7 +188,8 @@ def _samples(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArray, f_env_
 def fit_rest_position(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArray, f_env_n: FloatArray,
                       sign: float, onset_ns: int, end_ns: int | None, guess_m: float,
                       pieces: Sequence[tuple[int, int]] = (), *, bounds_m: tuple[float, float] | None = None,
-                      onset_degree: int | None = None, free_from_ns: int | None = None) -> RestFit | None:
+                      onset_degree: int | None = None, free_from_ns: int | None = None,
+                      onset_step_s: float | None = None) -> RestFit | None:
     """Rest position along one axis, jointly with the stiffness of every steady stretch (eq. 6).
 
     Fits ``f = [y > y_eq] (K(t) (y - y_eq) + D ẏ)`` (``y`` the position into the environment, ``ẏ``
@@ -194,10 +197,11 @@ def fit_rest_position(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArra
     bias already removed) to the force samples from ``FREE_SPACE_S`` before the onset to the end of
     the last steady stretch.  K(t) is one constant per steady stretch in ``pieces``; the onset
     stretch (``ONSET_S`` after the threshold crossing) shares the first stretch's K when that
-    stretch reaches back into it, else has its own K(t) of degree ``onset_degree`` in time (None:
-    0, 1 or 2 by BIC).  For each trial ``y_eq`` the rest is linear least squares (D >= 0), with
-    Huber weights from a first solution so that a few wild samples cannot pull the kink; ``y_eq``
-    minimises the residual on a 5 µm and then a 0.25 µm grid.  Samples deep in contact for every
+    stretch reaches back into it, else has its own K(t) of degree ``onset_degree`` in time, or one
+    step at ``onset_step_s`` after the onset (both None: 0, 1 or 2 by BIC, against a step at the time
+    that explains the force best, :func:`_step_time`).  For each trial ``y_eq`` the rest is linear
+    least squares (D >= 0), with Huber weights from a first solution so that a few wild samples cannot
+    pull the kink; ``y_eq`` minimises the residual on a 5 µm and then a 0.25 µm grid.  Samples deep in contact for every
     trial enter through per-stretch sums, so a long contact costs one pass over its samples.
 
     Parameters
@@ -218,7 +222,8 @@ def fit_rest_position(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArra
     the least-squares problem with y_eq as one more parameter (Gauss-Newton), inflated for the
     residuals' lag-1 autocorrelation.
     """
-    data = _samples(pose_t_ns, x_m, wrench_t_ns, f_env_n, sign, onset_ns, end_ns, guess_m, pieces, free_from_ns)
+    data = _samples(pose_t_ns, x_m, wrench_t_ns, f_env_n, sign, onset_ns, end_ns, guess_m, pieces, free_from_ns,
+                    onset_apart=onset_step_s is not None)
     if data is None:
         return None
     y_lo, y_hi = -SEARCH_M, SEARCH_M
@@ -230,16 +235,74 @@ def fit_rest_position(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArra
     # only the edges of the search range mean "not found"; a physical bound may hold the answer
     open_lo, open_hi = y_lo <= -SEARCH_M, y_hi >= SEARCH_M
     own_onset = bool((data.piece == -1).any())
-    degrees = [onset_degree] if (onset_degree is not None and own_onset) else ([0, 1, 2] if own_onset else [0])
-    best: tuple[RestFit, float] | None = None
-    for degree in degrees:
-        layout = _Layout(data, len(pieces), degree if own_onset else -1, y_hi + COARSE_STEP_M)
-        model = ("constant", "linear in time", "quadratic in time")[degree] if own_onset else \
-            "shared with the first steady stretch"
+    top = y_hi + COARSE_STEP_M
+
+    def fitted(degree: int, step_s: float | None = None) -> tuple[RestFit, float] | None:
+        layout = _Layout(data, len(pieces), degree if own_onset else -1, top, step_s)
+        model = "shared with the first steady stretch" if not own_onset else \
+            f"stepping {step_s:.3f} s after the onset" if step_s is not None else \
+            ("constant", "linear in time", "quadratic in time")[degree]
         found = _profile(layout, y_lo, y_hi, open_lo, open_hi, guess_m, sign, model)
+        if found is None or step_s is None:
+            return found
+        # the step's time is one more parameter of the model
+        return replace(found[0], onset_step_s=step_s), found[1] + float(np.log(found[0].samples))
+
+    if own_onset and onset_step_s is not None:
+        return (fitted(1, onset_step_s) or (None, 0.0))[0]
+    if own_onset and onset_degree is not None:
+        return (fitted(onset_degree) or (None, 0.0))[0]
+    best: tuple[RestFit, float] | None = None
+    for degree in ([0, 1, 2] if own_onset else [0]):
+        found = fitted(degree)
         if found is not None and (best is None or found[1] < best[1]):
             best = found
+    if own_onset and best is not None:
+        # a stiffness that jumps soon after the touch (the tool lifted and set down as the environment
+        # changes) bends no polynomial: a step at the time that explains the force best competes too
+        for _ in range(2):
+            step_s = _step_time(data, sign * (best[0].rest_m - guess_m))
+            found = fitted(1, step_s) if step_s is not None else None
+            # a step time found by searching fits noise too: it must halve the residual variance (BIC lower
+            # by n ln 2), which a jump of K does many times over and no smooth K(t) came near on simulated presses
+            if found is None or found[1] >= best[1] - found[0].samples * np.log(2.0):
+                break
+            best = found
     return None if best is None else best[0]
+
+
+def _step_time(data: _Samples, y_eq: float, min_side_s: float = 0.02) -> float | None:
+    """The time after the onset [s] at which one step of K over the onset stretch (D shared, y_eq fixed)
+    explains the force best; None when fewer than ``min_side_s`` of contact lie on either side.
+
+    For a fixed rest position the model ``f = D ẏ + K1 u [τ < τ_s] + K2 u [τ >= τ_s]`` (u = y - y_eq > 0)
+    is linear: the residual of every split of the time-ordered samples comes from running sums, one pass.
+    """
+    on = (data.piece == -1) & (data.y_m > y_eq)
+    if on.sum() < 10:
+        return None
+    order = np.argsort(data.tau_s[on], kind="stable")
+    tau, u, v, f = data.tau_s[on][order], data.y_m[on][order] - y_eq, data.v_m_s[on][order], data.f_n[on][order]
+    # running sums before each split (samples [0, i)); after = total - before
+    uu, uf, uv = (np.concatenate([[0.0], np.cumsum(x)]) for x in (u * u, u * f, u * v))
+    vv, vf = float(v @ v), float(v @ f)
+    i = np.arange(1, len(tau))
+    before = (uu[i], uf[i], uv[i])
+    after = (uu[-1] - uu[i], uf[-1] - uf[i], uv[-1] - uv[i])
+    ok = (tau[i] - tau[0] >= min_side_s) & (tau[-1] - tau[i - 1] >= min_side_s) & (before[0] > 0) & (after[0] > 0)
+    if not ok.any():
+        return None
+    i, before, after = i[ok], tuple(x[ok] for x in before), tuple(x[ok] for x in after)
+    # K1, K2 eliminated: the reduced system in D, then the explained sum of squares (larger: smaller residual)
+    reduced_vv = vv - before[2] ** 2 / before[0] - after[2] ** 2 / after[0]
+    reduced_vf = vf - before[2] * before[1] / before[0] - after[2] * after[1] / after[0]
+    damping = np.where(reduced_vv > 0, reduced_vf / np.where(reduced_vv > 0, reduced_vv, 1.0), 0.0)
+    damping = np.maximum(damping, 0.0)  # D_e >= 0, as in the fit
+    k1 = (before[1] - before[2] * damping) / before[0]
+    k2 = (after[1] - after[2] * damping) / after[0]
+    explained = damping * vf + k1 * before[1] + k2 * after[1]
+    best = int(np.argmax(explained))
+    return float(0.5 * (tau[i[best] - 1] + tau[i[best]]))
 
 
 @dataclass(frozen=True, eq=False)

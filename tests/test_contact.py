@@ -363,3 +363,16 @@ def test_whole_contact_fit_keeps_the_onset_fits_model_of_k(monkeypatch: pytest.M
     assert onset.onset_degree > 0 and onset.onset_model != "constant"
     assert (whole.onset_degree, whole.onset_model) == (onset.onset_degree, onset.onset_model)
     assert abs(refined.rest_position_m[2] - _truth_rest(run)[2]) < 4e-5
+
+
+def test_step_time_finds_a_jump_of_k_from_running_sums() -> None:
+    from deftrack_cli.rest_position import _Samples, _step_time
+
+    rng = np.random.default_rng(0)
+    tau = np.arange(-0.3, 0.6, 0.002)
+    y = 0.01 * np.maximum(tau + 0.1, 0.0)  # in contact from 0.1 s before the crossing, 10 mm/s
+    k = np.where(tau < 0.137, 600.0, 4500.0)
+    f = k * y + 15.0 * 0.01 * (y > 0) + rng.normal(0.0, 0.05, len(tau))
+    data = _Samples(tau, y, np.full(len(tau), 0.01), f, np.full(len(tau), -1, dtype=np.int64))
+    assert abs(_step_time(data, 0.0) - 0.137) < 0.004
+    assert _step_time(data, 0.01) is None  # in contact for less than 20 ms on one side

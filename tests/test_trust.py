@@ -237,11 +237,11 @@ def test_smoothing_on_tiny_inputs_stays_finite(n: int) -> None:
     assert (np.isfinite(k) == np.isfinite(plain)).all() and (k[np.isfinite(k)] > 0).all()
 
 
-def test_a_re_touch_just_before_a_stiffness_step_is_not_reported() -> None:
+def test_a_re_touch_just_before_a_stiffness_step_is_located() -> None:
     """Presses every 30 s (lifted off for 1 s), the stiffness stepping every 5 s: the fourth touch comes
-    0.15 s before a 600 -> 4500 N/m step, so its onset cannot place the surface (0.7 mm off). That contact
-    must say so (rest-position-unlocated: its onset fit puts the surface where the tool already pressed; or
-    -uncertain), not print a stiffness; the others are reported and right."""
+    0.12 s before a 600 -> 4500 N/m step, and a K(t) polynomial over the onset put its surface 0.7 mm
+    off (then: rest-position-uncertain, no stiffness).  The onset fit now models the step: every contact
+    is reported, at the median of its 1000..4500 N/m steady stretches (2000)."""
     levels = (1000.0, 3000.0, 600.0, 4500.0, 2000.0)
     knots: list[tuple[float, float]] = [(0.0, 1000.0)]
     for i in range(1, 24):
@@ -249,19 +249,13 @@ def test_a_re_touch_just_before_a_stiffness_step_is_not_reported() -> None:
     lifts = tuple((30.0 * (i + 1) - 4.0, 30.0 * (i + 1) - 3.0) for i in range(4))
     run = generate(SyntheticSpec(duration_s=118.0, stiffness_knots=tuple(knots), lift_intervals=lifts,
                                  truth_rate_hz=50.0, with_cmd_pose=False))
-    per_contact = estimate_run(run, load_config()).summary["axes"]["z"]["per_contact"]
+    result = estimate_run(run, load_config())
+    per_contact = result.summary["axes"]["z"]["per_contact"]
     assert len(per_contact) == 4
-    retouch = per_contact[3]
-    assert 89.0 < retouch["start_s"] < 90.0
-    assert not retouch["identifiable"] and retouch["stiffness_n_per_m"] is None
-    assert set(retouch["checks"]) & {"rest-position-uncertain", "rest-position-unlocated"}
-    # the others either report the median over their 1000..4500 N/m steady stretches (2000) or, where the
-    # touch also comes just before a step (29.7 s on this seed), say that they cannot
-    reported = [c for c in per_contact[:3] if c["identifiable"]]
-    assert len(reported) >= 2
-    assert all(abs(c["stiffness_n_per_m"] - 2000.0) < 40.0 for c in reported)
-    assert all(set(c["checks"]) & {"rest-position-uncertain", "rest-position-unlocated"}
-               for c in per_contact[:3] if not c["identifiable"])
+    assert 89.0 < per_contact[3]["start_s"] < 90.0
+    assert all(c["identifiable"] and abs(c["stiffness_n_per_m"] - 2000.0) < 20.0 for c in per_contact)
+    onset = result.geometries[3].onset_fits[2]
+    assert onset.onset_step_s is not None and 0.05 < onset.onset_step_s < 0.2
 
 
 def test_time_reversed_parameters_negate_the_damping_only() -> None:
@@ -342,17 +336,53 @@ def test_a_surface_the_whole_contact_cannot_agree_with_is_refused() -> None:
     assert "rest-position-inconsistent" in FATAL
 
 
-@pytest.mark.parametrize("seed", [0, 2])
-def test_a_touch_right_before_a_stiffness_jump_is_not_located(seed: int) -> None:
-    """Lifted off, touched again 0.03-0.06 s before the stiffness jumps 600 -> 4500 N/m: the onset fit puts
-    the surface at the tool's position where the force had already risen (0.7 mm off; before, 50 % too stiff
-    and reported).  It must say the rest position is not located instead."""
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_a_touch_right_before_a_stiffness_jump_is_modelled_as_a_step(seed: int) -> None:
+    """Lifted off, touched again 0.03-0.06 s before the stiffness jumps 600 -> 4500 N/m: no polynomial K(t)
+    bends that fast (the surface was put 0.7 mm off, the stiffness reported 50 % high); the onset fit's step
+    at the time that explains the force best places it, and the stiffness is right."""
     run = generate(SyntheticSpec(duration_s=18.0, seed=seed, lift_intervals=((8.0, 9.0),), stiffness_knots=(
         (0.0, 600.0), (11.9, 600.0), (11.9, 4500.0), (18.0, 4500.0))))
     result = estimate_run(run, load_config())
     last = result.summary["axes"]["z"]["per_contact"][-1]
     assert 11.8 < last["start_s"] < 11.9
-    assert not last["identifiable"] and "rest-position-unlocated" in last["checks"]
+    assert last["identifiable"] and abs(last["stiffness_n_per_m"] - 4500.0) < 45.0
+    onset = result.geometries[-1].onset_fits[2]
+    step_at = 11.9 - (result.contacts[-1].start_ns - run.start_ns) * 1e-9
+    assert onset.onset_step_s is not None and abs(onset.onset_step_s - step_at) < 0.01
+    assert abs(onset.rest_m - _truth_rest_z(run)) < 5e-5
+
+
+def _truth_rest_z(run: Any) -> float:
+    return float(run.metadata["deftrack.truth.rest_position_m"].split(",")[2])
+
+
+def test_polynomial_onsets_stay_polynomial_without_a_jump() -> None:
+    """Presses without a jump near the touch (constant, a slow sine): the searched step never wins."""
+    sine = tuple((t, 2000.0 + 500.0 * float(np.sin(2.0 * np.pi * 0.5 * t))) for t in np.arange(0.0, 9.01, 0.05))
+    for knots in (((0.0, 1500.0), (9.0, 1500.0)), sine):
+        for seed in range(3):
+            result = estimate_run(generate(SyntheticSpec(seed=seed, stiffness_knots=knots)), load_config())
+            assert result.geometries and all(g.onset_fits[2].onset_step_s is None for g in result.geometries)
+
+
+def test_an_onset_fit_where_the_tool_already_pressed_is_not_located(monkeypatch: pytest.MonkeyPatch) -> None:
+    """An onset fit whose surface is the tool's position at the threshold crossing (no deformation under a
+    force above threshold) contradicts eq. (6): rest-position-unlocated, no stiffness."""
+    import deftrack_cli.contact as contact
+
+    real = contact.fit_rest_position
+
+    def pinned(pose_t: Any, x: Any, wrench_t: Any, f: Any, sign: float, onset: int, *args: Any, **kwargs: Any) -> Any:
+        fit = real(pose_t, x, wrench_t, f, sign, onset, *args, **kwargs)
+        if fit is None or (len(args) > 2 and args[2]):  # whole-contact fits as they are
+            return fit
+        return replace(fit, rest_m=float(np.interp(onset, pose_t, x)), on_bound=True)
+
+    monkeypatch.setattr(contact, "fit_rest_position", pinned)
+    result = estimate_run(generate(SyntheticSpec(duration_s=6.0, seed=1)), load_config())
+    (only,) = result.summary["axes"]["z"]["per_contact"]
+    assert not only["identifiable"] and "rest-position-unlocated" in only["checks"]
     assert any("where the tool already pressed" in check["message"] for check in result.summary["checks"])
 
 
