@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import itertools
+import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -475,22 +476,33 @@ def _locate_contact(pose_t: IntArray, position: FloatArray, wrench_t: IntArray, 
                              backend=backend, smooth=False)
         refined = refine_rest_position(geometry, pose_t[p_ctx], position[p_ctx], wrench_t, force, pt[ps],
                                        first.stiffness_n_per_m, end)
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # (an axis never in contact: all NaN)
+            depth = np.nanmean(np.abs(first.deformation_m), axis=0)
         del first  # a long contact's first pass is ~120 MB of estimates
-        settled = _rest_settled(geometry, refined)
+        settled = _rest_settled(geometry, refined, depth)
         geometry = refined
         if settled:
             break
     return geometry
 
 
-def _rest_settled(before: ContactGeometry, after: ContactGeometry) -> bool:
-    """Whether a refinement pass left every axis's rest position within its standard error of where it was.
+_SETTLED_FRACTION = 0.01  # of the mean deformation: a rest position moved less changes K̂_e by less than 1 %
 
-    Another pass would run the filter with the same rest position (to within what the data resolves),
-    find the same steady stretches and fit the same rest position: it is skipped.
+
+def _rest_settled(before: ContactGeometry, after: ContactGeometry, depth_m: FloatArray | None = None) -> bool:
+    """Whether a refinement pass left every axis's rest position within its standard error, or within
+    ``_SETTLED_FRACTION`` of the mean deformation ``depth_m`` (3,) [m], of where it was.
+
+    Another pass would run the filter with a K̂_e(t) changed by less than that (against the 8 % by which
+    :func:`~deftrack_cli.rest_position.steady_pieces` tells a change), find the same steady stretches and
+    fit the same rest position: it is skipped.
     """
     shift = np.abs(after.rest_position_m - before.rest_position_m)
-    return all(shift[a] == 0.0 or shift[a] <= after.rest_position_std_m[a] for a in after.axes)
+    allowed = after.rest_position_std_m.copy()
+    if depth_m is not None:
+        allowed = np.fmax(allowed, _SETTLED_FRACTION * depth_m)
+    return all(shift[a] == 0.0 or shift[a] <= allowed[a] for a in after.axes)
 
 
 def _stitch(pose_t: IntArray, columns: Mapping[str, FloatArray], parts: Sequence[_ContactPart]) -> ObserverResult:

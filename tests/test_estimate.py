@@ -212,6 +212,10 @@ def test_rest_settled_compares_the_shift_with_the_standard_error() -> None:
     assert not _rest_settled(before, unlocated)
     # an axis that is not estimated does not count
     assert _rest_settled(before, replace(before, rest_position_m=np.array([1.0, 0.0, 0.01])))
+    # or a shift below 1 % of the mean deformation (K̂_e changes by less): 15 µm at 2 mm, not at 1 mm
+    moved = replace(before, rest_position_m=np.array([0.0, 0.0, 0.01 + 15e-6]))
+    assert _rest_settled(before, moved, np.array([np.nan, np.nan, 2e-3]))
+    assert not _rest_settled(before, moved, np.array([np.nan, np.nan, 1e-3]))
 
 
 @pytest.mark.parametrize("seed", [0, 3])
@@ -224,14 +228,14 @@ def test_refinement_passes_end_once_the_rest_position_settles(seed: int, monkeyp
     p, w = run.pose, run.wrench
     (c,) = detect_contacts(w.t_ns, w.force_n, ContactConfig())
     passes: list[bool] = []
-    real = analysis.refine_rest_position
+    real = analysis._rest_settled
 
-    def spy(geometry: object, *args: object, **kwargs: object) -> object:
-        refined = real(geometry, *args, **kwargs)  # type: ignore[arg-type]
-        passes.append(analysis._rest_settled(geometry, refined))  # type: ignore[arg-type]
-        return refined
+    def spy(*args: object, **kwargs: object) -> bool:
+        settled = real(*args, **kwargs)  # type: ignore[arg-type]
+        passes.append(settled)
+        return settled
 
-    monkeypatch.setattr(analysis, "refine_rest_position", spy)
+    monkeypatch.setattr(analysis, "_rest_settled", spy)
     analysis._locate_contact(p.t_ns, p.position_m, w.t_ns, w.force_n, c, (c.start_ns, c.end_ns), None,
                              ContactConfig(refine_passes=4), ObserverConfig(), None, "numba")
     assert passes and not any(passes[:-1])  # every pass but the last moved the surface beyond its error
