@@ -7,6 +7,7 @@ import json
 import math
 import threading
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -129,21 +130,40 @@ def write_table(result: EstimateResult, path: Path, *, force: bool = False) -> N
                           else pa.array(values, from_pandas=True))  # NaN: a null (an empty CSV field)
         return pa.Table.from_arrays(arrays, names=names)
 
-    first = block(0)
+    starts = range(0, max(rows, 1), TABLE_ROWS_PER_GROUP)
     with atomic_output(path, force=force) as tmp:
-        writer: Any
         if path.suffix.lower() == ".parquet":
             import pyarrow.parquet as pq
 
-            writer = pq.ParquetWriter(tmp, first.schema, use_dictionary=["phase"])
+            first = block(0)
+            with pq.ParquetWriter(tmp, first.schema, use_dictionary=["phase"]) as writer, \
+                    ThreadPoolExecutor(max_workers=1) as pool:
+                # Arrow encodes, compresses and writes a block without the GIL: meanwhile this thread makes the next
+                writing = pool.submit(writer.write_table, first)
+                for start in starts[1:]:
+                    following = block(start)
+                    writing.result()
+                    writing = pool.submit(writer.write_table, following)
+                writing.result()
         else:
             import pyarrow.csv as pacsv
 
-            writer = pacsv.CSVWriter(tmp, first.schema)
-        with writer:
-            writer.write_table(first)
-            for start in range(TABLE_ROWS_PER_GROUP, rows, TABLE_ROWS_PER_GROUP):
-                writer.write_table(block(start))
+            def text(start: int) -> Any:
+                """One block as CSV text (the header with the first)."""
+                sink = pa.BufferOutputStream()
+                pacsv.write_csv(block(start), sink, pacsv.WriteOptions(include_header=start == 0))
+                return sink.getvalue()
+
+            # formatting the numbers is most of the time, and Arrow does it without the GIL: two blocks at
+            # once, written in order (at most two ahead, so an hour's text is never all in memory)
+            with tmp.open("wb") as out, ThreadPoolExecutor(max_workers=2) as pool:
+                pending: list[Any] = []
+                for start in starts:
+                    pending.append(pool.submit(text, start))
+                    if len(pending) > 2:
+                        out.write(pending.pop(0).result())
+                for job in pending:
+                    out.write(job.result())
 
 
 def _clean(value: Any) -> Any:
