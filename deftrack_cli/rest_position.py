@@ -259,15 +259,21 @@ def fit_rest_position(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArra
             best = found
     if own_onset and best is not None:
         # a stiffness that jumps soon after the touch (the tool lifted and set down as the environment
-        # changes) bends no polynomial: a step at the time that explains the force best competes too
+        # changes) bends no polynomial: a step at the time that explains the force best competes too,
+        # its time picked at the polynomial's rest position and, if it does better, again at its own
+        step: tuple[RestFit, float] | None = None
         for _ in range(2):
-            step_s = _step_time(data, sign * (best[0].rest_m - guess_m))
-            found = fitted(1, step_s) if step_s is not None else None
-            # a step time found by searching fits noise too: it must halve the residual variance (BIC lower
-            # by n ln 2), which a jump of K does many times over and no smooth K(t) came near on simulated presses
-            if found is None or found[1] >= best[1] - found[0].samples * np.log(2.0):
+            step_s = _step_time(data, sign * ((step or best)[0].rest_m - guess_m))
+            if step_s is None or (step is not None and step_s == step[0].onset_step_s):
                 break
-            best = found
+            found = fitted(1, step_s)
+            if found is None or found[1] >= (step or best)[1]:
+                break
+            step = found
+        # a step time found by searching fits noise too: it must halve the residual variance (BIC lower by
+        # n ln 2), which a jump of K does many times over and no smooth K(t) came near on simulated presses
+        if step is not None and step[1] < best[1] - step[0].samples * np.log(2.0):
+            best = step
     return None if best is None else best[0]
 
 
