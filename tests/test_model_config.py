@@ -5,7 +5,7 @@ import pytest
 
 from deftrack_cli.config import load_config, to_toml
 from deftrack_cli.errors import ConfigError, MissingStreamError
-from deftrack_cli.model import POSE_COLUMNS, POSE_UNITS, Role, Run, Stream
+from deftrack_cli.model import POSE_COLUMNS, POSE_UNITS, Role, Run, Stream, handed_over
 
 
 def _pose(n: int = 5) -> Stream:
@@ -54,3 +54,17 @@ def test_config_toml_round_trip(tmp_path) -> None:  # type: ignore[no-untyped-de
     path = tmp_path / "c.toml"
     path.write_text(to_toml({k: v for k, v in config.items() if k != "preset"}))
     assert load_config(path) == config
+
+
+def test_stream_keeps_handed_over_columns_and_copies_the_rest() -> None:
+    t = np.arange(5, dtype=np.int64)
+    values = np.zeros((5, 3))
+    copied = Stream("/v", "t", Role.OTHER, t, values, ("x", "y", "z"), ("", "", ""))
+    values[0, 0] = 1.0  # the caller's later writes do not reach a stream that copied
+    assert copied.values[0, 0] == 0.0 and not copied.values.flags.writeable
+    kept = Stream("/v", "t", Role.OTHER, handed_over(t), handed_over(values), ("x", "y", "z"), ("", "", ""))
+    assert np.shares_memory(kept.values, values) and np.shares_memory(kept.t_ns, t)
+    assert not kept.values.flags.writeable and values.flags.writeable  # a read-only view; the maker's own stays
+    other_dtype = Stream("/v", "t", Role.OTHER, handed_over(t.astype(np.int32)), handed_over(values),
+                         ("x", "y", "z"), ("", "", ""))
+    assert other_dtype.t_ns.dtype == np.int64  # converted (a copy) when not of the stream's dtype

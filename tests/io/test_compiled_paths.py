@@ -203,6 +203,24 @@ def test_decode_fixed_batches_that_change_layout(monkeypatch: pytest.MonkeyPatch
     assert fast.frame_ids_vary and fast.frame_id == "base"
 
 
+@pytest.mark.parametrize("threaded", [False, True])
+def test_decode_fixed_on_two_threads_gives_the_same_columns(threaded: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Many batches (some whose frame id changes, left to the layout split) decoded on two threads, as a long
+    topic is: the same stamps, doubles and frame flags as one batch after another, and as rosbags' objects."""
+    rng = np.random.default_rng(4)
+    frames = [("base" if (i // 40) % 5 else "bass") if i % 97 else "world_frame" for i in range(800)]
+    raws = [_pose_raw(T0 + i * MS, f, rng.normal(size=7)) for i, f in enumerate(frames)]
+    pieces = [batches.Packed.from_bytes(raws[a:a + 40]) for a in range(0, len(raws), 40)]
+    serial = codec.decode_fixed(pieces, POSE, "cdr")
+    monkeypatch.setattr(codec, "_THREADED_MESSAGES", 0 if threaded else 10**9)
+    decoded = codec.decode_fixed(pieces, POSE, "cdr")
+    assert decoded.values.tobytes() == serial.values.tobytes()
+    np.testing.assert_array_equal(decoded.stamp_ns, serial.stamp_ns)
+    assert (decoded.frame_id, decoded.frame_ids_vary) == (serial.frame_id, serial.frame_ids_vary) == (frames[0], True)
+    objs = ros_objects.deserialize_all(raws, POSE, "cdr")
+    np.testing.assert_array_equal(decoded.values[:, 0], [o.pose.position.x for o in objs])
+
+
 def test_decode_fixed_corrupted_batch_raises_as_before() -> None:
     good = [_pose_raw(T0 + i * MS, "base", np.ones(7)) for i in range(4)]
     cut = batches.Packed.from_bytes([raw[:20] for raw in good])  # one length, shorter than the layout
