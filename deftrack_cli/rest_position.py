@@ -47,7 +47,7 @@ class RestFit:
     accounted for); stiffness_n_per_m / stiffness_std_n_per_m : K per steady stretch (pieces order),
     preceded by the onset stretch's own K at the onset when it has one [N/m]; damping_ns_per_m : the
     shared D_e [N·s/m]; onset_model : how K was modelled at the onset (onset_degree: its degree in time,
-    -1 when the onset shares the first steady stretch's K; onset_step_s: when K steps from one value to
+    -1 when the onset shares the first steady stretch's K; onset_step_s: when K steps from one constant to
     another within the onset stretch, the time of the step after the onset [s]); samples : force samples used;
     on_edge : the best trial rest position is on the edge of the ±``SEARCH_M`` search range (not located);
         a best fit on a physical bound (the tool's position at the onset, or in free space) is accepted.
@@ -245,8 +245,8 @@ def fit_rest_position(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArra
         found = _profile(layout, y_lo, y_hi, open_lo, open_hi, guess_m, sign, model)
         if found is None or step_s is None:
             return found
-        # the step's time is one more parameter of the model
-        return replace(found[0], onset_step_s=step_s), found[1] + float(np.log(found[0].samples))
+        # the step's time is one more parameter of the model; K is constant on either side of it (degree 0)
+        return replace(found[0], onset_step_s=step_s, onset_degree=0), found[1] + float(np.log(found[0].samples))
 
     if own_onset and onset_step_s is not None:
         return (fitted(1, onset_step_s) or (None, 0.0))[0]
