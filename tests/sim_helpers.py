@@ -101,3 +101,13 @@ def interpolated_wrench_press_csv(path: Path, seed: int, *, duration_s: float = 
                              stiffness_profile=stiffness_profile, config=config, progress=False))
     write_run(wrench_interpolated_to_pose(run, wrench_delay_s), path, "csv")
     return path
+
+
+def true_stiffness_on_pose(run: Run, start_ns: int, axis: int = 2) -> FloatArray:
+    """(N, 3) the run's true K_e along ``axis`` at its pose stamps from ``start_ns`` on, NaN elsewhere: a perfect
+    first pass of the filter, for :func:`deftrack_cli.contact.refine_rest_position`."""
+    pose, truth = run.pose, run.require(Role.TRUTH_STIFFNESS)
+    k = np.full((len(pose.t_ns), 3), np.nan)
+    inside = pose.t_ns >= start_ns
+    k[inside, axis] = np.interp(pose.t_ns[inside], truth.t_ns, truth.values[:, axis])
+    return k

@@ -4,6 +4,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from sim_helpers import true_stiffness_on_pose
 
 from deftrack_cli.contact import ContactConfig, detect_contacts, locate_environment, parse_normal
 from deftrack_cli.errors import ConfigError
@@ -214,10 +215,7 @@ def test_whole_contact_fit_uses_the_holds_and_ramps() -> None:
         p, w = run.pose, run.wrench
         (c,) = detect_contacts(w.t_ns, w.force_n, ContactConfig())
         g = locate_environment(p.t_ns, p.position_m, w.t_ns, w.force_n, c, ContactConfig())
-        k = np.full((len(p.t_ns), 3), np.nan)
-        inside = p.t_ns >= c.start_ns
-        truth = run.require(Role.TRUTH_STIFFNESS)
-        k[inside, 2] = np.interp(p.t_ns[inside], truth.t_ns, truth.values[:, 2])
+        k = true_stiffness_on_pose(run, c.start_ns)
         refined = refine_rest_position(g, p.t_ns, p.position_m, w.t_ns, w.force_n, p.t_ns, k, None)
         assert len(refined.steady_pieces[2]) >= 2
         assert np.isfinite(refined.rest_position_std_m[2]) and refined.rest_position_std_m[2] < 2e-5
@@ -345,10 +343,7 @@ def test_whole_contact_fit_keeps_the_onset_fits_model_of_k(monkeypatch: pytest.M
     p, w = run.pose, run.wrench
     (c,) = detect_contacts(w.t_ns, w.force_n, ContactConfig())
     g = locate_environment(p.t_ns, p.position_m, w.t_ns, w.force_n, c, ContactConfig())
-    truth = run.require(Role.TRUTH_STIFFNESS)
-    k = np.full((len(p.t_ns), 3), np.nan)
-    inside = p.t_ns >= c.start_ns
-    k[inside, 2] = np.interp(p.t_ns[inside], truth.t_ns, truth.values[:, 2])
+    k = true_stiffness_on_pose(run, c.start_ns)
     asked: list[int | None] = []
     real = contact.fit_rest_position
 

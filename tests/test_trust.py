@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from sim_helpers import true_stiffness_on_pose
 from typer.testing import CliRunner
 
 from deftrack_cli.analysis import estimate_run
@@ -396,10 +397,7 @@ def test_a_whole_contact_fit_on_its_bound_keeps_the_onset_fit() -> None:
     p, w = run.pose, run.wrench
     (c,) = detect_contacts(w.t_ns, w.force_n, ContactConfig())
     g = locate_environment(p.t_ns, p.position_m, w.t_ns, w.force_n, c, ContactConfig())
-    truth = run.require(Role.TRUTH_STIFFNESS)
-    k = np.full((len(p.t_ns), 3), np.nan)
-    inside = p.t_ns >= c.start_ns
-    k[inside, 2] = np.interp(p.t_ns[inside], truth.t_ns, truth.values[:, 2])
+    k = true_stiffness_on_pose(run, c.start_ns)
     free = refine_rest_position(g, p.t_ns, p.position_m, w.t_ns, w.force_n, p.t_ns, k, None)
     assert 2 in free.rest_fits  # the joint fit is taken when it is free ...
     real = contact.fit_rest_position
