@@ -8,13 +8,12 @@ from collections.abc import Iterator
 
 import pytest
 
-from deftrack_cli.io.fast import bag1_scan, codec, mcap_scan
+from deftrack_cli.io.fast import batches, codec
 
 
 @pytest.fixture
 def compiled_paths(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
     """Every file and topic, however small, through the compiled scanners and decoder."""
-    monkeypatch.setattr(mcap_scan, "COMPILED_FROM_BYTES", 0)
-    monkeypatch.setattr(bag1_scan, "COMPILED_FROM_BYTES", 0)
+    monkeypatch.setattr(batches, "COMPILED_FROM_BYTES", 0)
     monkeypatch.setattr(codec, "COMPILED_FROM_MESSAGES", 0)
     yield

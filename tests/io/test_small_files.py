@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from deftrack_cli.io import read_run
-from deftrack_cli.io.fast import bag1_scan, codec, mcap_scan
+from deftrack_cli.io.fast import batches
 from deftrack_cli.model import Run
 
 SAMPLES = Path(__file__).resolve().parents[2] / "sample_logs"
@@ -27,13 +27,11 @@ def _assert_same_run(a: Run, b: Run) -> None:
 
 
 @pytest.mark.parametrize("name", ["press.mcap", "assembly.bag"])
-def test_small_log_reads_the_same_without_the_compiled_paths(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_small_log_reads_the_same_without_the_compiled_paths(name: str, request: pytest.FixtureRequest) -> None:
     path = SAMPLES / name
-    assert path.stat().st_size < min(mcap_scan.COMPILED_FROM_BYTES, bag1_scan.COMPILED_FROM_BYTES)
+    assert path.stat().st_size < batches.COMPILED_FROM_BYTES
     plain = read_run(path)
-    monkeypatch.setattr(mcap_scan, "COMPILED_FROM_BYTES", 0)
-    monkeypatch.setattr(bag1_scan, "COMPILED_FROM_BYTES", 0)
-    monkeypatch.setattr(codec, "COMPILED_FROM_MESSAGES", 0)
+    request.getfixturevalue("compiled_paths")  # from here on: every path compiled
     _assert_same_run(plain, read_run(path))
 
 

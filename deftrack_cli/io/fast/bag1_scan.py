@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from deftrack_cli.io.fast import batches
 from deftrack_cli.io.fast.batches import Packed, column, equal_ranges, gather_rows
 from deftrack_cli.model import IntArray
 from deftrack_cli.progress import bytes_read
@@ -35,9 +36,6 @@ _U32 = struct.Struct("<I")
 _TIME = struct.Struct("<II")
 OP_MSG_DATA, OP_BAG_HEADER, OP_INDEX_DATA, OP_CHUNK, OP_CONNECTION = 0x02, 0x03, 0x04, 0x05, 0x07
 MAGIC = b"#ROSBAG V2.0\n"
-# A smaller bag's chunks are walked record by record in Python (~0.1 s), not by the compiled split, whose
-# loading (numba and its cache, ~0.5 s) would be most of a short command's time
-COMPILED_FROM_BYTES = 8 << 20
 # Header fields of a message data record, each with its uint32 length prefix.
 _OP_MSG = b"\x04\x00\x00\x00op=\x02"
 _OP_CHUNK = b"\x04\x00\x00\x00op=\x05"
@@ -318,7 +316,7 @@ def scan_bag1(path: Path, wanted: Wanted = None) -> Scan:
         while pos < size:
             bytes_read(pos, size)  # the progress bar's reading stage
             try:
-                pos = _top_record(buf, pos, size, conns, wanted, size >= COMPILED_FROM_BYTES)
+                pos = _top_record(buf, pos, size, conns, wanted, size >= batches.COMPILED_FROM_BYTES)
             except Truncated:
                 n = sum(c.count for c in conns.values())
                 lost = (f"the bag of {size} bytes is truncated: the {n} messages of its complete chunks were "

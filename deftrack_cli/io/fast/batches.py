@@ -23,6 +23,11 @@ Encoding = Literal["cdr", "ros1"]  # ROS 2 CDR (little-endian, aligned) or ROS 1
 U8Array = np.ndarray[Any, np.dtype[np.uint8]]
 
 
+# A log file smaller than this is walked record by record in Python by the scanners (mcap_scan, bag1_scan):
+# its ~0.1 s beats loading the compiled walks (numba and its cache, ~0.5 s), which a command like ``info``
+# of a short log would otherwise spend most of its time on.
+COMPILED_FROM_BYTES = 8 << 20
+
 class Packed:
     """N raw messages in one byte buffer: message i is ``buf[start[i]:start[i] + size[i]]``.
 

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from deftrack_cli.io.fast import batches
 from deftrack_cli.io.fast.batches import Packed
 from deftrack_cli.model import IntArray
 from deftrack_cli.progress import bytes_read
@@ -44,9 +45,6 @@ _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, length, channel id, sequence, log
 _MESSAGE_FIXED = 2 + 4 + 8 + 8
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
 _IN_PYTHON = np.isin(np.arange(256), [OP_HEADER, OP_SCHEMA, OP_CHANNEL, OP_METADATA])  # opcodes walk() handles
-# A smaller file is walked record by record in Python: its ~0.1 s beats loading the compiled walk (numba
-# and its cache, ~0.5 s), which a command like ``info`` of a short log would otherwise spend most of its time on.
-COMPILED_FROM_BYTES = 8 << 20
 
 
 class Truncated(Exception):
@@ -446,7 +444,7 @@ def scan_mcap(path: Path, keep: Any) -> Scan:
         if buf[:len(MAGIC)] != MAGIC:
             raise ValueError("not an MCAP file (bad magic)")
         size = len(buf)
-        walker = _Walker(keep, compiled=size >= COMPILED_FROM_BYTES)
+        walker = _Walker(keep, compiled=size >= batches.COMPILED_FROM_BYTES)
         _summary_channels(walker, buf, size)
         walker.prefetch = _Prefetch(buf, size, walker._slots if walker.compiled else lambda: None)
         try:
