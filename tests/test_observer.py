@@ -228,3 +228,12 @@ def test_relative_noise_floor_frees_an_estimate_stuck_at_its_bound(floor: float)
         assert abs(final - 1000.0) < 30.0
     else:
         assert final < 100.0
+
+
+@pytest.mark.parametrize(("n", "width"), [(500, 31), (31, 31), (7, 3), (100, 1)])
+def test_box_mean_is_the_centred_moving_average(n: int, width: int) -> None:
+    from deftrack_cli.observer import _box_mean
+
+    values = np.random.default_rng(n).normal(0.0, 50.0, n)
+    np.testing.assert_allclose(_box_mean(values, width), np.convolve(values, np.ones(width) / width, mode="same"),
+                               rtol=0, atol=1e-10)

@@ -28,6 +28,7 @@ U8Array = np.ndarray[Any, np.dtype[np.uint8]]
 # of a short log would otherwise spend most of its time on.
 COMPILED_FROM_BYTES = 8 << 20
 
+
 class Packed:
     """N raw messages in one byte buffer: message i is ``buf[start[i]:start[i] + size[i]]``.
 
