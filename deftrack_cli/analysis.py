@@ -85,11 +85,15 @@ class EstimateResult:
     summary: Mapping[str, Any]
     warnings: tuple[str, ...]
     contacts: tuple[ContactInterval, ...]
-    geometry: ContactGeometry
+    geometries: tuple[ContactGeometry, ...]  # every contact's, in the order of ``contacts``
     observer: ObserverResult
     segments: SegmentResult
     opinions: SecondOpinions | None = None  # the other estimators (--method / --compare)
-    geometries: tuple[ContactGeometry, ...] = ()  # every contact's, in the order of ``contacts``
+
+    @property
+    def geometry(self) -> ContactGeometry:
+        """The first contact's geometry (what the control-law replay and the segmentation use)."""
+        return self.geometries[0]
 
     @functools.cached_property
     def table(self) -> pd.DataFrame:
@@ -294,8 +298,8 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
     summary["control"]["reference_start"] = x0_source
     summary["control"]["replay_vs_command"] = versus_command
     summary["phases"] = summary_of_segments(segments)
-    return EstimateResult(table, MappingProxyType(summary), tuple(warnings), contacts, geometry, result, segments,
-                          opinions, tuple(geometries))
+    return EstimateResult(table, MappingProxyType(summary), tuple(warnings), contacts, tuple(geometries), result,
+                          segments, opinions)
 
 
 _FIRST_PASS_RATE_HZ = 200.0

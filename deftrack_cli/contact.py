@@ -76,7 +76,8 @@ class ContactConfig:
         The sensor's bias [N], given instead of estimated (empty: estimated).
     refine_passes : int
         Passes of the whole-contact rest-position refinement in ``estimate``, at most (0 = onset fit only); a
-        pass that moves the rest position by no more than its standard error is the last.
+        pass that moves the rest position by no more than its standard error, or than 1 % of the mean
+        deformation, is the last.
     """
 
     threshold_n: float = 0.0

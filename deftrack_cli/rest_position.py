@@ -50,7 +50,9 @@ class RestFit:
     -1 when the onset shares the first steady stretch's K; onset_step_s: when K steps from one constant to
     another within the onset stretch, the time of the step after the onset [s]); samples : force samples used;
     on_edge : the best trial rest position is on the edge of the ±``SEARCH_M`` search range (not located);
-        a best fit on a physical bound (the tool's position at the onset, or in free space) is accepted.
+    on_bound : it is on a physical bound (the tool's position at the onset, or ``FREE_SPACE_S`` before it): the fit
+        is returned and its callers judge it (:func:`deftrack_cli.contact.locate_environment` refuses one where the
+        tool already pressed, :func:`deftrack_cli.contact.refine_rest_position` any whole-contact fit there).
     """
 
     rest_m: float
