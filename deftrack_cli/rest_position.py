@@ -250,10 +250,9 @@ def fit_rest_position(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArra
         # the step's time is one more parameter of the model; K is constant on either side of it (degree 0)
         return replace(found[0], onset_step_s=step_s, onset_degree=0), found[1] + float(np.log(found[0].samples))
 
-    if own_onset and onset_step_s is not None:
-        return (fitted(1, onset_step_s) or (None, 0.0))[0]
-    if own_onset and onset_degree is not None:
-        return (fitted(onset_degree) or (None, 0.0))[0]
+    if own_onset and (onset_step_s is not None or onset_degree is not None):  # the model is given
+        given = fitted(0, onset_step_s) if onset_step_s is not None else fitted(onset_degree or 0)
+        return None if given is None else given[0]
     best: tuple[RestFit, float] | None = None
     for degree in ([0, 1, 2] if own_onset else [0]):
         found = fitted(degree)
@@ -268,7 +267,7 @@ def fit_rest_position(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArra
             step_s = _step_time(data, sign * ((step or best)[0].rest_m - guess_m))
             if step_s is None or (step is not None and step_s == step[0].onset_step_s):
                 break
-            found = fitted(1, step_s)
+            found = fitted(0, step_s)
             if found is None or found[1] >= (step or best)[1]:
                 break
             step = found

@@ -103,7 +103,7 @@ TABLE_ROWS_PER_GROUP = 1 << 18
 def write_table(result: EstimateResult, path: Path, *, force: bool = False) -> None:
     """The per-pose-sample table as CSV or Parquet, atomically (Arrow writers: fast, exact floats).
 
-    Made from the result's columns (:attr:`EstimateResult.columns`) straight into Arrow, without pandas,
+    Made from the result's columns (:attr:`EstimateResult.columns`) straight into Arrow (no DataFrame),
     in blocks of :data:`TABLE_ROWS_PER_GROUP` rows (one Parquet row group each), so an hour at 1 kHz
     never has a second, Arrow copy of the whole table in memory.  The phase column is a dictionary of
     the phase labels (a categorical column when read back with pandas); only it is dictionary-encoded
