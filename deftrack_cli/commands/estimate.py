@@ -113,6 +113,7 @@ def write_table(result: EstimateResult, path: Path, *, force: bool = False) -> N
     import pyarrow as pa
 
     from deftrack_cli.io import trim_heap
+    from deftrack_cli.io.arrow_columns import labelled, numbers
     from deftrack_cli.io.atomic import atomic_output
     from deftrack_cli.model import PHASE_LABELS
 
@@ -120,14 +121,14 @@ def write_table(result: EstimateResult, path: Path, *, force: bool = False) -> N
     columns = result.columns
     names = list(columns)
     rows = len(columns[names[0]])
-    labels = pa.array([*PHASE_LABELS, ""])
+    labels = [*PHASE_LABELS, ""]
 
     def block(start: int) -> Any:
         arrays = []
         for name in names:
             values = columns[name][start:start + TABLE_ROWS_PER_GROUP]
-            arrays.append(pa.DictionaryArray.from_arrays(pa.array(values, pa.int8()), labels) if name == "phase"
-                          else pa.array(values, from_pandas=True))  # NaN: a null (an empty CSV field)
+            arrays.append(labelled(values, labels) if name == "phase"
+                          else numbers(values, missing="nan"))  # NaN: a null (an empty CSV field)
         return pa.Table.from_arrays(arrays, names=names)
 
     starts = range(0, max(rows, 1), TABLE_ROWS_PER_GROUP)

@@ -84,9 +84,11 @@ def write_csv(run: Run, path: Path) -> None:
     import pyarrow as pa
     import pyarrow.csv as pa_csv
 
+    from deftrack_cli.io.arrow_columns import labelled, numbers
+
     streams = [s for s in run.streams if len(s) and not (s.role is Role.OTHER and s.labels)]
     t_ns = np.unique(np.concatenate([s.t_ns for s in streams])) if streams else np.zeros(0, dtype=np.int64)
-    data: dict[str, object] = {"t_ns": pa.array(t_ns, type=pa.int64())}
+    data: dict[str, object] = {"t_ns": numbers(t_ns.astype(np.int64, copy=False))}
     meta: dict[str, str] = {}
     if run.base_frame:
         meta[f"{META_PREFIX}base_frame"] = run.base_frame
@@ -105,20 +107,20 @@ def write_csv(run: Run, path: Path) -> None:
         if any(name in data for name in names):
             raise OutputError(f"{path}: two streams would write the CSV column {names[0]!r}; rename one topic")
         if stream.role is Role.TRUTH_PHASE:
-            labels = np.full(len(t_ns), None, dtype=object)
-            labels[rows] = [stream.labels[int(v)] for v in stream.values[:, 0]]
-            data[names[0]] = pa.array(labels, type=pa.string())
+            codes = np.zeros(len(t_ns), dtype=np.int32)
+            codes[rows] = stream.values[:, 0]
+            data[names[0]] = labelled(codes, stream.labels, missing=~present).dictionary_decode()
             continue
         block: FloatArray = np.zeros((len(t_ns), len(names)))
         block[rows] = stream.values
         for i, name in enumerate(names):
             # empty cell = no sample; a recorded NaN stays "nan" so that it is not mistaken for a gap
-            data[name] = pa.array(block[:, i], mask=~present, type=pa.float64())
+            data[name] = numbers(block[:, i], missing=~present)
     for key, value in run.metadata.items():
         if "=" in key or "\n" in key or key.startswith(META_PREFIX):
             raise OutputError(f"{path}: metadata key {key!r} cannot be stored in a CSV comment line")
         meta[key] = value
-    table = pa.table(data)
+    table = pa.Table.from_arrays(list(data.values()), names=list(data))
     with Path(path).open("w", encoding="utf-8", newline="") as handle:
         handle.write("# deftrack CSV: one row per timestamp; an empty cell means that stream has no sample then\n")
         for key, value in meta.items():
