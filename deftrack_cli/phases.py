@@ -371,6 +371,13 @@ def segment_phases(
     for c in contacts:  # the stamps are sorted: each contact is a slice
         stop = end_ns + 1 if c.end_ns is None else c.end_ns
         in_contact[sorted_range(t, c.start_ns, stop)] = True
+    # what holding (D) must be free of, the same for every contact: computed once, not per contact
+    moving = speed > v_thr
+    target_text = ""
+    if off_target is not None:  # the deformation target says when tracking has settled ...
+        moving = off_target | (speed > config.hold_speed_factor * v_thr)  # ... unless the tool slides on
+        target_text = (f" within ±{config.deformation_band * 100:.0f} % of the desired "
+                       f"{desired_deformation_m * 1e3:.3g} mm")  # type: ignore[operator]
     intervals: list[PhaseInterval] = []
 
     def add(phase: str, start: int, stop: int, evidence: str) -> None:
@@ -401,10 +408,14 @@ def segment_phases(
             # the part is constrained once it stops turning and stops sliding in: the translational
             # threshold is relative to the insertion's own speed, since holding (D) may still creep
             w_settle = config.rotation_release_ratio * w_thr  # hysteresis: settling is judged below the onset
-            turn_settled = _first_steady(t, omega > w_settle, c_start, i1, window_ns)
-            insertion_speed = float(speed[c_start:turn_settled if turn_settled is not None else i1].max())
+            # (on this contact's samples from the rotation on: the rest of the log does not enter)
+            t_c, omega_c, speed_c = t[c_start:i1], omega[c_start:i1], speed[c_start:i1]
+            turning = omega_c > w_settle
+            turn_settled = _first_steady(t_c, turning, 0, len(t_c), window_ns)
+            insertion_speed = float(speed_c[:turn_settled if turn_settled is not None else len(t_c)].max())
             v_insert = max(v_thr, config.insertion_speed_fraction * insertion_speed)
-            settle = _first_steady(t, (omega > w_settle) | (speed > v_insert), c_start, i1, window_ns)
+            settle = _first_steady(t_c, turning | (speed_c > v_insert), 0, len(t_c), window_ns)
+            settle = None if settle is None else c_start + settle
             c_end_ns = int(t[settle]) if settle is not None else e_ns
             d_evidence = (f"angular speed stayed below {w_settle:.3g} rad/s and tool speed below "
                           f"{v_insert * 1e3:.3g} mm/s for {config.settle_window_s:g} s from {at(c_end_ns)} "
@@ -427,12 +438,6 @@ def segment_phases(
             add("C", c_start_ns, c_end_ns, c_evidence)
             add("D", c_end_ns, e_ns, d_evidence)
             continue
-        moving = speed > v_thr
-        target_text = ""
-        if off_target is not None:  # the deformation target says when tracking has settled ...
-            moving = off_target | (speed > config.hold_speed_factor * v_thr)  # ... unless the tool slides on
-            target_text = (f" within ±{config.deformation_band * 100:.0f} % of the desired "
-                           f"{desired_deformation_m * 1e3:.3g} mm")  # type: ignore[operator]
         steady = _first_steady(t, moving, i0, i1, window_ns)
         if steady is not None and int(t[steady]) > s_ns:
             add("B", s_ns, int(t[steady]), contact_evidence)
@@ -461,12 +466,13 @@ def _merge_engagements(contacts: Sequence[ContactInterval], t_ns: IntArray, posi
     for contact in contacts:
         prev = out[-1] if out else None
         if prev is not None and prev.end_ns is not None:
-            engaged = np.flatnonzero((t_ns >= prev.start_ns) & (t_ns < prev.end_ns))
-            gap = np.flatnonzero((t_ns >= prev.end_ns) & (t_ns < contact.start_ns))
-            inserting = len(engaged) > 1 and _first_rotation(
+            # the stamps are sorted: the contact and the gap after it are slices (not masks of the whole log)
+            engaged = sorted_range(t_ns, prev.start_ns, prev.end_ns)
+            gap = sorted_range(t_ns, prev.end_ns, contact.start_ns)
+            inserting = engaged.stop - engaged.start > 1 and _first_rotation(
                 t_ns[engaged], omega[engaged], omega[engaged] > w_thr, window_ns, config.min_rotation_rad) is not None
-            if inserting and len(gap):
-                moved_m = float(np.linalg.norm(position_m[gap] - position_m[gap[0]], axis=1).max())
+            if inserting and gap.stop > gap.start:
+                moved_m = float(np.linalg.norm(position_m[gap] - position_m[gap.start], axis=1).max())
                 if moved_m < config.retract_distance_m:
                     text = (f"the force fell below the release threshold from {at(prev.end_ns)} to "
                             f"{at(contact.start_ns)} during the insertion while the tool stayed within "
