@@ -37,7 +37,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the deftrack command runs (cli/app.py)
 
@@ -120,15 +120,42 @@ def hour_log(root: Path, keep: bool) -> Path:
     return path
 
 
-def _command(args: list[str]) -> tuple[float, float, float]:
-    """Wall s, CPU s (children included) and peak resident memory [GB] of a fresh process."""
+class Usage(NamedTuple):
+    """What a fresh process took: wall s, CPU s (user + system, forked children included), peak resident
+    memory [GB], the system part of the CPU s, and its minor page faults (memory it touched first)."""
+
+    wall_s: float
+    cpu_s: float
+    peak_gb: float
+    system_s: float
+    minor_faults: int
+
+
+def _command(args: list[str]) -> Usage:
+    """The :class:`Usage` of ``args`` run as a fresh process."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run(args, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return wall, cpu, after.ru_maxrss / 1024**2  # ru_maxrss: kB, the largest child so far
+    system = after.ru_stime - before.ru_stime
+    # ru_maxrss: kB, the largest child so far
+    return Usage(wall, (after.ru_utime - before.ru_utime) + system, after.ru_maxrss / 1024**2, system,
+                 after.ru_minflt - before.ru_minflt)
+
+
+def fresh_memory_s_per_gb() -> float:
+    """Seconds a fresh process takes to first touch 1 GB (filling 512 MB, minus refilling it).
+
+    On a virtual machine whose host takes back the guest's free memory (a balloon's free-page reporting),
+    memory is slow to touch the first time after a pause: the same fill varies by 20x between machines
+    and moments, and an hour's analysis touches a few GB.  Printed beside the wall time so it can be
+    told apart from the program's own work.
+    """
+    code = ("import time, numpy as np\n"
+            "a = np.empty(1 << 26); t = time.perf_counter(); a.fill(1.0); first = time.perf_counter() - t\n"
+            "t = time.perf_counter(); a.fill(2.0); print(2 * (first - (time.perf_counter() - t)))")
+    return float(subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout)
 
 
 def _deftrack(*args: str) -> list[str]:
@@ -155,10 +182,14 @@ def bench_hour(root: Path, keep: bool) -> None:
         out = Path(tmp) / "table.parquet"
         _command(_deftrack("estimate", str(SAMPLE)))  # numba's cache warm
         load = os.getloadavg()[0]
-        wall, cpu, peak_gb = _command(_deftrack("estimate", str(log), "--out", str(out)))
+        fresh = fresh_memory_s_per_gb()
+        used = _command(_deftrack("estimate", str(log), "--out", str(out)))
         base_wall, messages = rosbags_tenth(log)
+    wall = used.wall_s
     print(f"120-contact hour ({log.name}, MCAP): deftrack estimate --out table.parquet {wall:.2f} s wall "
-          f"(target <= 5 s), {cpu:.2f} s CPU, peak {peak_gb:.2f} GB (target <= 2 GB)")
+          f"(target <= 5 s), {used.cpu_s:.2f} s CPU, peak {used.peak_gb:.2f} GB (target <= 2 GB)")
+    print(f"  of the CPU {used.system_s:.2f} s in the kernel, {used.minor_faults:,} minor page faults; a fresh process "
+          f"here takes {fresh:.2f} s to first touch 1 GB")
     print(f"  plain rosbags AnyReader + deserialize of its first tenth ({messages:,} messages): {base_wall:.2f} s; "
           f"estimate / that = {wall / base_wall:.2f} (target <= 0.5); load {load:.2f} -> {os.getloadavg()[0]:.2f}")
 
@@ -194,7 +225,7 @@ def bench_long(minutes: float) -> None:
         write_run(run, log)
         out = Path(tmp) / "est.csv"
         _command(_deftrack("estimate", str(SAMPLE)))  # numba's cache warm
-        wall, cpu, peak_gb = _command(_deftrack("estimate", str(log), "--out", str(out)))
+        wall, cpu, peak_gb, _, _ = _command(_deftrack("estimate", str(log), "--out", str(out)))
     print(f"one contact of {minutes:g} min ({sum(len(s) for s in run.streams):,} messages, MCAP): deftrack estimate "
           f"--out est.csv {wall:.2f} s wall, {cpu:.2f} s CPU, peak {peak_gb:.2f} GB")
 
