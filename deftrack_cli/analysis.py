@@ -43,7 +43,7 @@ from deftrack_cli.metrics import (
     summary_of,
     tracking_error,
 )
-from deftrack_cli.model import PHASE_LABELS, FloatArray, IntArray, Role, Run
+from deftrack_cli.model import PHASE_LABELS, FloatArray, IntArray, Role, Run, median_period
 from deftrack_cli.observer import ObserverConfig, ObserverResult, run_observer
 from deftrack_cli.phases import label_codes
 from deftrack_cli.rest_position import FREE_SPACE_S
@@ -185,7 +185,7 @@ def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None,
     windows: list[tuple[int, int | None]] = [(c.start_ns, c.end_ns) for c in contacts]
     # the median gap (a partition of an hour of steps) only matters when the wrench ends 50 ms early
     ends_early = pose_t[-1] - wrench_t[-1] > 0.05e9
-    wrench_gap = float(np.median(np.diff(wrench_t))) if len(wrench_t) > 1 and ends_early else 0.0
+    wrench_gap = median_period(wrench_t) if len(wrench_t) > 1 and ends_early else 0.0
     if ends_early and pose_t[-1] - wrench_t[-1] > max(10 * wrench_gap, 0.05e9):
         end = int(wrench_t[-1])
         warnings.append(f"the wrench stream {wrench.topic} ends at {(end - origin) * 1e-9:.3f} s, "

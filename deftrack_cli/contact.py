@@ -22,7 +22,7 @@ from numba import njit
 from deftrack_cli.checks import Check
 from deftrack_cli.config import known_fields
 from deftrack_cli.errors import ConfigError, DataError
-from deftrack_cli.model import FloatArray, IntArray
+from deftrack_cli.model import FloatArray, IntArray, median_period
 from deftrack_cli.rest_position import (
     FINE_STEP_M,
     FREE_SPACE_S,
@@ -363,7 +363,7 @@ def _force_follows_motion(t_ns: IntArray, force_n: FloatArray, motion: tuple[Int
     tp = (pose_t[near] - t_ns[0]).astype(np.float64) * 1e-9
     if len(tp) < 10:
         return ""
-    dt = float(np.median(np.diff(tp)))
+    dt = median_period(tp)
     t_f = (t_ns[inside] - t_ns[0]).astype(np.float64) * 1e-9
     window = max(5, round(0.021 / dt) | 1) if dt > 0 else 5
     columns = []

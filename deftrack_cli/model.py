@@ -16,6 +16,7 @@ Conventions (converted once, at the I/O boundary):
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from types import MappingProxyType
@@ -51,6 +52,26 @@ POSE_UNITS: tuple[str, ...] = ("m", "m", "m", "", "", "", "")
 WRENCH_COLUMNS: tuple[str, ...] = ("fx", "fy", "fz", "tx", "ty", "tz")
 WRENCH_UNITS: tuple[str, ...] = ("N", "N", "N", "N·m", "N·m", "N·m")
 VECTOR_COLUMNS: tuple[str, ...] = ("x", "y", "z")
+
+
+_PERIOD_STRETCHES, _PERIOD_STRETCH = 100, 2001  # samples
+
+
+def median_period(t: Any) -> float:
+    """Median spacing of the sorted stamps ``t`` (N,) in their own unit (ns or s); NaN for fewer than two.
+
+    A longer stream than 100 stretches of 2001 samples is judged by such stretches spread over it: its
+    typical period, without partitioning every spacing of an hour at 1 kHz (the same value on a regular
+    stream; only where a tolerance or a window width comes from the period).
+    """
+    t = np.asarray(t)
+    n = len(t)
+    if n < 2:
+        return math.nan
+    if n <= _PERIOD_STRETCHES * _PERIOD_STRETCH:
+        return float(np.median(np.diff(t)))
+    starts = np.linspace(0, n - _PERIOD_STRETCH, _PERIOD_STRETCHES).astype(np.int64)
+    return float(np.median(np.diff(t[starts[:, None] + np.arange(_PERIOD_STRETCH)], axis=1)))
 
 
 def _frozen(array: npt.ArrayLike, dtype: type) -> Any:

@@ -25,7 +25,7 @@ import numpy.typing as npt
 from deftrack_cli.config import known_fields
 from deftrack_cli.contact import ContactInterval
 from deftrack_cli.errors import ConfigError
-from deftrack_cli.model import PHASE_LABELS, FloatArray, IntArray
+from deftrack_cli.model import PHASE_LABELS, FloatArray, IntArray, median_period
 from deftrack_cli.timeline import first_quiet, is_sorted, linear_speed, moving_sums_mean, off_band, sorted_range
 from deftrack_cli.timeline import window_bounds as stamp_windows
 
@@ -211,7 +211,7 @@ def noise_speed(t_ns: IntArray, increments: FloatArray, window_s: float) -> floa
         return 0.0
     second = np.diff(increments, axis=0)
     sigma = _MAD_TO_SIGMA * np.median(np.abs(second - np.median(second, axis=0)), axis=0) / np.sqrt(6.0)
-    dt_s = float(np.median(np.diff(t_ns))) * 1e-9
+    dt_s = median_period(t_ns) * 1e-9
     n = max(window_s / 2 / max(dt_s, 1e-9), 1.0)
     return float(np.sqrt(2.0 * np.sum(sigma**2) / n) / window_s)
 
@@ -270,7 +270,7 @@ def motion_signals(pose_t_ns: IntArray, position_m: FloatArray, quat_xyzw: Float
     t = np.asarray(pose_t_ns, dtype=np.int64)
     position_m = np.asarray(position_m, dtype=np.float64)
     # the speed windows span at least 4 samples, so that 20-70 Hz logs get meaningful speeds
-    smoothing_s = max(config.smoothing_s, 4e-9 * float(np.median(np.diff(t)))) if len(t) > 1 else config.smoothing_s
+    smoothing_s = max(config.smoothing_s, 4e-9 * median_period(t)) if len(t) > 1 else config.smoothing_s
     speed = linear_speed_m_s(t, position_m, smoothing_s)
     blocks = _noise_blocks(len(t))
     v_noise = noise_speed(t, np.concatenate([np.diff(position_m[b], axis=0) for b in blocks]), smoothing_s)
@@ -522,7 +522,7 @@ def find_snap(wrench_t_ns: IntArray, force_n: FloatArray, contact: ContactInterv
         return None
     t = t[sel]
     magnitude = np.linalg.norm(np.asarray(force_n)[sel] - np.asarray(contact.bias_n), axis=1)
-    dt_s = float(np.median(np.diff(t))) * 1e-9
+    dt_s = median_period(t) * 1e-9
     width = max(round(config.snap_window_s / max(dt_s, 1e-9)), 2)
     # maximum over the previous `width` samples (the filter window ends at each sample)
     recent_max = maximum_filter1d(magnitude, size=width, origin=(width - 1) // 2, mode="nearest")

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from deftrack_cli.model import FloatArray, IntArray
+from deftrack_cli.model import FloatArray, IntArray, median_period
 from deftrack_cli.timeline import sorted_range, true_runs
 
 FREE_SPACE_S = 0.3      # free-space stretch before the onset used by the fit [s]
@@ -161,7 +161,7 @@ def _samples(pose_t_ns: IntArray, x_m: FloatArray, wrench_t_ns: IntArray, f_env_
     if p_sel.stop - p_sel.start < 20 or w_sel.stop - w_sel.start < 20:
         return None
     tp = (pose_t_ns[p_sel] - onset_ns).astype(np.float64) * 1e-9
-    dt = float(np.median(np.diff(tp)))
+    dt = median_period(tp)
     if not dt > 0:
         return None
     window = max(5, round(SMOOTH_S / dt) | 1)

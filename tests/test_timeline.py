@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from deftrack_cli.metrics import constant_segments, truth_at
+from deftrack_cli.model import median_period
 from deftrack_cli.phases import linear_speed_m_s, moving_average, window_bounds
 from deftrack_cli.timeline import search_sorted
 
@@ -294,3 +295,23 @@ def test_window_sums_equal_bincount() -> None:
         assert not counts[m:].any()
     with pytest.raises(ValueError):
         window_sums(np.array([0.5, 1.0]), np.array([0.0, 0.7]), np.zeros(2), np.zeros(2))
+
+
+def test_median_period_of_short_streams_is_the_median_spacing() -> None:
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.integers(900_000, 1_100_000, 5000)).astype(np.int64)
+    assert median_period(t) == float(np.median(np.diff(t)))
+    assert median_period(t * 1e-9) == pytest.approx(float(np.median(np.diff(t * 1e-9))), rel=1e-12)
+    assert np.isnan(median_period(t[:1]))
+
+
+def test_median_period_of_a_long_stream_from_stretches_of_it() -> None:
+    regular = np.arange(3_600_000, dtype=np.int64) * 1_000_000  # an hour at 1 kHz
+    assert median_period(regular) == 1_000_000.0
+    rng = np.random.default_rng(4)
+    jittered = regular + rng.integers(-50_000, 50_000, len(regular))
+    full = float(np.median(np.diff(jittered)))
+    assert median_period(jittered) == pytest.approx(full, rel=0.01)
+    # a stream that changes rate half way (500 Hz, then 1 kHz): the period of most of its stretches
+    two_rates = np.concatenate([np.arange(400_000) * 2_000_000, 800_000_000_000 + np.arange(600_000) * 1_000_000])
+    assert median_period(two_rates) == 1_000_000.0

@@ -12,7 +12,7 @@ import numpy as np
 from deftrack_cli.errors import DataError
 from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.io.tf_tree import Tree, looks_like_base
-from deftrack_cli.model import POSE_COLUMNS, WARNING_PREFIX, FloatArray, IntArray, Role, Run, Stream
+from deftrack_cli.model import POSE_COLUMNS, WARNING_PREFIX, FloatArray, IntArray, Role, Run, Stream, median_period
 
 # No robot measurement in SI units comes near this (a position of 10^9 km, a force of 10^12 N): such a
 # value is a corrupted sample (a flipped exponent bit, a garbage float), dropped like a NaN.
@@ -268,7 +268,7 @@ def offset_warning(run: Run, samples: int = 5) -> Run:
     pose, wrench = run.get(Role.POSE), run.get(Role.WRENCH)
     if pose is None or wrench is None or len(pose) < 2 or len(wrench) < 2:
         return run
-    period_ns = max(float(np.median(np.diff(pose.t_ns))), float(np.median(np.diff(wrench.t_ns))))
+    period_ns = max(median_period(pose.t_ns), median_period(wrench.t_ns))
     tolerance_ns = max(samples * period_ns, 20e6)
     start = float(pose.t_ns[0] - wrench.t_ns[0])
     end = float(pose.t_ns[-1] - wrench.t_ns[-1])

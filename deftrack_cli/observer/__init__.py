@@ -21,7 +21,7 @@ import numpy as np
 from deftrack_cli.config import known_fields, vector3
 from deftrack_cli.contact import ContactGeometry
 from deftrack_cli.errors import ConfigError
-from deftrack_cli.model import FloatArray, IntArray
+from deftrack_cli.model import FloatArray, IntArray, median_period
 
 __all__ = ["ObserverConfig", "ObserverResult", "OnlineObserver", "merge_events", "run_observer", "warm_up_kernel"]
 
@@ -486,7 +486,7 @@ def _start_up_trust(t_ns: IntArray, spans: Sequence[tuple[int | None, int | None
 
 def _moving_mean(t_ns: IntArray, values: FloatArray) -> FloatArray:
     """(N,) mean of ``values`` over ``_MISFIT_S`` around each sample."""
-    dt = float(np.median(np.diff(t_ns))) * 1e-9 if len(t_ns) > 1 else 1.0
+    dt = median_period(t_ns) * 1e-9 if len(t_ns) > 1 else 1.0
     width = max(1, round(_MISFIT_S / max(dt, 1e-9)) | 1)
     if width >= len(values):
         return values
