@@ -500,7 +500,7 @@ def _local_misfit(t_ns: IntArray, deformation_m: FloatArray, force_n: FloatArray
                   damping_ns_per_m: FloatArray) -> FloatArray:
     """(N,) mean squared force residual of eq. (6), f - K̂ δ - D δ̇, over ``_MISFIT_S`` around each pose sample [N²]."""
     t_s = (t_ns - t_ns[0]).astype(np.float64) * 1e-9
-    dt = float(np.median(np.diff(t_s))) if len(t_s) > 1 else 1.0
+    dt = median_period(t_s) if len(t_s) > 1 else 1.0
     width = min(max(3, round(_MISFIT_S / max(dt, 1e-9)) | 1), max(1, len(t_s)) | 1)
     if width > len(t_s):
         width = 1

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from deftrack_cli.model import FloatArray, IntArray
+from deftrack_cli.model import FloatArray, IntArray, median_period
 
 __all__ = ["KelvinVoigtFit", "WindowMeans", "fit_kelvin_voigt", "sandwich_covariance", "window_means"]
 
@@ -126,7 +126,7 @@ def window_means(t_ns: IntArray, deformation_m: FloatArray, force_n: FloatArray,
     if np.any(np.diff(t[ok]) < 0):
         raise ValueError("window_means needs sorted stamps")
     t_s = (t[ok] - t[ok[0]]).astype(np.float64) * 1e-9
-    gap = float(np.median(np.diff(t_s))) if len(t_s) > 1 else 0.0
+    gap = median_period(t_s) if len(t_s) > 1 else 0.0
     window_s = max(float(window_s), MIN_WINDOW_SAMPLES * gap)
     if not window_s > 0:
         return nothing
