@@ -592,15 +592,22 @@ def _sort_key(topic: TopicData, role: Role) -> tuple[int, int, str]:
     return canonical, pref, topic.topic
 
 
+_NORM_BLOCK_ROWS = 1 << 16  # rows checked at once: the temporaries stay in the cache, not hundreds of MB
+
+
 def _normalise_pose_rows(source: str, topic: str, values: FloatArray) -> FloatArray:
     """Normalise quaternions that are not unit already (unit ones are left bit-exact)."""
-    quat = values[:, 3:7]
-    norms = np.sqrt(np.einsum("ij,ij->i", quat, quat))
-    off = np.abs(norms - 1.0) > 1e-9
-    if not off.any():
+    off = []
+    for start in range(0, len(values), _NORM_BLOCK_ROWS):
+        quat = values[start:start + _NORM_BLOCK_ROWS, 3:7]
+        rows = np.flatnonzero(np.abs(np.sqrt(np.einsum("ij,ij->i", quat, quat)) - 1.0) > 1e-9)
+        if len(rows):
+            off.append(start + rows)
+    if not off:
         return values
+    rows = np.concatenate(off)
     out = values.copy()
-    out[off, 3:7] = normalise_quaternions(source, topic, quat[off])
+    out[rows, 3:7] = normalise_quaternions(source, topic, values[rows, 3:7])
     return out
 
 

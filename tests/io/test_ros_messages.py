@@ -433,3 +433,23 @@ def test_mcap_chunk_variants(tmp_path: Path, compression: str, chunked: bool) ->
     np.testing.assert_array_equal(run.pose.t_ns, T0 + np.arange(300) * MS)
     np.testing.assert_allclose(run.pose.position_m[:, 0], 0.1 * np.arange(300))
     assert dict(run.metadata) == {"deftrack.seed": "3"}
+
+
+def test_pose_rows_normalised_only_where_off_unit_across_blocks() -> None:
+    from deftrack_cli.errors import DataError
+    from deftrack_cli.io.ros_messages import _NORM_BLOCK_ROWS, _normalise_pose_rows
+
+    values = np.zeros((2 * _NORM_BLOCK_ROWS + 10, 7))
+    values[:, 6] = 1.0
+    values[:, 0] = np.arange(len(values))
+    assert _normalise_pose_rows("log", "/pose", values) is values  # all unit: the same array, no copy
+    off = [5, _NORM_BLOCK_ROWS - 1, _NORM_BLOCK_ROWS, 2 * _NORM_BLOCK_ROWS + 9]  # both sides of each block edge
+    scaled = values.copy()
+    scaled[off, 3:7] = [0.0, 0.0, 2.0, 2.0]
+    out = _normalise_pose_rows("log", "/pose", scaled)
+    np.testing.assert_allclose(out[off, 3:7], np.tile([0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)], (len(off), 1)))
+    untouched = np.setdiff1d(np.arange(len(values)), off)
+    assert np.array_equal(out[untouched], values[untouched]) and np.array_equal(out[:, :3], values[:, :3])
+    scaled[_NORM_BLOCK_ROWS + 3, 3:7] = 0.0
+    with pytest.raises(DataError, match="1 zero quaternions"):
+        _normalise_pose_rows("log", "/pose", scaled)
