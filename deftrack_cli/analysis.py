@@ -383,7 +383,13 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
 
     parallel = forked.can_fork() and (len(contacts) >= _FORK_MIN_CONTACTS
                                       or sum(p.stop - p.start for p, _ in slices) >= _FORK_MIN_SAMPLES)
-    columns = {name: forked.shared_nan((n, 3)) if parallel else np.full((n, 3), np.nan) for name in _STITCHED}
+    # every contact's filter writes all rows of its slice, once: only the rows no filter writes are set to NaN
+    # here, so that the rest of each column is first touched by the process filtering it (a shared page is
+    # taken from the system when first written: an hour's eight (N, 3) columns are 0.7 GB)
+    columns = {name: forked.shared_zeros((n, 3)) if parallel else np.empty((n, 3)) for name in _STITCHED}
+    for rows in _unwritten([p for (p, _), short in zip(slices, too_short, strict=True) if not short], n):
+        for column in columns.values():
+            column[rows] = np.nan
 
     def observe(indices: Sequence[int]) -> list[_ContactPart]:
         """Geometry and filter of the contacts ``indices``: estimates into ``columns``, the rest returned."""
@@ -414,6 +420,18 @@ def _observe_contacts(pose_t: IntArray, position: FloatArray, wrench_t: IntArray
     else:
         parts = first + observe(rest)
     return [part.geometry for part in parts], _stitch(pose_t, columns, parts)
+
+
+def _unwritten(written: Sequence[slice], n: int) -> list[slice]:
+    """The row ranges of ``[0, n)`` outside the ``written`` slices (in time order, not overlapping)."""
+    gaps, at = [], 0
+    for rows in sorted(written, key=lambda r: r.start):
+        if rows.start > at:
+            gaps.append(slice(at, rows.start))
+        at = max(at, rows.stop)
+    if at < n:
+        gaps.append(slice(at, n))
+    return gaps
 
 
 # a forked child is worth its start (a few ms) from this many contacts (each costs tens of ms of fits

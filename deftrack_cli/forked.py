@@ -3,7 +3,7 @@
 Threads do not help there: each small array operation is quick and the Python between them holds the
 GIL, so two threads take turns.  A child forked from this process already has the log and the
 compiled code in its memory, and starts in a few milliseconds.  Its result comes back pickled through
-a pipe; large outputs go into :func:`shared_nan` arrays, which the child writes and this process reads.
+a pipe; large outputs go into :func:`shared_zeros` arrays, which the child writes and this process reads.
 
 Forking is used on Linux only (macOS and Windows run everything in this process).  The child only
 saves time: when it fails, crashes or does not answer in time, its part is computed here, so a result
@@ -39,12 +39,19 @@ def can_fork() -> bool:
     return sys.platform.startswith("linux") and (os.cpu_count() or 1) > 1
 
 
-def shared_nan(shape: tuple[int, ...]) -> FloatArray:
-    """A NaN-filled float64 array in an anonymous shared mapping: what a forked child writes into it is seen
-    by this process (an ordinary array's pages are copied on the child's first write)."""
+def shared_zeros(shape: tuple[int, ...]) -> FloatArray:
+    """A float64 array of zeros in an anonymous shared mapping: what a forked child writes into it is seen
+    by this process (an ordinary array's pages are copied on the child's first write).  Its memory is
+    taken page by page as it is first written, by whichever process writes there."""
     count = int(np.prod(shape))
-    buffer = mmap.mmap(-1, max(count, 1) * 8)  # anonymous mappings are MAP_SHARED
+    buffer = mmap.mmap(-1, max(count, 1) * 8)  # anonymous mappings are MAP_SHARED and read as zeros
     out: FloatArray = np.frombuffer(buffer, dtype=np.float64, count=count).reshape(shape)
+    return out
+
+
+def shared_nan(shape: tuple[int, ...]) -> FloatArray:
+    """:func:`shared_zeros` filled with NaN."""
+    out = shared_zeros(shape)
     out.fill(np.nan)
     return out
 

@@ -81,6 +81,28 @@ def test_contacts_in_a_child_give_the_same_estimate(monkeypatch: pytest.MonkeyPa
     alone = analysis.estimate_run(run, load_config())
     assert together.table.equals(alone.table)
     assert json.dumps(together.summary, default=dict) == json.dumps(alone.summary, default=dict)  # NaN too
+    # the rows no contact's filter covers are NaN (they are the only ones set before the filters write theirs)
+    stamps = together.columns["stamp_ns"]
+    inside = np.zeros(len(stamps), dtype=bool)
+    for contact in together.contacts:
+        inside |= (stamps >= contact.start_ns) & ((stamps < contact.end_ns) if contact.end_ns is not None else True)
+    assert (~inside).sum() > 500 and inside.sum() > 500
+    for result in (together, alone):
+        for name in ("stiffness_n_per_m", "stiffness_std_n_per_m", "damping_ns_per_m", "deformation_m", "force_n"):
+            values = getattr(result.observer, name)
+            assert np.isnan(values[~inside]).all(), name
+            assert np.isfinite(values[inside, 2]).mean() > 0.9, name
+
+
+def test_the_rows_outside_the_written_slices() -> None:
+    from deftrack_cli.analysis import _unwritten
+
+    assert _unwritten([slice(2, 5), slice(7, 9)], 12) == [slice(0, 2), slice(5, 7), slice(9, 12)]
+    assert _unwritten([slice(7, 9), slice(0, 3)], 9) == [slice(3, 7)]  # in any order; none after the last
+    assert _unwritten([slice(0, 4), slice(4, 6)], 6) == []
+    assert _unwritten([], 3) == [slice(0, 3)]
+    zeros = forked.shared_zeros((5, 3))
+    assert zeros.shape == (5, 3) and not zeros.any()
 
 
 def test_contacts_are_split_by_cost() -> None:
