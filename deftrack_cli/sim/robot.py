@@ -44,6 +44,12 @@ HOME_Q_RAD: tuple[float, ...] = (0.0, 0.6, 0.0, -1.4, 0.0, math.pi - 2.0, 0.0)
 EE_LINK = 6
 URDF_NAME = "kuka_iiwa"  # pybullet_data's kuka_iiwa/model.urdf (deftrack_cli.io.kinematics resolves the name)
 FLANGE_LINK = "lbr_iiwa_link_7"  # the URDF link the tool is fixed to
+# pybullet keeps a contact point while the shapes are closer than this [m].  Its default, 2 cm, kept
+# points on every block of the hole's wall and on the slabs around it (the peg stands in a 1.2 mm gap):
+# ~50 points in phase D, each a solver row with its friction, solved 50 times a step, though only the
+# few touching ones ever carry force (the others' impulses are clamped to zero).  The tool moves at most
+# ~20 µm per step, so a point 1 mm away is found again long before it can touch.
+CONTACT_BREAKING_THRESHOLD_M = 1e-3
 
 
 @dataclass(frozen=True)
@@ -174,6 +180,8 @@ class SimWorld:
         cid = self.client
         pb.setTimeStep(dt_s, physicsClientId=cid)
         pb.setGravity(0.0, 0.0, -9.81, physicsClientId=cid)
+        # (a process-wide setting in Bullet, read when a pair of shapes starts a contact manifold)
+        pb.setPhysicsEngineParameter(contactBreakingThreshold=CONTACT_BREAKING_THRESHOLD_M, physicsClientId=cid)
         self._tmpdir = tempfile.TemporaryDirectory(prefix="deftrack-sim-")
         urdf = self._urdf_with_tool(Path(pybullet_data.getDataPath()) / "kuka_iiwa" / "model.urdf",
                                     peg or PegSpec(radius_m=0.005, length_m=0.1, mass_kg=0.02))
@@ -426,10 +434,14 @@ class SimWorld:
         return tuple(s[0] for s in js), tuple(s[1] for s in js)
 
     def in_contact(self) -> bool:
-        """Ground truth: does the tool touch the substrate now?"""
+        """Ground truth: does the tool touch the substrate now (a contact point at distance <= 0)?
+
+        pybullet also reports points of shapes that are still apart, up to CONTACT_BREAKING_THRESHOLD_M.
+        """
         if self.substrate_id is None:
             return False
-        return bool(self.pb.getContactPoints(self.robot, self.substrate_id, physicsClientId=self.client))
+        points = self.pb.getContactPoints(self.robot, self.substrate_id, physicsClientId=self.client)
+        return any(point[8] <= 0.0 for point in points)  # [8]: contactDistance [m], negative when penetrating
 
     def contact_wrench(self) -> tuple[FloatArray, FloatArray]:
         """Force [N] and torque about the TCP [N·m] the environment applies to the tool, base frame.
