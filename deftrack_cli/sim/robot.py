@@ -230,6 +230,8 @@ class SimWorld:
         # Only the tool collides (with the substrate): the arm's collision meshes, which its collision
         # filter left out anyway, would only cost time in every step (the inertia is the URDF's).
         text = re.sub(r"<collision>.*?</collision>", "", text, flags=re.DOTALL)
+        if not self.gui:  # nothing is drawn in DIRECT mode: loading the visual meshes would only cost time
+            text = re.sub(r"<visual>.*?</visual>", "", text, flags=re.DOTALL)
         # The joint limits, kept here and checked by check(); pybullet gets lower > upper, which
         # makes it create no limit constraint (their solver rows would cost every step).
         limit = re.compile(r'lower="([^"]+)" upper="([^"]+)"')
@@ -241,6 +243,8 @@ class SimWorld:
         xyz, rpy = (" ".join(repr(v) for v in vec) for vec in (self.tool_offset_xyz_m, self.tool_offset_rpy_rad))
         half = peg.length_m / 2.0
         box = f'<cylinder radius="{peg.radius_m!r}" length="{peg.length_m!r}"/>'
+        shape = f'<origin rpy="0 0 0" xyz="0 0 {-half!r}"/><geometry>{box}</geometry>'
+        visual = f"<visual>{shape}</visual>" if self.gui else ""
         link = f"""
   <joint name="tool_joint" type="fixed">
     <parent link="{FLANGE_LINK}"/>
@@ -253,8 +257,8 @@ class SimWorld:
       <mass value="{peg.mass_kg!r}"/>
       <inertia ixx="1e-5" ixy="0" ixz="0" iyy="1e-5" iyz="0" izz="1e-5"/>
     </inertial>
-    <visual><origin rpy="0 0 0" xyz="0 0 {-half!r}"/><geometry>{box}</geometry></visual>
-    <collision><origin rpy="0 0 0" xyz="0 0 {-half!r}"/><geometry>{box}</geometry></collision>
+    {visual}
+    <collision>{shape}</collision>
   </link>
 </robot>"""
         text = text[: text.rindex("</robot>")] + link
