@@ -40,6 +40,7 @@ from deftrack_cli.model import (
     Stream,
 )
 from deftrack_cli.sim.config import SimConfig, check_contact_model
+from deftrack_cli.sim.scenarios import PHASE_A
 
 SCENARIOS = ("press", "assembly")
 START_NS = 1_700_000_000 * 1_000_000_000  # a fixed wall-clock origin: same seed, same file
@@ -516,7 +517,9 @@ def simulate(params: SimParams) -> Run:
                     rec.sync(i + 1)
                     tracker.feed(i)
                 if is_assembly:
-                    cmd = scenario.step(t_i, i, state, world.in_contact(), measured_z)
+                    # only phase A asks whether the peg touches (pybullet's contact query is not free)
+                    touching = scenario.phase == PHASE_A and world.in_contact()
+                    cmd = scenario.step(t_i, i, state, touching, measured_z)
                     cmd.substrate_force_n = scenario.substrate_force(disp, vel, truth_k, truth_d)
                 else:
                     cmd = scenario.step(t_i, i, state, fz)

@@ -447,26 +447,27 @@ class SimWorld:
         points = self.pb.getContactPoints(self.robot, self.substrate_id, physicsClientId=self.client)
         return any(point[8] <= 0.0 for point in points)  # [8]: contactDistance [m], negative when penetrating
 
-    def contact_wrench(self) -> tuple[FloatArray, FloatArray]:
+    def contact_wrench(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """Force [N] and torque about the TCP [N·m] the environment applies to the tool, base frame.
 
         What a wrist F/T sensor with tool-gravity compensation measures: the reaction at the tool's
         fixed joint, rotated to the base frame, minus the tool's own weight (its inertia, 50 g at
-        low accelerations, is neglected as a real compensation would).
+        low accelerations, is neglected as a real compensation would).  Plain floats: it runs at every
+        F/T sample, where numpy's per-call overhead on 3-vectors would cost more than the arithmetic.
         """
-        pb, cid = self.pb, self.client
         if self.substrate_id is None:
-            return np.zeros(3), np.zeros(3)
-        reaction = pb.getJointState(self.robot, self.ee_link, physicsClientId=cid)[2]
-        rot = np.array(pb.getMatrixFromQuaternion(self.state.quaternion_xyzw)).reshape(3, 3)
+            return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+        fx, fy, fz, tx, ty, tz = self.pb.getJointState(self.robot, self.ee_link, physicsClientId=self.client)[2]
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = self.pb.getMatrixFromQuaternion(self.state.quaternion_xyzw)  # row-major
+        cx, cy, cz = self._tool_com_local
         weight_z = -9.81 * self._tool_mass_kg
-        arm = rot @ np.array(self._tool_com_local)
-        force = -(rot @ np.array(reaction[:3]))
-        force[2] -= weight_z
-        torque = -(rot @ np.array(reaction[3:]))
-        # minus arm × weight, weight = (0, 0, w): (arm_y·w, −arm_x·w, 0)
-        torque[0] -= arm[1] * weight_z
-        torque[1] += arm[0] * weight_z
+        force = (-(r0 * fx + r1 * fy + r2 * fz), -(r3 * fx + r4 * fy + r5 * fz),
+                 -(r6 * fx + r7 * fy + r8 * fz) - weight_z)
+        # minus arm × weight, the arm being the tool's centre of mass in the base frame and weight = (0, 0, w):
+        # (arm_y·w, −arm_x·w, 0)
+        arm_x, arm_y = r0 * cx + r1 * cy + r2 * cz, r3 * cx + r4 * cy + r5 * cz
+        torque = (-(r0 * tx + r1 * ty + r2 * tz) - arm_y * weight_z, -(r3 * tx + r4 * ty + r5 * tz) + arm_x * weight_z,
+                  -(r6 * tx + r7 * ty + r8 * tz))
         return force, torque
 
     def close(self) -> None:

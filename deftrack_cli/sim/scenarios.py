@@ -233,7 +233,8 @@ class AssemblyScenario:
         self.mode, self.t_mode_s = mode, t_s
 
     def step(self, t_s: float, i: int, state: RobotState, in_contact: bool, force_z_n: float) -> Command:
-        """Next reference; ``force_z_n`` is the measured force along +z on the tool [N]."""
+        """Next reference; ``force_z_n`` is the measured force along +z on the tool [N], ``in_contact`` the
+        simulator's truth that the peg touches the substrate (read in phase A only: it ends A)."""
         cfg, tr, dt = self.cfg, self.tracker, self.cfg.dt_s
         tip = state.position_m
         if self.mode == "approach":
