@@ -44,6 +44,12 @@ HOME_Q_RAD: tuple[float, ...] = (0.0, 0.6, 0.0, -1.4, 0.0, math.pi - 2.0, 0.0)
 EE_LINK = 6
 URDF_NAME = "kuka_iiwa"  # pybullet_data's kuka_iiwa/model.urdf (deftrack_cli.io.kinematics resolves the name)
 FLANGE_LINK = "lbr_iiwa_link_7"  # the URDF link the tool is fixed to
+# pybullet keeps a contact point while the shapes are closer than this [m].  Its default, 2 cm, kept
+# points on every block of the hole's wall and on the slabs around it (the peg stands in a 1.2 mm gap):
+# ~50 points in phase D, each a solver row with its friction, solved 50 times a step, though only the
+# few touching ones ever carry force (the others' impulses are clamped to zero).  The tool moves at most
+# ~20 µm per step, so a point 1 mm away is found again long before it can touch.
+CONTACT_BREAKING_THRESHOLD_M = 1e-3
 
 
 @dataclass(frozen=True)
@@ -174,6 +180,8 @@ class SimWorld:
         cid = self.client
         pb.setTimeStep(dt_s, physicsClientId=cid)
         pb.setGravity(0.0, 0.0, -9.81, physicsClientId=cid)
+        # (a process-wide setting in Bullet, read when a pair of shapes starts a contact manifold)
+        pb.setPhysicsEngineParameter(contactBreakingThreshold=CONTACT_BREAKING_THRESHOLD_M, physicsClientId=cid)
         self._tmpdir = tempfile.TemporaryDirectory(prefix="deftrack-sim-")
         urdf = self._urdf_with_tool(Path(pybullet_data.getDataPath()) / "kuka_iiwa" / "model.urdf",
                                     peg or PegSpec(radius_m=0.005, length_m=0.1, mass_kg=0.02))
@@ -222,6 +230,8 @@ class SimWorld:
         # Only the tool collides (with the substrate): the arm's collision meshes, which its collision
         # filter left out anyway, would only cost time in every step (the inertia is the URDF's).
         text = re.sub(r"<collision>.*?</collision>", "", text, flags=re.DOTALL)
+        if not self.gui:  # nothing is drawn in DIRECT mode: loading the visual meshes would only cost time
+            text = re.sub(r"<visual>.*?</visual>", "", text, flags=re.DOTALL)
         # The joint limits, kept here and checked by check(); pybullet gets lower > upper, which
         # makes it create no limit constraint (their solver rows would cost every step).
         limit = re.compile(r'lower="([^"]+)" upper="([^"]+)"')
@@ -233,6 +243,8 @@ class SimWorld:
         xyz, rpy = (" ".join(repr(v) for v in vec) for vec in (self.tool_offset_xyz_m, self.tool_offset_rpy_rad))
         half = peg.length_m / 2.0
         box = f'<cylinder radius="{peg.radius_m!r}" length="{peg.length_m!r}"/>'
+        shape = f'<origin rpy="0 0 0" xyz="0 0 {-half!r}"/><geometry>{box}</geometry>'
+        visual = f"<visual>{shape}</visual>" if self.gui else ""
         link = f"""
   <joint name="tool_joint" type="fixed">
     <parent link="{FLANGE_LINK}"/>
@@ -245,8 +257,8 @@ class SimWorld:
       <mass value="{peg.mass_kg!r}"/>
       <inertia ixx="1e-5" ixy="0" ixz="0" iyy="1e-5" iyz="0" izz="1e-5"/>
     </inertial>
-    <visual><origin rpy="0 0 0" xyz="0 0 {-half!r}"/><geometry>{box}</geometry></visual>
-    <collision><origin rpy="0 0 0" xyz="0 0 {-half!r}"/><geometry>{box}</geometry></collision>
+    {visual}
+    <collision>{shape}</collision>
   </link>
 </robot>"""
         text = text[: text.rindex("</robot>")] + link
@@ -426,31 +438,36 @@ class SimWorld:
         return tuple(s[0] for s in js), tuple(s[1] for s in js)
 
     def in_contact(self) -> bool:
-        """Ground truth: does the tool touch the substrate now?"""
+        """Ground truth: does the tool touch the substrate now (a contact point at distance <= 0)?
+
+        pybullet also reports points of shapes that are still apart, up to CONTACT_BREAKING_THRESHOLD_M.
+        """
         if self.substrate_id is None:
             return False
-        return bool(self.pb.getContactPoints(self.robot, self.substrate_id, physicsClientId=self.client))
+        points = self.pb.getContactPoints(self.robot, self.substrate_id, physicsClientId=self.client)
+        return any(point[8] <= 0.0 for point in points)  # [8]: contactDistance [m], negative when penetrating
 
-    def contact_wrench(self) -> tuple[FloatArray, FloatArray]:
+    def contact_wrench(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """Force [N] and torque about the TCP [N·m] the environment applies to the tool, base frame.
 
         What a wrist F/T sensor with tool-gravity compensation measures: the reaction at the tool's
         fixed joint, rotated to the base frame, minus the tool's own weight (its inertia, 50 g at
-        low accelerations, is neglected as a real compensation would).
+        low accelerations, is neglected as a real compensation would).  Plain floats: it runs at every
+        F/T sample, where numpy's per-call overhead on 3-vectors would cost more than the arithmetic.
         """
-        pb, cid = self.pb, self.client
         if self.substrate_id is None:
-            return np.zeros(3), np.zeros(3)
-        reaction = pb.getJointState(self.robot, self.ee_link, physicsClientId=cid)[2]
-        rot = np.array(pb.getMatrixFromQuaternion(self.state.quaternion_xyzw)).reshape(3, 3)
+            return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+        fx, fy, fz, tx, ty, tz = self.pb.getJointState(self.robot, self.ee_link, physicsClientId=self.client)[2]
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = self.pb.getMatrixFromQuaternion(self.state.quaternion_xyzw)  # row-major
+        cx, cy, cz = self._tool_com_local
         weight_z = -9.81 * self._tool_mass_kg
-        arm = rot @ np.array(self._tool_com_local)
-        force = -(rot @ np.array(reaction[:3]))
-        force[2] -= weight_z
-        torque = -(rot @ np.array(reaction[3:]))
-        # minus arm × weight, weight = (0, 0, w): (arm_y·w, −arm_x·w, 0)
-        torque[0] -= arm[1] * weight_z
-        torque[1] += arm[0] * weight_z
+        force = (-(r0 * fx + r1 * fy + r2 * fz), -(r3 * fx + r4 * fy + r5 * fz),
+                 -(r6 * fx + r7 * fy + r8 * fz) - weight_z)
+        # minus arm × weight, the arm being the tool's centre of mass in the base frame and weight = (0, 0, w):
+        # (arm_y·w, −arm_x·w, 0)
+        arm_x, arm_y = r0 * cx + r1 * cy + r2 * cz, r3 * cx + r4 * cy + r5 * cz
+        torque = (-(r0 * tx + r1 * ty + r2 * tz) - arm_y * weight_z, -(r3 * tx + r4 * ty + r5 * tz) + arm_x * weight_z,
+                  -(r6 * tx + r7 * ty + r8 * tz))
         return force, torque
 
     def close(self) -> None:
