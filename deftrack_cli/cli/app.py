@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import os
 from typing import Annotated
 
@@ -10,9 +11,16 @@ from typing import Annotated
 # handing the work over cost more than the products (a shared machine made that several times worse).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import typer
+# A command starts by creating hundreds of thousands of objects that live until it ends (typer, numpy,
+# numba's typing registry and cache) and hardly any garbage: at the default thresholds the collector walks
+# them again and again (~0.1 s of a short log's `estimate`).  Collecting 30x less often keeps that to a
+# few passes; cyclic garbage is still collected (a first run compiling numba's cache: 0.36 GB peak, 0.33 GB
+# at the defaults, 0.43 GB with no collections).
+gc.set_threshold(20_000, 20, 100)
 
-from deftrack_cli import __version__
+import typer  # noqa: E402
+
+from deftrack_cli import __version__  # noqa: E402
 
 app = typer.Typer(
     name="deftrack",
@@ -67,6 +75,4 @@ def main() -> None:
         # The process ends here: move everything to the collector's permanent generation, so that the
         # interpreter's last collections at exit skip the millions of objects numba and a run leave
         # (~0.15 s of every command; outputs are closed and atexit handlers still run).
-        import gc
-
         gc.freeze()
