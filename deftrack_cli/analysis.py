@@ -243,9 +243,9 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
                     opinions: SecondOpinions | None = None) -> EstimateResult:
     """Control-law replay, table, phases and summary once the filter has run (estimate_run's second half).
 
-    The summary's metrics need only the filter's result: they are computed on the other core (numpy
-    leaves the GIL in its loops over an hour of samples) while this thread replays the control law and
-    segments the phases.
+    The summary needs only the filter's result: its checks of every contact are computed on the other core
+    (numpy leaves the GIL in its loops over an hour of samples) while this thread replays the control law,
+    segments the phases and then compares the estimate with the logged truth.
     """
     wrench = run.wrench
     geometry = geometries[0]
@@ -260,8 +260,8 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
                         f"{(breakdowns[0].t_ns - origin) * 1e-9:.3f} s) and was restarted each time")
     tell("control")
     ctrl_cfg = ControlConfig.resolve(section(config, "control"), run.metadata, overrides=control)
-    summarising = pool.submit(_summary, run, config, contacts, geometries, result, ctrl_cfg, time_s, pose_t, position,
-                              origin, truth, obs_cfg, warnings)
+    summarising = pool.submit(_summary, run, config, contacts, geometries, result, ctrl_cfg, pose_t, position,
+                              origin, obs_cfg, warnings)
     cmd = run.get(Role.CMD_POSE)
     onset = contacts[0].start_ns
     if cmd is not None and len(cmd):
@@ -292,7 +292,12 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
     # ~0.7 GB of columns) when it is first used
     extra = opinions.columns() if opinions is not None else {}
     table = {name: (columns | extra)[name] for name in (*TABLE_COLUMNS, *extra)}
+    # the truth metrics here, while the other thread still checks the contacts: that half of the summary is
+    # the longer one (a log of many contacts), and this thread is done with the phases
+    truth_metrics = _truth_metrics(result, truth, time_s, pose_t, contacts,
+                                   sorted(set().union(*(g.axes for g in geometries))))
     summary = summarising.result()
+    summary["truth_metrics"] = truth_metrics
     if opinions is not None:
         opinions.add_to(summary, warnings)
     summary["control"]["reference_start"] = x0_source
@@ -610,16 +615,47 @@ def _replay_vs_command(run: Run, pose_t: IntArray, geometries: Sequence[ContactG
             "rms_difference_elsewhere_m": found.rms_difference_elsewhere_m}
 
 
+def _truth_metrics(result: ObserverResult, truth: _TruthOnPose, t_s: FloatArray, pose_t: IntArray,
+                   contacts: Sequence[ContactInterval], axes: Sequence[int]) -> dict[str, Any] | None:
+    """The summary's ``truth_metrics``: per estimated axis, K̂_e against the logged truth (steady segments,
+    lag, relative errors over the contacts, the damping's); None without a true stiffness."""
+    truth_k, truth_d = truth.stiffness, truth.damping
+    if truth_k is None or not len(truth_k):
+        return None
+    metrics: dict[str, Any] = {}
+    for a in axes:
+        k = result.stiffness_n_per_m[:, a]
+        tk = truth.column(truth_k, a)
+        segs = segment_metrics(t_s, k, tk, segments=truth.segments(a, t_s))
+        entry = summary_of(segs)
+        entry["lag_s"] = lag_s(t_s, k, tk)
+        # for truth that never stays constant (operator, sine): error over the whole contact, after
+        # a settling allowance at each (re)start of the filter
+        # |K̂ - K| / K where both are known (K > 0), outside those allowances, in one pass
+        allowances = [sorted_range(pose_t, c.start_ns, c.start_ns + int(SETTLING_ALLOWANCE_S * 1e9))
+                      for c in contacts]
+        relative = relative_errors(k, tk, [(r.start, r.stop) for r in allowances])
+        entry["mean_relative_error"] = float(np.mean(relative)) if len(relative) else None
+        entry["median_relative_error"] = float(np.median(relative, overwrite_input=True)) if len(relative) \
+            else None
+        del relative
+        if truth_d is not None and len(truth_d):
+            td = truth.column(truth_d, a)
+            damping_errors = relative_errors(result.damping_ns_per_m[:, a], td)
+            entry["damping_mean_relative_error"] = float(np.mean(damping_errors)) if len(damping_errors) \
+                else None
+        metrics[AXIS_NAMES[a]] = entry
+    return metrics or None
+
+
 def _summary(run: Run, config: Config, contacts: tuple[ContactInterval, ...], geometries: Sequence[ContactGeometry],
-             result: ObserverResult, ctrl: ControlConfig, t_s: FloatArray, pose_t: IntArray, position: FloatArray,
-             origin: int, truth: _TruthOnPose, obs_cfg: ObserverConfig, warnings: list[str]) -> dict[str, Any]:
-    """The JSON-ready summary; ``control.reference_start`` and ``control.replay_vs_command``
-    are filled in by the caller (they need the control-law replay, computed meanwhile)."""
+             result: ObserverResult, ctrl: ControlConfig, pose_t: IntArray, position: FloatArray,
+             origin: int, obs_cfg: ObserverConfig, warnings: list[str]) -> dict[str, Any]:
+    """The JSON-ready summary; ``control.reference_start``, ``control.replay_vs_command`` and ``truth_metrics``
+    are filled in by the caller (computed meanwhile: the first two need the control-law replay)."""
     geometry = geometries[0]
     estimated = sorted(set().union(*(g.axes for g in geometries)))
     axes: dict[str, Any] = {}
-    truth_k, truth_d = truth.stiffness, truth.damping
-    metrics: dict[str, Any] = {}
     checks_cfg = ChecksConfig.from_config(section(config, "checks"))
     checks, per_contact_by_axis = contact_findings(contacts, geometries, result, pose_t, position, origin, obs_cfg,
                                                    checks_cfg)
@@ -646,27 +682,6 @@ def _summary(run: Run, config: Config, contacts: tuple[ContactInterval, ...], ge
             "deformation_tracking": tracking_error(result.deformation_m[:, a],
                                                    np.broadcast_to(ctrl.desired_deformation_m[a], len(k))),
         }
-        if truth_k is not None and len(truth_k):
-            tk = truth.column(truth_k, a)
-            segs = segment_metrics(t_s, k, tk, segments=truth.segments(a, t_s))
-            entry = summary_of(segs)
-            entry["lag_s"] = lag_s(t_s, k, tk)
-            # for truth that never stays constant (operator, sine): error over the whole contact, after
-            # a settling allowance at each (re)start of the filter
-            # |K̂ - K| / K where both are known (K > 0), outside those allowances, in one pass
-            allowances = [sorted_range(pose_t, c.start_ns, c.start_ns + int(SETTLING_ALLOWANCE_S * 1e9))
-                          for c in contacts]
-            relative = relative_errors(k, tk, [(r.start, r.stop) for r in allowances])
-            entry["mean_relative_error"] = float(np.mean(relative)) if len(relative) else None
-            entry["median_relative_error"] = float(np.median(relative, overwrite_input=True)) if len(relative) \
-                else None
-            del relative
-            if truth_d is not None and len(truth_d):
-                td = truth.column(truth_d, a)
-                damping_errors = relative_errors(result.damping_ns_per_m[:, a], td)
-                entry["damping_mean_relative_error"] = float(np.mean(damping_errors)) if len(damping_errors) \
-                    else None
-            metrics[name] = entry
     x0_source = ""  # filled in by the caller
     return {
         "source": run.source,
@@ -700,7 +715,7 @@ def _summary(run: Run, config: Config, contacts: tuple[ContactInterval, ...], ge
                     "desired_deformation_m": [float(v) for v in ctrl.desired_deformation_m],
                     "sources": dict(ctrl.sources), "reference_start": x0_source,
                     "replay_vs_command": None},  # filled in by the caller (_replay_vs_command)
-        "truth_metrics": metrics or None,
+        "truth_metrics": None,  # filled in by the caller (_truth_metrics)
         "checks": [c.as_dict() for c in checks],
         "warnings": list(warnings),
         "notes": list(run.notes),
