@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import itertools
+import os
 import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
@@ -139,6 +140,27 @@ def _finite_rows(t_ns: IntArray, values: FloatArray, what: str, warnings: list[s
     return t_ns[ok], values[ok]
 
 
+def _blas_on_one_thread(func: Callable[..., EstimateResult]) -> Callable[..., EstimateResult]:
+    """Run ``func`` with the BLAS libraries loaded (numpy's OpenBLAS or MKL) on the calling thread only.
+
+    The analysis' matrix products are the fits' small systems, where BLAS's own threads cost more than
+    they compute and spin beside the forked child (here: 40 % more CPU per contact in one process,
+    twice as much with the child).  The deftrack command sets ``OPENBLAS_NUM_THREADS=1`` before numpy
+    loads; a program calling this library may not have, so the limit is set for the call.
+    """
+    @functools.wraps(func)
+    def limited(*args: Any, **kwargs: Any) -> EstimateResult:
+        if os.environ.get("OPENBLAS_NUM_THREADS") == "1":  # (the command: already so)
+            return func(*args, **kwargs)
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            return func(*args, **kwargs)
+
+    return limited
+
+
+@_blas_on_one_thread
 def estimate_run(run: Run, config: Config, *, normal: FloatArray | None = None,
                  control: ControlOverrides | None = None, backend: str = "numba",
                  stage: Callable[[str], None] | None = None, method: str = "ekf",
