@@ -1,7 +1,6 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -245,11 +244,10 @@ def test_refinement_passes_end_once_the_rest_position_settles(seed: int, monkeyp
     assert passes[-1] or len(passes) == 4
 
 
-@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="BLAS runs one thread anyway on one core")
 def test_a_library_call_runs_blas_on_one_thread() -> None:
-    """Without the command's OPENBLAS_NUM_THREADS=1, estimate_run limits BLAS itself, for the call only."""
+    """A program that runs BLAS on two threads: estimate_run limits it to one itself, for the call only."""
     code = (
-        "import os\nos.environ.pop('OPENBLAS_NUM_THREADS', None)\n"
+        "import os\nos.environ['OPENBLAS_NUM_THREADS'] = '2'  # the caller's choice (set before numpy loads)\n"
         "from threadpoolctl import threadpool_info\n"
         "import deftrack_cli.analysis as an\n"
         "from deftrack_cli.config import load_config\n"
@@ -262,10 +260,9 @@ def test_a_library_call_runs_blas_on_one_thread() -> None:
         "before = blas()\n"
         "an.estimate_run(generate(SyntheticSpec(duration_s=3.0)), load_config())\n"
         "import json\nprint(json.dumps([before, seen, blas()]))\n")
-    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     before, seen, after = json.loads(out)
     if not before:
         pytest.skip("numpy's BLAS is not a library threadpoolctl finds here")
-    assert before == after and max(before) > 1  # the caller's setting, untouched
+    assert before == after == [2]  # the caller's setting, untouched
     assert seen == [[1]]  # during the analysis
