@@ -262,7 +262,7 @@ def test_a_library_call_runs_blas_on_one_thread() -> None:
         "import json\nprint(json.dumps([before, seen, blas()]))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     before, seen, after = json.loads(out)
-    if not before:
-        pytest.skip("numpy's BLAS is not a library threadpoolctl finds here")
-    assert before == after == [2]  # the caller's setting, untouched
+    if before != [2]:
+        pytest.skip(f"numpy's BLAS does not run two threads here (threadpoolctl finds {before})")
+    assert after == [2]  # the caller's setting, untouched
     assert seen == [[1]]  # during the analysis
