@@ -28,6 +28,7 @@ from deftrack_cli.contact import (
     ContactGeometry,
     ContactInterval,
     detect_contacts,
+    estimated_axes,
     locate_environment,
     refine_rest_position,
 )
@@ -317,7 +318,7 @@ def _after_observer(run: Run, config: Config, pose_t: IntArray, position: FloatA
     # the truth metrics here, while the other thread still checks the contacts: that half of the summary is
     # the longer one (a log of many contacts), and this thread is done with the phases
     truth_metrics = _truth_metrics(result, truth, time_s, pose_t, contacts,
-                                   sorted(set().union(*(g.axes for g in geometries))))
+                                   estimated_axes(geometries))
     summary = summarising.result()
     summary["truth_metrics"] = truth_metrics
     if opinions is not None:
@@ -624,7 +625,7 @@ def _replay_vs_command(run: Run, pose_t: IntArray, geometries: Sequence[ContactG
     cmd = run.get(Role.CMD_POSE)
     if cmd is None or not len(cmd):
         return None
-    est_axes = sorted(set().union(*(g.axes for g in geometries)))
+    est_axes = estimated_axes(geometries)
     rows = np.searchsorted(pose_t, replay.tick_t_ns)
     found = compare_with_command(replay.tick_t_ns, replay.ref_update_m[rows], cmd.t_ns, cmd.position_m, est_axes)
     if found is None:
@@ -676,7 +677,7 @@ def _summary(run: Run, config: Config, contacts: tuple[ContactInterval, ...], ge
     """The JSON-ready summary; ``control.reference_start``, ``control.replay_vs_command`` and ``truth_metrics``
     are filled in by the caller (computed meanwhile: the first two need the control-law replay)."""
     geometry = geometries[0]
-    estimated = sorted(set().union(*(g.axes for g in geometries)))
+    estimated = estimated_axes(geometries)
     axes: dict[str, Any] = {}
     checks_cfg = ChecksConfig.from_config(section(config, "checks"))
     checks, per_contact_by_axis = contact_findings(contacts, geometries, result, pose_t, position, origin, obs_cfg,

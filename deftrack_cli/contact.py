@@ -12,7 +12,7 @@ the force acting on the environment is ``force_sign * (F - bias)`` whatever the 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -188,6 +188,11 @@ class ContactGeometry:
         """(N, 3) force on the environment per axis, positive into it, from logged (N, 3) forces."""
         out: FloatArray = (np.asarray(force_n) - self.bias_n) * (self.force_sign * self.axis_signs)
         return out
+
+
+def estimated_axes(geometries: Iterable[ContactGeometry]) -> list[int]:
+    """The axes (0, 1, 2 = x, y, z) any of the contacts ``geometries`` estimates, ascending."""
+    return sorted(set().union(*(g.axes for g in geometries)))
 
 
 def noise_floor(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, *,

@@ -23,7 +23,7 @@ from deftrack_cli.checks import (
     implausible_deformation,
     sliding,
 )
-from deftrack_cli.contact import AXIS_NAMES, ContactGeometry, ContactInterval
+from deftrack_cli.contact import AXIS_NAMES, ContactGeometry, ContactInterval, estimated_axes
 from deftrack_cli.model import FloatArray, IntArray
 from deftrack_cli.observer import ObserverConfig, ObserverResult
 from deftrack_cli.timeline import sorted_range
@@ -48,7 +48,7 @@ def contact_findings(contacts: Sequence[ContactInterval], geometries: Sequence[C
     Returns the findings (each once, with the contact's time in its sentence) and, per axis index,
     one JSON-ready dict per contact (see :func:`_contact_axis`).
     """
-    estimated = sorted(set().union(*(g.axes for g in geometries)))
+    estimated = estimated_axes(geometries)
     findings: list[Check] = []
     per_axis: dict[int, list[dict[str, Any]]] = {a: [] for a in estimated}
     tolerance_m = 5.0 * float(np.sqrt(observer.position_variance_m2))

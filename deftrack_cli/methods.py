@@ -31,7 +31,7 @@ import numpy as np
 
 from deftrack_cli.checks import Check, estimators_disagree
 from deftrack_cli.config import known_fields
-from deftrack_cli.contact import AXIS_NAMES, ContactGeometry, ContactInterval
+from deftrack_cli.contact import AXIS_NAMES, ContactGeometry, ContactInterval, estimated_axes
 from deftrack_cli.errors import ConfigError
 from deftrack_cli.model import FloatArray, IntArray, Role, Run
 from deftrack_cli.observer import ObserverResult
@@ -253,7 +253,7 @@ def second_opinions(run: Run, pose_t: IntArray, position: FloatArray, wrench_t: 
     from deftrack_cli.observer.recursive import rls_kelvin_voigt, window_kelvin_voigt
 
     origin = run.start_ns
-    axes = sorted(set().union(*(g.axes for g in geometries))) if geometries else []
+    axes = estimated_axes(geometries)
     n = len(pose_t)
     series = {m: {q: {a: np.full(n, np.nan) for a in axes} for q in ("k", "std", "d", "n")} for m in methods}
     entries: dict[str, dict[str, list[dict[str, Any]]]] = {m: {AXIS_NAMES[a]: [] for a in axes}

@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 from sim_helpers import true_stiffness_on_pose
 
-from deftrack_cli.contact import ContactConfig, detect_contacts, locate_environment, parse_normal
+from deftrack_cli.contact import (
+    ContactConfig,
+    ContactGeometry,
+    detect_contacts,
+    estimated_axes,
+    locate_environment,
+    parse_normal,
+)
 from deftrack_cli.errors import ConfigError
 from deftrack_cli.model import Role
 from deftrack_cli.synthetic import SyntheticSpec, generate
@@ -371,3 +378,12 @@ def test_step_time_finds_a_jump_of_k_from_running_sums() -> None:
     data = _Samples(tau, y, np.full(len(tau), 0.01), f, np.full(len(tau), -1, dtype=np.int64))
     assert abs(_step_time(data, 0.0) - 0.137) < 0.004
     assert _step_time(data, 0.01) is None  # in contact for less than 20 ms on one side
+
+
+def test_estimated_axes_of_several_contacts() -> None:
+    def along(*axes: int) -> ContactGeometry:
+        return ContactGeometry(np.zeros(3), np.array([0.0, 0.0, -1.0]), axes)
+
+    assert estimated_axes([along(2), along(2, 0), along(1)]) == [0, 1, 2]
+    assert estimated_axes([along(2)]) == [2]
+    assert estimated_axes([]) == []
