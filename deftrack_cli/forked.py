@@ -49,17 +49,10 @@ def shared_zeros(shape: tuple[int, ...]) -> FloatArray:
     return out
 
 
-def shared_nan(shape: tuple[int, ...]) -> FloatArray:
-    """:func:`shared_zeros` filled with NaN."""
-    out = shared_zeros(shape)
-    out.fill(np.nan)
-    return out
-
-
 def beside(here: Callable[[], T], there: Callable[[], U]) -> tuple[T, U]:
     """``here()`` in this process while ``there()`` runs in a forked child; both results.
 
-    ``there()``'s result must pickle; what it writes into :func:`shared_nan` arrays is seen here, other
+    ``there()``'s result must pickle; what it writes into :func:`shared_zeros` arrays is seen here, other
     side effects are lost.  If the child raises, crashes or has not answered ``PATIENCE_FACTOR`` times
     as long after ``here()`` as ``here()`` took (at least ``MIN_PATIENCE_S``), ``there()`` is run here
     (raising its error again, if it has one).

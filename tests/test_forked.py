@@ -19,7 +19,7 @@ pytestmark = pytest.mark.skipif(not forked.can_fork(), reason="forks only on Lin
 
 def test_the_child_computes_its_part_and_writes_shared_arrays() -> None:
     parent = os.getpid()
-    shared = forked.shared_nan((4, 3))
+    shared = forked.shared_zeros((4, 3))
 
     def there() -> int:
         shared[2] = [1.0, 2.0, 3.0]
@@ -28,7 +28,7 @@ def test_the_child_computes_its_part_and_writes_shared_arrays() -> None:
     mine, theirs = forked.beside(lambda: os.getpid(), there)
     assert mine == parent and theirs != parent  # really another process
     np.testing.assert_array_equal(shared[2], [1.0, 2.0, 3.0])
-    assert np.isnan(shared[[0, 1, 3]]).all()
+    assert not shared[[0, 1, 3]].any()  # untouched: still zeros
 
 
 def test_an_error_in_the_child_is_raised_here() -> None:
