@@ -128,7 +128,7 @@ def write_table(result: EstimateResult, path: Path, *, force: bool = False) -> N
         for name in names:
             values = columns[name][start:start + TABLE_ROWS_PER_GROUP]
             arrays.append(labelled(values, labels) if name == "phase"
-                          else numbers(values, missing="nan"))  # NaN: a null (an empty CSV field)
+                          else numbers(values, nan_as_null=True))  # NaN: a null (an empty CSV field)
         return pa.Table.from_arrays(arrays, names=names)
 
     starts = range(0, max(rows, 1), TABLE_ROWS_PER_GROUP)

@@ -14,17 +14,17 @@ from typing import Any
 import numpy as np
 
 
-def numbers(values: Any, *, missing: Any = None) -> Any:
+def numbers(values: Any, *, missing: Any = None, nan_as_null: bool = False) -> Any:
     """A ``pyarrow.Array`` of the numbers ``values`` (N,) (bool, int or float; a strided view is copied), with
-    the rows where the (N,) bool ``missing`` is true as nulls (an empty CSV field); ``missing="nan"``: the
-    NaN rows."""
+    the rows where the (N,) bool ``missing`` is true as nulls (an empty CSV field), or with ``nan_as_null``
+    the NaN rows."""
     import pyarrow as pa
 
     column = np.ascontiguousarray(values)
     if column.ndim != 1:
         raise ValueError(f"a column must be one-dimensional, got shape {column.shape}")
-    if isinstance(missing, str) and missing == "nan":
-        missing = np.isnan(column) if column.dtype.kind == "f" else None
+    if nan_as_null and column.dtype.kind == "f":
+        missing = np.isnan(column)
     nulls = 0 if missing is None else int(np.count_nonzero(missing))
     # Arrow's validity bitmap: bit i (least significant first) set when row i holds a value
     validity = pa.py_buffer(np.packbits(~np.asarray(missing, dtype=bool), bitorder="little")) if nulls else None

@@ -34,13 +34,13 @@ def test_numbers_equal_pyarrow_array(values: np.ndarray) -> None:
 
 def test_nan_rows_and_a_mask_become_nulls() -> None:
     values = np.array([1.0, np.nan, 2.0, np.nan, 4.0, 5.0, 6.0, 7.0, 8.0, np.nan])
-    assert same(numbers(values, missing="nan"), pa.array(values, from_pandas=True))
-    assert numbers(values, missing="nan").null_count == 3
+    assert same(numbers(values, nan_as_null=True), pa.array(values, from_pandas=True))
+    assert numbers(values, nan_as_null=True).null_count == 3
     gaps = np.array([False, True, False, False, False, False, False, False, True, False])
     masked = numbers(values, missing=gaps)
     assert same(masked, pa.array(values, mask=gaps))
     assert masked.to_pylist()[1] is None and np.isnan(masked.to_pylist()[3])  # a recorded NaN stays NaN
-    assert numbers(np.arange(3), missing="nan").null_count == 0  # integers have no NaN
+    assert numbers(np.arange(3), nan_as_null=True).null_count == 0  # integers have no NaN
 
 
 def test_a_strided_column_view_is_read_by_its_values() -> None:
