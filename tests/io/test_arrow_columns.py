@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +9,7 @@ import pyarrow as pa
 import pytest
 
 from deftrack_cli.io.arrow_columns import labelled, numbers, strings
+from tests.startup_helpers import modules_loaded_by
 
 SAMPLES = Path(__file__).resolve().parents[2] / "sample_logs"
 
@@ -62,10 +61,5 @@ def test_strings_and_labels() -> None:
 @pytest.mark.parametrize("suffix", [".parquet", ".csv"])
 def test_writing_the_table_does_not_import_pandas(suffix: str, tmp_path: Path) -> None:
     out = tmp_path / f"table{suffix}"
-    code = ("import sys\nfrom typer.testing import CliRunner\nfrom deftrack_cli.cli.app import app\n"
-            f"result = CliRunner().invoke(app, ['estimate', {str(SAMPLES / 'press.mcap')!r}, '--out', {str(out)!r}])\n"
-            "assert result.exit_code == 0, result.output\n"
-            "print('pandas' in sys.modules)\n")
-    printed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert printed.strip() == "False"
+    assert "pandas" not in modules_loaded_by(["estimate", str(SAMPLES / "press.mcap"), "--out", str(out)])
     assert out.stat().st_size > 0

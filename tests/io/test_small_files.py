@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +10,7 @@ import pytest
 from deftrack_cli.io import read_run
 from deftrack_cli.io.fast import batches
 from deftrack_cli.model import Run
+from tests.startup_helpers import modules_loaded_by
 
 SAMPLES = Path(__file__).resolve().parents[2] / "sample_logs"
 
@@ -37,9 +36,5 @@ def test_small_log_reads_the_same_without_the_compiled_paths(name: str, request:
 
 @pytest.mark.parametrize("name", ["press.mcap", "assembly.bag", "press.csv"])
 def test_info_of_a_small_log_does_not_load_numba(name: str) -> None:
-    code = ("import sys\nfrom typer.testing import CliRunner\nfrom deftrack_cli.cli.app import app\n"
-            f"result = CliRunner().invoke(app, ['info', {str(SAMPLES / name)!r}])\n"
-            "assert result.exit_code == 0, result.output\n"
-            "print(sorted(m for m in sys.modules if m == 'numba' or m.startswith('scipy')))\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip() == "[]"
+    # nor pydantic: typer 0.29 builds a pydantic adapter for every option (pyproject keeps typer below it)
+    assert not modules_loaded_by(["info", str(SAMPLES / name)]) & {"numba", "scipy", "pydantic"}
