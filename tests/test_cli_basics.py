@@ -60,3 +60,11 @@ def test_python_dash_m_entry_point() -> None:
     done = subprocess.run([sys.executable, "-m", "deftrack_cli", "--version"], capture_output=True, text=True,
                           check=True)
     assert done.stdout.strip() == f"deftrack {__version__}"
+
+
+def test_the_command_collects_garbage_rarely() -> None:
+    """Start-up creates ~10^5 long-lived objects: the collector must not walk them at every 700 allocations
+    (deftrack_cli.cli.app, imported above, sets the thresholds)."""
+    import gc
+
+    assert gc.isenabled() and gc.get_threshold()[0] >= 10_000
