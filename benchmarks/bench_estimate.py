@@ -10,7 +10,9 @@ Every figure is a ratio to a baseline measured in the same run, on the same mach
    same file.  Targets: <= 5 s, <= 0.5x the rosbags tenth, <= 2 GB.
 2. **Short logs**: ``deftrack estimate sample_logs/press.mcap`` (8 s) and ``deftrack info`` of it
    against ``python -c "import numpy, scipy.linalg, pandas"``, each the median of ``--repeat`` runs
-   taken in turn.  Targets: <= 1.2x and <= 0.6x.
+   taken in turn.  Targets: <= 1.2x and <= 0.6x.  Beside them, numba's own start-up (importing it and
+   loading one cached kernel, the first load setting numba up) as the same ratio: the floor of any
+   command that runs the compiled filter.
 
 The machine is shared: the load average is printed before and after; compare CPU times, and ratios
 of runs taken in turn, rather than single wall times.
@@ -131,11 +133,11 @@ class Usage(NamedTuple):
     minor_faults: int
 
 
-def _command(args: list[str]) -> Usage:
-    """The :class:`Usage` of ``args`` run as a fresh process."""
+def _command(args: list[str], env: dict[str, str] | None = None) -> Usage:
+    """The :class:`Usage` of ``args`` run as a fresh process (in ``env``, default this one's)."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
-    subprocess.run(args, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(args, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     system = after.ru_stime - before.ru_stime
@@ -180,7 +182,7 @@ def bench_hour(root: Path, keep: bool) -> None:
     log = hour_log(root, keep)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "table.parquet"
-        _command(_deftrack("estimate", str(SAMPLE)))  # numba's cache warm
+        _compiled_modules_warm(_deftrack("estimate", str(SAMPLE)))
         load = os.getloadavg()[0]
         fresh = fresh_memory_s_per_gb()
         used = _command(_deftrack("estimate", str(log), "--out", str(out)))
@@ -194,10 +196,25 @@ def bench_hour(root: Path, keep: bool) -> None:
           f"estimate / that = {wall / base_wall:.2f} (target <= 0.5); load {load:.2f} -> {os.getloadavg()[0]:.2f}")
 
 
+def _compiled_modules_warm(args: list[str]) -> None:
+    """Run ``args`` once so that numba's cache is warm and deftrack's modules have their bytecode (.pyc).
+
+    An installed deftrack has it (pip compiles on install; a checkout writes it on its first run),
+    as numpy, scipy and pandas have theirs.  The session environment here sets PYTHONDONTWRITEBYTECODE,
+    which otherwise made every run compile deftrack's ~40 modules from source (~0.2 s) while the
+    baseline's imports load bytecode."""
+    env = {name: value for name, value in os.environ.items() if name != "PYTHONDONTWRITEBYTECODE"}
+    _command(args, env)
+
+
 def bench_short(repeat: int) -> None:
+    first_kernel = ("import gc; gc.set_threshold(20000, 20, 100); "  # as the command sets it (cli/app.py)
+                    "import numpy as np, numba; from deftrack_cli.timeline import all_finite; "
+                    "all_finite(np.zeros((4, 3)))")
     commands = {"imports": [sys.executable, "-c", "import numpy, scipy.linalg, pandas"],
-                "estimate": _deftrack("estimate", str(SAMPLE)), "info": _deftrack("info", str(SAMPLE))}
-    _command(commands["estimate"])  # numba's cache warm
+                "estimate": _deftrack("estimate", str(SAMPLE)), "info": _deftrack("info", str(SAMPLE)),
+                "numba": [sys.executable, "-c", first_kernel]}
+    _compiled_modules_warm(commands["estimate"])
     load = os.getloadavg()[0]
     times: dict[str, list[float]] = {name: [] for name in commands}
     for _ in range(repeat):  # in turn: a burst of load on the shared machine hits all three alike
@@ -209,6 +226,8 @@ def bench_short(repeat: int) -> None:
     for name, target in (("estimate", 1.2), ("info", 0.6)):
         print(f"  deftrack {name:8s} {median[name]:.2f} s = {median[name] / median['imports']:.2f}x the imports "
               f"(target <= {target}x)")
+    print(f"  of which numba's floor: importing numpy and numba and loading one cached kernel (the first load "
+          f"sets numba up) {median['numba']:.2f} s = {median['numba'] / median['imports']:.2f}x the imports")
     print(f"  load {load:.2f} -> {os.getloadavg()[0]:.2f}")
 
 
@@ -224,7 +243,7 @@ def bench_long(minutes: float) -> None:
         log = Path(tmp) / "long.mcap"
         write_run(run, log)
         out = Path(tmp) / "est.csv"
-        _command(_deftrack("estimate", str(SAMPLE)))  # numba's cache warm
+        _compiled_modules_warm(_deftrack("estimate", str(SAMPLE)))
         wall, cpu, peak_gb, _, _ = _command(_deftrack("estimate", str(log), "--out", str(out)))
     print(f"one contact of {minutes:g} min ({sum(len(s) for s in run.streams):,} messages, MCAP): deftrack estimate "
           f"--out est.csv {wall:.2f} s wall, {cpu:.2f} s CPU, peak {peak_gb:.2f} GB")
