@@ -241,6 +241,12 @@ class Run:
         if dup:
             raise ValueError(f"run {self.source}: more than one stream for role(s) {sorted(dup)}")
 
+    def __reduce__(self) -> tuple[type[Run], tuple[object, ...]]:
+        """Pickled with its metadata as a plain dict (a mapping proxy does not pickle): a run read in a
+        forked child comes back whole."""
+        return Run, (self.source, self.format, self.streams, self.base_frame, self.tool_frame,
+                     dict(self.metadata), self.notes)
+
     def get(self, role: Role) -> Stream | None:
         """The stream with this role, or None."""
         for stream in self.streams:

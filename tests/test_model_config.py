@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import pytest
 
@@ -40,6 +42,29 @@ def test_run_require_names_the_file() -> None:
 def test_run_rejects_two_streams_with_one_role() -> None:
     with pytest.raises(ValueError):
         Run("/x", "mcap", (_pose(), _pose()))
+
+
+def test_run_pickles_whole_with_read_only_streams() -> None:
+    """A run read in a forked child comes back pickled (analysis.read_warmed, with the highest protocol
+    as forked.beside pickles): every field the same, the streams' arrays read-only again (numba compiles
+    another specialisation for writable ones) and not sharing memory with the original."""
+    labels = Stream("/phase", "std_msgs/msg/String", Role.TRUTH_PHASE, [1, 2], [[0.0], [1.0]], ("phase",), ("",),
+                    labels=("A", "B"), time_source="log", fields=("data",))
+    run = Run("/x.mcap", "mcap", (_pose(), labels), "base", "tool", {"kp": "0.05"}, ("a note",))
+    back = pickle.loads(pickle.dumps(run, protocol=pickle.HIGHEST_PROTOCOL))
+    assert (back.source, back.format, back.base_frame, back.tool_frame, back.notes) == \
+        ("/x.mcap", "mcap", "base", "tool", ("a note",))
+    assert dict(back.metadata) == {"kp": "0.05"}
+    with pytest.raises(TypeError):
+        back.metadata["kp"] = "1"  # type: ignore[index]
+    for mine, theirs in zip(run.streams, back.streams, strict=True):
+        for name in ("topic", "msg_type", "role", "columns", "units", "frame_id", "labels", "time_source", "fields"):
+            assert getattr(theirs, name) == getattr(mine, name), name
+        for name in ("t_ns", "values"):
+            copy, original = getattr(theirs, name), getattr(mine, name)
+            np.testing.assert_array_equal(copy, original)
+            assert copy.dtype == original.dtype and not copy.flags.writeable
+            assert not np.shares_memory(copy, original)
 
 
 def test_config_rejects_unknown_keys(tmp_path) -> None:  # type: ignore[no-untyped-def]

@@ -10,15 +10,27 @@ in a fresh interpreter: the other tests compile other specialisations in this on
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
+
+import pytest
+
+from deftrack_cli import analysis, forked
+from deftrack_cli.errors import LogError
+from deftrack_cli.io import read_run, write_run
+from deftrack_cli.io.base import ReadOptions
+from deftrack_cli.model import Run
+from deftrack_cli.synthetic import SyntheticSpec, generate
 
 SCRIPT = """
-import json, pathlib, tempfile
-from deftrack_cli import contact, control, timeline
-from deftrack_cli.analysis import estimate_run, warm_up
+import json, pathlib, sys, tempfile
+from deftrack_cli import analysis, contact, control, timeline
+from deftrack_cli.analysis import estimate_run, read_warmed, warm_up
 from deftrack_cli.config import load_config
-from deftrack_cli.io import read_run, write_run
+from deftrack_cli.io import write_run
+from deftrack_cli.io.base import ReadOptions
 from deftrack_cli.observer import kernel
 from deftrack_cli.synthetic import SyntheticSpec, generate
 
@@ -28,9 +40,13 @@ def specialisations():
     return {f"{m.__name__}.{name}": len(obj.signatures) for m in modules for name, obj in vars(m).items()
             if hasattr(obj, "signatures") and getattr(obj, "__module__", "") == m.__name__}
 
+if sys.argv[1] == "thread":
+    analysis.FORKED_READ_MAX_BYTES = -1
 with tempfile.TemporaryDirectory() as folder:
-    run = read_run(write_run(generate(SyntheticSpec(seed=0, duration_s=4.0)), pathlib.Path(folder) / "r.mcap", "mcap"))
-    warm_up()
+    # as the commands read: a small log in a forked child (the run pickled back), a larger one beside a thread
+    run = read_warmed(write_run(generate(SyntheticSpec(seed=0, duration_s=4.0)), pathlib.Path(folder) / "r.mcap",
+                                "mcap"), ReadOptions())
+    warm_up()  # (the thread's may still be running)
     before = specialisations()
     estimate_run(run, load_config())
     after = specialisations()
@@ -39,8 +55,53 @@ print(json.dumps({"filter": after["deftrack_cli.observer.kernel.run_axis_streams
 """
 
 
-def test_estimate_compiles_nothing_after_the_warm_up() -> None:
-    done = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, check=True, timeout=600)
+@pytest.mark.parametrize("read", ["fork", "thread"])
+def test_estimate_compiles_nothing_after_the_warm_up(read: str) -> None:
+    done = subprocess.run([sys.executable, "-c", SCRIPT, read], capture_output=True, text=True, check=True,
+                          timeout=600)
     seen = json.loads(done.stdout.strip().splitlines()[-1])
     assert seen["new"] == {}, seen["new"]
     assert seen["filter"] == 1  # thinned first pass and full last pass: one specialisation of the filter
+
+
+def _reading_process(monkeypatch: pytest.MonkeyPatch) -> None:
+    """read_run leaves a note of the process it ran in."""
+    import deftrack_cli.io
+
+    def read_here(log: Path, options: ReadOptions) -> Run:
+        return read_run(log, options).with_notes(f"read in process {os.getpid()}")
+
+    monkeypatch.setattr(deftrack_cli.io, "read_run", read_here)
+
+
+@pytest.mark.skipif(not forked.can_fork(), reason="the forked read needs Linux and two cores")
+def test_a_small_log_is_read_in_a_child_and_comes_back_whole(tmp_path: Path,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    log = write_run(generate(SyntheticSpec(seed=1, duration_s=3.0)), tmp_path / "r.bag", "ros1bag")
+    direct = read_run(log, ReadOptions())
+    _reading_process(monkeypatch)
+    run = analysis.read_warmed(log, ReadOptions())
+    assert run.notes[:-1] == direct.notes and run.notes[-1] != f"read in process {os.getpid()}"
+    assert (run.source, run.format, dict(run.metadata)) == (direct.source, direct.format, dict(direct.metadata))
+    for theirs, mine in zip(run.streams, direct.streams, strict=True):
+        assert (theirs.topic, theirs.role, theirs.columns) == (mine.topic, mine.role, mine.columns)
+        assert (theirs.t_ns == mine.t_ns).all() and (theirs.values == mine.values).all()
+        assert not theirs.values.flags.writeable
+
+
+def test_a_larger_log_is_read_here_beside_the_warm_up(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    log = write_run(generate(SyntheticSpec(seed=1, duration_s=3.0)), tmp_path / "r.mcap", "mcap")
+    monkeypatch.setattr(analysis, "FORKED_READ_MAX_BYTES", log.stat().st_size - 1)
+    _reading_process(monkeypatch)
+    assert analysis.read_warmed(log, ReadOptions()).notes[-1] == f"read in process {os.getpid()}"
+
+
+@pytest.mark.parametrize("content", [b"", b"not a log at all\n" * 8, b"\x89MCAP0\r\n" + b"\x00" * 40])
+def test_a_log_the_child_cannot_read_fails_with_the_readers_sentence(tmp_path: Path, content: bytes) -> None:
+    log = tmp_path / "bad.mcap"
+    log.write_bytes(content)
+    with pytest.raises(LogError) as direct:
+        read_run(log, ReadOptions())
+    with pytest.raises(LogError) as warmed:
+        analysis.read_warmed(log, ReadOptions())
+    assert str(warmed.value) == str(direct.value)

@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import json
 import math
-import threading
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from deftrack_cli.analysis import ANALYSIS_STAGES, EstimateResult, estimate_run, warm_up
+from deftrack_cli.analysis import ANALYSIS_STAGES, EstimateResult, estimate_run, read_warmed
 from deftrack_cli.control import ControlOverrides
 from deftrack_cli.errors import OutputError
 from deftrack_cli.io.base import LogPath, ReadOptions
@@ -59,7 +58,6 @@ def estimate_log(log: LogPath, options: ReadOptions | None = None, *, config_pat
     """
     from deftrack_cli.config import load_config
     from deftrack_cli.contact import parse_normal
-    from deftrack_cli.io import read_run
     from deftrack_cli.io.reading_notes import notes_that_matter
     from deftrack_cli.progress import StageBar
 
@@ -71,10 +69,8 @@ def estimate_log(log: LogPath, options: ReadOptions | None = None, *, config_pat
     normal_vec = parse_normal(normal) if normal is not None else None
     with StageBar("estimate", {**ANALYSIS_STAGES, "write": 1.0}, enabled=progress) as bar, \
             sink_session(sinks, force=force, warn=warn) as session:
-        # numba's cache loads (~1-2 s) on the other core while the log is read
-        threading.Thread(target=warm_up, name="deftrack-warm-up", daemon=True).start()
         with bar.reading():
-            run = read_run(log, options or ReadOptions())
+            run = read_warmed(log, options or ReadOptions())
         told = notes_that_matter(run.notes)  # now: they may explain an error of the analysis
         for message in told:
             if warn is not None:

@@ -3,7 +3,6 @@ show it in the sinks asked for (:mod:`deftrack_cli.viz.sinks`: Rerun recording, 
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Callable
 from pathlib import Path
 
@@ -30,10 +29,9 @@ def view_log(log: LogPath, options: ReadOptions | None = None, *, config_path: s
     OutputError, ViewerError, ConfigError, LogError
         Bad output path, unreachable viewer without ``--rrd``, bad option, unreadable log.
     """
-    from deftrack_cli.analysis import ANALYSIS_STAGES, estimate_run, warm_up
+    from deftrack_cli.analysis import ANALYSIS_STAGES, estimate_run, read_warmed
     from deftrack_cli.config import load_config
     from deftrack_cli.contact import parse_normal
-    from deftrack_cli.io import read_run
     from deftrack_cli.io.reading_notes import notes_that_matter
     from deftrack_cli.progress import StageBar
 
@@ -47,10 +45,8 @@ def view_log(log: LogPath, options: ReadOptions | None = None, *, config_path: s
     with StageBar("view", {**ANALYSIS_STAGES, "show": 2.0}, enabled=progress) as bar, \
             sink_session(sinks, force=force, warn=say) as session:
         assert session is not None
-        # numba's cache loads (~1-2 s) on the other core while the log is read, as in estimate
-        threading.Thread(target=warm_up, name="deftrack-warm-up", daemon=True).start()
         with bar.reading():
-            run = read_run(log, options or ReadOptions())
+            run = read_warmed(log, options or ReadOptions())
         told = notes_that_matter(run.notes)  # now: they may explain an error of the analysis
         for message in told:
             say(message)

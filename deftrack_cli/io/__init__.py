@@ -8,6 +8,7 @@ ROS 2 bag or CSV.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 from deftrack_cli.errors import ConfigError, LogError, OutputError
@@ -25,6 +26,11 @@ def log_paths(log: LogPath) -> list[Path]:
     if not paths:
         raise LogError("no log given; pass a log file, a ROS 2 bag folder or the parts of one recording")
     return paths
+
+
+def log_bytes(paths: Sequence[Path]) -> int:
+    """Size of the files ``paths`` name: files, or folders (a ROS 2 bag's) with everything in them."""
+    return sum(f.stat().st_size for p in paths for f in ([*p.rglob("*")] if p.is_dir() else [p]) if f.is_file())
 
 
 def read_run(path: LogPath, options: ReadOptions | None = None) -> Run:
@@ -51,7 +57,7 @@ def read_run(path: LogPath, options: ReadOptions | None = None) -> Run:
         run = read_log(paths, options)
     trim_heap()  # the readers' decode buffers are freed by now; give their pages back
     if not any(len(stream) for stream in run.streams):
-        size = sum(f.stat().st_size for p in paths for f in ([*p.rglob("*")] if p.is_dir() else [p]) if f.is_file())
+        size = log_bytes(paths)
         if size <= 64 and len(paths) == 1:
             raise LogError(f"{paths[0]}: the {formats[0]} file ends after its {size}-byte header; no message was "
                            "recorded")
