@@ -10,7 +10,6 @@ import contextlib
 import functools
 import itertools
 import os
-import threading
 import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
@@ -63,8 +62,6 @@ from deftrack_cli.timeline import (
 
 if TYPE_CHECKING:
     import pandas as pd
-
-    from deftrack_cli.io.base import LogPath, ReadOptions
 
 TABLE_QUANTITIES = ("stiffness_{a}_n_per_m", "stiffness_std_{a}_n_per_m", "damping_{a}_ns_per_m",
                     "deformation_{a}_m", "force_{a}_n", "force_setpoint_{a}_n", "ref_update_{a}_m", "ref_pose_{a}_m")
@@ -356,29 +353,6 @@ def warm_up() -> None:
         warm_up_kernel()
     except Exception:  # best effort: the real call reports any problem
         return
-
-
-FORKED_READ_MAX_BYTES = 16 << 20  # logs up to this size are read in a forked child beside the warm-up
-
-
-def read_warmed(log: LogPath, options: ReadOptions) -> Run:
-    """The run of ``log`` (:func:`deftrack_cli.io.read_run`), read while :func:`warm_up` loads the compiled
-    analysis: what a command reads before it estimates.
-
-    A small log (files up to :data:`FORKED_READ_MAX_BYTES`) is read in a forked child
-    (:func:`deftrack_cli.forked.beside`) and comes back pickled, a few MB: both its reading and numba's
-    cache loading are Python between small calls, so as two threads they took turns on the GIL, and a
-    short log's read is then a tenth of the command's time.  A larger log is decoded by compiled passes
-    that release the GIL, and copying its run back would cost memory: the warm-up runs on a thread
-    beside it.  A read that fails in the child is done again here, so its error is the same either way.
-    """
-    from deftrack_cli.io import log_bytes, log_paths, read_run
-
-    if forked.can_fork() and log_bytes(log_paths(log)) <= FORKED_READ_MAX_BYTES:
-        _, run = forked.beside(warm_up, lambda: read_run(log, options))
-        return run
-    threading.Thread(target=warm_up, name="deftrack-warm-up", daemon=True).start()
-    return read_run(log, options)
 
 
 @contextlib.contextmanager

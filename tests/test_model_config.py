@@ -45,7 +45,7 @@ def test_run_rejects_two_streams_with_one_role() -> None:
 
 
 def test_run_pickles_whole_with_read_only_streams() -> None:
-    """A run read in a forked child comes back pickled (analysis.read_warmed, with the highest protocol
+    """A run read in a forked child comes back pickled (commands.reading.read_warmed, with the highest protocol
     as forked.beside pickles): every field the same, the streams' arrays read-only again (numba compiles
     another specialisation for writable ones) and not sharing memory with the original."""
     labels = Stream("/phase", "std_msgs/msg/String", Role.TRUTH_PHASE, [1, 2], [[0.0], [1.0]], ("phase",), ("",),

@@ -1,6 +1,7 @@
 """The background warm-up covers every compiled specialisation ``estimate`` uses.
 
-``estimate`` loads numba's cache in a thread while the log is read (analysis.warm_up).  If the
+``estimate`` loads numba's cache while the log is read (analysis.warm_up, from commands.reading: a
+small log is read in a forked child and its run pickled back, a larger one beside a thread).  If the
 analysis then calls a compiled function with other array types (a writable copy where the warm-up
 used a read-only Stream view, a strided column where it used a contiguous one), numba compiles a
 new specialisation in the middle of the run (~15 s for the filter on a fresh install).  Checked
@@ -17,7 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from deftrack_cli import analysis, forked
+from deftrack_cli import forked
+from deftrack_cli.commands import reading
 from deftrack_cli.errors import LogError
 from deftrack_cli.io import read_run, write_run
 from deftrack_cli.io.base import ReadOptions
@@ -26,8 +28,9 @@ from deftrack_cli.synthetic import SyntheticSpec, generate
 
 SCRIPT = """
 import json, pathlib, sys, tempfile
-from deftrack_cli import analysis, contact, control, timeline
-from deftrack_cli.analysis import estimate_run, read_warmed, warm_up
+from deftrack_cli import contact, control, timeline
+from deftrack_cli.analysis import estimate_run, warm_up
+from deftrack_cli.commands import reading
 from deftrack_cli.config import load_config
 from deftrack_cli.io import write_run
 from deftrack_cli.io.base import ReadOptions
@@ -41,11 +44,11 @@ def specialisations():
             if hasattr(obj, "signatures") and getattr(obj, "__module__", "") == m.__name__}
 
 if sys.argv[1] == "thread":
-    analysis.FORKED_READ_MAX_BYTES = -1
+    reading.FORKED_READ_MAX_BYTES = -1
 with tempfile.TemporaryDirectory() as folder:
     # as the commands read: a small log in a forked child (the run pickled back), a larger one beside a thread
-    run = read_warmed(write_run(generate(SyntheticSpec(seed=0, duration_s=4.0)), pathlib.Path(folder) / "r.mcap",
-                                "mcap"), ReadOptions())
+    log = write_run(generate(SyntheticSpec(seed=0, duration_s=4.0)), pathlib.Path(folder) / "r.mcap", "mcap")
+    run = reading.read_warmed(log, ReadOptions())
     warm_up()  # (the thread's may still be running)
     before = specialisations()
     estimate_run(run, load_config())
@@ -80,7 +83,7 @@ def test_a_small_log_is_read_in_a_child_and_comes_back_whole(tmp_path: Path,
     log = write_run(generate(SyntheticSpec(seed=1, duration_s=3.0)), tmp_path / "r.bag", "ros1bag")
     direct = read_run(log, ReadOptions())
     _reading_process(monkeypatch)
-    run = analysis.read_warmed(log, ReadOptions())
+    run = reading.read_warmed(log, ReadOptions())
     assert run.notes[:-1] == direct.notes and run.notes[-1] != f"read in process {os.getpid()}"
     assert (run.source, run.format, dict(run.metadata)) == (direct.source, direct.format, dict(direct.metadata))
     for theirs, mine in zip(run.streams, direct.streams, strict=True):
@@ -91,9 +94,9 @@ def test_a_small_log_is_read_in_a_child_and_comes_back_whole(tmp_path: Path,
 
 def test_a_larger_log_is_read_here_beside_the_warm_up(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     log = write_run(generate(SyntheticSpec(seed=1, duration_s=3.0)), tmp_path / "r.mcap", "mcap")
-    monkeypatch.setattr(analysis, "FORKED_READ_MAX_BYTES", log.stat().st_size - 1)
+    monkeypatch.setattr(reading, "FORKED_READ_MAX_BYTES", log.stat().st_size - 1)
     _reading_process(monkeypatch)
-    assert analysis.read_warmed(log, ReadOptions()).notes[-1] == f"read in process {os.getpid()}"
+    assert reading.read_warmed(log, ReadOptions()).notes[-1] == f"read in process {os.getpid()}"
 
 
 @pytest.mark.parametrize("content", [b"", b"not a log at all\n" * 8, b"\x89MCAP0\r\n" + b"\x00" * 40])
@@ -103,5 +106,5 @@ def test_a_log_the_child_cannot_read_fails_with_the_readers_sentence(tmp_path: P
     with pytest.raises(LogError) as direct:
         read_run(log, ReadOptions())
     with pytest.raises(LogError) as warmed:
-        analysis.read_warmed(log, ReadOptions())
+        reading.read_warmed(log, ReadOptions())
     assert str(warmed.value) == str(direct.value)

@@ -10,7 +10,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from deftrack_cli.analysis import ANALYSIS_STAGES, EstimateResult, estimate_run, read_warmed
+from deftrack_cli.analysis import ANALYSIS_STAGES, EstimateResult, estimate_run
 from deftrack_cli.control import ControlOverrides
 from deftrack_cli.errors import OutputError
 from deftrack_cli.io.base import LogPath, ReadOptions
@@ -56,6 +56,7 @@ def estimate_log(log: LogPath, options: ReadOptions | None = None, *, config_pat
     ``method``: the estimator reported (``ekf``, ``rls``, ``window-ls``, ``hunt-crossley``); ``compare``:
     all of them side by side.
     """
+    from deftrack_cli.commands.reading import read_warmed
     from deftrack_cli.config import load_config
     from deftrack_cli.contact import parse_normal
     from deftrack_cli.io.reading_notes import notes_that_matter

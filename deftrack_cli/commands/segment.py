@@ -51,7 +51,8 @@ def segment_log(log: LogPath, options: Any = None, *, config_path: str | Path | 
     (:class:`deftrack_cli.viz.sinks.ResultSinks`): Rerun recording / viewer and Fig. 8 plot;
     ``overrides``: dotted configuration keys applied over the file and preset.
     """
-    from deftrack_cli.analysis import ANALYSIS_STAGES, estimate_run, read_warmed
+    from deftrack_cli.analysis import ANALYSIS_STAGES, estimate_run
+    from deftrack_cli.commands.reading import read_warmed
     from deftrack_cli.config import load_config
     from deftrack_cli.io.reading_notes import notes_that_matter
     from deftrack_cli.progress import StageBar

@@ -29,7 +29,8 @@ def view_log(log: LogPath, options: ReadOptions | None = None, *, config_path: s
     OutputError, ViewerError, ConfigError, LogError
         Bad output path, unreachable viewer without ``--rrd``, bad option, unreadable log.
     """
-    from deftrack_cli.analysis import ANALYSIS_STAGES, estimate_run, read_warmed
+    from deftrack_cli.analysis import ANALYSIS_STAGES, estimate_run
+    from deftrack_cli.commands.reading import read_warmed
     from deftrack_cli.config import load_config
     from deftrack_cli.contact import parse_normal
     from deftrack_cli.io.reading_notes import notes_that_matter
