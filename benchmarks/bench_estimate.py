@@ -208,9 +208,9 @@ def _compiled_modules_warm(args: list[str]) -> None:
 
 
 def bench_short(repeat: int) -> None:
-    first_kernel = ("import gc; gc.set_threshold(20000, 20, 100); "  # as the command sets it (cli/app.py)
+    first_kernel = ("import gc; gc.set_threshold(20000, 20, 100); "  # as the command sets them (cli/app.py) ...
                     "import numpy as np, numba; from deftrack_cli.timeline import all_finite; "
-                    "all_finite(np.zeros((4, 3)))")
+                    "all_finite(np.zeros((4, 3))); gc.freeze()")  # ... and freezes them before it exits
     commands = {"imports": [sys.executable, "-c", "import numpy, scipy.linalg, pandas"],
                 "estimate": _deftrack("estimate", str(SAMPLE)), "info": _deftrack("info", str(SAMPLE)),
                 "numba": [sys.executable, "-c", first_kernel]}
