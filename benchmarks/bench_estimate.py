@@ -7,7 +7,9 @@ Every figure is a ratio to a baseline measured in the same run, on the same mach
    written once as MCAP into ``--dir`` (reused with ``--keep``).  ``deftrack estimate LOG --out
    table.parquet`` in a fresh process: wall time, CPU time (the forked child's included) and peak
    memory; against plain rosbags (``AnyReader`` + ``deserialize``) decoding the first tenth of the
-   same file.  Targets: <= 5 s, <= 0.5x the rosbags tenth, <= 2 GB.
+   same file.  Targets: <= 5 s, <= 0.5x the rosbags tenth, <= 2 GB.  Then the same command with numpy's
+   huge pages off (``NUMPY_MADVISE_HUGEPAGE=0``), beside how long a fresh process takes to first touch
+   1 GB with and without them: the machine's share of the time, told apart from deftrack's.
 2. **Short logs**: ``deftrack estimate sample_logs/press.mcap`` (8 s) and ``deftrack info`` of it
    against ``python -c "import numpy, scipy.linalg, pandas"``, each the median of ``--repeat`` runs
    taken in turn.  Targets: <= 1.2x and <= 0.6x.  Beside them, numba's own start-up (importing it and
@@ -146,18 +148,23 @@ def _command(args: list[str], env: dict[str, str] | None = None) -> Usage:
                  after.ru_minflt - before.ru_minflt)
 
 
-def fresh_memory_s_per_gb() -> float:
+def fresh_memory_s_per_gb(huge_pages: bool = True) -> float:
     """Seconds a fresh process takes to first touch 1 GB (filling 512 MB, minus refilling it).
 
     On a virtual machine whose host takes back the guest's free memory (a balloon's free-page reporting),
     memory is slow to touch the first time after a pause: the same fill varies by 20x between machines
     and moments, and an hour's analysis touches a few GB.  Printed beside the wall time so it can be
-    told apart from the program's own work.
+    told apart from the program's own work.  numpy asks the kernel for transparent huge pages for
+    large arrays; with ``defrag = madvise`` (this machine's setting) the faulting process compacts
+    memory itself to find them, which is where most of that spread comes from: ``huge_pages=False``
+    measures the same fill with ``NUMPY_MADVISE_HUGEPAGE=0`` (4 KiB pages).
     """
     code = ("import time, numpy as np\n"
             "a = np.empty(1 << 26); t = time.perf_counter(); a.fill(1.0); first = time.perf_counter() - t\n"
             "t = time.perf_counter(); a.fill(2.0); print(2 * (first - (time.perf_counter() - t)))")
-    return float(subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout)
+    env = {**os.environ, "NUMPY_MADVISE_HUGEPAGE": "1" if huge_pages else "0"}
+    return float(subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True,
+                                env=env).stdout)
 
 
 def _deftrack(*args: str) -> list[str]:
@@ -185,13 +192,19 @@ def bench_hour(root: Path, keep: bool) -> None:
         _compiled_modules_warm(_deftrack("estimate", str(SAMPLE)))
         load = os.getloadavg()[0]
         fresh = fresh_memory_s_per_gb()
+        fresh_small_pages = fresh_memory_s_per_gb(huge_pages=False)
         used = _command(_deftrack("estimate", str(log), "--out", str(out)))
+        out.unlink()
+        small_pages = _command(_deftrack("estimate", str(log), "--out", str(out)),
+                               {**os.environ, "NUMPY_MADVISE_HUGEPAGE": "0"})
         base_wall, messages = rosbags_tenth(log)
     wall = used.wall_s
     print(f"120-contact hour ({log.name}, MCAP): deftrack estimate --out table.parquet {wall:.2f} s wall "
           f"(target <= 5 s), {used.cpu_s:.2f} s CPU, peak {used.peak_gb:.2f} GB (target <= 2 GB)")
     print(f"  of the CPU {used.system_s:.2f} s in the kernel, {used.minor_faults:,} minor page faults; a fresh process "
-          f"here takes {fresh:.2f} s to first touch 1 GB")
+          f"here takes {fresh:.2f} s to first touch 1 GB ({fresh_small_pages:.2f} s without huge pages)")
+    print(f"  the same with NUMPY_MADVISE_HUGEPAGE=0 (4 KiB pages only): {small_pages.wall_s:.2f} s wall, "
+          f"{small_pages.cpu_s:.2f} s CPU of which {small_pages.system_s:.2f} s in the kernel")
     print(f"  plain rosbags AnyReader + deserialize of its first tenth ({messages:,} messages): {base_wall:.2f} s; "
           f"estimate / that = {wall / base_wall:.2f} (target <= 0.5); load {load:.2f} -> {os.getloadavg()[0]:.2f}")
 
