@@ -20,8 +20,8 @@ def read_warmed(log: LogPath, options: ReadOptions) -> Run:
 
     A small log (files up to :data:`FORKED_READ_MAX_BYTES`) is read in a forked child
     (:func:`deftrack_cli.forked.beside`) and comes back pickled, a few MB: both its reading and numba's
-    cache loading are Python between small calls, so as two threads they took turns on the GIL, and a
-    short log's read is then a tenth of the command's time.  A larger log is decoded by compiled passes
+    cache loading are Python between small calls, so as two threads they took turns on the GIL (the read
+    of the 8 s sample is about a sixth of the command's time).  A larger log is decoded by compiled passes
     that release the GIL, and copying its run back would cost memory: the warm-up runs on a thread
     beside it.  A read that fails in the child is done again here, so its error is the same either way.
     """
