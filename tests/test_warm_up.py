@@ -94,7 +94,7 @@ def test_a_small_log_is_read_in_a_child_and_comes_back_whole(tmp_path: Path,
 
 def test_a_larger_log_is_read_here_beside_the_warm_up(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     log = write_run(generate(SyntheticSpec(seed=1, duration_s=3.0)), tmp_path / "r.mcap", "mcap")
-    monkeypatch.setattr(reading, "FORKED_READ_MAX_BYTES", log.stat().st_size - 1)
+    monkeypatch.setattr(reading, "FORKED_READ_MAX_BYTES", log.stat().st_size)
     _reading_process(monkeypatch)
     assert reading.read_warmed(log, ReadOptions()).notes[-1] == f"read in process {os.getpid()}"
 
