@@ -18,7 +18,7 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from types import MappingProxyType
 from typing import Any
 
@@ -242,10 +242,11 @@ class Run:
             raise ValueError(f"run {self.source}: more than one stream for role(s) {sorted(dup)}")
 
     def __reduce__(self) -> tuple[type[Run], tuple[object, ...]]:
-        """Pickled with its metadata as a plain dict (a mapping proxy does not pickle): a run read in a
-        forked child comes back whole."""
-        return Run, (self.source, self.format, self.streams, self.base_frame, self.tool_frame,
-                     dict(self.metadata), self.notes)
+        """Pickled through the constructor, every field in order, the metadata as a plain dict (a mapping
+        proxy does not pickle): a run read in a forked child comes back whole."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        values["metadata"] = dict(self.metadata)
+        return Run, tuple(values.values())
 
     def get(self, role: Role) -> Stream | None:
         """The stream with this role, or None."""

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import dataclasses
 import pickle
 
 import numpy as np
@@ -52,19 +53,24 @@ def test_run_pickles_whole_with_read_only_streams() -> None:
                     labels=("A", "B"), time_source="log", fields=("data",))
     run = Run("/x.mcap", "mcap", (_pose(), labels), "base", "tool", {"kp": "0.05"}, ("a note",))
     back = pickle.loads(pickle.dumps(run, protocol=pickle.HIGHEST_PROTOCOL))
-    assert (back.source, back.format, back.base_frame, back.tool_frame, back.notes) == \
-        ("/x.mcap", "mcap", "base", "tool", ("a note",))
-    assert dict(back.metadata) == {"kp": "0.05"}
+    for f in dataclasses.fields(Run):  # every field, so that one added later is checked too
+        theirs, mine = getattr(back, f.name), getattr(run, f.name)
+        if f.name == "metadata":
+            assert dict(theirs) == dict(mine)
+        elif f.name != "streams":
+            assert theirs == mine, f.name
+    assert dict(back.metadata) == {"kp": "0.05"} and back.notes == ("a note",)
     with pytest.raises(TypeError):
         back.metadata["kp"] = "1"  # type: ignore[index]
     for mine, theirs in zip(run.streams, back.streams, strict=True):
-        for name in ("topic", "msg_type", "role", "columns", "units", "frame_id", "labels", "time_source", "fields"):
-            assert getattr(theirs, name) == getattr(mine, name), name
-        for name in ("t_ns", "values"):
-            copy, original = getattr(theirs, name), getattr(mine, name)
-            np.testing.assert_array_equal(copy, original)
-            assert copy.dtype == original.dtype and not copy.flags.writeable
-            assert not np.shares_memory(copy, original)
+        for f in dataclasses.fields(Stream):
+            copy, original = getattr(theirs, f.name), getattr(mine, f.name)
+            if isinstance(original, np.ndarray):
+                np.testing.assert_array_equal(copy, original)
+                assert copy.dtype == original.dtype and not copy.flags.writeable
+                assert not np.shares_memory(copy, original)
+            else:
+                assert copy == original, f.name
 
 
 def test_config_rejects_unknown_keys(tmp_path) -> None:  # type: ignore[no-untyped-def]
