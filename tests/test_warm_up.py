@@ -108,3 +108,30 @@ def test_a_log_the_child_cannot_read_fails_with_the_readers_sentence(tmp_path: P
     with pytest.raises(LogError) as warmed:
         reading.read_warmed(log, ReadOptions())
     assert str(warmed.value) == str(direct.value)
+
+
+@pytest.mark.skipif(not forked.can_fork(), reason="the forked read needs Linux and two cores")
+@pytest.mark.parametrize("command", ["estimate", "segment"])
+def test_the_commands_read_a_small_log_in_a_child(command: str, tmp_path: Path,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """estimate and segment read through read_warmed: a short log in a child beside numba's warm-up (a
+    read that failed there and was done again here would write this process's id)."""
+    import deftrack_cli.io
+    from deftrack_cli.commands.estimate import estimate_log
+    from deftrack_cli.commands.segment import segment_log
+
+    log = write_run(generate(SyntheticSpec(seed=2, duration_s=3.0)), tmp_path / "r.mcap", "mcap")
+    reader = tmp_path / "reader"
+
+    def read_noting_the_process(path: Path, options: ReadOptions) -> Run:
+        reader.write_text(str(os.getpid()))
+        return read_run(path, options)
+
+    monkeypatch.setattr(deftrack_cli.io, "read_run", read_noting_the_process)
+    if command == "estimate":
+        result, _ = estimate_log(log, progress=False)
+        assert result.contacts
+    else:
+        segments, _ = segment_log(log, progress=False)
+        assert segments.rows
+    assert int(reader.read_text()) != os.getpid()
