@@ -10,7 +10,6 @@ import contextlib
 import functools
 import itertools
 import os
-import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -526,15 +525,27 @@ def _locate_contact(pose_t: IntArray, position: FloatArray, wrench_t: IntArray, 
                              backend=backend, smooth=False)
         refined = refine_rest_position(geometry, pose_t[p_ctx], position[p_ctx], wrench_t, force, pt[ps],
                                        first.stiffness_n_per_m, end)
-        with np.errstate(all="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # (an axis never in contact: all NaN)
-            depth = np.nanmean(np.abs(first.deformation_m), axis=0)
+        depth = _mean_depth_m(first.deformation_m)
         del first  # a long contact's first pass is ~120 MB of estimates
         settled = _rest_settled(geometry, refined, depth)
         geometry = refined
         if settled:
             break
     return geometry
+
+
+def _mean_depth_m(deformation_m: FloatArray) -> FloatArray:
+    """(3,) mean |deformation| [m] of each axis over its finite samples of ``deformation_m`` (N, 3); NaN for an
+    axis never in contact.
+
+    Not np.nanmean: its all-NaN warning could only be silenced through the process-wide warning filters,
+    which threads change under each other (batch runs estimates on a Dask worker's threads).
+    """
+    finite = np.isfinite(deformation_m)
+    total = np.where(finite, np.abs(deformation_m), 0.0).sum(axis=0)
+    with np.errstate(invalid="ignore"):  # (0 / 0: NaN; numpy's error state is per thread)
+        mean: FloatArray = total / finite.sum(axis=0)
+    return mean
 
 
 _SETTLED_FRACTION = 0.01  # of the mean deformation: a rest position moved less changes K̂_e by less than 1 %

@@ -19,7 +19,6 @@ import select
 import signal
 import sys
 import time
-import warnings
 from collections.abc import Callable
 from typing import TypeVar
 
@@ -60,9 +59,10 @@ def beside(here: Callable[[], T], there: Callable[[], U]) -> tuple[T, U]:
     if not can_fork():
         return here(), there()
     read_fd, write_fd = os.pipe()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)  # Python 3.12+ warns of fork() beside threads
-        pid = os.fork()
+    # Python 3.12+ warns (DeprecationWarning, hidden by the default filters) of fork() beside threads: the
+    # child may wait on a lock another thread held, and is then given up after the patience below.  The
+    # warning is not silenced here: the filters are process-wide state that threads change under each other.
+    pid = os.fork()
     if pid == 0:  # the child: compute, answer, and leave without the parent's exit handlers or buffers
         code = 1
         try:

@@ -24,7 +24,6 @@ from __future__ import annotations
 import csv
 import math
 import re
-import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -542,17 +541,17 @@ def _load_table(path: Path, layout: _Layout, time_col: str | None, phase_col: st
     if phase_col:
         dtype[phase_col] = str
     # pandas >= 3 parses floats exactly (round trip) by default: the writer's %.17g comes back bit-exact.
+    # A first row longer than the header makes pandas take its extra leading cells as the index (a later
+    # long row is a ParserError): that is told from the index, not from pandas' ParserWarning, whose
+    # filter is process-wide state that threads (a Dask worker's tasks) would change under each other.
     try:
-        with warnings.catch_warnings():
-            # pandas only warns when rows are longer than the header, and drops the extra cells
-            warnings.simplefilter("error", pd.errors.ParserWarning)
-            return pd.read_csv(path, sep=layout.delimiter, decimal=layout.decimal, header=None,
-                               names=layout.names, skiprows=layout.skiprows, dtype=dtype or None,
-                               encoding="utf-8-sig", skipinitialspace=True, comment=None, keep_default_na=True,
-                               low_memory=False, index_col=False)
-    except pd.errors.ParserWarning:
-        raise LogError(f"{path}: some rows have more fields than the {len(layout.names)} column names of the "
-                       "header, so the header or those rows are damaged; fix the header line or the rows") from None
+        table = pd.read_csv(path, sep=layout.delimiter, decimal=layout.decimal, header=None, names=layout.names,
+                            skiprows=layout.skiprows, dtype=dtype or None, encoding="utf-8-sig",
+                            skipinitialspace=True, comment=None, keep_default_na=True, low_memory=False)
+        if not isinstance(table.index, pd.RangeIndex):
+            raise LogError(f"{path}: some rows have more fields than the {len(layout.names)} column names of the "
+                           "header, so the header or those rows are damaged; fix the header line or the rows")
+        return table
     except pd.errors.EmptyDataError:
         raise LogError(f"{path}: no data rows below the header") from None
     except (pd.errors.ParserError, ValueError, UnicodeDecodeError) as err:
