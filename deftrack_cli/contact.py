@@ -405,6 +405,23 @@ def _force_follows_motion(t_ns: IntArray, force_n: FloatArray, motion: tuple[Int
     return ""
 
 
+def contact_thresholds(floor: NoiseFloor, config: ContactConfig,
+                       threshold_n: float | None = None) -> tuple[float, float, str]:
+    """The on and off thresholds [N] of |f - bias| that :func:`detect_contacts` uses, and how the on one was chosen:
+    ``threshold_n``, else the configured one, else ``threshold_factor`` times the noise floor (at least
+    ``min_threshold_n``); off is ``release_ratio`` times on."""
+    explicit = threshold_n if threshold_n is not None else (config.threshold_n or None)
+    if explicit is not None:
+        on = float(explicit)
+        how = "configured"
+    else:
+        on = max(config.min_threshold_n, config.threshold_factor * floor.noise_floor_n)
+        how = f"noise floor {floor.noise_floor_n:.3g} N × {config.threshold_factor:g}"
+        if on == config.min_threshold_n:
+            how += f", raised to the {config.min_threshold_n:g} N minimum"
+    return on, config.release_ratio * on, how
+
+
 def detect_contacts(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, *,
                     threshold_n: float | None = None, origin_ns: int | None = None,
                     motion: tuple[IntArray, FloatArray] | None = None) -> tuple[ContactInterval, ...]:
@@ -434,16 +451,7 @@ def detect_contacts(t_ns: IntArray, force_n: FloatArray, config: ContactConfig, 
         return ()
     origin = int(t_ns[0] if origin_ns is None else origin_ns)
     floor = noise_floor(t_ns, force_n, config, motion=motion, origin_ns=origin)
-    explicit = threshold_n if threshold_n is not None else (config.threshold_n or None)
-    if explicit is not None:
-        on = float(explicit)
-        how = "configured"
-    else:
-        on = max(config.min_threshold_n, config.threshold_factor * floor.noise_floor_n)
-        how = f"noise floor {floor.noise_floor_n:.3g} N × {config.threshold_factor:g}"
-        if on == config.min_threshold_n:
-            how += f", raised to the {config.min_threshold_n:g} N minimum"
-    off = config.release_ratio * on
+    on, off, how = contact_thresholds(floor, config, threshold_n)
     # |f - bias| against both thresholds (2 above on, 0 below off, 1 between) and its running sum, in
     # one compiled pass: the numpy form made ~8 temporaries of an hour's samples
     level = np.empty(len(t_ns), dtype=np.int8)

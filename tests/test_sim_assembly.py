@@ -49,10 +49,10 @@ def test_assembly_reaches_phase_d_with_the_peg_in_the_hole() -> None:
     # long depends on the controller's contact location); compared where it is a spring, most of the hold
     assert np.isfinite(truth[late]).mean(axis=0).min() > 0.6
     rel = np.abs(est[late] / truth[late] - 1.0)
-    # x and z within a few %; y feels ~15 % stiffer than its spring (the peg pressed into the hole's
-    # wall by x and z rubs along y: friction adds to the spring), and that figure moves by a point
-    # or two with rounding-level changes of the contact (14.0 % and 15.3 % measured on seed 0)
-    assert np.all(np.nanmedian(rel, axis=0) < (0.10, 0.20, 0.10)), np.nanmedian(rel, axis=0)
+    # median errors over seeds 0-11, bias and noise learnt from the quiet end of the release (2026-12-21):
+    # x 0.4-13.3 % (12.2 % on seed 0), y 0.7-6.0 %, z 0.7-8.4 %; before, with the free space found from the
+    # force and growing with the push, x 0.9-15.8 %, y 0.7-10.3 %, z 0.9-4.4 %
+    assert np.all(np.nanmedian(rel, axis=0) < (0.15, 0.10, 0.10)), np.nanmedian(rel, axis=0)
     assert (np.nanmax(truth[late], axis=0) - np.nanmin(truth[late], axis=0)).min() > 50  # it varied on every axis
     # and the substrate is held at the desired deformation: |f| / K_e (eq. (6) at rest) per axis
     k_true = run.require(Role.TRUTH_STIFFNESS)
@@ -63,3 +63,46 @@ def test_assembly_reaches_phase_d_with_the_peg_in_the_hole() -> None:
     # within 20 % (y: 30 %, the friction along y is in its force too: 1.21 mm for 1 mm on seed 0)
     ratio = np.nanmean(deformation, axis=0) / desired
     assert np.all(np.abs(ratio - 1.0) < (0.2, 0.3, 0.2)), ratio
+
+
+@pytest.mark.slow
+def test_phase_d_runs_the_detector_only_where_it_can_find_a_contact(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The push looks at each control period's new F/T samples; the detector runs on an axis only once fit_window_s
+    follow its first rise (or its detected onset).  The run is the one the detector at every period gives."""
+    import deftrack_cli.contact as contact
+    from deftrack_cli.sim import loop
+
+    calls: list[int] = []
+    real_detect = contact.detect_contacts
+
+    def counted(*args: object, **kwargs: object) -> object:
+        calls.append(1)
+        return real_detect(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(contact, "detect_contacts", counted)
+    params = SimParams(scenario="assembly", duration_s=12.0, seed=0, progress=False)
+    skipping = simulate(params)
+    skipped_calls = len(calls)
+
+    class Forgetting(dict[int, int]):  # no detected onset is remembered
+        def get(self, key: int, default: object = None) -> object:  # type: ignore[override]
+            return default
+
+        def __setitem__(self, key: int, value: int) -> None:
+            pass
+
+    real_push = loop.Tracker.start_push
+
+    def push_every_period(self: loop.Tracker, i: int) -> None:
+        real_push(self, i)
+        self._onsets = Forgetting()
+
+    monkeypatch.setattr(loop.Tracker, "start_push", push_every_period)
+    monkeypatch.setattr(loop.Tracker, "_first_rises", lambda self, *args: [0, 0, 0])
+    calls.clear()
+    every_period = simulate(params)
+    assert len(calls) > 2 * skipped_calls, (skipped_calls, len(calls))  # (186 and 471 on seed 0; 70 are phase A's)
+    for fast, slow in zip(skipping.streams, every_period.streams, strict=True):
+        np.testing.assert_array_equal(fast.t_ns, slow.t_ns)
+        np.testing.assert_array_equal(fast.values, slow.values)
+    assert [n for n in skipping.notes if "phase D" in n] == [n for n in every_period.notes if "phase D" in n]
