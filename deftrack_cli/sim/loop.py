@@ -309,6 +309,8 @@ class Tracker:
         t = rec.t_ns[start:n]
         valid = rec.wrench_valid[start:n]  # the F/T samples themselves, not the values held between them
         t_wrench = t[valid]
+        if not len(t_wrench):
+            return
         # the detector learns the bias and noise floor from the quiet end of the release, the free space it is
         # told of (found from the force, the free space would grow with the push until the contact)
         cfg = replace(cfg, free_space_until_s=max(float(rec.t_ns[self._push_start] - t_wrench[0]) * 1e-9,
