@@ -301,3 +301,22 @@ def test_ragged_row_deep_in_the_file_names_the_line(tmp_path: Path) -> None:
     path = write(tmp_path, "time_s,x,y,z\n" + rows + "9,1,2,3,4,5\n")
     with pytest.raises(LogError, match=r"cannot parse the CSV .*line 302"):
         read(path)
+
+
+@pytest.mark.parametrize("first_row", ["0.0,0.1,0.2,0.3,1,2,3,", "0.0,0.1,0.2,0.3,1,2,3"])
+def test_a_trailing_delimiter_on_the_first_row_is_no_damage(tmp_path: Path, first_row: str) -> None:
+    """One empty field more at the end of the first row (a trailing delimiter): read as without it."""
+    rows = "".join(f"{0.1 * i:.1f},0.1,0.2,0.3,1,2,{3 + i}\n" for i in range(1, 6))
+    run = read(write(tmp_path, f"time_s,x,y,z,fx,fy,fz\n{first_row}\n{rows}"))
+    np.testing.assert_array_equal(run.pose.position_m[0], [0.1, 0.2, 0.3])
+    np.testing.assert_array_equal(run.wrench.force_n[:, 2], [3, 4, 5, 6, 7, 8])
+    np.testing.assert_array_equal(run.pose.t_ns[:2], [0, 100_000_000])
+
+
+@pytest.mark.parametrize("first_row", ["0.0,0.1,0.2,0.3,1,2,3,9", "0.0,0.1,0.2,0.3,1,2,3,9,",
+                                       "0.0,0.1,0.2,0.3,1,2,3,,"])
+def test_a_first_row_longer_than_the_header_is_refused(tmp_path: Path, first_row: str) -> None:
+    """More than one trailing empty field, or a value beyond the header: no cell is dropped silently."""
+    rows = "".join(f"{0.1 * i:.1f},0.1,0.2,0.3,1,2,3\n" for i in range(1, 6))
+    with pytest.raises(LogError, match="more fields than the 7 column names of the header"):
+        read(write(tmp_path, f"time_s,x,y,z,fx,fy,fz\n{first_row}\n{rows}"))

@@ -541,17 +541,24 @@ def _load_table(path: Path, layout: _Layout, time_col: str | None, phase_col: st
     if phase_col:
         dtype[phase_col] = str
     # pandas >= 3 parses floats exactly (round trip) by default: the writer's %.17g comes back bit-exact.
-    # A first row longer than the header makes pandas take its extra leading cells as the index (a later
-    # long row is a ParserError): that is told from the index, not from pandas' ParserWarning, whose
-    # filter is process-wide state that threads (a Dask worker's tasks) would change under each other.
+    def read(**extra: Any) -> Any:
+        return pd.read_csv(path, sep=layout.delimiter, decimal=layout.decimal, header=None, names=layout.names,
+                           skiprows=layout.skiprows, dtype=dtype or None, encoding="utf-8-sig", skipinitialspace=True,
+                           comment=None, keep_default_na=True, low_memory=False, **extra)
+
+    # A first row longer than the header makes pandas take its extra leading cells as the index (a later long
+    # row is a ParserError).  That is told from the index, not from the ParserWarning pandas gives with
+    # index_col=False, whose filter is process-wide state that threads (a Dask worker's tasks) would change
+    # under each other.  One empty field more at the end (a trailing delimiter) is no damage: then the last
+    # column, shifted, is empty throughout, and index_col=False drops that field without a warning.
     try:
-        table = pd.read_csv(path, sep=layout.delimiter, decimal=layout.decimal, header=None, names=layout.names,
-                            skiprows=layout.skiprows, dtype=dtype or None, encoding="utf-8-sig",
-                            skipinitialspace=True, comment=None, keep_default_na=True, low_memory=False)
-        if not isinstance(table.index, pd.RangeIndex):
-            raise LogError(f"{path}: some rows have more fields than the {len(layout.names)} column names of the "
-                           "header, so the header or those rows are damaged; fix the header line or the rows")
-        return table
+        table = read()
+        if isinstance(table.index, pd.RangeIndex):
+            return table
+        if table.index.nlevels == 1 and table[layout.names[-1]].isna().all():
+            return read(index_col=False)
+        raise LogError(f"{path}: some rows have more fields than the {len(layout.names)} column names of the "
+                       "header, so the header or those rows are damaged; fix the header line or the rows")
     except pd.errors.EmptyDataError:
         raise LogError(f"{path}: no data rows below the header") from None
     except (pd.errors.ParserError, ValueError, UnicodeDecodeError) as err:
