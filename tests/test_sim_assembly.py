@@ -84,21 +84,8 @@ def test_phase_d_runs_the_detector_only_where_it_can_find_a_contact(monkeypatch:
     skipping = simulate(params)
     skipped_calls = len(calls)
 
-    class Forgetting(dict[int, int]):  # no detected onset is remembered
-        def get(self, key: int, default: object = None) -> object:  # type: ignore[override]
-            return default
-
-        def __setitem__(self, key: int, value: int) -> None:
-            pass
-
-    real_push = loop.Tracker.start_push
-
-    def push_every_period(self: loop.Tracker, i: int) -> None:
-        real_push(self, i)
-        self._onsets = Forgetting()
-
-    monkeypatch.setattr(loop.Tracker, "start_push", push_every_period)
-    monkeypatch.setattr(loop.Tracker, "_first_rises", lambda self, *args: [0, 0, 0])
+    # the earliest onsets always the first sample, none remembered: the detector at every period
+    monkeypatch.setattr(loop.Tracker, "_earliest_onsets", lambda self, *args: [0, 0, 0])
     calls.clear()
     every_period = simulate(params)
     assert len(calls) > 2 * skipped_calls, (skipped_calls, len(calls))  # (186 and 471 on seed 0; 70 are phase A's)

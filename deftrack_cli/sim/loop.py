@@ -261,15 +261,18 @@ class Tracker:
         self.mode = "push"
         self._push_start = i
         self._axis_geometry: dict[int, Any] = {}
-        self._watch: list[tuple[float, float]] | None = None  # per axis: bias and on threshold (_first_rises)
-        self._onsets: dict[int, int] = {}  # per axis: the detected contact's first F/T sample
+        # per axis: the detector's bias and on threshold, and the earliest F/T sample its contact can start at
+        self._watch: list[tuple[float, float]] | None = None
+        self._earliest: list[int | None] = [None, None, None]
+        self._seen = 0  # the steps before this one have been looked at (_earliest_onsets)
 
-    def _first_rises(self, start: int, n: int, t_wrench: IntArray, cfg: Any) -> list[int | None]:
-        """Per axis, the first F/T sample (an index of ``t_wrench``, from step ``start``) whose force is above the
-        detector's on threshold; None while there is none.
+    def _earliest_onsets(self, start: int, n: int, t_wrench: IntArray, cfg: Any) -> list[int | None]:
+        """Per axis, the earliest F/T sample (an index of ``t_wrench``, the samples of steps [start, n)) at which
+        :func:`~deftrack_cli.contact.detect_contacts` can find a contact starting; None while there is none.
 
-        :func:`~deftrack_cli.contact.detect_contacts` on an axis finds no contact before it, nor one starting
-        earlier: its bias and threshold come from the same quiet stretch at every call.  They are computed
+        It is the first sample above the detector's on threshold, and the contact's onset once detected (the
+        caller writes it in): the detector's bias and threshold come from the same quiet stretch at every call,
+        so the levels before them, and a detected onset, do not change as samples are added.  They are computed
         once here, and each call looks at the new samples only, so that a control period of the push costs a
         few samples, not a detector run over all of them.
         """
@@ -284,18 +287,18 @@ class Tracker:
                 force[:, a] = quiet[:, a]
                 floor = noise_floor(t_wrench, force, cfg)
                 self._watch.append((floor.bias_n[a], contact_thresholds(floor, cfg)[0]))
-            self._rises: list[int | None] = [None, None, None]
-            self._seen, self._seen_valid = start, 0
+            self._seen = start
         new = slice(self._seen, n)
         component = rec.wrench[new, :3][rec.wrench_valid[new]]
+        offset = len(t_wrench) - len(component)  # the samples looked at before
         for a, (bias, on) in enumerate(self._watch):
-            if self._rises[a] is None:
+            if self._earliest[a] is None:
                 # a hair below on: the detector's |f - bias| is a 3-vector norm, this one an absolute value
                 above = np.flatnonzero(np.abs(component[:, a] - bias) > on * (1.0 - 1e-9))
                 if len(above):
-                    self._rises[a] = self._seen_valid + int(above[0])
-        self._seen, self._seen_valid = n, self._seen_valid + len(component)
-        return self._rises
+                    self._earliest[a] = offset + int(above[0])
+        self._seen = n
+        return self._earliest
 
     def _locate_axes(self, i: int) -> None:
         """Per axis: the project's contact detector and locator on that force component alone."""
@@ -315,21 +318,20 @@ class Tracker:
         # told of (found from the force, the free space would grow with the push until the contact)
         cfg = replace(cfg, free_space_until_s=max(float(rec.t_ns[self._push_start] - t_wrench[0]) * 1e-9,
                                                   3 * self.cfg.dt_s))
-        rises = self._first_rises(start, n, t_wrench, cfg)
+        earliest = self._earliest_onsets(start, n, t_wrench, cfg)
         stride = max(1, round(len(t) / max(1, len(t_wrench))))
         fit_steps = round(cfg.fit_window_s / self.cfg.dt_s) + 20
         for a in range(3):
-            # the contact is located once fit_steps follow its onset, which is the first rise or later; once
-            # detected, the onset stays where it is (the samples before it and their levels do not change)
-            earliest = self._onsets.get(a, rises[a])
-            if a in self._axis_geometry or earliest is None or (len(t_wrench) - earliest) * stride < fit_steps:
+            # the contact is located once fit_steps follow its onset, which is not before the earliest one
+            first = earliest[a]
+            if a in self._axis_geometry or first is None or (len(t_wrench) - first) * stride < fit_steps:
                 continue
             force = np.zeros((len(t_wrench), 3))
             force[:, a] = rec.wrench[start:n, a][valid]
             intervals = detect_contacts(t_wrench, force, cfg)
             if not intervals:
                 continue
-            onset = self._onsets[a] = int(np.searchsorted(t_wrench, intervals[0].start_ns))
+            onset = earliest[a] = int(np.searchsorted(t_wrench, intervals[0].start_ns))
             if (len(t_wrench) - onset) * stride < fit_steps:
                 continue
             axis_config = replace(cfg, axes="xyz"[a])
